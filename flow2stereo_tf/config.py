@@ -1,0 +1,296 @@
+"""The one source of truth for hyper-parameters: a typed config kept in INI files.
+
+The original TF1 code used INI files read by ``configparser``; we keep the
+format (readable, diff-able, standard library only) but give every key a type
+and a default, reject unknown sections and keys, and save the full resolved
+config next to every checkpoint and SavedModel (``config.ini``).
+
+Library code never reads global flags: functions take a :class:`Config` (or
+one of its sections) as an argument.
+
+Example::
+
+    cfg = Config.from_ini("configs/stage1_lp_lq_lt.ini")
+    cfg = cfg.override({"train.steps": 200, "data.root": "/data/kitti"})
+    cfg.to_ini("runs/x/config.ini")
+"""
+from __future__ import annotations
+
+import configparser
+import dataclasses
+import io
+import os
+from dataclasses import dataclass, field, fields
+from typing import Any, Dict, Mapping
+
+from .errors import ConfigError
+
+
+@dataclass
+class ModelConfig:
+    # "ddflow": the 2-frame DDFlow PWC-Net (used by Flow2Stereo for all 12 pairs);
+    # "selflow": the 3-frame SelFlow network (inference / checkpoint import only).
+    architecture: str = "ddflow"
+    # SelFlow's per-image per-channel standardisation (only its supervised Sintel model).
+    normalize_images: bool = False
+    # Cost-volume implementation: "auto", "extract_patches", "shifted" or "matmul".
+    correlation: str = "auto"
+
+
+@dataclass
+class DataConfig:
+    # "synthetic" (make-synthetic output) or "kitti" (multi-view extension trees).
+    dataset: str = "synthetic"
+    # Dataset root(s); several roots separated by commas (e.g. KITTI 2012 and 2015).
+    root: str = ""
+    # Which multi-view folders to use: "training", "testing" or "training,testing".
+    splits: str = "training,testing"
+    crop_height: int = 320
+    crop_width: int = 896
+    flip_horizontal: float = 0.5
+    flip_vertical: float = 0.5
+    channel_permutation: bool = True
+    shuffle_buffer: int = 5000
+    parallel_calls: int = -1  # -1 = tf.data.AUTOTUNE
+
+
+@dataclass
+class LossConfig:
+    # "census" (ternary census, the DDFlow/Flow2Stereo choice) or "abs_robust" (RGB).
+    photometric: str = "census"
+    # Mask the photometric loss with the forward-backward confidence map.
+    use_occlusion: bool = True
+    weight_photometric: float = 1.0
+    weight_quadrilateral: float = 0.1  # lambda_1 of the paper
+    weight_triangle: float = 0.2  # lambda_2 of the paper
+    occ_alpha1: float = 0.01
+    occ_alpha2: float = 0.5
+    robust_epsilon: float = 0.01
+    robust_q: float = 0.4
+    census_max_distance: int = 3
+    # Stage 2 only: weight of the self-supervision loss L_s.
+    weight_self_supervision: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    stage: int = 1
+    batch_size: int = 1
+    steps: int = 400000
+    learning_rate: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    epsilon: float = 1e-8
+    decay_steps: int = 50000  # paper: halve every 50k (TF1 code: 80k)
+    decay_rate: float = 0.5
+    # TF1 recipe: the first N steps without occlusion masks (0 = off).
+    no_occlusion_steps: int = 0
+    checkpoint_every: int = 5000
+    keep_checkpoints: int = 5
+    log_every: int = 50
+    image_summary_every: int = 1000
+    seed: int = 0
+    deterministic: bool = False
+    # Weights to start from: our checkpoint dir / SavedModel-free checkpoint, or a TF1 prefix.
+    init_checkpoint: str = ""
+    # "default", "mirrored" or "multi_worker".
+    strategy: str = "default"
+    # "float32", "mixed_bfloat16" or "mixed_float16".
+    precision: str = "float32"
+    jit_compile: bool = False
+
+
+@dataclass
+class SelfSupervisionConfig:
+    """Stage 2 (the student), paper Sec. "Proxy Learning Scheme"."""
+
+    teacher_checkpoint: str = ""
+    # "offline": read teacher proxies written by generate-proxies; "online": frozen teacher in memory.
+    proxy_mode: str = "offline"
+    proxy_dir: str = ""
+    init_from_teacher: bool = True
+    # v1 (DDFlow/SelFlow): supervise only pixels confident for the teacher but not for the student.
+    distinguish_occlusion: bool = False
+    # v4: keep L_q and L_t in stage 2.
+    geometric_constraints: bool = False
+    # Challenging conditions (v3): probabilities and ranges.
+    crop_probability: float = 1.0
+    patch_height: int = 224
+    patch_width: int = 640
+    noise_probability: float = 0.5
+    noise_type: str = "superpixel"  # "superpixel", "gaussian" or "none"
+    noise_regions: int = 3
+    noise_std: float = 0.1
+    scale_probability: float = 0.5
+    scale_min: float = 0.5
+    scale_max: float = 1.0
+
+
+@dataclass
+class EvalConfig:
+    # Inference resolution (paper: 384x1280); 0 = native size padded to a multiple of 64.
+    height: int = 384
+    width: int = 1280
+    # "bilinear" (ours, default) or "nearest" (SelFlow's test code).
+    resize_method: str = "bilinear"
+    # "pooled" (KITTI 2015 devkit) or "per_image".
+    aggregation: str = "pooled"
+    # "paper" (>3 px and >5 %) or "absolute" (KITTI 2012's >3 px).
+    outlier_rule: str = "paper"
+
+
+_SECTIONS = {
+    "model": ModelConfig,
+    "data": DataConfig,
+    "loss": LossConfig,
+    "train": TrainConfig,
+    "self_supervision": SelfSupervisionConfig,
+    "eval": EvalConfig,
+}
+
+_CHOICES = {
+    ("model", "architecture"): {"ddflow", "selflow"},
+    ("model", "correlation"): {"auto", "extract_patches", "shifted", "matmul"},
+    ("data", "dataset"): {"synthetic", "kitti"},
+    ("loss", "photometric"): {"census", "abs_robust"},
+    ("train", "stage"): {1, 2},
+    ("train", "strategy"): {"default", "mirrored", "multi_worker"},
+    ("train", "precision"): {"float32", "mixed_bfloat16", "mixed_float16"},
+    ("self_supervision", "proxy_mode"): {"offline", "online"},
+    ("self_supervision", "noise_type"): {"superpixel", "gaussian", "none"},
+    ("eval", "resize_method"): {"bilinear", "nearest"},
+    ("eval", "aggregation"): {"pooled", "per_image"},
+    ("eval", "outlier_rule"): {"paper", "absolute"},
+}
+
+
+def _parse_value(section: str, key: str, typ: type, text: str) -> Any:
+    text = text.strip()
+    try:
+        if typ is bool:
+            low = text.lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(text)
+        if typ is int:
+            value = float(text)  # accept "8e4" like the TF1 INI files
+            if value != int(value):
+                raise ValueError(text)
+            return int(value)
+        if typ is float:
+            return float(text)
+        return text
+    except ValueError:
+        raise ConfigError(
+            f"[{section}] {key} = {text!r} is not a valid {typ.__name__}") from None
+
+
+def _field_types(cls) -> Dict[str, type]:
+    names = {"int": int, "float": float, "bool": bool, "str": str}
+    return {f.name: names[f.type] if isinstance(f.type, str) else f.type for f in fields(cls)}
+
+
+@dataclass
+class Config:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    self_supervision: SelfSupervisionConfig = field(default_factory=SelfSupervisionConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    # ------------------------------------------------------------------ I/O
+    @classmethod
+    def from_ini(cls, path: str) -> "Config":
+        """Read an INI file; missing keys keep their defaults, unknown ones are errors."""
+        if not os.path.isfile(path):
+            raise ConfigError(f"config file not found: {path}")
+        with open(path, "r", encoding="utf-8") as f:
+            return cls.from_string(f.read(), source=path)
+
+    @classmethod
+    def from_string(cls, text: str, source: str = "<string>") -> "Config":
+        parser = configparser.ConfigParser(interpolation=None)
+        parser.optionxform = str  # keys are case-sensitive identifiers
+        try:
+            parser.read_string(text, source=source)
+        except configparser.Error as e:
+            raise ConfigError(f"cannot parse config {source}: {e}") from None
+        values: Dict[str, Any] = {}
+        for section in parser.sections():
+            if section not in _SECTIONS:
+                raise ConfigError(
+                    f"{source}: unknown section [{section}] (known: {', '.join(_SECTIONS)})")
+            for key, raw in parser.items(section):
+                values[f"{section}.{key}"] = raw
+        return cls().override(values, source=source)
+
+    def to_string(self) -> str:
+        parser = configparser.ConfigParser(interpolation=None)
+        parser.optionxform = str
+        for name in _SECTIONS:
+            section = getattr(self, name)
+            parser[name] = {k: _format(v) for k, v in dataclasses.asdict(section).items()}
+        buf = io.StringIO()
+        buf.write("# flow2stereo-tf config (all keys; see flow2stereo_tf/config.py)\n")
+        parser.write(buf)
+        return buf.getvalue()
+
+    def to_ini(self, path: str) -> None:
+        """Write the full config atomically (a crash never leaves half a file)."""
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        tmp = path + ".tmp"
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(self.to_string())
+        os.replace(tmp, path)
+
+    # ------------------------------------------------------------ overrides
+    def override(self, values: Mapping[str, Any], source: str = "override") -> "Config":
+        """Return a copy with ``{"section.key": value}`` applied (strings are parsed)."""
+        new = dataclasses.replace(
+            self, **{n: dataclasses.replace(getattr(self, n)) for n in _SECTIONS})
+        for dotted, value in values.items():
+            if "." not in dotted:
+                raise ConfigError(f"{source}: override {dotted!r} must look like section.key")
+            section, key = dotted.split(".", 1)
+            if section not in _SECTIONS:
+                raise ConfigError(f"{source}: unknown section [{section}]")
+            types = _field_types(_SECTIONS[section])
+            if key not in types:
+                raise ConfigError(
+                    f"{source}: unknown key {key!r} in [{section}] "
+                    f"(known: {', '.join(sorted(types))})")
+            typ = types[key]
+            if isinstance(value, str):
+                value = _parse_value(section, key, typ, value)
+            elif typ is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            elif not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
+                raise ConfigError(f"{source}: [{section}] {key} must be {typ.__name__}, got {value!r}")
+            choices = _CHOICES.get((section, key))
+            if choices is not None and value not in choices:
+                raise ConfigError(
+                    f"{source}: [{section}] {key} = {value!r} is not one of {sorted(map(str, choices))}")
+            setattr(getattr(new, section), key, value)
+        return new
+
+    def as_dict(self) -> Dict[str, Dict[str, Any]]:
+        return {n: dataclasses.asdict(getattr(self, n)) for n in _SECTIONS}
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+CONFIG_FILENAME = "config.ini"
+
+
+def load_config(path: str) -> Config:
+    """Read a config from an INI file, or from the ``config.ini`` inside a run/model folder."""
+    if os.path.isdir(path):
+        path = os.path.join(path, CONFIG_FILENAME)
+    return Config.from_ini(path)

@@ -1,0 +1,30 @@
+"""Install with ``pip install -e .[cpu,test]`` (CPU) or ``pip install -e .[gpu,test]`` (GPU).
+
+TensorFlow is not in ``install_requires`` on purpose: the CPU wheel
+(``tensorflow-cpu``) and the GPU wheel (``tensorflow``) provide the same
+package, and forcing one would break users of the other.  Pick the extra.
+"""
+from setuptools import find_packages, setup
+
+setup(
+    name="flow2stereo-tf",
+    version="0.1.0",
+    description="Flow2Stereo (CVPR 2020): self-supervised optical flow and stereo in TensorFlow 2",
+    long_description=open("README.md", encoding="utf-8").read(),
+    long_description_content_type="text/markdown",
+    packages=find_packages(include=["flow2stereo_tf", "flow2stereo_tf.*"]),
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.24",
+        "opencv-python-headless>=4.8",
+        "tqdm>=4.60",
+    ],
+    extras_require={
+        "cpu": ["tensorflow-cpu>=2.21,<2.22"],
+        "gpu": ["tensorflow>=2.21,<2.22"],
+        "test": ["pytest>=7", "pypng>=0.20220715", "scikit-image>=0.22"],
+        "onnx": ["tf2onnx>=1.17", "onnxruntime>=1.17"],
+    },
+    entry_points={"console_scripts": ["flow2stereo=flow2stereo_tf.cli:main"]},
+    license="MIT",
+)
