@@ -1,0 +1,165 @@
+"""Keras layers of the DDFlow/SelFlow PWC-Net (``network.py`` of both repos).
+
+Every conv is 3x3, SAME padding, with bias, no batch norm, followed by
+``lrelu(x) = max(x, 0.2 x)`` except the flow-output convs.  Initialisers are
+Glorot-uniform / zeros, the TF-slim defaults the original relied on.
+
+Layer and sub-layer names follow the TF1 scopes (``feature_extractor/conv1_1``,
+``estimator_level_6/conv1``, ``context_network/dilated_conv1``) so that the TF1
+checkpoint import is a plain name table.
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import keras
+import tensorflow as tf
+
+from .ops.correlation import IMPLEMENTATIONS, cost_volume
+
+LEVELS = (6, 5, 4, 3, 2)
+PYRAMID_CHANNELS = {1: 16, 2: 32, 3: 64, 4: 96, 5: 128, 6: 192}
+ESTIMATOR_CHANNELS = (128, 128, 96, 64, 32, 2)
+CONTEXT_CHANNELS = (128, 128, 128, 96, 64, 32, 2)
+CONTEXT_DILATIONS = (1, 2, 4, 8, 16, 1, 1)
+
+
+def lrelu(x: tf.Tensor) -> tf.Tensor:
+    """``max(x, 0.2 x)``: the original's ``utils.lrelu`` (slope 0.2, not PWC-Net's 0.1)."""
+    return tf.maximum(x, 0.2 * x)
+
+
+def _conv(filters: int, name: str, strides: int = 1, dilation: int = 1) -> keras.layers.Conv2D:
+    return keras.layers.Conv2D(filters, 3, strides=strides, padding="same", dilation_rate=dilation,
+                               use_bias=True, kernel_initializer="glorot_uniform",
+                               bias_initializer="zeros", name=name)
+
+
+class Correlation(keras.layers.Layer):
+    """The 81-channel cost volume as a Keras layer (no weights).
+
+    Inputs ``[x1, x2]``, each [B, H, W, C]; output [B, H, W, (2d+1)^2] with
+    channel ``(dy + d) * (2d + 1) + (dx + d)``.  See ``ops.correlation.cost_volume``.
+
+    Args:
+      max_displacement: d (4 in the original: a 9x9 window).
+      normalize: L2-normalise both inputs over channels first.
+      implementation: "extract_patches" (the original op), "shifted" or "matmul";
+        all give the same numbers (tested against a numpy brute force).
+    """
+
+    def __init__(self, max_displacement: int = 4, normalize: bool = True,
+                 implementation: str = "shifted", **kwargs):
+        super().__init__(**kwargs)
+        if implementation not in IMPLEMENTATIONS:
+            raise ValueError(f"unknown correlation implementation {implementation!r}")
+        self.max_displacement = max_displacement
+        self.normalize = normalize
+        self.implementation = implementation
+
+    def call(self, inputs):
+        x1, x2 = inputs
+        return cost_volume(x1, x2, self.max_displacement, self.normalize, self.implementation)
+
+    def compute_output_shape(self, input_shape):
+        s = input_shape[0]
+        return (s[0], s[1], s[2], (2 * self.max_displacement + 1) ** 2)
+
+    def get_config(self):
+        return {**super().get_config(), "max_displacement": self.max_displacement,
+                "normalize": self.normalize, "implementation": self.implementation}
+
+
+class FeaturePyramid(keras.layers.Layer):
+    """Six levels of two convs (the first with stride 2): 16-32-64-96-128-192 channels.
+
+    Input [B, H, W, 3]; output ``{level: [B, ceil(H/2^l), ceil(W/2^l), C_l]}`` for
+    levels 2..6 (level 1 only feeds level 2).  Mirrors ``network.feature_extractor``.
+    """
+
+    def __init__(self, name: str = "feature_extractor", **kwargs):
+        super().__init__(name=name, **kwargs)
+        self.convs = []
+        for level in range(1, 7):
+            ch = PYRAMID_CHANNELS[level]
+            self.convs.append(_conv(ch, f"conv{level}_1", strides=2))
+            self.convs.append(_conv(ch, f"conv{level}_2"))
+
+    def build(self, input_shape=None):
+        channels = 3
+        for conv in self.convs:
+            conv.build((None, None, None, channels))
+            channels = conv.filters
+        self.built = True
+
+    def call(self, images):
+        features: Dict[int, tf.Tensor] = {}
+        x = images
+        for i, conv in enumerate(self.convs):
+            x = lrelu(conv(x))
+            level = i // 2 + 1
+            if i % 2 == 1 and level >= 2:
+                features[level] = x
+        return features
+
+
+class FlowEstimator(keras.layers.Layer):
+    """Per-level estimator: convs 128-128-96-64-32-2, no dense or residual links.
+
+    Input [B, h, w, in_channels] (the concatenation built by the network);
+    returns ``(conv5 features [B,h,w,32], flow [B,h,w,2])``.  The flow is the
+    *absolute* flow at this level, not a residual.  Mirrors ``network.estimator``'s
+    conv stack (scope ``estimator_level_{l}``).
+    """
+
+    def __init__(self, level: int, in_channels: int, **kwargs):
+        super().__init__(name=f"estimator_level_{level}", **kwargs)
+        self.level = level
+        self.in_channels = in_channels
+        self.convs = [_conv(c, f"conv{i + 1}") for i, c in enumerate(ESTIMATOR_CHANNELS)]
+
+    def build(self, input_shape=None):
+        channels = self.in_channels
+        for conv in self.convs:
+            conv.build((None, None, None, channels))
+            channels = conv.filters
+        self.built = True
+
+    def call(self, x):
+        for conv in self.convs[:-1]:
+            x = lrelu(conv(x))
+        return x, self.convs[-1](x)
+
+
+class ContextNetwork(keras.layers.Layer):
+    """Dilated convs 1-2-4-8-16-1-1 with 128-128-128-96-64-32-2 channels.
+
+    Input [B, h, w, in_channels]; returns the last conv's 2-channel output
+    (the caller adds the residual for DDFlow; SelFlow uses it as is).
+    Mirrors ``network.context_network``.
+    """
+
+    def __init__(self, in_channels: int, **kwargs):
+        super().__init__(name="context_network", **kwargs)
+        self.in_channels = in_channels
+        self.convs = [_conv(c, f"dilated_conv{i + 1}", dilation=d)
+                      for i, (c, d) in enumerate(zip(CONTEXT_CHANNELS, CONTEXT_DILATIONS))]
+
+    def build(self, input_shape=None):
+        channels = self.in_channels
+        for conv in self.convs:
+            conv.build((None, None, None, channels))
+            channels = conv.filters
+        self.built = True
+
+    def call(self, x):
+        for conv in self.convs[:-1]:
+            x = lrelu(conv(x))
+        return self.convs[-1](x)
+
+
+def resolve_correlation(implementation: Optional[str]) -> str:
+    """Map the config value "auto" to the implementation measured fastest (tools/bench.py)."""
+    if implementation in (None, "auto"):
+        return "shifted"
+    return implementation
