@@ -70,7 +70,16 @@ class Correlation(keras.layers.Layer):
                 "normalize": self.normalize, "implementation": self.implementation}
 
 
-class FeaturePyramid(keras.layers.Layer):
+class _ConvStack:
+    """Convs are kept as named attributes (not a list) so that both Keras and
+    tf.train.Checkpoint track them; ``convs`` gives them in order."""
+
+    @property
+    def convs(self):
+        return [getattr(self, n) for n in self._conv_names]
+
+
+class FeaturePyramid(_ConvStack, keras.layers.Layer):
     """Six levels of two convs (the first with stride 2): 16-32-64-96-128-192 channels.
 
     Input [B, H, W, 3]; output ``{level: [B, ceil(H/2^l), ceil(W/2^l), C_l]}`` for
@@ -79,11 +88,13 @@ class FeaturePyramid(keras.layers.Layer):
 
     def __init__(self, name: str = "feature_extractor", **kwargs):
         super().__init__(name=name, **kwargs)
-        self.convs = []
+        names = []
         for level in range(1, 7):
             ch = PYRAMID_CHANNELS[level]
-            self.convs.append(_conv(ch, f"conv{level}_1", strides=2))
-            self.convs.append(_conv(ch, f"conv{level}_2"))
+            for j, stride in ((1, 2), (2, 1)):
+                setattr(self, f"conv{level}_{j}", _conv(ch, f"conv{level}_{j}", strides=stride))
+                names.append(f"conv{level}_{j}")
+        self._conv_names = tuple(names)
 
     def build(self, input_shape=None):
         channels = 3
@@ -103,7 +114,7 @@ class FeaturePyramid(keras.layers.Layer):
         return features
 
 
-class FlowEstimator(keras.layers.Layer):
+class FlowEstimator(_ConvStack, keras.layers.Layer):
     """Per-level estimator: convs 128-128-96-64-32-2, no dense or residual links.
 
     Input [B, h, w, in_channels] (the concatenation built by the network);
@@ -116,7 +127,9 @@ class FlowEstimator(keras.layers.Layer):
         super().__init__(name=f"estimator_level_{level}", **kwargs)
         self.level = level
         self.in_channels = in_channels
-        self.convs = [_conv(c, f"conv{i + 1}") for i, c in enumerate(ESTIMATOR_CHANNELS)]
+        for i, c in enumerate(ESTIMATOR_CHANNELS):
+            setattr(self, f"conv{i + 1}", _conv(c, f"conv{i + 1}"))
+        self._conv_names = tuple(f"conv{i + 1}" for i in range(len(ESTIMATOR_CHANNELS)))
 
     def build(self, input_shape=None):
         channels = self.in_channels
@@ -131,7 +144,7 @@ class FlowEstimator(keras.layers.Layer):
         return x, self.convs[-1](x)
 
 
-class ContextNetwork(keras.layers.Layer):
+class ContextNetwork(_ConvStack, keras.layers.Layer):
     """Dilated convs 1-2-4-8-16-1-1 with 128-128-128-96-64-32-2 channels.
 
     Input [B, h, w, in_channels]; returns the last conv's 2-channel output
@@ -142,8 +155,9 @@ class ContextNetwork(keras.layers.Layer):
     def __init__(self, in_channels: int, **kwargs):
         super().__init__(name="context_network", **kwargs)
         self.in_channels = in_channels
-        self.convs = [_conv(c, f"dilated_conv{i + 1}", dilation=d)
-                      for i, (c, d) in enumerate(zip(CONTEXT_CHANNELS, CONTEXT_DILATIONS))]
+        for i, (c, d) in enumerate(zip(CONTEXT_CHANNELS, CONTEXT_DILATIONS)):
+            setattr(self, f"dilated_conv{i + 1}", _conv(c, f"dilated_conv{i + 1}", dilation=d))
+        self._conv_names = tuple(f"dilated_conv{i + 1}" for i in range(len(CONTEXT_CHANNELS)))
 
     def build(self, input_shape=None):
         channels = self.in_channels

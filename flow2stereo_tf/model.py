@@ -56,12 +56,19 @@ def _check_images(images: Sequence[tf.Tensor], count: int) -> list:
     return out
 
 
+class _Estimators:
+    @property
+    def estimators(self):
+        """The per-level estimators, coarse (6) to fine (2)."""
+        return [getattr(self, f"estimator_level_{level}") for level in LEVELS]
+
+
 def _float32(outputs: Dict[str, tf.Tensor]) -> Dict[str, tf.Tensor]:
     # Under a mixed-precision policy the flows still leave the model as float32.
     return {k: tf.cast(v, tf.float32) for k, v in outputs.items()}
 
 
-class PWCFlow(keras.Model):
+class PWCFlow(_Estimators, keras.Model):
     """DDFlow's 2-frame PWC-Net (also the network of every Flow2Stereo pair).
 
     Call: ``model([image1, image2], training=False)`` with float images in
@@ -87,8 +94,8 @@ class PWCFlow(keras.Model):
         self.correlation = Correlation(4, normalize=False,
                                        implementation=self.correlation_implementation,
                                        name="correlation")
-        self.estimators = [FlowEstimator(level, CV_CHANNELS + PYRAMID_CHANNELS[level] + 2)
-                           for level in LEVELS]
+        for level in LEVELS:  # attributes, not a list: see layers._ConvStack
+            setattr(self, f"estimator_level_{level}", FlowEstimator(level, CV_CHANNELS + PYRAMID_CHANNELS[level] + 2))
         self.context_network = ContextNetwork(32 + 2)
         self.feature_extractor.build()
         for layer in self.estimators:
@@ -158,7 +165,7 @@ class PWCFlow(keras.Model):
         return cls(**config)
 
 
-class SelFlowNet(keras.Model):
+class SelFlowNet(_Estimators, keras.Model):
     """SelFlow's 3-frame network: frames (t-1, t, t+1) in, two flows out.
 
     Call: ``model([image0, image1, image2])`` (float [B,H,W,3] in [0,1]) returns
@@ -184,8 +191,8 @@ class SelFlowNet(keras.Model):
         self.correlation = Correlation(4, normalize=True,
                                        implementation=self.correlation_implementation,
                                        name="correlation")
-        self.estimators = [FlowEstimator(level, 2 * CV_CHANNELS + PYRAMID_CHANNELS[level] + 4)
-                           for level in LEVELS]
+        for level in LEVELS:  # attributes, not a list: see layers._ConvStack
+            setattr(self, f"estimator_level_{level}", FlowEstimator(level, 2 * CV_CHANNELS + PYRAMID_CHANNELS[level] + 4))
         self.context_network = ContextNetwork(2 * 32 + 4)
         self.feature_extractor.build()
         for layer in self.estimators:
