@@ -139,3 +139,20 @@ def opencv_stereo_predictor(num_disparities: int = 128, block_size: int = 5,
         disp = interpolate_background(disp, valid) if fill else np.where(valid, disp, 0.0)
         return np.stack([-disp, np.zeros_like(disp)], -1).astype(np.float32)
     return predict
+
+
+def baseline_results(samples, config_eval=None, dataset: str = "", progress: bool = True,
+                     num_disparities: int = 128) -> dict:
+    """Evaluate the zero-flow and OpenCV (DIS-medium flow, SGBM stereo) baselines.
+
+    Returns {"zero_flow": result, "opencv": result} in the evaluation JSON schema.
+    """
+    from .evaluate import evaluate_predictor
+    samples = list(samples)
+    zero = evaluate_predictor(zero_flow_predictor(), samples, config_eval, dataset=dataset,
+                              progress=progress, predictor="zero flow")
+    opencv = evaluate_predictor(opencv_flow_predictor("medium"), samples, config_eval,
+                                stereo_fn=opencv_stereo_predictor(num_disparities),
+                                dataset=dataset, progress=progress,
+                                predictor=f"OpenCV DIS-medium / SGBM-3way ({num_disparities} disp)")
+    return {"zero_flow": zero, "opencv": opencv}

@@ -239,7 +239,7 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
     """Evaluate any ``fn(image1, image2) -> flow [H,W,2]`` on EvalSamples.
 
     flow   = flow_fn(left_t, left_t1) against ``flow_gt`` (skipped if flow_fn is None);
-    stereo = d = -u of stereo_fn(left_t, right_t) against ``disp_gt``
+    stereo = d = max(-u, 0) of stereo_fn(left_t, right_t) against ``disp_gt``
     (``stereo_fn="same"`` reuses flow_fn; None skips stereo).
     config_eval: an EvalConfig (aggregation, outlier_rule; sizes are only
     recorded here, predict_fn does the resizing).  Images are uint8 [H,W,3].
@@ -265,7 +265,8 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
         if stereo_fn is not None and d.get("disp_gt") is not None \
                 and d.get("image_right_t") is not None:
             flow_lr = np.asarray(stereo_fn(d["image_left_t"], d["image_right_t"]))
-            stereo_acc.add(-flow_lr[..., 0], d["disp_gt"], d["disp_valid_occ"],
+            # d = max(-u, 0): a rectified pair has d >= 0 (as predict_disparity).
+            stereo_acc.add(np.maximum(-flow_lr[..., 0], 0.0), d["disp_gt"], d["disp_valid_occ"],
                            d["disp_valid_noc"])
     seconds = time.perf_counter() - start
     protocol = {
@@ -275,7 +276,7 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
                            else inference_size or "native"),
         "resize_method": cfg.resize_method if inference_size else "none",
         "aggregation": cfg.aggregation, "outlier_rule": cfg.outlier_rule,
-        "flow": "left_t -> left_t+1", "stereo": "d = -u of left_t -> right_t",
+        "flow": "left_t -> left_t+1", "stereo": "d = max(-u, 0) of left_t -> right_t",
         "seconds": round(seconds, 3),
     }
     return {"flow": flow_acc.result() if flow_acc.count else _empty("flow"),

@@ -1,0 +1,300 @@
+"""Metrics against hand-computed tiny arrays, the TF1 golden scalars and known perturbations."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from flow2stereo_tf import evaluate as E
+from flow2stereo_tf import evaluate_tables as T
+from flow2stereo_tf.config import EvalConfig
+from flow2stereo_tf.errors import ConfigError, DataError, ShapeError
+
+GOLDEN = "/work/shared/reference/tf1_golden"
+HERE = os.path.dirname(os.path.abspath(__file__))
+GOLDEN = os.environ.get("F2S_TF1_GOLDEN", GOLDEN)
+
+
+# A 2x3 flow case worked out by hand (u, v errors chosen so |e| is exact):
+#   gt u      : [[10, 100, 0], [4, 50, 1]]
+#   |error|   : [[4 (=2.4,3.2), 4, 0.5], [3, 2.4, 10]]
+#   occ mask  : all but (1,1);  noc mask: (0,0), (0,1), (1,0);  fg: (0,0), (1,1), (1,2)
+def _tiny_flow():
+    gt = np.zeros((2, 3, 2))
+    gt[..., 0] = [[10, 100, 0], [4, 50, 1]]
+    err = np.zeros((2, 3, 2))
+    err[0, 0] = (2.4, 3.2)
+    err[0, 1] = (4, 0)
+    err[0, 2] = (0, 0.5)
+    err[1, 0] = (-3, 0)
+    err[1, 1] = (2.4, 0)
+    err[1, 2] = (0, -10)
+    occ = np.array([[1, 1, 1], [1, 0, 1]], bool)
+    noc = np.array([[1, 1, 0], [1, 0, 0]], bool)
+    fg = np.array([[1, 0, 0], [0, 1, 1]], bool)
+    return gt + err, gt, occ, noc, fg
+
+
+def test_flow_metrics_hand_computed_paper_rule():
+    pred, gt, occ, noc, fg = _tiny_flow()
+    m = E.flow_metrics(pred, gt, occ, noc, fg)
+    assert set(m) == {"EPE-all", "EPE-noc", "EPE-occ", "Fl-all", "Fl-noc", "Fl-fg", "Fl-bg"}
+    # all: errors 4, 4, 0.5, 3, 10; outliers (>3 and >5 %): (0,0) 4/10, (1,2) 10/1.
+    assert m["EPE-all"] == pytest.approx(21.5 / 5)
+    assert m["Fl-all"] == pytest.approx(40.0)
+    # noc: 4, 4, 3 -> (0,1) is 4 % of 100 and (1,0) is exactly 3 px: not outliers.
+    assert m["EPE-noc"] == pytest.approx(11 / 3)
+    assert m["Fl-noc"] == pytest.approx(100 / 3)
+    # occ = all minus noc: (0,2) 0.5 and (1,2) 10.
+    assert m["EPE-occ"] == pytest.approx(5.25)
+    # fg within all: (0,0), (1,2) both outliers; bg: (0,1), (0,2), (1,0) none.
+    assert m["Fl-fg"] == pytest.approx(100.0)
+    assert m["Fl-bg"] == pytest.approx(0.0)
+
+
+def test_flow_metrics_absolute_rule_and_missing_fg():
+    pred, gt, occ, noc, _ = _tiny_flow()
+    m = E.flow_metrics(pred, gt, occ, noc, outlier_rule="absolute")
+    # > 3 px only: 4, 4, 10 of 5 in all; 4, 4 of 3 in noc.
+    assert m["Fl-all"] == pytest.approx(60.0)
+    assert m["Fl-noc"] == pytest.approx(200 / 3)
+    assert m["Fl-fg"] is None and m["Fl-bg"] is None
+    assert m["EPE-all"] == pytest.approx(4.3)  # EPE does not depend on the rule
+
+
+def test_disparity_metrics_hand_computed():
+    gt = np.array([[20.0, 100.0, np.inf], [2.0, 40.0, 0.0]])
+    pred = np.array([[24.0, 104.0, 5.0], [2.5, 30.0, 7.0]])
+    occ = np.array([[1, 1, 0], [1, 1, 0]], bool)
+    noc = np.array([[1, 0, 0], [1, 1, 0]], bool)
+    m = E.disparity_metrics(pred, gt, occ, noc)
+    assert set(m) == {"EPE-all", "EPE-noc", "EPE-occ", "D1-all", "D1-noc"}
+    # all: |e| = 4, 4, 0.5, 10; D1 outliers: 4/20 = 20 % yes, 4/100 no, 10/40 yes.
+    assert m["EPE-all"] == pytest.approx(18.5 / 4)
+    assert m["D1-all"] == pytest.approx(50.0)
+    assert m["EPE-noc"] == pytest.approx(14.5 / 3)
+    assert m["D1-noc"] == pytest.approx(200 / 3)
+    assert m["EPE-occ"] == pytest.approx(4.0)
+    m_abs = E.disparity_metrics(pred, gt, occ, noc, outlier_rule="absolute")
+    assert m_abs["D1-all"] == pytest.approx(75.0)
+
+
+def test_empty_regions_are_none():
+    gt = np.ones((2, 2, 2))
+    occ = np.ones((2, 2), bool)
+    m = E.flow_metrics(gt, gt, occ, occ)  # noc == occ -> no occluded pixels
+    assert m["EPE-occ"] is None
+    assert m["EPE-all"] == 0.0 and m["Fl-all"] == 0.0
+
+
+def test_pooled_versus_per_image():
+    # Image A: 1 px, error 10 on gt 1 (outlier).  Image B: 3 px, error 3 (not > 3).
+    a_gt = np.zeros((1, 1, 2)); a_gt[..., 0] = 1
+    a_pred = a_gt.copy(); a_pred[..., 0] += 10
+    b_gt = np.zeros((1, 3, 2)); b_gt[..., 0] = 1
+    b_pred = b_gt.copy(); b_pred[..., 1] += 3
+    results = {}
+    for agg in ("pooled", "per_image"):
+        acc = E.MetricAccumulator("flow", agg)
+        acc.add(a_pred, a_gt, np.ones((1, 1), bool), np.ones((1, 1), bool))
+        acc.add(b_pred, b_gt, np.ones((1, 3), bool), np.ones((1, 3), bool))
+        results[agg] = acc.result()
+        assert acc.count == 2
+    assert results["pooled"]["EPE-all"] == pytest.approx(19 / 4)
+    assert results["pooled"]["Fl-all"] == pytest.approx(25.0)
+    assert results["per_image"]["EPE-all"] == pytest.approx((10 + 3) / 2)
+    assert results["per_image"]["Fl-all"] == pytest.approx(50.0)
+    assert results["pooled"]["EPE-occ"] is None
+
+
+def test_stereo_accumulator_pooled():
+    acc = E.MetricAccumulator("stereo", "pooled")
+    acc.add(np.array([[11.0]]), np.array([[10.0]]), np.ones((1, 1)), np.ones((1, 1)))
+    acc.add(np.array([[0.0, 0.0]]), np.array([[10.0, 10.0]]), np.ones((1, 2)), np.zeros((1, 2)))
+    r = acc.result()
+    assert r["EPE-all"] == pytest.approx(21 / 3)
+    assert r["D1-all"] == pytest.approx(200 / 3)
+    assert r["EPE-noc"] == pytest.approx(1.0) and r["D1-noc"] == 0.0
+    assert r["EPE-occ"] == pytest.approx(10.0)
+
+
+def test_bad_arguments():
+    g = np.zeros((2, 2, 2))
+    with pytest.raises(ShapeError, match="pred"):
+        E.flow_metrics(np.zeros((2, 3, 2)), g, np.ones((2, 2)), np.ones((2, 2)))
+    with pytest.raises(ShapeError, match="valid_noc"):
+        E.flow_metrics(g, g, np.ones((2, 2)), np.ones((3, 2)))
+    with pytest.raises(ConfigError):
+        E.flow_metrics(g, g, np.ones((2, 2)), np.ones((2, 2)), outlier_rule="x")
+    with pytest.raises(ConfigError):
+        E.MetricAccumulator("flow", "mean")
+    with pytest.raises(DataError):
+        E.flow_metrics(np.full((2, 2, 2), np.nan), g, np.ones((2, 2)), np.ones((2, 2)))
+
+
+@pytest.mark.parametrize("case", ["ddflow_128x256", "ddflow_100x200"])
+def test_tf1_golden_scalars(case):
+    path = os.path.join(GOLDEN, case)
+    if not os.path.isdir(path):
+        pytest.skip(f"TF1 golden data not found at {path}")
+    with open(os.path.join(GOLDEN, "scalars.json")) as f:
+        scalars = json.load(f)
+    gt = np.load(os.path.join(path, "gt_flow.npy"))
+    mask = np.load(os.path.join(path, "gt_mask.npy"))[..., 0] > 0
+    est = np.load(os.path.join(path, "flow_fw_full_res.npy"))[0]
+    m = E.flow_metrics(est, gt, mask, mask)
+    # TF1: EPE = sum(|e| mask) / (sum(mask) + 1e-6); Fl as a fraction.
+    assert m["EPE-all"] == pytest.approx(scalars[f"{case}/terms/EPE_fw_vs_gt"], rel=1e-5)
+    assert m["Fl-all"] / 100 == pytest.approx(scalars[f"{case}/terms/Fl_fw_vs_gt"], rel=1e-5)
+    syn = E.flow_metrics(np.load(os.path.join(path, "syn_est_flow.npy")),
+                         np.load(os.path.join(path, "syn_gt_flow.npy")), mask, mask)
+    assert syn["EPE-all"] == pytest.approx(scalars[f"{case}/terms/EPE_synthetic"], rel=1e-5)
+    assert syn["Fl-all"] / 100 == pytest.approx(scalars[f"{case}/terms/Fl_synthetic"], rel=1e-5)
+
+
+def test_perfect_and_known_perturbation_on_golden_gt():
+    path = os.path.join(GOLDEN, "ddflow_128x256")
+    if not os.path.isdir(path):
+        pytest.skip(f"TF1 golden data not found at {path}")
+    gt = np.load(os.path.join(path, "syn_gt_flow.npy")).astype(np.float64)  # up to ~60 px
+    mask = np.load(os.path.join(path, "gt_mask.npy"))[..., 0] > 0
+    m0 = E.flow_metrics(gt, gt, mask, mask)
+    assert m0["EPE-all"] == 0 and m0["Fl-all"] == 0
+    # A constant 3.5 px shift: EPE 3.5 everywhere; an outlier wherever 3.5 > 5 % |gt|,
+    # i.e. |gt| < 70 px; under the absolute rule every pixel is an outlier.
+    shifted = gt + np.array([0.0, 3.5])
+    m = E.flow_metrics(shifted, gt, mask, mask)
+    assert m["EPE-all"] == pytest.approx(3.5)
+    expected = 100.0 * (np.hypot(gt[..., 0], gt[..., 1])[mask] < 70.0).mean()
+    assert m["Fl-all"] == pytest.approx(expected)
+    assert E.flow_metrics(shifted, gt, mask, mask, outlier_rule="absolute")["Fl-all"] == 100.0
+    # 2.9 px is never an outlier.
+    assert E.flow_metrics(gt + [2.9, 0], gt, mask, mask)["Fl-all"] == 0.0
+
+
+class _Sample:
+    def __init__(self, name, arrays):
+        self.name, self._a = name, arrays
+
+    def load(self):
+        return self._a
+
+
+def _toy_samples():
+    rng = np.random.RandomState(0)
+    out = []
+    for i in range(2):
+        h, w = 6, 8
+        img = rng.randint(0, 255, (h, w, 3)).astype(np.uint8)
+        flow = np.zeros((h, w, 2), np.float32); flow[..., 0] = 4.0 + i
+        disp = np.full((h, w), 10.0, np.float32)
+        ones = np.ones((h, w), bool)
+        out.append(_Sample(f"{i:06d}", {
+            "image_left_t": img, "image_right_t": img, "image_left_t1": img,
+            "image_right_t1": img, "flow_gt": flow, "flow_valid_occ": ones,
+            "flow_valid_noc": ones, "disp_gt": disp, "disp_valid_occ": ones,
+            "disp_valid_noc": ones, "fg_mask": None}))
+    return out
+
+
+def test_evaluate_predictor_schema_and_sign_convention():
+    samples = _toy_samples()
+    calls = []
+
+    def fn(a, b):
+        calls.append(1)
+        f = np.zeros(a.shape[:2] + (2,), np.float32)
+        f[..., 0] = -10.0  # as a stereo map: d = -u = 10 = gt; as flow: error 14 / 15
+        return f
+
+    r = E.evaluate_predictor(fn, samples, EvalConfig(aggregation="per_image"),
+                             dataset="toy", progress=False, predictor="const")
+    assert set(r) == {"flow", "stereo", "protocol"}
+    assert set(r["flow"]) == set(E.FLOW_KEYS) and set(r["stereo"]) == set(E.STEREO_KEYS)
+    assert r["stereo"]["EPE-all"] == 0.0 and r["stereo"]["D1-all"] == 0.0
+    assert r["flow"]["EPE-all"] == pytest.approx(14.5)
+    assert r["flow"]["Fl-all"] == 100.0 and r["flow"]["Fl-fg"] is None
+    assert r["protocol"]["num_images"] == 2 and r["protocol"]["aggregation"] == "per_image"
+    assert r["protocol"]["dataset"] == "toy"
+    assert len(calls) == 4
+    json.dumps(r)  # JSON-able, None -> null
+    # Stereo only:
+    r2 = E.evaluate_predictor(None, samples, stereo_fn=fn, progress=False)
+    assert r2["flow"]["EPE-all"] is None and r2["stereo"]["EPE-all"] == 0.0
+    with pytest.raises(DataError):
+        E.evaluate_predictor(fn, [], progress=False)
+
+
+def test_synthetic_world_perfect_and_perturbed(tmp_path):
+    """Exact synthetic ground truth -> 0; gt + 4 px -> EPE 4 and Fl = share of |gt| < 80."""
+    try:
+        from flow2stereo_tf.data import kitti, synthetic
+    except ImportError as e:
+        pytest.skip(f"synthetic world not available yet: {e}")
+    writer = getattr(synthetic, "write_world", None) or getattr(synthetic, "make_synthetic", None)
+    if writer is None:
+        pytest.skip("no synthetic world writer found")
+    try:
+        writer(str(tmp_path), num_scenes=2, height=64, width=128)
+    except TypeError as e:
+        pytest.skip(f"synthetic writer has another signature: {e}")
+    samples = kitti.eval_samples(str(tmp_path), "synthetic")
+    acc0 = E.MetricAccumulator("flow")
+    acc4 = E.MetricAccumulator("flow")
+    d0 = E.MetricAccumulator("stereo")
+    small = total = 0
+    for s in samples:
+        d = s.load()
+        gt, occ, noc = d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"]
+        acc0.add(gt, gt, occ, noc, d.get("fg_mask"))
+        acc4.add(gt + np.array([4.0, 0.0]), gt, occ, noc)
+        mag = np.hypot(gt[..., 0], gt[..., 1])[occ > 0]
+        small += int((mag < 80).sum()); total += mag.size
+        d0.add(d["disp_gt"], d["disp_gt"], d["disp_valid_occ"], d["disp_valid_noc"])
+    r0, r4 = acc0.result(), acc4.result()
+    assert r0["EPE-all"] == 0 and r0["Fl-all"] == 0 and d0.result()["D1-all"] == 0
+    assert r4["EPE-all"] == pytest.approx(4.0)
+    assert r4["Fl-all"] == pytest.approx(100.0 * small / total)
+
+
+# ------------------------------------------------------------------ tables
+def _result(epe, fl, dataset="kitti2015", agg="pooled"):
+    flow = {k: None for k in E.FLOW_KEYS}
+    flow.update({"EPE-all": epe, "EPE-noc": epe / 2, "Fl-all": fl, "Fl-noc": fl / 2})
+    stereo = {k: None for k in E.STEREO_KEYS}
+    stereo.update({"EPE-all": 1.0, "D1-all": 5.1234})
+    return {"flow": flow, "stereo": stereo,
+            "protocol": {"dataset": dataset, "aggregation": agg, "outlier_rule": "paper",
+                         "num_images": 200, "inference_size": [384, 1280]}}
+
+
+def test_table_text_has_paper_columns_and_protocol():
+    rows = [("Ours+Lp", _result(4.41, 14.18)), ("Zero flow", _result(30.0, 90.0))]
+    text = T.format_table(rows, title="KITTI 2015")
+    lines = text.splitlines()
+    assert "aggregation: pooled" in lines[1] and "kitti2015" in lines[1]
+    header = lines[3]
+    for col in ("EPE-all", "EPE-noc", "EPE-occ", "Fl-all", "Fl-noc", "D1-all", "D1-noc"):
+        assert col in header
+    assert "Fl-fg" not in header  # no row has fg numbers
+    row = lines[5]
+    assert "4.41" in row and "14.18%" in row and "7.09%" in row and "--" in row
+    assert "5.12%" in row
+    mixed = T.format_table([("a", _result(1, 1)), ("b", _result(1, 1, agg="per_image"))])
+    assert "MIXED" in mixed.splitlines()[0]
+
+
+def test_writers_round_trip(tmp_path):
+    rows = [("Ours & co_1", _result(4.41, 14.18))]
+    paths = T.write_all(str(tmp_path), "eval_kitti2015", rows, title="t")
+    back = T.read_json(paths["json"])
+    assert back["flow"]["EPE-all"] == 4.41 and back["flow"]["EPE-occ"] is None
+    csv_text = open(paths["csv"]).read().splitlines()
+    assert csv_text[0].startswith("name,dataset,num_images,aggregation")
+    assert "flow/EPE-all" in csv_text[0] and "4.41" in csv_text[1]
+    tex = open(paths["tex"]).read()
+    assert "Ours \\& co\\_1 & 4.41 & 2.21 & -- & 14.18\\% & 7.09\\%" in tex
+    md = open(paths["md"]).read()
+    assert "| Ours & co_1 | 4.41 |" in md
+    with pytest.raises(DataError):
+        T.read_json(str(tmp_path / "missing.json"))
