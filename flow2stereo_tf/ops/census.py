@@ -1,0 +1,118 @@
+"""Census (ternary) transform, soft Hamming distance and the census border mask.
+
+Mirrors the inner functions of ``DDFlowModel.census_loss`` (``_ternary_transform``,
+``_hamming_distance``) and ``DDFlowModel.create_mask`` of DDFlow
+(``ddflow_model.py``), which SelFlow and Flow2Stereo reuse:
+
+1. grey = ``tf.image.rgb_to_grayscale(image) * 255`` (weights 0.2989 / 0.5870 /
+   0.1140) on RGB images in [0, 1];
+2. the 7x7 neighbourhood (``max_distance`` 3) is gathered by a conv with a
+   49-channel identity kernel and ``SAME`` zero padding (channel k = row-major
+   offset (dy+3)*7 + (dx+3));
+3. ternary value t = (n - c) / sqrt(0.81 + (n - c)^2) per neighbour n, centre c;
+4. soft Hamming distance = sum over the 49 channels of dt^2 / (0.1 + dt^2);
+5. the loss masks out a 3-px frame, where the zero padding makes t depend on the
+   absolute brightness.
+
+The census loss itself (psi of the distance under the masks) lives in
+:mod:`flow2stereo_tf.losses`.
+"""
+from __future__ import annotations
+
+from typing import Sequence, Union
+
+import numpy as np
+import tensorflow as tf
+
+from flow2stereo_tf.errors import ShapeError
+
+# Constants of the original code (ddflow_model.py: census_loss).
+TERNARY_EPS = 0.81
+HAMMING_EPS = 0.1
+
+
+def _check_rank4(x: tf.Tensor, name: str, channels: int = None) -> None:
+    if x.shape.rank is not None and x.shape.rank != 4:
+        raise ShapeError(f"{name} must be [B,H,W,C], got shape {x.shape}")
+    if channels is not None and x.shape.rank == 4 and x.shape[-1] is not None \
+            and x.shape[-1] != channels:
+        raise ShapeError(f"{name} must have {channels} channels, got shape {x.shape}")
+
+
+def _identity_kernel(patch_size: int) -> np.ndarray:
+    """[k, k, 1, k*k] kernel whose output channel n copies neighbour n (row-major)."""
+    n = patch_size * patch_size
+    return np.eye(n, dtype=np.float32).reshape((patch_size, patch_size, 1, n))
+
+
+def census_transform(image: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
+    """Soft ternary census transform of an RGB image.
+
+    Args:
+      image: [B, H, W, 3] RGB in [0, 1].
+      max_distance: neighbourhood radius r; the patch is (2r+1) x (2r+1).
+
+    Returns:
+      [B, H, W, (2r+1)^2] ternary values t = d / sqrt(0.81 + d^2), d = neighbour
+      minus centre in grey levels 0..255; zero padding outside the image.
+
+    Mirrors ``_ternary_transform`` inside ``DDFlowModel.census_loss``.
+    """
+    image = tf.convert_to_tensor(image, tf.float32)
+    _check_rank4(image, "image", 3)
+    patch_size = 2 * int(max_distance) + 1
+    intensities = tf.image.rgb_to_grayscale(image) * 255.0
+    kernel = tf.constant(_identity_kernel(patch_size))
+    patches = tf.nn.conv2d(intensities, kernel, strides=1, padding="SAME")
+    transf = patches - intensities
+    return transf / tf.sqrt(TERNARY_EPS + tf.square(transf))
+
+
+def soft_hamming(t1: tf.Tensor, t2: tf.Tensor) -> tf.Tensor:
+    """Soft Hamming distance of two ternary transforms.
+
+    Args:
+      t1, t2: [B, H, W, K] outputs of :func:`census_transform`.
+
+    Returns:
+      [B, H, W, 1] sum_k (t1 - t2)^2 / (0.1 + (t1 - t2)^2).
+
+    Mirrors ``_hamming_distance`` inside ``DDFlowModel.census_loss``.
+    """
+    dist = tf.square(t1 - t2)
+    return tf.reduce_sum(dist / (HAMMING_EPS + dist), axis=3, keepdims=True)
+
+
+def census_distance(image1: tf.Tensor, image2: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
+    """[B,H,W,1] soft Hamming distance between the census transforms of two RGB images.
+
+    This is the ``dist`` map that ``DDFlowModel.census_loss`` hands to
+    ``abs_robust_loss`` (image2 is usually the warped target image).
+    """
+    return soft_hamming(census_transform(image1, max_distance),
+                        census_transform(image2, max_distance))
+
+
+def border_mask(shape_or_like: Union[tf.Tensor, Sequence[int]], width: int = 3) -> tf.Tensor:
+    """[B, H, W, 1] float mask: 0 on a ``width``-px frame, 1 inside; no gradient.
+
+    Args:
+      shape_or_like: a [B, H, W, ...] tensor whose first three dims are used, or
+        a shape (B, H, W[, C]).
+      width: frame width in pixels (``max_distance`` of the census loss).
+
+    Mirrors ``DDFlowModel.create_mask(tensor, [[w, w], [w, w]])``.
+    """
+    if isinstance(shape_or_like, (tuple, list)):
+        if len(shape_or_like) < 3:
+            raise ShapeError(f"border_mask needs (B, H, W[, C]), got {shape_or_like}")
+        batch, height, width_px = (int(s) for s in shape_or_like[:3])
+    else:
+        like = tf.convert_to_tensor(shape_or_like)
+        _check_rank4(like, "shape_or_like")
+        shape = tf.shape(like)
+        batch, height, width_px = shape[0], shape[1], shape[2]
+    inner = tf.ones(tf.stack([height - 2 * width, width_px - 2 * width]), tf.float32)
+    mask2d = tf.pad(inner, [[width, width], [width, width]])
+    mask = tf.tile(mask2d[tf.newaxis, :, :, tf.newaxis], tf.stack([batch, 1, 1, 1]))
+    return tf.stop_gradient(mask)
