@@ -1,0 +1,191 @@
+"""tf.data pipelines: the 4-view training stream and the full-size evaluation examples.
+
+Training (TF1 ``DD:datasets.py`` order map -> shuffle -> batch -> repeat, reworked for
+determinism)::
+
+    per-epoch stateless permutation of the sample table  (shuffle, re-drawn every epoch)
+    -> repeat forever -> enumerate (global element index i)
+    -> map: decode PNGs (tf.io), augment with the stateless seed fold_in(seed, i)
+    -> batch(drop_remainder) -> prefetch(AUTOTUNE)
+
+Every random choice is a stateless function of (seed, epoch) or (seed, i) and the
+dataset runs with ``deterministic=True``, so a seed gives the same batches on every run,
+whatever the number of parallel map calls or a global ``tf.random.set_seed``.
+
+Stage 2 reuses the pieces: :func:`epoch_shuffled` over a table with more path columns,
+a loader that also decodes teacher flows (:func:`decode_flow_png`) into the ``flows`` /
+``masks`` groups, :func:`flow2stereo_tf.data.augment.augment_example`, then
+:func:`batch_and_prefetch`.
+"""
+from __future__ import annotations
+
+import os
+import struct
+from typing import Callable, Dict, Iterator, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import tensorflow as tf
+
+from ..config import Config
+from ..errors import DataError
+from . import augment
+from .kitti import EvalSample, FourViewSample
+
+IMAGE_KEYS = ("image_1", "image_2", "image_3", "image_4")
+
+
+# --------------------------------------------------------------------------- checks before the graph
+def png_header(path: str) -> Tuple[int, int, int, int]:
+    """(height, width, bit_depth, colour_type) from a PNG's IHDR chunk, without decoding it."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(33)
+    except OSError as e:
+        raise DataError(f"image cannot be read: {path} ({e.strerror})") from None
+    if len(head) < 33 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise DataError(f"not a PNG image (bad signature or header): {path}")
+    width, height, depth, colour = struct.unpack(">IIBB", head[16:26])
+    return height, width, depth, colour
+
+
+def check_training_images(samples: Sequence[FourViewSample], crop_height: int, crop_width: int) -> None:
+    """Raise DataError (naming the file) unless every image is an 8-bit PNG at least as large
+    as the crop and the 4 images of each sample share one size.
+
+    Done in Python before building the graph, because an error inside ``Dataset.map``
+    surfaces later as an opaque InvalidArgumentError.
+    """
+    for s in samples:
+        sizes = []
+        for p in s.paths:
+            h, w, depth, _ = png_header(p)
+            if depth != 8:
+                raise DataError(f"training image must be an 8-bit PNG, got {depth}-bit: {p}")
+            if h < crop_height or w < crop_width:
+                raise DataError(f"image {w}x{h} is smaller than the {crop_width}x{crop_height} "
+                                f"crop (data.crop_width x data.crop_height): {p}")
+            sizes.append((h, w))
+        if len(set(sizes)) != 1:
+            raise DataError(f"the 4 images of sample {s.name} differ in size {sizes}: {s.paths}")
+
+
+# --------------------------------------------------------------------------- TF decoding
+def decode_image(path: tf.Tensor) -> tf.Tensor:
+    """PNG file -> uint8 [H, W, 3] RGB (TF1 ``decode_png(channels=3)``)."""
+    return tf.ensure_shape(tf.io.decode_png(tf.io.read_file(path), channels=3), [None, None, 3])
+
+
+def to_float(image: tf.Tensor) -> tf.Tensor:
+    """uint8 -> float32 in [0, 1] (TF1: cast, then / 255; no mean subtraction)."""
+    return tf.cast(image, tf.float32) / 255.0
+
+
+def decode_flow_png(contents: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
+    """KITTI 16-bit flow PNG bytes -> (flow [H, W, 2] float32, third channel > 0 as float32 [H, W, 1]).
+
+    Mirrors TF1 ``datasets.BasicDataset.extract_flow_and_mask`` (the 3rd channel is the
+    valid flag in KITTI GT and the occlusion flag in DDFlow teacher files).
+    """
+    img = tf.cast(tf.io.decode_png(contents, channels=3, dtype=tf.uint16), tf.float32)
+    flow = (img[..., :2] - 32768.0) / 64.0
+    mask = tf.cast(img[..., 2:] > 0, tf.float32)
+    return flow, mask
+
+
+# --------------------------------------------------------------------------- generic stages
+def _keys(seed: int) -> Tuple[tf.Tensor, tf.Tensor]:
+    """Independent stateless keys for shuffling and for augmentation, from one integer seed."""
+    base = tf.constant([seed, 0], tf.int64)
+    shuffle_key, augment_key = tf.unstack(tf.random.experimental.stateless_split(base, 2))
+    return shuffle_key, augment_key
+
+
+def epoch_shuffled(columns: Mapping[str, Sequence[str]], seed: int, shuffle: bool = True) -> tf.data.Dataset:
+    """Infinite stream of (element_index int64, {column: string}) rows of a table.
+
+    Each epoch visits every row once, in an order drawn with the stateless seed
+    (seed, epoch) - a perfect shuffle, re-drawn per epoch as TF1's shuffle-then-repeat.
+    """
+    table = {k: tf.constant(list(v), tf.string) for k, v in columns.items()}
+    n = len(next(iter(columns.values())))
+    if n == 0:
+        raise DataError("no training samples")
+    shuffle_key, _ = _keys(seed)
+
+    def one_epoch(epoch):
+        order = tf.range(n, dtype=tf.int64)
+        if shuffle:
+            order = tf.random.experimental.stateless_shuffle(
+                order, seed=tf.random.experimental.stateless_fold_in(shuffle_key, epoch))
+        return tf.data.Dataset.from_tensor_slices({k: tf.gather(v, order) for k, v in table.items()})
+
+    return tf.data.Dataset.counter().flat_map(one_epoch).enumerate()
+
+
+def element_seed(seed: int, index: tf.Tensor) -> tf.Tensor:
+    """[2] int64 stateless seed of element ``index`` of the stream with run seed ``seed``."""
+    return tf.random.experimental.stateless_fold_in(_keys(seed)[1], index)
+
+
+def batch_and_prefetch(ds: tf.data.Dataset, batch_size: int) -> tf.data.Dataset:
+    """batch (dropping a remainder, so shapes are static) -> prefetch(AUTOTUNE), deterministic."""
+    options = tf.data.Options()
+    options.deterministic = True
+    return ds.batch(batch_size, drop_remainder=True).prefetch(tf.data.AUTOTUNE).with_options(options)
+
+
+# --------------------------------------------------------------------------- stage 1 training
+def load_and_augment_four_views(paths: Mapping[str, tf.Tensor], seed: tf.Tensor, config: Config) -> Dict[str, tf.Tensor]:
+    """{"image_1".."image_4": path} -> {"image_1".."image_4": float32 [h, w, 3]} augmented."""
+    d = config.data
+    images = {k: decode_image(paths[k]) for k in IMAGE_KEYS}
+    shape = tf.shape(images["image_1"])
+    params = augment.draw_augment_params(
+        seed, shape[0], shape[1], d.crop_height, d.crop_width,
+        d.flip_horizontal, d.flip_vertical, d.channel_permutation)
+    out = augment.augment_example({"images": images}, params)["images"]
+    return {k: to_float(out[k]) for k in IMAGE_KEYS}
+
+
+def train_dataset(samples: Sequence[FourViewSample], config: Config, seed: int,
+                  batch_size: Optional[int] = None) -> tf.data.Dataset:
+    """The stage-1 training stream: an infinite, deterministic tf.data.Dataset.
+
+    Args:
+      samples: from :func:`flow2stereo_tf.data.kitti.find_multiview_samples`.
+      config: uses data.crop_height/crop_width, flip_horizontal/flip_vertical (probabilities),
+        channel_permutation, shuffle_buffer (<= 1 disables shuffling; otherwise a full
+        per-epoch permutation) and parallel_calls (-1 = AUTOTUNE).
+      seed: run seed; the same seed gives the same batches.
+      batch_size: default config.train.batch_size.
+    Yields:
+      {"image_1".."image_4": float32 [B, crop_height, crop_width, 3] in [0, 1]}, where
+      I1/I2 = left/right at t and I3/I4 = left/right at t+1 (also after a horizontal flip).
+    """
+    d = config.data
+    batch_size = config.train.batch_size if batch_size is None else batch_size
+    if batch_size < 1:
+        raise DataError(f"batch_size must be >= 1, got {batch_size}")
+    samples = list(samples)
+    if not samples:
+        raise DataError("train_dataset: no training samples")
+    check_training_images(samples, d.crop_height, d.crop_width)
+    columns = {k: [s.paths[i] for s in samples] for i, k in enumerate(IMAGE_KEYS)}
+    ds = epoch_shuffled(columns, seed, shuffle=d.shuffle_buffer > 1)
+    calls = tf.data.AUTOTUNE if d.parallel_calls < 1 else d.parallel_calls
+    ds = ds.map(lambda i, paths: load_and_augment_four_views(paths, element_seed(seed, i), config),
+                num_parallel_calls=calls, deterministic=True)
+    return batch_and_prefetch(ds, batch_size)
+
+
+# --------------------------------------------------------------------------- evaluation
+def eval_dataset(samples: Sequence[EvalSample]) -> Iterator[Dict[str, object]]:
+    """Yield ``{"name", "dataset", **sample.load()}`` per scene: full-size images, GT and masks.
+
+    A plain generator rather than tf.data: sizes differ between scenes (KITTI: 370-376 x
+    1224-1242) and absent keys are None.
+    """
+    for s in samples:
+        example: Dict[str, object] = {"name": s.name, "dataset": s.dataset}
+        example.update(s.load())
+        yield example
