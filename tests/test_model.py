@@ -1,0 +1,134 @@
+"""PWCFlow / SelFlowNet structure, parameters, gradients, serialisation."""
+import math
+import os
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+import flow2stereo_tf as f2s
+from flow2stereo_tf.checkpoint import build_model, load_model, save_model
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.layers import LEVELS
+
+
+def _block_params(model):
+    count = lambda layer: sum(int(np.prod(w.shape)) for w in layer.weights)
+    blocks = {"feature_extractor": count(model.feature_extractor),
+              "context_network": count(model.context_network)}
+    for level, est in zip(LEVELS, model.estimators):
+        blocks[f"estimator_level_{level}"] = count(est)
+    return blocks
+
+
+def test_ddflow_parameter_counts_match_the_released_checkpoint():
+    model = f2s.PWCFlow()
+    assert model.count_params() == 4_273_628
+    assert _block_params(model) == {
+        "feature_extractor": 1_022_160, "estimator_level_6": 649_602, "estimator_level_5": 575_874,
+        "estimator_level_4": 539_010, "estimator_level_3": 502_146, "estimator_level_2": 465_282,
+        "context_network": 519_554}
+
+
+def test_selflow_parameter_counts_match_the_released_checkpoint():
+    model = f2s.SelFlowNet()
+    assert model.count_params() == 4_790_876
+    assert _block_params(model) == {
+        "feature_extractor": 1_022_160, "estimator_level_6": 745_218, "estimator_level_5": 671_490,
+        "estimator_level_4": 634_626, "estimator_level_3": 597_762, "estimator_level_2": 560_898,
+        "context_network": 558_722}
+
+
+@pytest.mark.parametrize("size", [(37, 91), (64, 128), (70, 45)])
+def test_output_keys_and_shapes_any_size(rng, size):
+    h, w = size
+    model = f2s.PWCFlow()
+    ims = [rng.random((2, h, w, 3)).astype(np.float32) for _ in range(2)]
+    out = model(ims, training=False)
+    assert set(out) == {"level_6", "level_5", "level_4", "level_3", "level_2", "refined", "full_res"}
+    for level in LEVELS:
+        # SAME stride-2 convs give ceil sizes at every level
+        hh, ww = h, w
+        for _ in range(level):
+            hh, ww = math.ceil(hh / 2), math.ceil(ww / 2)
+        assert out[f"level_{level}"].shape == (2, hh, ww, 2)
+    assert out["refined"].shape == out["level_2"].shape
+    assert out["full_res"].shape == (2, h, w, 2)
+    assert all(v.dtype == tf.float32 for v in out.values())
+
+
+def test_batched_pyramid_equals_per_image_calls(rng):
+    """Batch elements do not interact: the shared-pyramid batching changes nothing."""
+    model = f2s.PWCFlow()
+    a = rng.random((2, 40, 72, 3)).astype(np.float32)
+    b = rng.random((2, 40, 72, 3)).astype(np.float32)
+    both = model([a, b])["full_res"].numpy()
+    for i in range(2):
+        single = model([a[i:i + 1], b[i:i + 1]])["full_res"].numpy()
+        np.testing.assert_allclose(both[i:i + 1], single, atol=1e-4)
+
+
+def test_gradients_reach_every_weight(rng):
+    model = f2s.PWCFlow()
+    a = tf.constant(rng.random((1, 64, 64, 3)).astype(np.float32))
+    b = tf.constant(rng.random((1, 64, 64, 3)).astype(np.float32))
+    with tf.GradientTape() as tape:
+        out = model([a, b], training=True)
+        loss = tf.add_n([tf.reduce_sum(tf.square(v)) for v in out.values()])
+    grads = tape.gradient(loss, model.trainable_variables)
+    assert len(grads) == 98
+    missing = [v.path for v, g in zip(model.trainable_variables, grads)
+               if g is None or not np.any(g.numpy())]
+    assert missing == []
+
+
+def test_selflow_directions_swap_under_time_reversal(rng):
+    """Shared estimator + swapped inputs: reversing time swaps forward and backward exactly."""
+    model = f2s.SelFlowNet()
+    ims = [rng.random((1, 48, 80, 3)).astype(np.float32) for _ in range(3)]
+    out = model(ims)
+    rev = model(ims[::-1])
+    assert set(out) == {"forward", "backward"}
+    for key in ("level_4", "full_res"):
+        np.testing.assert_allclose(out["forward"][key].numpy(), rev["backward"][key].numpy(), atol=1e-5)
+        np.testing.assert_allclose(out["backward"][key].numpy(), rev["forward"][key].numpy(), atol=1e-5)
+    assert out["forward"]["full_res"].shape == (1, 48, 80, 2)
+
+
+def test_get_config_from_config_round_trip():
+    model = f2s.PWCFlow(correlation="extract_patches", normalize_images=True)
+    clone = f2s.PWCFlow.from_config(model.get_config())
+    assert clone.correlation_implementation == "extract_patches" and clone.normalize_images
+    assert clone.count_params() == model.count_params()
+
+
+def test_save_load_round_trip_identical_outputs(tmp_path, rng):
+    model = f2s.PWCFlow()
+    a = rng.random((1, 50, 70, 3)).astype(np.float32)
+    b = rng.random((1, 50, 70, 3)).astype(np.float32)
+    ref = model([a, b])["full_res"].numpy()
+    # Keras weights
+    model.save_weights(str(tmp_path / "w.weights.h5"))
+    other = f2s.PWCFlow()
+    other.load_weights(str(tmp_path / "w.weights.h5"))
+    np.testing.assert_array_equal(other([a, b])["full_res"].numpy(), ref)
+    # our model folder
+    save_model(model, Config(), str(tmp_path / "model"))
+    assert (tmp_path / "model" / "config.ini").is_file()
+    np.testing.assert_array_equal(load_model(str(tmp_path / "model"))([a, b])["full_res"].numpy(), ref)
+    # a tf.train checkpoint (what the training loop writes)
+    tf.train.Checkpoint(model=model).save(str(tmp_path / "ckpts" / "ckpt"))
+    np.testing.assert_array_equal(load_model(str(tmp_path / "ckpts"))([a, b])["full_res"].numpy(), ref)
+
+
+def test_build_model_from_config():
+    assert isinstance(build_model(Config().override({"model.architecture": "selflow"})), f2s.SelFlowNet)
+    assert isinstance(build_model(Config()), f2s.PWCFlow)
+
+
+def test_bad_inputs_are_rejected():
+    model = f2s.PWCFlow()
+    with pytest.raises(ValueError):
+        model([np.zeros((1, 32, 32, 4), np.float32)] * 2)
+    with pytest.raises(ValueError):
+        model([np.zeros((1, 32, 32, 3), np.float32)] * 3)
