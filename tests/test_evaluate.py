@@ -298,3 +298,121 @@ def test_writers_round_trip(tmp_path):
     assert "| Ours & co_1 | 4.41 |" in md
     with pytest.raises(DataError):
         T.read_json(str(tmp_path / "missing.json"))
+
+
+# ------------------------------------------------ CLI, submission (tiny KITTI trees)
+def _write_tree(root, dataset="kitti2015", split="training", scenes=2, h=64, w=128, seed=0):
+    """A KITTI-layout tree of random images with random ground truth."""
+    from flow2stereo_tf.data import io
+    tree, (left, right), gt = {"kitti2015": ("data_scene_flow", ("image_2", "image_3"), True),
+                               "kitti2012": ("data_stereo_flow", ("colored_0", "colored_1"),
+                                             True)}[dataset]
+    rng = np.random.RandomState(seed)
+    base = os.path.join(root, tree, split)
+    for s in range(scenes):
+        n = f"{s:06d}"
+        for cam in (left, right):
+            os.makedirs(os.path.join(base, cam), exist_ok=True)
+            for fr in (10, 11):
+                io.write_image(os.path.join(base, cam, f"{n}_{fr}.png"),
+                               rng.randint(0, 255, (h, w, 3)).astype(np.uint8))
+        if split != "training":
+            continue
+        valid = rng.rand(h, w) > 0.3
+        noc = valid & (rng.rand(h, w) > 0.2)
+        flow = (rng.randn(h, w, 2) * 5).astype(np.float32)
+        disp = (rng.rand(h, w) * 20 + 1).astype(np.float32)
+        files = {"flow_occ": (io.write_flow_png, flow, valid), "flow_noc": (io.write_flow_png, flow, noc),
+                 "disp_occ_0": (io.write_disp_png, disp, valid),
+                 "disp_noc_0": (io.write_disp_png, disp, noc),
+                 "disp_occ_1": (io.write_disp_png, disp, valid),
+                 "disp_noc_1": (io.write_disp_png, disp, noc)}
+        for sub, (fn, arr, m) in files.items():
+            os.makedirs(os.path.join(base, sub), exist_ok=True)
+            fn(os.path.join(base, sub, f"{n}_10.png"), arr, m)
+        os.makedirs(os.path.join(base, "obj_map"), exist_ok=True)
+        io.write_image(os.path.join(base, "obj_map", f"{n}_10.png"),
+                       (rng.rand(h, w) > 0.7).astype(np.uint8))
+    return root
+
+
+def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
+    pytest.importorskip("tensorflow")
+    from flow2stereo_tf import load_model, predict_flow
+    from flow2stereo_tf.checkpoint import build_model, save_model
+    from flow2stereo_tf.cli import main
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.data import io
+    from flow2stereo_tf.data.kitti import eval_samples
+    root = _write_tree(str(tmp_path / "kitti"))
+    cfg = Config().override({"eval.height": 0, "eval.width": 0, "eval.aggregation": "per_image"})
+    ini = str(tmp_path / "eval.ini")
+    cfg.to_ini(ini)
+    model_dir = save_model(build_model(cfg), cfg, str(tmp_path / "model"))
+    out_json = str(tmp_path / "r.json")
+    rc = main(["eval", "--dataset", "kitti2015", "--root", root, "--checkpoint", model_dir,
+               "--config", ini, "--json", out_json, "--no-progress"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "aggregation: per_image" in printed and "Fl-fg" in printed
+    for ext in ("json", "csv", "md", "tex", "txt"):
+        assert os.path.isfile(os.path.join(model_dir, f"eval_kitti2015.{ext}"))
+    r = T.read_json(out_json)
+    assert set(r["flow"]) == set(E.FLOW_KEYS) and set(r["stereo"]) == set(E.STEREO_KEYS)
+    assert r["flow"]["Fl-fg"] is not None and r["protocol"]["num_images"] == 2
+    assert r["protocol"]["aggregation"] == "per_image"
+    # The CLI's numbers are the metrics of predict_flow's output (independent recomputation).
+    model = load_model(model_dir)
+    acc = E.MetricAccumulator("flow", "per_image")
+    for s in eval_samples(root, "kitti2015"):
+        d = s.load()
+        acc.add(predict_flow(model, d["image_left_t"], d["image_left_t1"], height=0, width=0),
+                d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"], d["fg_mask"])
+    assert r["flow"]["EPE-all"] == pytest.approx(acc.result()["EPE-all"], rel=1e-5)
+    # predict: .flo, KITTI PNG and colour images; --stereo adds the disparity.
+    img = os.path.join(root, "data_scene_flow", "training", "image_2")
+    out = str(tmp_path / "pred")
+    assert main(["predict", os.path.join(img, "000000_10.png"), os.path.join(img, "000000_11.png"),
+                 "--checkpoint", model_dir, "--out", out, "--stereo"]) == 0
+    for f in ("flow.flo", "flow.png", "flow_color.png", "disparity.png", "disparity_color.png"):
+        assert os.path.isfile(os.path.join(out, f)), f
+    flo = io.read_flo(os.path.join(out, "flow.flo"))
+    ref = predict_flow(model, io.read_image(os.path.join(img, "000000_10.png")),
+                       io.read_image(os.path.join(img, "000000_11.png")), height=0, width=0)
+    np.testing.assert_allclose(flo, ref, atol=1e-5)
+    disp, _ = io.read_disp_png(os.path.join(out, "disparity.png"))
+    np.testing.assert_allclose(disp, np.maximum(-ref[..., 0], 0), atol=1 / 256)
+    # A user mistake: a one-line error and exit status 2.
+    assert main(["eval", "--dataset", "kitti2012", "--root", root, "--checkpoint", model_dir]) == 2
+    assert "kitti2012" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("dataset,flow_arc,disp_arc", [
+    ("kitti2015", "flow/000001_10.png", "disp_0/000001_10.png"),
+    ("kitti2012", "000001_10.png", "000001_10.png")])
+def test_submission_layout(tmp_path, dataset, flow_arc, disp_arc):
+    import zipfile
+    from flow2stereo_tf.data import io
+    from flow2stereo_tf.data.kitti import test_samples
+    from flow2stereo_tf.submission import write_submission
+    root = _write_tree(str(tmp_path / "k"), dataset, "testing", scenes=2, h=8, w=16)
+
+    def fn(a, b):
+        f = np.zeros(a.shape[:2] + (2,), np.float32)
+        f[..., 0], f[..., 1] = -7.25, 1.5
+        return f
+
+    out = str(tmp_path / "sub")
+    paths = write_submission(fn, test_samples(root, dataset), out, dataset, progress=False)
+    disp_dir = "disp_0" if dataset == "kitti2015" else "disp"
+    assert paths["flow_dir"] == os.path.join(out, "flow")
+    assert paths["disp_dir"] == os.path.join(out, disp_dir)
+    flow, valid = io.read_flow_png(os.path.join(out, "flow", "000001_10.png"))
+    assert valid.all() and np.allclose(flow[..., 0], -7.25) and np.allclose(flow[..., 1], 1.5)
+    disp, dvalid = io.read_disp_png(os.path.join(out, disp_dir, "000001_10.png"))
+    assert dvalid.all() and np.allclose(disp, 7.25)
+    with zipfile.ZipFile(paths["flow_zip"]) as z:
+        assert sorted(z.namelist())[-1] == flow_arc and len(z.namelist()) == 2
+    with zipfile.ZipFile(paths["stereo_zip"]) as z:
+        assert sorted(z.namelist())[-1] == disp_arc
+    assert os.path.basename(paths["flow_zip"]) == f"{dataset}_flow.zip"
