@@ -80,6 +80,7 @@ def random_crop_offsets(seed, height, width, crop_height: int, crop_width: int) 
 
 def crop(x: tf.Tensor, offset_y, offset_x, crop_height: int, crop_width: int) -> tf.Tensor:
     """[H, W, ...] -> [crop_height, crop_width, ...] window starting at (offset_y, offset_x)."""
+    x = tf.convert_to_tensor(x)
     out = x[offset_y:offset_y + crop_height, offset_x:offset_x + crop_width]
     return tf.ensure_shape(out, [crop_height, crop_width] + x.shape[2:].as_list())
 
