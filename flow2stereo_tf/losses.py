@@ -161,6 +161,21 @@ def _stack(values: Sequence[tf.Tensor], what: str) -> tf.Tensor:
     return tf.concat(values, axis=0)
 
 
+def _views_for(images, pairs: Sequence[Pair]) -> Dict[int, tf.Tensor]:
+    """{view: [B,H,W,3] float32}: a mapping may hold just the views the pairs use."""
+    if isinstance(images, Mapping):
+        needed = sorted({v for pair in pairs for v in pair})
+        missing = [v for v in needed if v not in images]
+        if missing:
+            raise ShapeError(f"images is missing views {missing} used by the pairs")
+        views = {v: tf.cast(images[v], tf.float32) for v in needed}
+        for v, img in views.items():
+            if img.shape.rank != 4 or img.shape[-1] not in (None, 3):
+                raise ShapeError(f"image {v} must be [B,H,W,3], got shape {img.shape}")
+        return views
+    return {v: tf.cast(img, tf.float32) for v, img in as_views(images).items()}
+
+
 def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
                       kind: str = "census", max_distance: int = 3,
                       epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q
@@ -174,17 +189,18 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
     2 sum(M) + 1e-6 per pair; the paper writes sum(M)).
 
     Args:
-      images: the 4 views (dict / list / [B,4,H,W,3], see ``geometry.as_views``).
+      images: the 4 views (dict / list / [B,4,H,W,3], see ``geometry.as_views``); a
+        dict may hold only the views that ``flows`` uses (e.g. {1: I1, 2: I2}).
       flows: ``{(i, j): w_i->j [B,H,W,2]}`` at the image resolution.
       masks: ``{(i, j): M_i->j [B,H,W,1]}``; None = all ones (TF1 "no_occlusion").
       kind: "census" or "abs_robust".
     """
     if kind not in ("census", "abs_robust"):
         raise ValueError(f"unknown photometric loss {kind!r} (census or abs_robust)")
-    views = {v: tf.cast(img, tf.float32) for v, img in as_views(images).items()}
     pairs = tuple(flows)
     if not pairs:
         return {}
+    views = _views_for(images, pairs)
     if masks is not None:
         missing = [p for p in pairs if p not in masks]
         if missing:

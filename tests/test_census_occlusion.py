@@ -1,0 +1,221 @@
+"""Census transform / soft Hamming / border mask / fb occlusion against the TF1 goldens and numpy.
+
+Tolerances follow parity_notes.md: 3x the original's own spread (numerical_spread.json),
+pooled per output over both sizes, both directions and both rerun variants, floor 1e-5;
+max, 99.9th percentile and median are each checked, so a real bug (which moves most
+pixels) fails on the median even where the max spread is large.  Occlusion maps may
+flip only where the golden |occ_margin| < 1e-4.
+"""
+import os
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from conftest import golden_path
+from flow2stereo_tf.errors import ShapeError
+from flow2stereo_tf.ops.census import border_mask, census_distance, census_transform, soft_hamming
+from flow2stereo_tf.ops.occlusion import occlusion, occlusion_margin
+from flow2stereo_tf.ops.warp import warp
+
+CASES = ["ddflow_128x256", "ddflow_100x200"]
+FLOOR = 1e-5
+
+
+def _load(case, name):
+    return np.load(golden_path(case, name + ".npy"))
+
+
+def _pooled(spread, pattern_parts):
+    """Max over variants and matching files of (max_abs, p999_abs, median_abs)."""
+    out = np.zeros(3)
+    found = False
+    for variant in spread.values():
+        for path, entry in variant["files"].items():
+            if all(part in path for part in pattern_parts):
+                found = True
+                out = np.maximum(out, [entry["max_abs"], entry["p999_abs"], entry["median_abs"]])
+    assert found, f"no spread entry for {pattern_parts}"
+    return out
+
+
+def _assert_within_spread(ours, golden, spread_stats, what):
+    diff = np.abs(np.asarray(ours, np.float64) - np.asarray(golden, np.float64)).ravel()
+    measured = np.array([diff.max(), np.percentile(diff, 99.9), np.median(diff)])
+    allowed = np.maximum(3.0 * spread_stats, FLOOR)
+    assert np.all(measured <= allowed), (
+        f"{what}: |diff| max/p99.9/median {measured} exceed 3x spread {allowed}")
+    return measured
+
+
+# ------------------------------------------------------------------ numpy references
+
+def census_np(image, max_distance=3):
+    """Spec 4b in float64: grey*255 (0.2989/0.5870/0.1140), zero-padded 7x7, t = d/sqrt(.81+d^2)."""
+    img = np.asarray(image, np.float64)
+    grey = (img[..., 0] * 0.2989 + img[..., 1] * 0.5870 + img[..., 2] * 0.1140) * 255.0
+    b, h, w = grey.shape
+    r = max_distance
+    pad = np.zeros((b, h + 2 * r, w + 2 * r))
+    pad[:, r:r + h, r:r + w] = grey
+    out = []
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            d = pad[:, r + dy:r + dy + h, r + dx:r + dx + w] - grey
+            out.append(d / np.sqrt(0.81 + d * d))
+    return np.stack(out, axis=-1)
+
+
+def hamming_np(t1, t2):
+    d = (t1 - t2) ** 2
+    return (d / (0.1 + d)).sum(-1, keepdims=True)
+
+
+def occlusion_np(fw, bw, a1=0.01, a2=0.5):
+    from analytic_scene import warp_np
+    bw_w = warp_np(bw, fw)
+    lsq = lambda x: (x ** 2).sum(-1, keepdims=True)
+    return (lsq(fw + bw_w) > a1 * (lsq(fw) + lsq(bw_w)) + a2).astype(np.float32)
+
+
+# ------------------------------------------------------------------ unit tests vs numpy
+
+def test_census_transform_matches_numpy_and_channel_order(rng):
+    img = rng.uniform(0, 1, (2, 9, 11, 3)).astype(np.float32)
+    t = census_transform(img).numpy()
+    assert t.shape == (2, 9, 11, 49)
+    np.testing.assert_allclose(t, census_np(img), atol=1e-4)  # float32 grey: ~1e-5 grey levels
+    # Channel 24 is the centre (always 0); channel 0 is the (-3, -3) neighbour.
+    assert np.all(t[..., 24] == 0)
+    t5 = census_transform(img, max_distance=2).numpy()
+    assert t5.shape[-1] == 25
+    np.testing.assert_allclose(t5, census_np(img, 2), atol=1e-4)
+
+
+def test_soft_hamming_matches_numpy(rng):
+    a = rng.uniform(-1, 1, (1, 5, 6, 49)).astype(np.float32)
+    b = rng.uniform(-1, 1, (1, 5, 6, 49)).astype(np.float32)
+    np.testing.assert_allclose(soft_hamming(a, b).numpy(), hamming_np(a, b), rtol=1e-5)
+    assert soft_hamming(a, a).numpy().max() == 0
+
+
+def test_border_mask_shape_values_and_no_gradient():
+    m = border_mask((2, 10, 12, 1)).numpy()
+    assert m.shape == (2, 10, 12, 1)
+    ref = np.zeros((10, 12))
+    ref[3:7, 3:9] = 1
+    assert np.array_equal(m[0, ..., 0], ref) and np.array_equal(m[1, ..., 0], ref)
+    like = tf.zeros((1, 8, 9, 3))
+    assert border_mask(like, width=2).numpy()[0, ..., 0].sum() == 4 * 5
+    x = tf.Variable(tf.ones((1, 8, 8, 1)))
+    with tf.GradientTape() as tape:
+        y = tf.reduce_sum(border_mask(x) * 1.0)
+    assert tape.gradient(y, x) is None
+
+
+def test_census_rejects_wrong_channels():
+    with pytest.raises(ShapeError):
+        census_transform(tf.zeros((1, 8, 8, 1)))
+
+
+def test_occlusion_matches_numpy_strict_and_no_gradient(rng):
+    fw = rng.uniform(-2, 2, (2, 12, 14, 2)).astype(np.float32)
+    bw = rng.uniform(-2, 2, (2, 12, 14, 2)).astype(np.float32)
+    occ_fw, occ_bw = occlusion(fw, bw)
+    np.testing.assert_array_equal(occ_fw.numpy(), occlusion_np(fw, bw))
+    np.testing.assert_array_equal(occ_bw.numpy(), occlusion_np(bw, fw))
+    assert set(np.unique(occ_fw.numpy())) <= {0.0, 1.0}
+    # Strictness: at equality (margin exactly 0) the pixel is NOT occluded.  Zero flow
+    # with alpha2 = 0 gives |0|^2 > 0 -> False everywhere.
+    z = np.zeros((1, 4, 5, 2), np.float32)
+    assert occlusion(z, z, 0.01, 0.0)[0].numpy().sum() == 0
+    v = tf.Variable(fw)
+    with tf.GradientTape() as tape:
+        s = tf.reduce_sum(occlusion(v, bw)[0])
+    assert tape.gradient(s, v) is None
+
+
+def test_occlusion_margin_sign_agrees_with_maps(rng):
+    fw = rng.uniform(-2, 2, (1, 10, 12, 2)).astype(np.float32)
+    bw = -fw + rng.normal(0, 0.6, fw.shape).astype(np.float32)
+    occ_fw, occ_bw = occlusion(fw, bw)
+    m_fw, m_bw = occlusion_margin(fw, bw)
+    safe = np.abs(m_fw.numpy()) > 1e-5
+    np.testing.assert_array_equal(occ_fw.numpy()[safe], (m_fw.numpy() > 0)[safe])
+    safe = np.abs(m_bw.numpy()) > 1e-5
+    np.testing.assert_array_equal(occ_bw.numpy()[safe], (m_bw.numpy() > 0)[safe])
+
+
+# ------------------------------------------------------------------ TF1 goldens
+
+@pytest.mark.parametrize("case", CASES)
+def test_warped_images_match_golden(golden_dir, golden_spread, case):
+    spread = _pooled(golden_spread, ["_warp_by_"])
+    img1, img2 = _load(case, "img1")[None], _load(case, "img2")[None]
+    fw, bw = _load(case, "flow_fw_full_res"), _load(case, "flow_bw_full_res")
+    _assert_within_spread(warp(img2, fw), _load(case, "img2_warp_by_fw"), spread, "img2_warp_by_fw")
+    _assert_within_spread(warp(img1, bw), _load(case, "img1_warp_by_bw"), spread, "img1_warp_by_bw")
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_census_distance_maps_match_golden(golden_dir, golden_spread, case):
+    spread = _pooled(golden_spread, ["census_dist_"])
+    img1, img2 = _load(case, "img1")[None], _load(case, "img2")[None]
+    fw, bw = _load(case, "flow_fw_full_res"), _load(case, "flow_bw_full_res")
+    # The whole chain: our warp, our census, our Hamming distance.
+    d_fw = census_distance(img1, warp(img2, fw)).numpy()
+    d_bw = census_distance(img2, warp(img1, bw)).numpy()
+    _assert_within_spread(d_fw, _load(case, "census_dist_fw"), spread, "census_dist_fw")
+    _assert_within_spread(d_bw, _load(case, "census_dist_bw"), spread, "census_dist_bw")
+    # And the float64 spec reference agrees on the golden warped image (independent check).
+    ref = hamming_np(census_np(img1), census_np(_load(case, "img2_warp_by_fw")))
+    assert np.median(np.abs(d_fw - ref)) < 1e-4
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_border_mask_matches_golden(golden_dir, case):
+    img1 = _load(case, "img1")[None]
+    np.testing.assert_array_equal(border_mask(img1[..., :1]).numpy(), _load(case, "border_mask"))
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_census_masks_match_golden(golden_dir, case):
+    fw, bw = _load(case, "flow_fw_full_res"), _load(case, "flow_bw_full_res")
+    occ_fw, occ_bw = occlusion(fw, bw)
+    bm = border_mask(fw).numpy()
+    for name, occ, margin in (("fw", occ_fw, "occ_margin_fw"), ("bw", occ_bw, "occ_margin_bw")):
+        golden = _load(case, f"census_mask_{name}_occlusion")
+        ours = (1.0 - occ.numpy()) * bm
+        flips = ours != golden
+        assert np.all(np.abs(_load(case, margin)[flips]) < 1e-4), f"{name}: {flips.sum()} flips"
+        np.testing.assert_array_equal(bm, _load(case, f"census_mask_{name}_no_occlusion"))
+
+
+def _occlusion_cases():
+    cases = [("ddflow_128x256", "flow_fw_full_res", "flow_bw_full_res", "occ_fw", "occ_bw",
+              "occ_margin_fw", "occ_margin_bw"),
+             ("ddflow_100x200", "flow_fw_full_res", "flow_bw_full_res", "occ_fw", "occ_bw",
+              "occ_margin_fw", "occ_margin_bw")]
+    for name in ("consistent_shift", "noisy_inverse", "random_batch2"):
+        cases.append(("occlusion_cases", f"{name}_flow_fw", f"{name}_flow_bw", f"{name}_occ_fw",
+                      f"{name}_occ_bw", f"{name}_margin_fw", f"{name}_margin_bw"))
+    return cases
+
+
+@pytest.mark.parametrize("folder,ffw,fbw,ofw,obw,mfw,mbw", _occlusion_cases())
+def test_occlusion_maps_match_golden(golden_dir, golden_spread, folder, ffw, fbw, ofw, obw, mfw, mbw):
+    fw, bw = _load(folder, ffw), _load(folder, fbw)
+    occ = occlusion(fw, bw)
+    margins = occlusion_margin(fw, bw)
+    spread = _pooled(golden_spread, ["margin"])
+    for ours, golden_occ, golden_margin, our_margin in zip(occ, (ofw, obw), (mfw, mbw), margins):
+        g_occ, g_margin = _load(folder, golden_occ), _load(folder, golden_margin)
+        flips = ours.numpy() != g_occ
+        assert np.all(np.abs(g_margin[flips]) < 1e-4), (
+            f"{folder}/{golden_occ}: {flips.sum()} flips, some with |margin| >= 1e-4")
+        assert flips.sum() <= max(2, 1e-3 * flips.size)
+        _assert_within_spread(our_margin, g_margin, spread, golden_margin)
+    # The mixed cases really are mixed (the test would be weak on all-0 / all-1 maps).
+    if folder == "occlusion_cases" and "consistent" not in ffw:
+        frac = _load(folder, ofw).mean()
+        assert 0.05 < frac < 0.95
