@@ -1,0 +1,108 @@
+"""Helpers shared by the benchmark scripts in tools/ (timing, FLOP counts, tables)."""
+from __future__ import annotations
+
+import math
+import os
+import platform
+import statistics
+import time
+from typing import Callable, List, Sequence
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+import tensorflow as tf  # noqa: E402
+
+from flow2stereo_tf.layers import (CONTEXT_CHANNELS, ESTIMATOR_CHANNELS, LEVELS,  # noqa: E402
+                                   PYRAMID_CHANNELS)
+
+
+def median_ms(fn: Callable[[], object], repeats: int = 5, warmup: int = 2) -> float:
+    """Median wall time of ``fn()`` in ms after ``warmup`` calls (results forced to host)."""
+    for _ in range(warmup):
+        _force(fn())
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _force(fn())
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def _force(x):
+    for t in tf.nest.flatten(x):
+        if hasattr(t, "numpy"):
+            t.numpy()
+
+
+def _ceil_halves(n: int, times: int) -> int:
+    for _ in range(times):
+        n = math.ceil(n / 2)
+    return n
+
+
+def pwc_flops(height: int, width: int, pairs: int = 1) -> float:
+    """Multiply-adds x2 of one DDFlow PWCFlow forward (convs + cost volume) for ``pairs`` pairs.
+
+    The pyramid is counted for 2 images per pair (as a two-image call runs it).
+    """
+    total = 0.0
+    cin = 3
+    for level in range(1, 7):
+        h, w = _ceil_halves(height, level), _ceil_halves(width, level)
+        c = PYRAMID_CHANNELS[level]
+        total += 2 * 9 * (cin * c + c * c) * h * w * 2  # two convs, two images
+        cin = c
+    for level in LEVELS:
+        h, w = _ceil_halves(height, level), _ceil_halves(width, level)
+        c = PYRAMID_CHANNELS[level]
+        cin = 81 + c + 2
+        for cout in ESTIMATOR_CHANNELS:
+            total += 2 * 9 * cin * cout * h * w
+            cin = cout
+        total += 2 * 81 * c * h * w  # cost volume
+    h, w = _ceil_halves(height, 2), _ceil_halves(width, 2)
+    cin = 34
+    for cout in CONTEXT_CHANNELS:
+        total += 2 * 9 * cin * cout * h * w
+        cin = cout
+    return total * pairs
+
+
+def conv_ceiling_gflops(dtype=tf.float32, repeats: int = 5) -> float:
+    """Throughput of one big 3x3 SAME conv [4,96,320,64] -> 128 (the machine's conv ceiling)."""
+    x = tf.random.uniform([4, 96, 320, 64], dtype=dtype)
+    k = tf.random.uniform([3, 3, 64, 128], dtype=dtype)
+    f = tf.function(lambda: tf.nn.conv2d(x, k, 1, "SAME"))
+    ms = median_ms(f, repeats)
+    return 2 * 9 * 64 * 128 * 4 * 96 * 320 / (ms * 1e-3) / 1e9
+
+
+def matmul_ceiling_gflops(dtype=tf.float32, n: int = 2048, repeats: int = 5) -> float:
+    a = tf.random.uniform([n, n], dtype=dtype)
+    b = tf.random.uniform([n, n], dtype=dtype)
+    f = tf.function(lambda: tf.matmul(a, b))
+    ms = median_ms(f, repeats)
+    return 2 * n ** 3 / (ms * 1e-3) / 1e9
+
+
+def device_description() -> str:
+    gpus = tf.config.list_physical_devices("GPU")
+    if gpus:
+        try:
+            details = tf.config.experimental.get_device_details(gpus[0])
+            return f"GPU: {details.get('device_name', gpus[0].name)} x{len(gpus)}"
+        except Exception:
+            return f"GPU x{len(gpus)}"
+    return f"CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+
+
+def print_table(headers: Sequence[str], rows: List[Sequence[object]], title: str = "") -> None:
+    cells = [[str(c) for c in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
+              for i, h in enumerate(headers)]
+    if title:
+        print(title)
+    print("| " + " | ".join(h.ljust(w) for h, w in zip(headers, widths)) + " |")
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    for r in cells:
+        print("| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |")
