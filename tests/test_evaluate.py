@@ -228,16 +228,11 @@ def test_evaluate_predictor_schema_and_sign_convention():
 def test_synthetic_world_perfect_and_perturbed(tmp_path):
     """Exact synthetic ground truth -> 0; gt + 4 px -> EPE 4 and Fl = share of |gt| < 80."""
     try:
-        from flow2stereo_tf.data import kitti, synthetic
+        from flow2stereo_tf.data import kitti
+        from flow2stereo_tf.data.synthetic import render_world
     except ImportError as e:
-        pytest.skip(f"synthetic world not available yet: {e}")
-    writer = getattr(synthetic, "write_world", None) or getattr(synthetic, "make_synthetic", None)
-    if writer is None:
-        pytest.skip("no synthetic world writer found")
-    try:
-        writer(str(tmp_path), num_scenes=2, height=64, width=128)
-    except TypeError as e:
-        pytest.skip(f"synthetic writer has another signature: {e}")
+        pytest.skip(f"synthetic world not available: {e}")
+    render_world(str(tmp_path), scenes=2, size=(64, 128), seed=0, correspondences="none")
     samples = kitti.eval_samples(str(tmp_path), "synthetic")
     acc0 = E.MetricAccumulator("flow")
     acc4 = E.MetricAccumulator("flow")
@@ -255,6 +250,16 @@ def test_synthetic_world_perfect_and_perturbed(tmp_path):
     assert r0["EPE-all"] == 0 and r0["Fl-all"] == 0 and d0.result()["D1-all"] == 0
     assert r4["EPE-all"] == pytest.approx(4.0)
     assert r4["Fl-all"] == pytest.approx(100.0 * small / total)
+    assert r0["Fl-fg"] == 0 and r0["Fl-bg"] == 0  # the world writes an obj_map
+    # Zero flow through the evaluation loop: EPE = mean |gt| (pooled over all pixels).
+    from flow2stereo_tf.baselines import zero_flow_predictor
+    r = E.evaluate_predictor(zero_flow_predictor(), samples, dataset="synthetic", progress=False)
+    loads = [s.load() for s in samples]
+    mags = np.concatenate([np.linalg.norm(d["flow_gt"].astype(np.float64), axis=-1)
+                           [d["flow_valid_occ"]] for d in loads])
+    disps = np.concatenate([d["disp_gt"][d["disp_valid_occ"]] for d in loads]).astype(np.float64)
+    assert r["flow"]["EPE-all"] == pytest.approx(mags.mean(), rel=1e-9)
+    assert r["stereo"]["EPE-all"] == pytest.approx(disps.mean(), rel=1e-9)
 
 
 # ------------------------------------------------------------------ tables
