@@ -11,7 +11,6 @@ from flow2stereo_tf.config import EvalConfig
 from flow2stereo_tf.errors import ConfigError, DataError, ShapeError
 
 GOLDEN = "/work/shared/reference/tf1_golden"
-HERE = os.path.dirname(os.path.abspath(__file__))
 GOLDEN = os.environ.get("F2S_TF1_GOLDEN", GOLDEN)
 
 

@@ -10,7 +10,6 @@ Rows: zero flow, and OpenCV DIS optical flow (preset medium) with StereoSGBM
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from flow2stereo_tf.baselines import baseline_results
