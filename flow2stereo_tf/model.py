@@ -131,7 +131,7 @@ class PWCFlow(_Estimators, keras.Model):
         for level, estimator in zip(LEVELS, self.estimators):
             x1, x2 = features_1[level], features_2[level]
             if flow is None:
-                flow = tf.zeros_like(x1[..., :2])  # level 6 starts from zero flow
+                flow = tf.zeros_like(x1[..., :2], dtype=tf.float32)  # level 6 starts from zero flow
             else:
                 flow = flow_resize(flow, tf.shape(x1)[1:3])
             # Level 6 warps too (with zero flow): the last row/column go to 0.
@@ -139,9 +139,12 @@ class PWCFlow(_Estimators, keras.Model):
             x1n = l2_normalize(x1)
             x2n = l2_normalize(x2_warped)
             cv = self.correlation([x1n, x2n])
-            net, flow = estimator(tf.concat([cv, x1n, flow], axis=3))
+            net, flow = estimator(tf.concat([cv, x1n, tf.cast(flow, cv.dtype)], axis=3))
+            # Flows stay float32 between levels under a mixed-precision policy.
+            flow = tf.cast(flow, tf.float32)
             outputs[f"level_{level}"] = flow
-        refined = self.context_network(tf.concat([net, flow], axis=3)) + flow  # residual
+        context_in = tf.concat([net, tf.cast(flow, net.dtype)], axis=3)
+        refined = tf.cast(self.context_network(context_in), tf.float32) + flow  # residual
         outputs["refined"] = refined
         outputs["full_res"] = flow_resize(refined, image_size)
         return _float32(outputs)
@@ -219,21 +222,23 @@ class SelFlowNet(_Estimators, keras.Model):
         for level, estimator in zip(LEVELS, self.estimators):
             x0, x1, x2 = features_0[level], features_1[level], features_2[level]
             if flow_fw is None:
-                flow_fw = tf.zeros_like(x1[..., :2])
-                flow_bw = tf.zeros_like(x1[..., :2])
+                flow_fw = tf.zeros_like(x1[..., :2], dtype=tf.float32)
+                flow_bw = tf.zeros_like(x1[..., :2], dtype=tf.float32)
             else:
                 size = tf.shape(x1)[1:3]
                 flow_fw = flow_resize(flow_fw, size)
                 flow_bw = flow_resize(flow_bw, size)
             cv_fw = self.correlation([x1, warp(x2, flow_fw)])
             cv_bw = self.correlation([x1, warp(x0, flow_bw)])
-            net_fw, new_fw = estimator(tf.concat([cv_fw, cv_bw, x1, flow_fw, -flow_bw], axis=3))
-            net_bw, new_bw = estimator(tf.concat([cv_bw, cv_fw, x1, flow_bw, -flow_fw], axis=3))
-            flow_fw, flow_bw = new_fw, new_bw
+            fw, bw = tf.cast(flow_fw, x1.dtype), tf.cast(flow_bw, x1.dtype)
+            net_fw, new_fw = estimator(tf.concat([cv_fw, cv_bw, x1, fw, -bw], axis=3))
+            net_bw, new_bw = estimator(tf.concat([cv_bw, cv_fw, x1, bw, -fw], axis=3))
+            flow_fw, flow_bw = tf.cast(new_fw, tf.float32), tf.cast(new_bw, tf.float32)
             fw_out[f"level_{level}"] = flow_fw
             bw_out[f"level_{level}"] = flow_bw
-        refined_fw = self.context_network(tf.concat([net_fw, net_bw, flow_fw, -flow_bw], axis=3))
-        refined_bw = self.context_network(tf.concat([net_bw, net_fw, flow_bw, -flow_fw], axis=3))
+        fw, bw = tf.cast(flow_fw, net_fw.dtype), tf.cast(flow_bw, net_fw.dtype)
+        refined_fw = tf.cast(self.context_network(tf.concat([net_fw, net_bw, fw, -bw], axis=3)), tf.float32)
+        refined_bw = tf.cast(self.context_network(tf.concat([net_bw, net_fw, bw, -fw], axis=3)), tf.float32)
         fw_out["refined"], bw_out["refined"] = refined_fw, refined_bw
         fw_out["full_res"] = flow_resize(refined_fw, image_size)
         bw_out["full_res"] = flow_resize(refined_bw, image_size)

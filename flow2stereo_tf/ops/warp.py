@@ -32,12 +32,15 @@ def warp(image: tf.Tensor, flow: tf.Tensor) -> tf.Tensor:
     Mirrors: ``warp.tf_warp(img, flow, H, W)`` of DDFlow / SelFlow.
     """
     image = tf.convert_to_tensor(image)
-    flow = tf.cast(flow, image.dtype)
+    # Sample positions need float32 even for bf16/fp16 images: an 8-bit mantissa
+    # cannot address pixel 1000 to better than 4 px.
+    coord_dtype = tf.float32 if image.dtype in (tf.bfloat16, tf.float16) else image.dtype
+    flow = tf.cast(flow, coord_dtype)
     shape = tf.shape(image)
     batch, height, width, channels = shape[0], shape[1], shape[2], shape[3]
 
-    grid_x = tf.cast(tf.range(width), image.dtype)[tf.newaxis, tf.newaxis, :]
-    grid_y = tf.cast(tf.range(height), image.dtype)[tf.newaxis, :, tf.newaxis]
+    grid_x = tf.cast(tf.range(width), coord_dtype)[tf.newaxis, tf.newaxis, :]
+    grid_y = tf.cast(tf.range(height), coord_dtype)[tf.newaxis, :, tf.newaxis]
     x = grid_x + flow[..., 0]
     y = grid_y + flow[..., 1]
 
@@ -58,11 +61,12 @@ def warp(image: tf.Tensor, flow: tf.Tensor) -> tf.Tensor:
     def gather(yi, xi):
         return tf.gather(flat, base + yi * width + xi)
 
-    x0f, x1f = tf.cast(x0, image.dtype), tf.cast(x1, image.dtype)
-    y0f, y1f = tf.cast(y0, image.dtype), tf.cast(y1, image.dtype)
-    wa = ((x1f - x) * (y1f - y))[..., tf.newaxis]
-    wb = ((x1f - x) * (y - y0f))[..., tf.newaxis]
-    wc = ((x - x0f) * (y1f - y))[..., tf.newaxis]
-    wd = ((x - x0f) * (y - y0f))[..., tf.newaxis]
+    x0f, x1f = tf.cast(x0, coord_dtype), tf.cast(x1, coord_dtype)
+    y0f, y1f = tf.cast(y0, coord_dtype), tf.cast(y1, coord_dtype)
+    weight = lambda w: tf.cast(w, image.dtype)[..., tf.newaxis]
+    wa = weight((x1f - x) * (y1f - y))
+    wb = weight((x1f - x) * (y - y0f))
+    wc = weight((x - x0f) * (y1f - y))
+    wd = weight((x - x0f) * (y - y0f))
     return tf.add_n([wa * gather(y0, x0), wb * gather(y1, x0),
                      wc * gather(y0, x1), wd * gather(y1, x1)])
