@@ -114,7 +114,7 @@ def world(tmp_path_factory):
 
 # --------------------------------------------------------------------------- geometry
 def test_ground_and_wall_depth_analytic():
-    opts = S.world_options("easy", objects=(0, 0))
+    opts = S.world_options("easy", objects=(0, 0), facades=0.0)
     sc = S.make_scene(np.random.default_rng(0), (40, 80), opts)
     v = S.render_view(sc, 0, 0)  # frame 0: the left camera is the world frame
     c, h = sc.camera, opts.camera_height

@@ -109,10 +109,11 @@ def trace(scene: Scene, view: View_, xy: np.ndarray):
             with np.errstate(divide="ignore", invalid="ignore"):
                 s = -side / denom
             ok = s > 1e-9
-            if np.all(np.isfinite(faces.half[f])):
+            if np.isfinite(faces.half[f]).any():  # some axis is bounded (facades: one)
                 p = rel + s[:, None] * d_local
-                ok &= (np.abs(p @ faces.axis1[f]) <= faces.half[f, 0])
-                ok &= (np.abs(p @ faces.axis2[f]) <= faces.half[f, 1])
+                for axis, half in ((faces.axis1[f], faces.half[f, 0]), (faces.axis2[f], faces.half[f, 1])):
+                    if np.isfinite(half):
+                        ok &= np.abs(p @ axis) <= half
             target = best if idx is None else best[idx]
             ok &= s < target
             sel = np.nonzero(ok)[0] if idx is None else idx[ok]

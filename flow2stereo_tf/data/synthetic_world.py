@@ -43,6 +43,7 @@ class WorldOptions:
     min_distance: float = 2.5                  # objects keep this clearance from the cameras
     textureless_objects: float = 0.25          # probability that an object is nearly uniform
     sky: bool = True                           # nearly uniform sky band above a skyline
+    facades: float = 0.8                       # probability of a building facade on each side
     wall_depth: Tuple[float, float] = (70.0, 100.0)
     stereo_gain: float = 0.15                  # right camera gain in [1 - g, 1 + g]
     stereo_bias: float = 0.03                  # right camera offset in [-b, b] (0..1 scale)
@@ -93,7 +94,7 @@ def _check_options(o: WorldOptions) -> None:
     rng_ok("wall_depth", 1.0)
     if o.objects[1] > 200:
         raise ConfigError(f"option objects: at most 200 objects (obj_map is uint8), got {o.objects}")
-    for name in ("box_fraction", "textureless_objects"):
+    for name in ("box_fraction", "textureless_objects", "facades"):
         if not 0.0 <= getattr(o, name) <= 1.0:
             raise ConfigError(f"option {name} must be in [0, 1], got {getattr(o, name)}")
     for name in ("yaw_rate", "object_speed", "object_yaw_rate", "min_distance", "stereo_gain",
@@ -314,6 +315,20 @@ def make_scene(rng: np.random.Generator, size: Tuple[int, int] = (128, 384),
     faces.add(0, np.array([0.0, 0.0, wall]), np.array([0, 1.0, 0]), np.array([1.0, 0, 0]),
               np.array([np.inf, np.inf]), False, _texture_params(rng, False, scale=6.0), sky=o.sky)
 
+    # Facades along the street (planes x = const, bounded in height, endless in depth),
+    # kept clear of the camera path; objects stay between them.
+    limits = [-np.inf, np.inf]
+    for side in (-1, 1):
+        if rng.uniform() >= o.facades:
+            continue
+        x = side * (np.max(side * centers[:, 0]) + rng.uniform(5.0, 14.0))
+        tall = rng.uniform(4.0, 14.0)
+        axes = (np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))[::-side]  # normal faces the street
+        half = np.array([tall / 2, np.inf])[::-side]
+        faces.add(0, np.array([x, h - tall / 2, 0.0]), axes[0], axes[1], half, False,
+                  _texture_params(rng, False, scale=2.0))
+        limits[(side + 1) // 2] = x
+
     ref_rot, ref_c = rots[REFERENCE_FRAME], centers[REFERENCE_FRAME]
     n_obj = int(rng.integers(o.objects[0], o.objects[1] + 1))
     p0s, vels, yaws, yaw_rates, radii, corners = [np.zeros(3)], [np.zeros(3)], [0.0], [0.0], \
@@ -338,6 +353,8 @@ def make_scene(rng: np.random.Generator, size: Tuple[int, int] = (128, 384),
         x_cam = rng.uniform(-0.9, 0.9) * depth * half_fov
         center_ref = ref_c + ref_rot @ np.array([x_cam, 0.0, depth])
         center_ref[1] = y_local
+        if not limits[0] + radius < center_ref[0] < limits[1] - radius:
+            continue  # inside a facade
         speed = rng.uniform(0.0, o.object_speed)
         heading = rng.uniform(-np.pi, np.pi)
         vel = speed * np.array([np.sin(heading), 0.0, np.cos(heading)])
