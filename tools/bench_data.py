@@ -43,16 +43,20 @@ def make_tree(root: str, scenes: int, h: int, w: int, seed: int = 0) -> None:
                 cv2.imwrite(path, texture(rng, h, w))
 
 
-def measure(samples, config, batch_size: int, seconds: float, warmup: int = 3) -> float:
+def measure(samples, config, batch_size: int, seconds: float, warmup: int = 3):
+    """-> (samples/s wall clock, CPU ms per sample).  The CPU figure hardly depends on
+    other jobs sharing the machine, the wall-clock rate does."""
     from flow2stereo_tf.data import pipeline
     it = iter(pipeline.train_dataset(samples, config, seed=0, batch_size=batch_size))
     for _ in range(warmup):
         next(it)
-    n, start = 0, time.perf_counter()
+    n, start, cpu = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         next(it)["image_1"].numpy()
         n += 1
-    return n * batch_size / (time.perf_counter() - start)
+    # prefetched work finished after the window is not counted; a small bias for short windows
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return n * batch_size / wall, 1e3 * cpu / (n * batch_size)
 
 
 def main() -> int:
@@ -79,15 +83,18 @@ def main() -> int:
         png_mb = np.mean([os.path.getsize(p) for p in samples[0].paths]) / 1e6
         print(f"tree: {args.scenes} scenes, {len(samples)} samples, {args.height}x{args.width} PNGs "
               f"({png_mb:.2f} MB each), written in {made:.1f} s; {os.cpu_count()} CPUs")
-        print(f"\n| batch | parallel_calls | crop | samples/s | batches/s |")
-        print(f"|---:|---:|---|---:|---:|")
+        print(f"load average before: {os.getloadavg()[0]:.1f}")
+        print("\n| batch | parallel_calls | crop | samples/s | batches/s | CPU ms/sample |")
+        print("|---:|---:|---|---:|---:|---:|")
         for par in (int(v) for v in args.parallel.split(",")):
             for b in (int(v) for v in args.batches.split(",")):
                 cfg = Config().override({"data.crop_height": ch, "data.crop_width": cw,
                                          "data.parallel_calls": par})
-                rate = measure(samples, cfg, b, args.seconds)
+                rate, cpu_ms = measure(samples, cfg, b, args.seconds)
                 name = "AUTOTUNE" if par < 1 else str(par)
-                print(f"| {b} | {name} | {ch}x{cw} | {rate:.1f} | {rate / b:.2f} |", flush=True)
+                print(f"| {b} | {name} | {ch}x{cw} | {rate:.1f} | {rate / b:.2f} | {cpu_ms:.0f} |", flush=True)
+        print(f"\nload average after: {os.getloadavg()[0]:.1f} (wall-clock rates are only comparable "
+              f"on an otherwise idle machine)")
     finally:
         shutil.rmtree(root, ignore_errors=True)
     return 0
