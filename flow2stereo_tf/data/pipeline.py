@@ -55,16 +55,19 @@ def check_training_images(samples: Sequence[FourViewSample], crop_height: int, c
     Done in Python before building the graph, because an error inside ``Dataset.map``
     surfaces later as an opaque InvalidArgumentError.
     """
+    seen: Dict[str, Tuple[int, int]] = {}  # each frame belongs to up to 2 samples
     for s in samples:
         sizes = []
         for p in s.paths:
-            h, w, depth, _ = png_header(p)
-            if depth != 8:
-                raise DataError(f"training image must be an 8-bit PNG, got {depth}-bit: {p}")
-            if h < crop_height or w < crop_width:
-                raise DataError(f"image {w}x{h} is smaller than the {crop_width}x{crop_height} "
-                                f"crop (data.crop_width x data.crop_height): {p}")
-            sizes.append((h, w))
+            if p not in seen:
+                h, w, depth, _ = png_header(p)
+                if depth != 8:
+                    raise DataError(f"training image must be an 8-bit PNG, got {depth}-bit: {p}")
+                if h < crop_height or w < crop_width:
+                    raise DataError(f"image {w}x{h} is smaller than the {crop_width}x{crop_height} "
+                                    f"crop (data.crop_width x data.crop_height): {p}")
+                seen[p] = (h, w)
+            sizes.append(seen[p])
         if len(set(sizes)) != 1:
             raise DataError(f"the 4 images of sample {s.name} differ in size {sizes}: {s.paths}")
 
