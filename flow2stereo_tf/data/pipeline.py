@@ -19,11 +19,9 @@ a loader that also decodes teacher flows (:func:`decode_flow_png`) into the ``fl
 """
 from __future__ import annotations
 
-import os
 import struct
-from typing import Callable, Dict, Iterator, Mapping, Optional, Sequence, Tuple
+from typing import Dict, Iterator, Mapping, Optional, Sequence, Tuple
 
-import numpy as np
 import tensorflow as tf
 
 from ..config import Config
