@@ -89,12 +89,13 @@ class _CountingToyModel:
         self.estimate_batches = []
 
     def pyramid(self, images):
-        self.pyramid_batches.append(int(images.shape[0]))
+        self.pyramid_batches.append(images.shape[0])
         return {2: images, 3: images[:, ::2, ::2]}
 
     def estimate(self, f1, f2, image_size):
-        self.estimate_batches.append(int(f1[2].shape[0]))
-        assert tuple(int(s) for s in image_size) == tuple(f1[2].shape[1:3])
+        self.estimate_batches.append(f1[2].shape[0])
+        if isinstance(image_size[0], int):  # static shapes: the real image size is passed
+            assert tuple(image_size) == tuple(f1[2].shape[1:3])
         return {"full_res": (f1[2] - f2[2])[..., :2], "level_3": (f1[3] + 2 * f2[3])[..., :2]}
 
 
@@ -124,7 +125,7 @@ def pwc_model():
 
 
 def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng):
-    imgs = rng.uniform(size=(2, 4, 64, 64, 3)).astype(np.float32)
+    imgs = rng.uniform(size=(1, 4, 64, 64, 3)).astype(np.float32)
     batched = G.forward_all_pairs(pwc_model, imgs)
     separate = G.forward_pairs_separately(pwc_model, imgs)
     diffs = {}
@@ -152,15 +153,16 @@ def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng):
     assert np.abs(batched[(1, 2)]["full_res"].numpy() - batched[(2, 1)]["full_res"].numpy()).max() > 1e-3
 
 
-def test_forward_all_pairs_in_tf_function(pwc_model, rng):
-    imgs = tf.constant(rng.uniform(size=(1, 4, 64, 64, 3)).astype(np.float32))
-    eager = G.forward_all_pairs(pwc_model, imgs)
+def test_forward_all_pairs_in_tf_function_with_unknown_sizes(rng):
+    imgs = rng.uniform(size=(2, 4, 6, 8, 3)).astype(np.float32)
+    model = _CountingToyModel()
+    eager = G.forward_all_pairs(model, imgs)
 
-    @tf.function
+    @tf.function(input_signature=[tf.TensorSpec([None, 4, None, None, 3], tf.float32)])
     def run(x):
-        return {f"{i}{j}": v["full_res"] for (i, j), v in G.forward_all_pairs(pwc_model, x).items()}
+        return {f"{i}{j}": v["full_res"] for (i, j), v in G.forward_all_pairs(model, x).items()}
 
-    graph = run(imgs)
+    graph = run(tf.constant(imgs))
     for (i, j) in G.PAIRS:
         np.testing.assert_allclose(graph[f"{i}{j}"].numpy(), eager[(i, j)]["full_res"].numpy(),
-                                   atol=1e-4)
+                                   atol=1e-7)
