@@ -410,3 +410,75 @@ def test_self_supervision_loss(rng):
     assert all(g is not None for g in grads[:3]) and all(g is None for g in grads[3:])
     with pytest.raises(KeyError):
         L.self_supervision_loss({}, teacher_t, masks)
+
+
+# ----------------------------------------------------------------------------- synthetic world
+
+_WORLD_VIEWS = {1: (0, 0), 2: (1, 0), 3: (0, 1), 4: (1, 1)}  # (camera, frame offset), I1..I4
+
+
+@pytest.fixture(scope="module")
+def world_sample():
+    synthetic = pytest.importorskip("flow2stereo_tf.data.synthetic")
+    from flow2stereo_tf.data.synthetic_render import correspondence_at, pixel_grid
+    h, w = 48, 96
+    scene = synthetic.make_scene(synthetic.scene_rng(0, 0), (h, w), synthetic.world_options("easy"))
+    npz = synthetic.sample_correspondences(scene, 0)  # the content of correspondences/*.npz
+    flows = {(i, j): npz[f"flow_{i}_{j}"][None].astype(np.float32) for (i, j) in scene_lib.PAIRS}
+    valid = {(i, j): npz[f"valid_{i}_{j}"][None, ..., None].astype(np.float32)
+             for (i, j) in scene_lib.PAIRS}
+    images = {v: npz[f"image_{v}"][None].astype(np.float32) / 255.0 for v in (1, 2, 3, 4)}
+    # Where bilinear sampling of w_b->d at p + w_a->b is exact (to 2e-5 px), by the world's own
+    # sub-pixel ray casting: elsewhere (depth edges, perspective curvature) the interpolation,
+    # not the loss, leaves a residual.
+    exact_sampling = {}
+    xy = pixel_grid(h, w)
+    for a, b, c, d in CORNERS_BY_HAND:
+        for mid, first in ((b, (a, b)), (c, (a, c))):
+            at = xy + flows[first][0].reshape(-1, 2).astype(np.float64)
+            truth = correspondence_at(scene, _WORLD_VIEWS[mid], _WORLD_VIEWS[d], at).flow
+            sampled = warp_np(flows[(mid, d)], flows[first])[0].reshape(-1, 2)
+            ok = np.abs(sampled - truth).max(-1) < 2e-5
+            exact_sampling[first] = ok.reshape(1, h, w, 1).astype(np.float32)
+    return images, flows, valid, exact_sampling
+
+
+def test_synthetic_world_maps_sit_at_floor(world_sample, rng):
+    images, flows, valid, exact_sampling = world_sample
+    conf = L.confidence_masks(flows)
+    masks = {p: conf[p].numpy() * valid[p] * exact_sampling.get(p, 1.0) for p in flows}
+    out = L.geometric_losses(flows, masks)
+    print(f"synthetic world: L_q - floor {float(out['quadrilateral']) - L.QUADRILATERAL_FLOOR:.2e}, "
+          f"L_t - floor {float(out['triangle']) - L.TRIANGLE_FLOOR:.2e}")
+    assert abs(float(out["quadrilateral"]) - L.QUADRILATERAL_FLOOR) < 1e-3
+    assert abs(float(out["triangle"]) - L.TRIANGLE_FLOOR) < 1e-3
+    # With the plain confidence x visibility masks the interpolation residual is still small.
+    plain = L.geometric_losses(flows, {p: conf[p].numpy() * valid[p] for p in flows})
+    print(f"  plain masks: L_q - floor {float(plain['quadrilateral']) - L.QUADRILATERAL_FLOOR:.3f},"
+          f" L_t - floor {float(plain['triangle']) - L.TRIANGLE_FLOOR:.3f}")
+    assert float(plain["quadrilateral"]) - L.QUADRILATERAL_FLOOR < 0.05
+    # A perturbed map leaves the floor.
+    bumped = dict(flows)
+    bumped[(2, 4)] = flows[(2, 4)] + _bump(flows[(2, 4)].shape, 0.5, rng)
+    out = L.geometric_losses(bumped, masks)
+    assert float(out["quadrilateral"]) > L.QUADRILATERAL_FLOOR + 0.1
+    assert float(out["triangle"]) > L.TRIANGLE_FLOOR + 0.1
+    # Disparity sign convention on the world: d = -u_1->2 > 0 at visible pixels, v_1->2 = 0.
+    from flow2stereo_tf.geometry import disparity_from_flow
+    d = disparity_from_flow(flows[(1, 2)]).numpy()
+    assert np.all(d[valid[(1, 2)] > 0] > 0) and np.abs(flows[(1, 2)][..., 1]).max() < 1e-5
+
+
+def test_synthetic_world_confidence_and_photometric(world_sample):
+    images, flows, valid, _ = world_sample
+    conf = L.confidence_masks(flows)
+    pred = np.concatenate([1 - conf[p].numpy().ravel() for p in flows]) > 0.5
+    gt = np.concatenate([1 - valid[p].ravel() for p in flows]) > 0.5
+    tp = np.sum(pred & gt)
+    precision, recall = tp / pred.sum(), tp / gt.sum()
+    print(f"synthetic world fb check vs exact occlusion: occluded {gt.mean():.3f}, "
+          f"precision {precision:.3f}, recall {recall:.3f}")
+    assert precision > 0.8 and recall > 0.6
+    exact = float(L.photometric_loss(images, flows, conf))
+    zero = float(L.photometric_loss(images, {p: 0 * f for p, f in flows.items()}, conf))
+    assert exact < 0.8 * zero
