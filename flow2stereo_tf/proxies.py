@@ -40,6 +40,7 @@ FLOW_SCALE = 64.0  # fixed-point steps per pixel, the KITTI 16-bit PNG scale
 INT16_MAX = 32767
 MAX_FLOW = INT16_MAX / FLOW_SCALE  # 511.98 px
 SUFFIX = ".npz"
+COMPILE_THRESHOLD = 50
 
 
 def flow_key(pair: Pair) -> str:
@@ -153,6 +154,7 @@ def read_proxies(path: str) -> Tuple[Dict[Pair, np.ndarray], Dict[Pair, np.ndarr
 def tf_read_proxies(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
     """tf.data-friendly reader: string path -> (flows [12,H,W,2], masks [12,H,W,1]) float32."""
     def load(p):
+        p = p.item() if isinstance(p, np.ndarray) else p  # numpy_function passes a 0-d array
         return read_proxy_arrays(p.decode() if isinstance(p, bytes) else str(p))
 
     flows, masks = tf.numpy_function(load, [path], [tf.float32, tf.float32], stateful=False)
@@ -212,8 +214,8 @@ def _load_sample_images(sample) -> np.ndarray:
 
 def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.01,
                      alpha2: float = 0.5, overwrite: bool = False, progress: bool = True,
-                     teacher_name: str = "", log: Optional[Callable[[str], None]] = None
-                     ) -> Dict[str, int]:
+                     teacher_name: str = "", log: Optional[Callable[[str], None]] = None,
+                     compiled: Optional[bool] = None) -> Dict[str, int]:
     """Run the teacher on every sample's full images and write one proxy file per sample.
 
     Resumable: a sample whose file is complete and of the right size is skipped
@@ -224,6 +226,9 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
       samples: FourViewSample-like objects (``name``, ``paths`` = 4 image files).
       out_dir: the proxy folder (``[self_supervision] proxy_dir``).
       alpha1, alpha2: fb-check tolerances of the confidence maps.
+      compiled: run the teacher in a tf.function; None = only for more than
+        COMPILE_THRESHOLD samples (tracing the 12-pair forward costs tens of seconds on a
+        CPU, more than eager execution saves on a handful of samples).
     Returns:
       {"written": n, "skipped": n, "total": n}.
     """
@@ -237,9 +242,13 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
         raise DataError("generate-proxies: sample names are not unique")
     os.makedirs(out_dir, exist_ok=True)
 
-    @tf.function(reduce_retracing=True)
     def run(views):
         return teacher_proxies(model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2)
+
+    if compiled is None:
+        compiled = len(samples) > COMPILE_THRESHOLD
+    if compiled:
+        run = tf.function(run, reduce_retracing=True)
 
     written = skipped = 0
     bar = tqdm(samples, disable=not progress, unit="sample", desc="generate-proxies",

@@ -1,0 +1,153 @@
+"""Teacher proxies: format round trip, equality with the teacher's own outputs, resumability, CLI."""
+import os
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from flow2stereo_tf import proxies
+from flow2stereo_tf.geometry import PAIRS
+
+SIZE = (64, 96)
+
+
+def fb_confidence_np(fw, bw, a1=0.01, a2=0.5):
+    """Independent fb check (spec: occluded iff |w_f + w_b(p + w_f)|^2 > a1 (|w_f|^2 + |w_b'|^2) + a2).
+
+    Uses scipy bilinear sampling (edge clamp) instead of tf_warp's quirks, so a few
+    border pixels may differ; callers compare the agreement rate.
+    """
+    from scipy.ndimage import map_coordinates
+    h, w = fw.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    coords = [ys + fw[..., 1], xs + fw[..., 0]]
+    bw_w = np.stack([map_coordinates(bw[..., c], coords, order=1, mode="nearest") for c in range(2)], -1)
+    lhs = ((fw + bw_w) ** 2).sum(-1)
+    rhs = a1 * ((fw ** 2).sum(-1) + (bw_w ** 2).sum(-1)) + a2
+    return (lhs <= rhs).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from flow2stereo_tf.checkpoint import build_model
+    from flow2stereo_tf.data.kitti import find_multiview_samples
+    from flow2stereo_tf.data.synthetic import render_world
+
+    root = tmp_path_factory.mktemp("world")
+    render_world(str(root), scenes=1, size=SIZE, seed=5, correspondences="none")
+    samples = list(find_multiview_samples(str(root), "training"))[:3]
+    tf.keras.utils.set_random_seed(0)
+    model = build_model()
+    out = tmp_path_factory.mktemp("proxies")
+    result = proxies.generate_proxies(model, samples, str(out), progress=False)
+    return {"root": root, "samples": samples, "model": model, "out": out, "result": result}
+
+
+def test_quantisation_round_trip_and_range():
+    rng = np.random.default_rng(0)
+    flow = rng.uniform(-500, 500, (8, 9, 2))
+    flow[0, 0] = [600.0, 0.0]
+    flow[0, 1] = [np.nan, 1.0]
+    q, ok = proxies.quantize_flow(flow)
+    back = proxies.dequantize_flow(q)
+    assert q.dtype == np.int16
+    good = np.ones((8, 9), bool)
+    good[0, :2] = False
+    np.testing.assert_array_equal(ok, good)
+    assert np.abs(back - flow)[good].max() <= 1 / 128 + 1e-6
+    masks = {p: np.ones((8, 9, 1)) for p in PAIRS}
+    enc = proxies.encode_proxies({p: flow for p in PAIRS}, masks)
+    # A value the format cannot hold is never a target.
+    assert enc["conf_1_2"][0, 0] == 0 and enc["conf_1_2"][0, 1] == 0 and enc["conf_1_2"][1, 1] == 1
+
+
+def test_written_proxies_equal_the_teachers_outputs(setup):
+    from flow2stereo_tf.data.io import read_image
+
+    assert setup["result"] == {"written": 3, "skipped": 0, "total": 3}
+    sample = setup["samples"][1]
+    path = proxies.proxy_path(str(setup["out"]), sample.name)
+    flows, masks = proxies.read_proxies(path)
+    meta = proxies.read_meta(path)
+    assert meta["sample"] == sample.name and (meta["height"], meta["width"]) == SIZE
+    views = [tf.constant(read_image(p)[None].astype(np.float32) / 255.0) for p in sample.paths]
+    # Reference: one plain two-image model call per pair on the FULL images (not the
+    # batched 12-pair path the generator uses) and a numpy fb check.
+    ref = {(i, j): setup["model"]([views[i - 1], views[j - 1]])["full_res"][0].numpy() for i, j in PAIRS}
+    for p in PAIRS:
+        assert flows[p].shape == SIZE + (2,) and masks[p].shape == SIZE + (1,)
+        assert np.abs(flows[p] - ref[p]).max() <= 1 / 128 + 1e-4
+        conf = fb_confidence_np(ref[p].astype(np.float64), ref[(p[1], p[0])].astype(np.float64))
+        assert set(np.unique(masks[p])) <= {0.0, 1.0}
+        assert (masks[p][..., 0] == conf).mean() > 0.97
+
+
+def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
+    out = str(setup["out"])
+    paths = [proxies.proxy_path(out, s.name) for s in setup["samples"]]
+    mtimes = [os.stat(p).st_mtime_ns for p in paths]
+    r = proxies.generate_proxies(setup["model"], setup["samples"], out, progress=False)
+    assert r == {"written": 0, "skipped": 3, "total": 3}
+    assert [os.stat(p).st_mtime_ns for p in paths] == mtimes
+    # A crash mid-write leaves at most a temp file (ignored) - simulate one, plus a
+    # truncated final file from some other tool and a missing sample.
+    with open(paths[0] + ".tmp-999", "wb") as f:
+        f.write(b"PK\x03\x04 half a zip")
+    with open(paths[1], "rb") as f:
+        data = f.read()
+    with open(paths[1], "wb") as f:
+        f.write(data[: len(data) // 2])
+    os.remove(paths[2])
+    assert not proxies.is_complete(paths[1]) and proxies.is_complete(paths[0])
+    r = proxies.generate_proxies(setup["model"], setup["samples"], out, progress=False)
+    assert r == {"written": 2, "skipped": 1, "total": 3}
+    assert all(proxies.is_complete(p) for p in paths)
+    assert os.stat(paths[0]).st_mtime_ns == mtimes[0]
+
+
+def test_a_crash_while_writing_leaves_no_file(tmp_path, monkeypatch):
+    path = str(tmp_path / "s.npz")
+    flows = {p: np.zeros((4, 5, 2), np.float32) for p in PAIRS}
+    masks = {p: np.ones((4, 5, 1), np.float32) for p in PAIRS}
+
+    def boom(f, **arrays):
+        f.write(b"PK partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", boom)
+    with pytest.raises(OSError):
+        proxies.write_proxy_file(path, flows, masks)
+    assert os.listdir(tmp_path) == []
+
+
+def test_check_proxies_names_missing_samples(setup, tmp_path):
+    from flow2stereo_tf.errors import DataError
+    proxies.check_proxies(setup["samples"], str(setup["out"]))
+    with pytest.raises(DataError, match="generate-proxies"):
+        proxies.check_proxies(setup["samples"], str(tmp_path))
+    with pytest.raises(DataError, match="proxy_dir is empty"):
+        proxies.check_proxies(setup["samples"], "")
+
+
+def test_tf_reader_matches_numpy_reader(setup):
+    path = proxies.proxy_path(str(setup["out"]), setup["samples"][0].name)
+    f_tf, m_tf = proxies.tf_read_proxies(tf.constant(path))
+    flows, masks = proxies.read_proxies(path)
+    np.testing.assert_array_equal(f_tf.numpy()[PAIRS.index((3, 2))], flows[(3, 2)])
+    np.testing.assert_array_equal(m_tf.numpy()[PAIRS.index((4, 1))], masks[(4, 1)])
+
+
+def test_cli_generate_proxies(setup, tmp_path):
+    from flow2stereo_tf.checkpoint import save_model
+    from flow2stereo_tf.cli import main
+    from flow2stereo_tf.config import Config
+
+    teacher = str(tmp_path / "teacher")
+    save_model(setup["model"], None, teacher)
+    cfg = tmp_path / "c.ini"
+    Config().override({"data.root": str(setup["root"]), "data.splits": "training"}).to_ini(str(cfg))
+    out = tmp_path / "px"
+    assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg), "--out", str(out),
+                 "--limit", "1", "--no-progress"]) == 0
+    assert len([n for n in os.listdir(out) if n.endswith(".npz")]) == 1
+    assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg)]) == 2  # no --out
