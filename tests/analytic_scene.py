@@ -14,7 +14,7 @@ map reproduces it exactly wherever the 2x2 footprint stays on one plane.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 

@@ -6,7 +6,6 @@ max, 99.9th percentile and median are each checked, so a real bug (which moves m
 pixels) fails on the median even where the max spread is large.  Occlusion maps may
 flip only where the golden |occ_margin| < 1e-4.
 """
-import os
 
 import numpy as np
 import pytest
