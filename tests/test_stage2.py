@@ -1,0 +1,207 @@
+"""Stage 2: L_s and the variants' masks, the proxy dataset's flips, online = offline, a real 2-step run."""
+import os
+
+import numpy as np
+import pytest
+import tensorflow as tf
+from scipy.ndimage import map_coordinates
+
+from flow2stereo_tf import proxies
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.geometry import PAIRS
+from flow2stereo_tf.stage2 import StudentTask, make_task, student_loss, v1_mask
+
+PSI0 = 0.01 ** 0.4
+
+
+def psi_np(x):
+    return (np.abs(x) + 0.01) ** 0.4
+
+
+def ls_np(student, teacher, masks):
+    """Eq. 17 with the TF1 normalisation 2 sum(M) + 1e-6, written out in numpy."""
+    return sum((psi_np(student[p] - teacher[p]) * masks[p]).sum() / (2 * masks[p].sum() + 1e-6)
+               for p in teacher)
+
+
+def cfg(**values):
+    return Config().override({"train.stage": 2, **values})
+
+
+# ----------------------------------------------------------------------------- losses
+def test_ls_is_at_its_floor_for_student_equal_teacher_and_grows_with_a_perturbation():
+    rng = np.random.default_rng(0)
+    teacher = {p: rng.normal(0, 3, (2, 8, 10, 2)).astype(np.float32) for p in PAIRS}
+    masks = {p: (rng.random((2, 8, 10, 1)) < 0.7).astype(np.float32) for p in PAIRS}
+    t = lambda d: {p: tf.constant(v) for p, v in d.items()}  # noqa: E731
+    same = float(student_loss(t(teacher), t(teacher), t(masks), cfg())["total"])
+    # psi(0) = 0.01^0.4 is the floor of the robust function, not 0.
+    assert same == pytest.approx(12 * PSI0, rel=1e-5)
+    previous = same
+    for scale in (0.1, 1.0, 5.0):
+        student = {p: v + scale * rng.normal(size=v.shape).astype(np.float32) for p, v in teacher.items()}
+        value = float(student_loss(t(student), t(teacher), t(masks), cfg())["total"])
+        assert value == pytest.approx(ls_np(student, teacher, masks), rel=1e-4)
+        assert value > previous
+        previous = value
+
+
+def test_v1_mask_is_clip_of_student_minus_teacher_occlusion():
+    m_t = tf.constant([1, 1, 0, 0], tf.float32)[None, None, :, None]
+    m_s = tf.constant([1, 0, 1, 0], tf.float32)[None, None, :, None]
+    np.testing.assert_array_equal(v1_mask(m_t, m_s).numpy()[0, 0, :, 0], [0, 1, 0, 0])
+    # In the loss: only pixel 1 (confident teacher, non-confident student) is supervised.
+    diff = np.array([0.5, 2.0, 7.0, 9.0], np.float32)
+    teacher = {(1, 2): tf.zeros((1, 1, 4, 2))}
+    student = {(1, 2): tf.constant(np.stack([diff, -diff], -1)[None, None])}
+    terms = student_loss(student, teacher, {(1, 2): m_t},
+                         cfg(**{"self_supervision.distinguish_occlusion": True}),
+                         student_masks={(1, 2): m_s})
+    hand = 2 * (2.0 + 0.01) ** 0.4 / (2 * 1 + 1e-6)
+    assert float(terms["self_supervision"]) == pytest.approx(hand, rel=1e-5)
+    v2 = student_loss(student, teacher, {(1, 2): m_t}, cfg())  # pixels 0 and 1
+    assert float(v2["self_supervision"]) == pytest.approx(
+        2 * ((0.5 + 0.01) ** 0.4 + (2.0 + 0.01) ** 0.4) / (2 * 2 + 1e-6), rel=1e-5)
+
+
+def test_v4_adds_the_geometric_terms():
+    rng = np.random.default_rng(1)
+    flows = {p: tf.constant(rng.normal(size=(1, 8, 8, 2)), tf.float32) for p in PAIRS}
+    ones = {p: tf.ones((1, 8, 8, 1)) for p in PAIRS}
+    c = Config.from_ini(os.path.join(os.path.dirname(__file__), "..", "configs", "stage2_v4.ini"))
+    terms = student_loss(flows, flows, ones, c, student_masks=ones)
+    total = (float(terms["self_supervision"]) + 0.1 * float(terms["quadrilateral"])
+             + 0.2 * float(terms["triangle"]))
+    assert float(terms["total"]) == pytest.approx(total, rel=1e-6)
+    assert float(terms["quadrilateral"]) > 4 * PSI0  # random flows violate the constraints
+    assert StudentTask(c).loss_names == ("self_supervision", "quadrilateral", "triangle")
+
+
+def test_configs_encode_table_1():
+    here = os.path.join(os.path.dirname(__file__), "..", "configs")
+    ss = {v: Config.from_ini(os.path.join(here, f"stage2_{v}.ini")).self_supervision
+          for v in ("v1", "v2", "v3", "v4")}
+    assert ss["v1"].distinguish_occlusion and not ss["v2"].distinguish_occlusion
+    assert ss["v2"].noise_probability == 0 and ss["v2"].scale_probability == 0
+    assert ss["v3"].noise_probability > 0 and ss["v3"].scale_probability > 0
+    assert not ss["v3"].geometric_constraints and ss["v4"].geometric_constraints
+    assert all(s.patch_height == 224 and s.patch_width == 640 for s in ss.values())
+    c = Config.from_ini(os.path.join(here, "stage2_v3.ini"))
+    assert c.train.batch_size == 4 and c.train.stage == 2
+
+
+def test_make_task_picks_the_stage():
+    from flow2stereo_tf.train_tasks import TeacherTask
+    assert isinstance(make_task(Config()), TeacherTask)
+    assert isinstance(make_task(cfg()), StudentTask)
+
+
+# ----------------------------------------------------------------------------- data
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """A 64x128 world whose first sample gets the EXACT maps as its 'teacher proxies'."""
+    from flow2stereo_tf.data.kitti import find_multiview_samples
+    from flow2stereo_tf.data.synthetic import render_world
+
+    root = tmp_path_factory.mktemp("world")
+    render_world(str(root), scenes=1, size=(64, 128), seed=2, correspondences="first")
+    sample = [s for s in find_multiview_samples(str(root), "training") if s.frame == 0][0]
+    z = np.load(root / "correspondences" / "000000_00.npz")
+    exact = tmp_path_factory.mktemp("exact_proxies")
+    proxies.write_proxy_file(proxies.proxy_path(str(exact), sample.name),
+                             {p: z[f"flow_{p[0]}_{p[1]}"] for p in PAIRS},
+                             {p: z[f"valid_{p[0]}_{p[1]}"] for p in PAIRS})
+    return {"root": str(root), "sample": sample, "exact": str(exact)}
+
+
+def data_config(world, **values):
+    base = {"data.dataset": "synthetic", "data.root": world["root"], "data.splits": "training",
+            "data.crop_height": 64, "data.crop_width": 128, "self_supervision.proxy_dir": world["exact"],
+            "self_supervision.init_from_teacher": False}
+    base.update(values)
+    return cfg(**base)
+
+
+def warp_error(batch, pair, flow_pair=None):
+    i, j = pair
+    flow_pair = flow_pair or pair
+    im1, im2 = batch[f"image_{i}"][0], batch[f"image_{j}"][0]
+    flow = batch[proxies.flow_key(flow_pair)][0]
+    mask = batch[proxies.conf_key(flow_pair)][0, ..., 0] > 0.5
+    h, w = mask.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    sx, sy = xs + flow[..., 0], ys + flow[..., 1]
+    inside = mask & (sx >= 0) & (sx <= w - 1) & (sy >= 0) & (sy <= h - 1)
+    warped = np.stack([map_coordinates(im2[..., c], [sy, sx], order=1) for c in range(3)], -1)
+    return float(np.abs(im1 - warped)[inside].mean())
+
+
+def first_batch(config, world):
+    task = StudentTask(config, samples=[world["sample"]])
+    batch = next(iter(task.dataset(seed=0, global_batch_size=1)))
+    return {k: v.numpy() for k, v in batch.items()}
+
+
+def test_proxy_dataset_applies_crop_and_flips_consistently(world):
+    plain = first_batch(data_config(world, **{"data.flip_horizontal": 0.0, "data.flip_vertical": 0.0}), world)
+    flipped = first_batch(data_config(world, **{"data.flip_horizontal": 1.0, "data.flip_vertical": 1.0}), world)
+    assert plain["flow_1_2"].shape == (1, 64, 128, 2) and plain["conf_1_2"].shape == (1, 64, 128, 1)
+    assert plain["task_seed"].shape == (1, 2)
+    # Horizontal flip + view swap: new I1 is the mirrored old I2 (and vertically flipped).
+    np.testing.assert_array_equal(flipped["image_1"][0], plain["image_2"][0, ::-1, ::-1])
+    np.testing.assert_array_equal(flipped["conf_1_3"][0], plain["conf_2_4"][0, ::-1, ::-1])
+    np.testing.assert_allclose(flipped["flow_1_2"][0], -plain["flow_2_1"][0, ::-1, ::-1])
+    for p in [(1, 3), (3, 1), (2, 4), (4, 2), (1, 2), (2, 1), (1, 4), (3, 2)]:
+        base = warp_error(plain, p)
+        assert warp_error(flipped, p) <= 1.2 * base + 0.005, p
+    # Power: the un-swapped relabelling (the old name's map) does not map the flipped images.
+    wrong = {**flipped, "flow_1_3": -flipped["flow_1_3"]}
+    assert warp_error(wrong, (1, 3)) > 2 * warp_error(flipped, (1, 3))
+
+
+def test_online_targets_equal_offline_proxies(world, tmp_path):
+    from flow2stereo_tf.checkpoint import build_model
+
+    tf.keras.utils.set_random_seed(3)
+    teacher = build_model()
+    proxies.generate_proxies(teacher, [world["sample"]], str(tmp_path), progress=False)
+    no_aug = {"data.flip_horizontal": 0.0, "data.flip_vertical": 0.0, "data.channel_permutation": False,
+              "self_supervision.proxy_dir": str(tmp_path)}
+    offline = first_batch(data_config(world, **no_aug), world)
+    online_task = StudentTask(data_config(world, **no_aug, **{"self_supervision.proxy_mode": "online"}),
+                              samples=[world["sample"]], teacher=teacher)
+    batch = next(iter(online_task.dataset(0, 1)))
+    assert "flow_1_2" not in batch
+    images = {v: batch[f"image_{v}"] for v in (1, 2, 3, 4)}
+    flows, masks = online_task.targets(images, batch, 1)
+    for p in PAIRS:
+        assert np.abs(flows[p].numpy() - offline[proxies.flow_key(p)]).max() <= 1 / 128 + 1e-4
+        assert (masks[p].numpy() == offline[proxies.conf_key(p)]).mean() > 0.99
+
+
+# ----------------------------------------------------------------------------- the loop
+def test_student_starts_from_the_teacher_and_trains_two_steps(world, tmp_path):
+    from flow2stereo_tf.checkpoint import build_model, save_model
+    from flow2stereo_tf.train import train
+
+    tf.keras.utils.set_random_seed(4)
+    teacher = build_model()
+    save_model(teacher, None, str(tmp_path / "teacher"))
+    config = data_config(world, **{
+        "self_supervision.teacher_checkpoint": str(tmp_path / "teacher"),
+        "self_supervision.init_from_teacher": True,
+        "self_supervision.patch_height": 48, "self_supervision.patch_width": 96,
+        "self_supervision.noise_probability": 1.0, "self_supervision.scale_probability": 1.0,
+        "self_supervision.scale_min": 0.7, "self_supervision.scale_max": 0.9,
+        "train.batch_size": 1, "train.steps": 2, "train.log_every": 1, "train.checkpoint_every": 0,
+        "train.image_summary_every": 0, "train.deterministic": True})
+    task = StudentTask(config, samples=[world["sample"]])
+    student = task.build_model()
+    for a, b in zip(student.get_weights(), teacher.get_weights()):
+        np.testing.assert_array_equal(a, b)
+    result = train(config, str(tmp_path / "student"), task=StudentTask(config, samples=[world["sample"]]),
+                   progress=False)
+    assert result.final_step == 2 and result.last_checkpoint
+    assert [m["step"] for m in result.metrics] == [1, 2]
+    assert all(np.isfinite(m["self_supervision"]) and m["self_supervision"] > 0 for m in result.metrics)
+    assert os.path.isfile(tmp_path / "student" / "metrics.jsonl")
