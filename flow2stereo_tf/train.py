@@ -299,6 +299,11 @@ def _check_resumed_config(path: str, config: Config, log) -> None:
 def _prepare_determinism(train_config) -> None:
     if train_config.deterministic:
         tf.config.experimental.enable_op_determinism()
+        # Grappler's graph rewrites run under a deadline: on a loaded machine a pass
+        # can be cut short, giving a different graph and different float rounding
+        # between two runs of the same code (seen as 1-ulp loss differences).
+        # Without it the graph is a pure function of the code.
+        tf.config.optimizer.set_experimental_options({"disable_meta_optimizer": True})
     # Seeds weight init, dropout-free augmentation fallbacks and numpy/python RNGs.
     keras.utils.set_random_seed(int(train_config.seed))
 
