@@ -50,6 +50,8 @@ class DataConfig:
     flip_horizontal: float = 0.5
     flip_vertical: float = 0.5
     channel_permutation: bool = True
+    # TF1 used shuffle(5000) of decoded images; we shuffle the whole file list each
+    # epoch (deterministic, no image buffer), so only <= 1 (off) vs > 1 (on) matters.
     shuffle_buffer: int = 5000
     parallel_calls: int = -1  # -1 = tf.data.AUTOTUNE
 
@@ -120,10 +122,14 @@ class SelfSupervisionConfig:
     noise_probability: float = 0.5
     noise_type: str = "superpixel"  # "superpixel", "gaussian" or "none"
     noise_regions: int = 3
+    # Superpixels are approximated by this many random Voronoi cells per image.
+    noise_cells: int = 100
     noise_std: float = 0.1
     scale_probability: float = 0.5
     scale_min: float = 0.5
     scale_max: float = 1.0
+    # DDFlow also kept its census loss in stage 2; the paper optimises L_s only (0 = off).
+    weight_photometric: float = 0.0
 
 
 @dataclass

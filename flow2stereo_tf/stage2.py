@@ -106,16 +106,19 @@ class StudentTask(TrainTask):
       samples: optional list of FourViewSample; default: discovered under ``[data] root``.
       teacher: optional frozen teacher model for online mode (default: loaded from
         ``teacher_checkpoint`` in :meth:`build_model`).
-      num_cells: Voronoi cells of the superpixel noise (no config key yet).
-      photometric_weight: weight of an extra L_p on the student (paper: 0; DDFlow: 1).
+      num_cells: Voronoi cells of the superpixel noise (default ``[self_supervision] noise_cells``).
+      photometric_weight: weight of an extra L_p on the student (paper: 0; DDFlow: 1;
+        default ``[self_supervision] weight_photometric``).
     """
 
     name = "student"
 
     def __init__(self, config: Config, samples=None, teacher=None,
-                 num_cells: int = DEFAULT_NUM_CELLS, photometric_weight: float = 0.0):
+                 num_cells=None, photometric_weight=None):
         super().__init__(config)
         ss = config.self_supervision
+        num_cells = ss.noise_cells if num_cells is None else num_cells
+        photometric_weight = ss.weight_photometric if photometric_weight is None else photometric_weight
         if ss.proxy_mode not in ("offline", "online"):
             raise ConfigError(f"[self_supervision] proxy_mode = {ss.proxy_mode!r}: offline or online")
         self._samples = samples
