@@ -97,8 +97,12 @@ def _train(config: Config, out_dir: str) -> None:
 
 
 def _generate_proxies(config: Config, teacher_dir: str, proxy_dir: str) -> None:
+    from .checkpoint import load_model
+    from .data.kitti import find_multiview_samples
     from .proxies import generate_proxies
-    generate_proxies(teacher_dir, config, proxy_dir, progress=True)
+    samples = find_multiview_samples(config.data.root, config.data.splits)
+    generate_proxies(load_model(teacher_dir), samples, proxy_dir, config.loss.occ_alpha1,
+                     config.loss.occ_alpha2, progress=True, teacher_name=teacher_dir, log=_log)
 
 
 def _evaluate(out: str, world: str, models: Dict[str, str], config: Config) -> Dict[str, dict]:
