@@ -215,13 +215,13 @@ class TeacherTask(TrainTask):
 
 
 def make_task(config: Config) -> TrainTask:
-    """The task of ``[train] stage``: 1 = teacher; 2 = student (flow2stereo_tf.student_task)."""
+    """The task of ``[train] stage``: 1 = :class:`TeacherTask`, 2 = ``stage2.StudentTask``."""
     if config.train.stage == 1:
         return TeacherTask(config)
     try:
-        from .student_task import StudentTask  # stage 2, issue 6
+        from .stage2 import StudentTask  # stage 2 (issue 6)
     except ModuleNotFoundError as e:
-        if e.name != "flow2stereo_tf.student_task":
+        if e.name != "flow2stereo_tf.stage2":
             raise
         raise ConfigError("[train] stage = 2: the student task is not available in this version") from None
     return StudentTask(config)
