@@ -128,6 +128,22 @@ def prepare_inputs(a: tf.Tensor, b: tf.Tensor, names: Sequence[str]) -> Tuple[tf
 
 
 # ------------------------------------------------------------------ module
+class _Untracked:
+    """A plain holder: tf.Module does not track attributes that are not Trackables."""
+
+    def __init__(self, model):
+        self.model = model
+
+
+def _tf_variable(weight) -> tf.Variable:
+    """The tf.Variable behind a Keras 3 weight (``.value`` outside an autocast scope)."""
+    value = getattr(weight, "value", weight)
+    if not isinstance(value, tf.Variable):
+        raise ExportError(f"weight {weight.name} is not backed by a tf.Variable "
+                          f"({type(value).__name__}); export needs the TensorFlow backend")
+    return value
+
+
 class FlowServingModule(tf.Module):
     """A PWCFlow with the serving signatures (see the module docstring).
 
@@ -142,7 +158,13 @@ class FlowServingModule(tf.Module):
                  resize_method: str = "bilinear", asset_paths: Sequence[str] = (),
                  name: str = "flow2stereo"):
         super().__init__(name=name)
-        self.model = model
+        # The Keras model is deliberately *not* tracked: a SavedModel whose object
+        # graph holds Keras 3 layers loads in tf.saved_model.load but not in the
+        # TF1/C++ loader used by TF Serving and ``saved_model_cli run`` ("Could
+        # not find variable ...", keras-team/keras#19274, tensorflow#72963).
+        # Tracking the bare tf.Variables instead is what keras.export.ExportArchive does.
+        self._keras = _Untracked(model)
+        self.model_variables = [_tf_variable(w) for w in model.weights]
         self.size = None if size is None else (int(size[0]), int(size[1]))
         self.resize_method = resize_method
         # String variables survive save/load; plain Python attributes do not.
@@ -157,7 +179,7 @@ class FlowServingModule(tf.Module):
                                       autograph=False)
 
     def _infer(self, a, b):
-        return infer_flow(self.model, a, b, self.size, self.resize_method)
+        return infer_flow(self._keras.model, a, b, self.size, self.resize_method)
 
     def _serve(self, x, y, names, key):
         a, b = prepare_inputs(x, y, names)
