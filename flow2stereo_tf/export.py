@@ -115,10 +115,16 @@ def check_same_shape(a: tf.Tensor, b: tf.Tensor, names: Sequence[str]) -> tf.Ope
         message=f"{names[0]} and {names[1]} must have the same [B,H,W,3] shape")
 
 
+def check_not_empty(images: tf.Tensor, name: str) -> tf.Operation:
+    """An empty batch or a 0-pixel image would fail deep inside a conv with an obscure message."""
+    return tf.debugging.assert_positive(
+        tf.size(images), message=f"{name} is empty: B, H and W must all be at least 1")
+
+
 def prepare_inputs(a: tf.Tensor, b: tf.Tensor, names: Sequence[str]) -> Tuple[tf.Tensor, tf.Tensor]:
-    """Validate a pair (shape, equal shapes, float range) and return it as float32 in [0, 1]."""
+    """Validate a pair (shape, equal shapes, not empty, float range); return it as float32 in [0, 1]."""
     a, b = validate_images(a, names[0]), validate_images(b, names[1])
-    checks = [check_same_shape(a, b, names)]
+    checks = [check_same_shape(a, b, names), check_not_empty(a, names[0])]
     if a.dtype != tf.uint8:
         checks += [check_float_range(a, names[0]), check_float_range(b, names[1])]
     with tf.control_dependencies(checks):

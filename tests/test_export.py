@@ -64,6 +64,7 @@ FRESH_SCRIPT = textwrap.dedent('''
         "size_mismatch": ("flow", a, b[:, :-1]),
         "float_0_255": ("flow", a * 255.0, b),
         "disparity_rank3": ("disparity", a[0], b),
+        "empty_batch": ("flow", a[:0], b[:0]),
     }
     errors = {}
     for name, (signature, x, y) in bad.items():
@@ -172,6 +173,7 @@ def test_fresh_process_uint8_and_disparity_equal_keras(exported, inputs, fresh, 
     ("size_mismatch", ["image1 and image2 must have the same [B,H,W,3] shape"]),
     ("float_0_255", ["image1", "must be in [0, 1]", "_uint8"]),
     ("disparity_rank3", ["left", "[50,90,3]", "expected shape [?,?,?,3]"]),
+    ("empty_batch", ["image1 is empty"]),
 ])
 def test_bad_inputs_give_clear_errors(fresh, case, expected):
     meta, _ = fresh

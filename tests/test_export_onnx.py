@@ -1,0 +1,158 @@
+"""ONNX export: onnxruntime against the Keras model, dynamic sizes, the graph's ops, the CLI.
+
+The conversion tests need the optional extra (``pip install -e .[onnx]``) and
+are skipped with that reason without it; the graph checks on the TF side and
+the missing-extra message run everywhere.
+"""
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+import flow2stereo_tf as f2s
+from flow2stereo_tf import cli
+from flow2stereo_tf.checkpoint import load_model, save_model
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.export import ExportError, with_correlation
+from flow2stereo_tf.export_onnx import (check_onnx_friendly, onnx_function, require_tf2onnx,
+                                        tf_op_types)
+
+HAVE_EXTRA = all(importlib.util.find_spec(m) is not None for m in ("tf2onnx", "onnx", "onnxruntime"))
+needs_extra = pytest.mark.skipif(
+    not HAVE_EXTRA, reason="ONNX extra not installed (pip install -e .[onnx]: tf2onnx, onnxruntime)")
+
+SIZES = [(50, 90), (100, 150)]  # not multiples of 64; inference at 64x128 and 128x192
+# onnxruntime's conv/reduce kernels round differently from TF's oneDNN ones, and
+# a randomly initialised PWC-Net amplifies rounding: moving the input by 1e-6
+# moves its Keras flow by ~1e-4 px.  Measured ORT - Keras: max 1.6e-4 px, so the
+# max bound is 5e-4; the mean bound catches systematic errors (a wrong resize
+# convention gives ~1e-2 px).  See docs/serving.md.
+TOL_PX = 5e-4
+TOL_MEAN_PX = 2e-5
+
+
+# ------------------------------------------------------------ no extra needed
+def test_missing_extra_is_reported_with_the_install_command(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "tf2onnx", None)  # import tf2onnx -> ImportError
+    with pytest.raises(ExportError, match=r"pip install -e \.\[onnx\]"):
+        require_tf2onnx()
+    code = cli.main(["export", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "m.onnx"),
+                     "--format", "onnx"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "pip install -e .[onnx]" in err and "tf2onnx" in err and "Traceback" not in err
+
+
+def test_graph_for_onnx_has_the_shifted_correlation_only():
+    model = f2s.PWCFlow(correlation="extract_patches")
+    # the model as configured would bring ExtractImagePatches (breaks dynamic H, W in ORT)...
+    original = onnx_function(model).get_concrete_function()
+    assert "ExtractImagePatches" in tf_op_types(original)
+    with pytest.raises(ExportError, match="shifted"):
+        check_onnx_friendly(original)
+    # ...the export's copy has none, keeps the weights, and resizes with align_corners
+    swapped = with_correlation(model, "shifted")
+    assert swapped.correlation_implementation == "shifted"
+    for a, b in zip(swapped.get_weights(), model.get_weights()):
+        np.testing.assert_array_equal(a, b)
+    ops = tf_op_types(onnx_function(swapped).get_concrete_function())
+    assert "ExtractImagePatches" not in ops
+    assert "ResizeBilinear" in ops
+
+
+# ------------------------------------------------------------ conversion
+@pytest.fixture(scope="module")
+def onnx_export(tmp_path_factory):
+    """(Keras model, .onnx path) from ``flow2stereo export --format onnx`` of an extract_patches model."""
+    if not HAVE_EXTRA:
+        pytest.skip("ONNX extra not installed (pip install -e .[onnx]: tf2onnx, onnxruntime)")
+    tf.keras.utils.set_random_seed(11)
+    root = tmp_path_factory.mktemp("onnx")
+    config = Config().override({"model.correlation": "extract_patches"})
+    model_dir = save_model(f2s.PWCFlow(correlation="extract_patches"), config, str(root / "model"))
+    path = str(root / "flow2stereo.onnx")
+    assert cli.main(["export", "--checkpoint", model_dir, "--out", path, "--format", "onnx"]) == 0
+    model = load_model(model_dir)
+    assert model.correlation_implementation == "extract_patches"  # the export swapped it itself
+    return model, path
+
+
+@pytest.fixture(scope="module")
+def session(onnx_export):
+    import onnxruntime as ort
+    return ort.InferenceSession(onnx_export[1], providers=["CPUExecutionProvider"])
+
+
+@needs_extra
+@pytest.mark.parametrize("i", range(len(SIZES)))
+def test_onnxruntime_equals_keras_at_dynamic_sizes(onnx_export, session, i):
+    model = onnx_export[0]
+    rng = np.random.default_rng(100 + i)
+    h, w = SIZES[i]
+    batch = 2 - i
+    a = rng.random((batch, h, w, 3), dtype=np.float32)
+    b = rng.random((batch, h, w, 3), dtype=np.float32)
+    flow, disparity = session.run(["flow", "disparity"], {"image1": a, "image2": b})
+    ref = f2s.predict_flow(model, a, b)
+    assert flow.shape == ref.shape == (batch, h, w, 2)
+    assert np.abs(ref).max() > 1e-3
+    assert np.abs(flow - ref).max() <= TOL_PX
+    assert np.abs(flow - ref).mean() <= TOL_MEAN_PX
+    assert disparity.shape == (batch, h, w, 1) and disparity.min() >= 0.0
+    np.testing.assert_allclose(disparity[..., 0], f2s.predict_disparity(model, a, b), atol=TOL_PX)
+
+
+@needs_extra
+def test_onnx_graph_is_dynamic_and_documented(onnx_export):
+    import onnx
+    proto = onnx.load(onnx_export[1])
+    inputs = {i.name: i.type.tensor_type for i in proto.graph.input}
+    assert set(inputs) == {"image1", "image2"}
+    for t in inputs.values():
+        dims = t.shape.dim
+        assert t.elem_type == onnx.TensorProto.FLOAT
+        assert [d.HasField("dim_value") for d in dims] == [False, False, False, True]  # B, H, W dynamic
+        assert dims[3].dim_value == 3
+    assert {o.name for o in proto.graph.output} == {"flow", "disparity"}
+    assert not any("ExtractImagePatches" in n.name or n.op_type == "ExtractImagePatches"
+                   for n in proto.graph.node)
+    resizes = [n for n in proto.graph.node if n.op_type == "Resize"]
+    assert resizes
+    for node in resizes:
+        modes = {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
+        assert modes["coordinate_transformation_mode"] == b"align_corners"
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert meta["flow2stereo_version"] == f2s.__version__
+    assert Config.from_string(meta["config.ini"]).model.correlation == "shifted"
+
+
+@needs_extra
+@pytest.mark.parametrize("shape,dtype,expected", [
+    ((1, 50, 90, 3), np.float64, r"Actual: \(tensor\(double\)\) , expected: \(tensor\(float\)\)"),
+    ((50, 90, 3), np.float32, r"Invalid rank for input: image\d Got: 3 Expected: 4"),
+    ((1, 50, 90, 4), np.float32, r"invalid dimensions for input: image\d.*index: 3 Got: 4 Expected: 3"),
+])
+def test_onnxruntime_rejects_wrong_inputs_clearly(session, shape, dtype, expected):
+    # no Assert ops survive tf2onnx: these checks are onnxruntime's, against the declared inputs
+    a = np.zeros(shape, dtype)
+    with pytest.raises(Exception, match=expected) as info:
+        session.run(["flow"], {"image1": a, "image2": a})
+    assert "INVALID_ARGUMENT" in str(info.value)
+
+
+@needs_extra
+@pytest.mark.slow  # a second conversion (~1-2 min on 2 cores)
+def test_uint8_onnx_equals_keras(tmp_path):
+    import onnxruntime as ort
+    from flow2stereo_tf.export_onnx import export_onnx
+    tf.keras.utils.set_random_seed(12)
+    model = f2s.PWCFlow()
+    path = export_onnx(model, str(tmp_path / "u8.onnx"), input_dtype="uint8")
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 256, (1, 70, 130, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (1, 70, 130, 3), dtype=np.uint8)
+    sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    flow, = sess.run(["flow"], {"image1": a, "image2": b})
+    assert np.abs(flow - f2s.predict_flow(model, a, b)).max() <= TOL_PX
