@@ -132,7 +132,7 @@ def test_onnx_graph_is_dynamic_and_documented(onnx_export):
 @pytest.mark.parametrize("shape,dtype,expected", [
     ((1, 50, 90, 3), np.float64, r"Actual: \(tensor\(double\)\) , expected: \(tensor\(float\)\)"),
     ((50, 90, 3), np.float32, r"Invalid rank for input: image\d Got: 3 Expected: 4"),
-    ((1, 50, 90, 4), np.float32, r"invalid dimensions for input: image\d.*index: 3 Got: 4 Expected: 3"),
+    ((1, 50, 90, 4), np.float32, r"(?s)invalid dimensions for input: image\d.*index: 3 Got: 4 Expected: 3"),
 ])
 def test_onnxruntime_rejects_wrong_inputs_clearly(session, shape, dtype, expected):
     # no Assert ops survive tf2onnx: these checks are onnxruntime's, against the declared inputs
