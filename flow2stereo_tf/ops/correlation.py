@@ -37,13 +37,13 @@ def cost_volume_extract_patches(x1: tf.Tensor, x2: tf.Tensor, max_displacement: 
 def cost_volume_shifted(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4) -> tf.Tensor:
     """[B,H,W,C] x2 -> [B,H,W,(2d+1)^2] via zero padding and (2d+1)^2 shifted slices."""
     d = max_displacement
-    shape = tf.shape(x1)
-    height, width = shape[1], shape[2]
     padded = tf.pad(x2, [[0, 0], [d, d], [d, d], [0, 0]])
     out = []
     for dy in range(-d, d + 1):
         for dx in range(-d, d + 1):
-            window = padded[:, d + dy:d + dy + height, d + dx:d + dx + width, :]
+            # Static slice bounds (negative ends) instead of ends computed from
+            # tf.shape: same numbers, and a much smaller graph for ONNX export.
+            window = padded[:, d + dy:(dy - d) or None, d + dx:(dx - d) or None, :]
             out.append(tf.reduce_sum(x1 * window, axis=-1))
     return tf.stack(out, axis=-1)
 
