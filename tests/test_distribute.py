@@ -1,0 +1,104 @@
+"""tf.distribute and mixed precision with the real teacher (issue 8).
+
+The 2-replica check runs in a subprocess: logical CPU devices must be configured
+before TensorFlow initialises its devices.
+"""
+import os
+import subprocess
+import sys
+import textwrap
+
+import keras
+import numpy as np
+import pytest
+import tensorflow as tf
+
+import flow2stereo_tf as f2s
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.distribute import precision_policy
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
+    """One stage-1 step (PWCFlow, 12 pairs, L_p + L_q + L_t) on 2 logical CPUs x batch 1
+    gives the same weights as one step on 1 device x batch 2."""
+    world = tmp_path / "world"
+    script = textwrap.dedent(f"""
+        import numpy as np, tensorflow as tf
+        cpu = tf.config.list_physical_devices("CPU")[0]
+        tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
+        from flow2stereo_tf.config import Config
+        from flow2stereo_tf.data.synthetic import render_world
+        from flow2stereo_tf.train import train
+        render_world({str(world)!r}, scenes=1, size=(64, 128), seed=3, difficulty="easy",
+                     correspondences="none")
+        weights, losses = {{}}, {{}}
+        for strategy in ("default", "mirrored"):
+            cfg = Config().override({{
+                "data.root": {str(world)!r}, "data.splits": "training", "data.crop_height": 64,
+                "data.crop_width": 128, "train.batch_size": 2, "train.steps": 1,
+                "train.learning_rate": 1e-3, "train.strategy": strategy, "train.seed": 5,
+                "train.deterministic": True, "train.checkpoint_every": 1, "train.log_every": 1}})
+            r = train(cfg, {str(tmp_path)!r} + "/" + strategy, progress=False, log=lambda m: None)
+            reader = tf.train.load_checkpoint(r.last_checkpoint)
+            names = [n for n in reader.get_variable_to_shape_map() if "kernel" in n and "/m/" not in n
+                     and "/v/" not in n and "OPTIMIZER_SLOT" not in n]
+            weights[strategy] = {{n: reader.get_tensor(n) for n in names}}
+            losses[strategy] = r.metrics[0]["loss"]
+        a, b = weights["default"], weights["mirrored"]
+        assert a.keys() == b.keys() and len(a) >= 49, len(a)
+        worst = max(float(np.max(np.abs(a[n] - b[n]))) for n in a)
+        rel = abs(losses["default"] - losses["mirrored"]) / abs(losses["default"])
+        print("loss", losses, "rel", rel, "max weight diff", worst)
+        assert rel < 1e-5, rel
+        assert worst < 1e-5, worst
+        print("OK")
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=600, cwd=REPO, env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "2"})
+    assert proc.returncode == 0 and "OK" in proc.stdout, proc.stdout + proc.stderr[-3000:]
+
+
+@pytest.mark.parametrize("policy", ["mixed_bfloat16", "mixed_float16"])
+def test_mixed_precision_keeps_flows_and_losses_float32(policy, rng):
+    from flow2stereo_tf.geometry import forward_all_pairs
+    from flow2stereo_tf.losses import confidence_masks, teacher_loss
+    keras.utils.set_random_seed(0)
+    ref = f2s.PWCFlow()
+    with precision_policy(policy):
+        model = f2s.PWCFlow()
+    assert keras.mixed_precision.global_policy().name == "float32"  # restored
+    model.set_weights(ref.get_weights())
+    assert model.feature_extractor.conv1_1.compute_dtype != "float32"
+    assert all(w.dtype == "float32" for w in model.weights)  # variables stay float32
+    images = [tf.constant(rng.random((1, 64, 96, 3)).astype(np.float32)) for _ in range(4)]
+    outs = forward_all_pairs(model, images)
+    flows = {p: o["full_res"] for p, o in outs.items()}
+    assert all(f.dtype == tf.float32 for f in flows.values())
+    loss = teacher_loss(images, flows, confidence_masks(flows), Config().loss)
+    assert all(v.dtype == tf.float32 and np.isfinite(v.numpy()) for v in loss.values())
+    # 16-bit compute stays close to float32 on the same weights (coarse levels: few rounding steps)
+    out32 = ref([images[0], images[1]])
+    out16 = model([images[0], images[1]])
+    diff = np.abs(out32["level_4"].numpy() - out16["level_4"].numpy()).mean()
+    scale = np.abs(out32["level_4"].numpy()).mean()
+    assert diff < 0.1 * scale + 0.05, (diff, scale)
+
+
+def test_mixed_float16_uses_loss_scaling():
+    from flow2stereo_tf.distribute import make_optimizer
+    with precision_policy("mixed_float16"):
+        opt = make_optimizer(Config().override({"train.precision": "mixed_float16"}).train)
+    assert isinstance(opt, keras.optimizers.LossScaleOptimizer)
+    with precision_policy("float32"):
+        opt = make_optimizer(Config().train)
+    assert not isinstance(opt, keras.optimizers.LossScaleOptimizer)
+
+
+def test_jit_compiled_forward_matches_graph_forward(rng):
+    model = f2s.PWCFlow()
+    a, b = (tf.constant(rng.random((1, 64, 128, 3)).astype(np.float32)) for _ in range(2))
+    graph = tf.function(lambda x, y: model([x, y])["level_3"])(a, b).numpy()
+    xla = tf.function(lambda x, y: model([x, y])["level_3"], jit_compile=True)(a, b).numpy()
+    np.testing.assert_allclose(xla, graph, atol=1e-3)

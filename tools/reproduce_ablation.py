@@ -1,0 +1,236 @@
+"""Reproduce the paper's ablation (Table 1, and Table 3's stereo columns) end to end.
+
+    python tools/reproduce_ablation.py --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
+    python tools/reproduce_ablation.py --scale paper --root /data/kitti --eval-root /data/kitti_eval
+
+Rows: the four stage-1 teachers (L_p; L_p+L_q; L_p+L_t; L_p+L_q+L_t, from configs/stage1_*.ini),
+then the four stage-2 students v1..v4 (configs/stage2_v*.ini) initialised from and supervised by
+the best teacher (lowest flow EPE-noc: the paper judges stage 1 on confident, mostly
+non-occluded pixels), plus the zero-flow and OpenCV baselines.  Every model is evaluated with
+``flow2stereo_tf.evaluate`` (flow: left t -> t+1; stereo: d = max(-u, 0) of left -> right).
+
+Scales:
+  tiny   a smoke test of the script (minutes);
+  cpu    the synthetic world on 2 CPU cores, about an hour;
+  short  a shorter CPU run (~35 min) with the same structure;
+  paper  the paper's recipe (configs/ as they are: 320x896 crops, 400k/300k steps) on the
+         KITTI multi-view root given by --root; needs GPUs and days.
+
+The script resumes: finished runs, proxies and evaluations are skipped on a re-run.  It ends
+with the paper's claims, each reported as HOLDS or DOES NOT HOLD with the numbers, and writes
+``OUT/ablation.{json,md}``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = os.path.join(REPO, "configs")
+
+TEACHERS = [("L_p", "stage1_lp"), ("L_p+L_q", "stage1_lp_lq"), ("L_p+L_t", "stage1_lp_lt"),
+            ("L_p+L_q+L_t", "stage1_lp_lq_lt")]
+STUDENTS = [("v1", "stage2_v1"), ("v2", "stage2_v2"), ("v3", "stage2_v3"), ("v4", "stage2_v4")]
+
+# world: (scenes, size, difficulty); crop, patch; steps; learning rates; student batch.
+SCALES = {
+    "tiny": dict(world=(3, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
+                 teacher_steps=6, student_steps=3, teacher_lr=3e-4, student_lr=1e-4,
+                 student_batch=2, no_occlusion=3),
+    "short": dict(world=(12, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
+                  teacher_steps=300, student_steps=60, teacher_lr=3e-4, student_lr=1e-4,
+                  student_batch=2, no_occlusion=200),
+    "cpu": dict(world=(16, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
+                teacher_steps=500, student_steps=120, teacher_lr=3e-4, student_lr=1e-4,
+                student_batch=2, no_occlusion=300),
+    "paper": None,
+}
+
+
+def log(msg):
+    print(f"[ablation] {msg}", file=sys.stderr, flush=True)
+
+
+def scaled(config, scale, stage, out_dir, seed):
+    """The repo config, with data root and (for CPU scales) sizes and steps overridden."""
+    s = SCALES[scale]
+    ov = {"train.seed": seed, "eval.height": 0, "eval.width": 0}
+    if s is None:
+        return config.override(ov)
+    steps = s["teacher_steps"] if stage == 1 else s["student_steps"]
+    ov.update({
+        "data.dataset": "synthetic", "data.splits": "training",
+        "data.crop_height": s["crop"][0], "data.crop_width": s["crop"][1],
+        "train.steps": steps,
+        "train.learning_rate": s["teacher_lr"] if stage == 1 else s["student_lr"],
+        "train.decay_steps": max(steps // 2, 1),
+        "train.checkpoint_every": max(steps // 3, 1), "train.log_every": max(steps // 10, 1),
+        "train.image_summary_every": max(steps, 1),
+    })
+    if stage == 1:
+        ov["train.no_occlusion_steps"] = s["no_occlusion"]
+    else:
+        ov.update({"train.batch_size": s["student_batch"],
+                   "self_supervision.patch_height": s["patch"][0],
+                   "self_supervision.patch_width": s["patch"][1]})
+    return config.override(ov)
+
+
+def evaluate_once(name, model_dir, samples, config, cache):
+    from flow2stereo_tf.checkpoint import load_model
+    from flow2stereo_tf.evaluate import evaluate_model
+    path = os.path.join(model_dir, "ablation_eval.json")
+    if os.path.isfile(path):
+        with open(path) as f:
+            cache[name] = json.load(f)
+        return cache[name]
+    log(f"evaluating {name}")
+    res = evaluate_model(load_model(model_dir), samples, config.eval, dataset="ablation",
+                         predictor=name, progress=False)
+    with open(path, "w") as f:
+        json.dump(res, f, indent=1)
+    cache[name] = res
+    return res
+
+
+def claims(results):
+    """The paper's claims about Table 1 / Table 3, checked on our numbers."""
+    f = lambda row, k: results[row]["flow"][k]
+    s = lambda row, k: results[row]["stereo"][k]
+    out = []
+
+    def claim(text, holds, numbers):
+        out.append({"claim": text, "holds": bool(holds), "numbers": numbers})
+
+    base = f("L_p", "EPE-noc")
+    for row in ("L_p+L_q", "L_p+L_t", "L_p+L_q+L_t"):
+        claim(f"geometric constraints ({row}) lower flow EPE-noc vs L_p alone",
+              f(row, "EPE-noc") < base, f"{f(row, 'EPE-noc'):.3f} vs {base:.3f}")
+    teacher = results["best teacher"]
+    v3 = results["v3"]
+    drop_all = 1 - v3["flow"]["EPE-all"] / teacher["flow"]["EPE-all"]
+    drop_occ = 1 - v3["flow"]["EPE-occ"] / teacher["flow"]["EPE-occ"]
+    claim("self-supervision v3 lowers EPE-all and EPE-occ strongly (>= 10 %) vs its teacher",
+          drop_all >= 0.10 and drop_occ >= 0.10,
+          f"EPE-all {teacher['flow']['EPE-all']:.3f} -> {v3['flow']['EPE-all']:.3f} ({drop_all:+.1%} drop), "
+          f"EPE-occ {teacher['flow']['EPE-occ']:.3f} -> {v3['flow']['EPE-occ']:.3f} ({drop_occ:+.1%} drop)")
+    claim("v3 beats v1 and v2 (flow EPE-all)",
+          f("v3", "EPE-all") < min(f("v1", "EPE-all"), f("v2", "EPE-all")),
+          f"v1 {f('v1', 'EPE-all'):.3f}, v2 {f('v2', 'EPE-all'):.3f}, v3 {f('v3', 'EPE-all'):.3f}")
+    claim("v4 (geometric constraints in stage 2) is not better than v3 (flow EPE-all)",
+          f("v4", "EPE-all") >= f("v3", "EPE-all"),
+          f"v4 {f('v4', 'EPE-all'):.3f} vs v3 {f('v3', 'EPE-all'):.3f}")
+    claim("the L_p+L_q+L_t model gives better disparity than its L_p-only version (D1-all)",
+          s("L_p+L_q+L_t", "D1-all") < s("L_p", "D1-all"),
+          f"{s('L_p+L_q+L_t', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
+    claim("the final model (v3 student) gives better disparity than the L_p-only teacher (D1-all)",
+          s("v3", "D1-all") < s("L_p", "D1-all"),
+          f"{s('v3', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scale", choices=sorted(SCALES), default="cpu")
+    p.add_argument("--out", default="runs/ablation")
+    p.add_argument("--root", default="", help="training root (default: a synthetic world rendered into OUT/world)")
+    p.add_argument("--eval-root", default="", help="evaluation root (default: the training root)")
+    p.add_argument("--eval-dataset", default="", help="kitti2015 | kitti2012 | synthetic (default by scale)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+
+    from flow2stereo_tf.baselines import baseline_results
+    from flow2stereo_tf.checkpoint import load_model
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+    from flow2stereo_tf.evaluate_tables import format_table, write_all
+    from flow2stereo_tf.proxies import generate_proxies
+    from flow2stereo_tf.train import train
+
+    start = time.perf_counter()
+    out = os.path.abspath(args.out)
+    os.makedirs(out, exist_ok=True)
+    scale = SCALES[args.scale]
+    root = args.root
+    if not root:
+        if scale is None:
+            raise SystemExit("--scale paper needs --root (a KITTI multi-view root)")
+        from flow2stereo_tf.data.synthetic import render_world
+        root = os.path.join(out, "world")
+        if not os.path.isfile(os.path.join(root, "world.json")):
+            scenes, size, difficulty = scale["world"]
+            log(f"rendering {scenes} scenes {size[0]}x{size[1]} ({difficulty}) -> {root}")
+            render_world(root, scenes=scenes, size=size, seed=args.seed, difficulty=difficulty,
+                         correspondences="none", workers=2, progress=True)
+    eval_dataset = args.eval_dataset or ("kitti2015" if scale is None else "synthetic")
+    samples = eval_samples(args.eval_root or root, eval_dataset)
+    results, times = {}, {}
+
+    for name, cfg_name in TEACHERS:
+        run = os.path.join(out, cfg_name)
+        cfg = scaled(Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini")), args.scale, 1, run, args.seed)
+        cfg = cfg.override({"data.root": root})
+        t0 = time.perf_counter()
+        log(f"teacher {name}: {cfg.train.steps} steps")
+        train(cfg, run, progress=True, log=log)
+        times[name] = time.perf_counter() - t0
+        evaluate_once(name, run, samples, cfg, results)
+
+    best_name, best_cfg = min(TEACHERS, key=lambda t: results[t[0]]["flow"]["EPE-noc"])
+    best_run = os.path.join(out, best_cfg)
+    results["best teacher"] = results[best_name]
+    log(f"best teacher (lowest EPE-noc): {best_name}")
+    proxy_dir = os.path.join(out, "proxies_" + best_cfg)
+    proxy_samples = find_multiview_samples(root, ("training",) if scale else ("training", "testing"))
+    generate_proxies(load_model(best_run), proxy_samples, proxy_dir, progress=True,
+                     teacher_name=best_run, log=log)
+
+    for name, cfg_name in STUDENTS:
+        run = os.path.join(out, cfg_name)
+        cfg = scaled(Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini")), args.scale, 2, run, args.seed)
+        cfg = cfg.override({"data.root": root, "self_supervision.teacher_checkpoint": best_run,
+                            "self_supervision.proxy_dir": proxy_dir})
+        t0 = time.perf_counter()
+        log(f"student {name}: {cfg.train.steps} steps")
+        train(cfg, run, progress=True, log=log)
+        times[name] = time.perf_counter() - t0
+        evaluate_once(name, run, samples, cfg, results)
+
+    cfg_eval = Config().override({"eval.height": 0, "eval.width": 0}).eval
+    base_path = os.path.join(out, "baselines.json")
+    if os.path.isfile(base_path):
+        with open(base_path) as f:
+            base = json.load(f)
+    else:
+        base = baseline_results(samples, cfg_eval, dataset=eval_dataset, progress=False,
+                                num_disparities=64 if scale else 128)
+        with open(base_path, "w") as f:
+            json.dump(base, f, indent=1)
+    results.update(base)
+
+    order = ["zero_flow", "opencv"] + [n for n, _ in TEACHERS] + [n for n, _ in STUDENTS]
+    labels = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS / SGBM"}
+    labels.update({n: f"stage 1: {n}" for n, _ in TEACHERS})
+    labels.update({n: f"stage 2 {n} (teacher {best_name})" for n, _ in STUDENTS})
+    rows = [(labels[k], results[k]) for k in order]
+    title = f"Ablation (Table 1 / Table 3 columns), scale {args.scale}, data {eval_dataset}"
+    write_all(out, "ablation", rows, title=title)
+    checked = claims(results)
+    seconds = time.perf_counter() - start
+    with open(os.path.join(out, "ablation.json"), "w") as f:
+        json.dump({"results": results, "claims": checked, "seconds": seconds, "scale": args.scale,
+                   "train_seconds": times, "best_teacher": best_name}, f, indent=1)
+    print(format_table(rows, title=title))
+    print("\nThe paper's claims on these numbers:")
+    for c in checked:
+        print(f"  [{'HOLDS' if c['holds'] else 'DOES NOT HOLD'}] {c['claim']}: {c['numbers']}")
+    print(f"\ntotal {seconds / 60:.1f} min; outputs in {out}")
+
+
+if __name__ == "__main__":
+    main()
