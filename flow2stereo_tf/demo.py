@@ -32,8 +32,8 @@ DEFAULT_OUT = "flow2stereo_demo"
 
 # The demo's scale: (world size, scenes, crop, teacher steps, student steps, student patch).
 PRESETS = {
-    "default": dict(size=(128, 320), scenes=12, crop=(96, 256), teacher_steps=600,
-                    student_steps=250, patch=(80, 224), eval_scenes=12),
+    "default": dict(size=(64, 192), scenes=12, crop=(64, 192), teacher_steps=420,
+                    student_steps=100, patch=(48, 160), eval_scenes=12),
     "quick": dict(size=(64, 192), scenes=3, crop=(64, 192), teacher_steps=20,
                   student_steps=8, patch=(48, 160), eval_scenes=3),
 }
@@ -48,6 +48,10 @@ def teacher_config(world: str, preset: Dict, seed: int) -> Config:
         "train.stage": 1, "train.batch_size": 1, "train.steps": preset["teacher_steps"],
         # 1e-4 halved every 50k is the paper's; a few hundred CPU steps need a faster start.
         "train.learning_rate": 3e-4, "train.decay_steps": max(preset["teacher_steps"] // 2, 1),
+        # TF1's recipe from scratch: no occlusion masks at first.  A random net fails the
+        # forward-backward check almost everywhere, and with every pixel masked L_p is 0:
+        # training would stall there.
+        "train.no_occlusion_steps": int(preset["teacher_steps"] * 0.6),
         "train.checkpoint_every": max(preset["teacher_steps"] // 4, 1),
         "train.log_every": max(preset["teacher_steps"] // 20, 1),
         "train.image_summary_every": max(preset["teacher_steps"] // 2, 1),

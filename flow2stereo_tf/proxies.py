@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
@@ -132,12 +133,18 @@ def read_meta(path: str) -> dict:
     return meta
 
 
+# np.load parses .npy headers with ast.literal_eval, which is not thread-safe on
+# CPython 3.11 ("AST constructor recursion depth mismatch" when tf.data's parallel
+# map threads read proxies at once); reads are serialised.
+_NPZ_LOCK = threading.Lock()
+
+
 def read_proxy_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
     """(flows float32 [12, H, W, 2], masks float32 [12, H, W, 1]) in :data:`PAIRS` order."""
     if not os.path.isfile(path):
         raise DataError(f"teacher proxy file not found: {path} (run flow2stereo generate-proxies)")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with _NPZ_LOCK, np.load(path, allow_pickle=False) as z:
             flows = np.stack([dequantize_flow(z[flow_key(p)]) for p in PAIRS])
             masks = np.stack([z[conf_key(p)] for p in PAIRS]).astype(np.float32)[..., None]
     except (OSError, ValueError, KeyError) as e:

@@ -248,9 +248,17 @@ def main():
     args = p.parse_args()
     skip = set(filter(None, args.skip.split(",")))
 
+    class Rows(list):
+        """Rows also printed as they are measured, so an interrupted run still reports."""
+        def __iadd__(self, new):
+            for r in new:
+                print("  " + " | ".join(str(c) for c in r), flush=True)
+            self.extend(new)
+            return self
+
     print(f"device: {device_description()}; TF {tf.__version__}; "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
-    rows = []
+    rows = Rows()
     conv32 = conv_ceiling_gflops(tf.float32, args.repeats)
     if "ceilings" not in skip:
         rows += [("fp32 3x3 conv [4,96,320,64]->128 (ceiling)", "", f"{conv32:.0f}", ""),
