@@ -74,9 +74,19 @@ class _ConvStack:
     """Convs are kept as named attributes (not a list) so that both Keras and
     tf.train.Checkpoint track them; ``convs`` gives them in order."""
 
+    in_channels = 3
+
     @property
     def convs(self):
         return [getattr(self, n) for n in self._conv_names]
+
+    def build(self, input_shape=None):
+        # Input widths are known in advance, so every weight exists before the first call.
+        channels = self.in_channels
+        for conv in self.convs:
+            conv.build((None, None, None, channels))
+            channels = conv.filters
+        self.built = True
 
 
 class FeaturePyramid(_ConvStack, keras.layers.Layer):
@@ -95,13 +105,6 @@ class FeaturePyramid(_ConvStack, keras.layers.Layer):
                 setattr(self, f"conv{level}_{j}", _conv(ch, f"conv{level}_{j}", strides=stride))
                 names.append(f"conv{level}_{j}")
         self._conv_names = tuple(names)
-
-    def build(self, input_shape=None):
-        channels = 3
-        for conv in self.convs:
-            conv.build((None, None, None, channels))
-            channels = conv.filters
-        self.built = True
 
     def call(self, images):
         features: Dict[int, tf.Tensor] = {}
@@ -131,13 +134,6 @@ class FlowEstimator(_ConvStack, keras.layers.Layer):
             setattr(self, f"conv{i + 1}", _conv(c, f"conv{i + 1}"))
         self._conv_names = tuple(f"conv{i + 1}" for i in range(len(ESTIMATOR_CHANNELS)))
 
-    def build(self, input_shape=None):
-        channels = self.in_channels
-        for conv in self.convs:
-            conv.build((None, None, None, channels))
-            channels = conv.filters
-        self.built = True
-
     def call(self, x):
         for conv in self.convs[:-1]:
             x = lrelu(conv(x))
@@ -158,13 +154,6 @@ class ContextNetwork(_ConvStack, keras.layers.Layer):
         for i, (c, d) in enumerate(zip(CONTEXT_CHANNELS, CONTEXT_DILATIONS)):
             setattr(self, f"dilated_conv{i + 1}", _conv(c, f"dilated_conv{i + 1}", dilation=d))
         self._conv_names = tuple(f"dilated_conv{i + 1}" for i in range(len(CONTEXT_CHANNELS)))
-
-    def build(self, input_shape=None):
-        channels = self.in_channels
-        for conv in self.convs:
-            conv.build((None, None, None, channels))
-            channels = conv.filters
-        self.built = True
 
     def call(self, x):
         for conv in self.convs[:-1]:

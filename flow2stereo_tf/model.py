@@ -56,11 +56,56 @@ def _check_images(images: Sequence[tf.Tensor], count: int) -> list:
     return out
 
 
-class _Estimators:
+class _PyramidNetwork(keras.Model):
+    """What the DDFlow and SelFlow networks share: pyramid, per-level estimators,
+    context network, correlation, config.  Subclasses define ``estimate`` and ``call``."""
+
+    # (extra estimator input channels besides the level's features, context input
+    # channels, whether the correlation normalises its inputs itself)
+    _estimator_extra = CV_CHANNELS + 2
+    _context_in = 32 + 2
+    _correlation_normalizes = False
+
+    def __init__(self, correlation: str = "auto", normalize_images: bool = False,
+                 name: str = "pwc", **kwargs):
+        super().__init__(name=name, **kwargs)
+        self.correlation_implementation = resolve_correlation(correlation)
+        self._correlation_setting = correlation
+        self.normalize_images = bool(normalize_images)
+        self.feature_extractor = FeaturePyramid()
+        self.correlation = Correlation(4, normalize=self._correlation_normalizes,
+                                       implementation=self.correlation_implementation,
+                                       name="correlation")
+        for level in LEVELS:  # attributes, not a list: see layers._ConvStack
+            setattr(self, f"estimator_level_{level}",
+                    FlowEstimator(level, self._estimator_extra + PYRAMID_CHANNELS[level]))
+        self.context_network = ContextNetwork(self._context_in)
+        for layer in [self.feature_extractor, self.context_network] + self.estimators:
+            layer.build()
+        # Every weight exists now, so count_params() and weight loading work before a call.
+        self.built = True
+
+    def build(self, input_shape=None):
+        self.built = True
+
     @property
     def estimators(self):
         """The per-level estimators, coarse (6) to fine (2)."""
         return [getattr(self, f"estimator_level_{level}") for level in LEVELS]
+
+    def pyramid(self, images: tf.Tensor) -> Dict[int, tf.Tensor]:
+        """[N, H, W, 3] images -> ``{level: [N, h_l, w_l, C_l]}`` for levels 2..6."""
+        if self.normalize_images:
+            images = standardize_images(images)
+        return self.feature_extractor(images)
+
+    def get_config(self):
+        return {"name": self.name, "correlation": self._correlation_setting,
+                "normalize_images": self.normalize_images}
+
+    @classmethod
+    def from_config(cls, config):
+        return cls(**config)
 
 
 def _float32(outputs: Dict[str, tf.Tensor]) -> Dict[str, tf.Tensor]:
@@ -68,7 +113,7 @@ def _float32(outputs: Dict[str, tf.Tensor]) -> Dict[str, tf.Tensor]:
     return {k: tf.cast(v, tf.float32) for k, v in outputs.items()}
 
 
-class PWCFlow(_Estimators, keras.Model):
+class PWCFlow(_PyramidNetwork):
     """DDFlow's 2-frame PWC-Net (also the network of every Flow2Stereo pair).
 
     Call: ``model([image1, image2], training=False)`` with float images in
@@ -84,36 +129,11 @@ class PWCFlow(_Estimators, keras.Model):
 
     def __init__(self, correlation: str = "auto", normalize_images: bool = False,
                  name: str = "pwc_flow", **kwargs):
-        super().__init__(name=name, **kwargs)
-        self.correlation_implementation = resolve_correlation(correlation)
-        self._correlation_setting = correlation
-        self.normalize_images = bool(normalize_images)
-        self.feature_extractor = FeaturePyramid()
         # DDFlow normalises x1 and the warped x2 itself (the normalised x1 also
         # feeds the estimator), so the correlation must not normalise again.
-        self.correlation = Correlation(4, normalize=False,
-                                       implementation=self.correlation_implementation,
-                                       name="correlation")
-        for level in LEVELS:  # attributes, not a list: see layers._ConvStack
-            setattr(self, f"estimator_level_{level}", FlowEstimator(level, CV_CHANNELS + PYRAMID_CHANNELS[level] + 2))
-        self.context_network = ContextNetwork(32 + 2)
-        self.feature_extractor.build()
-        for layer in self.estimators:
-            layer.build()
-        self.context_network.build()
-        # Every weight exists now, so count_params() and weight loading work before a call.
-        self.built = True
-
-    def build(self, input_shape=None):
-        self.built = True
+        super().__init__(correlation, normalize_images, name=name, **kwargs)
 
     # -------------------------------------------------------------- pieces
-    def pyramid(self, images: tf.Tensor) -> Dict[int, tf.Tensor]:
-        """[N, H, W, 3] images -> ``{level: [N, h_l, w_l, C_l]}`` for levels 2..6."""
-        if self.normalize_images:
-            images = standardize_images(images)
-        return self.feature_extractor(images)
-
     def estimate(self, features_1: Dict[int, tf.Tensor], features_2: Dict[int, tf.Tensor],
                  image_size) -> Dict[str, tf.Tensor]:
         """Coarse-to-fine flow from image 1 to image 2 given both pyramids.
@@ -159,16 +179,8 @@ class PWCFlow(_Estimators, keras.Model):
         f2 = {k: v[batch:] for k, v in feats.items()}
         return self.estimate(f1, f2, tf.shape(image1)[1:3])
 
-    def get_config(self):
-        return {"name": self.name, "correlation": self._correlation_setting,
-                "normalize_images": self.normalize_images}
 
-    @classmethod
-    def from_config(cls, config):
-        return cls(**config)
-
-
-class SelFlowNet(_Estimators, keras.Model):
+class SelFlowNet(_PyramidNetwork):
     """SelFlow's 3-frame network: frames (t-1, t, t+1) in, two flows out.
 
     Call: ``model([image0, image1, image2])`` (float [B,H,W,3] in [0,1]) returns
@@ -184,34 +196,13 @@ class SelFlowNet(_Estimators, keras.Model):
     is *not* residual.
     """
 
+    _estimator_extra = 2 * CV_CHANNELS + 4
+    _context_in = 2 * 32 + 4
+    _correlation_normalizes = True  # SelFlow normalises inside compute_cost_volume
+
     def __init__(self, correlation: str = "auto", normalize_images: bool = False,
                  name: str = "selflow", **kwargs):
-        super().__init__(name=name, **kwargs)
-        self.correlation_implementation = resolve_correlation(correlation)
-        self._correlation_setting = correlation
-        self.normalize_images = bool(normalize_images)
-        self.feature_extractor = FeaturePyramid()
-        self.correlation = Correlation(4, normalize=True,
-                                       implementation=self.correlation_implementation,
-                                       name="correlation")
-        for level in LEVELS:  # attributes, not a list: see layers._ConvStack
-            setattr(self, f"estimator_level_{level}", FlowEstimator(level, 2 * CV_CHANNELS + PYRAMID_CHANNELS[level] + 4))
-        self.context_network = ContextNetwork(2 * 32 + 4)
-        self.feature_extractor.build()
-        for layer in self.estimators:
-            layer.build()
-        self.context_network.build()
-        # Every weight exists now, so count_params() and weight loading work before a call.
-        self.built = True
-
-    def build(self, input_shape=None):
-        self.built = True
-
-    def pyramid(self, images: tf.Tensor) -> Dict[int, tf.Tensor]:
-        """[N, H, W, 3] images -> ``{level: [N, h_l, w_l, C_l]}`` for levels 2..6."""
-        if self.normalize_images:
-            images = standardize_images(images)
-        return self.feature_extractor(images)
+        super().__init__(correlation, normalize_images, name=name, **kwargs)
 
     def estimate(self, features_0, features_1, features_2, image_size):
         """Both flows of the centre frame; mirrors ``pyramid_processing_three_frame``."""
@@ -250,11 +241,3 @@ class SelFlowNet(_Estimators, keras.Model):
         feats = self.pyramid(tf.concat([image0, image1, image2], axis=0))
         split = [{k: v[i * batch:(i + 1) * batch] for k, v in feats.items()} for i in range(3)]
         return self.estimate(split[0], split[1], split[2], tf.shape(image1)[1:3])
-
-    def get_config(self):
-        return {"name": self.name, "correlation": self._correlation_setting,
-                "normalize_images": self.normalize_images}
-
-    @classmethod
-    def from_config(cls, config):
-        return cls(**config)
