@@ -31,6 +31,7 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
         from flow2stereo_tf.config import Config
         from flow2stereo_tf.data.synthetic import render_world
         from flow2stereo_tf.train import train
+        from flow2stereo_tf.checkpoint import load_model
         render_world({str(world)!r}, scenes=1, size=(64, 128), seed=3, difficulty="easy",
                      correspondences="none")
         weights, losses = {{}}, {{}}
@@ -38,21 +39,21 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
             cfg = Config().override({{
                 "data.root": {str(world)!r}, "data.splits": "training", "data.crop_height": 64,
                 "data.crop_width": 128, "train.batch_size": 2, "train.steps": 1,
-                "train.learning_rate": 1e-3, "train.strategy": strategy, "train.seed": 5,
+                "train.learning_rate": 0.1, "train.epsilon": 1.0, "train.strategy": strategy, "train.seed": 5,
                 "train.deterministic": True, "train.checkpoint_every": 1, "train.log_every": 1}})
             r = train(cfg, {str(tmp_path)!r} + "/" + strategy, progress=False, log=lambda m: None)
-            reader = tf.train.load_checkpoint(r.last_checkpoint)
-            names = [n for n in reader.get_variable_to_shape_map() if "kernel" in n and "/m/" not in n
-                     and "/v/" not in n and "OPTIMIZER_SLOT" not in n]
-            weights[strategy] = {{n: reader.get_tensor(n) for n in names}}
+            weights[strategy] = load_model(r.out_dir).get_weights()
             losses[strategy] = r.metrics[0]["loss"]
         a, b = weights["default"], weights["mirrored"]
-        assert a.keys() == b.keys() and len(a) >= 49, len(a)
-        worst = max(float(np.max(np.abs(a[n] - b[n]))) for n in a)
+        assert len(a) == len(b) == 98, len(a)
+        diff = np.concatenate([np.abs(x - y).ravel() for x, y in zip(a, b)])
         rel = abs(losses["default"] - losses["mirrored"]) / abs(losses["default"])
-        print("loss", losses, "rel", rel, "max weight diff", worst)
+        # Adam's first step is lr * g / (|g| + eps): with the default eps = 1e-8 it is
+        # ~lr * sign(g), which turns rounding-level differences of near-zero gradients into
+        # 2 lr jumps; eps = 1 makes the step linear in g so equal gradients show as equal weights.
+        print("loss", losses, "rel", rel, "max weight diff", diff.max())
         assert rel < 1e-5, rel
-        assert worst < 1e-5, worst
+        assert diff.max() < 1e-6, diff.max()
         print("OK")
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,

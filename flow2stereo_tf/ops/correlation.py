@@ -19,7 +19,13 @@ IMPLEMENTATIONS = ("extract_patches", "shifted", "matmul")
 
 
 def l2_normalize(x: tf.Tensor) -> tf.Tensor:
-    """[B,H,W,C] -> the same, unit L2 norm over channels (``tf.nn.l2_normalize(x, axis=3)``)."""
+    """[B,H,W,C] -> the same, unit L2 norm over channels (``tf.nn.l2_normalize(x, axis=3)``).
+
+    16-bit inputs are normalised in float32: a sum of 192 squared features overflows
+    float16 (max 65504), and epsilon 1e-12 underflows both 16-bit types.
+    """
+    if x.dtype in (tf.float16, tf.bfloat16):
+        return tf.cast(tf.math.l2_normalize(tf.cast(x, tf.float32), axis=3, epsilon=1e-12), x.dtype)
     return tf.math.l2_normalize(x, axis=3, epsilon=1e-12)
 
 
