@@ -109,17 +109,16 @@ def _generate_proxies(config: Config, teacher_dir: str, proxy_dir: str) -> None:
                      config.loss.occ_alpha2, progress=True, teacher_name=teacher_dir, log=_log)
 
 
-def _evaluate(out: str, world: str, models: Dict[str, str], config: Config) -> Dict[str, dict]:
+def _evaluate(out: str, world: str, models: Dict[str, object], config: Config) -> Dict[str, dict]:
     from .baselines import baseline_results
-    from .checkpoint import load_model
     from .data.kitti import eval_samples
     from .evaluate import evaluate_model
 
     samples = eval_samples(world, "synthetic")
     results = {}
-    for name, path in models.items():
+    for name, model in models.items():
         _log(f"evaluating {name}")
-        results[name] = evaluate_model(load_model(path), samples, config.eval, dataset="synthetic",
+        results[name] = evaluate_model(model, samples, config.eval, dataset="synthetic",
                                        predictor=name)
     _log("evaluating the zero-flow and OpenCV baselines")
     results.update(baseline_results(samples, config.eval, dataset="synthetic",
@@ -138,8 +137,7 @@ def _write_tables(out: str, results: Dict[str, dict]) -> str:
     return format_table(rows, title=title)
 
 
-def _write_images(out: str, world: str, models: Dict[str, str], config: Config) -> None:
-    from .checkpoint import load_model
+def _write_images(out: str, world: str, models: Dict[str, object], config: Config) -> None:
     from .data.kitti import eval_samples
     from .predict import predict_disparity, predict_flow
     from .visualize import (disparity_error_image, disparity_to_color, flow_error_image,
@@ -152,8 +150,7 @@ def _write_images(out: str, world: str, models: Dict[str, str], config: Config) 
     write_png(os.path.join(images, "gt_flow.png"), flow_to_color(sample["flow_gt"], valid=sample["flow_valid_occ"]))
     write_png(os.path.join(images, "gt_disparity.png"),
               disparity_to_color(sample["disp_gt"], valid=sample["disp_valid_occ"]))
-    for name, path in models.items():
-        model = load_model(path)
+    for name, model in models.items():
         flow = predict_flow(model, sample["image_left_t"], sample["image_left_t1"])
         disp = predict_disparity(model, sample["image_left_t"], sample["image_right_t"])
         write_png(os.path.join(images, f"{name}_flow.png"), flow_to_color(flow))
@@ -164,11 +161,10 @@ def _write_images(out: str, world: str, models: Dict[str, str], config: Config) 
                   disparity_error_image(disp, sample["disp_gt"], sample["disp_valid_occ"], sample["disp_valid_noc"]))
 
 
-def _export(out: str, student_dir: str, config: Config) -> str:
-    from .checkpoint import load_model
+def _export(out: str, student, config: Config) -> str:
     from .export import export_saved_model
     path = os.path.join(out, "saved_model")
-    export_saved_model(load_model(student_dir), path, config=config)
+    export_saved_model(student, path, config=config)
     return path
 
 
@@ -195,11 +191,12 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     _log(f"stage 2: student, {preset['student_steps']} steps")
     _train(s_cfg, student_dir)
 
-    models = {"teacher": teacher_dir, "student": student_dir}
+    from .checkpoint import load_model
+    models = {"teacher": load_model(teacher_dir), "student": load_model(student_dir)}  # load once
     results = _evaluate(out, world, models, s_cfg)
     table = _write_tables(out, results)
     _write_images(out, world, models, s_cfg)
-    saved = _export(out, student_dir, s_cfg)
+    saved = _export(out, models["student"], s_cfg)
     summary = {k: results[k] for k in ("teacher", "student", "zero_flow", "opencv")}
     summary["seconds"] = round(time.perf_counter() - start, 1)
     summary["saved_model"] = saved
