@@ -40,38 +40,10 @@ def forward_rows(sizes, repeats, implementations):
 
 
 def train_step_rows(sizes, repeats):
-    try:
-        from flow2stereo_tf import geometry, losses
-        from flow2stereo_tf.config import Config
-    except ImportError as e:  # stage-1 code not installed yet
-        return [("stage-1 step", f"unavailable ({e})", "", "")]
-    cfg = Config()
-    rows = []
-    for h, w in sizes:
-        model = f2s.PWCFlow()
-        opt = tf.keras.optimizers.Adam(1e-4)
-        images = {f"image_{i}": tf.random.uniform([1, h, w, 3]) for i in range(1, 5)}
-
-        def make_step(forward):
-            @tf.function
-            def step():
-                with tf.GradientTape() as tape:
-                    outs = forward(model, images)
-                    flows = {k: v["full_res"] for k, v in outs.items()}
-                    masks = losses.confidence_masks(flows)
-                    loss = losses.teacher_loss(images, flows, masks, cfg.loss)["total"]
-                grads = tape.gradient(loss, model.trainable_variables)
-                opt.apply_gradients(zip(grads, model.trainable_variables))
-                return loss
-            return step
-
-        shared = median_ms(make_step(geometry.forward_all_pairs), repeats, warmup=1)
-        separate = median_ms(make_step(geometry.forward_pairs_separately), repeats, warmup=1)
-        gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9  # forward + backward ~ 3x forward
-        rows.append((f"stage-1 step {h}x{w} shared pyramid", f"{shared:.0f}", f"~{gflop:.0f}",
-                     f"{gflop / (shared / 1e3):.0f}"))
-        rows.append((f"stage-1 step {h}x{w} 12 separate calls", f"{separate:.0f}", "", ""))
-        rows.append((f"  ratio separate / shared {h}x{w}", f"{separate / shared:.2f}x", "", ""))
+    """Stage-1 step, shared pyramid vs 12 separate calls: the same rows as tools/bench.py."""
+    from argparse import Namespace
+    from bench import stage1_rows
+    rows, _ = stage1_rows(Namespace(checkpoint="", repeats=repeats, train_size=sizes[0]), sizes)
     return rows
 
 
@@ -88,9 +60,10 @@ def main():
     ceiling = conv_ceiling_gflops(repeats=args.repeats)
     rows = [("fp32 3x3 conv [4,96,320,64]->128 (ceiling)", "", "", f"{ceiling:.0f}")]
     rows += forward_rows(parse(args.sizes), args.repeats, args.correlations.split(","))
-    if not args.no_train_step:
-        rows += train_step_rows(parse(args.train_sizes), max(2, args.repeats // 2))
     print_table(["what", "ms (median)", "GFLOP", "GFLOP/s"], rows)
+    if not args.no_train_step:
+        print_table(["what", "ms (median)", "GFLOP/s", "note"],
+                    train_step_rows(parse(args.train_sizes), args.repeats))
     fwd = [r for r in rows if r[0].startswith("forward 384x1280")]
     if fwd:
         best = max(float(r[3]) for r in fwd)
