@@ -87,6 +87,9 @@ class TrainConfig:
     decay_rate: float = 0.5
     # TF1 recipe: the first N steps without occlusion masks (0 = off).
     no_occlusion_steps: int = 0
+    # Stage 1: L_q and L_t are off (weight 0) before this step, an L_p warm-up (0 = from the
+    # first step). From scratch they hold a random net at the trivially consistent zero flow.
+    geometric_start_step: int = 0
     checkpoint_every: int = 5000
     keep_checkpoints: int = 5
     log_every: int = 50

@@ -75,9 +75,9 @@ def check_exportable(model) -> None:
 def with_correlation(model, implementation: Optional[str]):
     """``model`` itself, or a copy with another cost-volume implementation and the same weights.
 
-    All implementations give the same numbers; "shifted" (pad + static slices)
-    is the fastest at inference and the only one tf2onnx turns into an ONNX
-    graph that runs with dynamic H and W.
+    All implementations give the same numbers; "matmul" (tiled GEMMs) is the
+    fastest at inference on CPU, "shifted" (pad + static slices) is the one
+    tf2onnx turns into an ONNX graph that runs with dynamic H and W.
     """
     if implementation is None or model.correlation_implementation == implementation:
         return model
@@ -262,7 +262,7 @@ def _prepare_out_dir(out_dir: str) -> None:
 
 def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
                        size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear",
-                       correlation: Optional[str] = "shifted", with_weights: bool = True) -> str:
+                       correlation: Optional[str] = "matmul", with_weights: bool = True) -> str:
     """Write ``model`` as a SavedModel with the flow/disparity signatures into ``out_dir``.
 
     Args:
@@ -275,7 +275,7 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
         input's size rounded up to a multiple of 64 (predict_flow's default).
       resize_method: "bilinear" (default) or "nearest", as in predict_flow.
       correlation: cost-volume implementation inside the SavedModel (same
-        numbers; "shifted" is the fastest at inference); None = the model's.
+        numbers; "matmul" is the fastest at inference); None = the model's.
       with_weights: also store ``assets/model.weights.h5`` (makes ``assets/``
         a model folder for :func:`load_model`).
 

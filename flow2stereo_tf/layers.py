@@ -24,15 +24,47 @@ CONTEXT_CHANNELS = (128, 128, 128, 96, 64, 32, 2)
 CONTEXT_DILATIONS = (1, 2, 4, 8, 16, 1, 1)
 
 
+LRELU_SLOPE = 0.2
+
+
 def lrelu(x: tf.Tensor) -> tf.Tensor:
-    """``max(x, 0.2 x)``: the original's ``utils.lrelu`` (slope 0.2, not PWC-Net's 0.1)."""
-    return tf.maximum(x, 0.2 * x)
+    """``max(x, 0.2 x)``: the original's ``utils.lrelu`` (slope 0.2, not PWC-Net's 0.1).
+
+    Written as ``tf.nn.leaky_relu`` (the same function for a slope below 1) so
+    that Grappler fuses it into the conv before it.
+    """
+    return tf.nn.leaky_relu(x, LRELU_SLOPE)
 
 
-def _conv(filters: int, name: str, strides: int = 1, dilation: int = 1) -> keras.layers.Conv2D:
-    return keras.layers.Conv2D(filters, 3, strides=strides, padding="same", dilation_rate=dilation,
-                               use_bias=True, kernel_initializer="glorot_uniform",
-                               bias_initializer="zeros", name=name)
+class FusedConv2D(keras.layers.Conv2D):
+    """A Keras Conv2D (same ``kernel``/``bias`` variables and config) whose call is
+    ``conv2d -> bias_add [-> lrelu]`` with TensorFlow ops.
+
+    Keras 3 adds the bias as a broadcast ``Add`` of a reshaped vector and the
+    activation as a separate op; Grappler's remapper only fuses the
+    ``Conv2D + BiasAdd + LeakyRelu`` pattern into one oneDNN kernel, which saves
+    two memory-bound passes over every activation (measured in tools/bench.py).
+    """
+
+    def __init__(self, *args, lrelu: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lrelu = lrelu
+
+    def call(self, inputs):
+        y = tf.nn.conv2d(inputs, self.kernel, strides=self.strides, padding="SAME",
+                         dilations=self.dilation_rate)
+        y = tf.nn.bias_add(y, self.bias)
+        return lrelu(y) if self.lrelu else y
+
+    def get_config(self):
+        return {**super().get_config(), "lrelu": self.lrelu}
+
+
+def _conv(filters: int, name: str, strides: int = 1, dilation: int = 1,
+          activation: bool = True) -> FusedConv2D:
+    return FusedConv2D(filters, 3, strides=strides, padding="same", dilation_rate=dilation,
+                       use_bias=True, kernel_initializer="glorot_uniform",
+                       bias_initializer="zeros", name=name, lrelu=activation)
 
 
 class Correlation(keras.layers.Layer):
@@ -44,12 +76,13 @@ class Correlation(keras.layers.Layer):
     Args:
       max_displacement: d (4 in the original: a 9x9 window).
       normalize: L2-normalise both inputs over channels first.
-      implementation: "extract_patches" (the original op), "shifted" or "matmul";
-        all give the same numbers (tested against a numpy brute force).
+      implementation: "extract_patches" (the original op), "shifted" or "matmul"
+        (tiled GEMMs, the fastest on CPU); all give the same numbers (tested
+        against a numpy brute force).
     """
 
     def __init__(self, max_displacement: int = 4, normalize: bool = True,
-                 implementation: str = "shifted", **kwargs):
+                 implementation: str = "matmul", **kwargs):
         super().__init__(**kwargs)
         if implementation not in IMPLEMENTATIONS:
             raise ValueError(f"unknown correlation implementation {implementation!r}")
@@ -110,7 +143,7 @@ class FeaturePyramid(_ConvStack, keras.layers.Layer):
         features: Dict[int, tf.Tensor] = {}
         x = images
         for i, conv in enumerate(self.convs):
-            x = lrelu(conv(x))
+            x = conv(x)
             level = i // 2 + 1
             if i % 2 == 1 and level >= 2:
                 features[level] = x
@@ -131,12 +164,13 @@ class FlowEstimator(_ConvStack, keras.layers.Layer):
         self.level = level
         self.in_channels = in_channels
         for i, c in enumerate(ESTIMATOR_CHANNELS):
-            setattr(self, f"conv{i + 1}", _conv(c, f"conv{i + 1}"))
+            last = i == len(ESTIMATOR_CHANNELS) - 1  # the flow conv has no activation
+            setattr(self, f"conv{i + 1}", _conv(c, f"conv{i + 1}", activation=not last))
         self._conv_names = tuple(f"conv{i + 1}" for i in range(len(ESTIMATOR_CHANNELS)))
 
     def call(self, x):
         for conv in self.convs[:-1]:
-            x = lrelu(conv(x))
+            x = conv(x)
         return x, self.convs[-1](x)
 
 
@@ -152,17 +186,24 @@ class ContextNetwork(_ConvStack, keras.layers.Layer):
         super().__init__(name="context_network", **kwargs)
         self.in_channels = in_channels
         for i, (c, d) in enumerate(zip(CONTEXT_CHANNELS, CONTEXT_DILATIONS)):
-            setattr(self, f"dilated_conv{i + 1}", _conv(c, f"dilated_conv{i + 1}", dilation=d))
+            last = i == len(CONTEXT_CHANNELS) - 1
+            setattr(self, f"dilated_conv{i + 1}",
+                    _conv(c, f"dilated_conv{i + 1}", dilation=d, activation=not last))
         self._conv_names = tuple(f"dilated_conv{i + 1}" for i in range(len(CONTEXT_CHANNELS)))
 
     def call(self, x):
         for conv in self.convs[:-1]:
-            x = lrelu(conv(x))
+            x = conv(x)
         return self.convs[-1](x)
 
 
 def resolve_correlation(implementation: Optional[str]) -> str:
-    """Map the config value "auto" to the implementation measured fastest (tools/bench.py)."""
+    """Map the config value "auto" to the implementation measured fastest (tools/bench.py).
+
+    "matmul" (tiled GEMMs) was the fastest for inference and training, fp32 and
+    bf16, on the 2-core AMX CPU (docs/performance.md); ONNX export still swaps in
+    "shifted" (export_onnx).
+    """
     if implementation in (None, "auto"):
-        return "shifted"
+        return "matmul"
     return implementation

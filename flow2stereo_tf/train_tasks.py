@@ -123,7 +123,8 @@ class TeacherTask(TrainTask):
     ``weight_triangle`` to 0.  The forward-backward confidence masks are
     computed on the ``full_res`` flows with no gradient; during the first
     ``[train] no_occlusion_steps`` steps (TF1's first phase) and whenever
-    ``[loss] use_occlusion = false`` every mask is 1.
+    ``[loss] use_occlusion = false`` every mask is 1; during the first
+    ``[train] geometric_start_step`` steps L_q and L_t are off (an L_p warm-up).
 
     Args:
       config: the full config.
@@ -156,14 +157,18 @@ class TeacherTask(TrainTask):
         return train_dataset(self.samples(), self.config, seed, batch_size=global_batch_size)
 
     def phase(self, step: int) -> Phase:
-        use = self.config.loss.use_occlusion and step >= self.config.train.no_occlusion_steps
-        return {"use_occlusion": bool(use)}
+        train = self.config.train
+        use = self.config.loss.use_occlusion and step >= train.no_occlusion_steps
+        return {"use_occlusion": bool(use), "geometric": bool(step >= train.geometric_start_step)}
 
     def loss_config(self, phase: Phase):
-        """``[loss]`` for this phase: TF1's no-occlusion phase turns the masks off in L_p."""
+        """``[loss]`` for this phase: TF1's no-occlusion phase turns the masks off in L_p;
+        before ``[train] geometric_start_step`` the weights of L_q and L_t are 0."""
         cfg = self.config.loss
         if cfg.use_occlusion and not phase.get("use_occlusion", True):
             cfg = dataclasses.replace(cfg, use_occlusion=False)
+        if not phase.get("geometric", True):
+            cfg = dataclasses.replace(cfg, weight_quadrilateral=0.0, weight_triangle=0.0)
         return cfg
 
     def flows_and_masks(self, model, images: Batch, loss_config):

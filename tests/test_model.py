@@ -132,3 +132,22 @@ def test_bad_inputs_are_rejected():
         model([np.zeros((1, 32, 32, 4), np.float32)] * 2)
     with pytest.raises(ValueError):
         model([np.zeros((1, 32, 32, 3), np.float32)] * 3)
+
+
+@pytest.mark.parametrize("stride,dilation,act", [(1, 1, True), (2, 1, True), (1, 4, True), (1, 1, False)])
+def test_fused_conv_matches_numpy_conv_and_lrelu(rng, stride, dilation, act):
+    """FusedConv2D (conv2d -> bias_add -> leaky_relu, fused by Grappler) = TF 'SAME' conv + max(x, 0.2x)."""
+    from flow2stereo_tf.layers import FusedConv2D
+    from numpy_reference import conv2d_same_np, lrelu_np
+    layer = FusedConv2D(5, 3, strides=stride, dilation_rate=dilation, padding="same", lrelu=act)
+    layer.build((None, None, None, 4))
+    kernel = rng.normal(size=(3, 3, 4, 5)).astype(np.float32)
+    bias = rng.normal(size=(5,)).astype(np.float32)
+    layer.set_weights([kernel, bias])
+    x = rng.normal(size=(2, 11, 13, 4)).astype(np.float32)
+    ref = conv2d_same_np(x, kernel, bias, stride, dilation)
+    ref = lrelu_np(ref) if act else ref
+    got = tf.function(layer)(x).numpy()  # in a graph, where the fusion happens
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4)
+    clone = FusedConv2D.from_config(layer.get_config())
+    assert clone.lrelu == act and clone.strides == layer.strides

@@ -143,6 +143,60 @@ def test_correlation_layer_vs_brute_force(rng, shape, impl):
     np.testing.assert_allclose(raw, cost_volume_np(x1, x2), rtol=1e-5, atol=1e-4)
 
 
+@pytest.mark.parametrize("shape", [(1, 4, 32, 3), (1, 3, 33, 2), (2, 5, 70, 4), (1, 1, 1, 2)])
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+def test_cost_volume_across_tile_boundaries(rng, shape, impl):
+    """Widths at, just past and well past the matmul form's 32-column tile (and 1x1)."""
+    x1 = rng.normal(size=shape).astype(np.float32)
+    x2 = rng.normal(size=shape).astype(np.float32)
+    out = cost_volume(x1, x2, normalize=False, implementation=impl).numpy()
+    np.testing.assert_allclose(out, cost_volume_np(x1, x2), rtol=1e-5, atol=1e-4)
+
+
+def cost_volume_adjoint_np(x1, x2, g, d=4):
+    """d/dx1 and d/dx2 of sum(cost_volume(x1, x2) * g), by the brute-force rule."""
+    b, h, w, _ = x1.shape
+    k = 2 * d + 1
+    g1, g2 = np.zeros_like(x1, np.float64), np.zeros_like(x2, np.float64)
+    for n in range(b):
+        for y in range(h):
+            for x in range(w):
+                for dy in range(-d, d + 1):
+                    for dx in range(-d, d + 1):
+                        yy, xx = y + dy, x + dx
+                        if 0 <= yy < h and 0 <= xx < w:
+                            gk = g[n, y, x, (dy + d) * k + dx + d]
+                            g1[n, y, x] += gk * x2[n, yy, xx]
+                            g2[n, yy, xx] += gk * x1[n, y, x]
+    return g1, g2
+
+
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+def test_cost_volume_gradients_vs_brute_force(rng, impl):
+    """Training differentiates the cost volume: every implementation's gradients."""
+    shape = (1, 4, 37, 3)
+    x1 = tf.constant(rng.normal(size=shape).astype(np.float32))
+    x2 = tf.constant(rng.normal(size=shape).astype(np.float32))
+    g = rng.normal(size=shape[:3] + (81,)).astype(np.float32)
+    with tf.GradientTape() as tape:
+        tape.watch([x1, x2])
+        loss = tf.reduce_sum(cost_volume(x1, x2, normalize=False, implementation=impl) * g)
+    d1, d2 = tape.gradient(loss, [x1, x2])
+    r1, r2 = cost_volume_adjoint_np(x1.numpy(), x2.numpy(), g)
+    np.testing.assert_allclose(d1.numpy(), r1, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(d2.numpy(), r2, rtol=1e-4, atol=1e-4)
+
+
+def test_cost_volume_dynamic_shape_graph(rng):
+    """The matmul form inside a tf.function with unknown H and W (SavedModel signatures)."""
+    fn = tf.function(lambda a, b: cost_volume(a, b, normalize=False, implementation="matmul"),
+                     input_signature=[tf.TensorSpec([None, None, None, 3])] * 2)
+    for shape in [(1, 6, 40, 3), (2, 3, 9, 3)]:
+        x1 = rng.normal(size=shape).astype(np.float32)
+        x2 = rng.normal(size=shape).astype(np.float32)
+        np.testing.assert_allclose(fn(x1, x2).numpy(), cost_volume_np(x1, x2), rtol=1e-5, atol=1e-4)
+
+
 def test_correlation_channel_order(rng):
     """Channel k = (dy+4)*9 + (dx+4): a one-hot x2 pixel lights exactly that channel."""
     x1 = np.zeros((1, 11, 11, 1), np.float32)

@@ -234,12 +234,32 @@ def test_two_replicas_update_like_one_replica_with_the_global_batch(tmp_path):
 # ------------------------------------------------------------------ teacher task
 def test_teacher_phase_turns_masks_off_in_lp_only_during_no_occlusion_steps():
     task = TeacherTask(Config().override({"train.no_occlusion_steps": 100}))
-    assert task.phase(99) == {"use_occlusion": False}
-    assert task.phase(100) == {"use_occlusion": True}
+    assert task.phase(99) == {"use_occlusion": False, "geometric": True}
+    assert task.phase(100) == {"use_occlusion": True, "geometric": True}
     assert task.loss_config(task.phase(0)).use_occlusion is False
     assert task.loss_config(task.phase(100)).use_occlusion is True
     never = TeacherTask(Config().override({"loss.use_occlusion": False}))
-    assert never.phase(10 ** 6) == {"use_occlusion": False}
+    assert never.phase(10 ** 6)["use_occlusion"] is False
+
+
+def test_teacher_geometric_warm_up_zeroes_lq_lt_before_the_start_step():
+    cfg = Config().override({"train.geometric_start_step": 50, "loss.weight_quadrilateral": 0.1,
+                             "loss.weight_triangle": 0.2})
+    task = TeacherTask(cfg)
+    early, late = task.loss_config(task.phase(49)), task.loss_config(task.phase(50))
+    assert (early.weight_quadrilateral, early.weight_triangle) == (0.0, 0.0)
+    assert early.weight_photometric == 1.0 and early.use_occlusion is True
+    assert (late.weight_quadrilateral, late.weight_triangle) == (0.1, 0.2)
+    # the loss of the warm-up phase is L_p alone: same value as a config without L_q, L_t
+    images = {f"image_{v}": tf.random.stateless_uniform([1, 32, 64, 3], seed=[v, 7]) for v in range(1, 5)}
+    keras.utils.set_random_seed(3)
+    model = task.build_model()
+    lp_only = TeacherTask(cfg.override({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}))
+    warm = task.per_example_losses(model, images, task.phase(0), 1)
+    ref = lp_only.per_example_losses(model, images, lp_only.phase(0), 1)
+    full = task.per_example_losses(model, images, task.phase(50), 1)
+    np.testing.assert_allclose(warm["total"].numpy(), ref["total"].numpy(), rtol=1e-6)
+    assert float(full["total"][0]) > float(warm["total"][0])
 
 
 def test_per_example_losses_sum_to_the_batch_loss_for_batch_one():

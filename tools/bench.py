@@ -37,8 +37,8 @@ import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 import keras  # noqa: E402
 
-from benchlib import (conv_ceiling_gflops, device_description, matmul_ceiling_gflops,  # noqa: E402
-                      median_ms, print_table, pwc_flops)
+from benchlib import (conv_ceiling_fn, conv_ceiling_gflops, device_description,  # noqa: E402
+                      interleaved_ms, matmul_ceiling_gflops, median_ms, print_table, pwc_flops)
 
 import flow2stereo_tf as f2s  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
@@ -64,31 +64,44 @@ def _model(checkpoint, correlation="auto", policy="float32"):
         keras.mixed_precision.set_global_policy("float32")
 
 
-def forward_rows(args, ceiling):
+FORWARD_BASE = "fp32, matmul cost volume (auto)"
+
+
+def forward_rows(args):
+    """Forward variants and the fp32 conv ceiling, timed in interleaved rounds.
+
+    The ceiling conv is one of the interleaved functions, so "% of fp32 conv"
+    compares figures from the same seconds of this (possibly shared) machine.
+    """
     h, w = args.size
     a = tf.random.uniform([1, h, w, 3], seed=1)
     b = tf.random.uniform([1, h, w, 3], seed=2)
     gflop = pwc_flops(h, w) / 1e9
-    variants = [("fp32, shifted cost volume", "shifted", "float32", False),
+    variants = [(FORWARD_BASE, "matmul", "float32", False),
+                ("fp32, shifted cost volume", "shifted", "float32", False),
                 ("fp32, extract_patches cost volume", "extract_patches", "float32", False),
-                ("mixed_bfloat16", "shifted", "mixed_bfloat16", False),
-                ("fp32 + XLA (jit_compile)", "shifted", "float32", True)]
-    rows, times = [], {}
+                ("mixed_bfloat16 (matmul cost volume)", "matmul", "mixed_bfloat16", False),
+                ("mixed_bfloat16, shifted cost volume", "shifted", "mixed_bfloat16", False),
+                ("fp32 + XLA (jit_compile)", "matmul", "float32", True)]
+    fns = {}
     for name, corr, policy, xla in variants:
         model = _model(args.checkpoint, corr, policy)
-        fn = tf.function(lambda x, y, m=model: m([x, y])["full_res"], jit_compile=xla)
-        try:
-            ms = median_ms(lambda: fn(a, b), args.repeats)
-        except Exception as e:  # e.g. XLA unsupported on this device
-            rows.append((f"forward {h}x{w} b1: {name}", "failed", "", f"{type(e).__name__}"))
+        fns[name] = tf.function(lambda m=model: m([a, b])["full_res"], jit_compile=xla)
+    conv_fn, conv_flops = conv_ceiling_fn(tf.float32)
+    fns["ceiling"] = conv_fn
+    times = interleaved_ms(fns, args.repeats)
+    ceiling = conv_flops / (times.pop("ceiling") * 1e-3) / 1e9
+    rows = [("fp32 3x3 conv ceiling, interleaved with the forwards", "", f"{ceiling:.0f}", "")]
+    for name, ms in times.items():
+        if ms != ms:  # nan: failed
+            rows.append((f"forward {h}x{w} b1: {name}", "failed", "", ""))
             continue
-        times[name] = ms
         rows.append((f"forward {h}x{w} b1: {name}", f"{ms:.1f}", f"{gflop / (ms / 1e3):.0f}",
                      f"{gflop / (ms / 1e3) / ceiling:.0%} of fp32 conv"))
-    base = times.get("fp32, shifted cost volume")
+    base = times[FORWARD_BASE]
     for name, ms in times.items():
-        if base and name != "fp32, shifted cost volume":
-            rows.append((f"  speed-up of '{name}' vs fp32 shifted", f"{base / ms:.2f}x", "", ""))
+        if name != FORWARD_BASE and ms == ms:
+            rows.append((f"  speed-up of '{name}' vs {FORWARD_BASE}", f"{base / ms:.2f}x", "", ""))
     return rows
 
 
@@ -105,8 +118,8 @@ def bf16_epe_rows(args):
         root = tmp
         render_world(root, scenes=2, size=(128, 384), seed=5, correspondences="none")
     try:
-        fp32 = _model(args.checkpoint, "shifted", "float32")
-        bf16 = _model(args.checkpoint, "shifted", "mixed_bfloat16")
+        fp32 = _model(args.checkpoint, "matmul", "float32")
+        bf16 = _model(args.checkpoint, "matmul", "mixed_bfloat16")
         diffs, epe32, epe16 = [], [], []
         for s in eval_samples(root, "synthetic")[:4]:
             d = s.load()
@@ -266,7 +279,7 @@ def main():
                  ("bf16 3x3 conv [4,96,320,64]->128", "", f"{conv_ceiling_gflops(tf.bfloat16, args.repeats):.0f}", ""),
                  ("bf16 matmul 2048^2", "", f"{matmul_ceiling_gflops(tf.bfloat16, 2048, args.repeats):.0f}", "")]
     if "forward" not in skip:
-        rows += forward_rows(args, conv32)
+        rows += forward_rows(args)
     if "bf16_epe" not in skip:
         rows += bf16_epe_rows(args)
     train_rate = None

@@ -28,6 +28,38 @@ def median_ms(fn: Callable[[], object], repeats: int = 5, warmup: int = 2) -> fl
     return statistics.median(times)
 
 
+def interleaved_ms(fns: "dict[str, Callable[[], object]]", repeats: int = 5,
+                   warmup: int = 2) -> "dict[str, float]":
+    """Median wall time (ms) of each ``fns[name]()``, timed in interleaved rounds.
+
+    Round r times every function once, in turn, so a slow spell of a shared
+    machine hits all of them alike and their ratios stay meaningful.  A function
+    that raises is reported as ``float("nan")`` and left out of later rounds.
+    """
+    live = {}
+    for name, fn in fns.items():
+        try:
+            for _ in range(warmup):
+                _force(fn())
+            live[name] = fn
+        except Exception:  # e.g. XLA unsupported on this device
+            pass
+    times = {name: [] for name in live}
+    for _ in range(repeats):
+        for name, fn in live.items():
+            t0 = time.perf_counter()
+            _force(fn())
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: statistics.median(times[name]) if name in times else float("nan") for name in fns}
+
+
+def conv_ceiling_fn(dtype=tf.float32):
+    """(fn, flops): one big 3x3 SAME conv [4,96,320,64] -> 128, the machine's conv ceiling."""
+    x = tf.random.uniform([4, 96, 320, 64], dtype=dtype)
+    k = tf.random.uniform([3, 3, 64, 128], dtype=dtype)
+    return tf.function(lambda: tf.nn.conv2d(x, k, 1, "SAME")), 2 * 9 * 64 * 128 * 4 * 96 * 320
+
+
 def _force(x):
     for t in tf.nest.flatten(x):
         if hasattr(t, "numpy"):
@@ -70,11 +102,8 @@ def pwc_flops(height: int, width: int, pairs: int = 1) -> float:
 
 def conv_ceiling_gflops(dtype=tf.float32, repeats: int = 5) -> float:
     """Throughput of one big 3x3 SAME conv [4,96,320,64] -> 128 (the machine's conv ceiling)."""
-    x = tf.random.uniform([4, 96, 320, 64], dtype=dtype)
-    k = tf.random.uniform([3, 3, 64, 128], dtype=dtype)
-    f = tf.function(lambda: tf.nn.conv2d(x, k, 1, "SAME"))
-    ms = median_ms(f, repeats)
-    return 2 * 9 * 64 * 128 * 4 * 96 * 320 / (ms * 1e-3) / 1e9
+    f, flops = conv_ceiling_fn(dtype)
+    return flops / (median_ms(f, repeats) * 1e-3) / 1e9
 
 
 def matmul_ceiling_gflops(dtype=tf.float32, n: int = 2048, repeats: int = 5) -> float:

@@ -9,7 +9,8 @@ by C, no activation).  Channel ``k = (dy + 4) * 9 + (dx + 4)``, dy the row offse
 
 Several implementations give the same numbers; they differ in speed and in
 how well they export (``extract_patches`` is the original's op; ``shifted`` uses
-pad + 81 static slices, which also exports to ONNX with dynamic H and W).
+pad + 81 static slices, which also exports to ONNX with dynamic H and W;
+``matmul`` computes the window as tiled GEMMs, the fastest on CPU in fp32 and bf16).
 """
 from __future__ import annotations
 
@@ -54,24 +55,45 @@ def cost_volume_shifted(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4)
     return tf.stack(out, axis=-1)
 
 
-def cost_volume_matmul(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4) -> tf.Tensor:
-    """[B,H,W,C] x2 -> [B,H,W,(2d+1)^2] as one batched matmul per row offset.
+MATMUL_TILE = 32  # columns per tile; 16-48 measured within 10% of each other (tools/bench.py)
 
-    For each row offset dy the (2d+1) column offsets are a banded slice of the
-    row-by-row product x1[y] @ x2[y+dy]^T; computing the whole W x W product is
-    wasteful for wide images, so this is only competitive for small W.
+
+def cost_volume_matmul(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4,
+                       tile: int = MATMUL_TILE) -> tf.Tensor:
+    """[B,H,W,C] x2 -> [B,H,W,(2d+1)^2] as batched matmuls over tiles of ``tile`` columns.
+
+    For each row offset dy, a tile of ``tile`` pixels of x1 ([tile, C]) is
+    multiplied with the ``tile + 2d`` padded x2 columns it can reach
+    ([tile + 2d, C]); the (2d+1) column offsets of output pixel i are the
+    entries (i, i + dx + d) of that [tile, tile + 2d] product, a band read out
+    with the pad-and-reshape skew trick (row i of the product, shifted left by i).
+    The matmul does (tile + 2d) / (2d + 1) times the necessary multiply-adds but
+    runs as a GEMM (AMX for bfloat16), where the sliced forms are memory-bound
+    elementwise passes; the numbers are the same up to summation order.
     """
     d = max_displacement
+    k = 2 * d + 1
     shape = tf.shape(x1)
-    height, width = shape[1], shape[2]
-    padded = tf.pad(x2, [[0, 0], [d, d], [d, d], [0, 0]])
-    # Column gather indices: for output column x, padded columns x .. x + 2d.
-    cols = tf.range(width)[:, tf.newaxis] + tf.range(2 * d + 1)[tf.newaxis, :]  # [W, 2d+1]
+    batch, height, width = shape[0], shape[1], shape[2]
+    channels = x1.shape[-1] if x1.shape[-1] is not None else shape[3]
+    tiles = (width + tile - 1) // tile
+    padded_width = tiles * tile
+    x1_tiles = tf.reshape(tf.pad(x1, [[0, 0], [0, 0], [0, padded_width - width], [0, 0]]),
+                          tf.stack([batch, height, tiles, tile, channels]))
+    # d zero columns on the left; on the right enough for the last tile's 2d extra columns.
+    x2_padded = tf.pad(x2, [[0, 0], [d, d], [d, padded_width - width + tile - d], [0, 0]])
+    tiled_shape = tf.stack([batch, height + 2 * d, tiles, tile, channels])
+    head = tf.reshape(x2_padded[:, :, :padded_width], tiled_shape)
+    tail = tf.reshape(x2_padded[:, :, tile:padded_width + tile], tiled_shape)[:, :, :, :2 * d]
+    windows = tf.concat([head, tail], axis=3)                       # [B,H+2d,T,tile+2d,C]
     out = []
-    for dy in range(-d, d + 1):
-        rows = padded[:, d + dy:d + dy + height, :, :]            # [B,H,W+2d,C]
-        windows = tf.gather(rows, cols, axis=2)                    # [B,H,W,2d+1,C]
-        out.append(tf.squeeze(tf.matmul(windows, x1[..., tf.newaxis]), -1))  # [B,H,W,2d+1]
+    for dy in range(k):
+        product = tf.matmul(x1_tiles, windows[:, dy:dy + height], transpose_b=True)
+        # Band (i, i + j), j < k: flatten, pad by one row, view rows as tile + 2d + 1 long.
+        flat = tf.reshape(product, tf.stack([batch, height, tiles, tile * (tile + 2 * d)]))
+        flat = tf.pad(flat, [[0, 0], [0, 0], [0, 0], [0, tile]])
+        band = tf.reshape(flat, tf.stack([batch, height, tiles, tile, tile + 2 * d + 1]))[..., :k]
+        out.append(tf.reshape(band, tf.stack([batch, height, padded_width, k]))[:, :, :width])
     return tf.concat(out, axis=-1)
 
 
