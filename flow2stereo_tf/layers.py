@@ -27,13 +27,22 @@ CONTEXT_DILATIONS = (1, 2, 4, 8, 16, 1, 1)
 LRELU_SLOPE = 0.2
 
 
-def lrelu(x: tf.Tensor) -> tf.Tensor:
+@tf.custom_gradient
+def lrelu(x: tf.Tensor):
     """``max(x, 0.2 x)``: the original's ``utils.lrelu`` (slope 0.2, not PWC-Net's 0.1).
 
     Written as ``tf.nn.leaky_relu`` (the same function for a slope below 1) so
-    that Grappler fuses it into the conv before it.
+    that Grappler fuses it into the conv before it.  The gradient is computed
+    from the *output* (y > 0 exactly where x > 0): TF's own LeakyRelu gradient
+    reads the input, i.e. the BiasAdd that the fusion removes, and Grappler's
+    remapper then gives up on the whole training graph.
     """
-    return tf.nn.leaky_relu(x, LRELU_SLOPE)
+    y = tf.nn.leaky_relu(x, LRELU_SLOPE)
+
+    def grad(dy):
+        return tf.raw_ops.LeakyReluGrad(gradients=dy, features=y, alpha=LRELU_SLOPE)
+
+    return y, grad
 
 
 class FusedConv2D(keras.layers.Conv2D):
@@ -51,8 +60,10 @@ class FusedConv2D(keras.layers.Conv2D):
         self.lrelu = lrelu
 
     def call(self, inputs):
-        y = tf.nn.conv2d(inputs, self.kernel, strides=self.strides, padding="SAME",
-                         dilations=self.dilation_rate)
+        # tf.nn.convolution, like Keras: dilated convs become SpaceToBatch + Conv2D,
+        # which ONNX Runtime runs (its Conv refuses dilation with SAME auto-padding).
+        y = tf.nn.convolution(inputs, self.kernel, strides=self.strides, padding="SAME",
+                              dilations=self.dilation_rate)
         y = tf.nn.bias_add(y, self.bias)
         return lrelu(y) if self.lrelu else y
 

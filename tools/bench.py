@@ -38,7 +38,8 @@ import tensorflow as tf  # noqa: E402
 import keras  # noqa: E402
 
 from benchlib import (conv_ceiling_fn, conv_ceiling_gflops, device_description,  # noqa: E402
-                      interleaved_ms, matmul_ceiling_gflops, median_ms, print_table, pwc_flops)
+                      interleaved_ms, matmul_ceiling_gflops, median_ms, print_table, pwc_flops,
+                      pyramid_flops)
 
 import flow2stereo_tf as f2s  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
@@ -139,6 +140,18 @@ def bf16_epe_rows(args):
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def shared_pyramid_flop_bound(h: int, w: int) -> float:
+    """FLOPs of 12 pair calls / FLOPs of 4 pyramids + 12 estimator passes.
+
+    The pyramid is ~8 % of a pair's FLOPs (two images), so computing each view's
+    pyramid once saves at most ~7 % of the work; more speed-up than this can only
+    come from larger batches running at higher efficiency, not from less work.
+    """
+    pair = pwc_flops(h, w)
+    pyramid = pyramid_flops(h, w)
+    return 12 * pair / (4 * pyramid + 12 * (pair - 2 * pyramid))
+
+
 def stage1_rows(args, sizes):
     from flow2stereo_tf.geometry import forward_all_pairs, forward_pairs_separately
     from flow2stereo_tf.losses import confidence_masks, teacher_loss
@@ -163,13 +176,15 @@ def stage1_rows(args, sizes):
             return step
 
         reps = max(2, args.repeats // 2)
-        shared = median_ms(make(forward_all_pairs), reps, warmup=1)
-        separate = median_ms(make(forward_pairs_separately), reps, warmup=1)
+        times = interleaved_ms({"shared": make(forward_all_pairs),
+                                "separate": make(forward_pairs_separately)}, reps, warmup=1)
+        shared, separate = times["shared"], times["separate"]
         gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9
         rows += [(f"stage-1 step {h}x{w}: shared pyramid, 12 pairs batched", f"{shared:.0f}",
                   f"{gflop / (shared / 1e3):.0f}", ""),
                  (f"stage-1 step {h}x{w}: 12 separate pair calls", f"{separate:.0f}", "", ""),
-                 (f"  shared pyramid speed-up {h}x{w}", f"{separate / shared:.2f}x", "", "")]
+                 (f"  shared pyramid speed-up {h}x{w}", f"{separate / shared:.2f}x", "",
+                  f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x")]
         if (h, w) == tuple(args.train_size):
             rate = 1e3 / shared
     return rows, rate
@@ -253,7 +268,8 @@ def main():
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--size", type=_parse, default=(384, 1280))
     p.add_argument("--train-size", type=_parse, default=(320, 896))
-    p.add_argument("--small-train-size", type=_parse, default=(64, 192))
+    p.add_argument("--small-train-size", type=lambda s: [_parse(x) for x in s.split(",")],
+                   default=[(64, 192)], help="more stage-1 step sizes, comma-separated")
     p.add_argument("--checkpoint", default="", help="a trained model for the bf16 EPE row")
     p.add_argument("--world", default="", help="synthetic world root for the bf16 EPE row")
     p.add_argument("--data-seconds", type=float, default=8.0)
@@ -284,7 +300,7 @@ def main():
         rows += bf16_epe_rows(args)
     train_rate = None
     if "stage1" not in skip:
-        r, train_rate = stage1_rows(args, [tuple(args.train_size), tuple(args.small_train_size)])
+        r, train_rate = stage1_rows(args, [tuple(args.train_size)] + list(args.small_train_size))
         rows += r
     if "stage2" not in skip:
         rows += stage2_rows(args)

@@ -52,7 +52,7 @@ def main():
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--sizes", default="384x1280,320x896")
     p.add_argument("--train-sizes", default="320x896,64x192")
-    p.add_argument("--correlations", default="shifted,extract_patches")
+    p.add_argument("--correlations", default="matmul,shifted,extract_patches")
     p.add_argument("--no-train-step", action="store_true")
     args = p.parse_args()
     parse = lambda s: [tuple(int(v) for v in x.split("x")) for x in s.split(",") if x]

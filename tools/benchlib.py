@@ -72,6 +72,17 @@ def _ceil_halves(n: int, times: int) -> int:
     return n
 
 
+def pyramid_flops(height: int, width: int) -> float:
+    """Multiply-adds x2 of the feature pyramid of one image."""
+    total, cin = 0.0, 3
+    for level in range(1, 7):
+        h, w = _ceil_halves(height, level), _ceil_halves(width, level)
+        c = PYRAMID_CHANNELS[level]
+        total += 2 * 9 * (cin * c + c * c) * h * w
+        cin = c
+    return total
+
+
 def pwc_flops(height: int, width: int, pairs: int = 1) -> float:
     """Multiply-adds x2 of one DDFlow PWCFlow forward (convs + cost volume) for ``pairs`` pairs.
 
