@@ -37,9 +37,9 @@ import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 import keras  # noqa: E402
 
-from benchlib import (conv_ceiling_fn, conv_ceiling_gflops, device_description,  # noqa: E402
-                      interleaved_ms, matmul_ceiling_gflops, median_ms, print_table, pwc_flops,
-                      pyramid_flops)
+from benchlib import (conv_ceiling_gflops, device_description, interleaved_ms,  # noqa: E402
+                      ceiling_conv_fns, matmul_ceiling_gflops, median_ms, print_table,
+                      pwc_flops, pyramid_flops)
 
 import flow2stereo_tf as f2s  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
@@ -71,8 +71,9 @@ FORWARD_BASE = "fp32, matmul cost volume (auto)"
 def forward_rows(args):
     """Forward variants and the fp32 conv ceiling, timed in interleaved rounds.
 
-    The ceiling conv is one of the interleaved functions, so "% of fp32 conv"
-    compares figures from the same seconds of this (possibly shared) machine.
+    Interleaving makes a slow spell of this (possibly shared) machine hit every
+    variant and the ceiling alike, so "% of the conv ceiling" compares figures
+    from the same seconds.
     """
     h, w = args.size
     a = tf.random.uniform([1, h, w, 3], seed=1)
@@ -88,17 +89,22 @@ def forward_rows(args):
     for name, corr, policy, xla in variants:
         model = _model(args.checkpoint, corr, policy)
         fns[name] = tf.function(lambda m=model: m([a, b])["full_res"], jit_compile=xla)
-    conv_fn, conv_flops = conv_ceiling_fn(tf.float32)
-    fns["ceiling"] = conv_fn
-    times = interleaved_ms(fns, args.repeats)
-    ceiling = conv_flops / (times.pop("ceiling") * 1e-3) / 1e9
-    rows = [("fp32 3x3 conv ceiling, interleaved with the forwards", "", f"{ceiling:.0f}", "")]
+    # The ceiling: the fastest of a few lone convs (the network's own shapes and the
+    # ceilings row's), interleaved with the forwards like everything else.
+    convs = ceiling_conv_fns(tf.float32)
+    fns.update({"ceiling " + k: fn for k, (fn, _) in convs.items()})
+    times = interleaved_ms(fns, args.repeats, rewarm={"ceiling " + k for k in convs})
+    rates = {k: flops / (times.pop("ceiling " + k) * 1e-3) / 1e9 for k, (_, flops) in convs.items()}
+    best = max(rates, key=rates.get)
+    ceiling = rates[best]
+    rows = [(f"fp32 conv ceiling: {best}", "", f"{ceiling:.0f}",
+             "others " + ", ".join(f"{v:.0f}" for k, v in rates.items() if k != best))]
     for name, ms in times.items():
         if ms != ms:  # nan: failed
             rows.append((f"forward {h}x{w} b1: {name}", "failed", "", ""))
             continue
         rows.append((f"forward {h}x{w} b1: {name}", f"{ms:.1f}", f"{gflop / (ms / 1e3):.0f}",
-                     f"{gflop / (ms / 1e3) / ceiling:.0%} of fp32 conv"))
+                     f"{gflop / (ms / 1e3) / ceiling:.0%} of the fp32 conv ceiling"))
     base = times[FORWARD_BASE]
     for name, ms in times.items():
         if name != FORWARD_BASE and ms == ms:
@@ -195,7 +201,11 @@ def stage2_rows(args):
     from flow2stereo_tf.proxies import conf_key, flow_key
     from flow2stereo_tf.stage2 import SEED_KEY, StudentTask
     h, w = args.train_size
+    # The paper's patch/crop ratio (224x640 of 320x896), so smaller crops still crop.
+    ph, pw = max(16, h * 7 // 10 // 16 * 16), max(16, w * 5 // 7 // 16 * 16)
     cfg = Config().override({"train.stage": 2, "train.batch_size": 4,
+                             "self_supervision.patch_height": ph,
+                             "self_supervision.patch_width": pw,
                              "self_supervision.init_from_teacher": False,
                              "self_supervision.noise_probability": 1.0,
                              "self_supervision.scale_probability": 0.0})
@@ -217,7 +227,6 @@ def stage2_rows(args):
         return loss
 
     ms = median_ms(step, max(2, args.repeats // 2), warmup=1)
-    ph, pw = cfg.self_supervision.patch_height, cfg.self_supervision.patch_width
     return [(f"stage-2 step batch 4, {h}x{w} crop -> {ph}x{pw} patch, 12 pairs", f"{ms:.0f}", "",
              f"{4e3 / ms:.2f} samples/s")]
 
@@ -240,6 +249,7 @@ def data_rows(args, train_rate):
             next(it)
             n += 1
         rate = n / (time.perf_counter() - t0)
+        del it  # stop the prefetching threads before their files are deleted
     finally:
         shutil.rmtree(root, ignore_errors=True)
     rows = [(f"tf.data pipeline, 4 x 375x1242 PNG -> {h}x{w} crops", "", "", f"{rate:.1f} samples/s")]

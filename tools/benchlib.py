@@ -29,12 +29,15 @@ def median_ms(fn: Callable[[], object], repeats: int = 5, warmup: int = 2) -> fl
 
 
 def interleaved_ms(fns: "dict[str, Callable[[], object]]", repeats: int = 5,
-                   warmup: int = 2) -> "dict[str, float]":
+                   warmup: int = 2, rewarm: "set[str]" = frozenset()) -> "dict[str, float]":
     """Median wall time (ms) of each ``fns[name]()``, timed in interleaved rounds.
 
     Round r times every function once, in turn, so a slow spell of a shared
     machine hits all of them alike and their ratios stay meaningful.  A function
     that raises is reported as ``float("nan")`` and left out of later rounds.
+    Functions named in ``rewarm`` get one untimed call before each timed one:
+    a lone conv timed between a network's many convs otherwise pays for
+    rebuilding its oneDNN kernel every round (it came out 45 % low).
     """
     live = {}
     for name, fn in fns.items():
@@ -47,17 +50,33 @@ def interleaved_ms(fns: "dict[str, Callable[[], object]]", repeats: int = 5,
     times = {name: [] for name in live}
     for _ in range(repeats):
         for name, fn in live.items():
+            if name in rewarm:
+                _force(fn())
             t0 = time.perf_counter()
             _force(fn())
             times[name].append((time.perf_counter() - t0) * 1e3)
     return {name: statistics.median(times[name]) if name in times else float("nan") for name in fns}
 
 
-def conv_ceiling_fn(dtype=tf.float32):
-    """(fn, flops): one big 3x3 SAME conv [4,96,320,64] -> 128, the machine's conv ceiling."""
-    x = tf.random.uniform([4, 96, 320, 64], dtype=dtype)
-    k = tf.random.uniform([3, 3, 64, 128], dtype=dtype)
-    return tf.function(lambda: tf.nn.conv2d(x, k, 1, "SAME")), 2 * 9 * 64 * 128 * 4 * 96 * 320
+# 3x3 convs of PWCFlow at 384x1280 (batch 1): (H, W, C_in, C_out, dilation), so that
+# "% of the conv ceiling" compares like with like, plus the ceilings row's big conv.
+CEILING_CONVS = {"[1,96,320,115]->128 (level-2 estimator conv1)": (1, 96, 320, 115, 128, 1),
+                 "[1,96,320,128]->128 (level-2 estimator conv2)": (1, 96, 320, 128, 128, 1),
+                 "[1,96,320,128]->128 d2 (context network)": (1, 96, 320, 128, 128, 2),
+                 "[4,96,320,64]->128 (ceilings row)": (4, 96, 320, 64, 128, 1)}
+
+
+def ceiling_conv_fns(dtype=tf.float32) -> "dict[str, tuple]":
+    """{name: (fn, flops)}: lone SAME conv + bias for each of CEILING_CONVS."""
+    out = {}
+    for name, (n, h, w, cin, cout, dil) in CEILING_CONVS.items():
+        x = tf.random.uniform([n, h, w, cin], dtype=dtype)
+        k = tf.random.uniform([3, 3, cin, cout], dtype=dtype)
+        bias = tf.zeros([cout], dtype=dtype)
+        fn = tf.function(lambda x=x, k=k, bias=bias, dil=dil: tf.nn.bias_add(
+            tf.nn.convolution(x, k, padding="SAME", dilations=dil), bias))
+        out[name] = (fn, 2 * 9 * cin * cout * n * h * w)
+    return out
 
 
 def _force(x):
@@ -113,8 +132,10 @@ def pwc_flops(height: int, width: int, pairs: int = 1) -> float:
 
 def conv_ceiling_gflops(dtype=tf.float32, repeats: int = 5) -> float:
     """Throughput of one big 3x3 SAME conv [4,96,320,64] -> 128 (the machine's conv ceiling)."""
-    f, flops = conv_ceiling_fn(dtype)
-    return flops / (median_ms(f, repeats) * 1e-3) / 1e9
+    x = tf.random.uniform([4, 96, 320, 64], dtype=dtype)
+    k = tf.random.uniform([3, 3, 64, 128], dtype=dtype)
+    f = tf.function(lambda: tf.nn.conv2d(x, k, 1, "SAME"))
+    return 2 * 9 * 64 * 128 * 4 * 96 * 320 / (median_ms(f, repeats) * 1e-3) / 1e9
 
 
 def matmul_ceiling_gflops(dtype=tf.float32, n: int = 2048, repeats: int = 5) -> float:
