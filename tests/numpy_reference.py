@@ -34,11 +34,10 @@ def l2n_np(x):
     return x / np.sqrt(np.maximum((x * x).sum(-1, keepdims=True), 1e-12))
 
 
-def cost_volume_np(x1, x2, d=4):
-    """Brute-force loops: channel (dy+d)*(2d+1)+(dx+d) = sum_c x1[y,x,c] x2[y+dy,x+dx,c]."""
-    b, h, w, _ = x1.shape
+def window_pairs(b, h, w, d=4):
+    """Every (n, y, x, yy, xx, channel) of a (2d+1)^2 window that lands inside the map;
+    channel = (dy+d)*(2d+1)+(dx+d) with (yy, xx) = (y+dy, x+dx)."""
     k = 2 * d + 1
-    out = np.zeros((b, h, w, k * k))
     for n in range(b):
         for y in range(h):
             for x in range(w):
@@ -46,8 +45,25 @@ def cost_volume_np(x1, x2, d=4):
                     for dx in range(-d, d + 1):
                         yy, xx = y + dy, x + dx
                         if 0 <= yy < h and 0 <= xx < w:
-                            out[n, y, x, (dy + d) * k + dx + d] = np.dot(x1[n, y, x], x2[n, yy, xx])
+                            yield n, y, x, yy, xx, (dy + d) * k + dx + d
+
+
+def cost_volume_np(x1, x2, d=4):
+    """Brute-force loops: channel (dy+d)*(2d+1)+(dx+d) = sum_c x1[y,x,c] x2[y+dy,x+dx,c]."""
+    b, h, w, _ = x1.shape
+    out = np.zeros((b, h, w, (2 * d + 1) ** 2))
+    for n, y, x, yy, xx, ch in window_pairs(b, h, w, d):
+        out[n, y, x, ch] = np.dot(x1[n, y, x], x2[n, yy, xx])
     return out
+
+
+def cost_volume_adjoint_np(x1, x2, g, d=4):
+    """d/dx1 and d/dx2 of sum(cost_volume(x1, x2) * g), by the same brute-force rule."""
+    g1, g2 = np.zeros_like(x1, np.float64), np.zeros_like(x2, np.float64)
+    for n, y, x, yy, xx, ch in window_pairs(*x1.shape[:3], d):
+        g1[n, y, x] += g[n, y, x, ch] * x2[n, yy, xx]
+        g2[n, yy, xx] += g[n, y, x, ch] * x1[n, y, x]
+    return g1, g2
 
 
 def cost_volume_np_fast(x1, x2, d=4):

@@ -9,7 +9,7 @@ import tensorflow as tf
 from flow2stereo_tf.ops import cost_volume, flow_resize, warp
 from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS
 from flow2stereo_tf.layers import Correlation
-from numpy_reference import cost_volume_np, flow_resize_np, l2n_np, warp_np
+from numpy_reference import cost_volume_adjoint_np, cost_volume_np, flow_resize_np, l2n_np, warp_np
 
 WARP_CASES = ["border_positions", "const_minus_1p25_x", "const_minus_half", "const_right_1p5",
               "integer_flow", "random_large", "random_small_batch2", "zero_flow"]
@@ -151,24 +151,6 @@ def test_cost_volume_across_tile_boundaries(rng, shape, impl):
     x2 = rng.normal(size=shape).astype(np.float32)
     out = cost_volume(x1, x2, normalize=False, implementation=impl).numpy()
     np.testing.assert_allclose(out, cost_volume_np(x1, x2), rtol=1e-5, atol=1e-4)
-
-
-def cost_volume_adjoint_np(x1, x2, g, d=4):
-    """d/dx1 and d/dx2 of sum(cost_volume(x1, x2) * g), by the brute-force rule."""
-    b, h, w, _ = x1.shape
-    k = 2 * d + 1
-    g1, g2 = np.zeros_like(x1, np.float64), np.zeros_like(x2, np.float64)
-    for n in range(b):
-        for y in range(h):
-            for x in range(w):
-                for dy in range(-d, d + 1):
-                    for dx in range(-d, d + 1):
-                        yy, xx = y + dy, x + dx
-                        if 0 <= yy < h and 0 <= xx < w:
-                            gk = g[n, y, x, (dy + d) * k + dx + d]
-                            g1[n, y, x] += gk * x2[n, yy, xx]
-                            g2[n, yy, xx] += gk * x1[n, y, x]
-    return g1, g2
 
 
 @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
