@@ -3,7 +3,7 @@
 Steps (each with a progress bar; everything under ``--out``, default ``flow2stereo_demo/``):
 
 1. ``world/``      render the synthetic stereo-video world (KITTI 2015 layout, exact GT);
-2. ``teacher/``    stage 1: L_p + L_q + L_t on all 12 maps (a training run folder);
+2. ``teacher/``    stage 1: L_p on all 12 maps (a training run folder; see teacher_config);
 3. ``proxies/``    the teacher's 12 flows and confidence maps per training sample;
 4. ``student/``    stage 2: self-supervision under crop / noise / scale proxy tasks;
 5. evaluation of teacher, student, zero flow and OpenCV (DIS / SGBM) on the world's
@@ -40,7 +40,13 @@ PRESETS = {
 
 
 def teacher_config(world: str, preset: Dict, seed: int) -> Config:
-    """Stage 1 with L_p + L_q + L_t, scaled down for a CPU (paper recipe otherwise)."""
+    """Stage 1 scaled down for a CPU: L_p alone, without occlusion masks.
+
+    At a few hundred steps from scratch, L_q and L_t (paper weights) hold or pull the net
+    back to the zero flow that satisfies them trivially, and switching the masks on while
+    the flows are still poor can collapse L_p into the all-occluded solution
+    (docs/reproduction.md).  The paper's full loss is configs/stage1_lp_lq_lt.ini.
+    """
     ch, cw = preset["crop"]
     return Config().override({
         "data.dataset": "synthetic", "data.root": world, "data.splits": "training",
@@ -48,10 +54,10 @@ def teacher_config(world: str, preset: Dict, seed: int) -> Config:
         "train.stage": 1, "train.batch_size": 1, "train.steps": preset["teacher_steps"],
         # 1e-4 halved every 50k is the paper's; a few hundred CPU steps need a faster start.
         "train.learning_rate": 3e-4, "train.decay_steps": max(preset["teacher_steps"] // 2, 1),
-        # TF1's recipe from scratch: no occlusion masks at first.  A random net fails the
-        # forward-backward check almost everywhere, and with every pixel masked L_p is 0:
-        # training would stall there.
-        "train.no_occlusion_steps": int(preset["teacher_steps"] * 0.6),
+        # TF1's recipe from scratch starts without occlusion masks (>= 100k steps); the
+        # demo's few hundred steps stay in that phase.
+        "train.no_occlusion_steps": preset["teacher_steps"],
+        "loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0,
         "train.checkpoint_every": max(preset["teacher_steps"] // 4, 1),
         "train.log_every": max(preset["teacher_steps"] // 20, 1),
         "train.image_summary_every": max(preset["teacher_steps"] // 2, 1),
@@ -130,7 +136,7 @@ def _write_tables(out: str, results: Dict[str, dict]) -> str:
     from .evaluate_tables import format_table, write_all
     order = ["zero_flow", "opencv", "teacher", "student"]
     names = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS / SGBM",
-             "teacher": "Teacher (stage 1, L_p+L_q+L_t)", "student": "Student (stage 2, v3)"}
+             "teacher": "Teacher (stage 1, L_p)", "student": "Student (stage 2, v3)"}
     rows = [(names[k], results[k]) for k in order if k in results]
     title = "flow2stereo demo: synthetic world (KITTI 2015 layout)"
     write_all(out, "results", rows, title=title)
