@@ -169,6 +169,16 @@ def test_cost_volume_gradients_vs_brute_force(rng, impl):
     np.testing.assert_allclose(d2.numpy(), r2, rtol=1e-4, atol=1e-4)
 
 
+def test_matmul_cost_volume_other_displacements_and_tiles(rng):
+    """max_displacement and tile are free: d = 1 and 9 (wider than a small tile), tiles 4 and 7."""
+    from flow2stereo_tf.ops.correlation import cost_volume_matmul
+    x1 = rng.normal(size=(1, 6, 23, 3)).astype(np.float32)
+    x2 = rng.normal(size=(1, 6, 23, 3)).astype(np.float32)
+    for d, tile in [(1, 4), (9, 7), (4, 7)]:
+        np.testing.assert_allclose(cost_volume_matmul(x1, x2, d, tile=tile).numpy(),
+                                   cost_volume_np(x1, x2, d), rtol=1e-5, atol=1e-4)
+
+
 def test_cost_volume_dynamic_shape_graph(rng):
     """The matmul form inside a tf.function with unknown H and W (SavedModel signatures)."""
     fn = tf.function(lambda a, b: cost_volume(a, b, normalize=False, implementation="matmul"),

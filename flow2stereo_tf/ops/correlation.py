@@ -55,7 +55,7 @@ def cost_volume_shifted(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4)
     return tf.stack(out, axis=-1)
 
 
-MATMUL_TILE = 32  # columns per tile; 16-48 measured within 10% of each other (tools/bench.py)
+MATMUL_TILE = 32  # columns per tile; 16, 24 and 48 were within 20 % of 32 at levels 2-4
 
 
 def cost_volume_matmul(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4,
@@ -73,6 +73,7 @@ def cost_volume_matmul(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4,
     """
     d = max_displacement
     k = 2 * d + 1
+    tile = max(tile, 2 * d)  # a tile's 2d extra columns come from the next tile
     shape = tf.shape(x1)
     batch, height, width = shape[0], shape[1], shape[2]
     channels = x1.shape[-1] if x1.shape[-1] is not None else shape[3]
