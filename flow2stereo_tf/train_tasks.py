@@ -157,9 +157,12 @@ class TeacherTask(TrainTask):
         return train_dataset(self.samples(), self.config, seed, batch_size=global_batch_size)
 
     def phase(self, step: int) -> Phase:
-        train = self.config.train
-        use = self.config.loss.use_occlusion and step >= train.no_occlusion_steps
-        return {"use_occlusion": bool(use), "geometric": bool(step >= train.geometric_start_step)}
+        train, loss = self.config.train, self.config.loss
+        use = loss.use_occlusion and step >= train.no_occlusion_steps
+        # Without L_q and L_t there is nothing to switch on: one phase, one traced step.
+        geometric = step >= train.geometric_start_step or not (
+            loss.weight_quadrilateral or loss.weight_triangle)
+        return {"use_occlusion": bool(use), "geometric": bool(geometric)}
 
     def loss_config(self, phase: Phase):
         """``[loss]`` for this phase: TF1's no-occlusion phase turns the masks off in L_p;

@@ -298,9 +298,9 @@ def main():
     print(f"device: {device_description()}; TF {tf.__version__}; "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
     rows = Rows()
-    conv32 = conv_ceiling_gflops(tf.float32, args.repeats)
     if "ceilings" not in skip:
-        rows += [("fp32 3x3 conv [4,96,320,64]->128 (ceiling)", "", f"{conv32:.0f}", ""),
+        rows += [("fp32 3x3 conv [4,96,320,64]->128 (ceiling)", "",
+                  f"{conv_ceiling_gflops(tf.float32, args.repeats):.0f}", ""),
                  ("fp32 matmul 2048^2 (ceiling)", "", f"{matmul_ceiling_gflops(tf.float32, 2048, args.repeats):.0f}", ""),
                  ("bf16 3x3 conv [4,96,320,64]->128", "", f"{conv_ceiling_gflops(tf.bfloat16, args.repeats):.0f}", ""),
                  ("bf16 matmul 2048^2", "", f"{matmul_ceiling_gflops(tf.bfloat16, 2048, args.repeats):.0f}", "")]

@@ -58,25 +58,27 @@ def interleaved_ms(fns: "dict[str, Callable[[], object]]", repeats: int = 5,
     return {name: statistics.median(times[name]) if name in times else float("nan") for name in fns}
 
 
-# 3x3 convs of PWCFlow at 384x1280 (batch 1): (H, W, C_in, C_out, dilation), so that
+# 3x3 convs of PWCFlow at 384x1280 (batch 1): (N, H, W, C_in, C_out, dilation), so that
 # "% of the conv ceiling" compares like with like, plus the ceilings row's big conv.
+CEILING_ROW_CONV = (4, 96, 320, 64, 128, 1)
 CEILING_CONVS = {"[1,96,320,115]->128 (level-2 estimator conv1)": (1, 96, 320, 115, 128, 1),
                  "[1,96,320,128]->128 (level-2 estimator conv2)": (1, 96, 320, 128, 128, 1),
                  "[1,96,320,128]->128 d2 (context network)": (1, 96, 320, 128, 128, 2),
-                 "[4,96,320,64]->128 (ceilings row)": (4, 96, 320, 64, 128, 1)}
+                 "[4,96,320,64]->128 (ceilings row)": CEILING_ROW_CONV}
+
+
+def lone_conv(n, h, w, cin, cout, dil, dtype=tf.float32):
+    """(fn, flops) of one 3x3 SAME conv + bias on random [n, h, w, cin] input."""
+    x = tf.random.uniform([n, h, w, cin], dtype=dtype)
+    k = tf.random.uniform([3, 3, cin, cout], dtype=dtype)
+    bias = tf.zeros([cout], dtype=dtype)
+    fn = tf.function(lambda: tf.nn.bias_add(tf.nn.convolution(x, k, padding="SAME", dilations=dil), bias))
+    return fn, 2 * 9 * cin * cout * n * h * w
 
 
 def ceiling_conv_fns(dtype=tf.float32) -> "dict[str, tuple]":
-    """{name: (fn, flops)}: lone SAME conv + bias for each of CEILING_CONVS."""
-    out = {}
-    for name, (n, h, w, cin, cout, dil) in CEILING_CONVS.items():
-        x = tf.random.uniform([n, h, w, cin], dtype=dtype)
-        k = tf.random.uniform([3, 3, cin, cout], dtype=dtype)
-        bias = tf.zeros([cout], dtype=dtype)
-        fn = tf.function(lambda x=x, k=k, bias=bias, dil=dil: tf.nn.bias_add(
-            tf.nn.convolution(x, k, padding="SAME", dilations=dil), bias))
-        out[name] = (fn, 2 * 9 * cin * cout * n * h * w)
-    return out
+    """{name: (fn, flops)}: a :func:`lone_conv` for each of CEILING_CONVS."""
+    return {name: lone_conv(*shape, dtype=dtype) for name, shape in CEILING_CONVS.items()}
 
 
 def _force(x):
@@ -107,13 +109,7 @@ def pwc_flops(height: int, width: int, pairs: int = 1) -> float:
 
     The pyramid is counted for 2 images per pair (as a two-image call runs it).
     """
-    total = 0.0
-    cin = 3
-    for level in range(1, 7):
-        h, w = _ceil_halves(height, level), _ceil_halves(width, level)
-        c = PYRAMID_CHANNELS[level]
-        total += 2 * 9 * (cin * c + c * c) * h * w * 2  # two convs, two images
-        cin = c
+    total = 2 * pyramid_flops(height, width)  # two images
     for level in LEVELS:
         h, w = _ceil_halves(height, level), _ceil_halves(width, level)
         c = PYRAMID_CHANNELS[level]
@@ -132,10 +128,8 @@ def pwc_flops(height: int, width: int, pairs: int = 1) -> float:
 
 def conv_ceiling_gflops(dtype=tf.float32, repeats: int = 5) -> float:
     """Throughput of one big 3x3 SAME conv [4,96,320,64] -> 128 (the machine's conv ceiling)."""
-    x = tf.random.uniform([4, 96, 320, 64], dtype=dtype)
-    k = tf.random.uniform([3, 3, 64, 128], dtype=dtype)
-    f = tf.function(lambda: tf.nn.conv2d(x, k, 1, "SAME"))
-    return 2 * 9 * 64 * 128 * 4 * 96 * 320 / (median_ms(f, repeats) * 1e-3) / 1e9
+    fn, flops = lone_conv(*CEILING_ROW_CONV, dtype=dtype)
+    return flops / (median_ms(fn, repeats) * 1e-3) / 1e9
 
 
 def matmul_ceiling_gflops(dtype=tf.float32, n: int = 2048, repeats: int = 5) -> float:

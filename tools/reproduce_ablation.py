@@ -37,20 +37,17 @@ TEACHERS = [("L_p", "stage1_lp"), ("L_p+L_q", "stage1_lp_lq"), ("L_p+L_t", "stag
             ("L_p+L_q+L_t", "stage1_lp_lq_lt")]
 STUDENTS = [("v1", "stage2_v1"), ("v2", "stage2_v2"), ("v3", "stage2_v3"), ("v4", "stage2_v4")]
 
-# world: (scenes, size, difficulty); crop, patch; steps; learning rates; student batch;
-# teacher steps without occlusion masks in L_p.  The CPU scales never switch the masks on:
-# after a few hundred steps the flows are still poor, and switching them on collapsed an
-# L_p teacher into the all-occluded solution (L_p = 0; docs/reproduction.md).
+# world: (scenes, size, difficulty); crop, patch; steps; learning rates; student batch.
 SCALES = {
     "tiny": dict(world=(3, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
                  teacher_steps=6, student_steps=3, teacher_lr=3e-4, student_lr=1e-4,
-                 student_batch=2, no_occlusion=6),
+                 student_batch=2),
     "short": dict(world=(12, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
                   teacher_steps=300, student_steps=60, teacher_lr=3e-4, student_lr=1e-4,
-                  student_batch=2, no_occlusion=300),
+                  student_batch=2),
     "cpu": dict(world=(16, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
                 teacher_steps=500, student_steps=120, teacher_lr=3e-4, student_lr=1e-4,
-                student_batch=2, no_occlusion=500),
+                student_batch=2),
     "paper": None,
 }
 
@@ -76,7 +73,10 @@ def scaled(config, scale, stage, out_dir, seed):
         "train.image_summary_every": max(steps, 1),
     })
     if stage == 1:
-        ov["train.no_occlusion_steps"] = s["no_occlusion"]
+        # The CPU scales never switch the occlusion masks on: after a few hundred steps the
+        # flows are still poor, and switching them on collapsed an L_p teacher into the
+        # all-occluded solution (L_p = 0; docs/reproduction.md).
+        ov["train.no_occlusion_steps"] = steps
     else:
         ov.update({"train.batch_size": s["student_batch"],
                    "self_supervision.patch_height": s["patch"][0],
