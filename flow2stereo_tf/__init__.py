@@ -10,13 +10,13 @@ Public entry points (imported lazily so that ``import flow2stereo_tf`` is cheap)
 __version__ = "0.1.0"
 
 _LAZY = {
-    "PWCFlow": "flow2stereo_tf.model",
-    "SelFlowNet": "flow2stereo_tf.model",
-    "load_tf1_checkpoint": "flow2stereo_tf.tf1_checkpoint",
-    "load_model": "flow2stereo_tf.checkpoint",
-    "save_model": "flow2stereo_tf.checkpoint",
-    "predict_flow": "flow2stereo_tf.predict",
-    "predict_disparity": "flow2stereo_tf.predict",
+    "PWCFlow": "flow2stereo_tf.networks.pwc_net",
+    "SelFlowNet": "flow2stereo_tf.networks.pwc_net",
+    "load_tf1_checkpoint": "flow2stereo_tf.networks.tf1_checkpoint",
+    "load_model": "flow2stereo_tf.networks.model_io",
+    "save_model": "flow2stereo_tf.networks.model_io",
+    "predict_flow": "flow2stereo_tf.serving.predict",
+    "predict_disparity": "flow2stereo_tf.serving.predict",
     "Config": "flow2stereo_tf.config",
 }
 
@@ -28,3 +28,7 @@ def __getattr__(name):
         import importlib
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'flow2stereo_tf' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -21,9 +21,9 @@ import dataclasses
 import io
 import os
 from dataclasses import dataclass, field, fields
-from typing import Any, Dict, Mapping
+from typing import Any, Dict, List, Mapping, Tuple
 
-from .errors import ConfigError
+from flow2stereo_tf.errors import ConfigError
 
 
 @dataclass
@@ -296,6 +296,23 @@ def _format(value: Any) -> str:
 
 
 CONFIG_FILENAME = "config.ini"
+
+
+def parse_size(text: str, what: str = "size") -> Tuple[int, int]:
+    """``"HxW"`` (e.g. ``"128x384"``) -> (H, W), both positive; ConfigError naming ``what`` otherwise."""
+    parts = str(text).strip().lower().split("x")
+    try:
+        h, w = (int(p) for p in parts)
+    except ValueError:
+        raise ConfigError(f"{what} must be HxW, e.g. 128x384, got {text!r}") from None
+    if h <= 0 or w <= 0:
+        raise ConfigError(f"{what} must be positive, got {text!r}")
+    return h, w
+
+
+def parse_sizes(text: str, what: str = "sizes") -> List[Tuple[int, int]]:
+    """``"HxW,HxW"`` -> [(H, W), ...]; empty items are skipped."""
+    return [parse_size(item, what) for item in str(text).split(",") if item.strip()]
 
 
 def load_config(path: str) -> Config:

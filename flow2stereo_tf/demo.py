@@ -18,107 +18,64 @@ smoke version.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 import time
 from typing import Dict
 
-from .config import Config
-from .errors import ConfigError
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+from flow2stereo_tf.data.synthetic import render_world
+from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.evaluation.baselines import baseline_results
+from flow2stereo_tf.evaluation.loop import evaluate_model
+from flow2stereo_tf.evaluation.tables import format_table, write_all
+from flow2stereo_tf.networks.model_io import load_model
+from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
+from flow2stereo_tf.serving.saved_model import export_saved_model
+from flow2stereo_tf.training.loop import train
+from flow2stereo_tf.training.proxies import generate_proxies
+from flow2stereo_tf.training.recipes import CpuScale, get_scale, student_config, teacher_config
+from flow2stereo_tf.visualize import (
+    disparity_error_image,
+    disparity_to_color,
+    flow_error_image,
+    flow_to_color,
+    write_png,
+)
 
-DEFAULT_OUT = "flow2stereo_demo"
+DEFAULT_OUT = "flow2stereo_demo"  # also cli.demo.DEFAULT_OUT
 
-# The demo's scale: (world size, scenes, crop, teacher steps, student steps, student patch).
-PRESETS = {
-    "default": dict(size=(64, 192), scenes=12, crop=(64, 192), teacher_steps=420,
-                    student_steps=100, patch=(48, 160), eval_scenes=12),
-    "quick": dict(size=(64, 192), scenes=3, crop=(64, 192), teacher_steps=20,
-                  student_steps=8, patch=(48, 160), eval_scenes=3),
-}
-
-
-def teacher_config(world: str, preset: Dict, seed: int) -> Config:
-    """Stage 1 scaled down for a CPU: L_p alone, without occlusion masks.
-
-    At a few hundred steps from scratch, L_q and L_t (paper weights) hold or pull the net
-    back to the zero flow that satisfies them trivially, and switching the masks on while
-    the flows are still poor can collapse L_p into the all-occluded solution
-    (docs/reproduction.md).  The paper's full loss is configs/stage1_lp_lq_lt.ini.
-    """
-    ch, cw = preset["crop"]
-    return Config().override({
-        "data.dataset": "synthetic", "data.root": world, "data.splits": "training",
-        "data.crop_height": ch, "data.crop_width": cw,
-        "train.stage": 1, "train.batch_size": 1, "train.steps": preset["teacher_steps"],
-        # 1e-4 halved every 50k is the paper's; a few hundred CPU steps need a faster start.
-        "train.learning_rate": 3e-4, "train.decay_steps": max(preset["teacher_steps"] // 2, 1),
-        # TF1's recipe from scratch starts without occlusion masks (>= 100k steps); the
-        # demo's few hundred steps stay in that phase.
-        "train.no_occlusion_steps": preset["teacher_steps"],
-        "loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0,
-        "train.checkpoint_every": max(preset["teacher_steps"] // 4, 1),
-        "train.log_every": max(preset["teacher_steps"] // 20, 1),
-        "train.image_summary_every": max(preset["teacher_steps"] // 2, 1),
-        "train.seed": seed,
-        "eval.height": 0, "eval.width": 0,
-    })
-
-
-def student_config(world: str, teacher_dir: str, proxy_dir: str, preset: Dict, seed: int) -> Config:
-    """Stage 2 (v3: no occlusion distinction + crop / noise / scale), initialised from the teacher."""
-    ch, cw = preset["crop"]
-    ph, pw = preset["patch"]
-    return Config().override({
-        "data.dataset": "synthetic", "data.root": world, "data.splits": "training",
-        "data.crop_height": ch, "data.crop_width": cw,
-        "train.stage": 2, "train.batch_size": 4 if preset is PRESETS["default"] else 2,
-        "train.steps": preset["student_steps"], "train.learning_rate": 1e-4,
-        "train.decay_steps": max(preset["student_steps"] // 2, 1),
-        "train.checkpoint_every": max(preset["student_steps"] // 4, 1),
-        "train.log_every": max(preset["student_steps"] // 20, 1),
-        "train.image_summary_every": max(preset["student_steps"] // 2, 1),
-        "train.seed": seed + 1, "train.init_checkpoint": teacher_dir,
-        "self_supervision.teacher_checkpoint": teacher_dir,
-        "self_supervision.proxy_mode": "offline", "self_supervision.proxy_dir": proxy_dir,
-        "self_supervision.patch_height": ph, "self_supervision.patch_width": pw,
-        "eval.height": 0, "eval.width": 0,
-    })
+# The demo's two sizes, as CPU scales of the one recipe (training/recipes.py).
+PRESETS = {"default": "demo", "quick": "quick"}
 
 
 def _log(msg: str) -> None:
     print(f"[demo] {msg}", file=sys.stderr, flush=True)
 
 
-def _render_world(world: str, preset: Dict, seed: int) -> None:
-    from .data.synthetic import render_world
+def _render_world(world: str, scale: CpuScale, seed: int) -> None:
     if os.path.isfile(os.path.join(world, "world.json")):
         _log(f"world exists: {world}")
         return
-    _log(f"rendering {preset['scenes']} scenes at {preset['size'][0]}x{preset['size'][1]} -> {world}")
-    render_world(world, scenes=preset["scenes"], size=preset["size"], seed=seed,
-                 difficulty="medium", correspondences="first", progress=True)
+    h, w = scale.world_size
+    _log(f"rendering {scale.scenes} scenes at {h}x{w} -> {world}")
+    render_world(world, scenes=scale.scenes, size=scale.world_size, seed=seed,
+                 difficulty=scale.difficulty, correspondences="first", progress=True)
 
 
 def _train(config: Config, out_dir: str) -> None:
-    from .train import train
     train(config, out_dir, progress=True, log=_log)
 
 
 def _generate_proxies(config: Config, teacher_dir: str, proxy_dir: str) -> None:
-    from .checkpoint import load_model
-    from .data.kitti import find_multiview_samples
-    from .proxies import generate_proxies
     samples = find_multiview_samples(config.data.root, config.data.splits)
     generate_proxies(load_model(teacher_dir), samples, proxy_dir, config.loss.occ_alpha1,
                      config.loss.occ_alpha2, progress=True, teacher_name=teacher_dir, log=_log)
 
 
 def _evaluate(out: str, world: str, models: Dict[str, object], config: Config) -> Dict[str, dict]:
-    from .baselines import baseline_results
-    from .data.kitti import eval_samples
-    from .evaluate import evaluate_model
 
     samples = eval_samples(world, "synthetic")
     results = {}
@@ -133,7 +90,6 @@ def _evaluate(out: str, world: str, models: Dict[str, object], config: Config) -
 
 
 def _write_tables(out: str, results: Dict[str, dict]) -> str:
-    from .evaluate_tables import format_table, write_all
     order = ["zero_flow", "opencv", "teacher", "student"]
     names = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS / SGBM",
              "teacher": "Teacher (stage 1, L_p)", "student": "Student (stage 2, v3)"}
@@ -144,10 +100,6 @@ def _write_tables(out: str, results: Dict[str, dict]) -> str:
 
 
 def _write_images(out: str, world: str, models: Dict[str, object], config: Config) -> None:
-    from .data.kitti import eval_samples
-    from .predict import predict_disparity, predict_flow
-    from .visualize import (disparity_error_image, disparity_to_color, flow_error_image,
-                            flow_to_color, write_png)
 
     sample = eval_samples(world, "synthetic")[0].load()
     images = os.path.join(out, "images")
@@ -168,7 +120,6 @@ def _write_images(out: str, world: str, models: Dict[str, object], config: Confi
 
 
 def _export(out: str, student, config: Config) -> str:
-    from .export import export_saved_model
     path = os.path.join(out, "saved_model")
     export_saved_model(student, path, config=config)
     return path
@@ -178,7 +129,7 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     """Run the whole pipeline; returns the summary written to ``out/summary.json``."""
     if preset_name not in PRESETS:
         raise ConfigError(f"unknown demo preset {preset_name!r}")
-    preset = PRESETS[preset_name]
+    scale = get_scale(PRESETS[preset_name])
     start = time.perf_counter()
     out = os.path.abspath(out)
     world = os.path.join(out, "world")
@@ -187,17 +138,16 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     student_dir = os.path.join(out, "student")
     os.makedirs(out, exist_ok=True)
 
-    _render_world(world, preset, seed)
-    t_cfg = teacher_config(world, preset, seed)
-    _log(f"stage 1: teacher, {preset['teacher_steps']} steps at {preset['crop'][0]}x{preset['crop'][1]}")
+    _render_world(world, scale, seed)
+    t_cfg = teacher_config(scale, world, seed)
+    _log(f"stage 1: teacher, {scale.teacher_steps} steps at {scale.crop[0]}x{scale.crop[1]}")
     _train(t_cfg, teacher_dir)
-    s_cfg = student_config(world, teacher_dir, proxy_dir, preset, seed)
+    s_cfg = student_config(scale, world, teacher_dir, proxy_dir, seed)
     _log("stage 2: teacher proxies")
     _generate_proxies(s_cfg, teacher_dir, proxy_dir)
-    _log(f"stage 2: student, {preset['student_steps']} steps")
+    _log(f"stage 2: student, {scale.student_steps} steps")
     _train(s_cfg, student_dir)
 
-    from .checkpoint import load_model
     models = {"teacher": load_model(teacher_dir), "student": load_model(student_dir)}  # load once
     results = _evaluate(out, world, models, s_cfg)
     table = _write_tables(out, results)
@@ -212,16 +162,3 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     print(table)
     print(f"\nall outputs in {out} ({summary['seconds']:.0f} s); SavedModel: {saved}")
     return summary
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default=DEFAULT_OUT,
-                        help=f"output folder (default: ./{DEFAULT_OUT}); re-running resumes")
-    parser.add_argument("--quick", action="store_true",
-                        help="a ~2 minute smoke run (tiny world, a few steps)")
-    parser.add_argument("--seed", type=int, default=0)
-
-
-def run(args: argparse.Namespace) -> int:
-    run_demo(args.out, "quick" if args.quick else "default", args.seed)
-    return 0

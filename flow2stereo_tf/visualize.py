@@ -21,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import DataError, ShapeError
+from flow2stereo_tf.errors import DataError, ShapeError
 
 # Baker et al. wheel: (number of colours, start RGB, end RGB) per segment.
 _WHEEL_SEGMENTS = (

@@ -8,9 +8,10 @@ import pytest
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
-GOLDEN_DIR = os.environ.get(
-    "FLOW2STEREO_GOLDEN_DIR",
-    os.path.join(_HERE, "..", "..", "shared", "reference", "tf1_golden"))
+# The subset of the TF1 goldens that the tests read ships in the repository
+# (tests/data/tf1_golden/MANIFEST.md; refresh with tools/refresh_test_goldens.py).
+# FLOW2STEREO_GOLDEN_DIR may point at another (e.g. the full) golden folder.
+GOLDEN_DIR = os.environ.get("FLOW2STEREO_GOLDEN_DIR") or os.path.join(_HERE, "data", "tf1_golden")
 
 
 def golden_path(*parts):
@@ -19,11 +20,10 @@ def golden_path(*parts):
 
 @pytest.fixture(scope="session")
 def golden_dir():
-    """The TF1 golden folder; skipped with a reason outside CI, an error inside CI."""
+    """The TF1 golden folder. Missing goldens fail the test, never skip it: they are in the repo."""
     if not os.path.isfile(os.path.join(GOLDEN_DIR, "MANIFEST.md")):
-        if os.environ.get("CI"):
-            pytest.fail(f"TF1 goldens not found at {GOLDEN_DIR} (set FLOW2STEREO_GOLDEN_DIR)")
-        pytest.skip(f"TF1 goldens not found at {GOLDEN_DIR} (set FLOW2STEREO_GOLDEN_DIR)")
+        pytest.fail(f"TF1 goldens not found at {GOLDEN_DIR}: they ship in tests/data/tf1_golden/ "
+                    "(a broken checkout?); FLOW2STEREO_GOLDEN_DIR overrides the folder", pytrace=False)
     return GOLDEN_DIR
 
 

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from flow2stereo_tf import baselines as B
-from flow2stereo_tf import evaluate as E
+from flow2stereo_tf.evaluation import baselines as B
+from flow2stereo_tf.evaluation import loop as evaluation_loop
+from flow2stereo_tf.evaluation.samples import motorcycle_sample
 
 
 def test_interpolate_background_devkit_rule():
@@ -55,7 +56,7 @@ def test_zero_flow_predictor():
 @pytest.fixture(scope="module")
 def motorcycle():
     pytest.importorskip("skimage", reason="scikit-image (the [test] extra) ships the Motorcycle pair")
-    return E.motorcycle_sample()
+    return motorcycle_sample()
 
 
 def test_motorcycle_sample_conventions(motorcycle):
@@ -69,7 +70,7 @@ def test_motorcycle_sample_conventions(motorcycle):
 
 def test_motorcycle_perfect_prediction_is_zero(motorcycle):
     gt_flow = motorcycle.load()["flow_gt"]
-    r = E.evaluate_predictor(lambda a, b: gt_flow, [motorcycle], progress=False)
+    r = evaluation_loop.evaluate_predictor(lambda a, b: gt_flow, [motorcycle], progress=False)
     for section, keys in (("flow", ("EPE-all", "EPE-noc", "Fl-all", "Fl-noc")),
                           ("stereo", ("EPE-all", "EPE-noc", "D1-all", "D1-noc"))):
         for k in keys:

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from conftest import golden_path
 from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.ops.census import border_mask, census_distance, census_transform, soft_hamming
 from flow2stereo_tf.ops.occlusion import occlusion, occlusion_margin
 from flow2stereo_tf.ops.warp import warp
+
+from conftest import golden_path
 
 CASES = ["ddflow_128x256", "ddflow_100x200"]
 FLOOR = 1e-5

@@ -11,7 +11,8 @@ import pytest
 from flow2stereo_tf.data import io
 from flow2stereo_tf.errors import DataError, ShapeError
 
-GOLDEN = "/work/shared/reference/tf1_golden/ddflow_teacher"
+GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "tf1_golden")
+GOLDEN = os.path.join(os.environ.get("FLOW2STEREO_GOLDEN_DIR") or GOLDEN, "ddflow_teacher")
 
 
 def numpy_png(path, array, bit_depth):

@@ -15,7 +15,7 @@ import tensorflow as tf
 
 import flow2stereo_tf as f2s
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.distribute import precision_policy
+from flow2stereo_tf.training.precision import precision_policy
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -30,8 +30,8 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
         tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
         from flow2stereo_tf.config import Config
         from flow2stereo_tf.data.synthetic import render_world
-        from flow2stereo_tf.train import train
-        from flow2stereo_tf.checkpoint import load_model
+        from flow2stereo_tf.training.loop import train
+        from flow2stereo_tf.networks.model_io import load_model
         render_world({str(world)!r}, scenes=1, size=(64, 128), seed=3, difficulty="easy",
                      correspondences="none")
         weights, losses = {{}}, {{}}
@@ -63,8 +63,9 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
 
 @pytest.mark.parametrize("policy", ["mixed_bfloat16", "mixed_float16"])
 def test_mixed_precision_keeps_flows_and_losses_float32(policy, rng):
-    from flow2stereo_tf.geometry import forward_all_pairs
-    from flow2stereo_tf.losses import confidence_masks, teacher_loss
+    from flow2stereo_tf.losses.confidence import confidence_masks
+    from flow2stereo_tf.losses.teacher import teacher_loss
+    from flow2stereo_tf.networks.all_pairs import forward_all_pairs
     keras.utils.set_random_seed(0)
     ref = f2s.PWCFlow()
     with precision_policy(policy):
@@ -88,7 +89,7 @@ def test_mixed_precision_keeps_flows_and_losses_float32(policy, rng):
 
 
 def test_mixed_float16_uses_loss_scaling():
-    from flow2stereo_tf.distribute import make_optimizer
+    from flow2stereo_tf.training.optimizer import make_optimizer
     with precision_policy("mixed_float16"):
         opt = make_optimizer(Config().override({"train.precision": "mixed_float16"}).train)
     assert isinstance(opt, keras.optimizers.LossScaleOptimizer)

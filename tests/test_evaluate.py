@@ -5,13 +5,14 @@ import os
 import numpy as np
 import pytest
 
-from flow2stereo_tf import evaluate as E
-from flow2stereo_tf import evaluate_tables as T
 from flow2stereo_tf.config import EvalConfig
 from flow2stereo_tf.errors import ConfigError, DataError, ShapeError
+from flow2stereo_tf.evaluation import loop as evaluation_loop
+from flow2stereo_tf.evaluation import metrics as E
+from flow2stereo_tf.evaluation import tables as T
 
-GOLDEN = "/work/shared/reference/tf1_golden"
-GOLDEN = os.environ.get("F2S_TF1_GOLDEN", GOLDEN)
+GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "tf1_golden")
+GOLDEN = os.environ.get("FLOW2STEREO_GOLDEN_DIR") or GOLDEN
 
 
 # A 2x3 flow case worked out by hand (u, v errors chosen so |e| is exact):
@@ -135,7 +136,7 @@ def test_bad_arguments():
 def test_tf1_golden_scalars(case):
     path = os.path.join(GOLDEN, case)
     if not os.path.isdir(path):
-        pytest.skip(f"TF1 golden data not found at {path}")
+        pytest.fail(f"TF1 golden data not found at {path} (shipped in tests/data/tf1_golden/)")
     with open(os.path.join(GOLDEN, "scalars.json")) as f:
         scalars = json.load(f)
     gt = np.load(os.path.join(path, "gt_flow.npy"))
@@ -154,7 +155,7 @@ def test_tf1_golden_scalars(case):
 def test_perfect_and_known_perturbation_on_golden_gt():
     path = os.path.join(GOLDEN, "ddflow_128x256")
     if not os.path.isdir(path):
-        pytest.skip(f"TF1 golden data not found at {path}")
+        pytest.fail(f"TF1 golden data not found at {path} (shipped in tests/data/tf1_golden/)")
     gt = np.load(os.path.join(path, "syn_gt_flow.npy")).astype(np.float64)  # up to ~60 px
     mask = np.load(os.path.join(path, "gt_mask.npy"))[..., 0] > 0
     m0 = E.flow_metrics(gt, gt, mask, mask)
@@ -206,7 +207,7 @@ def test_evaluate_predictor_schema_and_sign_convention():
         f[..., 0] = -10.0  # as a stereo map: d = -u = 10 = gt; as flow: error 14 / 15
         return f
 
-    r = E.evaluate_predictor(fn, samples, EvalConfig(aggregation="per_image"),
+    r = evaluation_loop.evaluate_predictor(fn, samples, EvalConfig(aggregation="per_image"),
                              dataset="toy", progress=False, predictor="const")
     assert set(r) == {"flow", "stereo", "protocol"}
     assert set(r["flow"]) == set(E.FLOW_KEYS) and set(r["stereo"]) == set(E.STEREO_KEYS)
@@ -218,10 +219,10 @@ def test_evaluate_predictor_schema_and_sign_convention():
     assert len(calls) == 4
     json.dumps(r)  # JSON-able, None -> null
     # Stereo only:
-    r2 = E.evaluate_predictor(None, samples, stereo_fn=fn, progress=False)
+    r2 = evaluation_loop.evaluate_predictor(None, samples, stereo_fn=fn, progress=False)
     assert r2["flow"]["EPE-all"] is None and r2["stereo"]["EPE-all"] == 0.0
     with pytest.raises(DataError):
-        E.evaluate_predictor(fn, [], progress=False)
+        evaluation_loop.evaluate_predictor(fn, [], progress=False)
 
 
 def test_synthetic_world_perfect_and_perturbed(tmp_path):
@@ -251,8 +252,8 @@ def test_synthetic_world_perfect_and_perturbed(tmp_path):
     assert r4["Fl-all"] == pytest.approx(100.0 * small / total)
     assert r0["Fl-fg"] == 0 and r0["Fl-bg"] == 0  # the world writes an obj_map
     # Zero flow through the evaluation loop: EPE = mean |gt| (pooled over all pixels).
-    from flow2stereo_tf.baselines import zero_flow_predictor
-    r = E.evaluate_predictor(zero_flow_predictor(), samples, dataset="synthetic", progress=False)
+    from flow2stereo_tf.evaluation.baselines import zero_flow_predictor
+    r = evaluation_loop.evaluate_predictor(zero_flow_predictor(), samples, dataset="synthetic", progress=False)
     loads = [s.load() for s in samples]
     mags = np.concatenate([np.linalg.norm(d["flow_gt"].astype(np.float64), axis=-1)
                            [d["flow_valid_occ"]] for d in loads])
@@ -343,11 +344,11 @@ def _write_tree(root, dataset="kitti2015", split="training", scenes=2, h=64, w=1
 def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     pytest.importorskip("tensorflow")
     from flow2stereo_tf import load_model, predict_flow
-    from flow2stereo_tf.checkpoint import build_model, save_model
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data import io
     from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.networks.model_io import build_model, save_model
     root = _write_tree(str(tmp_path / "kitti"))
     cfg = Config().override({"eval.height": 0, "eval.width": 0, "eval.aggregation": "per_image"})
     ini = str(tmp_path / "eval.ini")
@@ -396,9 +397,10 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     ("kitti2012", "000001_10.png", "000001_10.png")])
 def test_submission_layout(tmp_path, dataset, flow_arc, disp_arc):
     import zipfile
+
     from flow2stereo_tf.data import io
     from flow2stereo_tf.data.kitti import test_samples
-    from flow2stereo_tf.submission import write_submission
+    from flow2stereo_tf.evaluation.submission import write_submission
     root = _write_tree(str(tmp_path / "k"), dataset, "testing", scenes=2, h=8, w=16)
 
     def fn(a, b):

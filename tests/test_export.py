@@ -19,9 +19,9 @@ import tensorflow as tf
 
 import flow2stereo_tf as f2s
 from flow2stereo_tf import cli
-from flow2stereo_tf.checkpoint import load_model, save_model
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.export import ExportError, export_saved_model, read_saved_model_metadata
+from flow2stereo_tf.networks.model_io import load_model, save_model
+from flow2stereo_tf.serving.saved_model import ExportError, export_saved_model, read_saved_model_metadata
 
 # Two sizes not divisible by 64, with different inference sizes (64x128 and 128x192).
 SIZES = [(50, 90), (100, 150)]

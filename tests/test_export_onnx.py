@@ -13,11 +13,15 @@ import tensorflow as tf
 
 import flow2stereo_tf as f2s
 from flow2stereo_tf import cli
-from flow2stereo_tf.checkpoint import load_model, save_model
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.export import ExportError, with_correlation
-from flow2stereo_tf.export_onnx import (check_onnx_friendly, onnx_function, require_tf2onnx,
-                                        tf_op_types)
+from flow2stereo_tf.networks.model_io import load_model, save_model
+from flow2stereo_tf.serving.onnx_export import (
+    check_onnx_friendly,
+    onnx_function,
+    require_tf2onnx,
+    tf_op_types,
+)
+from flow2stereo_tf.serving.saved_model import ExportError, with_correlation
 
 HAVE_EXTRA = all(importlib.util.find_spec(m) is not None for m in ("tf2onnx", "onnx", "onnxruntime"))
 needs_extra = pytest.mark.skipif(
@@ -146,7 +150,8 @@ def test_onnxruntime_rejects_wrong_inputs_clearly(session, shape, dtype, expecte
 @pytest.mark.slow  # a second conversion (~1-2 min on 2 cores)
 def test_uint8_onnx_equals_keras(tmp_path):
     import onnxruntime as ort
-    from flow2stereo_tf.export_onnx import export_onnx
+
+    from flow2stereo_tf.serving.onnx_export import export_onnx
     tf.keras.utils.set_random_seed(12)
     model = f2s.PWCFlow()
     path = export_onnx(model, str(tmp_path / "u8.onnx"), input_dtype="uint8")

@@ -3,57 +3,59 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
+from flow2stereo_tf import views
+from flow2stereo_tf.errors import ShapeError
+from flow2stereo_tf.networks import all_pairs as AP
+
 import analytic_scene as scene_lib
 from analytic_scene import warp_np
-from flow2stereo_tf import geometry as G
-from flow2stereo_tf.errors import ShapeError
 
 
 def test_pairs_and_kinds():
-    assert len(G.PAIRS) == 12 and len(set(G.PAIRS)) == 12
-    assert G.PAIRS[:3] == ((1, 2), (1, 3), (1, 4))
-    assert all(i != j and i in G.VIEWS and j in G.VIEWS for i, j in G.PAIRS)
-    groups = G.STEREO_PAIRS + G.FLOW_PAIRS + G.CROSS_PAIRS
-    assert sorted(groups) == sorted(G.PAIRS)
-    assert {G.pair_kind(p) for p in G.STEREO_PAIRS} == {"stereo"}
-    assert {G.pair_kind(p) for p in G.FLOW_PAIRS} == {"flow"}
-    assert {G.pair_kind(p) for p in G.CROSS_PAIRS} == {"cross"}
+    assert len(views.PAIRS) == 12 and len(set(views.PAIRS)) == 12
+    assert views.PAIRS[:3] == ((1, 2), (1, 3), (1, 4))
+    assert all(i != j and i in views.VIEWS and j in views.VIEWS for i, j in views.PAIRS)
+    groups = views.STEREO_PAIRS + views.FLOW_PAIRS + views.CROSS_PAIRS
+    assert sorted(groups) == sorted(views.PAIRS)
+    assert {views.pair_kind(p) for p in views.STEREO_PAIRS} == {"stereo"}
+    assert {views.pair_kind(p) for p in views.FLOW_PAIRS} == {"flow"}
+    assert {views.pair_kind(p) for p in views.CROSS_PAIRS} == {"cross"}
     with pytest.raises(ValueError):
-        G.pair_kind((1, 1))
+        views.pair_kind((1, 1))
     # Stereo = same time, flow = same camera (views 1, 3 left; 1, 2 at t).
     camera = {1: "L", 2: "R", 3: "L", 4: "R"}
     time = {1: 0, 2: 0, 3: 1, 4: 1}
-    for i, j in G.PAIRS:
-        kind = G.pair_kind((i, j))
+    for i, j in views.PAIRS:
+        kind = views.pair_kind((i, j))
         assert (time[i] == time[j]) == (kind == "stereo")
         assert (camera[i] == camera[j]) == (kind == "flow")
 
 
 def test_square_corners_relabel_the_views():
-    assert G.SQUARE_CORNERS == ((1, 2, 3, 4), (2, 1, 4, 3), (3, 4, 1, 2), (4, 3, 2, 1))
-    for a, b, c, d in G.SQUARE_CORNERS:
-        assert G.pair_kind((a, b)) == "stereo" and G.pair_kind((c, d)) == "stereo"
-        assert G.pair_kind((a, c)) == "flow" and G.pair_kind((b, d)) == "flow"
-        assert G.pair_kind((a, d)) == "cross"
-        assert (b, c, d) == (G.stereo_partner(a), G.temporal_partner(a), G.opposite(a))
+    assert views.SQUARE_CORNERS == ((1, 2, 3, 4), (2, 1, 4, 3), (3, 4, 1, 2), (4, 3, 2, 1))
+    for a, b, c, d in views.SQUARE_CORNERS:
+        assert views.pair_kind((a, b)) == "stereo" and views.pair_kind((c, d)) == "stereo"
+        assert views.pair_kind((a, c)) == "flow" and views.pair_kind((b, d)) == "flow"
+        assert views.pair_kind((a, d)) == "cross"
+        assert (b, c, d) == (views.stereo_partner(a), views.temporal_partner(a), views.opposite(a))
     # The four diagonals of the corners are exactly the cross maps.
-    assert sorted((a, d) for a, _, _, d in G.SQUARE_CORNERS) == sorted(G.CROSS_PAIRS)
+    assert sorted((a, d) for a, _, _, d in views.SQUARE_CORNERS) == sorted(views.CROSS_PAIRS)
 
 
 def test_disparity_sign_and_eq9_on_the_analytic_scene():
     scene = scene_lib.smooth_scene()
     flows, visible = scene_lib.correspondences(scene)
     f = scene_lib.batch(flows)
-    d_t = G.disparity_from_flow(f[(1, 2)]).numpy()
+    d_t = views.disparity_from_flow(f[(1, 2)]).numpy()
     assert d_t.shape == (1, scene.height, scene.width, 1)
     # d = f' B / Z >= 0, here 40 * 0.25 / 4 = 2.5 px everywhere; the map has v = 0.
     np.testing.assert_allclose(d_t, 2.5, atol=1e-5)
     assert np.abs(f[(1, 2)][..., 1]).max() < 1e-6
-    np.testing.assert_allclose(G.flow_from_disparity(d_t).numpy(), f[(1, 2)], atol=1e-6)
+    np.testing.assert_allclose(views.flow_from_disparity(d_t).numpy(), f[(1, 2)], atol=1e-6)
     # Eq. 9: u_r - u_l = (-d_t+1) - (-d_t), read at corresponding pixels.
     z_t1 = 4.0 - scene.camera_motion[2]
     d_t1_expected = scene.focal * scene.baseline / z_t1
-    d_t1 = warp_np(G.disparity_from_flow(f[(3, 4)]).numpy(), f[(1, 3)])  # d_t+1 at p_t+1^l
+    d_t1 = warp_np(views.disparity_from_flow(f[(3, 4)]).numpy(), f[(1, 3)])  # d_t+1 at p_t+1^l
     u_l = f[(1, 3)][..., 0:1]
     u_r = warp_np(f[(2, 4)][..., 0:1], f[(1, 2)])  # u_2->4 at p_t^r
     ok = (visible[(1, 3)] & visible[(1, 2)])[None, ..., None]
@@ -64,21 +66,21 @@ def test_disparity_sign_and_eq9_on_the_analytic_scene():
 
 def test_as_views_forms_and_errors(rng):
     imgs = rng.uniform(size=(2, 4, 8, 8, 3)).astype(np.float32)
-    from_tensor = G.as_views(imgs)
-    from_list = G.as_views([imgs[:, k] for k in range(4)])
-    from_dict = G.as_views({v: imgs[:, v - 1] for v in G.VIEWS})
-    for v in G.VIEWS:
+    from_tensor = views.as_views(imgs)
+    from_list = views.as_views([imgs[:, k] for k in range(4)])
+    from_dict = views.as_views({v: imgs[:, v - 1] for v in views.VIEWS})
+    for v in views.VIEWS:
         np.testing.assert_array_equal(from_tensor[v].numpy(), imgs[:, v - 1])
         np.testing.assert_array_equal(from_list[v].numpy(), imgs[:, v - 1])
         np.testing.assert_array_equal(from_dict[v].numpy(), imgs[:, v - 1])
     with pytest.raises(ShapeError):
-        G.as_views(imgs[:, :3])
+        views.as_views(imgs[:, :3])
     with pytest.raises(ShapeError):
-        G.as_views({1: imgs[:, 0], 2: imgs[:, 1], 3: imgs[:, 2]})
+        views.as_views({1: imgs[:, 0], 2: imgs[:, 1], 3: imgs[:, 2]})
     with pytest.raises(ShapeError):
-        G.as_views([imgs[:, 0], imgs[:, 1], imgs[:, 2], imgs[:1, 3]])
+        views.as_views([imgs[:, 0], imgs[:, 1], imgs[:, 2], imgs[:1, 3]])
     with pytest.raises(ShapeError):
-        G.disparity_from_flow(tf.zeros((1, 4, 4, 3)))
+        views.disparity_from_flow(tf.zeros((1, 4, 4, 3)))
 
 
 class _CountingToyModel:
@@ -103,33 +105,33 @@ def test_forward_all_pairs_gathers_the_right_features(rng):
     b = 3
     imgs = rng.uniform(size=(b, 4, 6, 8, 3)).astype(np.float32)
     model = _CountingToyModel()
-    out = G.forward_all_pairs(model, imgs)
+    out = AP.forward_all_pairs(model, imgs)
     assert model.pyramid_batches == [4 * b] and model.estimate_batches == [12 * b]
-    assert set(out) == set(G.PAIRS)
-    for i, j in G.PAIRS:
+    assert set(out) == set(views.PAIRS)
+    for i, j in views.PAIRS:
         np.testing.assert_allclose(out[(i, j)]["full_res"].numpy(),
                                    (imgs[:, i - 1] - imgs[:, j - 1])[..., :2], atol=1e-7)
         np.testing.assert_allclose(out[(i, j)]["level_3"].numpy(),
                                    (imgs[:, i - 1, ::2, ::2] + 2 * imgs[:, j - 1, ::2, ::2])[..., :2],
                                    atol=1e-6)
-    sub = G.forward_all_pairs(model, imgs, pairs=[(3, 1), (2, 4)])
+    sub = AP.forward_all_pairs(model, imgs, pairs=[(3, 1), (2, 4)])
     assert list(sub) == [(3, 1), (2, 4)] and model.estimate_batches[-1] == 2 * b
-    assert set(G.flows_of(out)) == set(G.PAIRS)
+    assert set(AP.flows_of(out)) == set(views.PAIRS)
 
 
 @pytest.fixture(scope="module")
 def pwc_model():
-    model_lib = pytest.importorskip("flow2stereo_tf.model")
+    model_lib = pytest.importorskip("flow2stereo_tf.networks.pwc_net")
     tf.random.set_seed(7)
     return model_lib.PWCFlow()
 
 
 def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng):
     imgs = rng.uniform(size=(1, 4, 64, 64, 3)).astype(np.float32)
-    batched = G.forward_all_pairs(pwc_model, imgs)
-    separate = G.forward_pairs_separately(pwc_model, imgs)
+    batched = AP.forward_all_pairs(pwc_model, imgs)
+    separate = AP.forward_pairs_separately(pwc_model, imgs)
     diffs = {}
-    for pair in G.PAIRS:
+    for pair in views.PAIRS:
         assert set(batched[pair]) == set(separate[pair])
         for key, value in batched[pair].items():
             assert value.shape == separate[pair][key].shape
@@ -158,13 +160,13 @@ def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng):
 def test_forward_all_pairs_in_tf_function_with_unknown_sizes(rng):
     imgs = rng.uniform(size=(2, 4, 6, 8, 3)).astype(np.float32)
     model = _CountingToyModel()
-    eager = G.forward_all_pairs(model, imgs)
+    eager = AP.forward_all_pairs(model, imgs)
 
     @tf.function(input_signature=[tf.TensorSpec([None, 4, None, None, 3], tf.float32)])
     def run(x):
-        return {f"{i}{j}": v["full_res"] for (i, j), v in G.forward_all_pairs(model, x).items()}
+        return {f"{i}{j}": v["full_res"] for (i, j), v in AP.forward_all_pairs(model, x).items()}
 
     graph = run(tf.constant(imgs))
-    for (i, j) in G.PAIRS:
+    for (i, j) in views.PAIRS:
         np.testing.assert_allclose(graph[f"{i}{j}"].numpy(), eager[(i, j)]["full_res"].numpy(),
                                    atol=1e-7)

@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-import analytic_scene as scene_lib
-from analytic_scene import robust_np, warp_np
-from conftest import golden_path
 from flow2stereo_tf import losses as L
 from flow2stereo_tf.config import LossConfig
 from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.ops.warp import warp
+
+import analytic_scene as scene_lib
+from analytic_scene import robust_np, warp_np
+from conftest import golden_path
 
 PSI0 = 0.01 ** 0.4  # 0.15848931924611134
 CASES = ["ddflow_128x256", "ddflow_100x200"]
@@ -464,7 +465,7 @@ def test_synthetic_world_maps_sit_at_floor(world_sample, rng):
     assert float(out["quadrilateral"]) > L.QUADRILATERAL_FLOOR + 0.1
     assert float(out["triangle"]) > L.TRIANGLE_FLOOR + 0.1
     # Disparity sign convention on the world: d = -u_1->2 > 0 at visible pixels, v_1->2 = 0.
-    from flow2stereo_tf.geometry import disparity_from_flow
+    from flow2stereo_tf.views import disparity_from_flow
     d = disparity_from_flow(flows[(1, 2)]).numpy()
     assert np.all(d[valid[(1, 2)] > 0] > 0) and np.abs(flows[(1, 2)][..., 1]).max() < 1e-5
 

@@ -1,15 +1,14 @@
 """PWCFlow / SelFlowNet structure, parameters, gradients, serialisation."""
 import math
-import os
 
 import numpy as np
 import pytest
 import tensorflow as tf
 
 import flow2stereo_tf as f2s
-from flow2stereo_tf.checkpoint import build_model, load_model, save_model
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.layers import LEVELS
+from flow2stereo_tf.networks.layers import LEVELS
+from flow2stereo_tf.networks.model_io import build_model, load_model, save_model
 
 
 def _block_params(model):
@@ -137,7 +136,8 @@ def test_bad_inputs_are_rejected():
 @pytest.mark.parametrize("stride,dilation,act", [(1, 1, True), (2, 1, True), (1, 4, True), (1, 1, False)])
 def test_fused_conv_matches_numpy_conv_and_lrelu(rng, stride, dilation, act):
     """FusedConv2D (conv2d -> bias_add -> leaky_relu, fused by Grappler) = TF 'SAME' conv + max(x, 0.2x)."""
-    from flow2stereo_tf.layers import FusedConv2D
+    from flow2stereo_tf.networks.layers import FusedConv2D
+
     from numpy_reference import conv2d_same_np, lrelu_np
     layer = FusedConv2D(5, 3, strides=stride, dilation_rate=dilation, padding="same", lrelu=act)
     layer.build((None, None, None, 4))

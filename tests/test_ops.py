@@ -1,14 +1,14 @@
 """ops.warp, ops.flow_resize and the cost volume against the TF1 goldens and numpy references."""
-import glob
 import os
 
 import numpy as np
 import pytest
 import tensorflow as tf
 
+from flow2stereo_tf.networks.layers import Correlation
 from flow2stereo_tf.ops import cost_volume, flow_resize, warp
 from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS
-from flow2stereo_tf.layers import Correlation
+
 from numpy_reference import cost_volume_adjoint_np, cost_volume_np, flow_resize_np, l2n_np, warp_np
 
 WARP_CASES = ["border_positions", "const_minus_1p25_x", "const_minus_half", "const_right_1p5",

@@ -11,7 +11,8 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import augment, kitti, pipeline
 from flow2stereo_tf.errors import DataError
 
-GOLDEN = "/work/shared/reference/tf1_golden"
+GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "tf1_golden")
+GOLDEN = os.environ.get("FLOW2STEREO_GOLDEN_DIR") or GOLDEN
 
 
 # ----------------------------------------------------------------------------- elementary ops

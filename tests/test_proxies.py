@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from flow2stereo_tf import proxies
-from flow2stereo_tf.geometry import PAIRS
+from flow2stereo_tf.training import proxies
+from flow2stereo_tf.views import PAIRS
 
 SIZE = (64, 96)
 
@@ -29,9 +29,9 @@ def fb_confidence_np(fw, bw, a1=0.01, a2=0.5):
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    from flow2stereo_tf.checkpoint import build_model
     from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.data.synthetic import render_world
+    from flow2stereo_tf.networks.model_io import build_model
 
     root = tmp_path_factory.mktemp("world")
     render_world(str(root), scenes=1, size=SIZE, seed=5, correspondences="none")
@@ -138,9 +138,9 @@ def test_tf_reader_matches_numpy_reader(setup):
 
 
 def test_cli_generate_proxies(setup, tmp_path):
-    from flow2stereo_tf.checkpoint import save_model
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.config import Config
+    from flow2stereo_tf.networks.model_io import save_model
 
     teacher = str(tmp_path / "teacher")
     save_model(setup["model"], None, teacher)

@@ -9,8 +9,8 @@ import pytest
 import tensorflow as tf
 from scipy.ndimage import map_coordinates
 
-from flow2stereo_tf import proxy_tasks as pt
 from flow2stereo_tf.config import SelfSupervisionConfig
+from flow2stereo_tf.training import challenging as pt
 
 PAIRS = [(1, 3), (1, 2), (3, 1), (2, 4), (1, 4), (4, 2)]
 

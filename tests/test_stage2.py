@@ -6,10 +6,12 @@ import pytest
 import tensorflow as tf
 from scipy.ndimage import map_coordinates
 
-from flow2stereo_tf import proxies
+from flow2stereo_tf import views
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.geometry import PAIRS
-from flow2stereo_tf.stage2 import StudentTask, make_task, student_loss, v1_mask
+from flow2stereo_tf.training import proxies
+from flow2stereo_tf.training.tasks import make_task
+from flow2stereo_tf.training.tasks.student import StudentTask, student_loss, v1_mask
+from flow2stereo_tf.views import PAIRS
 
 PSI0 = 0.01 ** 0.4
 
@@ -91,7 +93,7 @@ def test_configs_encode_table_1():
 
 
 def test_make_task_picks_the_stage():
-    from flow2stereo_tf.train_tasks import TeacherTask
+    from flow2stereo_tf.training.tasks.teacher import TeacherTask
     assert isinstance(make_task(Config()), TeacherTask)
     assert isinstance(make_task(cfg()), StudentTask)
 
@@ -126,8 +128,8 @@ def warp_error(batch, pair, flow_pair=None):
     i, j = pair
     flow_pair = flow_pair or pair
     im1, im2 = batch[f"image_{i}"][0], batch[f"image_{j}"][0]
-    flow = batch[proxies.flow_key(flow_pair)][0]
-    mask = batch[proxies.conf_key(flow_pair)][0, ..., 0] > 0.5
+    flow = batch[views.flow_key(flow_pair)][0]
+    mask = batch[views.conf_key(flow_pair)][0, ..., 0] > 0.5
     h, w = mask.shape
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
     sx, sy = xs + flow[..., 0], ys + flow[..., 1]
@@ -160,7 +162,7 @@ def test_proxy_dataset_applies_crop_and_flips_consistently(world):
 
 
 def test_online_targets_equal_offline_proxies(world, tmp_path):
-    from flow2stereo_tf.checkpoint import build_model
+    from flow2stereo_tf.networks.model_io import build_model
 
     tf.keras.utils.set_random_seed(3)
     teacher = build_model()
@@ -175,14 +177,14 @@ def test_online_targets_equal_offline_proxies(world, tmp_path):
     images = {v: batch[f"image_{v}"] for v in (1, 2, 3, 4)}
     flows, masks = online_task.targets(images, batch, 1)
     for p in PAIRS:
-        assert np.abs(flows[p].numpy() - offline[proxies.flow_key(p)]).max() <= 1 / 128 + 1e-4
-        assert (masks[p].numpy() == offline[proxies.conf_key(p)]).mean() > 0.99
+        assert np.abs(flows[p].numpy() - offline[views.flow_key(p)]).max() <= 1 / 128 + 1e-4
+        assert (masks[p].numpy() == offline[views.conf_key(p)]).mean() > 0.99
 
 
 # ----------------------------------------------------------------------------- the loop
 def test_student_starts_from_the_teacher_and_trains_two_steps(world, tmp_path):
-    from flow2stereo_tf.checkpoint import build_model, save_model
-    from flow2stereo_tf.train import train
+    from flow2stereo_tf.networks.model_io import build_model, save_model
+    from flow2stereo_tf.training.loop import train
 
     tf.keras.utils.set_random_seed(4)
     teacher = build_model()

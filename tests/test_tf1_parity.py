@@ -11,6 +11,7 @@ import pytest
 
 import flow2stereo_tf as f2s
 from flow2stereo_tf.errors import CheckpointError
+
 from numpy_reference import ddflow_forward_np
 
 CASES = ["ddflow_128x256", "ddflow_100x200"]

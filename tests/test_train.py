@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from flow2stereo_tf import train as train_mod
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError, TrainingDiverged
-from flow2stereo_tf.train import block_seed, data_stream, learning_rate_at, train
-from flow2stereo_tf.train_tasks import TeacherTask, TrainTask, per_example_losses
+from flow2stereo_tf.training import loop as train_mod
+from flow2stereo_tf.training.loop import block_seed, data_stream, train
+from flow2stereo_tf.training.optimizer import learning_rate_at
+from flow2stereo_tf.training.tasks.base import TrainTask, per_example_losses
+from flow2stereo_tf.training.tasks.teacher import TeacherTask
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -110,7 +112,7 @@ def test_staircase_schedule_halves_every_decay_steps():
     assert learning_rate_at(50000, tc) == 5e-5
     assert learning_rate_at(149999, tc) == pytest.approx(2.5e-5)
     assert learning_rate_at(150000, tc) == pytest.approx(1.25e-5)
-    graph = train_mod._learning_rate_tensor(tf.constant(150000, tf.int64), tc)
+    graph = train_mod.learning_rate_tensor(tf.constant(150000, tf.int64), tc)
     assert float(graph) == pytest.approx(1.25e-5, rel=1e-6)
 
 
@@ -209,7 +211,7 @@ def test_two_replicas_update_like_one_replica_with_the_global_batch(tmp_path):
         tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
         sys.path.insert(0, {HERE!r})
         from test_train import ToyTask, toy_config
-        from flow2stereo_tf.train import train
+        from flow2stereo_tf.training.loop import train
         out = {{}}
         for strategy in ("default", "mirrored"):
             cfg = toy_config(steps=1, batch_size=2, strategy=strategy, learning_rate=0.1)
@@ -273,8 +275,7 @@ def test_per_example_losses_sum_to_the_batch_loss_for_batch_one():
 
 
 def test_init_checkpoint_copies_weights_from_a_run_folder(tmp_path):
-    from flow2stereo_tf.checkpoint import build_model
-    from flow2stereo_tf.train import init_weights
+    from flow2stereo_tf.networks.model_io import build_model, init_weights
 
     keras.utils.set_random_seed(1)
     source = build_model(Config())
@@ -306,7 +307,7 @@ def test_table1_configs_are_the_paper_recipe_with_their_loss_terms():
 
 def test_cli_overrides_and_bad_keys(tmp_path, capsys):
     from flow2stereo_tf.cli import main
-    from flow2stereo_tf.train_cli import resolve_config
+    from flow2stereo_tf.cli.train import resolve_config
 
     ini = os.path.join(REPO, "configs", "synthetic_tiny.ini")
     cfg = resolve_config(ini, None, ["train.seed=3", "train.steps=9", "data.root=/x"], steps=4)

@@ -59,8 +59,8 @@ def cli(*args):
 PAUSING_TRAINER = textwrap.dedent("""
     import os, sys, time
     from flow2stereo_tf.config import Config
-    from flow2stereo_tf.train import train
-    from flow2stereo_tf.train_cli import resolve_config
+    from flow2stereo_tf.training.loop import train
+    from flow2stereo_tf.cli.train import resolve_config
     ini, out, marker, pause_at = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
     config = resolve_config(ini, None, sys.argv[5:], None)
 
@@ -85,7 +85,7 @@ def ckpt_value(prefix, name):
 
 def model_weights(path):
     """Weights as the lead's load_model reads them from our run folder / checkpoint prefix."""
-    from flow2stereo_tf.checkpoint import load_model
+    from flow2stereo_tf.networks.model_io import load_model
     return [w.numpy() for w in load_model(path).weights]
 
 
@@ -192,7 +192,7 @@ def test_run_folder_has_config_metrics_and_tensorboard_images(runs):
 def test_a_nan_input_makes_the_teacher_loss_non_finite(runs):
     """The NaN guard (tests/test_train.py) keys on a non-finite loss; the real teacher produces one."""
     from flow2stereo_tf.config import Config
-    from flow2stereo_tf.train_tasks import TeacherTask
+    from flow2stereo_tf.training.tasks.teacher import TeacherTask
     cfg = Config.from_ini(os.path.join(runs["U"], "config.ini"))
     task = TeacherTask(cfg)
     model = task.build_model()

@@ -7,7 +7,8 @@ import pytest
 
 from flow2stereo_tf import visualize as V
 
-GOLDEN = os.environ.get("F2S_TF1_GOLDEN", "/work/shared/reference/tf1_golden")
+GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "tf1_golden")
+GOLDEN = os.environ.get("FLOW2STEREO_GOLDEN_DIR") or GOLDEN
 
 
 def test_colorwheel_matches_baker_definition():
@@ -51,7 +52,7 @@ def test_flow_to_color_directions_and_saturation():
 def test_flow_to_color_tf1_matches_golden(case):
     color_path = os.path.join(GOLDEN, "ddflow_test", f"flow_est_color_ddflow_{case}.npy")
     if not os.path.isfile(color_path):
-        pytest.skip(f"TF1 golden data not found at {color_path}")
+        pytest.fail(f"TF1 golden data not found at {color_path} (shipped in tests/data/tf1_golden/)")
     flow = np.load(os.path.join(GOLDEN, f"ddflow_{case}", "flow_fw_full_res.npy"))[0]
     ours = V.flow_to_color_tf1(flow, max_flow=256)
     assert ours.shape == flow.shape[:2] + (3,) and ours.dtype == np.float32

@@ -5,18 +5,18 @@
     python tools/baselines.py --dataset motorcycle          # skimage's Middlebury pair
 
 Rows: zero flow, and OpenCV DIS optical flow (preset medium) with StereoSGBM
-(3-way) for the stereo columns, all scored by flow2stereo_tf.evaluate.
+(3-way) for the stereo columns, all scored by flow2stereo_tf.evaluation.metrics.
 """
 from __future__ import annotations
 
 import argparse
 import sys
 
-from flow2stereo_tf.baselines import baseline_results
+from flow2stereo_tf.evaluation.baselines import baseline_results
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
-from flow2stereo_tf.evaluate import motorcycle_sample
-from flow2stereo_tf.evaluate_tables import format_table, write_all
+from flow2stereo_tf.evaluation.samples import motorcycle_sample
+from flow2stereo_tf.evaluation.tables import format_table, write_all
 
 ROW_NAMES = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS-medium / SGBM"}
 

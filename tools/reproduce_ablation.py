@@ -7,7 +7,7 @@ Rows: the four stage-1 teachers (L_p; L_p+L_q; L_p+L_t; L_p+L_q+L_t, from config
 then the four stage-2 students v1..v4 (configs/stage2_v*.ini) initialised from and supervised by
 the best teacher (lowest flow EPE-noc: the paper judges stage 1 on confident, mostly
 non-occluded pixels), plus the zero-flow and OpenCV baselines.  Every model is evaluated with
-``flow2stereo_tf.evaluate`` (flow: left t -> t+1; stereo: d = max(-u, 0) of left -> right).
+``flow2stereo_tf.evaluation.metrics`` (flow: left t -> t+1; stereo: d = max(-u, 0) of left -> right).
 
 Scales:
   tiny   a smoke test of the script (minutes);
@@ -30,6 +30,9 @@ import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
 
@@ -37,56 +40,37 @@ TEACHERS = [("L_p", "stage1_lp"), ("L_p+L_q", "stage1_lp_lq"), ("L_p+L_t", "stag
             ("L_p+L_q+L_t", "stage1_lp_lq_lt")]
 STUDENTS = [("v1", "stage2_v1"), ("v2", "stage2_v2"), ("v3", "stage2_v3"), ("v4", "stage2_v4")]
 
-# world: (scenes, size, difficulty); crop, patch; steps; learning rates; student batch.
-SCALES = {
-    "tiny": dict(world=(3, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
-                 teacher_steps=6, student_steps=3, teacher_lr=3e-4, student_lr=1e-4,
-                 student_batch=2),
-    "short": dict(world=(12, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
-                  teacher_steps=300, student_steps=60, teacher_lr=3e-4, student_lr=1e-4,
-                  student_batch=2),
-    "cpu": dict(world=(16, (64, 192), "medium"), crop=(64, 192), patch=(48, 160),
-                teacher_steps=500, student_steps=120, teacher_lr=3e-4, student_lr=1e-4,
-                student_batch=2),
-    "paper": None,
-}
+# The CPU scales are those of the one recipe (flow2stereo_tf/training/recipes.py); "paper" runs
+# configs/ as they are on the KITTI root given by --root.
+CPU_SCALES = ("tiny", "short", "cpu")
+SCALE_CHOICES = CPU_SCALES + ("paper",)
 
 
 def log(msg):
     print(f"[ablation] {msg}", file=sys.stderr, flush=True)
 
 
-def scaled(config, scale, stage, out_dir, seed):
-    """The repo config, with data root and (for CPU scales) sizes and steps overridden."""
-    s = SCALES[scale]
-    ov = {"train.seed": seed, "eval.height": 0, "eval.width": 0}
-    if s is None:
-        return config.override(ov)
-    steps = s["teacher_steps"] if stage == 1 else s["student_steps"]
-    ov.update({
-        "data.dataset": "synthetic", "data.splits": "training",
-        "data.crop_height": s["crop"][0], "data.crop_width": s["crop"][1],
-        "train.steps": steps,
-        "train.learning_rate": s["teacher_lr"] if stage == 1 else s["student_lr"],
-        "train.decay_steps": max(steps // 2, 1),
-        "train.checkpoint_every": max(steps // 3, 1), "train.log_every": max(steps // 10, 1),
-        "train.image_summary_every": max(steps, 1),
-    })
-    if stage == 1:
-        # The CPU scales never switch the occlusion masks on: after a few hundred steps the
-        # flows are still poor, and switching them on collapsed an L_p teacher into the
-        # all-occluded solution (L_p = 0; docs/reproduction.md).
-        ov["train.no_occlusion_steps"] = steps
-    else:
-        ov.update({"train.batch_size": s["student_batch"],
-                   "self_supervision.patch_height": s["patch"][0],
-                   "self_supervision.patch_width": s["patch"][1]})
-    return config.override(ov)
+def teacher_run_config(cfg_name, scale, root, seed):
+    """A stage-1 row: the repo config's loss at the CPU scale's size (or the paper's as is)."""
+    base = Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini"))
+    if scale is None:
+        return base.override({"data.root": root, "train.seed": seed})
+    return recipes.teacher_config(scale, root, seed, base=base)
+
+
+def student_run_config(cfg_name, scale, root, teacher_dir, proxy_dir, seed):
+    """A stage-2 row: the repo config's variant at the CPU scale's size (or the paper's as is)."""
+    base = Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini"))
+    if scale is None:
+        return base.override({"data.root": root, "train.seed": seed,
+                              "self_supervision.teacher_checkpoint": teacher_dir,
+                              "self_supervision.proxy_dir": proxy_dir})
+    return recipes.student_config(scale, root, teacher_dir, proxy_dir, seed, base=base)
 
 
 def evaluate_once(name, model_dir, samples, config, cache):
-    from flow2stereo_tf.checkpoint import load_model
-    from flow2stereo_tf.evaluate import evaluate_model
+    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.evaluation.loop import evaluate_model
     path = os.path.join(model_dir, "ablation_eval.json")
     if os.path.isfile(path):
         with open(path) as f:
@@ -139,7 +123,7 @@ def claims(results):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scale", choices=sorted(SCALES), default="cpu")
+    p.add_argument("--scale", choices=SCALE_CHOICES, default="cpu")
     p.add_argument("--out", default="runs/ablation")
     p.add_argument("--root", default="", help="training root (default: a synthetic world rendered into OUT/world)")
     p.add_argument("--eval-root", default="", help="evaluation root (default: the training root)")
@@ -147,18 +131,17 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
 
-    from flow2stereo_tf.baselines import baseline_results
-    from flow2stereo_tf.checkpoint import load_model
-    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.evaluation.baselines import baseline_results
+    from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
-    from flow2stereo_tf.evaluate_tables import format_table, write_all
-    from flow2stereo_tf.proxies import generate_proxies
-    from flow2stereo_tf.train import train
+    from flow2stereo_tf.evaluation.tables import format_table, write_all
+    from flow2stereo_tf.training.proxies import generate_proxies
+    from flow2stereo_tf.training.loop import train
 
     start = time.perf_counter()
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
-    scale = SCALES[args.scale]
+    scale = recipes.get_scale(args.scale) if args.scale in CPU_SCALES else None
     root = args.root
     if not root:
         if scale is None:
@@ -166,18 +149,18 @@ def main():
         from flow2stereo_tf.data.synthetic import render_world
         root = os.path.join(out, "world")
         if not os.path.isfile(os.path.join(root, "world.json")):
-            scenes, size, difficulty = scale["world"]
-            log(f"rendering {scenes} scenes {size[0]}x{size[1]} ({difficulty}) -> {root}")
-            render_world(root, scenes=scenes, size=size, seed=args.seed, difficulty=difficulty,
-                         correspondences="none", workers=2, progress=True)
+            h, w = scale.world_size
+            log(f"rendering {scale.scenes} scenes {h}x{w} ({scale.difficulty}) -> {root}")
+            render_world(root, scenes=scale.scenes, size=scale.world_size, seed=args.seed,
+                         difficulty=scale.difficulty, correspondences="none", workers=2,
+                         progress=True)
     eval_dataset = args.eval_dataset or ("kitti2015" if scale is None else "synthetic")
     samples = eval_samples(args.eval_root or root, eval_dataset)
     results, times = {}, {}
 
     for name, cfg_name in TEACHERS:
         run = os.path.join(out, cfg_name)
-        cfg = scaled(Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini")), args.scale, 1, run, args.seed)
-        cfg = cfg.override({"data.root": root})
+        cfg = teacher_run_config(cfg_name, scale, root, args.seed)
         t0 = time.perf_counter()
         log(f"teacher {name}: {cfg.train.steps} steps")
         train(cfg, run, progress=True, log=log)
@@ -195,9 +178,7 @@ def main():
 
     for name, cfg_name in STUDENTS:
         run = os.path.join(out, cfg_name)
-        cfg = scaled(Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini")), args.scale, 2, run, args.seed)
-        cfg = cfg.override({"data.root": root, "self_supervision.teacher_checkpoint": best_run,
-                            "self_supervision.proxy_dir": proxy_dir})
+        cfg = student_run_config(cfg_name, scale, root, best_run, proxy_dir, args.seed)
         t0 = time.perf_counter()
         log(f"student {name}: {cfg.train.steps} steps")
         train(cfg, run, progress=True, log=log)

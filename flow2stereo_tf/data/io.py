@@ -25,7 +25,7 @@ from typing import Optional, Tuple
 import cv2
 import numpy as np
 
-from ..errors import DataError, ShapeError
+from flow2stereo_tf.errors import DataError, ShapeError
 
 FLO_MAGIC = 202021.25
 # KITTI flow PNG: 64 codes per pixel around 2^15; 0..65535 covers [-512, 511.984375].

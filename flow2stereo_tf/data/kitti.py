@@ -28,8 +28,8 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..errors import DataError
-from . import io
+from flow2stereo_tf.data import io
+from flow2stereo_tf.errors import DataError
 
 NUM_FRAMES = 21
 # First frames t of the 4-view samples (t, t+1): the TF1 pairs (00,01)..(07,08), (13,14)..(19,20).

@@ -24,10 +24,10 @@ from typing import Dict, Iterator, Mapping, Optional, Sequence, Tuple
 
 import tensorflow as tf
 
-from ..config import Config
-from ..errors import DataError
-from . import augment
-from .kitti import EvalSample, FourViewSample
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.data import augment
+from flow2stereo_tf.data.kitti import EvalSample, FourViewSample
+from flow2stereo_tf.errors import DataError
 
 IMAGE_KEYS = ("image_1", "image_2", "image_3", "image_4")
 

@@ -26,12 +26,25 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..errors import ConfigError, DataError
-from .synthetic_render import (Correspondence, View, correspondence, correspondence_at,  # noqa: F401
-                               correspondence_full, render_view)
-from .synthetic_stats import frame_statistics, merge_statistics
-from .synthetic_world import (NUM_FRAMES, PRESETS, REFERENCE_FRAME, Scene, WorldOptions,  # noqa: F401
-                              make_scene, world_options)
+from flow2stereo_tf.data.synthetic_render import (
+    Correspondence,
+    View,
+    correspondence,
+    correspondence_at,
+    correspondence_full,
+    render_view,
+)
+from flow2stereo_tf.data.synthetic_stats import frame_statistics, merge_statistics
+from flow2stereo_tf.data.synthetic_world import (
+    NUM_FRAMES,
+    PRESETS,
+    REFERENCE_FRAME,
+    Scene,
+    WorldOptions,
+    make_scene,
+    world_options,
+)
+from flow2stereo_tf.errors import ConfigError, DataError
 
 DEFAULT_SIZE = (128, 384)
 # First frames of the 4-view training samples (t, t+1) that do not touch frames 9-12.
@@ -115,7 +128,7 @@ def _paths(root: str) -> Dict[str, str]:
 def _write_scene(root: str, index: int, seed: int, size: Tuple[int, int], options: WorldOptions,
                  corr_mode: str) -> Dict[str, object]:
     """Render scene ``index`` and write all its files; returns its frame statistics + timings."""
-    from .io import write_disp_png, write_flow_png, write_image  # lazily: optional at import
+    from flow2stereo_tf.data.io import write_disp_png, write_flow_png, write_image
 
     start = time.perf_counter()
     p = _paths(root)

@@ -24,7 +24,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from ..errors import ConfigError
+from flow2stereo_tf.errors import ConfigError
 
 NUM_FRAMES = 21
 REFERENCE_FRAME = 10  # the KITTI benchmark frame; objects are placed to be seen there

@@ -1,0 +1,82 @@
+"""The ``flow2stereo`` command line tool.
+
+Each sub-command lives next to the code it drives: a module listed in
+``_COMMANDS`` exposes ``add_arguments(parser)`` and ``run(args) -> int``.
+This file only wires them together and turns user mistakes
+(:class:`~flow2stereo_tf.errors.Flow2StereoError`) into a one-line message
+and exit status 2, without a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from typing import List, Optional
+
+from flow2stereo_tf.errors import Flow2StereoError
+
+# (command, module that implements it, one-line help)
+_COMMANDS = [
+    ("make-synthetic", "flow2stereo_tf.cli.make_synthetic",
+     "render the synthetic stereo-video world in the KITTI 2015 layout"),
+    ("train", "flow2stereo_tf.cli.train",
+     "train the teacher (stage 1) or the student (stage 2) from an INI config"),
+    ("generate-proxies", "flow2stereo_tf.cli.proxies",
+     "run a trained teacher and write its 12 flows and confidence maps per sample"),
+    ("eval", "flow2stereo_tf.cli.evaluate",
+     "evaluate a checkpoint on KITTI 2012/2015 or the synthetic world and write tables"),
+    ("predict", "flow2stereo_tf.cli.predict",
+     "estimate flow (and disparity for a stereo pair) for two images"),
+    ("export", "flow2stereo_tf.cli.export",
+     "export a checkpoint as a TF SavedModel (or ONNX)"),
+    ("convert-tf1", "flow2stereo_tf.cli.convert_tf1",
+     "convert an original DDFlow/SelFlow TF1 checkpoint into our format"),
+    ("demo", "flow2stereo_tf.cli.demo",
+     "the whole pipeline on the synthetic world: data, teacher, student, tables, export"),
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flow2stereo",
+        description="Flow2Stereo (CVPR 2020) in TensorFlow 2: self-supervised optical flow "
+                    "and stereo matching with one PWC-Net.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name, help_text in _COMMANDS:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module_name)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as e:
+            if e.name != module_name:
+                raise
+            p.set_defaults(_missing=True)
+            continue
+        module.add_arguments(p)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", False):
+        print(f"flow2stereo {args.command}: not yet available in this version", file=sys.stderr)
+        return 3
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except Flow2StereoError as e:
+        print(f"flow2stereo {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"flow2stereo {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

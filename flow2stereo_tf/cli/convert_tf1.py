@@ -1,0 +1,19 @@
+"""``flow2stereo convert-tf1 PREFIX OUT``: a TF1 checkpoint into our model folder."""
+from __future__ import annotations
+
+
+def add_arguments(parser):
+    parser.add_argument("prefix", help="TF1 checkpoint prefix, e.g. models/KITTI/census_occlusion/model")
+    parser.add_argument("out", help="output model folder (config.ini, model.json, model.weights.h5)")
+
+
+def run(args) -> int:
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.networks.model_io import save_model
+    from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
+
+    model = load_tf1_checkpoint(args.prefix)
+    arch = "selflow" if type(model).__name__ == "SelFlowNet" else "ddflow"
+    save_model(model, Config().override({"model.architecture": arch}), args.out)
+    print(f"converted {arch} checkpoint {args.prefix} ({model.count_params():,} parameters) -> {args.out}")
+    return 0

@@ -1,0 +1,23 @@
+"""``flow2stereo demo``: the whole pipeline on the embedded synthetic world, in one folder.
+
+TensorFlow is imported only when the command runs, so that ``flow2stereo --help`` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+
+DEFAULT_OUT = "flow2stereo_demo"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default=DEFAULT_OUT,
+                        help=f"output folder (default: ./{DEFAULT_OUT}); re-running resumes")
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run (tiny world, a few steps)")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    from flow2stereo_tf.demo import run_demo
+    run_demo(args.out, "quick" if args.quick else "default", args.seed)
+    return 0

@@ -1,0 +1,90 @@
+"""``flow2stereo eval``: evaluate a checkpoint and write the paper-style tables.
+
+Example::
+
+    flow2stereo eval --dataset kitti2015 --root /data/kitti --checkpoint runs/student
+
+prints the flow (Table 3 columns) and stereo (Table 2 columns) numbers with the
+protocol in the header, and writes ``eval_<dataset>.{json,csv,md,tex,txt}``
+next to the checkpoint (or into ``--out``).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+from flow2stereo_tf.errors import DataError
+
+DATASETS = ("kitti2012", "kitti2015", "synthetic")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", required=True, choices=DATASETS,
+                        help="benchmark training set to score (synthetic = make-synthetic's tree)")
+    parser.add_argument("--root", required=True,
+                        help="dataset root (the folder holding data_scene_flow/ or training/)")
+    parser.add_argument("--checkpoint", required=True,
+                        help="model folder, training run, TF2 checkpoint prefix or TF1 prefix")
+    parser.add_argument("--config", default=None,
+                        help="INI file whose [eval] section sets size, resizing, aggregation, rule")
+    parser.add_argument("--json", default=None, help="also write the result JSON to this path")
+    parser.add_argument("--out", default=None,
+                        help="folder for the tables (default: next to the checkpoint)")
+    parser.add_argument("--name", default=None, help="row name in the table (default: checkpoint name)")
+    parser.add_argument("--aggregation", choices=("pooled", "per_image"), default=None,
+                        help="override [eval] aggregation (default pooled, the KITTI 2015 devkit)")
+    parser.add_argument("--outlier-rule", choices=("paper", "absolute"), default=None,
+                        help="override [eval] outlier_rule: paper = >3px and >5%%, absolute = >3px")
+    parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default=None,
+                        help="override [eval] resize_method (SelFlow's test code used nearest)")
+    parser.add_argument("--limit", type=int, default=0,
+                        help="evaluate only the first N scenes (0 = all)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def eval_config(args):
+    """The EvalConfig from --config (or defaults) with the command-line overrides."""
+    from flow2stereo_tf.config import Config
+    cfg = Config.from_ini(args.config) if args.config else Config()
+    overrides = {"eval.aggregation": args.aggregation, "eval.outlier_rule": args.outlier_rule,
+                 "eval.resize_method": args.resize_method}
+    return cfg.override({k: v for k, v in overrides.items() if v is not None}).eval
+
+
+def output_dir(checkpoint: str, out: str = None) -> str:
+    """--out, else the checkpoint folder itself, else the folder holding the prefix."""
+    if out:
+        return out
+    if os.path.isdir(checkpoint):
+        return checkpoint
+    return os.path.dirname(os.path.abspath(checkpoint))
+
+
+def row_name(checkpoint: str) -> str:
+    return os.path.basename(os.path.normpath(checkpoint)) or checkpoint
+
+
+def run(args) -> int:
+    from flow2stereo_tf import load_model
+    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.evaluation.loop import evaluate_model
+    from flow2stereo_tf.evaluation.tables import format_table, write_all, write_json
+
+    cfg = eval_config(args)
+    samples = eval_samples(args.root, args.dataset)
+    if args.limit < 0:
+        raise DataError(f"--limit must be >= 0, got {args.limit}")
+    if args.limit:
+        samples = samples[:args.limit]
+    model = load_model(args.checkpoint)
+    result = evaluate_model(model, samples, cfg, progress=not args.no_progress,
+                            dataset=args.dataset, predictor=args.checkpoint)
+    name = args.name or row_name(args.checkpoint)
+    rows = [(name, result)]
+    print(format_table(rows, title=f"flow2stereo eval: {args.dataset}"))
+    paths = write_all(output_dir(args.checkpoint, args.out), f"eval_{args.dataset}", rows,
+                      title=f"{args.dataset} ({name})")
+    if args.json:
+        paths["json"] = write_json(args.json, result)
+    print("wrote " + ", ".join(sorted(set(paths.values()))))
+    return 0

@@ -1,0 +1,62 @@
+"""``flow2stereo generate-proxies``: run a trained teacher on the full training images and
+write its 12 flows and confidence maps per 4-view sample (stage 2, offline mode).
+
+Example::
+
+    flow2stereo generate-proxies --checkpoint runs/teacher --config configs/stage2_v3.ini \\
+        --set data.root=/data/kitti2012,/data/kitti2015 --out proxies/teacher
+
+The samples are those of ``[data] root`` / ``splits``; the output folder defaults to
+``[self_supervision] proxy_dir``.  Re-running resumes: complete files are skipped.
+Format: :mod:`flow2stereo_tf.training.proxies` and docs/stage2.md.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from flow2stereo_tf.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, metavar="TEACHER",
+                        help="the stage-1 teacher: run folder, model folder, TF2 or TF1 checkpoint")
+    parser.add_argument("--config", required=True, metavar="CONFIG.ini",
+                        help="config with [data] root/splits and [loss] occ_alpha1/2 "
+                             "(and [self_supervision] proxy_dir unless --out is given)")
+    parser.add_argument("--out", metavar="DIR", help="proxy folder (default: [self_supervision] proxy_dir)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="SECTION.KEY=VALUE", help="override one config value (repeatable)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="recompute every sample (default: skip complete files)")
+    parser.add_argument("--limit", type=int, metavar="N", help="only the first N samples (for a quick look)")
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from flow2stereo_tf.cli.train import parse_overrides
+    from flow2stereo_tf.config import Config
+
+    config = Config.from_ini(args.config).override(parse_overrides(args.overrides), source="--set")
+    out_dir = args.out or config.self_supervision.proxy_dir
+    if not out_dir:
+        raise ConfigError("no output folder: give --out DIR or set [self_supervision] proxy_dir")
+    if not config.data.root:
+        raise ConfigError("[data] root is empty: --set data.root=/data/kitti")
+    if args.limit is not None and args.limit < 1:
+        raise ConfigError(f"--limit must be >= 1, got {args.limit}")
+
+    from flow2stereo_tf.data.kitti import find_multiview_samples
+    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.training.proxies import generate_proxies
+
+    samples = list(find_multiview_samples(config.data.root, config.data.splits))
+    if args.limit is not None:
+        samples = samples[:args.limit]
+    model = load_model(args.checkpoint)
+    result = generate_proxies(model, samples, out_dir, config.loss.occ_alpha1, config.loss.occ_alpha2,
+                              overwrite=args.overwrite, progress=not args.no_progress,
+                              teacher_name=args.checkpoint)
+    print(f"generate-proxies: wrote {result['written']}, skipped {result['skipped']} already complete, "
+          f"{result['total']} samples in {out_dir}", file=sys.stdout)
+    return 0

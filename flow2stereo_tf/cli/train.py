@@ -1,0 +1,78 @@
+"""``flow2stereo train``: train the teacher (stage 1) or the student (stage 2) from an INI config.
+
+Examples::
+
+    flow2stereo train --config configs/stage1_lp_lq_lt.ini --out runs/teacher \\
+        --set data.root=/data/kitti
+    flow2stereo train --out runs/teacher            # resume with runs/teacher/config.ini
+    flow2stereo train --config configs/synthetic_tiny.ini --steps 20 --set train.seed=3
+
+Precedence: the config file < ``--set`` values < ``--steps``.  Restarting with
+the same ``--out`` resumes from its latest checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Dict, List, Optional
+
+from flow2stereo_tf.config import CONFIG_FILENAME, Config
+from flow2stereo_tf.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="CONFIG.ini",
+                        help="INI config (default: OUT/config.ini of the run being resumed)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="run folder: checkpoints/, logs/, config.ini, metrics.jsonl "
+                             "(default: runs/<config name>)")
+    parser.add_argument("--steps", type=int, metavar="N", help="override [train] steps")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="SECTION.KEY=VALUE",
+                        help="override one config value (repeatable), e.g. --set data.root=/data/kitti")
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+
+
+def parse_overrides(items: List[str]) -> Dict[str, str]:
+    """``["train.seed=3", ...]`` -> ``{"train.seed": "3"}``; Config.override checks the keys."""
+    values: Dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.steps=1000")
+        values[key.strip()] = value.strip()
+    return values
+
+
+def resolve_config(config_path: Optional[str], out_dir: Optional[str], overrides: List[str],
+                   steps: Optional[int]) -> Config:
+    """The config a ``train`` invocation runs with (file, then --set, then --steps)."""
+    if config_path is None:
+        if out_dir is None or not os.path.isfile(os.path.join(out_dir, CONFIG_FILENAME)):
+            raise ConfigError("give --config CONFIG.ini (or --out DIR of a run that has a config.ini)")
+        config_path = os.path.join(out_dir, CONFIG_FILENAME)
+    config = Config.from_ini(config_path)
+    config = config.override(parse_overrides(overrides), source="--set")
+    if steps is not None:
+        if steps < 0:
+            raise ConfigError(f"--steps must be >= 0, got {steps}")
+        config = config.override({"train.steps": steps}, source="--steps")
+    return config
+
+
+def default_out_dir(config_path: Optional[str]) -> str:
+    name = os.path.splitext(os.path.basename(config_path or "run"))[0]
+    return os.path.join("runs", name)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = resolve_config(args.config, args.out, args.overrides, args.steps)
+    out_dir = args.out or default_out_dir(args.config)
+    from flow2stereo_tf.training.loop import train
+
+    result = train(config, out_dir, progress=not args.no_progress)
+    last = result.metrics[-1] if result.metrics else None
+    summary = f"loss {last['loss']:.5g} at step {last['step']}; " if last else ""
+    print(f"trained steps {result.start_step} -> {result.final_step}; {summary}"
+          f"checkpoint {result.last_checkpoint}; run folder {os.path.abspath(out_dir)}")
+    return 0

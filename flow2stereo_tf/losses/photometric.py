@@ -1,0 +1,140 @@
+"""The census photometric loss L_p over the 12 directed maps (paper Eq. 3, DDFlow's census loss)."""
+from __future__ import annotations
+
+from typing import Dict, Mapping, Optional, Sequence
+
+import tensorflow as tf
+
+from flow2stereo_tf.errors import ShapeError
+from flow2stereo_tf.losses.robust import (
+    ROBUST_EPSILON,
+    ROBUST_Q,
+    check_mask,
+    robust_loss,
+    robust_loss_per_group,
+)
+from flow2stereo_tf.ops.census import border_mask, census_transform, soft_hamming
+from flow2stereo_tf.ops.warp import warp
+from flow2stereo_tf.views import Flows, Masks, Pair, as_views
+
+# --------------------------------------------------------------------------------------
+# census loss and confidence maps
+# --------------------------------------------------------------------------------------
+
+def census_loss(image1: tf.Tensor, image2_warped: tf.Tensor, mask: Optional[tf.Tensor] = None,
+                max_distance: int = 3, epsilon: float = ROBUST_EPSILON,
+                q: float = ROBUST_Q) -> tf.Tensor:
+    """Census photometric term of one direction.
+
+    Args:
+      image1: [B, H, W, 3] reference image I_i in [0, 1].
+      image2_warped: [B, H, W, 3] target image warped to I_i, I^w_{j->i} = warp(I_j, w_i->j).
+      mask: [B, H, W, 1] confidence map M_i->j (default all ones).
+      max_distance: census radius (7x7 patch for 3); also the width of the border mask.
+
+    Returns:
+      scalar robust_loss(soft Hamming distance, mask * border mask): one term of L_p (Eq. 12).
+
+    Mirrors ``DDFlowModel.census_loss(img1, img2_warped, mask, max_distance=3)``.
+    """
+    image1 = tf.convert_to_tensor(image1, tf.float32)
+    dist = soft_hamming(census_transform(image1, max_distance),
+                        census_transform(image2_warped, max_distance))
+    if mask is None:
+        mask = tf.ones_like(dist)
+    mask = tf.convert_to_tensor(mask, tf.float32)
+    check_mask(mask)
+    return robust_loss(dist, mask * border_mask(dist, max_distance), epsilon, q)
+
+
+# --------------------------------------------------------------------------------------
+# L_p (Eq. 12)
+# --------------------------------------------------------------------------------------
+
+def _stack(values: Sequence[tf.Tensor], what: str) -> tf.Tensor:
+    shapes = {tuple(v.shape) for v in values}
+    if len(shapes) > 1:
+        raise ShapeError(f"all {what} must have one shape to be batched, got {sorted(shapes)}")
+    return tf.concat(values, axis=0)
+
+
+def _views_for(images, pairs: Sequence[Pair]) -> Dict[int, tf.Tensor]:
+    """{view: [B,H,W,3] float32}: a mapping may hold just the views the pairs use."""
+    if isinstance(images, Mapping):
+        needed = sorted({v for pair in pairs for v in pair})
+        missing = [v for v in needed if v not in images]
+        if missing:
+            raise ShapeError(f"images is missing views {missing} used by the pairs")
+        views = {v: tf.cast(images[v], tf.float32) for v in needed}
+        for v, img in views.items():
+            if img.shape.rank != 4 or img.shape[-1] not in (None, 3):
+                raise ShapeError(f"image {v} must be [B,H,W,3], got shape {img.shape}")
+        return views
+    return {v: tf.cast(img, tf.float32) for v, img in as_views(images).items()}
+
+
+def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
+                      kind: str = "census", max_distance: int = 3,
+                      epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q
+                      ) -> Dict[Pair, tf.Tensor]:
+    """Per-pair photometric terms of L_p (Eq. 12), one scalar per pair in ``flows``.
+
+    Term (i, j) compares I_i with I^w_{j->i} = warp(I_j, w_i->j) under M_i->j:
+    census: ``census_loss`` (soft Hamming, 3-px border mask); "abs_robust": psi of
+    the RGB difference (DDFlow ``abs_robust_mean``).  All pairs are warped and
+    census-transformed in one batch, then normalised per pair (TF1 normalisation
+    2 sum(M) + 1e-6 per pair; the paper writes sum(M)).
+
+    Args:
+      images: the 4 views (dict / list / [B,4,H,W,3], see ``geometry.as_views``); a
+        dict may hold only the views that ``flows`` uses (e.g. {1: I1, 2: I2}).
+      flows: ``{(i, j): w_i->j [B,H,W,2]}`` at the image resolution.
+      masks: ``{(i, j): M_i->j [B,H,W,1]}``; None = all ones (TF1 "no_occlusion").
+      kind: "census" or "abs_robust".
+    """
+    if kind not in ("census", "abs_robust"):
+        raise ValueError(f"unknown photometric loss {kind!r} (census or abs_robust)")
+    pairs = tuple(flows)
+    if not pairs:
+        return {}
+    views = _views_for(images, pairs)
+    if masks is not None:
+        missing = [p for p in pairs if p not in masks]
+        if missing:
+            raise KeyError(f"no confidence map for pairs {missing}")
+    flow = _stack([tf.cast(flows[p], tf.float32) for p in pairs], "flows")
+    target = tf.concat([views[j] for (_, j) in pairs], axis=0)
+    reference = tf.concat([views[i] for (i, _) in pairs], axis=0)
+    warped = warp(target, flow)  # I^w_{j->i}, [P*B, H, W, 3]
+    if masks is None:
+        mask = tf.ones_like(warped[..., :1])
+    else:
+        mask = _stack([tf.cast(masks[p], tf.float32) for p in pairs], "masks")
+        check_mask(mask)
+    if kind == "census":
+        # Census of each view once, then gathered per pair (3 pairs share a reference).
+        t_views = {v: census_transform(img, max_distance) for v, img in views.items()}
+        t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
+        diff = soft_hamming(t_reference, census_transform(warped, max_distance))
+        mask = mask * border_mask(diff, max_distance)
+    else:
+        diff = reference - warped
+    values = robust_loss_per_group(diff, mask, len(pairs), epsilon, q)
+    return {p: values[k] for k, p in enumerate(pairs)}
+
+
+def photometric_loss(images, flows: Flows, masks: Optional[Masks] = None,
+                     kind: str = "census", max_distance: int = 3,
+                     epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q) -> tf.Tensor:
+    """L_p (Eq. 12): sum over the pairs of psi(I_i - I^w_{j->i}) under M_i->j.
+
+    Each pair's term is normalised on its own with the TF1 denominator
+    2 sum(M_i->j) + 1e-6 (paper: sum(M_i->j)); for the 1-channel census distance
+    our term is therefore half the paper's per-pixel mean.  Summed (not averaged)
+    over the pairs as in Eq. 12, like DDFlow's fw + bw sum.  Arguments as
+    :func:`photometric_terms`; returns a scalar.
+    """
+    terms = photometric_terms(images, flows, masks, kind, max_distance, epsilon, q)
+    if not terms:
+        return tf.constant(0.0)
+    return tf.add_n(list(terms.values()))

@@ -1,0 +1,137 @@
+"""ONNX export through tf2onnx (optional extra: ``pip install -e .[onnx]``).
+
+The ONNX graph computes the same thing as the SavedModel's signatures, in one
+graph with two inputs and two outputs::
+
+    inputs   image1, image2   [B, H, W, 3] float32 in [0, 1] (or uint8 with input_dtype="uint8")
+    outputs  flow             [B, H, W, 2] float32
+             disparity        [B, H, W, 1] float32, max(-u, 0) (meaningful for a left, right pair)
+
+B, H and W are dynamic.  What makes that work with tf2onnx 1.17 under TF 2.21 /
+Keras 3 (see docs/serving.md, "ONNX"):
+
+* the cost volume must be the "shifted" form (zero pad + 81 static slices): the
+  extract_patches form converts, but its Reshape has several -1 dimensions
+  with dynamic H, W and onnxruntime refuses to load it.  :func:`export_onnx`
+  swaps the implementation (same weights, same numbers) and checks that no
+  ExtractImagePatches op is left in the TF graph;
+* the align_corners resizes are the TF1 ResizeBilinear / ResizeNearestNeighbor
+  kernels, which tf2onnx maps to ONNX Resize with
+  ``coordinate_transformation_mode="align_corners"`` (opset >= 11);
+* we convert a concrete tf.function of :func:`~flow2stereo_tf.serving.predict.infer_flow`
+  (``tf2onnx.convert.from_function``), not the Keras model: the
+  preprocessing and the flow resize back to the input size belong to the graph.
+"""
+from __future__ import annotations
+
+import os
+from typing import Optional, Tuple
+
+import tensorflow as tf
+
+from flow2stereo_tf import __version__
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.serving.predict import disparity_from_flow_tf, infer_flow
+from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_correlation
+
+DEFAULT_OPSET = 17
+ONNX_INPUTS = ("image1", "image2")
+ONNX_OUTPUTS = ("flow", "disparity")
+# TF ops that must not reach tf2onnx: they break dynamic H, W in onnxruntime.
+FORBIDDEN_TF_OPS = ("ExtractImagePatches",)
+INSTALL_HINT = "pip install -e .[onnx]  (installs tf2onnx and onnxruntime)"
+
+
+def require_tf2onnx():
+    """Import tf2onnx and onnx, or explain how to get them."""
+    try:
+        import onnx  # noqa: F401
+        import tf2onnx
+    except ImportError as e:
+        raise ExportError(f"ONNX export needs the optional extra ({e.name} is not installed): "
+                          f"{INSTALL_HINT}") from None
+    return tf2onnx
+
+
+def onnx_function(model, input_dtype: str = "float32", size: Optional[Tuple[int, int]] = None,
+                  resize_method: str = "bilinear"):
+    """The tf.function that is converted: (image1, image2) -> {"flow", "disparity"}."""
+    dtype = {"float32": tf.float32, "uint8": tf.uint8}.get(input_dtype)
+    if dtype is None:
+        raise ExportError(f"input_dtype must be 'float32' or 'uint8', got {input_dtype!r}")
+
+    # No in-graph asserts here (tf2onnx drops Assert ops); onnxruntime itself
+    # rejects inputs whose dtype, rank or channel count differ from the declared ones.
+    @tf.function(autograph=False, input_signature=[image_spec(n, dtype) for n in ONNX_INPUTS])
+    def flow_and_disparity(image1, image2):
+        flow = infer_flow(model, image1, image2, size, resize_method)
+        return {"flow": tf.identity(flow, name="flow"),
+                "disparity": tf.identity(disparity_from_flow_tf(flow), name="disparity")}
+
+    return flow_and_disparity
+
+
+def tf_op_types(concrete_function) -> set:
+    """Every op type in a concrete function's graph, including nested function bodies."""
+    graph_def = concrete_function.graph.as_graph_def()
+    types = {node.op for node in graph_def.node}
+    for fn in graph_def.library.function:
+        types.update(node.op for node in fn.node_def)
+    return types
+
+
+def check_onnx_friendly(concrete_function) -> None:
+    found = sorted(tf_op_types(concrete_function) & set(FORBIDDEN_TF_OPS))
+    if found:
+        raise ExportError(f"the graph still contains {found}: use the 'shifted' correlation for ONNX")
+
+
+def _add_metadata(model_proto, config: Config, meta: dict) -> None:
+    """Version, architecture and config as ONNX metadata_props (readable by onnxruntime)."""
+    entries = {"flow2stereo_version": __version__, "architecture": "ddflow",
+               "config.ini": config.to_string(), **meta}
+    for key, value in entries.items():
+        prop = model_proto.metadata_props.add()
+        prop.key, prop.value = key, str(value)
+
+
+def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[Config] = None,
+                input_dtype: str = "float32", size: Optional[Tuple[int, int]] = None,
+                resize_method: str = "bilinear") -> str:
+    """Write ``model`` (a PWCFlow) as an ONNX file with dynamic batch, height and width.
+
+    Args:
+      model: a PWCFlow; its correlation is switched to "shifted" (same numbers).
+      path: the .onnx file to write.
+      opset: ONNX opset (>= 11 for align_corners Resize; 17 tested).
+      config: stored in the metadata as "config.ini" (default: the defaults).
+      input_dtype: "float32" (images in [0, 1]) or "uint8" (divided by 255 inside).
+      size, resize_method: as for :func:`~flow2stereo_tf.serving.saved_model.export_saved_model`.
+
+    Returns:
+      ``path``.
+
+    Raises:
+      ExportError: the extra is not installed, not a PWCFlow, or the graph holds an op
+        that breaks dynamic shapes in onnxruntime.
+    """
+    tf2onnx = require_tf2onnx()
+    import onnx
+
+    check_exportable(model)
+    if opset < 11:
+        raise ExportError(f"opset {opset} has no align_corners Resize; use 11 or later")
+    model = with_correlation(model, "shifted")
+    function = onnx_function(model, input_dtype, size, resize_method)
+    check_onnx_friendly(function.get_concrete_function())  # traced once, reused below
+    model_proto, _ = tf2onnx.convert.from_function(
+        function, input_signature=function.input_signature, opset=opset)
+    config = (config or Config()).override({"model.architecture": "ddflow",
+                                            "model.correlation": "shifted"})
+    _add_metadata(model_proto, config, {
+        "input_dtype": input_dtype, "resize_method": resize_method,
+        "inference_size": "x".join(map(str, size)) if size else "round up to a multiple of 64",
+        "disparity": "max(-u, 0) of the left->right flow"})
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    onnx.save(model_proto, path)
+    return path

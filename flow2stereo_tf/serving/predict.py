@@ -1,0 +1,130 @@
+"""Inference on images of any size, exactly as the SavedModel does it.
+
+Preprocessing (one definition, used by :func:`predict_flow`, the evaluation
+and the exported SavedModel):
+
+1. uint8 images are divided by 255; float images must already be in [0, 1];
+2. both images are resized to the inference size (default: H and W rounded up
+   to a multiple of 64, e.g. KITTI 375x1242 -> 384x1280, the paper's test size)
+   with align_corners bilinear (``resize_method="bilinear"``) or nearest
+   neighbour (``"nearest"``, what SelFlow's test code did);
+3. the network's ``full_res`` flow is resized back to the input size with the
+   same method and its u, v scaled by the size ratios (``flow_resize``).
+
+Disparity is ``d = max(-u, 0)`` of the left->right flow: a rectified pair has
+d >= 0, so negative values (pixels whose match the net places to the right,
+mostly occluded borders) are clipped to 0 rather than reported as negative
+disparities.
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import numpy as np
+import tensorflow as tf
+
+from flow2stereo_tf.errors import ShapeError
+from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
+
+
+def inference_size(height, width, multiple: int = 64):
+    """(H, W) rounded up to a multiple of ``multiple`` (ints or int tensors)."""
+    return ((height + multiple - 1) // multiple) * multiple, ((width + multiple - 1) // multiple) * multiple
+
+
+def to_float_images(images: tf.Tensor) -> tf.Tensor:
+    """uint8 -> float32 / 255; float -> float32 unchanged (expected in [0, 1])."""
+    if images.dtype == tf.uint8:
+        return tf.cast(images, tf.float32) / 255.0
+    return tf.cast(images, tf.float32)
+
+
+def infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
+               method: str = "bilinear") -> tf.Tensor:
+    """TF graph code: [B,H,W,3] x2 (uint8 or float) -> [B,H,W,2] flow at the input size.
+
+    Args:
+      model: a PWCFlow (anything returning ``{"full_res": ...}`` for ``[im1, im2]``).
+      size: inference (h, w); None = round the input size up to a multiple of 64.
+      method: "bilinear" or "nearest" for both resizes.
+    """
+    image1 = to_float_images(image1)
+    image2 = to_float_images(image2)
+    shape = tf.shape(image1)
+    height, width = shape[1], shape[2]
+    if size is None:
+        size = inference_size(height, width)
+    size = tf.stack([tf.cast(size[0], tf.int32), tf.cast(size[1], tf.int32)])
+    im1 = resize_align_corners(image1, size, method)
+    im2 = resize_align_corners(image2, size, method)
+    flow = model([im1, im2], training=False)["full_res"]
+    return flow_resize(flow, tf.stack([height, width]), method)
+
+
+def disparity_from_flow_tf(flow: tf.Tensor) -> tf.Tensor:
+    """[B,H,W,2] left->right flow -> [B,H,W,1] disparity ``max(-u, 0)``."""
+    return tf.maximum(-flow[..., :1], 0.0)
+
+
+def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
+    arr = np.asarray(image)
+    if arr.ndim == 3:
+        arr, single = arr[np.newaxis], True
+    elif arr.ndim == 4:
+        single = False
+    else:
+        raise ShapeError(f"{name} must be [H,W,3] or [B,H,W,3], got shape {arr.shape}")
+    if arr.shape[-1] != 3:
+        raise ShapeError(f"{name} must have 3 channels (RGB), got shape {arr.shape}")
+    if arr.dtype == np.uint8:
+        return arr, single
+    if not np.issubdtype(arr.dtype, np.floating):
+        raise ShapeError(f"{name} must be uint8 or float in [0, 1], got dtype {arr.dtype}")
+    if arr.size and (np.nanmin(arr) < -1e-3 or np.nanmax(arr) > 1 + 1e-3):
+        raise ShapeError(f"{name} is float but not in [0, 1] (range {arr.min():.3g}..{arr.max():.3g}); "
+                         "pass uint8 or divide by 255")
+    return arr.astype(np.float32), single
+
+
+def _pair(image1, image2, names=("image1", "image2")):
+    a, single_a = _as_batch(image1, names[0])
+    b, single_b = _as_batch(image2, names[1])
+    if a.shape[:3] != b.shape[:3] or single_a != single_b:
+        raise ShapeError(f"{names[0]} {a.shape} and {names[1]} {b.shape} differ in size")
+    if a.dtype != b.dtype:  # one uint8, one float: bring both to float in [0, 1]
+        a = a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a
+        b = b.astype(np.float32) / 255.0 if b.dtype == np.uint8 else b
+    return a, b, single_a
+
+
+def predict_flow(model, image1, image2, size: Optional[Tuple[int, int]] = None,
+                 resize_method: str = "bilinear", height: Optional[int] = None,
+                 width: Optional[int] = None) -> np.ndarray:
+    """Flow from ``image1`` to ``image2`` as numpy, at the input size.
+
+    Args:
+      model: a PWCFlow.
+      image1, image2: [H,W,3] or [B,H,W,3], uint8 or float in [0, 1].
+      size / height, width: inference size; default rounds up to a multiple of 64.
+      resize_method: "bilinear" (default) or "nearest".
+
+    Returns:
+      [H,W,2] (or [B,H,W,2]) float32 flow in pixels of the input grid.
+    """
+    a, b, single = _pair(image1, image2)
+    if size is None and height and width:
+        size = (int(height), int(width))
+    flow = infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method).numpy()
+    return flow[0] if single else flow
+
+
+def predict_disparity(model, left, right, size: Optional[Tuple[int, int]] = None,
+                      resize_method: str = "bilinear", height: Optional[int] = None,
+                      width: Optional[int] = None) -> np.ndarray:
+    """Disparity ``max(-u, 0)`` of the left->right flow; [H,W] (or [B,H,W]) float32."""
+    a, b, single = _pair(left, right, ("left", "right"))
+    if size is None and height and width:
+        size = (int(height), int(width))
+    flow = infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method)
+    disp = disparity_from_flow_tf(flow).numpy()[..., 0]
+    return disp[0] if single else disp

@@ -1,0 +1,282 @@
+"""Teacher proxies for stage 2: the teacher's 12 flows and confidence maps per 4-view sample.
+
+Paper Sec. 4.2, Stage 2: the stage-1 teacher's predictions w~_i->j and its
+forward-backward confidence maps M~_i->j are the student's targets.  As in
+DDFlow's ``generate_fake_flow_occlusion`` the teacher runs on the **full**
+training images (not on the training crop), so a pixel whose match leaves a
+crop is still supervised: that is what makes the crop a challenge.
+
+On-disk format (one file per sample, ``<proxy_dir>/<sample.name>.npz``, zip deflate,
+see docs/stage2.md for the choice)::
+
+    flow_I_J   int16 [H, W, 2]   round(64 * w~_I->J), u then v, for the 12 pairs I != J
+    conf_I_J   uint8 [H, W]      M~_I->J: 1 = confident (passes the fb check), 0 = not
+    meta       0-d str           JSON: format, scale (64), sample, height, width, pairs,
+                                 alpha1, alpha2, teacher checkpoint, image paths
+
+Decoding: flow = int16 / 64 (1/64 px steps, |error| <= 1/128 px, range +-511.98 px).
+A teacher value outside that range cannot be stored: it is clipped and its
+confidence set to 0, so it never becomes a target.  Note the confidence map,
+not DDFlow's occlusion map (DDFlow's 3rd PNG channel is 1 = occluded).
+
+Crash safety: a file is written as ``<name>.npz.tmp-<pid>`` and renamed into place
+(``os.replace`` is atomic on one file system), so a sample is either complete or
+absent; leftover ``*.tmp-*`` files are ignored and overwritten.
+"""
+from __future__ import annotations
+
+import json
+import os
+import threading
+from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import tensorflow as tf
+
+from flow2stereo_tf.errors import DataError, ShapeError
+from flow2stereo_tf.views import PAIRS, Pair, conf_key, flow_key
+
+FORMAT = "flow2stereo-teacher-proxies-1"
+FLOW_SCALE = 64.0  # fixed-point steps per pixel, the KITTI 16-bit PNG scale
+INT16_MAX = 32767
+MAX_FLOW = INT16_MAX / FLOW_SCALE  # 511.98 px
+SUFFIX = ".npz"
+COMPILE_THRESHOLD = 50
+
+
+def proxy_path(proxy_dir: str, sample_name: str) -> str:
+    """``<proxy_dir>/<sample_name>.npz``."""
+    return os.path.join(proxy_dir, sample_name + SUFFIX)
+
+
+# ----------------------------------------------------------------------------- encoding
+def quantize_flow(flow: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """[H, W, 2] float flow -> (int16 [H, W, 2] = round(64 flow), bool [H, W] representable).
+
+    Rounding (not TF1's truncation, which biases every value by up to -1/64 px).
+    A pixel with a non-finite or out-of-range component is clipped and flagged False.
+    """
+    flow = np.asarray(flow, np.float64)
+    if flow.ndim != 3 or flow.shape[-1] != 2:
+        raise ShapeError(f"flow must be [H,W,2], got shape {flow.shape}")
+    finite = np.isfinite(flow).all(-1)
+    scaled = np.where(np.isfinite(flow), flow, 0.0) * FLOW_SCALE
+    ok = finite & (np.abs(scaled) <= INT16_MAX).all(-1)
+    q = np.clip(np.rint(scaled), -INT16_MAX, INT16_MAX).astype(np.int16)
+    return q, ok
+
+
+def dequantize_flow(q: np.ndarray) -> np.ndarray:
+    """int16 [H, W, 2] -> float32 flow in pixels."""
+    return np.asarray(q, np.float32) / np.float32(FLOW_SCALE)
+
+
+def encode_proxies(flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray]
+                   ) -> Dict[str, np.ndarray]:
+    """The arrays of one proxy file (without ``meta``) from 12 flows [H,W,2] and masks [H,W(,1)]."""
+    out: Dict[str, np.ndarray] = {}
+    for pair in PAIRS:
+        if pair not in flows or pair not in masks:
+            raise ShapeError(f"proxies need all 12 pairs; {pair} is missing")
+        q, ok = quantize_flow(flows[pair])
+        m = np.asarray(masks[pair])
+        if m.ndim == 3:
+            m = m[..., 0]
+        if m.shape != q.shape[:2]:
+            raise ShapeError(f"mask {pair} has shape {m.shape}, flow has {q.shape[:2]}")
+        out[flow_key(pair)] = q
+        out[conf_key(pair)] = ((m > 0.5) & ok).astype(np.uint8)
+    return out
+
+
+def write_proxy_file(path: str, flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray],
+                     meta: Optional[dict] = None) -> str:
+    """Write one sample's proxies atomically (temp file + rename). Returns ``path``."""
+    arrays = encode_proxies(flows, masks)
+    h, w = arrays[flow_key(PAIRS[0])].shape[:2]
+    info = {"format": FORMAT, "scale": FLOW_SCALE, "height": int(h), "width": int(w),
+            "pairs": [list(p) for p in PAIRS]}
+    info.update(meta or {})
+    arrays["meta"] = np.array(json.dumps(info, sort_keys=True))
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a name
+            np.savez_compressed(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+# ----------------------------------------------------------------------------- reading
+def read_meta(path: str) -> dict:
+    """The JSON ``meta`` of a proxy file (DataError if it is not one)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+    except (OSError, ValueError, KeyError) as e:
+        raise DataError(f"not a readable teacher proxy file: {path} ({e})") from None
+    if meta.get("format") != FORMAT:
+        raise DataError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    return meta
+
+
+# np.load parses .npy headers with ast.literal_eval, which is not thread-safe on
+# CPython 3.11 ("AST constructor recursion depth mismatch" when tf.data's parallel
+# map threads read proxies at once); reads are serialised.
+_NPZ_LOCK = threading.Lock()
+
+
+def read_proxy_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
+    """(flows float32 [12, H, W, 2], masks float32 [12, H, W, 1]) in :data:`PAIRS` order."""
+    if not os.path.isfile(path):
+        raise DataError(f"teacher proxy file not found: {path} (run flow2stereo generate-proxies)")
+    try:
+        with _NPZ_LOCK, np.load(path, allow_pickle=False) as z:
+            flows = np.stack([dequantize_flow(z[flow_key(p)]) for p in PAIRS])
+            masks = np.stack([z[conf_key(p)] for p in PAIRS]).astype(np.float32)[..., None]
+    except (OSError, ValueError, KeyError) as e:
+        raise DataError(f"corrupt teacher proxy file {path}: {e}") from None
+    return flows, masks
+
+
+def read_proxies(path: str) -> Tuple[Dict[Pair, np.ndarray], Dict[Pair, np.ndarray]]:
+    """({pair: flow [H,W,2] float32}, {pair: mask [H,W,1] float32 0/1}) of one file."""
+    flows, masks = read_proxy_arrays(path)
+    return ({p: flows[k] for k, p in enumerate(PAIRS)}, {p: masks[k] for k, p in enumerate(PAIRS)})
+
+
+def tf_read_proxies(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
+    """tf.data-friendly reader: string path -> (flows [12,H,W,2], masks [12,H,W,1]) float32."""
+    def load(p):
+        p = p.item() if isinstance(p, np.ndarray) else p  # numpy_function passes a 0-d array
+        return read_proxy_arrays(p.decode() if isinstance(p, bytes) else str(p))
+
+    flows, masks = tf.numpy_function(load, [path], [tf.float32, tf.float32], stateful=False)
+    return (tf.ensure_shape(flows, [len(PAIRS), None, None, 2]),
+            tf.ensure_shape(masks, [len(PAIRS), None, None, 1]))
+
+
+def is_complete(path: str, height: Optional[int] = None, width: Optional[int] = None) -> bool:
+    """True when ``path`` is a readable proxy file (of the given size, if given) with all 24 arrays."""
+    if not os.path.isfile(path):
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = set(z.files)
+            meta = json.loads(str(z["meta"]))
+    except Exception:  # a truncated or foreign file is simply redone
+        return False
+    need = {flow_key(p) for p in PAIRS} | {conf_key(p) for p in PAIRS} | {"meta"}
+    if not need <= names or meta.get("format") != FORMAT:
+        return False
+    return (height is None or meta.get("height") == height) and \
+           (width is None or meta.get("width") == width)
+
+
+# ----------------------------------------------------------------------------- the teacher
+def teacher_proxies(model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
+                    alpha2: float = 0.5) -> Tuple[Dict[Pair, tf.Tensor], Dict[Pair, tf.Tensor]]:
+    """The teacher's 12 full-resolution flows and their confidence maps (no gradient).
+
+    Args:
+      model: a PWCFlow (``pyramid``/``estimate``, see ``geometry.forward_all_pairs``).
+      images: the 4 views, each float32 [B, H, W, 3] in [0, 1], any H, W.
+      alpha1, alpha2: fb-check tolerances (``[loss] occ_alpha1/2``, the stage-1 values).
+
+    Returns:
+      ({pair: w~ [B,H,W,2]}, {pair: M~ [B,H,W,1]}) for the 12 pairs.
+    """
+    from flow2stereo_tf.losses.confidence import confidence_masks
+    from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+
+    outputs = forward_all_pairs(model, list(images))
+    flows = {p: tf.stop_gradient(tf.cast(o["full_res"], tf.float32)) for p, o in outputs.items()}
+    masks = confidence_masks(flows, alpha1, alpha2)
+    return flows, {p: tf.stop_gradient(m) for p, m in masks.items()}
+
+
+def _load_sample_images(sample) -> np.ndarray:
+    """[4, H, W, 3] float32 in [0, 1] of a FourViewSample (DataError if the sizes differ)."""
+    from flow2stereo_tf.data.io import read_image
+
+    imgs = [read_image(p) for p in sample.paths]
+    shapes = {im.shape for im in imgs}
+    if len(shapes) != 1:
+        raise DataError(f"the 4 images of sample {sample.name} differ in size: {sorted(shapes)}")
+    return np.stack(imgs).astype(np.float32) / 255.0
+
+
+def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.01,
+                     alpha2: float = 0.5, overwrite: bool = False, progress: bool = True,
+                     teacher_name: str = "", log: Optional[Callable[[str], None]] = None,
+                     compiled: Optional[bool] = None) -> Dict[str, int]:
+    """Run the teacher on every sample's full images and write one proxy file per sample.
+
+    Resumable: a sample whose file is complete and of the right size is skipped
+    (unless ``overwrite``); temp files of an interrupted run are ignored.
+
+    Args:
+      model: the teacher (PWCFlow).
+      samples: FourViewSample-like objects (``name``, ``paths`` = 4 image files).
+      out_dir: the proxy folder (``[self_supervision] proxy_dir``).
+      alpha1, alpha2: fb-check tolerances of the confidence maps.
+      compiled: run the teacher in a tf.function; None = only for more than
+        COMPILE_THRESHOLD samples (tracing the 12-pair forward costs tens of seconds on a
+        CPU, more than eager execution saves on a handful of samples).
+    Returns:
+      {"written": n, "skipped": n, "total": n}.
+    """
+    from tqdm import tqdm
+
+    samples = list(samples)
+    if not samples:
+        raise DataError("generate-proxies: no training samples")
+    names = [s.name for s in samples]
+    if len(set(names)) != len(names):
+        raise DataError("generate-proxies: sample names are not unique")
+    os.makedirs(out_dir, exist_ok=True)
+
+    def run(views):
+        return teacher_proxies(model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2)
+
+    if compiled is None:
+        compiled = len(samples) > COMPILE_THRESHOLD
+    if compiled:
+        run = tf.function(run, reduce_retracing=True)
+
+    written = skipped = 0
+    bar = tqdm(samples, disable=not progress, unit="sample", desc="generate-proxies",
+               dynamic_ncols=True)
+    for sample in bar:
+        path = proxy_path(out_dir, sample.name)
+        if not overwrite and is_complete(path):
+            skipped += 1
+            continue
+        views = _load_sample_images(sample)
+        flows, masks = run(tf.constant(views))
+        meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
+                "teacher": teacher_name, "images": [os.path.abspath(p) for p in sample.paths]}
+        write_proxy_file(path, {p: f[0].numpy() for p, f in flows.items()},
+                         {p: m[0].numpy() for p, m in masks.items()}, meta)
+        written += 1
+    bar.close()
+    if log:
+        log(f"generate-proxies: wrote {written}, skipped {skipped} complete, of {len(samples)}")
+    return {"written": written, "skipped": skipped, "total": len(samples)}
+
+
+def check_proxies(samples: Iterable, proxy_dir: str) -> None:
+    """DataError naming the first few samples whose proxy file is missing or incomplete."""
+    if not proxy_dir:
+        raise DataError("[self_supervision] proxy_dir is empty: set it to the generate-proxies "
+                        "output, or use proxy_mode = online")
+    missing = [s.name for s in samples if not is_complete(proxy_path(proxy_dir, s.name))]
+    if missing:
+        shown = ", ".join(missing[:5]) + (f" ... ({len(missing)} in all)" if len(missing) > 5 else "")
+        raise DataError(f"teacher proxies missing or incomplete in {proxy_dir}: {shown}; "
+                        f"run flow2stereo generate-proxies (it resumes)")

@@ -1,0 +1,118 @@
+"""The CPU-scale recipe: stage 1 and stage 2 on the synthetic world, sized for a 2-core CPU.
+
+One recipe serves ``flow2stereo demo``, ``tools/reproduce_ablation.py`` and the tests, so they
+train the same way; a :class:`CpuScale` only says how big (world, crops, steps).  The paper's
+recipe is ``configs/*.ini`` as shipped (320x896 crops, 400k / 300k steps, GPUs).
+
+What the CPU scales change, and why (measurements in docs/reproduction.md):
+
+* the learning rate starts at 3e-4 (the paper's 1e-4 is for 400k steps) and halves at half the
+  run, because a few hundred steps need a faster start;
+* the teacher trains without occlusion masks for ``no_occlusion_steps`` (TF1 does >= 100k steps
+  without them): with a poor flow, the forward-backward check marks most pixels occluded and
+  L_p can fall into the all-occluded solution (L_p = 0);
+* evaluation runs at the world's own resolution (``eval.height = eval.width = 0``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, Optional, Tuple
+
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.errors import ConfigError
+
+Size = Tuple[int, int]
+
+
+@dataclasses.dataclass(frozen=True)
+class CpuScale:
+    """How big a CPU-scale run is.  Steps and sizes only; the recipe is the functions below."""
+    world_size: Size = (64, 192)
+    scenes: int = 12
+    difficulty: str = "medium"
+    crop: Size = (64, 192)
+    patch: Size = (48, 160)          # stage 2's challenging crop (paper 224x640 of 320x896)
+    teacher_steps: int = 300
+    student_steps: int = 60
+    teacher_lr: float = 3e-4
+    student_lr: float = 1e-4
+    teacher_batch: int = 1
+    student_batch: int = 2
+    # Teacher steps trained without occlusion masks; None = all of them (see module doc).
+    no_occlusion_steps: Optional[int] = None
+
+
+SCALES: Dict[str, CpuScale] = {
+    # a smoke test of the tools (seconds of training)
+    "tiny": CpuScale(scenes=3, teacher_steps=6, student_steps=3),
+    # ``flow2stereo demo --quick``
+    "quick": CpuScale(scenes=3, teacher_steps=20, student_steps=8),
+    # ``flow2stereo demo``
+    "demo": CpuScale(scenes=12, teacher_steps=420, student_steps=100, student_batch=4),
+    # ``tools/reproduce_ablation.py --scale short`` (the recorded run)
+    "short": CpuScale(scenes=12, teacher_steps=300, student_steps=60),
+    # ``tools/reproduce_ablation.py --scale cpu``
+    "cpu": CpuScale(scenes=16, teacher_steps=500, student_steps=120),
+}
+
+
+def get_scale(name: str) -> CpuScale:
+    if name not in SCALES:
+        raise ConfigError(f"unknown CPU scale {name!r}; one of {', '.join(sorted(SCALES))}")
+    return SCALES[name]
+
+
+def _cadence(steps: int) -> dict:
+    """Checkpoint, log and image-summary intervals that scale with the run's length."""
+    return {"train.checkpoint_every": max(steps // 4, 1), "train.log_every": max(steps // 20, 1),
+            "train.image_summary_every": max(steps // 2, 1)}
+
+
+def _common(scale: CpuScale, world: str, seed: int) -> dict:
+    return {"data.dataset": "synthetic", "data.root": world, "data.splits": "training",
+            "data.crop_height": scale.crop[0], "data.crop_width": scale.crop[1],
+            "train.seed": seed, "eval.height": 0, "eval.width": 0}
+
+
+def teacher_config(scale: CpuScale, world: str, seed: int = 0,
+                   base: Optional[Config] = None) -> Config:
+    """Stage 1 at a CPU scale, on top of ``base`` (default: L_p alone, the default config).
+
+    ``base`` carries the loss (e.g. ``configs/stage1_lp_lq_lt.ini`` for the ablation rows);
+    this function sets only data, sizes, steps, learning rate and the mask phase.
+    """
+    if base is None:
+        base = Config().override({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0})
+    steps = scale.teacher_steps
+    no_occ = steps if scale.no_occlusion_steps is None else scale.no_occlusion_steps
+    overrides = _common(scale, world, seed)
+    overrides.update({
+        "train.stage": 1, "train.batch_size": scale.teacher_batch, "train.steps": steps,
+        "train.learning_rate": scale.teacher_lr, "train.decay_steps": max(steps // 2, 1),
+        "train.no_occlusion_steps": no_occ,
+    })
+    overrides.update(_cadence(steps))
+    return base.override(overrides)
+
+
+def student_config(scale: CpuScale, world: str, teacher_dir: str, proxy_dir: str,
+                   seed: int = 0, base: Optional[Config] = None) -> Config:
+    """Stage 2 at a CPU scale, initialised from and supervised by ``teacher_dir``.
+
+    ``base`` carries the variant (``configs/stage2_v*.ini``; default: the default config, v3).
+    The student's data stream uses ``seed + 1`` so it does not replay the teacher's crops.
+    """
+    base = base if base is not None else Config()
+    steps = scale.student_steps
+    overrides = _common(scale, world, seed + 1)
+    overrides.update({
+        "train.stage": 2, "train.batch_size": scale.student_batch, "train.steps": steps,
+        "train.learning_rate": scale.student_lr, "train.decay_steps": max(steps // 2, 1),
+        "train.init_checkpoint": teacher_dir,
+        "self_supervision.teacher_checkpoint": teacher_dir,
+        "self_supervision.proxy_mode": "offline", "self_supervision.proxy_dir": proxy_dir,
+        "self_supervision.patch_height": scale.patch[0],
+        "self_supervision.patch_width": scale.patch[1],
+    })
+    overrides.update(_cadence(steps))
+    return base.override(overrides)

@@ -1,0 +1,99 @@
+"""The interface between the training loop and a stage ("task"), and helpers every task shares."""
+from __future__ import annotations
+
+from typing import Callable, Dict, Mapping
+
+import numpy as np
+import tensorflow as tf
+
+from flow2stereo_tf.config import Config
+
+Batch = Dict[str, tf.Tensor]
+Phase = Dict[str, bool]
+IMAGE_KEYS = ("image_1", "image_2", "image_3", "image_4")
+
+
+class TrainTask:
+    """Interface of a training stage.  Subclasses override every method.
+
+    Attributes:
+      name: short name used in logs ("teacher", "student").
+      loss_names: the loss terms (besides "total") logged every ``log_every`` steps.
+    """
+
+    name = "task"
+    loss_names: tuple = ()
+
+    def __init__(self, config: Config):
+        self.config = config
+
+    def build_model(self):
+        """The model to train; called inside ``strategy.scope()`` and the precision policy."""
+        raise NotImplementedError
+
+    def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
+        """An infinite dataset of batches (dicts of [global_batch, ...] tensors).
+
+        It must be a deterministic function of ``seed``: the loop builds the data
+        stream from blocks of steps, each block from its own seed (see train.py).
+        """
+        raise NotImplementedError
+
+    def phase(self, step: int) -> Phase:
+        """Python flags that change the loss graph at a given 0-based step.
+
+        The loop traces one train step per distinct phase (stage 1: two, with and
+        without occlusion masks).
+        """
+        return {}
+
+    def per_example_losses(self, model, batch: Batch, phase: Phase,
+                           replica_batch_size: int) -> Dict[str, tf.Tensor]:
+        """``{"total": [B], term: [B], ...}`` float32 losses of each example in ``batch``."""
+        raise NotImplementedError
+
+    def summary_images(self, model, batch: Batch) -> Dict[str, np.ndarray]:
+        """Occasional images for TensorBoard: ``{name: uint8 [H, W, 3]}`` (may be empty)."""
+        return {}
+
+
+# ----------------------------------------------------------------- helpers
+def slice_example(tensors: Mapping, index: int) -> Dict:
+    """Example ``index`` of every [B, ...] tensor in a dict, keeping the batch axis (size 1)."""
+    return {k: v[index:index + 1] for k, v in tensors.items()}
+
+
+def per_example_losses(loss_fn: Callable[..., Dict[str, tf.Tensor]], batch_size: int,
+                       *dicts: Mapping) -> Dict[str, tf.Tensor]:
+    """Run a whole-batch loss once per example and stack the results into [B] tensors.
+
+    Why: the TF1 losses normalise by mask sums over the *whole batch*, so a
+    batch loss cannot be split across replicas.  Per-example values, summed and
+    divided by the global batch (the loop does this), are the same for any
+    split.  For batch 1 - the paper's teacher batch - the one per-example value
+    is exactly the TF1 batch loss.
+
+    ``batch_size`` must be static (the per-replica batch); the loop unrolls it,
+    which costs nothing at the teacher's batch 1 and little at the student's 4.
+    """
+    results = [loss_fn(*(slice_example(d, b) for d in dicts)) for b in range(batch_size)]
+    return {k: tf.stack([tf.cast(tf.reshape(r[k], []), tf.float32) for r in results])
+            for k in results[0]}
+
+
+def fixed_batch(batch: Batch, keys, batch_size: int) -> Batch:
+    # Distributed datasets may leave the per-replica batch axis unknown; the
+    # per-example unrolling needs it static.
+    return {k: tf.ensure_shape(batch[k], [batch_size, None, None, 3]) for k in keys}
+
+
+def flow_image(flow: np.ndarray) -> np.ndarray:
+    """uint8 RGB colouring of one [H, W, 2] flow (Middlebury wheel)."""
+    from flow2stereo_tf.visualize import flow_to_color
+    return flow_to_color(flow)
+
+
+def disparity_image(disp: np.ndarray) -> np.ndarray:
+    """uint8 RGB colouring of one [H, W] disparity (KITTI devkit colours)."""
+    from flow2stereo_tf.visualize import disparity_to_color
+    return disparity_to_color(np.maximum(disp, 0.0))
