@@ -104,13 +104,13 @@ def _write_images(out: str, world: str, models: Dict[str, object], config: Confi
     sample = eval_samples(world, "synthetic")[0].load()
     images = os.path.join(out, "images")
     os.makedirs(images, exist_ok=True)
-    write_png(os.path.join(images, "input_left_t.png"), sample["image_left_t"])
+    write_png(os.path.join(images, "input_left_t.png"), sample["image_1"])
     write_png(os.path.join(images, "gt_flow.png"), flow_to_color(sample["flow_gt"], valid=sample["flow_valid_occ"]))
     write_png(os.path.join(images, "gt_disparity.png"),
               disparity_to_color(sample["disp_gt"], valid=sample["disp_valid_occ"]))
     for name, model in models.items():
-        flow = predict_flow(model, sample["image_left_t"], sample["image_left_t1"])
-        disp = predict_disparity(model, sample["image_left_t"], sample["image_right_t"])
+        flow = predict_flow(model, sample["image_1"], sample["image_3"])
+        disp = predict_disparity(model, sample["image_1"], sample["image_2"])
         write_png(os.path.join(images, f"{name}_flow.png"), flow_to_color(flow))
         write_png(os.path.join(images, f"{name}_disparity.png"), disparity_to_color(disp))
         write_png(os.path.join(images, f"{name}_flow_error.png"),

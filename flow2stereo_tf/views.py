@@ -22,9 +22,11 @@ Disparity sign convention: d >= 0 (paper, after Eq. 5); a left->right map
 shifts a point to the left in the right image, so u_1->2 = -d_t, u_3->4 = -d_t+1
 and ``disparity_from_flow(w_left_to_right) = -u``.
 
-Keys: a view is an int (1..4) in code and ``image_key(view)`` (``"image_left_t"``,
-``"image_right_t"``, ``"image_left_t1"``, ``"image_right_t1"``) in every dict of images;
-a pair (i, j) is ``flow_key((i, j))`` = ``"flow_i_j"`` / ``conf_key((i, j))`` = ``"conf_i_j"``.
+Keys: a view is an int (1..4) in code and ``image_key(view)`` = ``"image_<view>"`` (``IMAGE_KEYS``)
+in every dict of images - training batches, evaluation samples, proxies; a pair (i, j) is
+``flow_key((i, j))`` = ``"flow_i_j"`` / ``conf_key((i, j))`` = ``"conf_i_j"``.  Keys end in the
+view indices they refer to, which is what lets ``data.augment`` swap left and right views by
+renaming keys.
 """
 from __future__ import annotations
 
@@ -160,3 +162,13 @@ def flow_key(pair: Pair) -> str:
 
 def conf_key(pair: Pair) -> str:
     return f"conf_{pair[0]}_{pair[1]}"
+
+
+def image_key(view: int) -> str:
+    """The key of view ``view``'s image in every dict of images: ``image_key(LEFT_T) == "image_1"``."""
+    if view not in VIEWS:
+        raise ValueError(f"a view is one of {VIEWS}, got {view!r}")
+    return f"image_{view}"
+
+
+IMAGE_KEYS: Tuple[str, ...] = tuple(image_key(v) for v in VIEWS)

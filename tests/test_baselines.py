@@ -61,11 +61,11 @@ def motorcycle():
 
 def test_motorcycle_sample_conventions(motorcycle):
     d = motorcycle.load()
-    assert d["image_left_t"].shape == (500, 741, 3)
+    assert d["image_1"].shape == (500, 741, 3)
     assert d["disp_valid_occ"].mean() == pytest.approx(1 - 27226 / (500 * 741))
     assert d["disp_valid_noc"].sum() <= d["disp_valid_occ"].sum()
     np.testing.assert_array_equal(d["flow_gt"][..., 0], -d["disp_gt"])
-    assert d["image_left_t1"] is d["image_right_t"]
+    assert d["image_3"] is d["image_2"]
 
 
 def test_motorcycle_perfect_prediction_is_zero(motorcycle):

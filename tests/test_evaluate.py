@@ -190,8 +190,8 @@ def _toy_samples():
         disp = np.full((h, w), 10.0, np.float32)
         ones = np.ones((h, w), bool)
         out.append(_Sample(f"{i:06d}", {
-            "image_left_t": img, "image_right_t": img, "image_left_t1": img,
-            "image_right_t1": img, "flow_gt": flow, "flow_valid_occ": ones,
+            "image_1": img, "image_2": img, "image_3": img,
+            "image_4": img, "flow_gt": flow, "flow_valid_occ": ones,
             "flow_valid_noc": ones, "disp_gt": disp, "disp_valid_occ": ones,
             "disp_valid_noc": ones, "fg_mask": None}))
     return out
@@ -371,7 +371,7 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     acc = E.MetricAccumulator("flow", "per_image")
     for s in eval_samples(root, "kitti2015"):
         d = s.load()
-        acc.add(predict_flow(model, d["image_left_t"], d["image_left_t1"], height=0, width=0),
+        acc.add(predict_flow(model, d["image_1"], d["image_3"], height=0, width=0),
                 d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"], d["fg_mask"])
     assert r["flow"]["EPE-all"] == pytest.approx(acc.result()["EPE-all"], rel=1e-5)
     # predict: .flo, KITTI PNG and colour images; --stereo adds the disparity.

@@ -145,9 +145,9 @@ def test_eval_2015_and_synthetic_load(tmp_path):
         assert [s.name for s in samples] == ["000000", "000001"]
     ex = samples[1].load()
     u, v, occ, noc, d, fg = truth["000001"]
-    assert ex["image_left_t"].dtype == np.uint8 and ex["image_left_t"].shape == (H, W, 3)
-    assert ex["image_left_t"][0, 0, 0] == 255 - 11 and ex["image_left_t"][0, 0, 2] == 11  # RGB
-    assert ex["image_right_t1"][0, 0, 2] == 12
+    assert ex["image_1"].dtype == np.uint8 and ex["image_1"].shape == (H, W, 3)
+    assert ex["image_1"][0, 0, 0] == 255 - 11 and ex["image_1"][0, 0, 2] == 11  # RGB
+    assert ex["image_4"][0, 0, 2] == 12
     np.testing.assert_array_equal(ex["flow_gt"][..., 0][occ], u[occ])
     np.testing.assert_array_equal(ex["flow_gt"][..., 1][occ], v[occ])
     np.testing.assert_array_equal(ex["flow_valid_occ"], occ)
@@ -200,7 +200,7 @@ def test_eval_errors_and_test_split(tmp_path):
     tests = kitti.test_samples(str(tmp_path), "kitti2015")
     assert len(tests) == 3
     ex = tests[2].load()
-    assert ex["flow_gt"] is None and ex["image_right_t1"] is None and ex["image_left_t1"].shape == (H, W, 3)
+    assert ex["flow_gt"] is None and ex["image_4"] is None and ex["image_3"].shape == (H, W, 3)
 
 
 def test_load_size_mismatch(tmp_path):

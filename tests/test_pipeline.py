@@ -302,6 +302,6 @@ def test_eval_dataset_yields_full_size_examples(tmp_path):
     examples = list(pipeline.eval_dataset(kitti.eval_samples(str(tmp_path), "synthetic")))
     assert [e["name"] for e in examples] == ["000000", "000001"]
     e = examples[0]
-    np.testing.assert_array_equal(e["image_left_t"], rgb)
+    np.testing.assert_array_equal(e["image_1"], rgb)
     assert e["flow_gt"].shape == (h, w, 2) and np.all(e["flow_gt"] == 1.0)
     assert np.all(e["disp_gt"] == 3.0) and not e["fg_mask"].any()

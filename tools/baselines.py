@@ -12,9 +12,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from flow2stereo_tf.evaluation.baselines import baseline_results
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
+from flow2stereo_tf.evaluation.baselines import baseline_results
 from flow2stereo_tf.evaluation.samples import motorcycle_sample
 from flow2stereo_tf.evaluation.tables import format_table, write_all
 

@@ -1,53 +1,121 @@
 """The benchmark suite: one table, every figure measured in this one run.
 
-    python tools/bench.py [--repeats 5] [--size 384x1280] [--train-size 320x896]
-                          [--checkpoint RUN_OR_MODEL] [--world SYNTHETIC_ROOT] [--skip ...]
+    python tools/bench.py [--repeats 5] [--size 384x1280[,HxW...]] [--train-size 320x896]
+                          [--small-train-size 128x384,64x192]
+                          [--correlations shifted,extract_patches]
+                          [--checkpoint RUN_OR_MODEL] [--world SYNTHETIC_ROOT]
+                          [--data-scenes 2] [--data-batches 1] [--data-parallel -1]
+                          [--data-seconds 8] [--skip GROUP,...] [--only ID_PREFIX,...]
+                          [--json OUT.json]
 
-Rows (each skippable with --skip NAME[,NAME]):
+Every row has a stable id (S is the size actually run, HxW); ``--only`` runs the rows whose
+id starts with one of the prefixes (plus the rows they are computed from), ``--skip``
+leaves out whole groups:
 
-* ``ceilings``  fp32 / bf16 3x3 conv and matmul throughput of this device;
-* ``forward``   PWCFlow forward at --size, batch 1: fp32 (shifted and extract_patches
-                cost volumes), mixed_bfloat16, XLA (jit_compile); GFLOP/s and % of the
-                fp32 conv ceiling;
-* ``bf16_epe``  how much bf16 changes the flow: EPE between the bf16 and fp32 outputs
-                and the change of EPE against exact ground truth (synthetic world,
-                --checkpoint to use a trained model; default: a random net);
-* ``stage1``    one stage-1 training step (12 pairs, forward+backward+Adam) with the
-                shared pyramid vs 12 independent pair calls, at --train-size;
-* ``stage2``    one stage-2 student step at batch 4 (patch of the stage-2 config);
-* ``data``      tf.data training pipeline samples/s (375x1242 PNGs, --train-size crops)
-                vs the training consumption (samples/s of the stage-1 step);
-* ``opencv``    OpenCV DIS-medium flow and StereoSGBM at --size, as a reference point.
+* ``ceilings``  ``lone_{conv,matmul}_{fp32,bf16}``: 3x3 conv [4,96,320,64]->128 and
+                2048^2 matmul throughput of this device;
+* ``forward``   PWCFlow forward at each --size, batch 1, timed in interleaved rounds with
+                ``conv_ceiling_fp32`` (the fastest of four lone convs, three of them the
+                network's own shapes): ``forward_fp32_S`` (matmul cost volume),
+                ``forward_bf16_S`` (mixed_bfloat16), ``forward_xla_S`` (fp32 + jit_compile),
+                ``forward_auto_S`` (correlation "auto", the package default), and for each
+                of --correlations ``forward_IMPL_S`` / ``forward_IMPL_bf16_S``; GFLOP/s,
+                ``ceiling_ratio`` (of the fp32 conv ceiling) and ``speedup_VARIANT_S``
+                (against forward_fp32_S);
+* ``bf16_epe``  ``bf16_flow_change`` / ``bf16_epe_change``: how much bf16 changes the flow
+                (synthetic world, --checkpoint to use a trained model; default random net);
+* ``stage1``    ``stage1_step_fp32_S``: one stage-1 training step (12 pairs,
+                forward+backward+Adam) with the shared pyramid, ``stage1_separate_fp32_S``
+                with 12 independent pair calls, ``stage1_speedup_S``, at --train-size and
+                --small-train-size; both step rows carry ``peak_mb`` (group ``peak_mb``
+                in --skip turns that measurement off);
+* ``stage2``    ``stage2_step_fp32_S``: one stage-2 student step at batch 4;
+* ``data``      ``data_pipeline_bB_S`` (``_pP_`` for data.parallel_calls P): tf.data
+                training pipeline samples/s on a temporary tree of --data-scenes KITTI-size
+                (375x1242) multi-view scenes, --train-size crops; ``data_consumption_S``
+                and ``data_headroom_bB_S`` (pipeline / stage-1 consumption);
+* ``opencv``    ``opencv_dis_S``, ``opencv_sgbm_S``: OpenCV DIS-medium flow and StereoSGBM
+                at the first --size, as a reference point.
 
-It runs unchanged on a GPU and reports the device.  Speed is never asserted in
+``--json OUT`` writes every printed row ({id, label, ms, gflops, ceiling_ratio, peak_mb,
+value, unit, note}; null where a row has no such number) with the device, CPU flags and TF
+version.  It runs unchanged on a GPU and reports the device.  Speed is never asserted in
 tests; record results in docs/performance.md.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
+import resource
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import keras  # noqa: E402
 import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
-import keras  # noqa: E402
-
-from benchlib import (conv_ceiling_gflops, device_description, interleaved_ms,  # noqa: E402
-                      ceiling_conv_fns, matmul_ceiling_gflops, median_ms, print_table,
-                      pwc_flops, pyramid_flops)
 
 import flow2stereo_tf as f2s  # noqa: E402
-from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.config import Config, parse_size, parse_sizes  # noqa: E402
+from flow2stereo_tf.errors import ConfigError  # noqa: E402
+
+from benchlib import (  # noqa: E402
+    ceiling_conv_fns,
+    conv_ceiling_gflops,
+    cpu_flags,
+    device_description,
+    interleaved_ms,
+    make_multiview_tree,
+    matmul_ceiling_gflops,
+    median_ms,
+    pipeline_rate,
+    print_table,
+    pwc_flops,
+    pyramid_flops,
+)
+
+GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv")
+ROW_KEYS = ("id", "label", "ms", "gflops", "ceiling_ratio", "peak_mb", "value", "unit", "note")
+CORRELATIONS = ("auto", "matmul", "shifted", "extract_patches")
 
 
-def _parse(s):
-    h, w = s.lower().split("x")
-    return int(h), int(w)
+def _num(x, digits):
+    """A finite float rounded to ``digits`` decimals, else None (JSON null, never NaN)."""
+    if x is None:
+        return None
+    x = float(x)
+    return round(x, digits) if math.isfinite(x) else None
+
+
+def row(id, label, ms=None, gflops=None, ceiling_ratio=None, peak_mb=None, value=None,
+        unit=None, note=""):
+    return {"id": id, "label": label, "ms": _num(ms, 3), "gflops": _num(gflops, 2),
+            "ceiling_ratio": _num(ceiling_ratio, 4), "peak_mb": _num(peak_mb, 1),
+            "value": _num(value, 4), "unit": unit, "note": note}
+
+
+def sid(size) -> str:
+    return f"{size[0]}x{size[1]}"
+
+
+class Selection:
+    """Which row ids to run: all, or those starting with one of ``--only``'s prefixes."""
+
+    def __init__(self, only: str, skip: str):
+        self.prefixes = [p for p in only.split(",") if p]
+        self.skip = set(filter(None, skip.split(",")))
+
+    def __call__(self, row_id: str) -> bool:
+        return not self.prefixes or any(row_id.startswith(p) for p in self.prefixes)
+
+    def group(self, name: str, ids) -> bool:
+        return name not in self.skip and any(self(i) for i in ids)
 
 
 def _model(checkpoint, correlation="auto", policy="float32"):
@@ -65,57 +133,100 @@ def _model(checkpoint, correlation="auto", policy="float32"):
         keras.mixed_precision.set_global_policy("float32")
 
 
-FORWARD_BASE = "fp32, matmul cost volume (auto)"
+def lone_rows(args, want):
+    rows = []
+    for dtype, tag in ((tf.float32, "fp32"), (tf.bfloat16, "bf16")):
+        if want(f"lone_conv_{tag}"):
+            rows.append(row(f"lone_conv_{tag}", f"{tag} 3x3 conv [4,96,320,64]->128",
+                            gflops=conv_ceiling_gflops(dtype, args.repeats)))
+        if want(f"lone_matmul_{tag}"):
+            rows.append(row(f"lone_matmul_{tag}", f"{tag} matmul 2048^2",
+                            gflops=matmul_ceiling_gflops(dtype, 2048, args.repeats)))
+    return rows
 
 
-def forward_rows(args):
+def forward_variants(correlations):
+    """{variant: (label, correlation, policy, jit_compile)}; forward_fp32 is the reference."""
+    from flow2stereo_tf.networks.layers import resolve_correlation
+    v = {"fp32": ("fp32, matmul cost volume", "matmul", "float32", False),
+         "bf16": ("mixed_bfloat16, matmul cost volume", "matmul", "mixed_bfloat16", False),
+         "xla": ("fp32 + XLA (jit_compile), matmul cost volume", "matmul", "float32", True),
+         "auto": (f"fp32, correlation auto (-> {resolve_correlation('auto')})", "auto", "float32", False)}
+    for impl in correlations:
+        if impl not in ("matmul", "auto"):  # those are the rows above
+            v[impl] = (f"fp32, {impl} cost volume", impl, "float32", False)
+            v[impl + "_bf16"] = (f"mixed_bfloat16, {impl} cost volume", impl, "mixed_bfloat16", False)
+    return v
+
+
+def forward_ids(args):
+    return (["conv_ceiling_fp32"]
+            + [f"{kind}_{v}_{sid(s)}" for s in args.size for v in forward_variants(args.correlations)
+               for kind in ("forward", "speedup") if (kind, v) != ("speedup", "fp32")])
+
+
+def forward_rows(args, want):
     """Forward variants and the fp32 conv ceiling, timed in interleaved rounds.
 
     Interleaving makes a slow spell of this (possibly shared) machine hit every
     variant and the ceiling alike, so "% of the conv ceiling" compares figures
-    from the same seconds.
+    from the same seconds.  Sizes are interleaved too.
     """
-    h, w = args.size
-    a = tf.random.uniform([1, h, w, 3], seed=1)
-    b = tf.random.uniform([1, h, w, 3], seed=2)
-    gflop = pwc_flops(h, w) / 1e9
-    variants = [(FORWARD_BASE, "matmul", "float32", False),
-                ("fp32, shifted cost volume", "shifted", "float32", False),
-                ("fp32, extract_patches cost volume", "extract_patches", "float32", False),
-                ("mixed_bfloat16 (matmul cost volume)", "matmul", "mixed_bfloat16", False),
-                ("mixed_bfloat16, shifted cost volume", "shifted", "mixed_bfloat16", False),
-                ("fp32 + XLA (jit_compile)", "matmul", "float32", True)]
+    variants = forward_variants(args.correlations)
+    needed = {}  # (variant, size)
+    for size in args.size:
+        for v in variants:
+            if want(f"forward_{v}_{sid(size)}"):
+                needed[(v, size)] = True
+            if v != "fp32" and want(f"speedup_{v}_{sid(size)}"):
+                needed[(v, size)] = needed[("fp32", size)] = True
     fns = {}
-    for name, corr, policy, xla in variants:
-        model = _model(args.checkpoint, corr, policy)
-        fns[name] = tf.function(lambda m=model: m([a, b])["full_res"], jit_compile=xla)
+    models = {}
+    for size in args.size:
+        h, w = size
+        a = tf.random.uniform([1, h, w, 3], seed=1)
+        b = tf.random.uniform([1, h, w, 3], seed=2)
+        for v, (_, corr, policy, xla) in variants.items():
+            if (v, size) in needed:
+                if v not in models:
+                    models[v] = _model(args.checkpoint, corr, policy)
+                fns[(v, size)] = tf.function(lambda m=models[v], a=a, b=b: m([a, b])["full_res"],
+                                             jit_compile=xla)
     # The ceiling: the fastest of a few lone convs (the network's own shapes and the
     # ceilings row's), interleaved with the forwards like everything else.
     convs = ceiling_conv_fns(tf.float32)
-    fns.update({"ceiling " + k: fn for k, (fn, _) in convs.items()})
-    times = interleaved_ms(fns, args.repeats, rewarm={"ceiling " + k for k in convs})
-    rates = {k: flops / (times.pop("ceiling " + k) * 1e-3) / 1e9 for k, (_, flops) in convs.items()}
-    best = max(rates, key=rates.get)
+    fns.update({("ceiling", k): fn for k, (fn, _) in convs.items()})
+    times = interleaved_ms(fns, args.repeats, rewarm={("ceiling", k) for k in convs})
+    rates = {k: flops / (times.pop(("ceiling", k)) * 1e-3) / 1e9 for k, (_, flops) in convs.items()}
+    best = max(rates, key=lambda k: rates[k] if rates[k] == rates[k] else -1.0)
     ceiling = rates[best]
-    rows = [(f"fp32 conv ceiling: {best}", "", f"{ceiling:.0f}",
-             "others " + ", ".join(f"{v:.0f}" for k, v in rates.items() if k != best))]
-    for name, ms in times.items():
-        if ms != ms:  # nan: failed
-            rows.append((f"forward {h}x{w} b1: {name}", "failed", "", ""))
-            continue
-        rows.append((f"forward {h}x{w} b1: {name}", f"{ms:.1f}", f"{gflop / (ms / 1e3):.0f}",
-                     f"{gflop / (ms / 1e3) / ceiling:.0%} of the fp32 conv ceiling"))
-    base = times[FORWARD_BASE]
-    for name, ms in times.items():
-        if name != FORWARD_BASE and ms == ms:
-            rows.append((f"  speed-up of '{name}' vs {FORWARD_BASE}", f"{base / ms:.2f}x", "", ""))
+    rows = [row("conv_ceiling_fp32", "fp32 conv ceiling: fastest lone conv", gflops=ceiling,
+                ms=convs[best][1] / (ceiling * 1e9) * 1e3,
+                note=f"{best}; others " + ", ".join(f"{r:.0f}" for k, r in rates.items() if k != best))]
+    for size in args.size:
+        gflop = pwc_flops(*size) / 1e9
+        for v, (label, *_) in variants.items():
+            if (v, size) not in times:
+                continue
+            ms = times[(v, size)]
+            ok = ms == ms
+            rate = gflop / (ms / 1e3) if ok else None
+            rows.append(row(f"forward_{v}_{sid(size)}", f"forward {sid(size)} b1: {label}",
+                            ms=ms, gflops=rate, ceiling_ratio=rate / ceiling if ok else None,
+                            note="" if ok else "failed"))
+        base = times.get(("fp32", size), float("nan"))
+        for v, (label, *_) in variants.items():
+            ms = times.get((v, size), float("nan"))
+            if v != "fp32" and want(f"speedup_{v}_{sid(size)}"):
+                rows.append(row(f"speedup_{v}_{sid(size)}", f"  speed-up of '{label}' vs fp32 matmul {sid(size)}",
+                                value=base / ms, unit="x"))
     return rows
 
 
-def bf16_epe_rows(args):
+def bf16_epe_rows(args, want):
     from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.evaluate import flow_metrics
-    from flow2stereo_tf.predict import predict_flow
+    from flow2stereo_tf.evaluation.metrics import flow_metrics
+    from flow2stereo_tf.serving.predict import predict_flow
 
     root = args.world
     tmp = None
@@ -130,17 +241,17 @@ def bf16_epe_rows(args):
         diffs, epe32, epe16 = [], [], []
         for s in eval_samples(root, "synthetic")[:4]:
             d = s.load()
-            f32 = predict_flow(fp32, d["image_left_t"], d["image_left_t1"])
-            f16 = predict_flow(bf16, d["image_left_t"], d["image_left_t1"])
+            f32 = predict_flow(fp32, d["image_1"], d["image_3"])
+            f16 = predict_flow(bf16, d["image_1"], d["image_3"])
             diffs.append(np.linalg.norm(f32 - f16, axis=-1).mean())
             epe32.append(flow_metrics(f32, d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"])["EPE-all"])
             epe16.append(flow_metrics(f16, d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"])["EPE-all"])
         e32, e16 = float(np.mean(epe32)), float(np.mean(epe16))
         which = "trained" if args.checkpoint else "random-init"
-        return [(f"bf16 vs fp32 ({which} net, synthetic): mean |flow_bf16 - flow_fp32|",
-                 f"{np.mean(diffs):.3f} px", "", ""),
-                ("  EPE-all vs exact GT: fp32 -> bf16", f"{e32:.3f} -> {e16:.3f}",
-                 "", f"change {100 * (e16 - e32) / e32:+.2f}%")]
+        return [row("bf16_flow_change", f"bf16 vs fp32 ({which} net, synthetic): mean |flow_bf16 - flow_fp32|",
+                    value=np.mean(diffs), unit="px"),
+                row("bf16_epe_change", "  EPE-all vs exact GT, fp32 -> bf16", value=100 * (e16 - e32) / e32,
+                    unit="%", note=f"{e32:.3f} -> {e16:.3f}")]
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -158,48 +269,133 @@ def shared_pyramid_flop_bound(h: int, w: int) -> float:
     return 12 * pair / (4 * pyramid + 12 * (pair - 2 * pyramid))
 
 
-def stage1_rows(args, sizes):
-    from flow2stereo_tf.geometry import forward_all_pairs, forward_pairs_separately
-    from flow2stereo_tf.losses import confidence_masks, teacher_loss
-    cfg = Config()
+def stage1_step(model, images, shared: bool, opt):
+    """One stage-1 teacher step (12 pairs, forward + backward + Adam) as a tf.function."""
+    from flow2stereo_tf.losses.confidence import confidence_masks
+    from flow2stereo_tf.losses.teacher import teacher_loss
+    from flow2stereo_tf.networks.all_pairs import forward_all_pairs, forward_pairs_separately
+    forward = forward_all_pairs if shared else forward_pairs_separately
+    loss_cfg = Config().loss
+
+    @tf.function(autograph=False)
+    def step():
+        with tf.GradientTape() as tape:
+            outs = forward(model, images)
+            flows = {k: v["full_res"] for k, v in outs.items()}
+            masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()})
+            loss = teacher_loss(images, flows, masks, loss_cfg)["total"]
+        grads = tape.gradient(loss, model.trainable_variables)
+        opt.apply_gradients(zip(grads, model.trainable_variables))
+        return loss
+    return step
+
+
+def _stage1_setup(checkpoint, size):
+    h, w = size
+    return _model(checkpoint), [tf.random.uniform([1, h, w, 3], seed=i) for i in range(4)]
+
+
+def _memory_device():
+    return "GPU:0" if tf.config.list_physical_devices("GPU") else "CPU:0"
+
+
+def tf_peak_mb(step):
+    """Peak allocator memory (MB) of one ``step()`` above what was allocated before, from
+    tf.config.experimental.get_memory_info; None where the device does not track it
+    (TF's CPU allocator reports 0)."""
+    device = _memory_device()
+    try:
+        tf.config.experimental.reset_memory_stats(device)
+    except Exception:
+        pass
+    try:
+        before = tf.config.experimental.get_memory_info(device)["current"]
+        step().numpy()
+        peak = tf.config.experimental.get_memory_info(device)["peak"]
+    except Exception:
+        return None
+    return (peak - before) / 2 ** 20 if peak > 0 else None
+
+
+def rss_peak_mb(size, shared: bool) -> "float | None":
+    """ru_maxrss growth (MB) over one stage-1 step, in a fresh subprocess (``--peak-child``)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--peak-child",
+           f"{'shared' if shared else 'separate'}:{sid(size)}"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    for line in reversed(res.stdout.splitlines()):
+        if line.startswith("PEAK_MB "):
+            return float(line.split()[1])
+    print(f"  peak-memory subprocess failed ({res.returncode}): {res.stderr[-500:]}", file=sys.stderr)
+    return None
+
+
+def peak_child(spec: str) -> int:
+    kind, _, size = spec.partition(":")
+    model, images = _stage1_setup("", parse_size(size, "--peak-child"))
+    step = stage1_step(model, images, kind == "shared", keras.optimizers.Adam(1e-4))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    for _ in range(2):  # the traced first call and a steady-state one
+        step().numpy()
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(f"PEAK_MB {(after - before) / 1024:.1f}")
+    return 0
+
+
+PEAK_METHOD = {"tf": "tf.config.experimental.get_memory_info peak over the step, in process",
+               "rss": "resource.getrusage ru_maxrss growth over the first two steps, fresh subprocess per size"}
+
+
+def stage1_ids(args):
+    return [f"{k}_{sid(s)}" for s in stage1_sizes(args)
+            for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup")]
+
+
+def stage1_sizes(args):
+    return list(dict.fromkeys([tuple(args.train_size)] + [tuple(s) for s in args.small_train_size]))
+
+
+def stage1_rows(args, want, sizes, meta):
     rows, rate = [], None
-    for h, w in sizes:
-        model = _model(args.checkpoint)
+    for size in sizes:
+        h, w = size
+        s = sid(size)
+        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}"),
+               "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}")}
+        if not any(run.values()):
+            continue
+        model, images = _stage1_setup(args.checkpoint, size)
         opt = keras.optimizers.Adam(1e-4)
-        images = [tf.random.uniform([1, h, w, 3], seed=i) for i in range(4)]
-
-        def make(forward):
-            @tf.function(autograph=False)
-            def step():
-                with tf.GradientTape() as tape:
-                    outs = forward(model, images)
-                    flows = {k: v["full_res"] for k, v in outs.items()}
-                    masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()})
-                    loss = teacher_loss(images, flows, masks, cfg.loss)["total"]
-                grads = tape.gradient(loss, model.trainable_variables)
-                opt.apply_gradients(zip(grads, model.trainable_variables))
-                return loss
-            return step
-
-        reps = max(2, args.repeats // 2)
-        times = interleaved_ms({"shared": make(forward_all_pairs),
-                                "separate": make(forward_pairs_separately)}, reps, warmup=1)
-        shared, separate = times["shared"], times["separate"]
+        steps = {k: stage1_step(model, images, k == "shared", opt) for k, on in run.items() if on}
+        times = interleaved_ms(steps, max(2, args.repeats // 2), warmup=1)
+        peaks = {}
+        if "peak_mb" not in args.skip_set:
+            for k, step in steps.items():
+                peaks[k] = None if meta.get("peak_mb_method") == "rss" else tf_peak_mb(step)
+                if peaks[k] is None:
+                    meta["peak_mb_method"] = "rss"
+                    peaks[k] = rss_peak_mb(size, k == "shared")
+                else:
+                    meta["peak_mb_method"] = "tf"
         gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9
-        rows += [(f"stage-1 step {h}x{w}: shared pyramid, 12 pairs batched", f"{shared:.0f}",
-                  f"{gflop / (shared / 1e3):.0f}", ""),
-                 (f"stage-1 step {h}x{w}: 12 separate pair calls", f"{separate:.0f}", "", ""),
-                 (f"  shared pyramid speed-up {h}x{w}", f"{separate / shared:.2f}x", "",
-                  f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x")]
-        if (h, w) == tuple(args.train_size):
+        shared, separate = times.get("shared"), times.get("separate")
+        if shared is not None:
+            rows.append(row(f"stage1_step_fp32_{s}", f"stage-1 step {s}: shared pyramid, 12 pairs batched",
+                            ms=shared, gflops=gflop / (shared / 1e3), peak_mb=peaks.get("shared")))
+        if separate is not None:
+            rows.append(row(f"stage1_separate_fp32_{s}", f"stage-1 step {s}: 12 separate pair calls",
+                            ms=separate, gflops=gflop / (separate / 1e3), peak_mb=peaks.get("separate")))
+        if shared is not None and separate is not None:
+            rows.append(row(f"stage1_speedup_{s}", f"  shared pyramid speed-up {s}", value=separate / shared,
+                            unit="x", note=f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x"))
+        if size == tuple(args.train_size) and shared is not None:
             rate = 1e3 / shared
+        del model, steps
     return rows, rate
 
 
-def stage2_rows(args):
-    from flow2stereo_tf.geometry import PAIRS
-    from flow2stereo_tf.proxies import conf_key, flow_key
-    from flow2stereo_tf.stage2 import SEED_KEY, StudentTask
+def stage2_rows(args, want):
+    from flow2stereo_tf.training.tasks.student import SEED_KEY, StudentTask
+    from flow2stereo_tf.views import PAIRS, conf_key, flow_key
     h, w = args.train_size
     # The paper's patch/crop ratio (224x640 of 320x896), so smaller crops still crop.
     ph, pw = max(16, h * 7 // 10 // 16 * 16), max(16, w * 5 // 7 // 16 * 16)
@@ -227,99 +423,184 @@ def stage2_rows(args):
         return loss
 
     ms = median_ms(step, max(2, args.repeats // 2), warmup=1)
-    return [(f"stage-2 step batch 4, {h}x{w} crop -> {ph}x{pw} patch, 12 pairs", f"{ms:.0f}", "",
-             f"{4e3 / ms:.2f} samples/s")]
+    return [row(f"stage2_step_fp32_{h}x{w}", f"stage-2 step batch 4, {h}x{w} crop -> {ph}x{pw} patch, 12 pairs",
+                ms=ms, value=4e3 / ms, unit="samples/s")]
 
 
-def data_rows(args, train_rate):
-    from bench_data import make_tree
+def _data_tag(batch, parallel):
+    return f"b{batch}" + ("" if parallel < 1 else f"_p{parallel}")
+
+
+def data_ids(args):
+    s = sid(args.train_size)
+    ids = [f"data_consumption_{s}"]
+    for par in args.data_parallel:
+        for b in args.data_batches:
+            ids += [f"data_pipeline_{_data_tag(b, par)}_{s}", f"data_headroom_{_data_tag(b, par)}_{s}"]
+    return ids
+
+
+def data_rows(args, want, train_rate):
     from flow2stereo_tf.data.kitti import find_multiview_samples
-    from flow2stereo_tf.data.pipeline import train_dataset
     h, w = args.train_size
+    s = sid(args.train_size)
+    rows = []
     root = tempfile.mkdtemp(prefix="bench_data_")
     try:
-        make_tree(root, 2, 375, 1242)
+        make_multiview_tree(root, args.data_scenes, 375, 1242)
         samples = find_multiview_samples(root, ("training",))
-        cfg = Config().override({"data.crop_height": h, "data.crop_width": w})
-        it = iter(train_dataset(samples, cfg, seed=0, batch_size=1))
-        for _ in range(3):
-            next(it)
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < args.data_seconds:
-            next(it)
-            n += 1
-        rate = n / (time.perf_counter() - t0)
-        del it  # stop the prefetching threads before their files are deleted
+        for par in args.data_parallel:
+            for b in args.data_batches:
+                tag = _data_tag(b, par)
+                if not (want(f"data_pipeline_{tag}_{s}") or want(f"data_headroom_{tag}_{s}")):
+                    continue
+                cfg = Config().override({"data.crop_height": h, "data.crop_width": w,
+                                         "data.parallel_calls": par})
+                rate, cpu_ms = pipeline_rate(samples, cfg, b, args.data_seconds)
+                calls = "AUTOTUNE" if par < 1 else str(par)
+                rows.append(row(f"data_pipeline_{tag}_{s}",
+                                f"tf.data pipeline, 4 x 375x1242 PNG -> {s} crops, batch {b}, parallel_calls {calls}",
+                                value=rate, unit="samples/s", note=f"{cpu_ms:.0f} CPU ms/sample"))
+                if train_rate and want(f"data_headroom_{tag}_{s}"):
+                    rows.append(row(f"data_headroom_{tag}_{s}", f"  pipeline {tag} / stage-1 consumption",
+                                    value=rate / train_rate, unit="x"))
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    rows = [(f"tf.data pipeline, 4 x 375x1242 PNG -> {h}x{w} crops", "", "", f"{rate:.1f} samples/s")]
-    if train_rate:
-        rows.append(("  stage-1 training consumption (batch 1)", "", "", f"{train_rate:.2f} samples/s"))
-        rows.append(("  pipeline / consumption", f"{rate / train_rate:.1f}x", "", ""))
+    if train_rate and want(f"data_consumption_{s}"):
+        rows.append(row(f"data_consumption_{s}", "  stage-1 training consumption (batch 1)",
+                        value=train_rate, unit="samples/s"))
     return rows
 
 
-def opencv_rows(args):
+def opencv_rows(args, want):
     import cv2
-    h, w = args.size
+    h, w = args.size[0]
+    s = sid(args.size[0])
     rng = np.random.default_rng(0)
     base = cv2.GaussianBlur((rng.random((h, w + 8)) * 255).astype(np.uint8), (5, 5), 1.0)
     a, b = base[:, 4:4 + w].copy(), base[:, 1:1 + w].copy()
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    sgbm = cv2.StereoSGBM_create(0, 128, 5, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    ms_dis = median_ms(lambda: dis.calc(a, b, None), args.repeats, warmup=1)
-    ms_sgbm = median_ms(lambda: sgbm.compute(a, b), args.repeats, warmup=1)
-    return [(f"OpenCV DIS-medium flow {h}x{w}", f"{ms_dis:.1f}", "", f"{cv2.getNumThreads()} threads"),
-            (f"OpenCV StereoSGBM-3way 128 disp {h}x{w}", f"{ms_sgbm:.1f}", "", "")]
+    rows = []
+    if want(f"opencv_dis_{s}"):
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        rows.append(row(f"opencv_dis_{s}", f"OpenCV DIS-medium flow {s}",
+                        ms=median_ms(lambda: dis.calc(a, b, None), args.repeats, warmup=1),
+                        note=f"{cv2.getNumThreads()} threads"))
+    if want(f"opencv_sgbm_{s}"):
+        disp = max(16, min(128, (w - 1) // 16 * 16))  # 128, fewer for tiny smoke-run widths
+        sgbm = cv2.StereoSGBM_create(0, disp, 5, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+        rows.append(row(f"opencv_sgbm_{s}", f"OpenCV StereoSGBM-3way {disp} disp {s}",
+                        ms=median_ms(lambda: sgbm.compute(a, b), args.repeats, warmup=1)))
+    return rows
+
+
+def _sizes_arg(what, single=False):
+    def parse(text):
+        try:
+            return parse_size(text, what) if single else parse_sizes(text, what)
+        except ConfigError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return parse
+
+
+def _list_arg(cast=str, choices=None):
+    def parse(text):
+        items = [cast(x.strip()) for x in text.split(",") if x.strip()]
+        bad = [x for x in items if choices is not None and x not in choices]
+        if bad:
+            raise argparse.ArgumentTypeError(f"{bad} not in {list(choices)}")
+        return items
+    return parse
+
+
+def _fmt(x, spec):
+    return "" if x is None else format(x, spec)
+
+
+def table_cells(r):
+    value = ("" if r["value"] is None else f"{r['value']:.2f}x" if r["unit"] == "x"
+             else f"{r['value']:.4g} {r['unit']}")
+    return (r["id"], r["label"], _fmt(r["ms"], ".1f"), _fmt(r["gflops"], ".0f"),
+            _fmt(r["ceiling_ratio"], ".0%"), _fmt(r["peak_mb"], ".0f"), value, r["note"])
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--size", type=_parse, default=(384, 1280))
-    p.add_argument("--train-size", type=_parse, default=(320, 896))
-    p.add_argument("--small-train-size", type=lambda s: [_parse(x) for x in s.split(",")],
-                   default=[(64, 192)], help="more stage-1 step sizes, comma-separated")
-    p.add_argument("--checkpoint", default="", help="a trained model for the bf16 EPE row")
+    p.add_argument("--size", "--sizes", type=_sizes_arg("--size"), default=[(384, 1280)],
+                   help="forward sizes HxW[,HxW...] (the first also for the OpenCV rows)")
+    p.add_argument("--train-size", type=_sizes_arg("--train-size", single=True), default=(320, 896),
+                   help="stage-1/2 step size and tf.data crop")
+    p.add_argument("--small-train-size", type=_sizes_arg("--small-train-size"),
+                   default=[(128, 384), (64, 192)], help="more stage-1 step sizes, comma-separated")
+    p.add_argument("--correlations", type=_list_arg(choices=CORRELATIONS), default=["shifted", "extract_patches"],
+                   help="cost volumes with forward rows of their own (fp32 and bf16), besides matmul "
+                        f"and auto; of {','.join(CORRELATIONS)}")
+    p.add_argument("--checkpoint", default="", help="a trained model for the forward and bf16 EPE rows")
     p.add_argument("--world", default="", help="synthetic world root for the bf16 EPE row")
-    p.add_argument("--data-seconds", type=float, default=8.0)
-    p.add_argument("--skip", default="", help="comma-separated rows to skip")
+    p.add_argument("--data-scenes", type=int, default=2, help="scenes (x21 frames) of the tf.data tree")
+    p.add_argument("--data-batches", type=_list_arg(int), default=[1], help="tf.data batch sizes")
+    p.add_argument("--data-parallel", type=_list_arg(int), default=[-1],
+                   help="data.parallel_calls values (-1 = AUTOTUNE)")
+    p.add_argument("--data-seconds", type=float, default=8.0, help="timing window per tf.data row")
+    p.add_argument("--skip", default="", help=f"comma-separated groups to skip, of {','.join(GROUPS)}")
+    p.add_argument("--only", default="", help="comma-separated row-id prefixes to run (see the ids above)")
+    p.add_argument("--json", default="", metavar="OUT", help="also write the rows as JSON to OUT")
+    p.add_argument("--peak-child", default="", help=argparse.SUPPRESS)
     args = p.parse_args()
-    skip = set(filter(None, args.skip.split(",")))
+    if args.peak_child:
+        return peak_child(args.peak_child)
+    want = Selection(args.only, args.skip)
+    args.skip_set = want.skip
+    unknown = want.skip - set(GROUPS)
+    if unknown:
+        p.error(f"--skip: unknown groups {sorted(unknown)}; of {','.join(GROUPS)}")
 
-    class Rows(list):
-        """Rows also printed as they are measured, so an interrupted run still reports."""
-        def __iadd__(self, new):
-            for r in new:
-                print("  " + " | ".join(str(c) for c in r), flush=True)
-            self.extend(new)
-            return self
+    meta = {"device": device_description(), "cpu_flags": cpu_flags(), "tf_version": tf.__version__,
+            "date": time.strftime("%Y-%m-%d %H:%M"), "argv": sys.argv[1:]}
+    print(f"device: {meta['device']}; CPU flags: {' '.join(meta['cpu_flags']) or '-'}; "
+          f"TF {meta['tf_version']}; {meta['date']}", flush=True)
+    rows = []
 
-    print(f"device: {device_description()}; TF {tf.__version__}; "
-          f"{time.strftime('%Y-%m-%d %H:%M')}")
-    rows = Rows()
-    if "ceilings" not in skip:
-        rows += [("fp32 3x3 conv [4,96,320,64]->128 (ceiling)", "",
-                  f"{conv_ceiling_gflops(tf.float32, args.repeats):.0f}", ""),
-                 ("fp32 matmul 2048^2 (ceiling)", "", f"{matmul_ceiling_gflops(tf.float32, 2048, args.repeats):.0f}", ""),
-                 ("bf16 3x3 conv [4,96,320,64]->128", "", f"{conv_ceiling_gflops(tf.bfloat16, args.repeats):.0f}", ""),
-                 ("bf16 matmul 2048^2", "", f"{matmul_ceiling_gflops(tf.bfloat16, 2048, args.repeats):.0f}", "")]
-    if "forward" not in skip:
-        rows += forward_rows(args)
-    if "bf16_epe" not in skip:
-        rows += bf16_epe_rows(args)
-    train_rate = None
-    if "stage1" not in skip:
-        r, train_rate = stage1_rows(args, [tuple(args.train_size)] + list(args.small_train_size))
-        rows += r
-    if "stage2" not in skip:
-        rows += stage2_rows(args)
-    if "data" not in skip:
-        rows += data_rows(args, train_rate)
-    if "opencv" not in skip:
-        rows += opencv_rows(args)
-    print_table(["what", "ms (median)", "GFLOP/s", "note"], rows)
+    def add(new):
+        for r in new:  # printed as measured, so an interrupted run still reports
+            print("  " + " | ".join(c for c in table_cells(r) if c), flush=True)
+        rows.extend(new)
+
+    def write_json():
+        if not args.json:
+            return
+        out = dict(meta)
+        out["peak_mb_method"] = PEAK_METHOD.get(meta.get("peak_mb_method"))
+        out["rows"] = rows
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(out, f, indent=1, allow_nan=False)
+
+    try:
+        lone = [f"lone_{k}_{t}" for k in ("conv", "matmul") for t in ("fp32", "bf16")]
+        if want.group("ceilings", lone):
+            add(lone_rows(args, want))
+        if want.group("forward", forward_ids(args)):
+            add(forward_rows(args, want))
+        if want.group("bf16_epe", ["bf16_flow_change", "bf16_epe_change"]):
+            add(bf16_epe_rows(args, want))
+        train_rate = None
+        if want.group("stage1", stage1_ids(args)):
+            r, train_rate = stage1_rows(args, want, stage1_sizes(args), meta)
+            add(r)
+        if want.group("stage2", [f"stage2_step_fp32_{sid(args.train_size)}"]):
+            add(stage2_rows(args, want))
+        if want.group("data", data_ids(args)):
+            add(data_rows(args, want, train_rate))
+        if want.group("opencv", [f"opencv_{k}_{sid(args.size[0])}" for k in ("dis", "sgbm")]):
+            add(opencv_rows(args, want))
+    finally:
+        write_json()
+    print_table(["id", "what", "ms (median)", "GFLOP/s", "of fp32 conv ceiling", "peak MB", "value", "note"],
+                [table_cells(r) for r in rows])
+    if meta.get("peak_mb_method"):
+        print(f"peak MB: {PEAK_METHOD[meta['peak_mb_method']]}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

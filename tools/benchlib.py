@@ -1,4 +1,4 @@
-"""Helpers shared by the benchmark scripts in tools/ (timing, FLOP counts, tables)."""
+"""Helpers of tools/bench.py: timing, FLOP counts, device facts, a KITTI-size test tree, tables."""
 from __future__ import annotations
 
 import math
@@ -12,8 +12,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import tensorflow as tf  # noqa: E402
 
-from flow2stereo_tf.layers import (CONTEXT_CHANNELS, ESTIMATOR_CHANNELS, LEVELS,  # noqa: E402
-                                   PYRAMID_CHANNELS)
+from flow2stereo_tf.networks.layers import CONTEXT_CHANNELS, ESTIMATOR_CHANNELS, LEVELS, PYRAMID_CHANNELS
 
 
 def median_ms(fn: Callable[[], object], repeats: int = 5, warmup: int = 2) -> float:
@@ -140,6 +139,73 @@ def matmul_ceiling_gflops(dtype=tf.float32, n: int = 2048, repeats: int = 5) -> 
     return 2 * n ** 3 / (ms * 1e-3) / 1e9
 
 
+# The /proc/cpuinfo flags that decide which oneDNN kernels (AVX2/AVX-512/AMX, bf16) TF can use.
+RELEVANT_CPU_FLAGS = ("amx_bf16", "amx_tile", "amx_int8", "avx512f", "avx512_bf16", "avx512_vnni",
+                      "avx2", "fma")
+
+
+def cpu_flags(path: str = "/proc/cpuinfo") -> List[str]:
+    """Those of RELEVANT_CPU_FLAGS that this CPU has (in that order); [] where unknown."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            line = next((ln for ln in f if ln.startswith("flags")), "")
+    except OSError:
+        return []
+    have = set(line.partition(":")[2].split())
+    return [flag for flag in RELEVANT_CPU_FLAGS if flag in have]
+
+
+def texture(rng, h: int, w: int):
+    """uint8 [h, w, 3]: upsampled noise at several scales plus a few flat rectangles.
+
+    PNG-compresses like a camera frame (about 0.96 MB at 375x1242), unlike pure noise.
+    """
+    import cv2
+    import numpy as np
+    img = np.zeros((h, w, 3), np.float32)
+    for cell, amp in ((64, 90), (16, 50), (4, 30), (1, 12)):
+        small = rng.normal(size=(h // cell + 2, w // cell + 2, 3)).astype(np.float32)
+        img += amp * cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_CUBIC)[:h, :w]
+    for _ in range(6):
+        x0, y0 = rng.integers(0, w), rng.integers(0, h)
+        cv2.rectangle(img, (int(x0), int(y0)), (int(x0 + rng.integers(20, 200)), int(y0 + rng.integers(20, 120))),
+                      tuple(float(c) for c in rng.uniform(-120, 120, 3)), -1)
+    return np.clip(img + 128, 0, 255).astype(np.uint8)
+
+
+def make_multiview_tree(root: str, scenes: int, h: int = 375, w: int = 1242, seed: int = 0) -> None:
+    """A KITTI multi-view training tree: ``scenes`` x 21 frames x image_2/image_3 PNGs of :func:`texture`."""
+    import cv2
+    import numpy as np
+    rng = np.random.default_rng(seed)
+    folder = os.path.join(root, "data_scene_flow_multiview", "training")
+    for cam in ("image_2", "image_3"):
+        os.makedirs(os.path.join(folder, cam), exist_ok=True)
+    for s in range(scenes):
+        for t in range(21):
+            for cam in ("image_2", "image_3"):
+                cv2.imwrite(os.path.join(folder, cam, f"{s:06d}_{t:02d}.png"), texture(rng, h, w))
+
+
+def pipeline_rate(samples, config, batch_size: int, seconds: float, warmup: int = 3):
+    """(samples/s wall clock, CPU ms per sample) of ``pipeline.train_dataset`` over ``seconds``.
+
+    The CPU figure hardly depends on other jobs sharing the machine, the wall-clock rate
+    does.  Work prefetched after the window is not counted (a small bias for short windows).
+    """
+    from flow2stereo_tf.data.pipeline import train_dataset
+    it = iter(train_dataset(samples, config, seed=0, batch_size=batch_size))
+    for _ in range(warmup):
+        next(it)
+    n, start, cpu = 0, time.perf_counter(), time.process_time()
+    while n == 0 or time.perf_counter() - start < seconds:
+        next(it)["image_1"].numpy()
+        n += 1
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    del it  # stop the prefetching threads before the caller deletes their files
+    return n * batch_size / wall, 1e3 * cpu / (n * batch_size)
+
+
 def device_description() -> str:
     gpus = tf.config.list_physical_devices("GPU")
     if gpus:
@@ -148,7 +214,13 @@ def device_description() -> str:
             return f"GPU: {details.get('device_name', gpus[0].name)} x{len(gpus)}"
         except Exception:
             return f"GPU x{len(gpus)}"
-    return f"CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            name = next((ln.partition(":")[2].strip() for ln in f if ln.startswith("model name")), name)
+    except OSError:
+        pass
+    return f"CPU: {name}, {os.cpu_count()} cores"
 
 
 def print_table(headers: Sequence[str], rows: List[Sequence[object]], title: str = "") -> None:

@@ -69,8 +69,8 @@ def student_run_config(cfg_name, scale, root, teacher_dir, proxy_dir, seed):
 
 
 def evaluate_once(name, model_dir, samples, config, cache):
-    from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.evaluation.loop import evaluate_model
+    from flow2stereo_tf.networks.model_io import load_model
     path = os.path.join(model_dir, "ablation_eval.json")
     if os.path.isfile(path):
         with open(path) as f:
@@ -131,12 +131,12 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
 
-    from flow2stereo_tf.evaluation.baselines import baseline_results
-    from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+    from flow2stereo_tf.evaluation.baselines import baseline_results
     from flow2stereo_tf.evaluation.tables import format_table, write_all
-    from flow2stereo_tf.training.proxies import generate_proxies
+    from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train
+    from flow2stereo_tf.training.proxies import generate_proxies
 
     start = time.perf_counter()
     out = os.path.abspath(args.out)

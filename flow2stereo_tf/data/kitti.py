@@ -30,6 +30,7 @@ import numpy as np
 
 from flow2stereo_tf.data import io
 from flow2stereo_tf.errors import DataError
+from flow2stereo_tf.views import IMAGE_KEYS
 
 NUM_FRAMES = 21
 # First frames t of the 4-view samples (t, t+1): the TF1 pairs (00,01)..(07,08), (13,14)..(19,20).
@@ -226,7 +227,6 @@ _EVAL_LAYOUT = {
 }
 _EVAL_LAYOUT["synthetic"] = _EVAL_LAYOUT["kitti2015"]
 
-IMAGE_KEYS = ("image_left_t", "image_right_t", "image_left_t1", "image_right_t1")
 GT_KEYS = ("flow_gt", "flow_valid_occ", "flow_valid_noc", "disp_gt", "disp_valid_occ", "disp_valid_noc",
            "disp1_gt", "disp1_valid_occ", "disp1_valid_noc", "fg_mask")
 
@@ -250,8 +250,8 @@ class EvalSample:
     def load(self) -> Dict[str, Optional[np.ndarray]]:
         """Read the files.
 
-        Returns a dict with ``image_left_t``, ``image_right_t``, ``image_left_t1``,
-        ``image_right_t1`` (uint8 [H, W, 3]), ``flow_gt`` [H, W, 2] float32 (10 -> 11, left),
+        Returns a dict with ``image_1``, ``image_2``, ``image_3``,
+        ``image_4`` (uint8 [H, W, 3]), ``flow_gt`` [H, W, 2] float32 (10 -> 11, left),
         ``flow_valid_occ``/``flow_valid_noc`` [H, W] bool, ``disp_gt`` [H, W] float32 (frame 10),
         ``disp_valid_occ``/``disp_valid_noc``, ``disp1_gt``/``disp1_valid_occ``/``disp1_valid_noc``
         (frame-11 disparity in frame 10's reference; 2015 only) and ``fg_mask`` [H, W] bool
@@ -273,11 +273,11 @@ class EvalSample:
             out["disp1_valid_noc"] = io.read_disp_png(p["disp_noc_1"])[1]
         if p.get("obj_map"):
             out["fg_mask"] = _read_obj_map(p["obj_map"]) > 0
-        shape = out["image_left_t"].shape[:2]
+        shape = out["image_1"].shape[:2]
         for k, v in out.items():
             if v is not None and v.shape[:2] != shape:
                 raise DataError(f"{self.dataset} scene {self.name}: {k} is {v.shape[1]}x{v.shape[0]} "
-                                f"but image_left_t is {shape[1]}x{shape[0]} ({p.get(k) or p})")
+                                f"but image_1 is {shape[1]}x{shape[0]} ({p.get(k) or p})")
         return out
 
 
@@ -312,8 +312,8 @@ def _list_eval(root: str, dataset: str, split: str, with_gt: bool) -> List[EvalS
     samples = []
     for scene in scenes:
         paths: Dict[str, Optional[str]] = {}
-        for key, sub, frame in (("image_left_t", left, 10), ("image_right_t", right, 10),
-                                ("image_left_t1", left, 11), ("image_right_t1", right, 11)):
+        for key, sub, frame in (("image_1", left, 10), ("image_2", right, 10),
+                                ("image_3", left, 11), ("image_4", right, 11)):
             path = os.path.join(folder, sub, f"{scene}_{frame}.png")
             paths[key] = path if os.path.isfile(path) else None
         for key, sub in folders.items():

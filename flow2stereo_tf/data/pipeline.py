@@ -28,8 +28,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import augment
 from flow2stereo_tf.data.kitti import EvalSample, FourViewSample
 from flow2stereo_tf.errors import DataError
-
-IMAGE_KEYS = ("image_1", "image_2", "image_3", "image_4")
+from flow2stereo_tf.views import IMAGE_KEYS
 
 
 # --------------------------------------------------------------------------- checks before the graph

@@ -26,7 +26,7 @@ def motorcycle_sample() -> ArraySample:
     """Middlebury 2014 Motorcycle (skimage, x4 down-sampled, 500x741) as a sample.
 
     Stereo: disp_gt = d (left[y,x] <-> right[y,x-d]), valid where finite.
-    Flow: the pair left -> right (image_left_t1 = right) with gt (u, v) = (-d, 0).
+    Flow: the pair left -> right (image_3 = right) with gt (u, v) = (-d, 0).
     noc = valid and x - d >= 0 (the match stays inside the right image); the
     file has no true occlusion map, so ``occ`` only holds out-of-frame pixels.
     Raises DataError if scikit-image is missing.
@@ -42,8 +42,8 @@ def motorcycle_sample() -> ArraySample:
     xs = np.arange(d.shape[1], dtype=np.float32)[None, :]
     noc = valid & (xs - d >= 0)
     flow = np.stack([-d, np.zeros_like(d)], -1)
-    arrays = {"image_left_t": left, "image_right_t": right, "image_left_t1": right,
-              "image_right_t1": None, "flow_gt": flow, "flow_valid_occ": valid,
+    arrays = {"image_1": left, "image_2": right, "image_3": right,
+              "image_4": None, "flow_gt": flow, "flow_valid_occ": valid,
               "flow_valid_noc": noc, "disp_gt": d, "disp_valid_occ": valid,
               "disp_valid_noc": noc, "fg_mask": None}
     return ArraySample("motorcycle", arrays)

@@ -79,12 +79,12 @@ def write_submission(flow_fn: Optional[FlowFn], samples: Iterable, out_dir: str,
     for sample in progress_bar(samples, progress, f"submission {dataset}"):
         d = sample.load()
         paths = submission_paths(out_dir, dataset, sample.name)
-        if flow_fn is not None and d.get("image_left_t1") is not None:
+        if flow_fn is not None and d.get("image_3") is not None:
             os.makedirs(os.path.dirname(paths["flow"]), exist_ok=True)
-            write_flow_png(paths["flow"], flow_fn(d["image_left_t"], d["image_left_t1"]))
+            write_flow_png(paths["flow"], flow_fn(d["image_1"], d["image_3"]))
             wrote["flow"] += 1
-        if stereo_fn is not None and d.get("image_right_t") is not None:
-            flow_lr = np.asarray(stereo_fn(d["image_left_t"], d["image_right_t"]))
+        if stereo_fn is not None and d.get("image_2") is not None:
+            flow_lr = np.asarray(stereo_fn(d["image_1"], d["image_2"]))
             os.makedirs(os.path.dirname(paths["disp"]), exist_ok=True)
             write_disp_png(paths["disp"], np.maximum(-flow_lr[..., 0], 0.0))
             wrote["disp"] += 1

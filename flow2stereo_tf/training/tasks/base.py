@@ -10,7 +10,6 @@ from flow2stereo_tf.config import Config
 
 Batch = Dict[str, tf.Tensor]
 Phase = Dict[str, bool]
-IMAGE_KEYS = ("image_1", "image_2", "image_3", "image_4")
 
 
 class TrainTask:
