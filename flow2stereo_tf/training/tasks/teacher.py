@@ -10,7 +10,6 @@ import tensorflow as tf
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.training.tasks.base import (
-    IMAGE_KEYS,
     Batch,
     Phase,
     TrainTask,
@@ -19,6 +18,7 @@ from flow2stereo_tf.training.tasks.base import (
     flow_image,
     per_example_losses,
 )
+from flow2stereo_tf.views import IMAGE_KEYS
 
 
 # ----------------------------------------------------------------- stage 1
