@@ -19,6 +19,7 @@ from __future__ import annotations
 import configparser
 import dataclasses
 import io
+import math
 import os
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Mapping, Tuple
@@ -100,34 +101,48 @@ class TrainConfig:
     init_checkpoint: str = ""
     # "default", "mirrored" or "multi_worker".
     strategy: str = "default"
-    # "float32", "mixed_bfloat16" or "mixed_float16".
-    precision: str = "float32"
-    jit_compile: bool = False
+    # "auto" (the fastest measured on this machine: flow2stereo_tf/hardware.py), "float32",
+    # "mixed_bfloat16" or "mixed_float16".
+    precision: str = "auto"
+    # XLA for the replica's forward/backward: "auto" (where measured faster), "true" or "false".
+    jit_compile: str = "auto"
 
 
 @dataclass
 class SelfSupervisionConfig:
-    """Stage 2 (the student), paper Sec. "Proxy Learning Scheme"."""
+    """Stage 2 (the student), paper Sec. "Proxy Learning Scheme" and Table 1 v1-v4.
+
+    The variants (configs/stage2_v*.ini, docs/stage2.md): v1 = crop + superpixel noise,
+    distinguish_occlusion = true; v2 = v1 with distinguish_occlusion = false; v3 = v2 +
+    scale_probability > 0 (the defaults below are v3); v4 = v3 + geometric_constraints.
+    """
 
     teacher_checkpoint: str = ""
     # "offline": read teacher proxies written by generate-proxies; "online": frozen teacher in memory.
     proxy_mode: str = "offline"
     proxy_dir: str = ""
     init_from_teacher: bool = True
-    # v1 (DDFlow/SelFlow): supervise only pixels confident for the teacher but not for the student.
+    # true = v1 (DDFlow/SelFlow): L_s only where the teacher is confident and the student's
+    # own fb check on its input is not, mask clip(O_s - O_t, 0, 1); false = v2-v4: every
+    # teacher-confident pixel (M~).
     distinguish_occlusion: bool = False
-    # v4: keep L_q and L_t in stage 2.
+    # true = v4: add [loss] weight_quadrilateral L_q + weight_triangle L_t on the student.
     geometric_constraints: bool = False
-    # Challenging conditions (v3): probabilities and ranges.
+    # DDFlow's patch crop (hallucinated occlusions; all variants): probability and size.
     crop_probability: float = 1.0
     patch_height: int = 224
     patch_width: int = 640
+    # Noise in ONE view per example, seen only as the second (target) image of its pairs
+    # (SelFlow's superpixel noise in v1/v2, the paper's "noise into the second image" in v3/v4).
     noise_probability: float = 0.5
     noise_type: str = "superpixel"  # "superpixel", "gaussian" or "none"
+    # superpixel: this many cells filled with U(0, 1) ...
     noise_regions: int = 3
-    # Superpixels are approximated by this many random Voronoi cells per image.
+    # ... out of this many random Voronoi cells per image (a stand-in for SLIC superpixels).
     noise_cells: int = 100
+    # gaussian: the standard deviation of N(0, std^2), added to every pixel.
     noise_std: float = 0.1
+    # Random down-scaling (v3/v4; 0 in v1/v2): probability, factor s ~ U(scale_min, scale_max).
     scale_probability: float = 0.5
     scale_min: float = 0.5
     scale_max: float = 1.0
@@ -164,13 +179,54 @@ _CHOICES = {
     ("loss", "photometric"): {"census", "abs_robust"},
     ("train", "stage"): {1, 2},
     ("train", "strategy"): {"default", "mirrored", "multi_worker"},
-    ("train", "precision"): {"float32", "mixed_bfloat16", "mixed_float16"},
+    ("train", "precision"): {"auto", "float32", "mixed_bfloat16", "mixed_float16"},
+    ("train", "jit_compile"): {"auto", "true", "false"},
     ("self_supervision", "proxy_mode"): {"offline", "online"},
     ("self_supervision", "noise_type"): {"superpixel", "gaussian", "none"},
     ("eval", "resize_method"): {"bilinear", "nearest"},
     ("eval", "aggregation"): {"pooled", "per_image"},
     ("eval", "outlier_rule"): {"paper", "absolute"},
 }
+
+
+# The allowed interval of each numeric key (others: any finite number); floats must be finite.
+_RANGE_GROUPS = (
+    ("[1, inf)", "data.crop_height data.crop_width loss.census_max_distance train.batch_size "
+     "train.decay_steps train.keep_checkpoints self_supervision.patch_height "
+     "self_supervision.patch_width self_supervision.noise_cells"),
+    ("[0, inf)", "data.shuffle_buffer loss.weight_photometric loss.occ_alpha1 loss.occ_alpha2 "
+     "loss.weight_quadrilateral loss.weight_triangle loss.weight_self_supervision train.steps "
+     "train.no_occlusion_steps train.geometric_start_step train.checkpoint_every train.log_every "
+     "train.image_summary_every self_supervision.noise_regions self_supervision.noise_std "
+     "self_supervision.weight_photometric eval.height eval.width"),
+    ("(0, inf)", "loss.robust_epsilon loss.robust_q train.learning_rate train.epsilon "
+     "train.decay_rate"),  # robust_epsilon = 0: (|x| + 0)^q has an infinite gradient at 0
+    ("[0, 1]", "data.flip_horizontal data.flip_vertical self_supervision.crop_probability "
+     "self_supervision.noise_probability self_supervision.scale_probability"),
+    ("[0, 1)", "train.beta1 train.beta2"),
+    ("(0, 1]", "self_supervision.scale_min self_supervision.scale_max"),  # a down-scaling
+    ("[-1, inf)", "data.parallel_calls"),  # -1 (or 0) = AUTOTUNE
+    ("[0, 4294967295]", "train.seed"),  # numpy's seed range (keras.utils.set_random_seed)
+)
+_RANGES = {tuple(k.split(".")): rng for rng, keys in _RANGE_GROUPS for k in keys.split()}
+
+
+def _check_value(section: str, key: str, typ: type, value: Any, source: str) -> None:
+    """ConfigError unless ``value`` has the key's type, is one of its choices and in its range."""
+    if (not isinstance(value, typ) or (typ is int and isinstance(value, bool))) and not (
+            typ is float and isinstance(value, int) and not isinstance(value, bool)):
+        raise ConfigError(f"{source}: [{section}] {key} must be {typ.__name__}, got {value!r}")
+    choices = _CHOICES.get((section, key))
+    if choices is not None and value not in choices:
+        raise ConfigError(
+            f"{source}: [{section}] {key} = {value!r} is not one of {sorted(map(str, choices))}")
+    if typ in (int, float):
+        rng = _RANGES.get((section, key), "(-inf, inf)")
+        low, high = (float(x) for x in rng[1:-1].split(","))
+        if not (math.isfinite(value) and (low < value or (low == value and rng[0] == "["))
+                and (value < high or (value == high and rng[-1] == "]"))):
+            raise ConfigError(f"{source}: {section}.{key} = {value!r} is out of range; allowed: "
+                              f"{'an integer' if typ is int else 'a finite number'} in {rng}")
 
 
 def _parse_value(section: str, key: str, typ: type, text: str) -> Any:
@@ -185,7 +241,7 @@ def _parse_value(section: str, key: str, typ: type, text: str) -> Any:
             raise ValueError(text)
         if typ is int:
             value = float(text)  # accept "8e4" like the TF1 INI files
-            if value != int(value):
+            if not math.isfinite(value) or value != int(value):  # int(inf): OverflowError
                 raise ValueError(text)
             return int(value)
         if typ is float:
@@ -272,21 +328,42 @@ class Config:
                     f"{source}: unknown key {key!r} in [{section}] "
                     f"(known: {', '.join(sorted(types))})")
             typ = types[key]
+            if (section, key) in _TRISTATE:
+                value = _tristate(value)
             if isinstance(value, str):
                 value = _parse_value(section, key, typ, value)
             elif typ is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
-            elif not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
-                raise ConfigError(f"{source}: [{section}] {key} must be {typ.__name__}, got {value!r}")
-            choices = _CHOICES.get((section, key))
-            if choices is not None and value not in choices:
-                raise ConfigError(
-                    f"{source}: [{section}] {key} = {value!r} is not one of {sorted(map(str, choices))}")
             setattr(getattr(new, section), key, value)
-        return new
+        return new.validate(source)  # every key's type, choices and range
+
+    def validate(self, source: str = "config") -> "Config":
+        """Check every key (type, choices, range), e.g. after attribute assignment; return self."""
+        for name in _SECTIONS:
+            for key, typ in _field_types(_SECTIONS[name]).items():
+                _check_value(name, key, typ, getattr(getattr(self, name), key), source)
+        ss = self.self_supervision
+        if ss.scale_min > ss.scale_max:
+            raise ConfigError(f"{source}: self_supervision.scale_min = {ss.scale_min!r} > scale_max "
+                              f"= {ss.scale_max!r}; allowed: scale_min <= scale_max")
+        return self
 
     def as_dict(self) -> Dict[str, Dict[str, Any]]:
         return {n: dataclasses.asdict(getattr(self, n)) for n in _SECTIONS}
+
+
+# Keys that are "auto" or a boolean; booleans are kept as "true" / "false".
+_TRISTATE = {("train", "jit_compile")}
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
+def _tristate(value: Any) -> Any:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        low = value.strip().lower()
+        return "true" if low in _TRUE else "false" if low in _FALSE else low
+    return value
 
 
 def _format(value: Any) -> str:

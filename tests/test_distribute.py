@@ -1,4 +1,4 @@
-"""tf.distribute and mixed precision with the real teacher (issue 8).
+"""tf.distribute and mixed precision with the real teacher.
 
 The 2-replica check runs in a subprocess: logical CPU devices must be configured
 before TensorFlow initialises its devices.
@@ -40,7 +40,8 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
                 "data.root": {str(world)!r}, "data.splits": "training", "data.crop_height": 64,
                 "data.crop_width": 128, "train.batch_size": 2, "train.steps": 1,
                 "train.learning_rate": 0.1, "train.epsilon": 1.0, "train.strategy": strategy, "train.seed": 5,
-                "train.deterministic": True, "train.checkpoint_every": 1, "train.log_every": 1}})
+                "train.deterministic": True, "train.checkpoint_every": 1, "train.log_every": 1,
+                "train.precision": "float32"}})  # compared at 1e-6: not "auto" (bf16 on AMX)
             r = train(cfg, {str(tmp_path)!r} + "/" + strategy, progress=False, log=lambda m: None)
             weights[strategy] = load_model(r.out_dir).get_weights()
             losses[strategy] = r.metrics[0]["loss"]

@@ -81,7 +81,9 @@ class ToyTask(TrainTask):
 def toy_config(**train):
     values = {"train.steps": 6, "train.checkpoint_every": 2, "train.log_every": 1,
               "train.learning_rate": 1e-2, "train.decay_steps": 4, "train.deterministic": True,
-              "train.image_summary_every": 0}
+              "train.image_summary_every": 0,
+              # the toy model is float32-only; "auto" would pick bf16 on an AMX CPU
+              "train.precision": "float32"}
     values.update({f"train.{k}": v for k, v in train.items()})
     return Config().override(values)
 
@@ -140,7 +142,10 @@ def test_run_folder_layout_metrics_config_and_checkpoints(tmp_path):
     result = run_toy(tmp_path, cfg)
     assert (result.start_step, result.final_step) == (0, 5)
     # config.ini is the full resolved config.
-    assert Config.from_ini(str(tmp_path / "config.ini")) == cfg
+    saved = Config.from_ini(str(tmp_path / "config.ini"))
+    # the run folder records what ran: "auto" settings resolved for this machine
+    assert saved.train.precision == "float32" and saved.train.jit_compile in ("true", "false")
+    assert saved.override({"train.jit_compile": cfg.train.jit_compile}) == cfg
     # Logged steps: the first, every log_every, the last.
     rows = read_metrics(tmp_path)
     assert [r["step"] for r in rows] == [1, 2, 4, 5]
@@ -204,7 +209,7 @@ def test_nan_guard_stops_and_keeps_the_last_good_checkpoint(tmp_path):
 
 
 def test_two_replicas_update_like_one_replica_with_the_global_batch(tmp_path):
-    """One step on 2 logical CPUs x batch 1 == one step on 1 device x batch 2 (issue 8 item 1)."""
+    """One step on 2 logical CPUs x batch 1 == one step on 1 device x batch 2 (global-batch scaling)."""
     script = textwrap.dedent(f"""
         import sys, numpy as np, tensorflow as tf
         cpu = tf.config.list_physical_devices("CPU")[0]

@@ -58,7 +58,7 @@ PRESETS: Dict[str, Dict[str, object]] = {
     "easy": dict(objects=(2, 3), camera_speed=(0.3, 0.5), yaw_rate=0.004, object_speed=0.3,
                  object_yaw_rate=0.01, object_depth=(6.0, 25.0), textureless_objects=0.0,
                  sky=False, stereo_gain=0.0, stereo_bias=0.0, noise=0.0),
-    # The default and the ablation world (issue 9): occluding movers, tens-of-pixel
+    # The default and the ablation world: occluding movers, tens-of-pixel
     # displacements, textureless sky/objects, a camera gain difference.
     "medium": {},
     "hard": dict(objects=(6, 10), camera_speed=(0.8, 1.4), yaw_rate=0.02, object_speed=2.0,

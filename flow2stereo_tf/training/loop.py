@@ -46,8 +46,9 @@ import keras
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf import hardware
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
-from flow2stereo_tf.errors import CheckpointError, TrainingDiverged
+from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.training.distribute import global_to_replica_batch, is_chief, make_strategy, worker_role
 from flow2stereo_tf.training.logs import (
@@ -61,6 +62,7 @@ from flow2stereo_tf.training.logs import (
 )
 from flow2stereo_tf.training.optimizer import learning_rate_at, learning_rate_tensor, make_optimizer
 from flow2stereo_tf.training.precision import precision_policy
+from flow2stereo_tf.training.recovery import INPUT_ERRORS, input_failure, save_checkpoint, set_aside_damaged
 from flow2stereo_tf.training.tasks import make_task
 from flow2stereo_tf.training.tasks.base import TrainTask
 
@@ -146,7 +148,7 @@ class _Stepper:
                     loss = optimizer.scale_loss(loss)
             return terms, tape.gradient(loss, variables)
 
-        if self.train_config.jit_compile:
+        if self.train_config.jit_compile == "true":
             # XLA on the replica's forward/backward; the optimizer update stays outside.
             loss_and_grads = tf.function(loss_and_grads, jit_compile=True, autograph=False)
 
@@ -256,6 +258,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
       ConfigError, DataError, CheckpointError: bad settings, data or checkpoints.
     """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    config = _resolve_auto(config.validate(), log)  # before anything is written
     tc = config.train
     _prepare_determinism(tc)
     strategy = make_strategy(tc.strategy)
@@ -276,6 +279,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
             optimizer.build(model.trainable_variables)
             step_var = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
         ckpt = tf.train.Checkpoint(model=model, optimizer=optimizer, step=step_var)
+        set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
         manager = tf.train.CheckpointManager(ckpt, ckpt_dir, max_to_keep=tc.keep_checkpoints,
                                              checkpoint_name=CHECKPOINT_NAME)
         start = _restore_or_init(ckpt, manager, model, config, log)
@@ -292,6 +296,16 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         finally:
             if not chief and os.path.isdir(ckpt_dir):
                 shutil.rmtree(os.path.dirname(ckpt_dir), ignore_errors=True)
+
+
+def _resolve_auto(config: Config, log) -> Config:
+    """Replace ``auto`` precision / XLA by this machine's measured choice (hardware.py), so the
+    run folder's config.ini records what actually ran."""
+    precision, jit = hardware.resolve(config.train.precision, config.train.jit_compile)
+    if config.train.precision == "auto" or config.train.jit_compile == "auto":
+        log(f"compute: precision {config.train.precision} -> {precision}, jit_compile "
+            f"{config.train.jit_compile} -> {str(jit).lower()} on {hardware.describe()}")
+    return config.override({"train.precision": precision, "train.jit_compile": jit})
 
 
 def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_dir,
@@ -314,7 +328,10 @@ def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_
     try:
         with writer.as_default():
             for s in range(start, total):
-                batch = next(stream)
+                try:
+                    batch = next(stream)
+                except (DataError, *INPUT_ERRORS) as e:  # a damaged file: keep the work, name it
+                    raise input_failure(e, task, manager, s, saved_at, CHECKPOINT_NAME) from None
                 if batch_hook is not None:
                     batch = batch_hook(s, batch)
                 terms_t, _, bad_t = stepper(batch, task.phase(s))
@@ -343,13 +360,13 @@ def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_
                     for name, image in task.summary_images(model, local).items():
                         write_image(f"images/{name}", image, done)
                 if tc.checkpoint_every > 0 and done % tc.checkpoint_every == 0:
-                    manager.save(checkpoint_number=done)
+                    save_checkpoint(manager, done, CHECKPOINT_NAME)
                     saved_at = done
                 bar.set_postfix(loss=f"{terms['total']:.4g}", lr=f"{lr:.2g}", refresh=False)
                 bar.update(1)
                 result.final_step = done
             if saved_at != total:
-                manager.save(checkpoint_number=total)
+                save_checkpoint(manager, total, CHECKPOINT_NAME)
     finally:
         bar.close()
         metrics.close()

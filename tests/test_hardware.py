@@ -1,0 +1,49 @@
+"""``auto`` precision and XLA resolve by the measured table in flow2stereo_tf/hardware.py."""
+import pytest
+
+from flow2stereo_tf import hardware
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.errors import ConfigError
+
+
+@pytest.fixture
+def flags(monkeypatch):
+    def set_flags(*names):
+        monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset(names))
+    return set_flags
+
+
+@pytest.mark.parametrize("cpu, gpu, precision, jit", [
+    (("avx512f", "amx_bf16", "amx_tile"), False, "mixed_bfloat16", False),  # AMX Xeon
+    (("avx512f", "avx2", "fma"), False, "float32", True),                   # AVX-512, no AMX
+    (("avx2",), False, "float32", True),
+    (("avx512f", "amx_bf16"), True, "float32", False),                      # a GPU machine
+])
+def test_auto_follows_the_measured_table(flags, cpu, gpu, precision, jit):
+    flags(*cpu)
+    assert hardware.resolve_precision("auto", gpu=gpu) == precision
+    assert hardware.resolve_jit("auto", precision, gpu=gpu) is jit
+
+
+def test_explicit_settings_are_never_changed(flags):
+    flags("amx_bf16")
+    assert hardware.resolve_precision("float32", gpu=False) == "float32"
+    assert hardware.resolve_precision("mixed_float16", gpu=False) == "mixed_float16"
+    assert hardware.resolve_jit("false", "float32", gpu=False) is False
+    assert hardware.resolve_jit("true", "mixed_bfloat16", gpu=False) is True
+
+
+def test_bf16_is_never_picked_without_amx(flags):
+    flags("avx512f", "avx512_bf16", "avx512_vnni")  # bf16 instructions, but no AMX tiles
+    assert hardware.resolve_precision("auto", gpu=False) == "float32"
+
+
+def test_config_defaults_are_auto_and_jit_accepts_booleans():
+    assert Config().train.precision == "auto" and Config().train.jit_compile == "auto"
+    assert Config().override({"train.jit_compile": True}).train.jit_compile == "true"
+    assert Config().override({"train.jit_compile": "Off"}).train.jit_compile == "false"
+    assert Config.from_string("[train]\njit_compile = no\n").train.jit_compile == "false"
+    with pytest.raises(ConfigError, match="jit_compile"):
+        Config().override({"train.jit_compile": "sometimes"})
+    with pytest.raises(ConfigError, match="precision"):
+        Config().override({"train.precision": "bfloat16"})
