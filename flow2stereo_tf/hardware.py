@@ -9,8 +9,10 @@ machine                     precision                     jit_compile (XLA)
 CPU with AMX (amx_bf16)     mixed_bfloat16 (64x192 step   off (XLA slowed the bf16 step
                             1.24x, 384x1280 forward       679 vs 605 ms and the forward 0.88x,
                             2.7x faster than float32)     and traces 3-4x longer)
-CPU without AMX             float32 (bf16 was 0.93x:      on (forward 1.09x faster with XLA)
-                            emulated, slower)
+CPU without AMX             float32 (bf16 was 0.93x:      on for runs of >= 1000 steps (the
+                            emulated, slower)             forward was 1.09x faster with XLA;
+                                                          compiling costs ~20 s more, which
+                                                          short runs and tests never win back)
 GPU                         float32 (not yet measured     off (not yet measured here)
                             here; set mixed_float16 by
                             hand)
@@ -78,8 +80,11 @@ def resolve_precision(precision: str, gpu: bool = None) -> str:
     return "mixed_bfloat16" if has_amx() else "float32"
 
 
-def resolve_jit(jit_compile, precision: str, gpu: bool = None) -> bool:
-    """``auto`` -> XLA only where it measured faster: float32 on a CPU without AMX."""
+XLA_MIN_STEPS = 1000  # below this, XLA's extra compile time is not won back
+
+
+def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_MIN_STEPS) -> bool:
+    """``auto`` -> XLA only where it measured faster: float32 on a CPU without AMX, long runs."""
     if isinstance(jit_compile, bool):
         return jit_compile
     text = str(jit_compile).strip().lower()
@@ -88,10 +93,10 @@ def resolve_jit(jit_compile, precision: str, gpu: bool = None) -> bool:
     if text in ("0", "false", "no", "off"):
         return False
     gpu = has_gpu() if gpu is None else gpu
-    return (not gpu) and precision == "float32" and not has_amx()
+    return (not gpu) and precision == "float32" and not has_amx() and steps >= XLA_MIN_STEPS
 
 
-def resolve(precision: str, jit_compile) -> Tuple[str, bool]:
+def resolve(precision: str, jit_compile, steps: int = XLA_MIN_STEPS) -> Tuple[str, bool]:
     """(precision, jit_compile) with every ``auto`` replaced by this machine's choice."""
     p = resolve_precision(precision)
-    return p, resolve_jit(jit_compile, p)
+    return p, resolve_jit(jit_compile, p, steps=steps)

@@ -22,7 +22,9 @@ def flags(monkeypatch):
 def test_auto_follows_the_measured_table(flags, cpu, gpu, precision, jit):
     flags(*cpu)
     assert hardware.resolve_precision("auto", gpu=gpu) == precision
-    assert hardware.resolve_jit("auto", precision, gpu=gpu) is jit
+    assert hardware.resolve_jit("auto", precision, gpu=gpu, steps=5000) is jit
+    # short runs (tests, smoke runs) never pay XLA's compile time
+    assert hardware.resolve_jit("auto", precision, gpu=gpu, steps=50) is False
 
 
 def test_explicit_settings_are_never_changed(flags):

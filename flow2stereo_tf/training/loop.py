@@ -301,7 +301,8 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
 def _resolve_auto(config: Config, log) -> Config:
     """Replace ``auto`` precision / XLA by this machine's measured choice (hardware.py), so the
     run folder's config.ini records what actually ran."""
-    precision, jit = hardware.resolve(config.train.precision, config.train.jit_compile)
+    precision, jit = hardware.resolve(config.train.precision, config.train.jit_compile,
+                                     steps=config.train.steps)
     if config.train.precision == "auto" or config.train.jit_compile == "auto":
         log(f"compute: precision {config.train.precision} -> {precision}, jit_compile "
             f"{config.train.jit_compile} -> {str(jit).lower()} on {hardware.describe()}")
