@@ -40,6 +40,9 @@ class CpuScale:
     student_batch: int = 2
     # Teacher steps trained without occlusion masks; None = all of them (see module doc).
     no_occlusion_steps: Optional[int] = None
+    # Teacher step at which L_q / L_t join (when the base config weights them); the recorded
+    # CPU ablation applies them from step 0, unlike the shipped KITTI configs.
+    geometric_start_step: int = 0
 
 
 SCALES: Dict[str, CpuScale] = {
@@ -90,6 +93,7 @@ def teacher_config(scale: CpuScale, world: str, seed: int = 0,
         "train.stage": 1, "train.batch_size": scale.teacher_batch, "train.steps": steps,
         "train.learning_rate": scale.teacher_lr, "train.decay_steps": max(steps // 2, 1),
         "train.no_occlusion_steps": no_occ,
+        "train.geometric_start_step": scale.geometric_start_step,
     })
     overrides.update(_cadence(steps))
     return base.override(overrides)
