@@ -12,9 +12,10 @@ Steps (each with a progress bar; everything under ``--out``, default ``flow2ster
 7. ``saved_model/`` the student as a SavedModel (``flow`` and ``disparity`` signatures).
 
 A re-run with the same ``--out`` resumes: finished steps are skipped, training
-continues from its last checkpoint.  The sizes are chosen so that the default
-run takes well under 15 minutes on 2 CPU cores; ``--quick`` is a ~2 minute
-smoke version.
+continues from its last checkpoint.  On a 2-core CPU the default run takes about
+25-30 minutes without AMX (the teacher alone is about 18 minutes: 420 steps at
+2.4-2.7 s) and 10-15 minutes with AMX; ``--quick`` is a smoke version of about
+6 minutes.
 """
 from __future__ import annotations
 

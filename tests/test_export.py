@@ -208,6 +208,9 @@ def test_assets_folder_is_a_loadable_model_folder(exported, inputs):
     again = load_model(os.path.join(sm_dir, "assets"))
     np.testing.assert_array_equal(f2s.predict_flow(again, inputs["a1"], inputs["b1"]),
                                   _keras_flow(model, inputs, 1))
+    # The SavedModel folder itself is accepted wherever a checkpoint is (load_model, --checkpoint).
+    np.testing.assert_array_equal(f2s.predict_flow(load_model(sm_dir), inputs["a1"], inputs["b1"]),
+                                  _keras_flow(model, inputs, 1))
 
 
 # ------------------------------------------------------------ saved_model_cli

@@ -165,29 +165,79 @@ def test_random_scale_probability_and_range(world):
 
 
 # ----------------------------------------------------------------------------- noise
-def test_superpixel_noise_hits_one_view_in_a_few_regions():
-    rng = np.random.default_rng(1)
-    b, h, w = 3, 40, 64
+def noisy_batch(b=3, h=40, w=64, seed=1):
+    rng = np.random.default_rng(seed)
     images = {v: tf.constant(rng.random((b, h, w, 3)), tf.float32) for v in (1, 2, 3, 4)}
+    seeds = tf.constant([[7, k] for k in range(b)], tf.int64)
+    return images, seeds
+
+
+def test_superpixel_noise_hits_one_target_view_in_a_few_regions():
+    images, seeds = noisy_batch()
+    b, h, w = 3, 40, 64
+    rng = np.random.default_rng(2)
     flows = {(1, 2): tf.constant(rng.normal(size=(b, h, w, 2)), tf.float32)}
     masks = {(1, 2): tf.ones((b, h, w, 1))}
-    seeds = tf.constant([[7, k] for k in range(b)], tf.int64)
     out, regions = pt.random_noise({"images": images, "flows": flows, "masks": masks}, seeds,
                                    probability=1.0, num_regions=3, num_cells=20)
     np.testing.assert_array_equal(out["flows"][(1, 2)].numpy(), flows[(1, 2)].numpy())
     np.testing.assert_array_equal(out["masks"][(1, 2)].numpy(), masks[(1, 2)].numpy())
+    for v in images:  # the reference-role images stay clean
+        np.testing.assert_array_equal(out["images"][v].numpy(), images[v].numpy())
+    targets = out["target_images"]
     for n in range(b):
-        changed = [v for v in images if not np.array_equal(out["images"][v][n], images[v][n])]
+        changed = [v for v in images if not np.array_equal(targets[v][n], images[v][n])]
         assert len(changed) == 1  # exactly one view of each example is corrupted
         v = changed[0]
-        diff = np.any(out["images"][v][n].numpy() != images[v][n].numpy(), -1)
+        diff = np.any(targets[v][n].numpy() != images[v][n].numpy(), -1)
         region = regions[v][n, ..., 0].numpy() > 0
         assert np.all(region[diff])  # nothing changes outside the noised region
         assert 0.03 < region.mean() < 0.5  # 3 of 20 cells
-        assert 0.0 <= out["images"][v][n].numpy().min() and out["images"][v][n].numpy().max() <= 1.0
+        assert 0.0 <= targets[v][n].numpy().min() and targets[v][n].numpy().max() <= 1.0
         for u in images:
             if u != v:
                 assert not regions[u][n].numpy().any()
+
+
+class _RoleModel:
+    """Pyramid = the images themselves; estimate returns the two images each pair got."""
+
+    def __init__(self):
+        self.pyramid_batches = []
+
+    def pyramid(self, images):
+        self.pyramid_batches.append(images.shape[0])
+        return {2: images}
+
+    def estimate(self, features_1, features_2, image_size):
+        return {"reference": features_1[2], "target": features_2[2]}
+
+
+def test_noise_is_only_in_the_second_image_of_a_pair():
+    from flow2stereo_tf.training.tasks.student import student_forward
+    from flow2stereo_tf.views import PAIRS as ALL_PAIRS
+
+    images, seeds = noisy_batch(b=3)
+    example, regions = pt.random_noise({"images": images}, seeds, probability=1.0,
+                                       num_regions=3, num_cells=20)
+    model = _RoleModel()
+    out = student_forward(model, example)
+    assert model.pyramid_batches == [8 * 3]  # the pyramid runs on the clean and the target views
+    for b in range(3):
+        (k,) = [v for v in images if regions[v][b].numpy().any()]
+        clean = {v: images[v][b].numpy() for v in images}
+        # The noisy image straight from the noise function on the clean view.
+        noisy = pt.superpixel_noise(images[k][b], seeds[b], 3, 20)[0].numpy()
+        assert np.abs(noisy - clean[k]).max() > 0.1
+        for i, j in ALL_PAIRS:
+            np.testing.assert_array_equal(out[(i, j)]["reference"][b].numpy(), clean[i])
+            np.testing.assert_array_equal(out[(i, j)]["target"][b].numpy(),
+                                          noisy if j == k else clean[j])
+    # Without noise the pyramid runs once on the 4 views and both roles see them.
+    plain, _ = pt.random_noise({"images": images}, seeds, probability=0.0)
+    out = student_forward(model, plain)
+    assert model.pyramid_batches[-1] == 4 * 3 and "target_images" not in plain
+    np.testing.assert_array_equal(out[(2, 1)]["target"].numpy(), images[1].numpy())
 
 
 def test_noise_probability_zero_and_none_are_identity():
@@ -195,6 +245,7 @@ def test_noise_probability_zero_and_none_are_identity():
     seeds = tf.constant([[1, 2], [3, 4]], tf.int64)
     for kw in ({"probability": 0.0}, {"noise_type": "none", "probability": 1.0}):
         out, _ = pt.random_noise({"images": images}, seeds, **kw)
+        assert "target_images" not in out
         for v in images:
             np.testing.assert_array_equal(out["images"][v].numpy(), images[v].numpy())
 
@@ -206,7 +257,7 @@ def test_gaussian_noise_distribution():
                                    noise_type="gaussian", std=0.05)
     changed = [v for v in (1, 2, 3, 4) if regions[v].numpy().any()]
     assert len(changed) == 1
-    d = out["images"][changed[0]].numpy() - 0.5
+    d = out["target_images"][changed[0]].numpy() - 0.5
     assert abs(d.mean()) < 0.005 and abs(d.std() - 0.05) < 0.005
 
 

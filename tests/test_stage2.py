@@ -48,6 +48,13 @@ def test_ls_is_at_its_floor_for_student_equal_teacher_and_grows_with_a_perturbat
         previous = value
 
 
+HERE = os.path.join(os.path.dirname(__file__), "..", "configs")
+
+
+def variant(v, **values):
+    return Config.from_ini(os.path.join(HERE, f"stage2_{v}.ini")).override(values)
+
+
 def test_v1_mask_is_clip_of_student_minus_teacher_occlusion():
     m_t = tf.constant([1, 1, 0, 0], tf.float32)[None, None, :, None]
     m_s = tf.constant([1, 0, 1, 0], tf.float32)[None, None, :, None]
@@ -66,30 +73,116 @@ def test_v1_mask_is_clip_of_student_minus_teacher_occlusion():
         2 * ((0.5 + 0.01) ** 0.4 + (2.0 + 0.01) ** 0.4) / (2 * 2 + 1e-6), rel=1e-5)
 
 
-def test_v4_adds_the_geometric_terms():
+def test_variant_masks_v1_ddflow_rule_v2_v3_all_teacher_confident_pixels():
+    rng = np.random.default_rng(5)
+    # Hand-made masks over 12 pairs: each pair a different mix of the 4 (teacher, student) cases.
+    m_t = {p: (rng.random((1, 6, 7, 1)) < 0.6).astype(np.float32) for p in PAIRS}
+    m_s = {p: (rng.random((1, 6, 7, 1)) < 0.5).astype(np.float32) for p in PAIRS}
+    teacher = {p: rng.normal(0, 2, (1, 6, 7, 2)).astype(np.float32) for p in PAIRS}
+    student = {p: v + rng.normal(size=v.shape).astype(np.float32) for p, v in teacher.items()}
+    t = lambda d: {p: tf.constant(v) for p, v in d.items()}  # noqa: E731
+    ddflow = {p: np.clip((1 - m_s[p]) - (1 - m_t[p]), 0, 1) for p in PAIRS}  # clip(O_s - O_t, 0, 1)
+    for p in PAIRS:
+        np.testing.assert_array_equal(v1_mask(m_t[p], m_s[p]).numpy(), ddflow[p])
+        assert ddflow[p].sum() < m_t[p].sum()  # strictly fewer targets than the teacher's
+    expected = {"v1": ls_np(student, teacher, ddflow), "v2": ls_np(student, teacher, m_t),
+                "v3": ls_np(student, teacher, m_t)}
+    for v, value in expected.items():
+        terms = student_loss(t(student), t(teacher), t(m_t), variant(v), student_masks=t(m_s))
+        assert float(terms["self_supervision"]) == pytest.approx(value, rel=1e-5), v
+    assert expected["v1"] != pytest.approx(expected["v2"], rel=1e-3)
+
+
+def test_v4_adds_the_geometric_terms_and_v3_does_not():
     rng = np.random.default_rng(1)
     flows = {p: tf.constant(rng.normal(size=(1, 8, 8, 2)), tf.float32) for p in PAIRS}
     ones = {p: tf.ones((1, 8, 8, 1)) for p in PAIRS}
-    c = Config.from_ini(os.path.join(os.path.dirname(__file__), "..", "configs", "stage2_v4.ini"))
+    c = variant("v4")
     terms = student_loss(flows, flows, ones, c, student_masks=ones)
     total = (float(terms["self_supervision"]) + 0.1 * float(terms["quadrilateral"])
              + 0.2 * float(terms["triangle"]))
     assert float(terms["total"]) == pytest.approx(total, rel=1e-6)
     assert float(terms["quadrilateral"]) > 4 * PSI0  # random flows violate the constraints
     assert StudentTask(c).loss_names == ("self_supervision", "quadrilateral", "triangle")
+    v3 = student_loss(flows, flows, ones, variant("v3"), student_masks=ones)
+    assert set(v3) == {"self_supervision", "total"}
+    assert float(v3["total"]) == pytest.approx(float(terms["self_supervision"]), rel=1e-6)
+    for v in ("v1", "v2", "v3"):
+        assert StudentTask(variant(v)).loss_names == ("self_supervision",), v
 
 
 def test_configs_encode_table_1():
-    here = os.path.join(os.path.dirname(__file__), "..", "configs")
-    ss = {v: Config.from_ini(os.path.join(here, f"stage2_{v}.ini")).self_supervision
-          for v in ("v1", "v2", "v3", "v4")}
+    import dataclasses
+
+    configs = {v: Config.from_ini(os.path.join(HERE, f"stage2_{v}.ini")) for v in ("v1", "v2", "v3", "v4")}
+
+    def differing(a, b):
+        da, db = configs[a].as_dict(), configs[b].as_dict()
+        return {f"{s}.{k}" for s in da for k in da[s] if da[s][k] != db[s][k]}
+
+    # Each variant is its predecessor plus exactly the keys of its definition.
+    assert differing("v1", "v2") == {"self_supervision.distinguish_occlusion"}
+    assert differing("v2", "v3") == {"self_supervision.scale_probability"}
+    assert differing("v3", "v4") == {"self_supervision.geometric_constraints",
+                                     "loss.weight_quadrilateral", "loss.weight_triangle"}
+    ss = {v: c.self_supervision for v, c in configs.items()}
     assert ss["v1"].distinguish_occlusion and not ss["v2"].distinguish_occlusion
-    assert ss["v2"].noise_probability == 0 and ss["v2"].scale_probability == 0
-    assert ss["v3"].noise_probability > 0 and ss["v3"].scale_probability > 0
+    # v1/v2: DDFlow's crop + SelFlow's superpixel noise, no scaling; v3 adds the down-scaling.
+    for v in ("v1", "v2", "v3", "v4"):
+        assert ss[v].crop_probability == 1 and (ss[v].patch_height, ss[v].patch_width) == (224, 640)
+        assert ss[v].noise_type == "superpixel" and ss[v].noise_probability > 0
+        assert ss[v].weight_photometric == 0
+    assert ss["v2"].scale_probability == 0 and ss["v3"].scale_probability > 0
+    assert ss["v3"].scale_min < ss["v3"].scale_max <= 1
     assert not ss["v3"].geometric_constraints and ss["v4"].geometric_constraints
-    assert all(s.patch_height == 224 and s.patch_width == 640 for s in ss.values())
-    c = Config.from_ini(os.path.join(here, "stage2_v3.ini"))
-    assert c.train.batch_size == 4 and c.train.stage == 2
+    assert configs["v3"].loss.weight_quadrilateral == 0 == configs["v3"].loss.weight_triangle
+    assert (configs["v4"].loss.weight_quadrilateral, configs["v4"].loss.weight_triangle) == (0.1, 0.2)
+    # The v3 defaults of [self_supervision] are the v3 config's challenging conditions.
+    defaults = dataclasses.asdict(type(ss["v3"])())
+    for key in ("crop_probability", "noise_probability", "noise_type", "noise_regions", "noise_cells",
+                "scale_probability", "scale_min", "scale_max", "distinguish_occlusion"):
+        assert defaults[key] == getattr(ss["v3"], key), key
+    assert configs["v3"].train.batch_size == 4 and configs["v3"].train.stage == 2
+
+
+def test_variant_inputs_v1_crop_and_superpixel_noise_v3_adds_scale():
+    from flow2stereo_tf.training.challenging import challenging_transform
+
+    rng = np.random.default_rng(3)
+    b, h, w, ph, pw = 4, 32, 64, 24, 40
+    images = {v: tf.constant(rng.random((b, h, w, 3)), tf.float32) for v in (1, 2, 3, 4)}
+    # Every match lies 50 px to the right: outside the 40-px patch (a hallucinated occlusion).
+    flows = {(1, 2): tf.fill([b, h, w, 2], 50.0)}
+    masks = {(1, 2): tf.ones([b, h, w, 1])}
+    small = {"self_supervision.patch_height": ph, "self_supervision.patch_width": pw}
+    sizes = {"v1": set(), "v3": set()}
+    noised = 0
+    for s in range(6):
+        seeds = tf.constant([[s, n] for n in range(b)], tf.int64)
+        ex = {"images": images, "flows": flows, "masks": masks}
+        out = {v: challenging_transform(ex, seeds, variant(v, **small)) for v in ("v1", "v2", "v3")}
+        v1, regions = out["v1"]
+        # v2 gets exactly v1's inputs.
+        for v in (1, 2, 3, 4):
+            np.testing.assert_array_equal(out["v2"][0]["target_images"][v].numpy(),
+                                          v1["target_images"][v].numpy())
+        sizes["v1"].add(tuple(v1["images"][1].shape[1:3]))
+        sizes["v3"].add(tuple(out["v3"][0]["images"][1].shape[1:3]))
+        # The crop hallucinates occlusions: the matches left the patch, the targets stay.
+        np.testing.assert_array_equal(v1["masks"][(1, 2)].numpy(), 1.0)
+        np.testing.assert_array_equal(v1["flows"][(1, 2)].numpy(), 50.0)
+        # Superpixel noise: a few cells of one target view, the reference views clean.
+        for n in range(b):
+            hit = [v for v in (1, 2, 3, 4) if regions[v][n].numpy().any()]
+            assert len(hit) <= 1
+            if hit:
+                noised += 1
+                frac = regions[hit[0]][n].numpy().mean()
+                assert 0 < frac < 0.5
+                assert not np.array_equal(v1["target_images"][hit[0]][n], v1["images"][hit[0]][n])
+    assert sizes["v1"] == {(ph, pw)}  # always the patch: crop, no scaling
+    assert len(sizes["v3"]) > 1 and min(sizes["v3"]) < (ph, pw)  # v3 also down-scales
+    assert 0 < noised < 6 * b  # noise_probability 0.5
 
 
 def test_make_task_picks_the_stage():

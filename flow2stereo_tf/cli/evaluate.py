@@ -7,6 +7,10 @@ Example::
 prints the flow (Table 3 columns) and stereo (Table 2 columns) numbers with the
 protocol in the header, and writes ``eval_<dataset>.{json,csv,md,tex,txt}``
 next to the checkpoint (or into ``--out``).
+
+Inference size: ``--height``/``--width``, else the ``[eval]`` height/width that
+``--config`` sets, else the dataset's default: KITTI at the paper's 384x1280, the
+synthetic world at its own resolution (rounded up to a multiple of 64), as the demo does.
 """
 from __future__ import annotations
 
@@ -24,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", required=True,
                         help="dataset root (the folder holding data_scene_flow/ or training/)")
     parser.add_argument("--checkpoint", required=True,
-                        help="model folder, training run, TF2 checkpoint prefix or TF1 prefix")
+                        help="model folder, training run, exported SavedModel, TF2 checkpoint "
+                             "prefix or TF1 prefix")
     parser.add_argument("--config", default=None,
                         help="INI file whose [eval] section sets size, resizing, aggregation, rule")
     parser.add_argument("--json", default=None, help="also write the result JSON to this path")
@@ -37,18 +42,64 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override [eval] outlier_rule: paper = >3px and >5%%, absolute = >3px")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default=None,
                         help="override [eval] resize_method (SelFlow's test code used nearest)")
+    parser.add_argument("--height", type=int, default=None,
+                        help="inference height, a multiple of 64, with --width; 0 x 0 = each "
+                             "image's size rounded up to 64 (default: --config's [eval] size, "
+                             "else 384x1280 for KITTI and the world's own size for synthetic)")
+    parser.add_argument("--width", type=int, default=None,
+                        help="inference width, a multiple of 64, with --height")
     parser.add_argument("--limit", type=int, default=0,
                         help="evaluate only the first N scenes (0 = all)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+# The inference size when neither --height/--width nor --config's [eval] sets one:
+# KITTI at the paper's 384x1280, the synthetic world at its own size (0 = round up to 64).
+DEFAULT_SIZES = {"kitti2012": (384, 1280), "kitti2015": (384, 1280), "synthetic": (0, 0)}
+
+
+def _config_sets_size(path: str) -> bool:
+    """Whether the INI file itself names [eval] height or width (not just the defaults)."""
+    import configparser
+    parser = configparser.ConfigParser(interpolation=None)
+    parser.optionxform = str
+    parser.read(path, encoding="utf-8")  # Config.from_ini has already checked the file
+    return parser.has_option("eval", "height") or parser.has_option("eval", "width")
+
+
 def eval_config(args):
     """The EvalConfig from --config (or defaults) with the command-line overrides."""
     from flow2stereo_tf.config import Config
+    from flow2stereo_tf.errors import ConfigError
+    from flow2stereo_tf.serving.predict import check_inference_size
     cfg = Config.from_ini(args.config) if args.config else Config()
+    height, width = args.height, args.width
+    if (height is None) != (width is None):
+        raise ConfigError("give both --height and --width, or neither")
+    if height is not None:
+        what = "--height/--width"
+    elif args.config and _config_sets_size(args.config):
+        height, width, what = cfg.eval.height, cfg.eval.width, f"[eval] size of {args.config}"
+    else:
+        (height, width), what = DEFAULT_SIZES[args.dataset], "inference size"
+    height, width = check_inference_size(height, width, what) or (0, 0)
     overrides = {"eval.aggregation": args.aggregation, "eval.outlier_rule": args.outlier_rule,
-                 "eval.resize_method": args.resize_method}
+                 "eval.resize_method": args.resize_method, "eval.height": height,
+                 "eval.width": width}
     return cfg.override({k: v for k, v in overrides.items() if v is not None}).eval
+
+
+def size_text(cfg, samples) -> str:
+    """What the output says about the inference size, e.g. '64x192 (the images' own size ...)'."""
+    from flow2stereo_tf.data.io import read_image
+    from flow2stereo_tf.serving.predict import inference_size
+    first = samples[0].paths.get("image_1") if samples else None
+    h, w = read_image(first).shape[:2] if first else (0, 0)
+    if cfg.height and cfg.width:
+        source = f" from {h}x{w} images" if h else ""
+        return f"{cfg.height}x{cfg.width} ({cfg.resize_method} resize{source})"
+    size = "x".join(map(str, inference_size(h, w))) + " " if h else ""
+    return f"{size}(the images' own size rounded up to a multiple of 64)"
 
 
 def output_dir(checkpoint: str, out: str = None) -> str:
@@ -77,6 +128,7 @@ def run(args) -> int:
     if args.limit:
         samples = samples[:args.limit]
     model = load_model(args.checkpoint)
+    print(f"flow2stereo eval: {len(samples)} {args.dataset} images at {size_text(cfg, samples)}")
     result = evaluate_model(model, samples, cfg, progress=not args.no_progress,
                             dataset=args.dataset, predictor=args.checkpoint)
     name = args.name or row_name(args.checkpoint)

@@ -17,7 +17,8 @@ import os
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True,
-                        help="model folder, training run, TF2 checkpoint prefix or TF1 DDFlow prefix")
+                        help="model folder, training run, exported SavedModel, TF2 checkpoint "
+                             "prefix or TF1 DDFlow prefix")
     parser.add_argument("--out", required=True,
                         help="SavedModel folder (for TF Serving: MODEL_BASE/1) or .onnx file")
     parser.add_argument("--format", choices=("savedmodel", "onnx"), default="savedmodel",
@@ -39,9 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _size(args):
     from flow2stereo_tf.errors import Flow2StereoError
+    from flow2stereo_tf.serving.predict import check_inference_size
     if bool(args.height) != bool(args.width):
         raise Flow2StereoError("give both --height and --width, or neither")
-    return (args.height, args.width) if args.height else None
+    return check_inference_size(args.height, args.width, "--height/--width")
 
 
 def _run_onnx(model, config, args, size) -> str:
@@ -53,7 +55,7 @@ def _run_onnx(model, config, args, size) -> str:
 
 def run(args) -> int:
     from flow2stereo_tf.errors import Flow2StereoError
-    from flow2stereo_tf.networks.model_io import config_near, load_model
+    from flow2stereo_tf.networks.model_io import config_near, load_model, model_folder
     from flow2stereo_tf.serving.saved_model import export_saved_model
 
     size = _size(args)
@@ -65,7 +67,7 @@ def run(args) -> int:
     elif args.opset is not None:
         raise Flow2StereoError("--opset applies to --format onnx only")
     model = load_model(args.checkpoint)
-    config = config_near(args.checkpoint)
+    config = config_near(model_folder(args.checkpoint))  # a SavedModel's is in its assets/
     if args.format == "onnx":
         path = _run_onnx(model, config, args, size)
         print(f"onnx        {path}")

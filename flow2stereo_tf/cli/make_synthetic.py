@@ -4,6 +4,11 @@ Example::
 
     flow2stereo make-synthetic data/synth --scenes 20 --size 128x384 --seed 0 --difficulty medium
     flow2stereo make-synthetic data/easy --difficulty easy --option noise=0 --option objects=2-4
+    flow2stereo make-synthetic data/synth --scenes 5 --overwrite     # replace the world in data/synth
+
+OUT must be new or empty: a previous world there is replaced only with ``--overwrite``
+(which deletes just the world's own folders and world.json), and a non-empty folder
+that is not a world is refused.
 """
 from __future__ import annotations
 
@@ -57,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(~40 MB/scene at 128x384), the first (default) or none")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel processes (default min(2, CPUs)); output does not depend on it")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the synthetic world already in OUT (deletes its scenes first; "
+                             "a non-empty folder without world.json is never touched)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -68,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     overrides: Dict[str, object] = dict(parse_option(o) for o in args.option)
     world = render_world(args.out, scenes=args.scenes, size=size, seed=args.seed,
                          difficulty=args.difficulty, correspondences=args.correspondences,
-                         workers=args.workers, progress=not args.quiet, **overrides)
+                         workers=args.workers, progress=not args.quiet,
+                         overwrite=args.overwrite, **overrides)
     if not args.quiet:
         mb = sum(world["disk_bytes"].values()) / 1e6
         print(f"wrote {world['scenes']} scenes ({size[0]}x{size[1]}, {args.difficulty}) to {args.out} "

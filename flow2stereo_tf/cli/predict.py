@@ -23,16 +23,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("image1", help="first image (left image with --stereo)")
     parser.add_argument("image2", help="second image (right image with --stereo)")
     parser.add_argument("--checkpoint", required=True,
-                        help="model folder, training run, TF2 checkpoint prefix or TF1 prefix")
-    parser.add_argument("--out", required=True, help="output folder (created if missing)")
+                        help="model folder, training run, exported SavedModel, TF2 checkpoint "
+                             "prefix or TF1 prefix")
+    parser.add_argument("--out", required=True,
+                        help="output folder (created, with its parents, if missing)")
     parser.add_argument("--stereo", action="store_true",
                         help="the images are a rectified stereo pair: also write the disparity")
     parser.add_argument("--config", default=None,
                         help="INI file whose [eval] section sets the inference size and resizing")
     parser.add_argument("--height", type=int, default=None,
-                        help="inference height (default: --config's [eval] height, else 0 = round up to 64)")
+                        help="inference height, a multiple of 64, with --width (default: --config's "
+                             "[eval] size, else each pair's size rounded up to a multiple of 64)")
     parser.add_argument("--width", type=int, default=None,
-                        help="inference width (default: --config's [eval] width, else 0 = round up to 64)")
+                        help="inference width, a multiple of 64, with --height (0 x 0 = round up)")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default=None,
                         help="override [eval] resize_method")
 
@@ -58,27 +61,52 @@ def write_outputs(out_dir: str, flow, disparity=None, prefix: str = "") -> Dict[
 
 
 def _inference_args(args) -> dict:
+    """predict_flow's size and resize_method from the flags and --config (validated here)."""
     from flow2stereo_tf.config import Config
+    from flow2stereo_tf.errors import ConfigError
+    from flow2stereo_tf.serving.predict import check_inference_size
+    if (args.height is None) != (args.width is None):
+        raise ConfigError("give both --height and --width, or neither")
     cfg = (Config.from_ini(args.config) if args.config else Config()).eval
     # Without a config, any pair runs at its own size rounded up to 64 (KITTI
     # 375x1242 -> 384x1280, the paper's size) instead of being stretched.
-    height = args.height if args.height is not None else (cfg.height if args.config else 0)
-    width = args.width if args.width is not None else (cfg.width if args.config else 0)
-    return {"height": height, "width": width,
+    if args.height is not None:
+        height, width, what = args.height, args.width, "--height/--width"
+    elif args.config:
+        height, width, what = cfg.height, cfg.width, f"[eval] height/width of {args.config}"
+    else:
+        height, width, what = 0, 0, "inference size"
+    return {"size": check_inference_size(height, width, what),
             "resize_method": args.resize_method or cfg.resize_method}
 
 
+def check_out_dir(out: str) -> None:
+    """--out must be a folder or a path that can become one: checked before the model runs."""
+    from flow2stereo_tf.errors import DataError
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise DataError(f"--out {out} is an existing file; give a folder for the outputs")
+    existing = os.path.abspath(out)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise DataError(f"--out {out}: {existing} is a file, so the folder cannot be created")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DataError(f"--out {out}: no permission to write in {existing}")
+
+
 def run(args) -> int:
-    from flow2stereo_tf import load_model, predict_flow
     from flow2stereo_tf.data.io import read_image
     from flow2stereo_tf.errors import ShapeError
 
+    # Every user mistake is reported before the (slow) model load and inference.
+    kw = _inference_args(args)
+    check_out_dir(args.out)
     image1, image2 = read_image(args.image1), read_image(args.image2)
     if image1.shape != image2.shape:
         raise ShapeError(f"{args.image1} is {image1.shape[1]}x{image1.shape[0]} but "
                          f"{args.image2} is {image2.shape[1]}x{image2.shape[0]}")
+    from flow2stereo_tf import load_model, predict_flow
     model = load_model(args.checkpoint)
-    kw = _inference_args(args)
     flow = predict_flow(model, image1, image2, **kw)
     disparity: Optional[np.ndarray] = None
     if args.stereo:

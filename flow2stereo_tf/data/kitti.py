@@ -321,6 +321,8 @@ def _list_eval(root: str, dataset: str, split: str, with_gt: bool) -> List[EvalS
             if not os.path.isfile(path):
                 raise DataError(f"{dataset}: ground-truth file {sub}/{scene}_10.png missing in {folder}")
             paths[key] = path
+        for path in filter(None, paths.values()):  # a truncated PNG fails here, not mid-evaluation
+            io._check_png_file(path, f"{dataset} image or ground truth")
         samples.append(EvalSample(scene, dataset, split, paths))
     return samples
 

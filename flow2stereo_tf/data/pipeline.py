@@ -19,13 +19,15 @@ a loader that also decodes teacher flows (:func:`decode_flow_png`) into the ``fl
 """
 from __future__ import annotations
 
+import os
+import re
 import struct
 from typing import Dict, Iterator, Mapping, Optional, Sequence, Tuple
 
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data import augment
+from flow2stereo_tf.data import augment, io
 from flow2stereo_tf.data.kitti import EvalSample, FourViewSample
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.views import IMAGE_KEYS
@@ -45,12 +47,46 @@ def png_header(path: str) -> Tuple[int, int, int, int]:
     return height, width, depth, colour
 
 
+# What check_training_images reads of each image, and why:
+# * always the PNG header (size, bit depth) and the last 8 bytes, which must be the IEND chunk:
+#   a truncated file (an interrupted copy or download) fails this, at two small reads a file;
+# * a full decode only for a set of at most FULL_DECODE_MAX_FILES files: cheap there, but
+#   minutes for KITTI's multi-view sets (thousands of frames), where damage inside a complete
+#   file (a flipped bit, a bad CRC) is rare.  For those the training loop catches the decode
+#   error, saves a checkpoint of the steps done, and names the file (find_unreadable_image).
+FULL_DECODE_MAX_FILES = 500
+_DECODED = set()  # (path, size, mtime) of images already fully decoded by this process
+
+
+def tf_error_text(error: Exception) -> str:
+    """The first line of a TF error without its ``{{function_node ...}}`` and ``[Op:...]`` noise."""
+    text = getattr(error, "message", None) or str(error)
+    lines = [ln for ln in re.sub(r"\{\{[^}]*\}\}", "", text).splitlines() if ln.strip()]
+    return re.sub(r"\s*\[Op:.*$", "", lines[0]).strip() if lines else type(error).__name__
+
+
+def find_unreadable_image(samples: Sequence[FourViewSample]) -> Optional[str]:
+    """Decode every distinct image as training does; a message naming the first bad one, or None."""
+    for p in dict.fromkeys(p for s in samples for p in s.paths):
+        try:
+            io._check_png_file(p, "training image")
+            key = (p, os.path.getsize(p), os.path.getmtime(p))
+            if key not in _DECODED:  # the training stream re-checks every data block
+                tf.io.decode_png(tf.io.read_file(p), channels=3)
+                _DECODED.add(key)
+        except DataError as e:
+            return str(e)
+        except tf.errors.OpError as e:
+            return f"training image cannot be decoded ({tf_error_text(e)}): {p}"
+    return None
+
+
 def check_training_images(samples: Sequence[FourViewSample], crop_height: int, crop_width: int) -> None:
-    """Raise DataError (naming the file) unless every image is an 8-bit PNG at least as large
-    as the crop and the 4 images of each sample share one size.
+    """Raise DataError (naming the file) unless every image is a complete 8-bit PNG at least as
+    large as the crop and the 4 images of each sample share one size.
 
     Done in Python before building the graph, because an error inside ``Dataset.map``
-    surfaces later as an opaque InvalidArgumentError.
+    surfaces later as an InvalidArgumentError that names no file.  See FULL_DECODE_MAX_FILES.
     """
     seen: Dict[str, Tuple[int, int]] = {}  # each frame belongs to up to 2 samples
     for s in samples:
@@ -58,6 +94,7 @@ def check_training_images(samples: Sequence[FourViewSample], crop_height: int, c
         for p in s.paths:
             if p not in seen:
                 h, w, depth, _ = png_header(p)
+                io._check_png_file(p, "training image")  # the IEND trailer
                 if depth != 8:
                     raise DataError(f"training image must be an 8-bit PNG, got {depth}-bit: {p}")
                 if h < crop_height or w < crop_width:
@@ -67,6 +104,9 @@ def check_training_images(samples: Sequence[FourViewSample], crop_height: int, c
             sizes.append(seen[p])
         if len(set(sizes)) != 1:
             raise DataError(f"the 4 images of sample {s.name} differ in size {sizes}: {s.paths}")
+    bad = find_unreadable_image(samples) if len(seen) <= FULL_DECODE_MAX_FILES else None
+    if bad:
+        raise DataError(bad)
 
 
 # --------------------------------------------------------------------------- TF decoding

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -193,9 +194,57 @@ def _check_args(scenes, size, seed, workers) -> Tuple[int, int]:
     return h, w
 
 
+WORLD_FILE = "world.json"
+# Written first and removed last: a folder holding it is an interrupted render of ours.
+PARTIAL_MARKER = ".rendering"
+# Everything render_world writes at the top of its folder (and all --overwrite deletes).
+WORLD_ENTRIES = ("data_scene_flow_multiview", "data_scene_flow", "correspondences", WORLD_FILE,
+                 PARTIAL_MARKER)
+
+
+def prepare_world_dir(out_dir: str, overwrite: bool = False) -> None:
+    """Make ``out_dir`` ready for a new world, so that old scenes never mix with new ones.
+
+    An empty or missing folder, or an interrupted render (``.rendering`` without
+    ``world.json``), is used as is (the latter cleared).  A folder with a finished
+    world is replaced only with ``overwrite``; then only the world's own entries
+    (WORLD_ENTRIES) are deleted.  Any other non-empty folder is refused, with or
+    without ``overwrite``: nothing is ever deleted from a folder that is not a world.
+    """
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ConfigError(f"output folder is an existing file: {out_dir}")
+    entries = sorted(os.listdir(out_dir)) if os.path.isdir(out_dir) else []
+    ours = [e for e in entries if e in WORLD_ENTRIES]
+    others = [e for e in entries if e not in WORLD_ENTRIES]
+    if not entries:
+        return
+    finished = WORLD_FILE in entries
+    if not finished and (others or PARTIAL_MARKER not in entries):
+        shown = ", ".join((others or ours)[:3]) + (", ..." if len(entries) > 3 else "")
+        raise ConfigError(f"{out_dir} is not empty and is not a synthetic world (no {WORLD_FILE}; "
+                          f"it holds {shown}); choose a new or empty folder"
+                          + ("; --overwrite deletes only a previous world" if overwrite else ""))
+    if finished and not overwrite:
+        try:
+            with open(os.path.join(out_dir, WORLD_FILE), encoding="utf-8") as f:
+                old = json.load(f)
+            size = "x".join(map(str, old.get("size", [])))
+            what = f"a synthetic world of {old.get('scenes')} scenes ({size})"
+        except (OSError, ValueError, AttributeError):
+            what = "a synthetic world"
+        raise ConfigError(f"{out_dir} already holds {what}; pass --overwrite (overwrite=True) "
+                          "to replace it, or choose a new folder")
+    for entry in ours:
+        path = os.path.join(out_dir, entry)
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.remove(path)
+
+
 def render_world(out_dir: str, scenes: int = 20, size: Sequence[int] = DEFAULT_SIZE, seed: int = 0,
                  difficulty: str = "medium", correspondences: str = "first", workers: int = 1,
-                 progress: bool = False, **options) -> Dict[str, object]:
+                 progress: bool = False, overwrite: bool = False, **options) -> Dict[str, object]:
     """Render ``scenes`` scenes of 21 stereo frames into ``out_dir`` (KITTI 2015 layout).
 
     Args:
@@ -208,15 +257,19 @@ def render_world(out_dir: str, scenes: int = 20, size: Sequence[int] = DEFAULT_S
         128x384) or "none".
       workers: processes rendering scenes in parallel (output does not depend on it).
       progress: show a tqdm bar.
+      overwrite: replace a world already in ``out_dir`` (see :func:`prepare_world_dir`;
+        a non-empty folder that is not a world is always refused).
     Returns: the world.json content (parameters and statistics).
     """
     h, w = _check_args(scenes, size, seed, workers)
     opts = world_options(difficulty, **options)
     sample_frames(correspondences)  # validates the mode
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ConfigError(f"output folder is an existing file: {out_dir}")
+    prepare_world_dir(out_dir, overwrite)
     for path in _paths(out_dir).values():
         os.makedirs(path, exist_ok=True)
+    marker = os.path.join(out_dir, PARTIAL_MARKER)
+    with open(marker, "w", encoding="utf-8") as f:
+        f.write("flow2stereo make-synthetic is writing (or was interrupted writing) this world\n")
 
     start = time.perf_counter()
     jobs = [(out_dir, i, seed, (h, w), opts, correspondences) for i in range(scenes)]
@@ -250,8 +303,9 @@ def render_world(out_dir: str, scenes: int = 20, size: Sequence[int] = DEFAULT_S
         scene_seconds_mean=round(float(np.mean([r["seconds"] for r in results])), 3),
         statistics=summary)
     world["disk_bytes"] = _disk_bytes(out_dir)
-    with open(os.path.join(out_dir, "world.json"), "w", encoding="utf-8") as f:
+    with open(os.path.join(out_dir, WORLD_FILE), "w", encoding="utf-8") as f:
         json.dump(world, f, indent=2)
+    os.remove(marker)
     return world
 
 
@@ -266,5 +320,5 @@ def read_world(root: str) -> Dict[str, object]:
 
 __all__ = ["render_world", "make_scene", "world_options", "WorldOptions", "PRESETS", "render_view",
            "correspondence", "correspondence_at", "correspondence_full", "sample_correspondences",
-           "benchmark_ground_truth", "sample_frames", "scene_rng", "read_world", "View",
-           "Correspondence", "Scene", "DEFAULT_SIZE", "SAMPLE_FRAMES", "NUM_FRAMES"]
+           "benchmark_ground_truth", "sample_frames", "scene_rng", "read_world", "prepare_world_dir",
+           "View", "Correspondence", "Scene", "DEFAULT_SIZE", "SAMPLE_FRAMES", "NUM_FRAMES"]

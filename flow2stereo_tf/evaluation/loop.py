@@ -46,13 +46,13 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
     for sample in progress_bar(samples, progress, dataset or "eval"):
         d = sample.load()
         if flow_fn is not None and d.get("flow_gt") is not None \
-                and d.get("image_left_t1") is not None:
-            flow = flow_fn(d["image_left_t"], d["image_left_t1"])
+                and d.get("image_3") is not None:
+            flow = flow_fn(d["image_1"], d["image_3"])
             flow_acc.add(flow, d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"],
                          d.get("fg_mask"))
         if stereo_fn is not None and d.get("disp_gt") is not None \
-                and d.get("image_right_t") is not None:
-            flow_lr = np.asarray(stereo_fn(d["image_left_t"], d["image_right_t"]))
+                and d.get("image_2") is not None:
+            flow_lr = np.asarray(stereo_fn(d["image_1"], d["image_2"]))
             # d = max(-u, 0): a rectified pair has d >= 0 (as predict_disparity).
             stereo_acc.add(np.maximum(-flow_lr[..., 0], 0.0), d["disp_gt"], d["disp_valid_occ"],
                            d["disp_valid_noc"])

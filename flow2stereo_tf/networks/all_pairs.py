@@ -30,7 +30,7 @@ def _split_outputs(outputs: Mapping[str, tf.Tensor], pairs: Sequence[Pair]
             for k, pair in enumerate(pairs)}
 
 
-def forward_all_pairs(model, images, pairs: Iterable[Pair] = PAIRS
+def forward_all_pairs(model, images, pairs: Iterable[Pair] = PAIRS, target_images=None
                       ) -> Dict[Pair, Dict[str, tf.Tensor]]:
     """All requested maps in one pyramid call and one estimator call.
 
@@ -45,6 +45,10 @@ def forward_all_pairs(model, images, pairs: Iterable[Pair] = PAIRS
         ``estimate(features_1, features_2, (H, W)) -> {key: [N,h,w,2]}`` (``PWCFlow``).
       images: the 4 views, see :func:`as_views` ([B,4,H,W,3], a list or a dict).
       pairs: ordered (i, j) pairs, default all 12 (:data:`PAIRS`).
+      target_images: optional 4 views for the *target* role (the second image of a
+        pair), same forms and shapes as ``images``; default ``images``.  Given, the
+        pyramid runs once on the 8 images ([8B]) and pair (i, j) takes the features of
+        ``images[i]`` and ``target_images[j]`` (stage 2: noise in the second image only).
 
     Returns:
       ``{(i, j): outputs}`` where ``outputs`` has the model's keys (``level_6`` ..
@@ -55,16 +59,21 @@ def forward_all_pairs(model, images, pairs: Iterable[Pair] = PAIRS
         pair_kind(pair)  # validates the pair
     views = as_views(images)
     batch = tf.shape(views[1])[0]
-    stacked = tf.concat([views[v] for v in VIEWS], axis=0)  # [4B, H, W, 3], view-major
-    features = model.pyramid(stacked)
+    stacked = [views[v] for v in VIEWS]
+    target_offset = 0
+    if target_images is not None:
+        targets = as_views(target_images)
+        stacked += [targets[v] for v in VIEWS]
+        target_offset = len(VIEWS)
+    features = model.pyramid(tf.concat(stacked, axis=0))  # [4B or 8B, H, W, 3], view-major
 
-    def rows(view_ids):
-        # Row indices into the view-major [4B] batch, pair-major order [P*B].
-        starts = tf.constant([VIEWS.index(v) for v in view_ids], tf.int32)
+    def rows(view_ids, offset=0):
+        # Row indices into the view-major batch, pair-major order [P*B].
+        starts = tf.constant([VIEWS.index(v) + offset for v in view_ids], tf.int32)
         return tf.reshape(starts[:, tf.newaxis] * batch + tf.range(batch)[tf.newaxis, :], [-1])
 
     src_rows = rows([i for i, _ in pairs])
-    tgt_rows = rows([j for _, j in pairs])
+    tgt_rows = rows([j for _, j in pairs], target_offset)
     features_1 = {level: tf.gather(f, src_rows) for level, f in features.items()}
     features_2 = {level: tf.gather(f, tgt_rows) for level, f in features.items()}
     outputs = model.estimate(features_1, features_2, _image_size(views[1]))

@@ -14,11 +14,17 @@ the authors' TF1 checkpoints.
 """
 from __future__ import annotations
 
+import contextlib
+import gc
+import io
 import json
+import logging
 import os
+import re
 import shutil
 import tempfile
-from typing import Optional
+import warnings
+from typing import Callable, Optional, Tuple
 
 import tensorflow as tf
 
@@ -99,25 +105,202 @@ def _is_tf1_prefix(prefix: str) -> bool:
     return "feature_extractor/conv1_1/weights" in names
 
 
-def _restore_tf2(prefix: str, config: Config):
-    model = build_model(config)
-    status = tf.train.Checkpoint(model=model).restore(prefix)
+@contextlib.contextmanager
+def _quiet_loading():
+    """Silence what TF and Keras print while a checkpoint is tried against a model.
+
+    A failed ``tf.train.Checkpoint.restore`` leaves a restore coordinator whose
+    finaliser logs one warning per unmatched value: hundreds of lines for a run
+    folder with Adam slots.  It is garbage-collected here, inside the silenced block.
+    """
+    logger = logging.getLogger("tensorflow")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    sink = io.StringIO()
     try:
-        status.expect_partial().assert_existing_objects_matched()
-    except AssertionError as e:
-        raise CheckpointError(f"checkpoint {prefix} does not fit a "
-                              f"{config.model.architecture} model: {e}") from None
-    return model
+        with warnings.catch_warnings(), contextlib.redirect_stdout(sink), \
+                contextlib.redirect_stderr(sink):
+            warnings.simplefilter("ignore")
+            yield
+            gc.collect()
+    finally:
+        logger.setLevel(level)
+
+
+def _mismatch_summary(error: BaseException) -> str:
+    """One line naming what does not fit, from TF's or Keras' (often huge) message."""
+    text = str(error)
+    m = re.search(r"incompatible tensor with shape (\(.*?\)) when attempting to restore variable "
+                  r"with shape (\(.*?\)) and name ([^\s:]+)", text)
+    if m:
+        return (f"variable {m.group(3)} has shape {m.group(2)} in the model but {m.group(1)} "
+                "in the checkpoint")
+    m = re.search(r"Found (\d+) Python objects that were not bound", text)
+    if m:
+        names = re.findall(r"path=([^,\s>]+)", text) or re.findall(r"name=([^,\s>]+)", text)
+        example = f" (e.g. {', '.join(names[:3])})" if names else ""
+        return f"{m.group(1)} of the model's variables have no value in the checkpoint{example}"
+    m = re.search(r"A total of (\d+) objects could not be loaded", text)
+    if m:
+        layer = re.search(r"Layer '([^']+)' (expected [^.]*)", text)
+        example = f" (e.g. layer {layer.group(1)}: {layer.group(2)})" if layer else ""
+        return f"{m.group(1)} layers of the model could not be loaded{example}"
+    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
+    first = lines[0] if lines else type(error).__name__
+    return first if len(first) <= 200 else first[:200] + "..."
+
+
+def _try_restore_tf2(prefix: str, config: Config):
+    """(model, "") if the TF2 checkpoint fits ``config``'s architecture, else (None, what does not)."""
+    problem = ""
+    with _quiet_loading():
+        model = build_model(config)
+        unreadable = False
+        try:
+            status = tf.train.Checkpoint(model=model).restore(prefix)
+            status.expect_partial().assert_existing_objects_matched()
+        except (AssertionError, ValueError) as e:
+            problem = _mismatch_summary(e)
+        except Exception as e:  # tf.errors.OpError, IndexError ...: a missing or corrupt data file
+            problem, unreadable = _mismatch_summary(e), True
+        status = None
+        if problem:
+            model = None
+    if unreadable:
+        raise CheckpointError(f"cannot read checkpoint {prefix}: {problem}")
+    return model, problem
+
+
+def _try_load_weights(weights: str, config: Config):
+    """(model, "") if the Keras weights file fits ``config``'s architecture, else (None, why)."""
+    problem = ""
+    with _quiet_loading():
+        model = build_model(config)
+        unreadable = False
+        try:
+            model.load_weights(weights)
+        except OSError as e:  # h5py: not an HDF5 file, truncated
+            problem, unreadable = _mismatch_summary(e), True
+        except Exception as e:  # Keras raises ValueError, KeyError ... for weights of another model
+            problem = _mismatch_summary(e)
+        if problem:
+            model = None
+    if unreadable:
+        raise CheckpointError(f"cannot read weights file {weights}: {problem}")
+    return model, problem
+
+
+def _load_checked(attempt: Callable[[Config], Tuple[object, str]], what: str, config: Config,
+                  where: str):
+    """``attempt(config)``'s model, or a CheckpointError of a few lines naming the mismatch.
+
+    When the weights fit the other architecture instead, the message says so.
+    """
+    model, problem = attempt(config)
+    if model is not None:
+        return model
+    arch = config.model.architecture
+    other = "selflow" if arch == "ddflow" else "ddflow"
+    hint = ""
+    if attempt(config.override({"model.architecture": other}))[0] is not None:
+        hint = f"; its weights fit a {other} model: set architecture = {other} in {where}"
+    raise CheckpointError(f"{what} a {arch} model: {problem}{hint}")
+
+
+def _restore_tf2(prefix: str, config: Config):
+    return _load_checked(lambda c: _try_restore_tf2(prefix, c),
+                         f"checkpoint {prefix} does not fit", config,
+                         "[model] of the run's config.ini")
+
+
+class DamagedCheckpointWarning(UserWarning):
+    """The newest checkpoint of a folder cannot be read back; an older intact one is used."""
+
+
+def checkpoint_damage(prefix: str) -> Optional[str]:
+    """None when every tensor of checkpoint ``prefix`` reads back, else why not (one line).
+
+    TF checks each tensor's CRC as it reads it; a truncated ``.data-*`` file gives
+    "IndexError: Read less bytes than requested", a flipped bit a DataLossError.
+    """
+    try:
+        reader = tf.train.load_checkpoint(prefix)
+        for name in reader.get_variable_to_shape_map():
+            reader.get_tensor(name)
+    except Exception as e:  # IndexError, tf.errors.OpError, ValueError: all mean unreadable
+        lines = str(e).strip().splitlines()
+        return f"{type(e).__name__}: {lines[0][:200] if lines else ''}".rstrip(": ")
+    return None
+
+
+def checkpoint_prefixes(folder: str) -> list:
+    """The checkpoint prefixes (``<name>.index`` files) in a folder, newest first: by the
+    ``-<step>`` number CheckpointManager gives them, then by time.  Unlike
+    ``tf.train.latest_checkpoint`` this needs no intact ``checkpoint`` state file."""
+    def order(prefix):
+        m = re.search(r"-(\d+)$", prefix)
+        return (int(m.group(1)) if m else -1, os.path.getmtime(prefix + ".index"))
+
+    found = [os.path.join(folder, n[:-len(".index")]) for n in os.listdir(folder)
+             if n.endswith(".index") and os.path.isfile(os.path.join(folder, n))]
+    return sorted(found, key=order, reverse=True)
+
+
+def newest_intact_checkpoint(folder: str) -> Tuple[Optional[str], list]:
+    """(the newest intact prefix in ``folder`` or None, [(newer damaged prefix, why), ...])."""
+    damaged = []
+    for prefix in checkpoint_prefixes(folder):
+        why = checkpoint_damage(prefix)
+        if why is None:
+            return prefix, damaged
+        damaged.append((prefix, why))
+    return None, damaged
 
 
 def find_checkpoint_prefix(path: str) -> Optional[str]:
-    """Latest checkpoint prefix of a run folder or a CheckpointManager folder, if any."""
+    """The newest intact checkpoint prefix of a run folder or a CheckpointManager folder, if any.
+
+    A newer checkpoint that cannot be read back (a crash or a full disk during its write)
+    is skipped with a :class:`DamagedCheckpointWarning`; CheckpointError if all are damaged.
+    """
     for folder in (os.path.join(path, "checkpoints"), path):
-        if os.path.isdir(folder):
-            latest = tf.train.latest_checkpoint(folder)
-            if latest:
-                return latest
+        if not os.path.isdir(folder):
+            continue
+        prefix, damaged = newest_intact_checkpoint(folder)
+        for bad, why in damaged:
+            if prefix:
+                warnings.warn(f"checkpoint {bad} is damaged ({why}); using the newest intact "
+                              f"one, {prefix}", DamagedCheckpointWarning, stacklevel=2)
+        if prefix is None and damaged:
+            raise CheckpointError(f"every checkpoint in {folder} is damaged: " + "; ".join(
+                f"{os.path.basename(b)} ({why})" for b, why in damaged))
+        if prefix:
+            return prefix
     return None
+
+
+SAVED_MODEL_FILENAME = "saved_model.pb"
+
+
+def model_folder(path: str) -> str:
+    """``path`` itself, or for an exported SavedModel folder its ``assets/`` model folder.
+
+    Raises:
+      CheckpointError: a SavedModel that holds no Keras weights (exported with
+        ``--no-keras-weights``, or not by flow2stereo).
+    """
+    if not (os.path.isdir(path) and os.path.isfile(os.path.join(path, SAVED_MODEL_FILENAME))) \
+            or os.path.isfile(os.path.join(path, WEIGHTS_FILENAME)):
+        return path
+    assets = os.path.join(path, "assets")
+    if os.path.isfile(os.path.join(assets, WEIGHTS_FILENAME)):
+        return assets
+    if os.path.isfile(os.path.join(assets, META_FILENAME)):
+        raise CheckpointError(f"{path} is a SavedModel exported without Keras weights "
+                              "(--no-keras-weights); re-export it without that flag, or load it "
+                              "with tf.saved_model.load")
+    raise CheckpointError(f"{path} is a SavedModel but not one exported by flow2stereo "
+                          f"(no assets/{WEIGHTS_FILENAME})")
 
 
 def load_model(path: str):
@@ -125,27 +308,28 @@ def load_model(path: str):
 
     ``path`` may be a model folder (``model.weights.h5``), a training run folder
     (latest checkpoint in ``checkpoints/``), a CheckpointManager folder, a TF2
-    checkpoint prefix, or a TF1 DDFlow/SelFlow checkpoint prefix.  The config
-    next to the weights decides the architecture.
+    checkpoint prefix, a TF1 DDFlow/SelFlow checkpoint prefix, or an exported
+    SavedModel folder (its ``assets/`` is a model folder).  The config next to
+    the weights decides the architecture.
 
     Raises:
       CheckpointError: nothing loadable at ``path``, or the weights do not fit.
     """
     from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
 
+    path = model_folder(path)
     if os.path.isdir(path) and os.path.isfile(os.path.join(path, WEIGHTS_FILENAME)):
         config = config_near(path)
         meta_path = os.path.join(path, META_FILENAME)
+        where = "[model] of its config.ini"
         if os.path.isfile(meta_path):
             with open(meta_path, encoding="utf-8") as f:
                 arch = json.load(f).get("architecture", config.model.architecture)
             config = config.override({"model.architecture": arch})
-        model = build_model(config)
-        try:
-            model.load_weights(os.path.join(path, WEIGHTS_FILENAME))
-        except Exception as e:
-            raise CheckpointError(f"cannot load weights from {path}: {e}") from None
-        return model
+            where = f"its {META_FILENAME}"
+        weights = os.path.join(path, WEIGHTS_FILENAME)
+        return _load_checked(lambda c: _try_load_weights(weights, c),
+                             f"the weights in {path} do not fit", config, where)
     if os.path.isdir(path):
         prefix = find_checkpoint_prefix(path)
         if prefix is None:

@@ -23,8 +23,40 @@ from typing import Optional, Tuple
 import numpy as np
 import tensorflow as tf
 
-from flow2stereo_tf.errors import ShapeError
+from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
+
+# The network halves the images 6 times, and the export accepts only multiples of 64.
+SIZE_MULTIPLE = 64
+# A larger fixed inference size would need tens of GB for the cost volumes.
+MAX_INFERENCE_SIDE = 8192
+
+
+def check_inference_size(height, width, what: str = "inference size") -> Optional[Tuple[int, int]]:
+    """A fixed inference size as (H, W), or None for 0 x 0 / None x None (round each input up).
+
+    Raises ShapeError for one side without the other, negative or non-integer sides, sides
+    that are not multiples of 64 (what the SavedModel export requires) or over 8192.
+    """
+    unset = [v is None or (not isinstance(v, (str, bytes)) and v == 0) for v in (height, width)]
+    if all(unset):
+        return None
+    if any(unset):
+        raise ShapeError(f"{what}: give both height and width (or neither), got {height} x {width}")
+    try:
+        h, w = int(height), int(width)
+        if (h, w) != (height, width):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ShapeError(f"{what} must be integers, got {height!r} x {width!r}") from None
+    if h < 0 or w < 0:
+        raise ShapeError(f"{what} must be positive, got {h}x{w}")
+    if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE:
+        raise ShapeError(f"{what} must be multiples of {SIZE_MULTIPLE} (e.g. 384x1280), got {h}x{w}; "
+                         "0 x 0 rounds each input up to a multiple of 64")
+    if max(h, w) > MAX_INFERENCE_SIDE:
+        raise ShapeError(f"{what} must be at most {MAX_INFERENCE_SIDE} per side, got {h}x{w}")
+    return h, w
 
 
 def inference_size(height, width, multiple: int = 64):
@@ -68,6 +100,7 @@ def disparity_from_flow_tf(flow: tf.Tensor) -> tf.Tensor:
 
 def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
     arr = np.asarray(image)
+    given = arr.shape
     if arr.ndim == 3:
         arr, single = arr[np.newaxis], True
     elif arr.ndim == 4:
@@ -76,11 +109,18 @@ def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
         raise ShapeError(f"{name} must be [H,W,3] or [B,H,W,3], got shape {arr.shape}")
     if arr.shape[-1] != 3:
         raise ShapeError(f"{name} must have 3 channels (RGB), got shape {arr.shape}")
+    if min(arr.shape[:3]) < 1:
+        raise ShapeError(f"{name} is empty (shape {given}): batch, height and width must all "
+                         "be at least 1")
     if arr.dtype == np.uint8:
         return arr, single
     if not np.issubdtype(arr.dtype, np.floating):
         raise ShapeError(f"{name} must be uint8 or float in [0, 1], got dtype {arr.dtype}")
-    if arr.size and (np.nanmin(arr) < -1e-3 or np.nanmax(arr) > 1 + 1e-3):
+    finite = np.isfinite(arr)
+    if not finite.all():
+        raise DataError(f"{name} has {int(arr.size - finite.sum())} NaN or infinite values "
+                        "(one would turn the whole flow into NaN)")
+    if np.min(arr) < -1e-3 or np.max(arr) > 1 + 1e-3:
         raise ShapeError(f"{name} is float but not in [0, 1] (range {arr.min():.3g}..{arr.max():.3g}); "
                          "pass uint8 or divide by 255")
     return arr.astype(np.float32), single
@@ -97,6 +137,19 @@ def _pair(image1, image2, names=("image1", "image2")):
     return a, b, single_a
 
 
+def _fixed_size(size, height, width) -> Optional[Tuple[int, int]]:
+    if size is not None:
+        if height or width:
+            raise ShapeError("give size or height and width, not both")
+        try:
+            height, width = size
+        except (TypeError, ValueError):
+            raise ShapeError(f"size must be (height, width), got {size!r}") from None
+        if height == 0 or width == 0:  # an explicit size of 0 is not "round up"
+            raise ShapeError(f"inference size must be positive, got {height}x{width}")
+    return check_inference_size(height, width)
+
+
 def predict_flow(model, image1, image2, size: Optional[Tuple[int, int]] = None,
                  resize_method: str = "bilinear", height: Optional[int] = None,
                  width: Optional[int] = None) -> np.ndarray:
@@ -105,15 +158,19 @@ def predict_flow(model, image1, image2, size: Optional[Tuple[int, int]] = None,
     Args:
       model: a PWCFlow.
       image1, image2: [H,W,3] or [B,H,W,3], uint8 or float in [0, 1].
-      size / height, width: inference size; default rounds up to a multiple of 64.
+      size / height, width: inference size, multiples of 64 (at most 8192); default
+        (None or 0 x 0) rounds each input up to a multiple of 64.
       resize_method: "bilinear" (default) or "nearest".
 
     Returns:
       [H,W,2] (or [B,H,W,2]) float32 flow in pixels of the input grid.
+
+    Raises:
+      ShapeError: wrong rank, channels, dtype, range, empty images, a bad inference size.
+      DataError: NaN or infinite pixel values.
     """
+    size = _fixed_size(size, height, width)
     a, b, single = _pair(image1, image2)
-    if size is None and height and width:
-        size = (int(height), int(width))
     flow = infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method).numpy()
     return flow[0] if single else flow
 
@@ -122,9 +179,8 @@ def predict_disparity(model, left, right, size: Optional[Tuple[int, int]] = None
                       resize_method: str = "bilinear", height: Optional[int] = None,
                       width: Optional[int] = None) -> np.ndarray:
     """Disparity ``max(-u, 0)`` of the left->right flow; [H,W] (or [B,H,W]) float32."""
+    size = _fixed_size(size, height, width)
     a, b, single = _pair(left, right, ("left", "right"))
-    if size is None and height and width:
-        size = (int(height), int(width))
     flow = infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method)
     disp = disparity_from_flow_tf(flow).numpy()[..., 0]
     return disp[0] if single else disp

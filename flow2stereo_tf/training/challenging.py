@@ -4,7 +4,9 @@ Pure TF functions on a batched *proxy example*::
 
     {"images": {1: I1, 2: I2, 3: I3, 4: I4},      each [B, H, W, 3] float in [0, 1]
      "flows":  {(i, j): w~_i->j},                   [B, H, W, 2] teacher targets, pixels
-     "masks":  {(i, j): M~_i->j}}                   [B, H, W, 1] teacher confidence 0/1
+     "masks":  {(i, j): M~_i->j},                   [B, H, W, 1] teacher confidence 0/1
+     "target_images": {1: I1', ..}}                 optional, added by the noise: the
+                                                    views as the *second* image of a pair
 
 The student sees the transformed images; the targets are transformed *exactly* so
 that w~ still maps the transformed I_i onto the transformed I_j:
@@ -21,19 +23,25 @@ that w~ still maps the transformed I_i onto the transformed I_j:
   map of pixel positions - rather than ``flow_resize``'s w'/w (a TF1 quirk that
   would bias every target by ~0.1-0.5 %); masks resized with NEAREST neighbour so they
   stay 0/1.
-* **noise** (the paper's "injecting random noise into the second image"): per example,
-  with probability p, one of the 4 views k (uniform) is corrupted.  The same 4 images
-  then serve all 12 pairs: the 3 pairs (i, k) have the noise in their second image
-  (the paper's case); the 3 pairs (k, j) have it in their first image (SelFlow's
-  self-supervision also supervised both directions, 2->1 and 1->2); the other 6
-  pairs are clean.  All 12 keep the teacher's targets under M~ - the noised pixels
-  are where the student is challenged.  Types:
+* **noise** (the paper's "injecting random noise into the second image", and SelFlow's
+  superpixel noise in the target frame I_t+1): per example, with probability p, one of
+  the 4 views k (uniform) is corrupted **in its target role only**.  ``images`` stay
+  clean and a second set ``target_images`` (view k noisy, the others clean) is added;
+  the student's forward (``networks.all_pairs.forward_all_pairs(..., target_images=)``)
+  gives pair (i, j) the reference ``images[i]`` and the target ``target_images[j]``, so
+  the 3 pairs (i, k) see the noise in their second image and the 3 pairs (k, j) see a
+  clean first image.  All 12 keep the teacher's targets - the noised pixels are where
+  the student is challenged (its own fb check fails there: v1's mask).  Types:
     - ``superpixel``: ``noise_regions`` cells of a random Voronoi partition into
       ``num_cells`` cells (a cheap TF-native stand-in for SLIC superpixels, computed
       on a 1/4-resolution grid: compact, convex regions of similar size, which is what
       SLIC produces on texture; it ignores image edges, which only matters for where
       the hole's border falls) are replaced by i.i.d. U(0, 1) per pixel and channel
-      (the third-party SelFlow fork's recipe: 3 regions, U(0, 1));
+      (the third-party SelFlow fork's recipe: 3 regions, U(0, 1)).  Not SLIC itself:
+      SelFlow ran ``skimage.segmentation.slic`` offline, but scikit-image is only a
+      test extra here and opencv-python-headless has no ``ximgproc`` (contrib), so no
+      runtime dependency provides SLIC; the Voronoi cells also run in the graph (no
+      ``numpy_function``, so on any device, under XLA and for random crops/scales);
     - ``gaussian``: i.i.d. N(0, noise_std^2) added to every pixel of view k, clipped
       to [0, 1];
     - ``none``.
@@ -44,7 +52,7 @@ stays pixel-level at the network input).
 """
 from __future__ import annotations
 
-from typing import Dict, Mapping, Tuple
+from typing import Dict, Mapping, Optional, Tuple
 
 import tensorflow as tf
 
@@ -74,6 +82,8 @@ def _map(example: Mapping, image_fn, flow_fn, mask_fn) -> Example:
     out = {"images": {k: image_fn(v) for k, v in example["images"].items()},
            "flows": {k: flow_fn(v) for k, v in example.get("flows", {}).items()},
            "masks": {k: mask_fn(v) for k, v in example.get("masks", {}).items()}}
+    if "target_images" in example:
+        out["target_images"] = {k: image_fn(v) for k, v in example["target_images"].items()}
     return out
 
 
@@ -208,14 +218,18 @@ def gaussian_noise(image: tf.Tensor, seed, std: float = 0.1) -> Tuple[tf.Tensor,
 def random_noise(example: Mapping, seeds: tf.Tensor, probability: float = 0.5,
                  noise_type: str = "superpixel", num_regions: int = 3, std: float = 0.1,
                  num_cells: int = DEFAULT_NUM_CELLS) -> Tuple[Example, Dict[int, tf.Tensor]]:
-    """Per example, with ``probability``, corrupt one uniformly chosen view (see module doc).
+    """Per example, with ``probability``, corrupt one uniformly chosen view as a target image.
 
     Args:
       example: a proxy example with a static batch size B.
       seeds: [B, 2] int per-example seeds.
     Returns:
-      (example with the noised images, {view: [B, H, W, 1] region that was noised}).
-      Flows and masks are untouched: the targets stay the teacher's.
+      (example, {view: [B, H, W, 1] region that was noised}).  The example's ``images``
+      are the clean inputs (the reference role, first image of a pair); when noise is
+      on, ``target_images`` holds the views as the second image of a pair: view k noisy
+      for the examples that drew k, every other view clean.  Without noise (type
+      ``none`` or probability 0) there is no ``target_images``: both roles see
+      ``images``.  Flows and masks are untouched: the targets stay the teacher's.
     """
     if noise_type not in NOISE_TYPES:
         raise ValueError(f"unknown noise_type {noise_type!r}; use one of {NOISE_TYPES}")
@@ -252,13 +266,13 @@ def random_noise(example: Mapping, seeds: tf.Tensor, probability: float = 0.5,
         out_images[v] = images[v] * (1.0 - hit) + noised * hit
         out_regions[v] = r
     out = _map(example, tf.identity, tf.identity, tf.identity)
-    out["images"] = out_images
+    out["target_images"] = out_images
     return out, out_regions
 
 
 # ----------------------------------------------------------------------------- all three
 def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
-                          num_cells: int = DEFAULT_NUM_CELLS
+                          num_cells: Optional[int] = None
                           ) -> Tuple[Example, Dict[int, tf.Tensor]]:
     """crop -> scale -> noise with the probabilities and ranges of ``[self_supervision]``.
 
@@ -267,9 +281,10 @@ def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
       seeds: [B, 2] int per-example seeds; the batch-level draws (crop window, scale
         factor) use ``seeds[0]``.
       config: a SelfSupervisionConfig or a Config (its ``self_supervision``); None = defaults.
-      num_cells: Voronoi cells of the superpixel noise (no config key yet).
+      num_cells: Voronoi cells of the superpixel noise (default ``noise_cells``).
     Returns:
-      (transformed example, {view: [B, h, w, 1] noised region}).
+      (transformed example, {view: [B, h, w, 1] noised region}); the example has
+      ``target_images`` (the second-image role) when noise is on, see :func:`random_noise`.
     """
     from flow2stereo_tf.config import SelfSupervisionConfig
 
@@ -281,5 +296,6 @@ def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
         out = random_crop(out, _sub(batch_seed, 1), c.patch_height, c.patch_width, c.crop_probability)
     if c.scale_probability > 0:
         out = random_scale(out, _sub(batch_seed, 2), c.scale_probability, c.scale_min, c.scale_max)
+    num_cells = c.noise_cells if num_cells is None else num_cells
     return random_noise(out, seeds, c.noise_probability, c.noise_type, c.noise_regions,
                         c.noise_std, num_cells)

@@ -66,7 +66,10 @@ class MetricsFile:
 
     def write(self, record: dict) -> None:
         if self._f is not None:
-            self._f.write(json.dumps(record) + "\n")
+            # Strict JSON has no NaN/Infinity: a non-finite value is written as null.
+            clean = {k: None if isinstance(v, float) and not math.isfinite(v) else v
+                     for k, v in record.items()}
+            self._f.write(json.dumps(clean, allow_nan=False) + "\n")
             self._f.flush()
 
     def close(self) -> None:

@@ -28,6 +28,8 @@ from __future__ import annotations
 import json
 import os
 import threading
+import zipfile
+import zlib
 from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
@@ -118,7 +120,7 @@ def read_meta(path: str) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-    except (OSError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
         raise DataError(f"not a readable teacher proxy file: {path} ({e})") from None
     if meta.get("format") != FORMAT:
         raise DataError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
@@ -139,7 +141,7 @@ def read_proxy_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
         with _NPZ_LOCK, np.load(path, allow_pickle=False) as z:
             flows = np.stack([dequantize_flow(z[flow_key(p)]) for p in PAIRS])
             masks = np.stack([z[conf_key(p)] for p in PAIRS]).astype(np.float32)[..., None]
-    except (OSError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
         raise DataError(f"corrupt teacher proxy file {path}: {e}") from None
     return flows, masks
 
@@ -270,13 +272,35 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     return {"written": written, "skipped": skipped, "total": len(samples)}
 
 
+# check_proxies reads the zip directory and meta of every file (a truncated file has no zip
+# directory, so this catches it), and decompresses every array only for a set of at most
+# FULL_READ_MAX_SAMPLES samples: a KITTI proxy is ~20 MB decompressed, and damage inside a
+# complete file is rare.  For a larger set the training loop catches the read error, saves a
+# checkpoint and names the file with find_unreadable_proxy.
+FULL_READ_MAX_SAMPLES = 64
+
+
+def find_unreadable_proxy(samples: Iterable, proxy_dir: str) -> Optional[str]:
+    """Read every sample's proxy file in full; the DataError message of the first bad one, or None."""
+    for s in samples:
+        try:
+            read_proxy_arrays(proxy_path(proxy_dir, s.name))
+        except DataError as e:
+            return str(e)
+    return None
+
+
 def check_proxies(samples: Iterable, proxy_dir: str) -> None:
     """DataError naming the first few samples whose proxy file is missing or incomplete."""
     if not proxy_dir:
         raise DataError("[self_supervision] proxy_dir is empty: set it to the generate-proxies "
                         "output, or use proxy_mode = online")
+    samples = list(samples)
     missing = [s.name for s in samples if not is_complete(proxy_path(proxy_dir, s.name))]
     if missing:
         shown = ", ".join(missing[:5]) + (f" ... ({len(missing)} in all)" if len(missing) > 5 else "")
         raise DataError(f"teacher proxies missing or incomplete in {proxy_dir}: {shown}; "
                         f"run flow2stereo generate-proxies (it resumes)")
+    bad = find_unreadable_proxy(samples, proxy_dir) if len(samples) <= FULL_READ_MAX_SAMPLES else None
+    if bad:
+        raise DataError(f"{bad}; delete it and rerun flow2stereo generate-proxies (it resumes)")

@@ -55,6 +55,13 @@ class TrainTask:
         """Occasional images for TensorBoard: ``{name: uint8 [H, W, 3]}`` (may be empty)."""
         return {}
 
+    def find_unreadable_input(self):
+        """After the input pipeline failed: a message naming the unreadable file, or None.
+
+        Called by the loop only then (it may read every input file in full).
+        """
+        return None
+
 
 # ----------------------------------------------------------------- helpers
 def slice_example(tensors: Mapping, index: int) -> Dict:

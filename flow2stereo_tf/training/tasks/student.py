@@ -15,8 +15,10 @@ Per step:
    ``proxy_mode = online`` instead runs a frozen in-memory teacher on the crop in step 2;
 2. (online) teacher targets w~, M~ = ``training.proxies.teacher_proxies(teacher, crop)``;
 3. the challenging conditions (``training.challenging.challenging_transform``): a patch crop,
-   down-scaling, noise in one view, targets transformed exactly;
-4. the student's 12 maps on the transformed images (``networks.all_pairs.forward_all_pairs``);
+   down-scaling, noise in one view as a *target* image, targets transformed exactly;
+4. the student's 12 maps on the transformed images (:func:`student_forward`): pair (i, j)
+   gets the clean reference ``images[i]`` and the target ``target_images[j]`` (noisy for
+   the view that drew noise), so the noise sits only in the second image of a pair;
 5. loss (per example):
    ``total = w_s L_s [+ w_q L_q + w_t L_t (v4)] [+ w_p L_p (photometric_weight, default 0)]``
    with L_s = ``losses.self_supervision_loss`` (Eq. 17, summed over the 12 pairs) under
@@ -27,9 +29,14 @@ Per step:
      O_t = 1 - M~ and O_s = 1 - M_s, the student's own fb check on its transformed
      input: pixels confident for the teacher but not for the student.
 
+   The variants' inputs: v1 and v2 get DDFlow's patch crop (hallucinated occlusions)
+   and SelFlow's superpixel noise; v3 and v4 add the random down-scaling
+   (``configs/stage2_v*.ini``, docs/stage2.md).
+
    v4's L_q / L_t use the student's flows under the student's confidence maps (stage 1's
    definition).  The paper applies only L_s in stage 2; DDFlow added its census loss,
-   available here as ``photometric_weight``.
+   available here as ``photometric_weight`` (on the clean ``images``: its warp
+   compares I_i with I_j, and the noised pixels would be photometric outliers).
 """
 from __future__ import annotations
 
@@ -40,9 +47,9 @@ import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError, ConfigError
-from flow2stereo_tf.training.tasks.base import IMAGE_KEYS, TrainTask, per_example_losses
+from flow2stereo_tf.training.tasks.base import TrainTask, per_example_losses
 from flow2stereo_tf.training.tasks.teacher import TeacherTask
-from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
+from flow2stereo_tf.views import IMAGE_KEYS, PAIRS, VIEWS, conf_key, flow_key
 
 SEED_KEY = "task_seed"
 _TASK_SEED_PURPOSE = 7919  # fold_in constant: the task seed is independent of the augmentation's
@@ -59,6 +66,20 @@ def v1_mask(teacher_mask: tf.Tensor, student_mask: tf.Tensor) -> tf.Tensor:
     return tf.clip_by_value(occ_s - occ_t, 0.0, 1.0)
 
 
+def student_forward(model, example) -> Dict:
+    """The student's 12 pair outputs on a challenging example (``challenging_transform``'s).
+
+    Pair (i, j) sees ``example["images"][i]`` as its reference (first) image and
+    ``example["target_images"][j]`` as its target (second) image when the example has
+    target images (noise on), else ``images[j]``.  Returns ``forward_all_pairs``'s dict.
+    """
+    from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+
+    targets = example.get("target_images")
+    return forward_all_pairs(model, [example["images"][v] for v in VIEWS],
+                             target_images=None if targets is None else [targets[v] for v in VIEWS])
+
+
 def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
                  student_masks=None, images=None, photometric_weight: float = 0.0
                  ) -> Dict[str, tf.Tensor]:
@@ -69,7 +90,7 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
       config: uses ``[self_supervision] distinguish_occlusion, geometric_constraints`` and
         ``[loss]`` (weights, robust constants, photometric kind).
       student_masks: {pair: [B,H,W,1]} student confidence (needed for v1, v4 and L_p).
-      images: {view: [B,H,W,3]} the student's inputs (needed for L_p only).
+      images: {view: [B,H,W,3]} the student's clean inputs (needed for L_p only).
     Returns:
       {"self_supervision", ["quadrilateral", "triangle"], ["photometric"], "total"} scalars.
     """
@@ -159,6 +180,12 @@ class StudentTask(TrainTask):
     def samples(self):
         return TeacherTask.samples(self)
 
+    def find_unreadable_input(self):
+        from flow2stereo_tf.training.proxies import find_unreadable_proxy
+        ss = self.config.self_supervision
+        return TeacherTask.find_unreadable_input(self) or (
+            find_unreadable_proxy(self.samples(), ss.proxy_dir) if ss.proxy_mode == "offline" else None)
+
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
         from flow2stereo_tf.data import augment
         from flow2stereo_tf.data.pipeline import (
@@ -233,12 +260,11 @@ class StudentTask(TrainTask):
 
     def per_example_losses(self, model, batch, phase, replica_batch_size: int) -> Dict[str, tf.Tensor]:
         from flow2stereo_tf.losses.confidence import confidence_masks
-        from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 
         ss, lc = self.config.self_supervision, self.config.loss
         example, _ = self.transformed_example(batch, replica_batch_size)
         images = example["images"]
-        outputs = forward_all_pairs(model, [images[v] for v in VIEWS])
+        outputs = student_forward(model, example)
         flows = {p: tf.cast(o["full_res"], tf.float32) for p, o in outputs.items()}
         student_masks = {}
         if ss.distinguish_occlusion or ss.geometric_constraints or self.photometric_weight:

@@ -63,6 +63,10 @@ class TeacherTask(TrainTask):
         from flow2stereo_tf.data.pipeline import train_dataset
         return train_dataset(self.samples(), self.config, seed, batch_size=global_batch_size)
 
+    def find_unreadable_input(self):
+        from flow2stereo_tf.data.pipeline import find_unreadable_image
+        return find_unreadable_image(self.samples())
+
     def phase(self, step: int) -> Phase:
         train, loss = self.config.train, self.config.loss
         use = loss.use_occlusion and step >= train.no_occlusion_steps
