@@ -66,6 +66,9 @@ class LossConfig:
     weight_photometric: float = 1.0
     weight_quadrilateral: float = 0.1  # lambda_1 of the paper
     weight_triangle: float = 0.2  # lambda_2 of the paper
+    # How the 4 L_q corners and 8 L_t terms combine before the weights: "sum" (Eq. 13, 15) or
+    # "mean" (divided by 4 and 8).
+    geometric_reduction: str = "sum"
     occ_alpha1: float = 0.01
     occ_alpha2: float = 0.5
     robust_epsilon: float = 0.01
@@ -177,6 +180,7 @@ _CHOICES = {
     ("model", "correlation"): {"auto", "extract_patches", "shifted", "matmul"},
     ("data", "dataset"): {"synthetic", "kitti"},
     ("loss", "photometric"): {"census", "abs_robust"},
+    ("loss", "geometric_reduction"): {"sum", "mean"},
     ("train", "stage"): {1, 2},
     ("train", "strategy"): {"default", "mirrored", "multi_worker"},
     ("train", "precision"): {"auto", "float32", "mixed_bfloat16", "mixed_float16"},

@@ -483,3 +483,34 @@ def test_synthetic_world_confidence_and_photometric(world_sample):
     exact = float(L.photometric_loss(images, flows, conf))
     zero = float(L.photometric_loss(images, {p: 0 * f for p, f in flows.items()}, conf))
     assert exact < 0.8 * zero
+
+
+@pytest.mark.parametrize("make", [scene_lib.smooth_scene, scene_lib.two_plane_scene])
+def test_mean_reduction_averages_the_corners_and_decompositions(make, rng):
+    """``geometric_reduction = mean``: exact maps give psi(0) per family (not 4 or 8 psi(0)),
+    and a perturbed map's L_q / L_t are the sum-reduced values over 4 and 8."""
+    _, flows, visible = _exact(make())
+    masks = _exact_masks(flows, visible)
+    mean = L.geometric_losses(flows, masks, reduction="mean")
+    assert abs(float(mean["quadrilateral"]) - PSI0) < 1e-4
+    assert abs(float(mean["triangle"]) - PSI0) < 1e-4
+    perturbed = dict(flows)
+    perturbed[(1, 2)] = flows[(1, 2)] + _bump(flows[(1, 2)].shape, 0.7, rng)
+    total = L.geometric_losses(perturbed, masks)
+    mean = L.geometric_losses(perturbed, masks, reduction="mean")
+    np.testing.assert_allclose(float(mean["quadrilateral"]), float(total["quadrilateral"]) / 4, rtol=1e-6)
+    np.testing.assert_allclose(float(mean["triangle"]), float(total["triangle"]) / 8, rtol=1e-6)
+    with pytest.raises(ValueError, match="reduction"):
+        L.geometric_losses(flows, masks, reduction="max")
+
+
+def test_teacher_loss_reads_the_geometric_reduction_from_the_config():
+    images, flows, visible = _exact(scene_lib.two_plane_scene())
+    masks = _exact_masks(flows, visible)
+    cfg = LossConfig()
+    total_sum = float(L.teacher_loss(images, flows, masks, cfg)["total"])
+    total_mean = float(L.teacher_loss(images, flows, masks,
+                                      dataclasses.replace(cfg, geometric_reduction="mean"))["total"])
+    # exact maps: L_q = 4 psi(0) (sum) or psi(0) (mean), L_t = 8 psi(0) or psi(0)
+    expected_gap = cfg.weight_quadrilateral * 3 * PSI0 + cfg.weight_triangle * 7 * PSI0
+    assert abs((total_sum - total_mean) - expected_gap) < 1e-3

@@ -145,10 +145,18 @@ def triangle_loss(flows: Flows, masks: Masks, epsilon: float = ROBUST_EPSILON,
                          ["triangle"].values()))
 
 
+REDUCTIONS = ("sum", "mean")
+
+
 def geometric_losses(flows: Flows, masks: Masks, quadrilateral: bool = True,
                      triangle: bool = True, epsilon: float = ROBUST_EPSILON,
-                     q: float = ROBUST_Q) -> Dict[str, tf.Tensor]:
+                     q: float = ROBUST_Q, reduction: str = "sum") -> Dict[str, tf.Tensor]:
     """{"quadrilateral": L_q, "triangle": L_t} as scalars (Eq. 13-16).
+
+    ``reduction`` (``[loss] geometric_reduction``): "sum" over the 4 corners and the 8 cross-map
+    decompositions, as Eq. 13 and 15 write L_q and L_t (the default); "mean" divides them by 4
+    and 8, so lambda_1 = 0.1 and lambda_2 = 0.2 weigh one average residual each (the paper's text
+    allows both readings).
 
     Args:
       flows: ``flows[(i, j)]`` [B,H,W,2], the map from image i to image j (all 12
@@ -161,10 +169,11 @@ def geometric_losses(flows: Flows, masks: Masks, quadrilateral: bool = True,
     the floors (4 psi(0) and 8 psi(0)).  The two families share the sampled maps
     w_bd(p + w_ab) and w_cd(p + w_ac) of each corner.
     """
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
     terms = geometric_terms(flows, masks, quadrilateral, triangle, epsilon, q)
-    return {
-        "quadrilateral": (tf.add_n(list(terms["quadrilateral"].values()))
-                          if quadrilateral else tf.constant(0.0)),
-        "triangle": (tf.add_n(list(terms["triangle"].values()))
-                     if triangle else tf.constant(0.0)),
-    }
+    quad = tf.add_n(list(terms["quadrilateral"].values())) if quadrilateral else tf.constant(0.0)
+    tri = tf.add_n(list(terms["triangle"].values())) if triangle else tf.constant(0.0)
+    if reduction == "mean":
+        quad, tri = quad / N_QUADRILATERAL_TERMS, tri / N_TRIANGLE_TERMS
+    return {"quadrilateral": quad, "triangle": tri}

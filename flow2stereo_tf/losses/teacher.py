@@ -48,7 +48,8 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
                                        cfg.photometric, cfg.census_max_distance, eps, q)
     geometric = {"quadrilateral": zero, "triangle": zero}
     if w_q != 0 or w_t != 0:
-        geometric = geometric_losses(flows, masks, w_q != 0, w_t != 0, eps, q)
+        geometric = geometric_losses(flows, masks, w_q != 0, w_t != 0, eps, q,
+                                     cfg.geometric_reduction)
     total = (w_p * photometric + w_q * geometric["quadrilateral"]
              + w_t * geometric["triangle"])
     return {"photometric": photometric, "quadrilateral": geometric["quadrilateral"],

@@ -108,7 +108,7 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
     total = lc.weight_self_supervision * ls
     if ss.geometric_constraints:
         geo = geometric_losses(student_flows, student_masks, lc.weight_quadrilateral != 0,
-                               lc.weight_triangle != 0, eps, q)
+                               lc.weight_triangle != 0, eps, q, lc.geometric_reduction)
         terms.update(geo)
         total += lc.weight_quadrilateral * geo["quadrilateral"] + lc.weight_triangle * geo["triangle"]
     if photometric_weight:
