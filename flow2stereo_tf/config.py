@@ -195,35 +195,33 @@ _CHOICES = {
 
 # The allowed interval of each numeric key (others: any finite number); floats must be finite.
 _RANGE_GROUPS = (
-    ("[1, inf)", "data.crop_height data.crop_width loss.census_max_distance train.batch_size "
-     "train.decay_steps train.keep_checkpoints self_supervision.patch_height "
-     "self_supervision.patch_width self_supervision.noise_cells"),
-    ("[0, inf)", "data.shuffle_buffer loss.weight_photometric loss.occ_alpha1 loss.occ_alpha2 "
-     "loss.weight_quadrilateral loss.weight_triangle loss.weight_self_supervision train.steps "
-     "train.no_occlusion_steps train.geometric_start_step train.checkpoint_every train.log_every "
-     "train.image_summary_every self_supervision.noise_regions self_supervision.noise_std "
-     "self_supervision.weight_photometric eval.height eval.width"),
-    ("(0, inf)", "loss.robust_epsilon loss.robust_q train.learning_rate train.epsilon "
-     "train.decay_rate"),  # robust_epsilon = 0: (|x| + 0)^q has an infinite gradient at 0
-    ("[0, 1]", "data.flip_horizontal data.flip_vertical self_supervision.crop_probability "
-     "self_supervision.noise_probability self_supervision.scale_probability"),
-    ("[0, 1)", "train.beta1 train.beta2"),
-    ("(0, 1]", "self_supervision.scale_min self_supervision.scale_max"),  # a down-scaling
-    ("[-1, inf)", "data.parallel_calls"),  # -1 (or 0) = AUTOTUNE
-    ("[0, 4294967295]", "train.seed"),  # numpy's seed range (keras.utils.set_random_seed)
+    ("[1, inf)", "data: crop_height crop_width; loss: census_max_distance; train: batch_size decay_steps "
+     "keep_checkpoints; self_supervision: patch_height patch_width noise_cells"),
+    ("[0, inf)", "data: shuffle_buffer; loss: weight_photometric weight_quadrilateral weight_triangle "
+     "occ_alpha1 occ_alpha2 weight_self_supervision; train: steps no_occlusion_steps geometric_start_step "
+     "checkpoint_every log_every image_summary_every; self_supervision: noise_regions noise_std "
+     "weight_photometric; eval: height width"),
+    ("(0, inf)", "loss: robust_epsilon robust_q; train: learning_rate epsilon decay_rate"),
+    ("[0, 1]", "data: flip_horizontal flip_vertical; "
+     "self_supervision: crop_probability noise_probability scale_probability"),
+    ("[0, 1)", "train: beta1 beta2"),
+    ("(0, 1]", "self_supervision: scale_min scale_max"),  # a down-scaling
+    ("[-1, inf)", "data: parallel_calls"),  # -1 (or 0) = AUTOTUNE
+    ("[0, 4294967295]", "train: seed"),  # numpy's seed range (keras.utils.set_random_seed)
 )
-_RANGES = {tuple(k.split(".")): rng for rng, keys in _RANGE_GROUPS for k in keys.split()}
+_RANGES = {(section.strip(), key): rng for rng, groups in _RANGE_GROUPS for group in groups.split(";")
+           for section, keys in [group.split(":")] for key in keys.split()}
 
 
 def _check_value(section: str, key: str, typ: type, value: Any, source: str) -> None:
     """ConfigError unless ``value`` has the key's type, is one of its choices and in its range."""
-    if (not isinstance(value, typ) or (typ is int and isinstance(value, bool))) and not (
-            typ is float and isinstance(value, int) and not isinstance(value, bool)):
+    if not (isinstance(value, typ) or typ is float and isinstance(value, int)) or (
+            typ is not bool and isinstance(value, bool)):
         raise ConfigError(f"{source}: [{section}] {key} must be {typ.__name__}, got {value!r}")
     choices = _CHOICES.get((section, key))
     if choices is not None and value not in choices:
-        raise ConfigError(
-            f"{source}: [{section}] {key} = {value!r} is not one of {sorted(map(str, choices))}")
+        raise ConfigError(f"{source}: [{section}] {key} = {value!r} is not one of "
+                          f"{sorted(map(str, choices))}")
     if typ in (int, float):
         rng = _RANGES.get((section, key), "(-inf, inf)")
         low, high = (float(x) for x in rng[1:-1].split(","))
@@ -237,11 +235,8 @@ def _parse_value(section: str, key: str, typ: type, text: str) -> Any:
     text = text.strip()
     try:
         if typ is bool:
-            low = text.lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
+            if text.lower() in _TRUE + _FALSE:
+                return text.lower() in _TRUE
             raise ValueError(text)
         if typ is int:
             value = float(text)  # accept "8e4" like the TF1 INI files
@@ -276,8 +271,14 @@ class Config:
         """Read an INI file; missing keys keep their defaults, unknown ones are errors."""
         if not os.path.isfile(path):
             raise ConfigError(f"config file not found: {path}")
-        with open(path, "r", encoding="utf-8") as f:
-            return cls.from_string(f.read(), source=path)
+        try:
+            with open(path, "r", encoding="utf-8") as f:
+                text = f.read()
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path} is not a text INI file (not UTF-8)") from None
+        except OSError as e:
+            raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
+        return cls.from_string(text, source=path)
 
     @classmethod
     def from_string(cls, text: str, source: str = "<string>") -> "Config":
@@ -346,10 +347,10 @@ class Config:
         for name in _SECTIONS:
             for key, typ in _field_types(_SECTIONS[name]).items():
                 _check_value(name, key, typ, getattr(getattr(self, name), key), source)
-        ss = self.self_supervision
-        if ss.scale_min > ss.scale_max:
-            raise ConfigError(f"{source}: self_supervision.scale_min = {ss.scale_min!r} > scale_max "
-                              f"= {ss.scale_max!r}; allowed: scale_min <= scale_max")
+        low, high = self.self_supervision.scale_min, self.self_supervision.scale_max
+        if low > high:
+            raise ConfigError(f"{source}: self_supervision.scale_min = {low} > scale_max = {high}; "
+                              f"allowed: scale_min <= scale_max")
         return self
 
     def as_dict(self) -> Dict[str, Dict[str, Any]]:

@@ -8,10 +8,12 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
+    from flow2stereo_tf.cli.paths import check_out_dir
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.networks.model_io import save_model
     from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
 
+    check_out_dir(args.out, "OUT")
     model = load_tf1_checkpoint(args.prefix)
     arch = "selflow" if type(model).__name__ == "SelFlowNet" else "ddflow"
     save_model(model, Config().override({"model.architecture": arch}), args.out)

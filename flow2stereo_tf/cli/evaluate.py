@@ -117,10 +117,15 @@ def row_name(checkpoint: str) -> str:
 
 def run(args) -> int:
     from flow2stereo_tf import load_model
+    from flow2stereo_tf.cli.paths import check_out_dir, check_out_file
     from flow2stereo_tf.data.kitti import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.evaluation.tables import format_table, write_all, write_json
 
+    # Output paths are checked first: a bad one must not cost a whole evaluation.
+    check_out_dir(output_dir(args.checkpoint, args.out))
+    if args.json:
+        check_out_file(args.json, "--json")
     cfg = eval_config(args)
     samples = eval_samples(args.root, args.dataset)
     if args.limit < 0:

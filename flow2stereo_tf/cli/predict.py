@@ -80,26 +80,13 @@ def _inference_args(args) -> dict:
             "resize_method": args.resize_method or cfg.resize_method}
 
 
-def check_out_dir(out: str) -> None:
-    """--out must be a folder or a path that can become one: checked before the model runs."""
-    from flow2stereo_tf.errors import DataError
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise DataError(f"--out {out} is an existing file; give a folder for the outputs")
-    existing = os.path.abspath(out)
-    while not os.path.exists(existing):
-        existing = os.path.dirname(existing)
-    if not os.path.isdir(existing):
-        raise DataError(f"--out {out}: {existing} is a file, so the folder cannot be created")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise DataError(f"--out {out}: no permission to write in {existing}")
-
-
 def run(args) -> int:
     from flow2stereo_tf.data.io import read_image
     from flow2stereo_tf.errors import ShapeError
 
     # Every user mistake is reported before the (slow) model load and inference.
     kw = _inference_args(args)
+    from flow2stereo_tf.cli.paths import check_out_dir
     check_out_dir(args.out)
     image1, image2 = read_image(args.image1), read_image(args.image2)
     if image1.shape != image2.shape:

@@ -45,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("[data] root is empty: --set data.root=/data/kitti")
     if args.limit is not None and args.limit < 1:
         raise ConfigError(f"--limit must be >= 1, got {args.limit}")
+    from flow2stereo_tf.cli.paths import check_out_dir
+    check_out_dir(out_dir)
 
     from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.networks.model_io import load_model

@@ -68,6 +68,8 @@ def default_out_dir(config_path: Optional[str]) -> str:
 def run(args: argparse.Namespace) -> int:
     config = resolve_config(args.config, args.out, args.overrides, args.steps)
     out_dir = args.out or default_out_dir(args.config)
+    from flow2stereo_tf.cli.paths import check_out_dir
+    check_out_dir(out_dir)
     from flow2stereo_tf.training.loop import train
 
     result = train(config, out_dir, progress=not args.no_progress)
