@@ -364,17 +364,13 @@ _TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
 
 def _tristate(value: Any) -> Any:
     if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        low = value.strip().lower()
-        return "true" if low in _TRUE else "false" if low in _FALSE else low
-    return value
+        return _format(value)
+    low = value.strip().lower() if isinstance(value, str) else value
+    return "true" if low in _TRUE else "false" if low in _FALSE else low
 
 
 def _format(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return str(value)
+    return ("true" if value else "false") if isinstance(value, bool) else str(value)
 
 
 CONFIG_FILENAME = "config.ini"
