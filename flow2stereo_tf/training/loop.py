@@ -20,6 +20,9 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
 * **NaN guard.**  A non-finite loss or gradient stops training with
   :class:`TrainingDiverged` before anything is saved, so the last good checkpoint
   stays the latest one.
+* **Faults outside the model** (training/recovery.py): resume skips a damaged newest
+  checkpoint; a full disk while saving, or an input file that cannot be read, ends the
+  run with one-line CheckpointError / DataError (the latter after saving the steps done).
 * **Global-batch scaling.**  Tasks return per-example losses; the step sums them
   over the replica's examples and divides by the GLOBAL batch (``[train]
   batch_size``), and the strategy sums gradients over replicas.  Two replicas x
