@@ -64,7 +64,9 @@ def test_batched_pyramid_equals_per_image_calls(rng):
     both = model([a, b])["full_res"].numpy()
     for i in range(2):
         single = model([a[i:i + 1], b[i:i + 1]])["full_res"].numpy()
-        np.testing.assert_allclose(both[i:i + 1], single, atol=1e-4)
+        # oneDNN picks other kernels for batch 1 and 2 (summation order: ~1e-4 on flows of ~1 px);
+        # an interaction between batch elements would change the flows by O(1).
+        np.testing.assert_allclose(both[i:i + 1], single, atol=1e-3)
 
 
 def test_gradients_reach_every_weight(rng):
