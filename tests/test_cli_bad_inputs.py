@@ -346,10 +346,6 @@ def case_proxies_out_is_a_file(env, tmp):
                 [out], kept=[out, env["model"]])
 
 
-def xfail_bug(reason):
-    return {"marks": pytest.mark.xfail(strict=True, reason=reason)}
-
-
 CASES = [
     # missing files
     pytest.param(case_train_missing_config, id="train-missing-config"),
@@ -377,9 +373,7 @@ CASES = [
     pytest.param(_train_bad_set("model.correlation=fancy", ["correlation"]), id="train-correlation-fancy"),
     pytest.param(case_train_unknown_key_new_run, id="train-unknown-key-new-run-folder"),
     pytest.param(case_train_config_not_text, id="train-config-is-a-binary-file"),
-    pytest.param(case_train_missing_data_root, id="train-missing-data-root", **xfail_bug(
-        "train with a missing [data] root exits 2 naming the root, but the loop has already "
-        "written config.ini, metrics.jsonl and logs/ into the new run folder")),
+    pytest.param(case_train_missing_data_root, id="train-missing-data-root"),
     # outputs in the way
     pytest.param(case_predict_out_is_a_file, id="predict-out-is-a-file"),
     pytest.param(case_export_out_is_a_file, id="export-out-is-a-file"),

@@ -274,6 +274,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         task_type, task_id = worker_role(strategy)
         ckpt_dir = os.path.join(tempfile.gettempdir(), f"flow2stereo_{task_type}_{task_id}", CHECKPOINT_DIR)
 
+    task.check_inputs()  # a missing dataset is reported before anything is written
     with precision_policy(tc.precision):
         with strategy.scope():
             model = task.build_model()

@@ -7,6 +7,7 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.errors import ConfigError
 
 Batch = Dict[str, tf.Tensor]
 Phase = Dict[str, bool]
@@ -61,6 +62,53 @@ class TrainTask:
         Called by the loop only then (it may read every input file in full).
         """
         return None
+
+    def check_inputs(self) -> None:
+        """Raise ConfigError / DataError for missing inputs; the loop calls it before it
+        writes anything into the run folder."""
+
+
+class FourViewTask(TrainTask):
+    """A stage that trains on the 4-view samples under ``[data] root`` (both stages do).
+
+    Args:
+      config: the full config.
+      samples: optional list of 4-view samples; default: discovered under
+        ``[data] root`` and ``splits``.
+    """
+
+    def __init__(self, config: Config, samples=None):
+        super().__init__(config)
+        self._samples = samples
+
+    def samples(self):
+        if self._samples is None:
+            from flow2stereo_tf.data.kitti import find_multiview_samples
+            if not self.config.data.root:
+                raise ConfigError("[data] root is empty: set it to the dataset folder "
+                                  "(e.g. --set data.root=/data/kitti)")
+            self._samples = find_multiview_samples(self.config.data.root, self.config.data.splits)
+        return self._samples
+
+    def check_inputs(self) -> None:
+        self.samples()
+
+    def find_unreadable_input(self):
+        from flow2stereo_tf.data.pipeline import find_unreadable_image
+        return find_unreadable_image(self.samples())
+
+    def summary_images(self, model, batch: Batch) -> Dict[str, np.ndarray]:
+        """Input, flow 1->3 and disparity of pair 1->2 of the first example."""
+        im = {k: batch[k][:1] for k in ("image_1", "image_2", "image_3")}
+        flow_13 = model([im["image_1"], im["image_3"]], training=False)["full_res"][0].numpy()
+        flow_12 = model([im["image_1"], im["image_2"]], training=False)["full_res"][0].numpy()
+        to_uint8 = lambda x: np.clip(np.asarray(x) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        return {
+            "image_1": to_uint8(im["image_1"][0]),
+            "flow_1_3": flow_image(flow_13),
+            # Left-to-right stereo map: disparity d = -u (docs/fidelity.md).
+            "disparity_1_2": disparity_image(-flow_12[..., 0]),
+        }
 
 
 # ----------------------------------------------------------------- helpers

@@ -42,13 +42,11 @@ from __future__ import annotations
 
 from typing import Dict
 
-import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError, ConfigError
-from flow2stereo_tf.training.tasks.base import TrainTask, per_example_losses
-from flow2stereo_tf.training.tasks.teacher import TeacherTask
+from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.views import IMAGE_KEYS, PAIRS, VIEWS, conf_key, flow_key
 
 SEED_KEY = "task_seed"
@@ -120,7 +118,7 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
     return terms
 
 
-class StudentTask(TrainTask):
+class StudentTask(FourViewTask):
     """Stage 2 (``[train] stage = 2``): the student trained with L_s on challenging inputs.
 
     Args:
@@ -137,13 +135,12 @@ class StudentTask(TrainTask):
 
     def __init__(self, config: Config, samples=None, teacher=None,
                  num_cells=None, photometric_weight=None):
-        super().__init__(config)
+        super().__init__(config, samples)
         ss = config.self_supervision
         num_cells = ss.noise_cells if num_cells is None else num_cells
         photometric_weight = ss.weight_photometric if photometric_weight is None else photometric_weight
         if ss.proxy_mode not in ("offline", "online"):
             raise ConfigError(f"[self_supervision] proxy_mode = {ss.proxy_mode!r}: offline or online")
-        self._samples = samples
         self.teacher = teacher
         self.num_cells = int(num_cells)
         self.photometric_weight = float(photometric_weight)
@@ -177,13 +174,10 @@ class StudentTask(TrainTask):
         return model
 
     # ------------------------------------------------------------------- data
-    def samples(self):
-        return TeacherTask.samples(self)
-
     def find_unreadable_input(self):
         from flow2stereo_tf.training.proxies import find_unreadable_proxy
         ss = self.config.self_supervision
-        return TeacherTask.find_unreadable_input(self) or (
+        return super().find_unreadable_input() or (
             find_unreadable_proxy(self.samples(), ss.proxy_dir) if ss.proxy_mode == "offline" else None)
 
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
@@ -278,6 +272,3 @@ class StudentTask(TrainTask):
 
         return per_example_losses(one, replica_batch_size, flows, example["flows"],
                                   example["masks"], student_masks, images)
-
-    def summary_images(self, model, batch) -> Dict[str, np.ndarray]:
-        return TeacherTask.summary_images(self, model, batch)

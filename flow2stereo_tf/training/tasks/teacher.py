@@ -4,25 +4,20 @@ from __future__ import annotations
 import dataclasses
 from typing import Dict
 
-import numpy as np
 import tensorflow as tf
 
-from flow2stereo_tf.config import Config
-from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.training.tasks.base import (
     Batch,
+    FourViewTask,
     Phase,
-    TrainTask,
-    disparity_image,
     fixed_batch,
-    flow_image,
     per_example_losses,
 )
 from flow2stereo_tf.views import IMAGE_KEYS
 
 
 # ----------------------------------------------------------------- stage 1
-class TeacherTask(TrainTask):
+class TeacherTask(FourViewTask):
     """Stage 1: the teacher trained on all 12 cross-view maps of the 4 images.
 
     Loss (paper Eq. 12-16): L = w_p L_p + w_q L_q + w_t L_t with the weights of
@@ -42,30 +37,13 @@ class TeacherTask(TrainTask):
     name = "teacher"
     loss_names = ("photometric", "quadrilateral", "triangle")
 
-    def __init__(self, config: Config, samples=None):
-        super().__init__(config)
-        self._samples = samples
-
     def build_model(self):
         from flow2stereo_tf.networks.model_io import build_model
         return build_model(self.config)
 
-    def samples(self):
-        if self._samples is None:
-            from flow2stereo_tf.data.kitti import find_multiview_samples
-            if not self.config.data.root:
-                raise ConfigError("[data] root is empty: set it to the dataset folder "
-                                  "(e.g. --set data.root=/data/kitti)")
-            self._samples = find_multiview_samples(self.config.data.root, self.config.data.splits)
-        return self._samples
-
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
         from flow2stereo_tf.data.pipeline import train_dataset
         return train_dataset(self.samples(), self.config, seed, batch_size=global_batch_size)
-
-    def find_unreadable_input(self):
-        from flow2stereo_tf.data.pipeline import find_unreadable_image
-        return find_unreadable_image(self.samples())
 
     def phase(self, step: int) -> Phase:
         train, loss = self.config.train, self.config.loss
@@ -119,15 +97,3 @@ class TeacherTask(TrainTask):
             return teacher_loss(views, flows_b, masks_b or None, loss_config)
 
         return per_example_losses(one, replica_batch_size, images, flows, masks or {})
-
-    def summary_images(self, model, batch: Batch) -> Dict[str, np.ndarray]:
-        im = {k: batch[k][:1] for k in ("image_1", "image_2", "image_3")}
-        flow_13 = model([im["image_1"], im["image_3"]], training=False)["full_res"][0].numpy()
-        flow_12 = model([im["image_1"], im["image_2"]], training=False)["full_res"][0].numpy()
-        to_uint8 = lambda x: np.clip(np.asarray(x) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return {
-            "image_1": to_uint8(im["image_1"][0]),
-            "flow_1_3": flow_image(flow_13),
-            # Left-to-right stereo map: disparity d = -u (docs/fidelity.md).
-            "disparity_1_2": disparity_image(-flow_12[..., 0]),
-        }
