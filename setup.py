@@ -6,6 +6,8 @@ package, and forcing one would break users of the other.  Pick the extra.
 """
 from setuptools import find_packages, setup
 
+ONNX = ["tf2onnx>=1.17", "onnxruntime>=1.17"]
+
 setup(
     name="flow2stereo-tf",
     version="0.1.0",
@@ -22,8 +24,9 @@ setup(
     extras_require={
         "cpu": ["tensorflow-cpu>=2.21,<2.22"],
         "gpu": ["tensorflow>=2.21,<2.22"],
-        "test": ["pytest>=7", "pypng>=0.20220715", "scikit-image>=0.22"],
-        "onnx": ["tf2onnx>=1.17", "onnxruntime>=1.17"],
+        "onnx": ONNX,
+        # The test extra includes the ONNX extra so that a fresh clone runs every test.
+        "test": ["pytest>=7", "pypng>=0.20220715", "scikit-image>=0.22"] + ONNX,
     },
     entry_points={"console_scripts": ["flow2stereo=flow2stereo_tf.cli:main"]},
     license="MIT",

@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import re
 import struct
-from typing import Dict, Iterator, Mapping, Optional, Sequence, Tuple
+from typing import Callable, Dict, Iterator, Mapping, Optional, Sequence, Tuple
 
 import tensorflow as tf
 
@@ -175,21 +175,34 @@ def batch_and_prefetch(ds: tf.data.Dataset, batch_size: int) -> tf.data.Dataset:
 
 
 # --------------------------------------------------------------------------- stage 1 training
-def load_and_augment_four_views(paths: Mapping[str, tf.Tensor], seed: tf.Tensor, config: Config) -> Dict[str, tf.Tensor]:
-    """{"image_1".."image_4": path} -> {"image_1".."image_4": float32 [h, w, 3]} augmented."""
+def load_and_augment_four_views(row: Mapping[str, tf.Tensor], seed: tf.Tensor, config: Config,
+                                load_targets: Optional[Callable] = None) -> Dict[str, tf.Tensor]:
+    """{"image_1".."image_4": path, ...} -> {"image_1".."image_4": float32 [h, w, 3], ...} augmented.
+
+    ``load_targets(row, image_shape) -> {"flows": {...}, "masks": {...}}`` (stage 2's teacher
+    proxies) is read before the augmentation, so the crop and flips transform it exactly as
+    the images (flips negate u / v and swap the stereo views: ``data.augment``).
+    """
     d = config.data
-    images = {k: decode_image(paths[k]) for k in IMAGE_KEYS}
-    shape = tf.shape(images["image_1"])
+    example = {"images": {k: decode_image(row[k]) for k in IMAGE_KEYS}}
+    shape = tf.shape(example["images"]["image_1"])
+    if load_targets is not None:
+        example.update(load_targets(row, shape))
     params = augment.draw_augment_params(
         seed, shape[0], shape[1], d.crop_height, d.crop_width,
         d.flip_horizontal, d.flip_vertical, d.channel_permutation)
-    out = augment.augment_example({"images": images}, params)["images"]
-    return {k: to_float(out[k]) for k in IMAGE_KEYS}
+    out = augment.augment_example(example, params)
+    item = {k: to_float(out["images"][k]) for k in IMAGE_KEYS}
+    item.update(out.get("flows", {}))
+    item.update(out.get("masks", {}))
+    return item
 
 
 def train_dataset(samples: Sequence[FourViewSample], config: Config, seed: int,
-                  batch_size: Optional[int] = None) -> tf.data.Dataset:
-    """The stage-1 training stream: an infinite, deterministic tf.data.Dataset.
+                  batch_size: Optional[int] = None, extra_columns: Optional[Mapping] = None,
+                  load_targets: Optional[Callable] = None,
+                  finish: Optional[Callable] = None) -> tf.data.Dataset:
+    """The training stream of both stages: an infinite, deterministic tf.data.Dataset.
 
     Args:
       samples: from :func:`flow2stereo_tf.data.kitti.find_multiview_samples`.
@@ -198,6 +211,11 @@ def train_dataset(samples: Sequence[FourViewSample], config: Config, seed: int,
         per-epoch permutation) and parallel_calls (-1 = AUTOTUNE).
       seed: run seed; the same seed gives the same batches.
       batch_size: default config.train.batch_size.
+      extra_columns: ``{name: [one value per sample]}`` carried next to the image paths
+        (stage 2: the proxy file of each sample).
+      load_targets: see :func:`load_and_augment_four_views` (stage 2: the teacher proxies).
+      finish: ``fn(item, element_seed) -> item`` after the augmentation (stage 2 adds its
+        per-example seed).
     Yields:
       {"image_1".."image_4": float32 [B, crop_height, crop_width, 3] in [0, 1]}, where
       I1/I2 = left/right at t and I3/I4 = left/right at t+1 (also after a horizontal flip).
@@ -211,10 +229,16 @@ def train_dataset(samples: Sequence[FourViewSample], config: Config, seed: int,
         raise DataError("train_dataset: no training samples")
     check_training_images(samples, d.crop_height, d.crop_width)
     columns = {k: [s.paths[i] for s in samples] for i, k in enumerate(IMAGE_KEYS)}
+    columns.update(extra_columns or {})
+
+    def load(index, row):
+        key = element_seed(seed, index)
+        item = load_and_augment_four_views(row, key, config, load_targets)
+        return finish(item, key) if finish is not None else item
+
     ds = epoch_shuffled(columns, seed, shuffle=d.shuffle_buffer > 1)
     calls = tf.data.AUTOTUNE if d.parallel_calls < 1 else d.parallel_calls
-    ds = ds.map(lambda i, paths: load_and_augment_four_views(paths, element_seed(seed, i), config),
-                num_parallel_calls=calls, deterministic=True)
+    ds = ds.map(load, num_parallel_calls=calls, deterministic=True)
     return batch_and_prefetch(ds, batch_size)
 
 

@@ -47,7 +47,7 @@ import tensorflow as tf
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError, ConfigError
 from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
-from flow2stereo_tf.views import IMAGE_KEYS, PAIRS, VIEWS, conf_key, flow_key
+from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
 SEED_KEY = "task_seed"
 _TASK_SEED_PURPOSE = 7919  # fold_in constant: the task seed is independent of the augmentation's
@@ -181,50 +181,31 @@ class StudentTask(FourViewTask):
             find_unreadable_proxy(self.samples(), ss.proxy_dir) if ss.proxy_mode == "offline" else None)
 
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
-        from flow2stereo_tf.data import augment
-        from flow2stereo_tf.data.pipeline import (
-            batch_and_prefetch,
-            check_training_images,
-            decode_image,
-            element_seed,
-            epoch_shuffled,
-            to_float,
-        )
+        """The stage-1 stream (``data.pipeline.train_dataset``) plus, offline, the teacher's
+        12 flows and confidence maps given the same crop and flips, and a per-example seed."""
+        from flow2stereo_tf.data.pipeline import train_dataset
         from flow2stereo_tf.training.proxies import check_proxies, proxy_path, tf_read_proxies
 
-        d, ss = self.config.data, self.config.self_supervision
+        ss = self.config.self_supervision
         samples = list(self.samples())
-        check_training_images(samples, d.crop_height, d.crop_width)
-        columns = {k: [s.paths[i] for s in samples] for i, k in enumerate(IMAGE_KEYS)}
-        offline = ss.proxy_mode == "offline"
-        if offline:
+        extra, load_targets = None, None
+        if ss.proxy_mode == "offline":
             check_proxies(samples, ss.proxy_dir)
-            columns["proxy"] = [proxy_path(ss.proxy_dir, s.name) for s in samples]
+            extra = {"proxy": [proxy_path(ss.proxy_dir, s.name) for s in samples]}
 
-        def load(index, row):
-            key = element_seed(seed, index)
-            example = {"images": {k: decode_image(row[k]) for k in IMAGE_KEYS}}
-            shape = tf.shape(example["images"]["image_1"])
-            if offline:
+            def load_targets(row, image_shape):
                 flows, masks = tf_read_proxies(row["proxy"])
-                tf.debugging.assert_equal(tf.shape(flows)[1:3], shape[:2], message=(
+                tf.debugging.assert_equal(tf.shape(flows)[1:3], image_shape[:2], message=(
                     "teacher proxies and images differ in size (regenerate the proxies)"))
-                example["flows"] = {flow_key(p): flows[k] for k, p in enumerate(PAIRS)}
-                example["masks"] = {conf_key(p): masks[k] for k, p in enumerate(PAIRS)}
-            params = augment.draw_augment_params(
-                key, shape[0], shape[1], d.crop_height, d.crop_width,
-                d.flip_horizontal, d.flip_vertical, d.channel_permutation)
-            out = augment.augment_example(example, params)
-            item = {k: to_float(v) for k, v in out["images"].items()}
-            item.update(out.get("flows", {}))
-            item.update(out.get("masks", {}))
+                return {"flows": {flow_key(p): flows[k] for k, p in enumerate(PAIRS)},
+                        "masks": {conf_key(p): masks[k] for k, p in enumerate(PAIRS)}}
+
+        def finish(item, key):
             item[SEED_KEY] = tf.random.experimental.stateless_fold_in(key, _TASK_SEED_PURPOSE)
             return item
 
-        ds = epoch_shuffled(columns, seed, shuffle=d.shuffle_buffer > 1)
-        calls = tf.data.AUTOTUNE if d.parallel_calls < 1 else d.parallel_calls
-        ds = ds.map(load, num_parallel_calls=calls, deterministic=True)
-        return batch_and_prefetch(ds, global_batch_size)
+        return train_dataset(samples, self.config, seed, global_batch_size, extra, load_targets,
+                             finish)
 
     # ------------------------------------------------------------------- loss
     def targets(self, images: Dict[int, tf.Tensor], batch, batch_size: int):
