@@ -3,20 +3,27 @@
 ``[train] precision = auto`` and ``[train] jit_compile = auto`` (the defaults) resolve here, once
 per run, from CPU features; the rule is a table of measurements, not a guess (docs/performance.md):
 
-==========================  ============================  =====================================
-machine                     precision                     jit_compile (XLA)
-==========================  ============================  =====================================
-CPU with AMX (amx_bf16)     mixed_bfloat16 (64x192 step   off (XLA slowed the bf16 step
-                            1.24x, 384x1280 forward       679 vs 605 ms and the forward 0.88x,
-                            2.7x faster than float32)     and traces 3-4x longer)
-CPU without AMX             float32 (bf16 was 0.93x:      on for runs of >= 1000 steps (the
-                            emulated, slower)             forward was 1.09x faster with XLA;
-                                                          compiling costs ~20 s more, which
-                                                          short runs and tests never win back)
-GPU                         float32 (not yet measured     off (not yet measured here)
-                            here; set mixed_float16 by
-                            hand)
-==========================  ============================  =====================================
+==========================  ==========================  ===================================
+machine                     precision                   jit_compile (XLA)
+==========================  ==========================  ===================================
+CPU with AMX (amx_bf16)     inference: mixed_bfloat16   float32 runs of >= 1000 steps: on
+                            (384x1280 forward 2.7x      (64x192 fp32 step 696 vs 750 ms);
+                            faster, EPE unchanged);     bf16: off (step 679 vs 605 ms)
+                            training: float32 (below)
+CPU without AMX             float32 (bf16 was 0.93x:    float32 runs of >= 1000 steps: on
+                            emulated, slower)           (forward 1.09x faster with XLA)
+GPU                         float32 (not measured       off (not measured here)
+                            here; set mixed_float16
+                            by hand)
+==========================  ==========================  ===================================
+
+XLA compiles for 17-30 s more than the plain graph, which short runs and tests never win back.
+
+Training stays float32 under ``auto`` on every machine: a mixed_bfloat16 teacher did not learn.
+Same recipe, seed and 300 steps on the synthetic world (AMX Xeon): float32 reached flow EPE-noc
+2.75 and D1-all 27.9 %, mixed_bfloat16 stayed at the zero-flow solution (3.87 and 64.8 %),
+although its steps were 1.57x faster (docs/reproduction.md).  bf16 training is still available
+by setting ``precision = mixed_bfloat16``.
 
 Nothing here reads global flags; :func:`cpu_flags` reads ``/proc/cpuinfo`` (empty elsewhere).
 """
@@ -70,10 +77,17 @@ def describe() -> str:
     return f"{cpu_name()} [{' '.join(flags) or 'no AVX-512/AMX flags'}]"
 
 
-def resolve_precision(precision: str, gpu: bool = None) -> str:
-    """``auto`` -> the fastest measured policy for this machine (see the module table)."""
+PURPOSES = ("training", "inference")
+
+
+def resolve_precision(precision: str, gpu: bool = None, purpose: str = "training") -> str:
+    """``auto`` -> the fastest policy measured to give the same results here (module table)."""
+    if purpose not in PURPOSES:
+        raise ValueError(f"purpose must be one of {PURPOSES}, got {purpose!r}")
     if precision != "auto":
         return precision
+    if purpose == "training":
+        return "float32"
     gpu = has_gpu() if gpu is None else gpu
     if gpu:
         return "float32"
@@ -84,7 +98,7 @@ XLA_MIN_STEPS = 1000  # below this, XLA's extra compile time is not won back
 
 
 def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_MIN_STEPS) -> bool:
-    """``auto`` -> XLA only where it measured faster: float32 on a CPU without AMX, long runs."""
+    """``auto`` -> XLA only where it measured faster: float32 on a CPU, runs of >= 1000 steps."""
     if isinstance(jit_compile, bool):
         return jit_compile
     text = str(jit_compile).strip().lower()
@@ -93,10 +107,11 @@ def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_
     if text in ("0", "false", "no", "off"):
         return False
     gpu = has_gpu() if gpu is None else gpu
-    return (not gpu) and precision == "float32" and not has_amx() and steps >= XLA_MIN_STEPS
+    return (not gpu) and precision == "float32" and steps >= XLA_MIN_STEPS
 
 
-def resolve(precision: str, jit_compile, steps: int = XLA_MIN_STEPS) -> Tuple[str, bool]:
+def resolve(precision: str, jit_compile, steps: int = XLA_MIN_STEPS,
+            purpose: str = "training") -> Tuple[str, bool]:
     """(precision, jit_compile) with every ``auto`` replaced by this machine's choice."""
-    p = resolve_precision(precision)
+    p = resolve_precision(precision, purpose=purpose)
     return p, resolve_jit(jit_compile, p, steps=steps)

@@ -13,18 +13,22 @@ def flags(monkeypatch):
     return set_flags
 
 
-@pytest.mark.parametrize("cpu, gpu, precision, jit", [
-    (("avx512f", "amx_bf16", "amx_tile"), False, "mixed_bfloat16", False),  # AMX Xeon
-    (("avx512f", "avx2", "fma"), False, "float32", True),                   # AVX-512, no AMX
-    (("avx2",), False, "float32", True),
-    (("avx512f", "amx_bf16"), True, "float32", False),                      # a GPU machine
+@pytest.mark.parametrize("cpu, gpu, inference", [
+    (("avx512f", "amx_bf16", "amx_tile"), False, "mixed_bfloat16"),  # AMX Xeon
+    (("avx512f", "avx2", "fma"), False, "float32"),                   # AVX-512, no AMX
+    (("avx2",), False, "float32"),
+    (("avx512f", "amx_bf16"), True, "float32"),                       # a GPU machine
 ])
-def test_auto_follows_the_measured_table(flags, cpu, gpu, precision, jit):
+def test_auto_follows_the_measured_table(flags, cpu, gpu, inference):
     flags(*cpu)
-    assert hardware.resolve_precision("auto", gpu=gpu) == precision
-    assert hardware.resolve_jit("auto", precision, gpu=gpu, steps=5000) is jit
-    # short runs (tests, smoke runs) never pay XLA's compile time
-    assert hardware.resolve_jit("auto", precision, gpu=gpu, steps=50) is False
+    assert hardware.resolve_precision("auto", gpu=gpu, purpose="inference") == inference
+    # training is float32 everywhere: a bf16 teacher was measured not to learn
+    assert hardware.resolve_precision("auto", gpu=gpu, purpose="training") == "float32"
+    assert hardware.resolve_precision("auto", gpu=gpu) == "float32"
+    # XLA: float32 on a CPU for long runs only; never for bf16 or on a GPU (not measured)
+    assert hardware.resolve_jit("auto", "float32", gpu=gpu, steps=5000) is (not gpu)
+    assert hardware.resolve_jit("auto", "float32", gpu=gpu, steps=50) is False
+    assert hardware.resolve_jit("auto", "mixed_bfloat16", gpu=gpu, steps=5000) is False
 
 
 def test_explicit_settings_are_never_changed(flags):
@@ -37,7 +41,9 @@ def test_explicit_settings_are_never_changed(flags):
 
 def test_bf16_is_never_picked_without_amx(flags):
     flags("avx512f", "avx512_bf16", "avx512_vnni")  # bf16 instructions, but no AMX tiles
-    assert hardware.resolve_precision("auto", gpu=False) == "float32"
+    assert hardware.resolve_precision("auto", gpu=False, purpose="inference") == "float32"
+    with pytest.raises(ValueError, match="purpose"):
+        hardware.resolve_precision("auto", purpose="serving")
 
 
 def test_config_defaults_are_auto_and_jit_accepts_booleans():
