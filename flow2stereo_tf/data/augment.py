@@ -1,4 +1,5 @@
-"""The TF1 training augmentations (random crop, flips, channel permutation) for 4-view examples.
+"""The TF1 training augmentations (random crop, flips, channel permutation) for 4-view examples,
+and an optional FlowNet-style photometric jitter (off by default; TF1 had none).
 
 An *example* is a nested dict of per-example (unbatched) tensors::
 
@@ -19,8 +20,10 @@ u = -d <= 0).  Flows are renamed with the same swap: the new ``flow_1_2`` is the
 old ``flow_2_1`` (u negated), which is again u = -d <= 0.  TF1 DDFlow flipped image pairs
 of a single camera, where no swap is needed.
 
-All randomness comes from :func:`draw_augment_params`, a pure function of a stateless
-seed, so the same (seed, element index) always gives the same augmentation.
+All randomness comes from :func:`draw_augment_params` (and, when ``[data]
+photometric_augment`` is on, :func:`draw_photometric_params`, FlowNet's photometric jitter:
+shared by the 4 views except for the per-view noise; see the section below), pure functions
+of a stateless seed, so the same (seed, element index) always gives the same augmentation.
 """
 from __future__ import annotations
 
@@ -183,3 +186,86 @@ def photometric_augment(example: Mapping[str, Mapping[str, tf.Tensor]],
 def augment_example(example, params):
     """``photometric_augment(geometric_augment(example))``: the full TF1 training augmentation."""
     return photometric_augment(geometric_augment(example, params), params)
+
+
+# --------------------------------------------------------------------------- photometric jitter
+# The paper (Sec. 4) adopts "similar data augmentation strategy as FlowNet"; TF1 DDFlow has
+# none (crop, flips and channel permutation only), so it is off by default ([data]
+# photometric_augment).  Only FlowNet's photometric part is used:
+#
+# * brightness (additive), contrast (multiplicative about 0.5), per-channel colour scaling and
+#   gamma are drawn ONCE per sample and applied to all 4 views.  L_p compares every view with
+#   every other one (12 maps, left/right and t/t+1); a transform that differed between views
+#   would be a change of appearance the census loss is asked to explain by motion, and the
+#   rig's own right-camera gain difference stays what it is.  So it models a global camera
+#   change.
+# * Gaussian noise: its std is drawn once per sample, its values independently per view
+#   (sensor noise is independent between exposures and cameras).
+# * Values are clipped to [0, 1] after the shared transform and again after the noise.
+#
+# FlowNet's geometric part (per-image rotation, scaling, translation) is left out on purpose:
+# applied per view it breaks rectified stereo (epipolar lines no longer horizontal, the
+# left->right map is no longer (-d, 0)) and the quadrilateral and triangle constraints that
+# tie the 4 views together; applied identically to all views it is already covered by the
+# shared crop and flips above.
+PHOTOMETRIC_KEYS = ("brightness", "contrast", "colour", "gamma", "noise_std", "noise_seeds")
+
+
+def draw_photometric_params(seed, views: int = 4, brightness_std: float = 0.2,
+                            contrast_range=(0.2, 1.4), colour_range=(0.5, 2.0),
+                            gamma_range=(0.7, 1.5), noise_std_max: float = 0.04) -> Dict[str, tf.Tensor]:
+    """One sample's photometric jitter from a [2] stateless seed.
+
+    Returns {"brightness": [], "contrast": [], "colour": [3], "gamma": [], "noise_std": []
+    float32 (shared by the views), "noise_seeds": [views, 2] (one noise seed per view)}.
+    A range (lo, hi) with lo == hi, brightness_std 0 or noise_std_max 0 switches that part off.
+    """
+    for name, (lo, hi) in (("contrast", contrast_range), ("colour", colour_range), ("gamma", gamma_range)):
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"{name} range must satisfy 0 < min <= max, got ({lo}, {hi})")
+    if brightness_std < 0 or noise_std_max < 0:
+        raise ValueError("brightness_std and noise_std_max must be >= 0")
+    s_b, s_c, s_col, s_g, s_n, s_views = tf.unstack(tf.random.experimental.stateless_split(seed, 6))
+    uniform = lambda shape, s, lo, hi: tf.random.stateless_uniform(shape, s, float(lo), float(hi))
+    return {
+        "brightness": tf.random.stateless_normal([], s_b) * float(brightness_std),
+        "contrast": uniform([], s_c, *contrast_range),
+        "colour": uniform([3], s_col, *colour_range),
+        "gamma": uniform([], s_g, *gamma_range),
+        "noise_std": uniform([], s_n, 0.0, noise_std_max),
+        "noise_seeds": tf.random.experimental.stateless_split(s_views, views),
+    }
+
+
+def photometric_jitter_image(image: tf.Tensor, params: Mapping[str, tf.Tensor], view: int) -> tf.Tensor:
+    """[..., 3] float image in [0, 1] -> jittered, in [0, 1].  ``view``: index into noise_seeds.
+
+    Order: contrast about 0.5, colour scale, brightness, clip; gamma; noise (this view's seed), clip.
+    """
+    x = tf.convert_to_tensor(image, tf.float32)
+    x = (x - 0.5) * params["contrast"] + 0.5
+    x = x * params["colour"] + params["brightness"]
+    x = tf.clip_by_value(x, 0.0, 1.0)
+    x = tf.pow(x, params["gamma"])
+    noise = tf.random.stateless_normal(tf.shape(x), params["noise_seeds"][view]) * params["noise_std"]
+    return tf.clip_by_value(x + noise, 0.0, 1.0)
+
+
+def photometric_jitter(images: Mapping[str, tf.Tensor], params: Mapping[str, tf.Tensor]) -> Dict[str, tf.Tensor]:
+    """{"image_1".."image_K": float [H, W, 3] in [0, 1]} -> the same keys, jittered.
+
+    The shared transform is the same for every view; view ``image_k`` gets noise seed k - 1.
+    """
+    out = {}
+    for k, v in images.items():
+        view = int(_VIEW_SUFFIX.match(k).group(2)[1:]) - 1
+        out[k] = photometric_jitter_image(v, params, view)
+    return out
+
+
+def photometric_params_from_config(seed, data_config, views: int = 4) -> Dict[str, tf.Tensor]:
+    """:func:`draw_photometric_params` with the ranges of ``[data]``."""
+    d = data_config
+    return draw_photometric_params(seed, views, d.brightness_std, (d.contrast_min, d.contrast_max),
+                                   (d.colour_min, d.colour_max), (d.gamma_min, d.gamma_max),
+                                   d.noise_std_max)

@@ -193,6 +193,10 @@ def load_and_augment_four_views(row: Mapping[str, tf.Tensor], seed: tf.Tensor, c
         d.flip_horizontal, d.flip_vertical, d.channel_permutation)
     out = augment.augment_example(example, params)
     item = {k: to_float(out["images"][k]) for k in IMAGE_KEYS}
+    if d.photometric_augment:
+        # Its own seed, so the crop / flip / permutation stream is the same with it on or off.
+        jitter_seed = tf.random.experimental.stateless_fold_in(seed, 1)
+        item = augment.photometric_jitter(item, augment.photometric_params_from_config(jitter_seed, d))
     item.update(out.get("flows", {}))
     item.update(out.get("masks", {}))
     return item

@@ -56,6 +56,9 @@ SCALES: Dict[str, CpuScale] = {
     "short": CpuScale(scenes=12, teacher_steps=300, student_steps=60),
     # ``tools/reproduce_ablation.py --scale cpu``
     "cpu": CpuScale(scenes=16, teacher_steps=500, student_steps=120),
+    # ``tools/warm_teacher.py``: an L_p teacher trained long enough for accurate flows, in
+    # TF1's two phases (no masks for the first half, then masks)
+    "warm": CpuScale(scenes=16, teacher_steps=3000, no_occlusion_steps=1500, student_steps=1000),
 }
 
 
