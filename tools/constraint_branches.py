@@ -1,0 +1,119 @@
+"""Stage 1 in the paper's setting: continue one warm L_p teacher with and without L_q / L_t.
+
+    python tools/constraint_branches.py --warm runs/warm_teacher [--steps 1000] [--seeds 0,1,2]
+        [--reductions sum,mean] [--out runs/constraints] [--record docs/runs/stage1_constraints.json]
+
+Branches (masks on, from the warm checkpoint's weights; a fresh optimizer and learning-rate
+schedule per branch): L_p, L_p+L_q, L_p+L_t, L_p+L_q+L_t at the paper's weights (0.1, 0.2), for
+each seed (data order) and each ``loss.geometric_reduction``.  Every branch is a run folder
+under ``--out`` and is evaluated once on the world's KITTI-style pairs; re-running skips what is
+done and resumes an interrupted branch.  The record (``--record``) has the schema
+``{"world", "warm_teacher", "baselines", "branches": [{"loss", "geometric_reduction", "seed",
+"steps", "flow", "stereo"}]}`` plus the mean and spread of each loss / reduction.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+from flow2stereo_tf.config import Config  # noqa: E402
+
+LOSSES = {"L_p": (0.0, 0.0), "L_p+L_q": (0.1, 0.0), "L_p+L_t": (0.0, 0.2),
+          "L_p+L_q+L_t": (0.1, 0.2)}
+REPORTED = {"flow": ("EPE-noc", "EPE-occ", "Fl-noc"), "stereo": ("EPE-noc", "D1-all")}
+
+
+def log(msg):
+    print(f"[branches] {msg}", file=sys.stderr, flush=True)
+
+
+def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: int,
+                  steps: int) -> Config:
+    """The warm teacher's config, continued with masks on and the branch's constraint weights."""
+    w_q, w_t = LOSSES[loss]
+    return warm.override({
+        "train.init_checkpoint": warm_dir, "train.steps": steps, "train.seed": seed,
+        "train.no_occlusion_steps": 0, "train.geometric_start_step": 0,
+        "train.decay_steps": max(steps // 2, 1), "train.checkpoint_every": max(steps // 4, 1),
+        "train.precision": "float32",
+        "loss.weight_quadrilateral": w_q, "loss.weight_triangle": w_t,
+        "loss.geometric_reduction": reduction})
+
+
+def summarise(branches):
+    """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction)."""
+    groups = {}
+    for b in branches:
+        groups.setdefault((b["loss"], b["geometric_reduction"]), []).append(b)
+    out = []
+    for (loss, reduction), rows in sorted(groups.items()):
+        entry = {"loss": loss, "geometric_reduction": reduction, "seeds": len(rows)}
+        for kind, keys in REPORTED.items():
+            for key in keys:
+                values = [r[kind][key] for r in rows]
+                entry[f"{kind} {key} mean"] = statistics.fmean(values)
+                entry[f"{kind} {key} spread"] = max(values) - min(values)
+        out.append(entry)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--warm", required=True, help="the tools/warm_teacher.py output folder")
+    p.add_argument("--out", default="runs/constraints")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--reductions", default="sum,mean")
+    p.add_argument("--losses", default=",".join(LOSSES))
+    p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
+    args = p.parse_args(argv)
+
+    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.evaluation.loop import evaluate_model
+    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.training.loop import train
+
+    warm_dir = os.path.join(os.path.abspath(args.warm), "teacher")
+    with open(os.path.join(os.path.abspath(args.warm), "warm_teacher.json"), encoding="utf-8") as f:
+        warm_record = json.load(f)
+    warm = Config.from_ini(os.path.join(warm_dir, "config.ini"))
+    samples = eval_samples(warm.data.root, "synthetic")
+    out = os.path.abspath(args.out)
+    os.makedirs(out, exist_ok=True)
+    branches = []
+    for reduction in args.reductions.split(","):
+        for seed in (int(s) for s in args.seeds.split(",")):
+            for loss in args.losses.split(","):
+                name = f"{loss.replace('+', '_')}_{reduction}_seed{seed}"
+                run = os.path.join(out, name)
+                done = os.path.join(run, "branch_eval.json")
+                if not os.path.isfile(done):
+                    cfg = branch_config(warm, warm_dir, loss, reduction, seed, args.steps)
+                    log(f"{name}: {args.steps} steps")
+                    train(cfg, run, progress=False, log=log)
+                    metrics = evaluate_model(load_model(run), samples, cfg.eval, dataset="synthetic",
+                                             predictor=name, progress=False)
+                    with open(done, "w", encoding="utf-8") as f:
+                        json.dump({"loss": loss, "geometric_reduction": reduction, "seed": seed,
+                                   "steps": args.steps, "flow": metrics["flow"],
+                                   "stereo": metrics["stereo"]}, f, indent=1, allow_nan=False)
+                with open(done, encoding="utf-8") as f:
+                    branches.append(json.load(f))
+                record = {"world": warm_record.get("world"),
+                          "warm_teacher": warm_record.get("warm_teacher"),
+                          "baselines": warm_record.get("baselines"),
+                          "branches": branches, "summary": summarise(branches)}
+                for path in filter(None, (os.path.join(out, "stage1_constraints.json"), args.record)):
+                    with open(path, "w", encoding="utf-8") as f:
+                        json.dump(record, f, indent=1, allow_nan=False)
+    for row in summarise(branches):
+        log(json.dumps(row))
+
+
+if __name__ == "__main__":
+    main()
