@@ -72,7 +72,9 @@ def main(argv=None):
         "train.precision": "float32", "train.steps": args.steps,
         "train.decay_steps": max(args.steps // 2, 1),
         "train.no_occlusion_steps": min(scale.no_occlusion_steps, args.steps),
-        "train.checkpoint_every": args.eval_every})
+        "train.checkpoint_every": args.eval_every,
+        # resolved once for the whole run (each block below is a shorter train() call)
+        "train.jit_compile": hardware.resolve_jit("auto", "float32", steps=args.steps)})
     base_path = os.path.join(out, "baselines.json")
     baselines = _load(base_path, None)
     if baselines is None:
