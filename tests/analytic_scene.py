@@ -201,28 +201,6 @@ def moving_depth_scene() -> Scene:
 
 # ------------------------------------------------------------- independent numpy helpers
 
-def warp_np(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """TF1 tf_warp rule, vectorised: truncation, clipped corners, weights from clipped corners."""
-    image = np.asarray(image, np.float64)
-    flow = np.asarray(flow, np.float64)
-    b, h, w, _ = image.shape
-    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
-    sx = x[None] + flow[..., 0]
-    sy = y[None] + flow[..., 1]
-    x0 = np.trunc(sx).astype(np.int64)
-    y0 = np.trunc(sy).astype(np.int64)
-    x1, y1 = x0 + 1, y0 + 1
-    x0, x1 = np.clip(x0, 0, w - 1), np.clip(x1, 0, w - 1)
-    y0, y1 = np.clip(y0, 0, h - 1), np.clip(y1, 0, h - 1)
-    n = np.arange(b)[:, None, None]
-    wa = ((x1 - sx) * (y1 - sy))[..., None]
-    wb = ((x1 - sx) * (sy - y0))[..., None]
-    wc = ((sx - x0) * (y1 - sy))[..., None]
-    wd = ((sx - x0) * (sy - y0))[..., None]
-    return (wa * image[n, y0, x0] + wb * image[n, y1, x0]
-            + wc * image[n, y0, x1] + wd * image[n, y1, x1])
-
-
 def psi_np(x, eps=0.01, q=0.4):
     return (np.abs(x) + eps) ** q
 

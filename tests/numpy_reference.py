@@ -6,28 +6,46 @@ plain numpy, slow but obvious.
 import numpy as np
 
 
-def warp_np(image, flow):
-    """tf_warp rule: int32 truncation, clip both corners, weights from clipped corners."""
+def sample_np(image, x, y):
+    """The tf_warp sampling rule at float positions: int truncation, both corners clipped to
+    the image, bilinear weights from the clipped corners.  image [B, H, W, C]; x, y [B, ...]."""
     image = np.asarray(image, np.float64)
+    b, h, w, _ = image.shape
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    x0, y0 = np.trunc(x).astype(np.int64), np.trunc(y).astype(np.int64)  # toward zero, as int32()
+    x1, y1 = x0 + 1, y0 + 1
+    x0, x1 = np.clip(x0, 0, w - 1), np.clip(x1, 0, w - 1)
+    y0, y1 = np.clip(y0, 0, h - 1), np.clip(y1, 0, h - 1)
+    n = np.arange(b).reshape((b,) + (1,) * (x.ndim - 1))
+    wa = ((x1 - x) * (y1 - y))[..., None]
+    wb = ((x1 - x) * (y - y0))[..., None]
+    wc = ((x - x0) * (y1 - y))[..., None]
+    wd = ((x - x0) * (y - y0))[..., None]
+    return (wa * image[n, y0, x0] + wb * image[n, y1, x0]
+            + wc * image[n, y0, x1] + wd * image[n, y1, x1])
+
+
+def bilinear_np(image, xy):
+    """Plain bilinear interpolation of image [H, W, C] at float points xy [N, 2] (x, y), clamped
+    to the image: the ground-truth sampler of the synthetic-world tests.  Unlike the tf_warp
+    rule it has no quirk at the last row / column, which those tests must not see."""
+    image = np.asarray(image, np.float64)
+    h, w = image.shape[:2]
+    x, y = np.clip(xy[:, 0], 0, w - 1), np.clip(xy[:, 1], 0, h - 1)
+    x0 = np.minimum(np.floor(x).astype(int), w - 2)
+    y0 = np.minimum(np.floor(y).astype(int), h - 2)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    return ((image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx) * (1 - fy)
+            + (image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx) * fy)
+
+
+def warp_np(image, flow):
+    """tf_warp: image [B, H, W, C] sampled at p + flow(p) for every pixel p (the one numpy
+    reference of the TF1 warp in the tests)."""
     flow = np.asarray(flow, np.float64)
-    b, h, w, c = image.shape
-    out = np.zeros_like(image)
-    for n in range(b):
-        for y in range(h):
-            for x in range(w):
-                sx = x + flow[n, y, x, 0]
-                sy = y + flow[n, y, x, 1]
-                x0, y0 = int(sx), int(sy)  # Python int() truncates toward zero
-                x1, y1 = x0 + 1, y0 + 1
-                x0, x1 = min(max(x0, 0), w - 1), min(max(x1, 0), w - 1)
-                y0, y1 = min(max(y0, 0), h - 1), min(max(y1, 0), h - 1)
-                wa = (x1 - sx) * (y1 - sy)
-                wb = (x1 - sx) * (sy - y0)
-                wc = (sx - x0) * (y1 - sy)
-                wd = (sx - x0) * (sy - y0)
-                out[n, y, x] = (wa * image[n, y0, x0] + wb * image[n, y1, x0]
-                                + wc * image[n, y0, x1] + wd * image[n, y1, x1])
-    return out
+    _, h, w, _ = flow.shape
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    return sample_np(image, x[None] + flow[..., 0], y[None] + flow[..., 1])
 
 
 def l2n_np(x):

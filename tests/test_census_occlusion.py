@@ -72,7 +72,7 @@ def hamming_np(t1, t2):
 
 
 def occlusion_np(fw, bw, a1=0.01, a2=0.5):
-    from analytic_scene import warp_np
+    from numpy_reference import warp_np
     bw_w = warp_np(bw, fw)
     lsq = lambda x: (x ** 2).sum(-1, keepdims=True)
     return (lsq(fw + bw_w) > a1 * (lsq(fw) + lsq(bw_w)) + a2).astype(np.float32)

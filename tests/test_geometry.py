@@ -8,7 +8,7 @@ from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.networks import all_pairs as AP
 
 import analytic_scene as scene_lib
-from analytic_scene import warp_np
+from numpy_reference import warp_np
 
 
 def test_pairs_and_kinds():

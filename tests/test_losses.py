@@ -11,8 +11,9 @@ from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.ops.warp import warp
 
 import analytic_scene as scene_lib
-from analytic_scene import robust_np, warp_np
+from analytic_scene import robust_np
 from conftest import golden_path
+from numpy_reference import warp_np
 
 PSI0 = 0.01 ** 0.4  # 0.15848931924611134
 CASES = ["ddflow_128x256", "ddflow_100x200"]

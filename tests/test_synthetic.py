@@ -12,6 +12,8 @@ import pytest
 from flow2stereo_tf.data import synthetic as S
 from flow2stereo_tf.errors import ConfigError
 
+from numpy_reference import bilinear_np
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -73,17 +75,6 @@ def brute_correspondence(scene, src, dst):
     zb, fb = brute_trace(scene, *dst, q[inside])
     valid[inside] = (fb == face[inside]) & (np.abs(zb - z[inside]) < 1e-6 * z[inside])
     return (q - xy).reshape(c.height, c.width, 2), valid.reshape(c.height, c.width)
-
-
-def bilinear(img, xy):
-    """Sample img [H, W, C] at float (x, y) [N, 2] (clamped to the border)."""
-    h, w = img.shape[:2]
-    x = np.clip(xy[:, 0], 0, w - 1)
-    y = np.clip(xy[:, 1], 0, h - 1)
-    x0, y0 = np.minimum(np.floor(x).astype(int), w - 2), np.minimum(np.floor(y).astype(int), h - 2)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    return ((img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx) * (1 - fy)
-            + (img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx) * fy)
 
 
 def grid(h, w):
@@ -195,7 +186,7 @@ def test_triangle_and_quadrilateral_identities(scene, sample):
     f = face2[y0, x0]
     interior = (face2[y0, x1] == f) & (face2[y1, x0] == f) & (face2[y1, x1] == f) \
         & sample["valid_2_4"][y0, x0] & sample["valid_2_4"][y1, x1]
-    err = np.linalg.norm(w12 + bilinear(sample["flow_2_4"].astype(float), q) - w14, axis=1)[interior]
+    err = np.linalg.norm(w12 + bilinear_np(sample["flow_2_4"], q) - w14, axis=1)[interior]
     assert interior.sum() > 300 and np.median(err) < 0.01 and np.percentile(err, 95) < 0.1
 
 
@@ -216,7 +207,7 @@ def test_displacements_are_large_and_occlusions_exist(scene, sample):
 # --------------------------------------------------------------------------- photometry
 def warp_backward(img, flow):
     h, w = flow.shape[:2]
-    return bilinear(img.astype(float), grid(h, w) + flow.reshape(-1, 2)).reshape(img.shape)
+    return bilinear_np(img, grid(h, w) + flow.reshape(-1, 2)).reshape(img.shape)
 
 
 def test_warping_right_image_reproduces_left(scene, sample):

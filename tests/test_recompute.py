@@ -1,0 +1,127 @@
+"""``[model] recompute``: tf.recompute_grad around the network's blocks changes memory and
+time only. The same weights give the same flows and the same gradients, the variables
+(names, shapes) stay those of the plain model, and the backward pass really recomputes.
+
+"estimators" gives bit-identical gradients. With "all", Grappler's arithmetic optimizer
+regroups the sums in the warp's gradient across the recompute boundary: float32 rounding,
+which the cancelling bias gradients of this census loss amplify to ~1e-5, as much as the
+plain model's own eager-vs-tf.function difference. So the exact comparison of "all" runs
+with that pass off (in both runs), and the default graph is held to the rounding level."""
+import contextlib
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+import flow2stereo_tf as f2s
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.losses.photometric import census_loss
+from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.networks.model_io import build_model
+from flow2stereo_tf.networks.pwc_net import RECOMPUTE
+from flow2stereo_tf.ops.warp import warp
+
+PAIRS = ((1, 2), (1, 3))
+# Convs the backward pass runs again: 5 x 6 estimator convs + 7 context convs; "all" adds
+# the 12 pyramid convs.
+EXTRA_CONVS = {"none": 0, "estimators": 37, "all": 49}
+
+
+def _signature(model):
+    return [(v.path, tuple(v.shape)) for v in model.variables], \
+        [v.path for v in model.trainable_variables]
+
+
+def _run(recompute, weights, images):
+    """(flows, gradients, Conv2D ops in the traced step) of one census-loss step."""
+    strategy = tf.distribute.get_strategy()  # the default strategy, as [train] strategy = default
+    with strategy.scope():
+        model = f2s.PWCFlow(recompute=recompute)
+        model.set_weights(weights)
+
+    @tf.function(autograph=False)
+    def step():
+        def replica():
+            with tf.GradientTape() as tape:
+                outs = forward_all_pairs(model, images, PAIRS)
+                loss = tf.add_n([census_loss(images[i], warp(images[j], outs[(i, j)]["full_res"]))
+                                 for i, j in PAIRS])
+            return outs, tape.gradient(loss, model.trainable_variables)
+        return strategy.run(replica)
+
+    outs, grads = step()
+    graph = step.get_concrete_function().graph
+    convs = sum(op.type == "Conv2D" for op in graph.get_operations())
+    return outs, grads, convs
+
+
+@contextlib.contextmanager
+def _arithmetic_optimization(on: bool):
+    old = tf.config.optimizer.get_experimental_options().get("arithmetic_optimization", True)
+    tf.config.optimizer.set_experimental_options({"arithmetic_optimization": on})
+    try:
+        yield
+    finally:
+        tf.config.optimizer.set_experimental_options({"arithmetic_optimization": old})
+
+
+@pytest.fixture(scope="module")
+def case():
+    rng = np.random.default_rng(7)
+    images = {v: tf.constant(rng.random((2, 64, 128, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
+    weights = f2s.PWCFlow().get_weights()
+    return images, weights, _run("none", weights, images)
+
+
+def _assert_same(outs, grads, ref_outs, ref_grads, rounding_only=False):
+    """Flows allclose 1e-5; gradients allclose (rtol 1e-4, atol 1e-6), or, for
+    ``rounding_only``, within 2 % in L2 per variable: twice the plain model's own
+    eager-vs-tf.function difference (0.9 %) on this loss at random weights."""
+    for pair in PAIRS:
+        for key, value in ref_outs[pair].items():
+            np.testing.assert_allclose(outs[pair][key].numpy(), value.numpy(), atol=1e-5,
+                                       err_msg=f"{pair} {key}")
+    assert len(grads) == len(ref_grads)
+    for variable, got, want in zip(f2s.PWCFlow().trainable_variables, grads, ref_grads):
+        assert got is not None and float(tf.reduce_max(tf.abs(want))) > 0, variable.path
+        if rounding_only:
+            error = float(tf.norm(got - want) / tf.norm(want))
+            assert error < 2e-2, f"{variable.path}: relative L2 difference {error:.3g}"
+        else:
+            np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-4, atol=1e-6,
+                                       err_msg=variable.path)
+
+
+def test_variables_are_those_of_the_plain_model():
+    reference = _signature(f2s.PWCFlow())
+    for recompute in RECOMPUTE:
+        assert _signature(f2s.PWCFlow(recompute=recompute)) == reference
+    assert _signature(f2s.SelFlowNet(recompute="all")) == _signature(f2s.SelFlowNet())
+    model = build_model(Config().override({"model.recompute": "estimators"}))
+    assert model.recompute == "estimators"
+    assert f2s.PWCFlow.from_config(model.get_config()).recompute == "estimators"
+    with pytest.raises(ConfigError):
+        Config().override({"model.recompute": "everything"})
+    with pytest.raises(ValueError):
+        f2s.PWCFlow(recompute="everything")
+
+
+def test_estimators_same_flows_and_gradients(case):
+    images, weights, (ref_outs, ref_grads, ref_convs) = case
+    outs, grads, convs = _run("estimators", weights, images)
+    _assert_same(outs, grads, ref_outs, ref_grads)
+    # The recomputation is in the graph: each wrapped conv runs a second time.
+    assert convs - ref_convs == EXTRA_CONVS["estimators"]
+
+
+def test_all_same_flows_and_gradients(case):
+    images, weights, (ref_outs, ref_grads, ref_convs) = case
+    with _arithmetic_optimization(False):
+        exact_ref = _run("none", weights, images)
+        outs, grads, convs = _run("all", weights, images)
+    _assert_same(outs, grads, exact_ref[0], exact_ref[1])
+    assert convs - exact_ref[2] == EXTRA_CONVS["all"]
+    # The default graph: equal up to float32 regrouping (the plain model's eager run is as far).
+    outs, grads, _ = _run("all", weights, images)
+    _assert_same(outs, grads, ref_outs, ref_grads, rounding_only=True)
