@@ -50,6 +50,7 @@ _SECTIONS = {
 _CHOICES = {
     ("model", "architecture"): {"ddflow", "selflow"},
     ("model", "correlation"): {"auto", "extract_patches", "shifted", "matmul"},
+    ("model", "recompute"): {"none", "estimators", "all"},
     ("data", "dataset"): {"synthetic", "kitti"},
     ("loss", "photometric"): {"census", "abs_robust"},
     ("loss", "geometric_reduction"): {"sum", "mean"},

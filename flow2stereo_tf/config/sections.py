@@ -16,6 +16,10 @@ class ModelConfig:
     normalize_images: bool = False
     # Cost-volume implementation: "auto", "extract_patches", "shifted" or "matmul".
     correlation: str = "auto"
+    # Recompute activations in the backward pass instead of keeping them (less peak memory,
+    # slower steps; same weights and numbers; docs/performance.md): "none", "estimators" (the
+    # per-level flow estimators and the context network) or "all" (whole levels + pyramid).
+    recompute: str = "none"
 
 
 @dataclass

@@ -45,6 +45,22 @@ def lrelu(x: tf.Tensor):
     return y, grad
 
 
+def checkpointed(fn, on: bool = True):
+    """``fn``, or ``fn`` under ``tf.recompute_grad`` (same weights, same numbers): its inner
+    activations are dropped after the forward pass and recomputed in the backward pass.
+
+    Each output goes through a shape-preserving reshape, whose gradient turns an
+    ``IndexedSlices`` (from a ``tf.gather`` of the output, as ``forward_all_pairs`` does
+    with the pyramid) into the dense tensor that ``tf.recompute_grad`` requires."""
+    if not on:
+        return fn
+    inner = tf.recompute_grad(fn)
+
+    def run(*args):
+        return tf.nest.map_structure(lambda t: tf.reshape(t, tf.shape(t)), inner(*args))
+    return run
+
+
 class FusedConv2D(keras.layers.Conv2D):
     """A Keras Conv2D (same ``kernel``/``bias`` variables and config) whose call is
     ``conv2d -> bias_add [-> lrelu]`` with TensorFlow ops.
@@ -149,14 +165,21 @@ class FeaturePyramid(_ConvStack, keras.layers.Layer):
                 setattr(self, f"conv{level}_{j}", _conv(ch, f"conv{level}_{j}", strides=stride))
                 names.append(f"conv{level}_{j}")
         self._conv_names = tuple(names)
+        # True: each level's two convs run under tf.recompute_grad (PWCFlow recompute = "all").
+        self.recompute_levels = False
 
     def call(self, images):
         features: Dict[int, tf.Tensor] = {}
         x = images
-        for i, conv in enumerate(self.convs):
-            x = conv(x)
-            level = i // 2 + 1
-            if i % 2 == 1 and level >= 2:
+        for level in range(1, 7):
+            convs = self.convs[2 * level - 2:2 * level]
+
+            def run(x, convs=convs):
+                for conv in convs:
+                    x = conv(x)
+                return x
+            x = checkpointed(run, self.recompute_levels)(x)
+            if level >= 2:
                 features[level] = x
         return features
 

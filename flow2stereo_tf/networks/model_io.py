@@ -58,7 +58,8 @@ def build_model(config: Optional[Config] = None):
 
     config = config or Config()
     cls = PWCFlow if config.model.architecture == "ddflow" else SelFlowNet
-    return cls(correlation=config.model.correlation, normalize_images=config.model.normalize_images)
+    return cls(correlation=config.model.correlation, normalize_images=config.model.normalize_images,
+               recompute=config.model.recompute)
 
 
 def architecture_of(model) -> str:

@@ -29,6 +29,7 @@ from flow2stereo_tf.networks.layers import (
     Correlation,
     FeaturePyramid,
     FlowEstimator,
+    checkpointed,
     resolve_correlation,
 )
 from flow2stereo_tf.ops.correlation import l2_normalize
@@ -37,6 +38,10 @@ from flow2stereo_tf.ops.warp import warp
 
 CV_CHANNELS = 81
 OUTPUT_KEYS = tuple(f"level_{level}" for level in LEVELS) + ("refined", "full_res")
+# What runs under tf.recompute_grad (activations dropped after the forward pass and
+# recomputed in the backward pass): nothing; the 5 flow estimators and the context
+# network; or each whole level (warp, cost volume, estimator) and each pyramid level too.
+RECOMPUTE = ("none", "estimators", "all")
 
 
 def standardize_images(images: tf.Tensor) -> tf.Tensor:
@@ -47,6 +52,18 @@ def standardize_images(images: tf.Tensor) -> tf.Tensor:
     """
     mean, var = tf.nn.moments(images, axes=[1, 2], keepdims=True)
     return (images - mean) / tf.sqrt(var + 1e-12)
+
+
+def _flow_first(estimator, on: bool):
+    """``x -> (flow, net)`` of a FlowEstimator, optionally recomputed in the backward pass.
+
+    The flow comes first because ``tf.recompute_grad`` holds the recomputation back
+    until the gradient of the *first* output exists; the ``net`` output of levels 6-3
+    gets none (zeros at once), which would start every recomputation early."""
+    def run(x):
+        net, flow = estimator(x)
+        return flow, net
+    return checkpointed(run, on)
 
 
 def _check_images(images: Sequence[tf.Tensor], count: int) -> list:
@@ -74,8 +91,11 @@ class _PyramidNetwork(keras.Model):
     _correlation_normalizes = False
 
     def __init__(self, correlation: str = "auto", normalize_images: bool = False,
-                 name: str = "pwc", **kwargs):
+                 name: str = "pwc", recompute: str = "none", **kwargs):
         super().__init__(name=name, **kwargs)
+        if recompute not in RECOMPUTE:
+            raise ValueError(f"recompute must be one of {RECOMPUTE}, got {recompute!r}")
+        self.recompute = recompute  # no weights of its own: checkpoints are unaffected
         self.correlation_implementation = resolve_correlation(correlation)
         self._correlation_setting = correlation
         self.normalize_images = bool(normalize_images)
@@ -87,6 +107,7 @@ class _PyramidNetwork(keras.Model):
             setattr(self, f"estimator_level_{level}",
                     FlowEstimator(level, self._estimator_extra + PYRAMID_CHANNELS[level]))
         self.context_network = ContextNetwork(self._context_in)
+        self.feature_extractor.recompute_levels = recompute == "all"
         for layer in [self.feature_extractor, self.context_network] + self.estimators:
             layer.build()
         # Every weight exists now, so count_params() and weight loading work before a call.
@@ -108,7 +129,7 @@ class _PyramidNetwork(keras.Model):
 
     def get_config(self):
         return {"name": self.name, "correlation": self._correlation_setting,
-                "normalize_images": self.normalize_images}
+                "normalize_images": self.normalize_images, "recompute": self.recompute}
 
     @classmethod
     def from_config(cls, config):
@@ -132,15 +153,34 @@ class PWCFlow(_PyramidNetwork):
       correlation: cost-volume implementation ("auto", "extract_patches",
         "shifted", "matmul"); all give the same numbers.
       normalize_images: apply SelFlow's per-image standardisation first.
+      recompute: what the backward pass recomputes instead of keeping (less
+        memory, more time; the same weights and numbers): "none", "estimators"
+        (the 5 flow estimators and the context network) or "all" (each whole
+        level: warp, cost volume and estimator; the context network; each
+        pyramid level). See docs/performance.md.
     """
 
     def __init__(self, correlation: str = "auto", normalize_images: bool = False,
-                 name: str = "pwc_flow", **kwargs):
+                 name: str = "pwc_flow", recompute: str = "none", **kwargs):
         # DDFlow normalises x1 and the warped x2 itself (the normalised x1 also
         # feeds the estimator), so the correlation must not normalise again.
-        super().__init__(correlation, normalize_images, name=name, **kwargs)
+        super().__init__(correlation, normalize_images, name=name, recompute=recompute, **kwargs)
 
     # -------------------------------------------------------------- pieces
+    def _level_step(self, estimator):
+        """``(x1, x2, flow) -> (new flow float32, conv5 features)`` of one level."""
+        estimate_flow = _flow_first(estimator, self.recompute == "estimators")
+
+        def step(x1, x2, flow):
+            # Level 6 warps too (with zero flow): the last row/column go to 0.
+            x1n = l2_normalize(x1)
+            x2n = l2_normalize(warp(x2, flow))
+            cv = self.correlation([x1n, x2n])
+            new_flow, net = estimate_flow(tf.concat([cv, x1n, tf.cast(flow, cv.dtype)], axis=3))
+            # Flows stay float32 between levels under a mixed-precision policy.
+            return tf.cast(new_flow, tf.float32), net
+        return checkpointed(step, self.recompute == "all")
+
     def estimate(self, features_1: Dict[int, tf.Tensor], features_2: Dict[int, tf.Tensor],
                  image_size) -> Dict[str, tf.Tensor]:
         """Coarse-to-fine flow from image 1 to image 2 given both pyramids.
@@ -161,17 +201,11 @@ class PWCFlow(_PyramidNetwork):
                 flow = tf.zeros_like(x1[..., :2], dtype=tf.float32)  # level 6 starts from zero flow
             else:
                 flow = flow_resize(flow, tf.shape(x1)[1:3])
-            # Level 6 warps too (with zero flow): the last row/column go to 0.
-            x2_warped = warp(x2, flow)
-            x1n = l2_normalize(x1)
-            x2n = l2_normalize(x2_warped)
-            cv = self.correlation([x1n, x2n])
-            net, flow = estimator(tf.concat([cv, x1n, tf.cast(flow, cv.dtype)], axis=3))
-            # Flows stay float32 between levels under a mixed-precision policy.
-            flow = tf.cast(flow, tf.float32)
+            flow, net = self._level_step(estimator)(x1, x2, flow)
             outputs[f"level_{level}"] = flow
         context_in = tf.concat([net, tf.cast(flow, net.dtype)], axis=3)
-        refined = tf.cast(self.context_network(context_in), tf.float32) + flow  # residual
+        context = checkpointed(self.context_network, self.recompute != "none")
+        refined = tf.cast(context(context_in), tf.float32) + flow  # residual
         outputs["refined"] = refined
         outputs["full_res"] = flow_resize(refined, image_size)
         return _float32(outputs)
@@ -208,8 +242,8 @@ class SelFlowNet(_PyramidNetwork):
     _correlation_normalizes = True  # SelFlow normalises inside compute_cost_volume
 
     def __init__(self, correlation: str = "auto", normalize_images: bool = False,
-                 name: str = "selflow", **kwargs):
-        super().__init__(correlation, normalize_images, name=name, **kwargs)
+                 name: str = "selflow", recompute: str = "none", **kwargs):
+        super().__init__(correlation, normalize_images, name=name, recompute=recompute, **kwargs)
 
     def estimate(self, features_0, features_1, features_2, image_size):
         """Both flows of the centre frame; mirrors ``pyramid_processing_three_frame``."""
@@ -217,7 +251,9 @@ class SelFlowNet(_PyramidNetwork):
         bw_out: Dict[str, tf.Tensor] = {}
         flow_fw = flow_bw = None
         net_fw = net_bw = None
+        recompute = self.recompute != "none"  # estimators + context ("all": + pyramid levels)
         for level, estimator in zip(LEVELS, self.estimators):
+            estimate_flow = _flow_first(estimator, recompute)
             x0, x1, x2 = features_0[level], features_1[level], features_2[level]
             if flow_fw is None:
                 flow_fw = tf.zeros_like(x1[..., :2], dtype=tf.float32)
@@ -229,14 +265,15 @@ class SelFlowNet(_PyramidNetwork):
             cv_fw = self.correlation([x1, warp(x2, flow_fw)])
             cv_bw = self.correlation([x1, warp(x0, flow_bw)])
             fw, bw = tf.cast(flow_fw, x1.dtype), tf.cast(flow_bw, x1.dtype)
-            net_fw, new_fw = estimator(tf.concat([cv_fw, cv_bw, x1, fw, -bw], axis=3))
-            net_bw, new_bw = estimator(tf.concat([cv_bw, cv_fw, x1, bw, -fw], axis=3))
+            new_fw, net_fw = estimate_flow(tf.concat([cv_fw, cv_bw, x1, fw, -bw], axis=3))
+            new_bw, net_bw = estimate_flow(tf.concat([cv_bw, cv_fw, x1, bw, -fw], axis=3))
             flow_fw, flow_bw = tf.cast(new_fw, tf.float32), tf.cast(new_bw, tf.float32)
             fw_out[f"level_{level}"] = flow_fw
             bw_out[f"level_{level}"] = flow_bw
         fw, bw = tf.cast(flow_fw, net_fw.dtype), tf.cast(flow_bw, net_fw.dtype)
-        refined_fw = tf.cast(self.context_network(tf.concat([net_fw, net_bw, fw, -bw], axis=3)), tf.float32)
-        refined_bw = tf.cast(self.context_network(tf.concat([net_bw, net_fw, bw, -fw], axis=3)), tf.float32)
+        context = checkpointed(self.context_network, recompute)
+        refined_fw = tf.cast(context(tf.concat([net_fw, net_bw, fw, -bw], axis=3)), tf.float32)
+        refined_bw = tf.cast(context(tf.concat([net_bw, net_fw, bw, -fw], axis=3)), tf.float32)
         fw_out["refined"], bw_out["refined"] = refined_fw, refined_bw
         fw_out["full_res"] = flow_resize(refined_fw, image_size)
         bw_out["full_res"] = flow_resize(refined_bw, image_size)
