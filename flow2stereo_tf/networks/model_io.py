@@ -151,44 +151,42 @@ def _mismatch_summary(error: BaseException) -> str:
     return first if len(first) <= 200 else first[:200] + "..."
 
 
-def _try_restore_tf2(prefix: str, config: Config):
-    """(model, "") if the TF2 checkpoint fits ``config``'s architecture, else (None, what does not)."""
-    problem = ""
+def _try_load(config: Config, load: Callable, unreadable: Callable[[Exception], bool], what: str):
+    """(model, "") if ``load(model)`` fits ``config``'s architecture, else (None, what does not);
+    CheckpointError when the file itself cannot be read (``unreadable(error)``)."""
     with _quiet_loading():
         model = build_model(config)
-        unreadable = False
         try:
-            status = tf.train.Checkpoint(model=model).restore(prefix)
-            status.expect_partial().assert_existing_objects_matched()
-        except (AssertionError, ValueError) as e:
-            problem = _mismatch_summary(e)
-        except Exception as e:  # tf.errors.OpError, IndexError ...: a missing or corrupt data file
-            problem, unreadable = _mismatch_summary(e), True
-        status = None
-        if problem:
-            model = None
-    if unreadable:
-        raise CheckpointError(f"cannot read checkpoint {prefix}: {problem}")
-    return model, problem
+            load(model)
+        except Exception as e:
+            if unreadable(e):
+                raise CheckpointError(f"cannot read {what}: {_mismatch_summary(e)}") from None
+            return None, _mismatch_summary(e)
+    return model, ""
+
+
+def _restore_tf2_into(prefix: str):
+    def load(model):
+        status = tf.train.Checkpoint(model=model).restore(prefix)
+        status.expect_partial().assert_existing_objects_matched()
+    return load
+
+
+def _try_restore_tf2(prefix: str, config: Config):
+    """(model, "") if the TF2 checkpoint fits ``config``'s architecture, else (None, what does not)."""
+    # A mismatch raises AssertionError / ValueError; anything else (tf.errors.OpError,
+    # IndexError ...) is a missing or corrupt data file.
+    return _try_load(config, _restore_tf2_into(prefix),
+                     lambda e: not isinstance(e, (AssertionError, ValueError)),
+                     f"checkpoint {prefix}")
 
 
 def _try_load_weights(weights: str, config: Config):
     """(model, "") if the Keras weights file fits ``config``'s architecture, else (None, why)."""
-    problem = ""
-    with _quiet_loading():
-        model = build_model(config)
-        unreadable = False
-        try:
-            model.load_weights(weights)
-        except OSError as e:  # h5py: not an HDF5 file, truncated
-            problem, unreadable = _mismatch_summary(e), True
-        except Exception as e:  # Keras raises ValueError, KeyError ... for weights of another model
-            problem = _mismatch_summary(e)
-        if problem:
-            model = None
-    if unreadable:
-        raise CheckpointError(f"cannot read weights file {weights}: {problem}")
-    return model, problem
+    # h5py raises OSError for a file that is not HDF5 or is truncated; Keras raises ValueError,
+    # KeyError ... for the weights of another model.
+    return _try_load(config, lambda model: model.load_weights(weights),
+                     lambda e: isinstance(e, OSError), f"weights file {weights}")
 
 
 def _load_checked(attempt: Callable[[Config], Tuple[object, str]], what: str, config: Config,
