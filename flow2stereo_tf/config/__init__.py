@@ -72,7 +72,7 @@ _RANGE_GROUPS = (
      "keep_checkpoints; self_supervision: patch_height patch_width noise_cells"),
     ("[0, inf)", "data: shuffle_buffer brightness_std noise_std_max; loss: weight_photometric weight_quadrilateral weight_triangle "
      "occ_alpha1 occ_alpha2 weight_self_supervision; train: steps no_occlusion_steps geometric_start_step "
-     "checkpoint_every log_every image_summary_every; self_supervision: noise_regions noise_std "
+     "checkpoint_every log_every image_summary_every micro_batch_size; self_supervision: noise_regions noise_std "
      "weight_photometric; eval: height width"),
     ("(0, inf)", "data: contrast_min contrast_max colour_min colour_max gamma_min gamma_max; "
      "loss: robust_epsilon robust_q; train: learning_rate epsilon decay_rate"),
@@ -228,6 +228,10 @@ class Config:
             if low > high:
                 raise ConfigError(f"{source}: {section}.{lo} = {low} > {hi} = {high}; "
                                   f"allowed: {lo} <= {hi}")
+        micro, batch = self.train.micro_batch_size, self.train.batch_size
+        if micro and batch % micro:
+            raise ConfigError(f"{source}: train.micro_batch_size = {micro} must divide "
+                              f"train.batch_size = {batch} (or be 0 = the whole batch)")
         return self
 
     def as_dict(self) -> Dict[str, Dict[str, Any]]:

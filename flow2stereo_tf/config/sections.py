@@ -81,6 +81,11 @@ class LossConfig:
 class TrainConfig:
     stage: int = 1
     batch_size: int = 1
+    # Examples per forward/backward pass; gradients of the passes are summed before the one
+    # optimizer update, so any value gives the same step up to rounding (the losses are
+    # per-example).  0 = the whole per-replica batch at once.  Smaller = less memory, and
+    # at large crops about the same speed (docs/performance.md).
+    micro_batch_size: int = 0
     steps: int = 400000
     learning_rate: float = 1e-4
     beta1: float = 0.9

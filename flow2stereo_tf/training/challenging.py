@@ -272,14 +272,16 @@ def random_noise(example: Mapping, seeds: tf.Tensor, probability: float = 0.5,
 
 # ----------------------------------------------------------------------------- all three
 def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
-                          num_cells: Optional[int] = None
+                          num_cells: Optional[int] = None, batch_seed: Optional[tf.Tensor] = None
                           ) -> Tuple[Example, Dict[int, tf.Tensor]]:
     """crop -> scale -> noise with the probabilities and ranges of ``[self_supervision]``.
 
     Args:
       example: a proxy example (static batch size B).
-      seeds: [B, 2] int per-example seeds; the batch-level draws (crop window, scale
-        factor) use ``seeds[0]``.
+      seeds: [B, 2] int per-example seeds.
+      batch_seed: [2] int seed of the batch-level draws (crop window, scale factor: the
+        examples of a batch share one size); default ``seeds[0]``.  The student passes the
+        whole batch's seed, so a micro-batch draws what the whole batch would.
       config: a SelfSupervisionConfig or a Config (its ``self_supervision``); None = defaults.
       num_cells: Voronoi cells of the superpixel noise (default ``noise_cells``).
     Returns:
@@ -290,7 +292,7 @@ def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
 
     c = getattr(config, "self_supervision", config) if config is not None else SelfSupervisionConfig()
     seeds = tf.cast(seeds, tf.int64)
-    batch_seed = seeds[0]
+    batch_seed = seeds[0] if batch_seed is None else tf.cast(batch_seed, tf.int64)
     out = example
     if c.crop_probability > 0:
         out = random_crop(out, _sub(batch_seed, 1), c.patch_height, c.patch_width, c.crop_probability)

@@ -63,6 +63,7 @@ from flow2stereo_tf.training.logs import (
     write_image,
     write_scalar,
 )
+from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
 from flow2stereo_tf.training.optimizer import learning_rate_at, learning_rate_tensor, make_optimizer
 from flow2stereo_tf.training.precision import precision_policy
 from flow2stereo_tf.training.recovery import INPUT_ERRORS, input_failure, save_checkpoint, set_aside_damaged
@@ -128,6 +129,7 @@ class _Stepper:
         self.step_var, self.strategy, self.train_config = step_var, strategy, train_config
         self.global_batch = int(train_config.batch_size)
         self.replica_batch = global_to_replica_batch(self.global_batch, strategy)
+        self.micro_batch = micro_batch_size(train_config.micro_batch_size, self.replica_batch)
         self.loss_scaled = isinstance(optimizer, keras.optimizers.LossScaleOptimizer)
         self._fns: Dict[tuple, Callable] = {}
 
@@ -143,7 +145,7 @@ class _Stepper:
 
         def loss_and_grads(batch):
             with tf.GradientTape() as tape:
-                per_example = task.per_example_losses(model, batch, phase, self.replica_batch)
+                per_example = task.per_example_losses(model, batch, phase, self.micro_batch)
                 # Sum over this replica's examples / GLOBAL batch: replicas then add up.
                 terms = {k: tf.reduce_sum(v) / self.global_batch for k, v in per_example.items()}
                 loss = terms["total"]
@@ -156,7 +158,8 @@ class _Stepper:
             loss_and_grads = tf.function(loss_and_grads, jit_compile=True, autograph=False)
 
         def replica_step(batch):
-            terms, grads = loss_and_grads(batch)
+            terms, grads = accumulate_micro_batches(loss_and_grads, batch, self.replica_batch,
+                                                    self.micro_batch)
             pairs = [(g, v) for g, v in zip(grads, variables) if g is not None]
             # With dynamic loss scaling an overflow is expected and skipped by the
             # optimizer; otherwise a non-finite gradient means divergence.

@@ -50,6 +50,10 @@ from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
 SEED_KEY = "task_seed"
+# [B, 2]: every row the seed of the whole batch's first example; the batch-level draws of the
+# challenging transform use it, so a micro-batch ([train] micro_batch_size) of the batch draws
+# the same crop window and scale as the whole batch.
+BATCH_SEED_KEY = "task_batch_seed"
 _TASK_SEED_PURPOSE = 7919  # fold_in constant: the task seed is independent of the augmentation's
 
 
@@ -204,8 +208,11 @@ class StudentTask(FourViewTask):
             item[SEED_KEY] = tf.random.experimental.stateless_fold_in(key, _TASK_SEED_PURPOSE)
             return item
 
+        def share_batch_seed(batch):
+            return {**batch, BATCH_SEED_KEY: tf.tile(batch[SEED_KEY][:1], [global_batch_size, 1])}
+
         return train_dataset(samples, self.config, seed, global_batch_size, extra, load_targets,
-                             finish)
+                             finish).map(share_batch_seed).prefetch(tf.data.AUTOTUNE)
 
     # ------------------------------------------------------------------- loss
     def targets(self, images: Dict[int, tf.Tensor], batch, batch_size: int):
@@ -230,8 +237,9 @@ class StudentTask(FourViewTask):
         images = {v: tf.ensure_shape(batch[f"image_{v}"], [batch_size, None, None, 3]) for v in VIEWS}
         flows, masks = self.targets(images, batch, batch_size)
         seeds = tf.ensure_shape(batch[SEED_KEY], [batch_size, 2])
+        batch_seed = batch[BATCH_SEED_KEY][0] if BATCH_SEED_KEY in batch else None
         return challenging_transform({"images": images, "flows": flows, "masks": masks}, seeds,
-                                     self.config, self.num_cells)
+                                     self.config, self.num_cells, batch_seed)
 
     def per_example_losses(self, model, batch, phase, replica_batch_size: int) -> Dict[str, tf.Tensor]:
         from flow2stereo_tf.losses.confidence import confidence_masks
