@@ -15,7 +15,7 @@ import tensorflow as tf
 
 import flow2stereo_tf as f2s
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.training.precision import precision_policy
+from flow2stereo_tf.networks.precision import precision_policy
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -55,3 +55,55 @@ def test_config_defaults_are_auto_and_jit_accepts_booleans():
         Config().override({"train.jit_compile": "sometimes"})
     with pytest.raises(ConfigError, match="precision"):
         Config().override({"train.precision": "bfloat16"})
+
+
+# ------------------------------------------------------------------ inference
+@pytest.fixture(scope="module")
+def model_folder(tmp_path_factory):
+    import keras
+
+    from flow2stereo_tf.networks.model_io import build_model, save_model
+    keras.utils.set_random_seed(1)
+    folder = tmp_path_factory.mktemp("model")
+    save_model(build_model(), None, str(folder))
+    return str(folder)
+
+
+@pytest.mark.parametrize("cpu, expected", [(("avx512f", "amx_bf16"), "bfloat16"),
+                                           (("avx512f", "avx2"), "float32")])
+def test_load_model_auto_picks_the_inference_precision_of_the_machine(flags, monkeypatch,
+                                                                      model_folder, cpu, expected):
+    import keras
+
+    from flow2stereo_tf.networks.model_io import load_model
+    flags(*cpu)
+    monkeypatch.setattr(hardware, "has_gpu", lambda: False)
+    model = load_model(model_folder, precision="auto")
+    assert model.feature_extractor.conv1_1.compute_dtype == expected
+    assert all(w.dtype == "float32" for w in model.weights)
+    assert keras.mixed_precision.global_policy().name == "float32"  # restored after loading
+
+
+def test_bf16_model_gives_the_float32_flow_up_to_bf16_rounding(model_folder):
+    import numpy as np
+    import tensorflow as tf
+
+    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.serving.saved_model import with_correlation
+    rng = np.random.default_rng(0)
+    a, b = (tf.constant(rng.random((1, 64, 128, 3), dtype=np.float32)) for _ in range(2))
+    ref = load_model(model_folder)([a, b])["full_res"].numpy()
+    bf16 = load_model(model_folder, precision="mixed_bfloat16")
+    flow = bf16([a, b])["full_res"]
+    assert flow.dtype == tf.float32
+    scale = np.abs(ref).mean()
+    assert scale > 0 and np.abs(flow.numpy() - ref).mean() < 0.05 * scale  # bf16: 8-bit mantissa
+    assert np.abs(flow.numpy() - ref).max() > 0  # it did compute in bf16
+    clone = with_correlation(bf16, "shifted")  # the export's copy keeps the policy
+    assert clone.feature_extractor.conv1_1.compute_dtype == "bfloat16"
+
+
+def test_load_model_rejects_an_unknown_precision(model_folder):
+    from flow2stereo_tf.networks.model_io import load_model
+    with pytest.raises(ValueError, match="precision"):
+        load_model(model_folder, precision="float16")

@@ -29,7 +29,9 @@ leaves out whole groups:
                 with 12 independent pair calls, ``stage1_speedup_S``, at --train-size and
                 --small-train-size; both step rows carry ``peak_mb`` (group ``peak_mb``
                 in --skip turns that measurement off);
-* ``stage2``    ``stage2_step_fp32_S``: one stage-2 student step at batch 4;
+* ``stage2``    ``stage2_step_fp32_S``: one stage-2 student step at batch 4 in one pass,
+                ``stage2_step_micro1_fp32_S`` in 4 passes of 1 (``train.micro_batch_size
+                = 1``), at each --stage2-size, with ``peak_mb`` (subprocess ru_maxrss);
 * ``data``      ``data_pipeline_bB_S`` (``_pP_`` for data.parallel_calls P): tf.data
                 training pipeline samples/s on a temporary tree of --data-scenes KITTI-size
                 (375x1242) multi-view scenes, --train-size crops; ``data_consumption_S``
@@ -319,8 +321,12 @@ def tf_peak_mb(step):
 
 def rss_peak_mb(size, shared: bool) -> "float | None":
     """ru_maxrss growth (MB) over one stage-1 step, in a fresh subprocess (``--peak-child``)."""
-    cmd = [sys.executable, os.path.abspath(__file__), "--peak-child",
-           f"{'shared' if shared else 'separate'}:{sid(size)}"]
+    return run_peak_child(f"{'shared' if shared else 'separate'}:{sid(size)}")
+
+
+def run_peak_child(spec: str) -> "float | None":
+    """PEAK_MB printed by ``bench.py --peak-child SPEC`` in a fresh subprocess."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--peak-child", spec]
     res = subprocess.run(cmd, capture_output=True, text=True)
     for line in reversed(res.stdout.splitlines()):
         if line.startswith("PEAK_MB "):
@@ -329,11 +335,23 @@ def rss_peak_mb(size, shared: bool) -> "float | None":
     return None
 
 
+def _rss_now_kib() -> int:
+    """Resident set size now (KiB, Linux /proc); the peak's baseline (ru_maxrss may already
+    be higher from building the model, which would hide a small step's peak)."""
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
 def peak_child(spec: str) -> int:
     kind, _, size = spec.partition(":")
+    if kind.startswith("stage2-"):
+        return stage2_peak_child(int(kind.split("-")[1]), parse_size(size, "--peak-child"))
     model, images = _stage1_setup("", parse_size(size, "--peak-child"))
     step = stage1_step(model, images, kind == "shared", keras.optimizers.Adam(1e-4))
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    before = _rss_now_kib()
     for _ in range(2):  # the traced first call and a steady-state one
         step().numpy()
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -342,7 +360,8 @@ def peak_child(spec: str) -> int:
 
 
 PEAK_METHOD = {"tf": "tf.config.experimental.get_memory_info peak over the step, in process",
-               "rss": "resource.getrusage ru_maxrss growth over the first two steps, fresh subprocess per size"}
+               "rss": "resource.getrusage ru_maxrss after the first two steps minus VmRSS before them, "
+                      "fresh subprocess per row"}
 
 
 def stage1_ids(args):
@@ -393,10 +412,17 @@ def stage1_rows(args, want, sizes, meta):
     return rows, rate
 
 
-def stage2_rows(args, want):
-    from flow2stereo_tf.training.tasks.student import SEED_KEY, StudentTask
+STAGE2_MICRO = {"stage2_step_fp32": 0, "stage2_step_micro1_fp32": 1}
+
+
+def stage2_ids(args):
+    return [f"{k}_{sid(s)}" for s in args.stage2_size for k in STAGE2_MICRO]
+
+
+def _stage2_setup(checkpoint, size):
+    from flow2stereo_tf.training.tasks.student import BATCH_SEED_KEY, SEED_KEY, StudentTask
     from flow2stereo_tf.views import PAIRS, conf_key, flow_key
-    h, w = args.train_size
+    h, w = size
     # The paper's patch/crop ratio (224x640 of 320x896), so smaller crops still crop.
     ph, pw = max(16, h * 7 // 10 // 16 * 16), max(16, w * 5 // 7 // 16 * 16)
     cfg = Config().override({"train.stage": 2, "train.batch_size": 4,
@@ -405,26 +431,69 @@ def stage2_rows(args, want):
                              "self_supervision.init_from_teacher": False,
                              "self_supervision.noise_probability": 1.0,
                              "self_supervision.scale_probability": 0.0})
-    task = StudentTask(cfg)
-    model = _model(args.checkpoint)
-    opt = keras.optimizers.Adam(1e-4)
     batch = {f"image_{v}": tf.random.uniform([4, h, w, 3], seed=v) for v in range(1, 5)}
     for p in PAIRS:
         batch[flow_key(p)] = tf.random.normal([4, h, w, 2])
         batch[conf_key(p)] = tf.ones([4, h, w, 1])
     batch[SEED_KEY] = tf.random.uniform([4, 2], maxval=2 ** 30, dtype=tf.int64)
+    batch[BATCH_SEED_KEY] = tf.tile(batch[SEED_KEY][:1], [4, 1])
+    return StudentTask(cfg), _model(checkpoint), batch, (ph, pw)
+
+
+def stage2_step(task, model, batch, micro: int, opt):
+    """One student step at batch 4 in passes of ``micro`` examples (0 = one pass), as the loop
+    runs it (``training.micro_batch.accumulate_micro_batches``)."""
+    from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
+    micro = micro_batch_size(micro, 4)
+    variables = model.trainable_variables
+
+    def loss_and_grads(chunk):
+        with tf.GradientTape() as tape:
+            loss = tf.reduce_sum(task.per_example_losses(model, chunk, {}, micro)["total"]) / 4.0
+        return {"total": loss}, tape.gradient(loss, variables)
 
     @tf.function(autograph=False)
     def step():
-        with tf.GradientTape() as tape:
-            loss = tf.reduce_mean(task.per_example_losses(model, batch, {}, 4)["total"])
-        grads = tape.gradient(loss, model.trainable_variables)
-        opt.apply_gradients(zip(grads, model.trainable_variables))
-        return loss
+        terms, grads = accumulate_micro_batches(loss_and_grads, batch, 4, micro)
+        opt.apply_gradients(zip(grads, variables))
+        return terms["total"]
 
-    ms = median_ms(step, max(2, args.repeats // 2), warmup=1)
-    return [row(f"stage2_step_fp32_{h}x{w}", f"stage-2 step batch 4, {h}x{w} crop -> {ph}x{pw} patch, 12 pairs",
-                ms=ms, value=4e3 / ms, unit="samples/s")]
+    return step
+
+
+def stage2_peak_child(micro: int, size) -> int:
+    task, model, batch, _ = _stage2_setup("", size)
+    step = stage2_step(task, model, batch, micro, keras.optimizers.Adam(1e-4))
+    before = _rss_now_kib()
+    for _ in range(2):
+        step().numpy()
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(f"PEAK_MB {(after - before) / 1024:.1f}")
+    return 0
+
+
+def stage2_rows(args, want):
+    rows = []
+    for size in args.stage2_size:
+        s = sid(size)
+        ids = [k for k in STAGE2_MICRO if want(f"{k}_{s}")]
+        if not ids:
+            continue
+        task, model, batch, (ph, pw) = _stage2_setup(args.checkpoint, size)
+        opt = keras.optimizers.Adam(1e-4)
+        steps = {k: stage2_step(task, model, batch, STAGE2_MICRO[k], opt) for k in ids}
+        times = interleaved_ms(steps, max(2, args.repeats // 2), warmup=1)
+        gflop = 3 * pwc_flops(ph, pw, pairs=12) * 4 / 1e9  # the student sees the patches
+        for k in ids:
+            peak = None
+            if "peak_mb" not in args.skip_set:
+                peak = run_peak_child(f"stage2-{STAGE2_MICRO[k]}:{s}")
+            what = "one pass" if not STAGE2_MICRO[k] else "4 passes of 1 (train.micro_batch_size = 1)"
+            rows.append(row(f"{k}_{s}", f"stage-2 step batch 4, {s} crop -> {ph}x{pw} patch, {what}",
+                            ms=times[k], gflops=gflop / (times[k] / 1e3), peak_mb=peak,
+                            value=4e3 / times[k], unit="samples/s"))
+        del model, steps
+    return rows
 
 
 def _data_tag(batch, parallel):
@@ -532,6 +601,8 @@ def main():
                    help="stage-1/2 step size and tf.data crop")
     p.add_argument("--small-train-size", type=_sizes_arg("--small-train-size"),
                    default=[(128, 384), (64, 192)], help="more stage-1 step sizes, comma-separated")
+    p.add_argument("--stage2-size", type=_sizes_arg("--stage2-size"), default=[(128, 384), (320, 896)],
+                   help="stage-2 step sizes (batch 4, whole and in micro-batches of 1)")
     p.add_argument("--correlations", type=_list_arg(choices=CORRELATIONS), default=["shifted", "extract_patches"],
                    help="cost volumes with forward rows of their own (fp32 and bf16), besides matmul "
                         f"and auto; of {','.join(CORRELATIONS)}")
@@ -587,7 +658,7 @@ def main():
         if want.group("stage1", stage1_ids(args)):
             r, train_rate = stage1_rows(args, want, stage1_sizes(args), meta)
             add(r)
-        if want.group("stage2", [f"stage2_step_fp32_{sid(args.train_size)}"]):
+        if want.group("stage2", stage2_ids(args)):
             add(stage2_rows(args, want))
         if want.group("data", data_ids(args)):
             add(data_rows(args, want, train_rate))

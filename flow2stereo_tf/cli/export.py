@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "height rounded up to a multiple of 64)")
     parser.add_argument("--width", type=int, default=0,
                         help="fixed inference width, a multiple of 64 (default 0: rounded up)")
+    parser.add_argument("--precision", choices=("float32", "mixed_bfloat16", "mixed_float16", "auto"),
+                        default="float32",
+                        help="compute precision baked into the export (default float32, right for "
+                             "any server; mixed_bfloat16 for CPUs with AMX; auto = this machine's "
+                             "fastest: see model.json's recommended_precision)")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default="bilinear",
                         help="resize to and from the inference size (default bilinear, as predict)")
     parser.add_argument("--no-keras-weights", action="store_true",
@@ -64,9 +69,13 @@ def run(args) -> int:
         require_tf2onnx()  # the install hint now, not after loading the model
         if os.path.isdir(args.out):
             raise Flow2StereoError(f"--out {args.out} is a folder; give the .onnx file to write")
+        if args.precision not in ("float32", "auto"):
+            raise Flow2StereoError("--format onnx exports float32 (ONNX Runtime's CPU kernels have "
+                                   "no bfloat16 convolutions); drop --precision")
     elif args.opset is not None:
         raise Flow2StereoError("--opset applies to --format onnx only")
-    model = load_model(args.checkpoint)
+    model = load_model(args.checkpoint,
+                       precision="float32" if args.format == "onnx" else args.precision)
     config = config_near(model_folder(args.checkpoint))  # a SavedModel's is in its assets/
     if args.format == "onnx":
         path = _run_onnx(model, config, args, size)
@@ -77,4 +86,6 @@ def run(args) -> int:
                              with_weights=not args.no_keras_weights)
     print(f"savedmodel  {out}")
     print("signatures  flow, flow_uint8, disparity, disparity_uint8 (serving_default = flow)")
+    print(f"precision   {model.dtype_policy.name} (for CPUs with AMX export with --precision "
+          "mixed_bfloat16; float32 elsewhere)")
     return 0

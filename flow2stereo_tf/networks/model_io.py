@@ -302,8 +302,13 @@ def model_folder(path: str) -> str:
                           f"(no assets/{WEIGHTS_FILENAME})")
 
 
-def load_model(path: str):
+def load_model(path: str, precision: str = "float32"):
     """Load a model from any of our formats or a TF1 checkpoint.
+
+    ``precision``: the Keras policy the model computes in: ``float32`` (default, the
+    reference numbers), ``mixed_bfloat16``, ``mixed_float16``, or ``auto`` = the fastest
+    measured for inference on this machine (``hardware.resolve_precision``: bf16 on CPUs
+    with AMX, float32 elsewhere).  Variables stay float32 and flows come back float32.
 
     ``path`` may be a model folder (``model.weights.h5``), a training run folder
     (latest checkpoint in ``checkpoints/``), a CheckpointManager folder, a TF2
@@ -313,7 +318,18 @@ def load_model(path: str):
 
     Raises:
       CheckpointError: nothing loadable at ``path``, or the weights do not fit.
+      ValueError: an unknown ``precision``.
     """
+    from flow2stereo_tf.hardware import PRECISIONS, resolve_precision
+    from flow2stereo_tf.networks.precision import precision_policy
+
+    if precision != "auto" and precision not in PRECISIONS:
+        raise ValueError(f"precision must be auto or one of {PRECISIONS}, got {precision!r}")
+    with precision_policy(resolve_precision(precision, purpose="inference")):
+        return _load_any(path)
+
+
+def _load_any(path: str):
     from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
 
     path = model_folder(path)

@@ -81,8 +81,10 @@ def with_correlation(model, implementation: Optional[str]):
     """
     if implementation is None or model.correlation_implementation == implementation:
         return model
-    clone = type(model)(correlation=implementation, normalize_images=model.normalize_images,
-                        name=model.name)
+    from flow2stereo_tf.networks.precision import precision_policy
+    with precision_policy(model.dtype_policy.name):  # a bf16 model stays bf16
+        clone = type(model)(correlation=implementation, normalize_images=model.normalize_images,
+                            name=model.name)
     clone.set_weights(model.get_weights())
     return clone
 
@@ -235,8 +237,20 @@ def export_metadata(model, config: Config, size, resize_method: str, with_weight
         "disparity": "max(-u, 0) of the left->right flow",
         "keras_weights": WEIGHTS_FILENAME if with_weights else None,
         "normalize_images": bool(model.normalize_images),
+        "precision": model.dtype_policy.name,
+        "recommended_precision": RECOMMENDED_PRECISION,
         "config": config.to_string() if config is not None else None,
     }
+
+
+# What to export for which server (docs/performance.md; hardware.py's table).  A SavedModel
+# keeps the compute dtype it was exported with, so it is a choice for the serving machine.
+RECOMMENDED_PRECISION = {
+    "cpu_with_amx": "mixed_bfloat16 (export --precision mixed_bfloat16: 384x1280 forward 2.7x "
+                    "faster than float32 on an AMX Xeon, EPE change documented in docs/performance.md)",
+    "cpu_without_amx": "float32 (bfloat16 is emulated there: 0.93x)",
+    "gpu": "float32 (mixed_float16 not measured by this project)",
+}
 
 
 def _write_assets(folder: str, model, config: Config, meta: dict, with_weights: bool):

@@ -1,4 +1,4 @@
-"""The Keras mixed-precision policy named by ``[train] precision``, as a context manager."""
+"""The Keras mixed-precision policy a model is built under (``[train] precision``, ``load_model(precision=)``)."""
 from __future__ import annotations
 
 import contextlib
