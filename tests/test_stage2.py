@@ -111,7 +111,7 @@ def test_v4_adds_the_geometric_terms_and_v3_does_not():
         assert StudentTask(variant(v)).loss_names == ("self_supervision",), v
 
 
-def test_configs_encode_table_1():
+def test_configs_encode_the_ablation_table():
     import dataclasses
 
     configs = {v: Config.from_ini(os.path.join(HERE, f"stage2_{v}.ini")) for v in ("v1", "v2", "v3", "v4")}

@@ -296,7 +296,7 @@ def test_init_checkpoint_copies_weights_from_a_run_folder(tmp_path):
 
 
 # ------------------------------------------------------------------ configs and CLI
-def test_table1_configs_are_the_paper_recipe_with_their_loss_terms():
+def test_ablation_configs_are_the_paper_recipe_with_their_loss_terms():
     rows = {"stage1_lp": (0.0, 0.0), "stage1_lp_lq": (0.1, 0.0),
             "stage1_lp_lt": (0.0, 0.2), "stage1_lp_lq_lt": (0.1, 0.2)}
     for name, (wq, wt) in rows.items():

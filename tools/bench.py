@@ -31,7 +31,7 @@ leaves out whole groups:
                 in --skip turns that measurement off);
 * ``stage2``    ``stage2_step_fp32_S``: one stage-2 student step at batch 4 in one pass,
                 ``stage2_step_micro1_fp32_S`` in 4 passes of 1 (``train.micro_batch_size
-                = 1``), at each --stage2-size, with ``peak_mb`` (subprocess ru_maxrss);
+                = 1``), at each --stage2-size, with ``peak_mb`` (subprocess, the step's first run after tracing);
 * ``data``      ``data_pipeline_bB_S`` (``_pP_`` for data.parallel_calls P): tf.data
                 training pipeline samples/s on a temporary tree of --data-scenes KITTI-size
                 (375x1242) multi-view scenes, --train-size crops; ``data_consumption_S``
@@ -320,7 +320,7 @@ def tf_peak_mb(step):
 
 
 def rss_peak_mb(size, shared: bool) -> "float | None":
-    """ru_maxrss growth (MB) over one stage-1 step, in a fresh subprocess (``--peak-child``)."""
+    """Peak memory (MB) of one stage-1 step, in a fresh subprocess (``--peak-child``)."""
     return run_peak_child(f"{'shared' if shared else 'separate'}:{sid(size)}")
 
 
@@ -335,14 +335,34 @@ def run_peak_child(spec: str) -> "float | None":
     return None
 
 
-def _rss_now_kib() -> int:
-    """Resident set size now (KiB, Linux /proc); the peak's baseline (ru_maxrss may already
-    be higher from building the model, which would hide a small step's peak)."""
+def _proc_status_kib(field: str) -> int:
     with open("/proc/self/status", encoding="ascii") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1])
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    raise OSError(f"no {field} in /proc/self/status")
+
+
+def steady_step_peak_mb(step) -> float:
+    """Peak resident memory (MB) of the first run of ``step()`` above the memory before it.
+
+    The graph is traced first (``get_concrete_function``: Python memory that is not the
+    step's); the run's peak is the kernel's high-water mark VmHWM, reset just before it
+    (``/proc/self/clear_refs`` = 5, Linux).  A later run would read lower: the allocator keeps
+    the first run's freed memory resident and reuses it.  Where the reset is unavailable:
+    ru_maxrss after the run minus VmRSS before it.
+    """
+    step.get_concrete_function()
+    before = _proc_status_kib("VmRSS")
+    try:
+        with open("/proc/self/clear_refs", "w", encoding="ascii") as f:
+            f.write("5")
+        step().numpy()
+        after = _proc_status_kib("VmHWM")
+    except OSError:
+        step().numpy()
+        after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return (after - before) / 1024
 
 
 def peak_child(spec: str) -> int:
@@ -351,17 +371,13 @@ def peak_child(spec: str) -> int:
         return stage2_peak_child(int(kind.split("-")[1]), parse_size(size, "--peak-child"))
     model, images = _stage1_setup("", parse_size(size, "--peak-child"))
     step = stage1_step(model, images, kind == "shared", keras.optimizers.Adam(1e-4))
-    before = _rss_now_kib()
-    for _ in range(2):  # the traced first call and a steady-state one
-        step().numpy()
-    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(f"PEAK_MB {(after - before) / 1024:.1f}")
+    print(f"PEAK_MB {steady_step_peak_mb(step):.1f}")
     return 0
 
 
 PEAK_METHOD = {"tf": "tf.config.experimental.get_memory_info peak over the step, in process",
-               "rss": "resource.getrusage ru_maxrss after the first two steps minus VmRSS before them, "
-                      "fresh subprocess per row"}
+               "rss": "VmHWM of the step's first run (traced before) minus VmRSS before it (high-water "
+                      "mark reset through /proc/self/clear_refs), fresh subprocess per row"}
 
 
 def stage1_ids(args):
@@ -464,11 +480,7 @@ def stage2_step(task, model, batch, micro: int, opt):
 def stage2_peak_child(micro: int, size) -> int:
     task, model, batch, _ = _stage2_setup("", size)
     step = stage2_step(task, model, batch, micro, keras.optimizers.Adam(1e-4))
-    before = _rss_now_kib()
-    for _ in range(2):
-        step().numpy()
-    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(f"PEAK_MB {(after - before) / 1024:.1f}")
+    print(f"PEAK_MB {steady_step_peak_mb(step):.1f}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Reproduce the paper's ablation (Table 1, and Table 3's stereo columns) end to end.
+"""Reproduce the paper's ablation (Table 3, and Table 2's stereo columns) end to end.
 
     python tools/reproduce_ablation.py --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
     python tools/reproduce_ablation.py --scale paper --root /data/kitti --eval-root /data/kitti_eval
@@ -86,7 +86,7 @@ def evaluate_once(name, model_dir, samples, config, cache):
 
 
 def claims(results):
-    """The paper's claims about Table 1 / Table 3, checked on our numbers."""
+    """The paper's claims about Table 3 (flow) / Table 2 (stereo), checked on our numbers."""
     f = lambda row, k: results[row]["flow"][k]
     s = lambda row, k: results[row]["stereo"][k]
     out = []
@@ -202,7 +202,7 @@ def main():
     labels.update({n: f"stage 1: {n}" for n, _ in TEACHERS})
     labels.update({n: f"stage 2 {n} (teacher {best_name})" for n, _ in STUDENTS})
     rows = [(labels[k], results[k]) for k in order]
-    title = f"Ablation (Table 1 / Table 3 columns), scale {args.scale}, data {eval_dataset}"
+    title = f"Ablation (Table 3 flow / Table 2 stereo columns), scale {args.scale}, data {eval_dataset}"
     write_all(out, "ablation", rows, title=title)
     checked = claims(results)
     seconds = time.perf_counter() - start

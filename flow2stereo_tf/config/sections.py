@@ -117,7 +117,7 @@ class TrainConfig:
 
 @dataclass
 class SelfSupervisionConfig:
-    """Stage 2 (the student), paper Sec. "Proxy Learning Scheme" and Table 1 v1-v4.
+    """Stage 2 (the student), paper Sec. "Proxy Learning Scheme" and Table 3 v1-v4.
 
     The variants (configs/stage2_v*.ini, docs/stage2.md): v1 = crop + superpixel noise,
     distinguish_occlusion = true; v2 = v1 with distinguish_occlusion = false; v3 = v2 +

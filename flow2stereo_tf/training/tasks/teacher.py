@@ -21,7 +21,7 @@ class TeacherTask(FourViewTask):
     """Stage 1: the teacher trained on all 12 cross-view maps of the 4 images.
 
     Loss (paper Eq. 12-16): L = w_p L_p + w_q L_q + w_t L_t with the weights of
-    ``[loss]``; Table 1's rows are configs that set ``weight_quadrilateral`` /
+    ``[loss]``; Table 3's rows are configs that set ``weight_quadrilateral`` /
     ``weight_triangle`` to 0.  The forward-backward confidence masks are
     computed on the ``full_res`` flows with no gradient; during the first
     ``[train] no_occlusion_steps`` steps (TF1's first phase) and whenever
