@@ -125,3 +125,26 @@ def test_all_same_flows_and_gradients(case):
     # The default graph: equal up to float32 regrouping (the plain model's eager run is as far).
     outs, grads, _ = _run("all", weights, images)
     _assert_same(outs, grads, ref_outs, ref_grads, rounding_only=True)
+
+
+@pytest.mark.parametrize("kind", ["census", "abs_robust"])
+def test_recomputed_photometric_loss_has_the_same_value_and_gradients(kind):
+    """``[loss] recompute``: the groups under tf.recompute_grad give L_p and dL_p/dw of the plain
+    loss (reference: the same pairs without recomputation), masked and unmasked."""
+    from flow2stereo_tf.losses.photometric import photometric_loss
+    from flow2stereo_tf.views import PAIRS
+    rng = np.random.default_rng(3)
+    images = {v: tf.constant(rng.random((2, 24, 40, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
+    flows = {p: tf.Variable(rng.normal(0, 2, (2, 24, 40, 2)).astype(np.float32)) for p in PAIRS}
+    masks = {p: tf.constant((rng.random((2, 24, 40, 1)) > 0.3).astype(np.float32)) for p in PAIRS}
+    for m in (masks, None):
+        results = []
+        for recompute in (False, True):
+            with tf.GradientTape() as tape:
+                loss = photometric_loss(images, flows, m, kind, recompute=recompute)
+            grads = tape.gradient(loss, list(flows.values()))
+            results.append((float(loss), np.concatenate([g.numpy().ravel() for g in grads])))
+        (plain, g_plain), (recomputed, g_rec) = results
+        assert abs(plain - recomputed) <= 1e-6 * abs(plain)
+        assert np.abs(g_plain).max() > 0
+        np.testing.assert_allclose(g_rec, g_plain, rtol=1e-5, atol=1e-7)

@@ -27,8 +27,10 @@ leaves out whole groups:
 * ``stage1``    ``stage1_step_fp32_S``: one stage-1 training step (12 pairs,
                 forward+backward+Adam) with the shared pyramid, ``stage1_separate_fp32_S``
                 with 12 independent pair calls, ``stage1_speedup_S``, at --train-size and
-                --small-train-size; both step rows carry ``peak_mb`` (group ``peak_mb``
-                in --skip turns that measurement off);
+                --small-train-size; ``stage1_lowmem_fp32_S`` the same step with
+                ``[model] recompute = estimators`` and ``[loss] recompute = true`` and
+                ``stage1_lowmem_cost_S`` its time ratio; the step rows carry ``peak_mb``
+                (group ``peak_mb`` in --skip turns that measurement off);
 * ``stage2``    ``stage2_step_fp32_S``: one stage-2 student step at batch 4 in one pass,
                 ``stage2_step_micro1_fp32_S`` in 4 passes of 1 (``train.micro_batch_size
                 = 1``), at each --stage2-size, with ``peak_mb`` (subprocess, the step's first run after tracing);
@@ -120,16 +122,16 @@ class Selection:
         return name not in self.skip and any(self(i) for i in ids)
 
 
-def _model(checkpoint, correlation="auto", policy="float32"):
+def _model(checkpoint, correlation="auto", policy="float32", recompute="none"):
     keras.mixed_precision.set_global_policy(policy)
     try:
         if checkpoint:
             src = f2s.load_model(checkpoint)
-            model = f2s.PWCFlow(correlation=correlation)
+            model = f2s.PWCFlow(correlation=correlation, recompute=recompute)
             model.set_weights(src.get_weights())
         else:
-            keras.utils.set_random_seed(0)
-            model = f2s.PWCFlow(correlation=correlation)
+            keras.utils.set_random_seed(0)  # the same weights for every recompute setting
+            model = f2s.PWCFlow(correlation=correlation, recompute=recompute)
         return model
     finally:
         keras.mixed_precision.set_global_policy("float32")
@@ -271,13 +273,13 @@ def shared_pyramid_flop_bound(h: int, w: int) -> float:
     return 12 * pair / (4 * pyramid + 12 * (pair - 2 * pyramid))
 
 
-def stage1_step(model, images, shared: bool, opt):
+def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False):
     """One stage-1 teacher step (12 pairs, forward + backward + Adam) as a tf.function."""
     from flow2stereo_tf.losses.confidence import confidence_masks
     from flow2stereo_tf.losses.teacher import teacher_loss
     from flow2stereo_tf.networks.all_pairs import forward_all_pairs, forward_pairs_separately
     forward = forward_all_pairs if shared else forward_pairs_separately
-    loss_cfg = Config().loss
+    loss_cfg = Config().override({"loss.recompute": loss_recompute}).loss
 
     @tf.function(autograph=False)
     def step():
@@ -292,9 +294,15 @@ def stage1_step(model, images, shared: bool, opt):
     return step
 
 
-def _stage1_setup(checkpoint, size):
+def _stage1_setup(checkpoint, size, recompute="none"):
     h, w = size
-    return _model(checkpoint), [tf.random.uniform([1, h, w, 3], seed=i) for i in range(4)]
+    return (_model(checkpoint, recompute=recompute),
+            [tf.random.uniform([1, h, w, 3], seed=i) for i in range(4)])
+
+
+# The low-memory stage-1 step: [model] recompute = estimators and [loss] recompute = true
+# (at 320x896 it peaked at 4.76 GB against 4.80 GB with recompute = all, at less time).
+LOWMEM = {"recompute": "estimators", "loss_recompute": True}
 
 
 def _memory_device():
@@ -317,11 +325,6 @@ def tf_peak_mb(step):
     except Exception:
         return None
     return (peak - before) / 2 ** 20 if peak > 0 else None
-
-
-def rss_peak_mb(size, shared: bool) -> "float | None":
-    """Peak memory (MB) of one stage-1 step, in a fresh subprocess (``--peak-child``)."""
-    return run_peak_child(f"{'shared' if shared else 'separate'}:{sid(size)}")
 
 
 def run_peak_child(spec: str) -> "float | None":
@@ -369,8 +372,11 @@ def peak_child(spec: str) -> int:
     kind, _, size = spec.partition(":")
     if kind.startswith("stage2-"):
         return stage2_peak_child(int(kind.split("-")[1]), parse_size(size, "--peak-child"))
-    model, images = _stage1_setup("", parse_size(size, "--peak-child"))
-    step = stage1_step(model, images, kind == "shared", keras.optimizers.Adam(1e-4))
+    lowmem = kind == "lowmem"
+    model, images = _stage1_setup("", parse_size(size, "--peak-child"),
+                                  LOWMEM["recompute"] if lowmem else "none")
+    step = stage1_step(model, images, kind != "separate", keras.optimizers.Adam(1e-4),
+                       loss_recompute=lowmem)
     print(f"PEAK_MB {steady_step_peak_mb(step):.1f}")
     return 0
 
@@ -382,7 +388,8 @@ PEAK_METHOD = {"tf": "tf.config.experimental.get_memory_info peak over the step,
 
 def stage1_ids(args):
     return [f"{k}_{sid(s)}" for s in stage1_sizes(args)
-            for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup")]
+            for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup",
+                      "stage1_lowmem_fp32", "stage1_lowmem_cost")]
 
 
 def stage1_sizes(args):
@@ -394,13 +401,21 @@ def stage1_rows(args, want, sizes, meta):
     for size in sizes:
         h, w = size
         s = sid(size)
-        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}"),
-               "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}")}
+        lowmem = want(f"stage1_lowmem_fp32_{s}") or want(f"stage1_lowmem_cost_{s}")
+        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem,
+               "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}"),
+               "lowmem": lowmem}
         if not any(run.values()):
             continue
         model, images = _stage1_setup(args.checkpoint, size)
         opt = keras.optimizers.Adam(1e-4)
-        steps = {k: stage1_step(model, images, k == "shared", opt) for k, on in run.items() if on}
+        steps = {k: stage1_step(model, images, k == "shared", opt) for k, on in run.items()
+                 if on and k != "lowmem"}
+        if run["lowmem"]:
+            low_model = _model("", recompute=LOWMEM["recompute"])
+            low_model.set_weights(model.get_weights())
+            steps["lowmem"] = stage1_step(low_model, images, True, keras.optimizers.Adam(1e-4),
+                                          loss_recompute=LOWMEM["loss_recompute"])
         times = interleaved_ms(steps, max(2, args.repeats // 2), warmup=1)
         peaks = {}
         if "peak_mb" not in args.skip_set:
@@ -408,7 +423,7 @@ def stage1_rows(args, want, sizes, meta):
                 peaks[k] = None if meta.get("peak_mb_method") == "rss" else tf_peak_mb(step)
                 if peaks[k] is None:
                     meta["peak_mb_method"] = "rss"
-                    peaks[k] = rss_peak_mb(size, k == "shared")
+                    peaks[k] = run_peak_child(f"{k}:{sid(size)}")
                 else:
                     meta["peak_mb_method"] = "tf"
         gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9
@@ -419,6 +434,16 @@ def stage1_rows(args, want, sizes, meta):
         if separate is not None:
             rows.append(row(f"stage1_separate_fp32_{s}", f"stage-1 step {s}: 12 separate pair calls",
                             ms=separate, gflops=gflop / (separate / 1e3), peak_mb=peaks.get("separate")))
+        low = times.get("lowmem")
+        if low is not None:
+            rows.append(row(f"stage1_lowmem_fp32_{s}", f"stage-1 step {s}: [model] recompute = {LOWMEM['recompute']}, "
+                            "[loss] recompute = true", ms=low, gflops=gflop / (low / 1e3),
+                            peak_mb=peaks.get("lowmem"),
+                            note="GFLOP/s counts the plain step's FLOPs"))
+            ratio = (f"peak {peaks['lowmem'] / peaks['shared']:.2f}x" if peaks.get("lowmem")
+                     and peaks.get("shared") else "")
+            rows.append(row(f"stage1_lowmem_cost_{s}", f"  low-memory step time / plain step {s}",
+                            value=low / shared, unit="x", note=ratio))
         if shared is not None and separate is not None:
             rows.append(row(f"stage1_speedup_{s}", f"  shared pyramid speed-up {s}", value=separate / shared,
                             unit="x", note=f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x"))

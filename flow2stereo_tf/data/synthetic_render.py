@@ -162,7 +162,6 @@ def _surface_coords(scene: Scene, view: View_, xy, depth, face):
     uv = np.zeros((len(xy), 2))
     footprint = np.ones(len(xy))
     obj = np.full(len(xy), -1, dtype=np.int64)
-    normals = faces.normal
     for f, idx in _face_groups(face):
         k = faces.obj[f]
         rot, trans = object_pose(scene, k, view[1])

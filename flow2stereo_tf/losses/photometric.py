@@ -14,6 +14,7 @@ from flow2stereo_tf.losses.robust import (
     robust_loss_per_group,
 )
 from flow2stereo_tf.ops.census import border_mask, census_transform, soft_hamming
+from flow2stereo_tf.ops.recompute import checkpointed
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import Flows, Masks, Pair, as_views
 
@@ -75,8 +76,8 @@ def _views_for(images, pairs: Sequence[Pair]) -> Dict[int, tf.Tensor]:
 
 def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
                       kind: str = "census", max_distance: int = 3,
-                      epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q
-                      ) -> Dict[Pair, tf.Tensor]:
+                      epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q,
+                      recompute: bool = False) -> Dict[Pair, tf.Tensor]:
     """Per-pair photometric terms of L_p (Eq. 12), one scalar per pair in ``flows``.
 
     Term (i, j) compares I_i with I^w_{j->i} = warp(I_j, w_i->j) under M_i->j:
@@ -91,6 +92,9 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
       flows: ``{(i, j): w_i->j [B,H,W,2]}`` at the image resolution.
       masks: ``{(i, j): M_i->j [B,H,W,1]}``; None = all ones (TF1 "no_occlusion").
       kind: "census" or "abs_robust".
+      recompute: keep only the inputs of each reference view's pairs and recompute their
+        warps, census maps and distances in the backward pass (``[loss] recompute``): the
+        same numbers, a fraction of the memory (docs/performance.md).
     """
     if kind not in ("census", "abs_robust"):
         raise ValueError(f"unknown photometric loss {kind!r} (census or abs_robust)")
@@ -102,6 +106,8 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
         missing = [p for p in pairs if p not in masks]
         if missing:
             raise KeyError(f"no confidence map for pairs {missing}")
+    if recompute:
+        return _recomputed_terms(views, flows, masks, kind, max_distance, epsilon, q)
     flow = _stack([tf.cast(flows[p], tf.float32) for p in pairs], "flows")
     target = tf.concat([views[j] for (_, j) in pairs], axis=0)
     reference = tf.concat([views[i] for (i, _) in pairs], axis=0)
@@ -123,9 +129,35 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
     return {p: values[k] for k, p in enumerate(pairs)}
 
 
+def _recomputed_terms(views, flows: Flows, masks: Optional[Masks], kind: str, max_distance: int,
+                      epsilon: float, q: float) -> Dict[Pair, tf.Tensor]:
+    """``photometric_terms`` in groups of the pairs that share a reference view, each group
+    under ``tf.recompute_grad`` (its inputs are the only tensors kept for the backward pass)."""
+    out = {}
+    for ref in sorted({i for i, _ in flows}):
+        group = [p for p in flows if p[0] == ref]
+        needed = sorted({v for p in group for v in p})
+
+        def terms(*tensors, group=group, needed=needed):
+            n, k = len(needed), len(group)
+            group_masks = dict(zip(group, tensors[n + k:])) if masks is not None else None
+            values = photometric_terms(dict(zip(needed, tensors[:n])),
+                                       dict(zip(group, tensors[n:n + k])), group_masks, kind,
+                                       max_distance, epsilon, q)
+            return tf.stack([values[p] for p in group])
+
+        inputs = [views[v] for v in needed] + [tf.cast(flows[p], tf.float32) for p in group]
+        if masks is not None:
+            inputs += [tf.cast(masks[p], tf.float32) for p in group]
+        values = checkpointed(terms)(*inputs)
+        out.update({p: values[k] for k, p in enumerate(group)})
+    return {p: out[p] for p in flows}
+
+
 def photometric_loss(images, flows: Flows, masks: Optional[Masks] = None,
                      kind: str = "census", max_distance: int = 3,
-                     epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q) -> tf.Tensor:
+                     epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q,
+                     recompute: bool = False) -> tf.Tensor:
     """L_p (Eq. 12): sum over the pairs of psi(I_i - I^w_{j->i}) under M_i->j.
 
     Each pair's term is normalised on its own with the TF1 denominator
@@ -134,7 +166,7 @@ def photometric_loss(images, flows: Flows, masks: Optional[Masks] = None,
     over the pairs as in Eq. 12, like DDFlow's fw + bw sum.  Arguments as
     :func:`photometric_terms`; returns a scalar.
     """
-    terms = photometric_terms(images, flows, masks, kind, max_distance, epsilon, q)
+    terms = photometric_terms(images, flows, masks, kind, max_distance, epsilon, q, recompute)
     if not terms:
         return tf.constant(0.0)
     return tf.add_n(list(terms.values()))

@@ -45,7 +45,8 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
     photometric = zero
     if w_p != 0:
         photometric = photometric_loss(images, flows, masks if cfg.use_occlusion else None,
-                                       cfg.photometric, cfg.census_max_distance, eps, q)
+                                       cfg.photometric, cfg.census_max_distance, eps, q,
+                                       cfg.recompute)
     geometric = {"quadrilateral": zero, "triangle": zero}
     if w_q != 0 or w_t != 0:
         geometric = geometric_losses(flows, masks, w_q != 0, w_t != 0, eps, q,

@@ -16,6 +16,7 @@ import keras
 import tensorflow as tf
 
 from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS, cost_volume
+from flow2stereo_tf.ops.recompute import checkpointed
 
 LEVELS = (6, 5, 4, 3, 2)
 PYRAMID_CHANNELS = {1: 16, 2: 32, 3: 64, 4: 96, 5: 128, 6: 192}
@@ -43,22 +44,6 @@ def lrelu(x: tf.Tensor):
         return tf.raw_ops.LeakyReluGrad(gradients=dy, features=y, alpha=LRELU_SLOPE)
 
     return y, grad
-
-
-def checkpointed(fn, on: bool = True):
-    """``fn``, or ``fn`` under ``tf.recompute_grad`` (same weights, same numbers): its inner
-    activations are dropped after the forward pass and recomputed in the backward pass.
-
-    Each output goes through a shape-preserving reshape, whose gradient turns an
-    ``IndexedSlices`` (from a ``tf.gather`` of the output, as ``forward_all_pairs`` does
-    with the pyramid) into the dense tensor that ``tf.recompute_grad`` requires."""
-    if not on:
-        return fn
-    inner = tf.recompute_grad(fn)
-
-    def run(*args):
-        return tf.nest.map_structure(lambda t: tf.reshape(t, tf.shape(t)), inner(*args))
-    return run
 
 
 class FusedConv2D(keras.layers.Conv2D):

@@ -29,10 +29,10 @@ from flow2stereo_tf.networks.layers import (
     Correlation,
     FeaturePyramid,
     FlowEstimator,
-    checkpointed,
     resolve_correlation,
 )
 from flow2stereo_tf.ops.correlation import l2_normalize
+from flow2stereo_tf.ops.recompute import checkpointed
 from flow2stereo_tf.ops.resize import flow_resize
 from flow2stereo_tf.ops.warp import warp
 

@@ -53,6 +53,7 @@ from flow2stereo_tf import hardware
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged
 from flow2stereo_tf.networks.model_io import init_weights
+from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.training.distribute import global_to_replica_batch, is_chief, make_strategy, worker_role
 from flow2stereo_tf.training.logs import (
     LOG_DIR,
@@ -65,7 +66,6 @@ from flow2stereo_tf.training.logs import (
 )
 from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
 from flow2stereo_tf.training.optimizer import learning_rate_at, learning_rate_tensor, make_optimizer
-from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.training.recovery import INPUT_ERRORS, input_failure, save_checkpoint, set_aside_damaged
 from flow2stereo_tf.training.tasks import make_task
 from flow2stereo_tf.training.tasks.base import TrainTask
