@@ -14,6 +14,7 @@ done and resumes an interrupted branch.  The record (``--record``) has the schem
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import statistics
@@ -33,9 +34,10 @@ def log(msg):
 
 
 def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: int,
-                  steps: int) -> Config:
-    """The warm teacher's config, continued with masks on and the branch's constraint weights."""
-    w_q, w_t = LOSSES[loss]
+                  steps: int, scale: float = 1.0) -> Config:
+    """The warm teacher's config, continued with masks on and the branch's constraint weights
+    (the paper's, times ``scale``)."""
+    w_q, w_t = (scale * w for w in LOSSES[loss])
     return warm.override({
         "train.init_checkpoint": warm_dir, "train.steps": steps, "train.seed": seed,
         "train.no_occlusion_steps": 0, "train.geometric_start_step": 0,
@@ -49,10 +51,12 @@ def summarise(branches):
     """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction)."""
     groups = {}
     for b in branches:
-        groups.setdefault((b["loss"], b["geometric_reduction"]), []).append(b)
+        groups.setdefault((b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0)),
+                          []).append(b)
     out = []
-    for (loss, reduction), rows in sorted(groups.items()):
-        entry = {"loss": loss, "geometric_reduction": reduction, "seeds": len(rows)}
+    for (loss, reduction, scale), rows in sorted(groups.items()):
+        entry = {"loss": loss, "geometric_reduction": reduction, "lambda_scale": scale,
+                 "seeds": len(rows)}
         for kind, keys in REPORTED.items():
             for key in keys:
                 values = [r[kind][key] for r in rows]
@@ -70,6 +74,8 @@ def main(argv=None):
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--reductions", default="sum,mean")
     p.add_argument("--losses", default=",".join(LOSSES))
+    p.add_argument("--lambda-scale", type=float, default=1.0,
+                   help="multiply the paper's lambda_1 = 0.1, lambda_2 = 0.2 (a try, not the paper)")
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
     args = p.parse_args(argv)
 
@@ -90,20 +96,29 @@ def main(argv=None):
         for seed in (int(s) for s in args.seeds.split(",")):
             for loss in args.losses.split(","):
                 name = f"{loss.replace('+', '_')}_{reduction}_seed{seed}"
+                if args.lambda_scale != 1.0 and loss != "L_p":
+                    name += f"_lambda_x{args.lambda_scale:g}"
                 run = os.path.join(out, name)
                 done = os.path.join(run, "branch_eval.json")
                 if not os.path.isfile(done):
-                    cfg = branch_config(warm, warm_dir, loss, reduction, seed, args.steps)
+                    cfg = branch_config(warm, warm_dir, loss, reduction, seed, args.steps,
+                                        args.lambda_scale)
                     log(f"{name}: {args.steps} steps")
                     train(cfg, run, progress=False, log=log)
                     metrics = evaluate_model(load_model(run), samples, cfg.eval, dataset="synthetic",
                                              predictor=name, progress=False)
                     with open(done, "w", encoding="utf-8") as f:
                         json.dump({"loss": loss, "geometric_reduction": reduction, "seed": seed,
+                                   "lambda_scale": args.lambda_scale if loss != "L_p" else 1.0,
+                                   "weight_quadrilateral": cfg.loss.weight_quadrilateral,
+                                   "weight_triangle": cfg.loss.weight_triangle,
                                    "steps": args.steps, "flow": metrics["flow"],
                                    "stereo": metrics["stereo"]}, f, indent=1, allow_nan=False)
-                with open(done, encoding="utf-8") as f:
-                    branches.append(json.load(f))
+                # Every branch under --out, this call's and earlier calls' (other settings).
+                branches = []
+                for path in sorted(glob.glob(os.path.join(out, "*", "branch_eval.json"))):
+                    with open(path, encoding="utf-8") as f:
+                        branches.append(json.load(f))
                 record = {"world": warm_record.get("world"),
                           "warm_teacher": warm_record.get("warm_teacher"),
                           "baselines": warm_record.get("baselines"),
