@@ -121,6 +121,22 @@ def claims(results):
     return out
 
 
+def check_records(paths) -> int:
+    """Print the claims of tools/ablation_claims.py on each record (by its schema)."""
+    from ablation_claims import format_claims, stage1_claims, stage2_claims
+    for path in paths:
+        with open(path, encoding="utf-8") as f:
+            record = json.load(f)
+        if "branches" in record:
+            checked = stage1_claims(record)
+        elif "students" in record:
+            checked = stage2_claims(record)
+        else:
+            raise SystemExit(f"{path}: neither a stage1_constraints nor a stage2_variants record")
+        print(f"{path}:\n{format_claims(checked)}")
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", choices=SCALE_CHOICES, default="cpu")
@@ -129,7 +145,12 @@ def main():
     p.add_argument("--eval-root", default="", help="evaluation root (default: the training root)")
     p.add_argument("--eval-dataset", default="", help="kitti2015 | kitti2012 | synthetic (default by scale)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--check", nargs="+", metavar="RECORD", default=None,
+                   help="only check the paper's claims on recorded multi-seed experiments "
+                        "(docs/runs/stage1_constraints.json, docs/runs/stage2_variants.json)")
     args = p.parse_args()
+    if args.check:
+        return check_records(args.check)
 
     from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
     from flow2stereo_tf.evaluation.baselines import baseline_results
@@ -217,4 +238,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

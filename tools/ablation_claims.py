@@ -1,0 +1,123 @@
+"""The paper's ablation claims checked on the recorded multi-seed experiments.
+
+    python tools/reproduce_ablation.py --check docs/runs/stage1_constraints.json \
+        docs/runs/stage2_variants.json
+
+Reads the records of ``tools/constraint_branches.py`` (stage 1: L_p vs the constraint branches
+from one warm teacher) and ``tools/stage2_variants.py`` (stage 2: v1-v4 students of the teachers)
+and states, per claim, whether it holds on the seed means, with the numbers.  A gain "beyond
+the seeds" is larger than the sum of the two groups' seed spreads (max - min); a claim whose rows
+are missing is reported as not measured.
+"""
+from __future__ import annotations
+
+import statistics
+from typing import Dict, List, Optional, Sequence
+
+
+def group_mean(rows: Sequence[dict], kind: str, key: str) -> Optional[dict]:
+    """{"mean", "spread", "n"} of ``row[kind][key]`` over ``rows`` (None when empty)."""
+    values = [r[kind][key] for r in rows]
+    if not values:
+        return None
+    return {"mean": statistics.fmean(values), "spread": max(values) - min(values), "n": len(values)}
+
+
+def _claim(out: List[dict], text: str, holds: Optional[bool], numbers: str) -> None:
+    out.append({"claim": text, "holds": holds, "numbers": numbers})
+
+
+def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
+    """L_q / L_t vs L_p from the same warm teacher (paper: EPE-noc -21 %, better disparity)."""
+    branches = [b for b in record.get("branches", []) if steps is None or b["steps"] == steps]
+
+    def rows(loss, reduction="sum", scale=1.0):
+        return [b for b in branches if b["loss"] == loss and b["geometric_reduction"] == reduction
+                and b.get("lambda_scale", 1.0) == scale]
+
+    out: List[dict] = []
+    base = group_mean(rows("L_p"), "flow", "EPE-noc")
+    base_d1 = group_mean(rows("L_p"), "stereo", "D1-all")
+    settings = sorted({(b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0))
+                       for b in branches if b["loss"] != "L_p"})
+    if base is None or not settings:
+        _claim(out, "a constraint branch lowers flow EPE-noc by >= 10 % vs L_p, beyond the seeds",
+               None, "not measured")
+        return out
+    best = None
+    for loss, reduction, scale in settings:
+        g = group_mean(rows(loss, reduction, scale), "flow", "EPE-noc")
+        d1 = group_mean(rows(loss, reduction, scale), "stereo", "D1-all")
+        gain = 1 - g["mean"] / base["mean"]
+        label = f"{loss} ({reduction}{'' if scale == 1.0 else f', lambda x{scale:g}'})"
+        if best is None or gain > best[0]:
+            best = (gain, label, g, d1)
+        _claim(out, f"{label} lowers flow EPE-noc vs L_p",
+               g["mean"] < base["mean"],
+               f"{g['mean']:.3f} (spread {g['spread']:.3f}, {g['n']} seeds) vs {base['mean']:.3f} "
+               f"(spread {base['spread']:.3f}, {base['n']} seeds): {gain:+.1%}")
+    gain, label, g, d1 = best
+    beyond = base["mean"] - g["mean"] > base["spread"] + g["spread"]
+    not_worse = d1 is not None and base_d1 is not None and d1["mean"] <= base_d1["mean"]
+    _claim(out, "the best constraint branch lowers flow EPE-noc by >= 10 % vs L_p, beyond the seed "
+                "spread, without worsening D1-all",
+           gain >= 0.10 and beyond and not_worse and min(g["n"], base["n"]) >= 3,
+           f"{label}: {gain:+.1%}, gain {base['mean'] - g['mean']:.3f} vs spreads "
+           f"{base['spread']:.3f} + {g['spread']:.3f}; D1-all {d1['mean']:.2f} vs "
+           f"{base_d1['mean']:.2f} %; seeds {g['n']} / {base['n']}")
+    return out
+
+
+def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
+    """The stage-2 claims of the ablation (rows 5-9) on the students' seed means."""
+    students = [s for s in record.get("students", []) if steps is None or s["steps"] == steps]
+    teachers: Dict[str, dict] = {t["loss"]: t for t in record.get("teachers", [])}
+
+    def g(teacher, variant, kind, key):
+        return group_mean([s for s in students if s["teacher"] == teacher
+                           and s["variant"] == variant], kind, key)
+
+    out: List[dict] = []
+    for name, t in teachers.items():
+        v3_all, v3_occ = g(name, "v3", "flow", "EPE-all"), g(name, "v3", "flow", "EPE-occ")
+        v3_d1 = g(name, "v3", "stereo", "D1-all")
+        if v3_all is None:
+            _claim(out, f"v3 from the {name} teacher: EPE-occ -30 %, EPE-all -15 %, lower D1-all",
+                   None, "not measured")
+            continue
+        drop_all = 1 - v3_all["mean"] / t["flow"]["EPE-all"]
+        drop_occ = 1 - v3_occ["mean"] / t["flow"]["EPE-occ"]
+        _claim(out, f"v3 from the {name} teacher lowers flow EPE-occ >= 30 %, EPE-all >= 15 % and "
+                    "stereo D1-all vs the teacher",
+               drop_occ >= 0.30 and drop_all >= 0.15 and v3_d1["mean"] < t["stereo"]["D1-all"],
+               f"EPE-all {t['flow']['EPE-all']:.3f} -> {v3_all['mean']:.3f} ({drop_all:+.1%} drop), "
+               f"EPE-occ {t['flow']['EPE-occ']:.3f} -> {v3_occ['mean']:.3f} ({drop_occ:+.1%}), "
+               f"D1-all {t['stereo']['D1-all']:.2f} -> {v3_d1['mean']:.2f} % ({v3_all['n']} seeds)")
+        v1, v2, v4 = (g(name, v, "flow", "EPE-all") for v in ("v1", "v2", "v4"))
+        if v1 and v2:
+            close = abs(v1["mean"] - v2["mean"]) <= max(v1["spread"] + v2["spread"],
+                                                         0.05 * v2["mean"])
+            _claim(out, f"{name} teacher: v1 and v2 are close (flow EPE-all)", close,
+                   f"v1 {v1['mean']:.3f} (spread {v1['spread']:.3f}), v2 {v2['mean']:.3f} "
+                   f"(spread {v2['spread']:.3f})")
+        if v2:
+            _claim(out, f"{name} teacher: v3 is clearly better than v2 (EPE-all, beyond the seeds)",
+                   v2["mean"] - v3_all["mean"] > v2["spread"] + v3_all["spread"],
+                   f"v2 {v2['mean']:.3f} (spread {v2['spread']:.3f}), v3 {v3_all['mean']:.3f} "
+                   f"(spread {v3_all['spread']:.3f})")
+        if v4:
+            _claim(out, f"{name} teacher: v4 is not better than v3 (EPE-all)",
+                   v4["mean"] >= v3_all["mean"] - (v4["spread"] + v3_all["spread"]),
+                   f"v4 {v4['mean']:.3f}, v3 {v3_all['mean']:.3f}")
+    full, plain = g("L_p+L_q+L_t", "v3", "flow", "EPE-all"), g("L_p", "v3", "flow", "EPE-all")
+    _claim(out, "the v3 student of the L_p+L_q+L_t teacher beats the v3 student of the L_p teacher "
+                "(rows 8 vs 7, EPE-all)",
+           None if not (full and plain) else full["mean"] < plain["mean"],
+           "not measured" if not (full and plain) else
+           f"{full['mean']:.3f} vs {plain['mean']:.3f}")
+    return out
+
+
+def format_claims(claims: Sequence[dict]) -> str:
+    tag = {True: "HOLDS", False: "DOES NOT HOLD", None: "NOT MEASURED"}
+    return "\n".join(f"  [{tag[c['holds']]}] {c['claim']}: {c['numbers']}" for c in claims)
