@@ -18,6 +18,7 @@ an interrupted student.  The record has the schema
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import statistics
@@ -111,8 +112,16 @@ def main(argv=None):
         return {"flow": metrics["flow"], "stereo": metrics["stereo"]}
 
     def write_record():
-        record = {"world": world, "teachers": teachers, "students": students,
-                  "summary": summarise(students)}
+        # Every teacher and student under --out, this call's and earlier calls'.
+        def gather(pattern):
+            rows = []
+            for path in sorted(glob.glob(os.path.join(out, pattern))):
+                with open(path, encoding="utf-8") as f:
+                    rows.append(json.load(f))
+            return rows
+        students_all = gather(os.path.join("*", "student_eval.json"))
+        record = {"world": world, "teachers": gather("teacher_*.json"), "students": students_all,
+                  "summary": summarise(students_all)}
         for path in filter(None, (os.path.join(out, "stage2_variants.json"), args.record)):
             with open(path, "w", encoding="utf-8") as f:
                 json.dump(record, f, indent=1, allow_nan=False)
