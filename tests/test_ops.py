@@ -179,6 +179,45 @@ def test_matmul_cost_volume_other_displacements_and_tiles(rng):
                                    cost_volume_np(x1, x2, d), rtol=1e-5, atol=1e-4)
 
 
+@pytest.mark.parametrize("d, tile, shape", [(4, 32, (2, 5, 70, 4)), (1, 4, (1, 6, 23, 3)),
+                                           (9, 7, (1, 6, 23, 3)), (4, 32, (1, 1, 1, 2))])
+def test_matmul_cost_volume_written_gradient_vs_brute_force(rng, d, tile, shape):
+    """The hand-written backward of the matmul form (not autodiff) against the numpy adjoint,
+    across tile boundaries, displacements wider than a tile, batch 2, and in a tf.function
+    with unknown H and W."""
+    from flow2stereo_tf.ops.correlation import cost_volume_matmul
+    x1 = tf.constant(rng.normal(size=shape).astype(np.float32))
+    x2 = tf.constant(rng.normal(size=shape).astype(np.float32))
+    g = rng.normal(size=shape[:3] + ((2 * d + 1) ** 2,)).astype(np.float32)
+    r1, r2 = cost_volume_adjoint_np(x1.numpy(), x2.numpy(), g, d)
+
+    @tf.function(input_signature=[tf.TensorSpec([None, None, None, shape[3]])] * 2)
+    def grads(a, b):
+        with tf.GradientTape() as tape:
+            tape.watch([a, b])
+            loss = tf.reduce_sum(cost_volume_matmul(a, b, d, tile=tile) * g)
+        return tape.gradient(loss, [a, b])
+
+    d1, d2 = grads(x1, x2)
+    np.testing.assert_allclose(d1.numpy(), r1, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(d2.numpy(), r2, rtol=1e-4, atol=1e-4)
+
+
+def test_matmul_cost_volume_gradient_keeps_bfloat16(rng):
+    from flow2stereo_tf.ops.correlation import cost_volume_matmul
+    x1 = tf.constant(rng.normal(size=(1, 4, 40, 8)), tf.bfloat16)
+    x2 = tf.constant(rng.normal(size=(1, 4, 40, 8)), tf.bfloat16)
+    with tf.GradientTape() as tape:
+        tape.watch([x1, x2])
+        loss = tf.reduce_sum(tf.cast(cost_volume_matmul(x1, x2), tf.float32))
+    d1, d2 = tape.gradient(loss, [x1, x2])
+    assert d1.dtype == d2.dtype == tf.bfloat16
+    r1, r2 = cost_volume_adjoint_np(tf.cast(x1, tf.float32).numpy(), tf.cast(x2, tf.float32).numpy(),
+                                    np.ones((1, 4, 40, 81), np.float32))
+    np.testing.assert_allclose(tf.cast(d1, tf.float32).numpy(), r1, rtol=0.05, atol=0.3)
+    np.testing.assert_allclose(tf.cast(d2, tf.float32).numpy(), r2, rtol=0.05, atol=0.3)
+
+
 def test_cost_volume_dynamic_shape_graph(rng):
     """The matmul form inside a tf.function with unknown H and W (SavedModel signatures)."""
     fn = tf.function(lambda a, b: cost_volume(a, b, normalize=False, implementation="matmul"),

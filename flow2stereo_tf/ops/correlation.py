@@ -70,10 +70,30 @@ def cost_volume_matmul(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4,
     The matmul does (tile + 2d) / (2d + 1) times the necessary multiply-adds but
     runs as a GEMM (AMX for bfloat16), where the sliced forms are memory-bound
     elementwise passes; the numbers are the same up to summation order.
+
+    The gradient is written out (:func:`_matmul_backward`): the same GEMMs transposed and
+    the skew undone by the inverse reshape.  Autodiff of the 9 overlapping row slices of
+    the windows went through StridedSliceGrad, which materialises a zero tensor of the
+    whole window stack per slice and took about a third of the network's training step.
     """
     d = max_displacement
-    k = 2 * d + 1
     tile = max(tile, 2 * d)  # a tile's 2d extra columns come from the next tile
+
+    @tf.custom_gradient
+    def run(a, b):
+        out, x1_tiles, windows = _matmul_forward(a, b, d, tile)
+
+        def grad(upstream):
+            return _matmul_backward(tf.cast(upstream, out.dtype), x1_tiles, windows, tf.shape(a),
+                                    d, tile)
+        return out, grad
+
+    return run(x1, x2)
+
+
+def _matmul_forward(x1, x2, d: int, tile: int):
+    """The cost volume of :func:`cost_volume_matmul` and the tiles its gradient needs."""
+    k = 2 * d + 1
     shape = tf.shape(x1)
     batch, height, width = shape[0], shape[1], shape[2]
     channels = x1.shape[-1] if x1.shape[-1] is not None else shape[3]
@@ -95,7 +115,44 @@ def cost_volume_matmul(x1: tf.Tensor, x2: tf.Tensor, max_displacement: int = 4,
         flat = tf.pad(flat, [[0, 0], [0, 0], [0, 0], [0, tile]])
         band = tf.reshape(flat, tf.stack([batch, height, tiles, tile, tile + 2 * d + 1]))[..., :k]
         out.append(tf.reshape(band, tf.stack([batch, height, padded_width, k]))[:, :, :width])
-    return tf.concat(out, axis=-1)
+    return tf.concat(out, axis=-1), x1_tiles, windows
+
+
+def _matmul_backward(upstream, x1_tiles, windows, shape, d: int, tile: int):
+    """(dL/dx1, dL/dx2) of :func:`cost_volume_matmul` from dL/dout [B,H,W,(2d+1)^2].
+
+    Per row offset dy the band of dL/dout is skewed back into the [tile, tile + 2d] product
+    gradient P (the forward's reshape trick run backwards: pad each row to tile + 2d + 1,
+    flatten, drop the last ``tile`` entries), then dx1 += P windows and
+    dwindows[dy:dy+H] += P^T x1 (a zero pad, not a slice gradient).  The windows' head and
+    tail columns are folded back onto the padded x2, whose border is cropped.
+    """
+    k = 2 * d + 1
+    batch, height, width = shape[0], shape[1], shape[2]
+    tiles, channels = tf.shape(x1_tiles)[2], tf.shape(x1_tiles)[4]
+    padded_width = tiles * tile
+    bands = tf.split(upstream, k, axis=-1)                          # k x [B,H,W,k]
+    d_x1_tiles, d_windows = None, None
+    for dy in range(k):
+        band = tf.pad(bands[dy], [[0, 0], [0, 0], [0, padded_width - width], [0, tile + 2 * d + 1 - k]])
+        flat = tf.reshape(band, tf.stack([batch, height, tiles, tile * (tile + 2 * d + 1)]))
+        p = tf.reshape(flat[..., :tile * (tile + 2 * d)],
+                       tf.stack([batch, height, tiles, tile, tile + 2 * d]))
+        term = tf.matmul(p, windows[:, dy:dy + height])             # [B,H,T,tile,C]
+        d_x1_tiles = term if d_x1_tiles is None else d_x1_tiles + term
+        back = tf.pad(tf.matmul(p, x1_tiles, transpose_a=True),     # [B,H,T,tile+2d,C]
+                      [[0, 0], [dy, 2 * d - dy], [0, 0], [0, 0], [0, 0]])
+        d_windows = back if d_windows is None else d_windows + back
+    rows = height + 2 * d
+    flat_shape = tf.stack([batch, rows, padded_width, channels])
+    d_head = tf.reshape(d_windows[:, :, :, :tile], flat_shape)
+    d_tail = tf.reshape(tf.pad(d_windows[:, :, :, tile:], [[0, 0], [0, 0], [0, 0], [0, tile - 2 * d], [0, 0]]),
+                        flat_shape)
+    d_x2_padded = (tf.pad(d_head, [[0, 0], [0, 0], [0, tile], [0, 0]])
+                   + tf.pad(d_tail, [[0, 0], [0, 0], [tile, 0], [0, 0]]))
+    d_x2 = d_x2_padded[:, d:d + height, d:d + width]
+    d_x1 = tf.reshape(d_x1_tiles, tf.stack([batch, height, padded_width, channels]))[:, :, :width]
+    return d_x1, d_x2
 
 
 _FUNCS = {
