@@ -6,12 +6,13 @@ per run, from CPU features; the rule is a table of measurements, not a guess (do
 ==========================  ==========================  ===================================
 machine                     precision                   jit_compile (XLA)
 ==========================  ==========================  ===================================
-CPU with AMX (amx_bf16)     inference: mixed_bfloat16   float32 runs of >= 1000 steps: on
-                            (384x1280 forward 2.7x      (64x192 fp32 step 696 vs 750 ms);
-                            faster, EPE unchanged);     bf16: off (step 679 vs 605 ms)
-                            training: float32 (below)
-CPU without AMX             float32 (bf16 was 0.93x:    float32 runs of >= 1000 steps: on
-                            emulated, slower)           (forward 1.09x faster with XLA)
+CPU with AMX (amx_bf16)     inference: mixed_bfloat16   off: the 64x192 fp32 stage-1 step
+                            (384x1280 forward 2.7x      is 1.22x slower with XLA than the
+                            faster, EPE unchanged);     plain graph since the cost volume's
+                            training: float32 (below)   gradient is written out (it was
+                                                        0.93x before); bf16: off (slower)
+CPU without AMX             float32 (bf16 was 0.93x:    off (training step not measured
+                            emulated, slower)           there since; forward 1.09x with XLA)
 GPU                         float32 (not measured       off (not measured here)
                             here; set mixed_float16
                             by hand)
@@ -104,7 +105,8 @@ XLA_MIN_STEPS = 1000  # below this, XLA's extra compile time is not won back
 
 
 def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_MIN_STEPS) -> bool:
-    """``auto`` -> XLA only where it measured faster: float32 on a CPU, runs of >= 1000 steps."""
+    """``auto`` -> XLA only where it measured faster for training: nowhere at present (table
+    above); ``steps`` is kept for the rule's compile-time threshold (XLA_MIN_STEPS)."""
     if isinstance(jit_compile, bool):
         return jit_compile
     text = str(jit_compile).strip().lower()
@@ -112,8 +114,9 @@ def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_
         return True
     if text in ("0", "false", "no", "off"):
         return False
-    gpu = has_gpu() if gpu is None else gpu
-    return (not gpu) and precision == "float32" and steps >= XLA_MIN_STEPS
+    # Measured slower (AMX CPU, training step) or not measured (elsewhere): off.  Where a
+    # future measurement favours XLA, the rule goes here, by machine, precision and steps.
+    return False
 
 
 def resolve(precision: str, jit_compile, steps: int = XLA_MIN_STEPS,

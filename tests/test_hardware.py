@@ -25,10 +25,11 @@ def test_auto_follows_the_measured_table(flags, cpu, gpu, inference):
     # training is float32 everywhere: a bf16 teacher was measured not to learn
     assert hardware.resolve_precision("auto", gpu=gpu, purpose="training") == "float32"
     assert hardware.resolve_precision("auto", gpu=gpu) == "float32"
-    # XLA: float32 on a CPU for long runs only; never for bf16 or on a GPU (not measured)
-    assert hardware.resolve_jit("auto", "float32", gpu=gpu, steps=5000) is (not gpu)
-    assert hardware.resolve_jit("auto", "float32", gpu=gpu, steps=50) is False
-    assert hardware.resolve_jit("auto", "mixed_bfloat16", gpu=gpu, steps=5000) is False
+    # XLA: off under auto everywhere (the plain graph's training step measured faster on the
+    # AMX CPU once the cost volume's gradient was written out; not measured elsewhere)
+    for precision in ("float32", "mixed_bfloat16"):
+        for steps in (50, 5000):
+            assert hardware.resolve_jit("auto", precision, gpu=gpu, steps=steps) is False
 
 
 def test_explicit_settings_are_never_changed(flags):

@@ -42,7 +42,7 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
         "train.init_checkpoint": warm_dir, "train.steps": steps, "train.seed": seed,
         "train.no_occlusion_steps": 0, "train.geometric_start_step": 0,
         "train.decay_steps": max(steps // 2, 1), "train.checkpoint_every": max(steps // 4, 1),
-        "train.precision": "float32",
+        "train.precision": "float32", "train.jit_compile": "auto",
         "loss.weight_quadrilateral": w_q, "loss.weight_triangle": w_t,
         "loss.geometric_reduction": reduction})
 
