@@ -1,0 +1,106 @@
+"""Markdown tables of the recorded multi-seed experiments (for docs/reproduction.md and README).
+
+    python tools/experiment_tables.py docs/runs/stage1_constraints.json docs/runs/stage2_variants.json
+
+stage1_constraints.json (``tools/constraint_branches.py``): the warm teacher, the baselines, one row
+per branch setting with the seed mean and spread (max - min) of each column, and the change of
+the mean against the L_p branch.  stage2_variants.json (``tools/stage2_variants.py``): each
+teacher, then its students' means and spreads, and the change against the teacher.
+"""
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+
+FLOW = ("EPE-noc", "EPE-occ", "EPE-all", "Fl-noc")
+STEREO = ("EPE-noc", "D1-all")
+PERCENT = {"Fl-noc", "Fl-all", "D1-all"}
+
+
+def _cell(values, key):
+    mean = statistics.fmean(values)
+    unit = " %" if key in PERCENT else ""
+    if len(values) == 1:
+        return f"{mean:.3f}{unit}" if not unit else f"{mean:.2f}{unit}"
+    spread = max(values) - min(values)
+    return f"{mean:.3f} ± {spread / 2:.3f}" if not unit else f"{mean:.2f} ± {spread / 2:.2f}{unit}"
+
+
+def _columns():
+    return [("flow", k) for k in FLOW] + [("stereo", k) for k in STEREO]
+
+
+def _header(first):
+    cols = _columns()
+    head = f"| {first} | seeds | " + " | ".join(f"{kind} {key}" for kind, key in cols) + " |"
+    return head + "\n|" + "---|" * (len(cols) + 2)
+
+
+def _row(label, rows, reference=None):
+    cells = []
+    for kind, key in _columns():
+        values = [r[kind][key] for r in rows]
+        cell = _cell(values, key)
+        if reference is not None:
+            change = statistics.fmean(values) / reference[kind][key] - 1
+            cell += f" ({change:+.1%})"
+        cells.append(cell)
+    return f"| {label} | {len(rows)} | " + " | ".join(cells) + " |"
+
+
+def _single(label, result):
+    cells = [_cell([result[kind][key]], key) for kind, key in _columns()]
+    return f"| {label} | - | " + " | ".join(cells) + " |"
+
+
+def stage1_table(record) -> str:
+    lines = [_header("stage 1 (from the warm teacher)")]
+    base = record.get("baselines") or {}
+    for name, label in (("zero_flow", "zero flow"), ("opencv", "OpenCV DIS / SGBM")):
+        if name in base:
+            lines.append(_single(label, base[name]))
+    if record.get("warm_teacher"):
+        lines.append(_single(f"warm L_p teacher (step {record['warm_teacher']['steps']})",
+                             record["warm_teacher"]))
+    groups = {}
+    for b in record["branches"]:
+        key = (b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0), b["steps"])
+        groups.setdefault(key, []).append(b)
+    lp = {}
+    for (loss, _, _, steps), rows in groups.items():
+        if loss == "L_p":
+            lp[steps] = {kind: {k: statistics.fmean(r[kind][k] for r in rows) for k in keys}
+                         for kind, keys in (("flow", FLOW), ("stereo", STEREO))}
+    for (loss, reduction, scale, steps), rows in sorted(groups.items(), key=lambda kv: (kv[0][3], kv[0][0] != "L_p", kv[0])):
+        label = f"+{steps}: {loss}"
+        if loss != "L_p":
+            label += f" ({reduction}{'' if scale == 1.0 else f', lambda x{scale:g}'})"
+        lines.append(_row(label, rows, None if loss == "L_p" else lp.get(steps)))
+    return "\n".join(lines)
+
+
+def stage2_table(record) -> str:
+    lines = [_header("stage 2")]
+    for teacher in record["teachers"]:
+        lines.append(_single(f"teacher {teacher['loss']}", teacher))
+        groups = {}
+        for s in record["students"]:
+            if s["teacher"] == teacher["loss"]:
+                groups.setdefault((s["variant"], s["steps"], s.get("batch")), []).append(s)
+        for (variant, steps, batch), rows in sorted(groups.items()):
+            lines.append(_row(f"  {variant} ({steps} steps, batch {batch})", rows, teacher))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    for path in (argv if argv is not None else sys.argv[1:]):
+        with open(path, encoding="utf-8") as f:
+            record = json.load(f)
+        table = stage1_table(record) if "branches" in record else stage2_table(record)
+        print(f"{path}:\n\n{table}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
