@@ -1,4 +1,4 @@
-"""The stage-1 objective: L_p + lambda_q L_q + lambda_t L_t (paper Eq. 10)."""
+"""The stage-1 objective: L_p + lambda_q L_q + lambda_t L_t (paper Sec. 4.3, an unnumbered equation)."""
 from __future__ import annotations
 
 from typing import Dict, Optional
