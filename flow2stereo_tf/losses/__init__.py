@@ -4,7 +4,7 @@
 * :mod:`.photometric` - the census photometric loss L_p (Eq. 3);
 * :mod:`.confidence` - the forward-backward confidence maps M (Eq. 1);
 * :mod:`.geometric` - the quadrilateral L_q (Eq. 5-7) and triangle L_t (Eq. 8-9) constraints;
-* :mod:`.teacher` - the stage-1 objective (Eq. 10);
+* :mod:`.teacher` - the stage-1 objective (Sec. 4.3, unnumbered);
 * :mod:`.self_supervision` - the stage-2 loss L_s (Eq. 17).
 
 The names below are re-exported so that ``from flow2stereo_tf.losses import teacher_loss`` works.
