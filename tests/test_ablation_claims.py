@@ -1,0 +1,92 @@
+"""tools/ablation_claims.py: the paper's claims on hand-made multi-seed records with known answers."""
+import importlib.util
+import os
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def claims():
+    spec = importlib.util.spec_from_file_location("ablation_claims",
+                                                  os.path.join(ROOT, "tools", "ablation_claims.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def result(epe_noc=1.0, epe_all=2.0, epe_occ=6.0, d1=5.0):
+    return {"flow": {"EPE-noc": epe_noc, "EPE-all": epe_all, "EPE-occ": epe_occ, "Fl-noc": 8.0},
+            "stereo": {"EPE-noc": 0.7, "D1-all": d1}}
+
+
+def branch(loss, seed, epe_noc, d1=5.0, reduction="sum"):
+    return {"loss": loss, "geometric_reduction": reduction, "seed": seed, "steps": 1000,
+            **result(epe_noc=epe_noc, d1=d1)}
+
+
+def by_text(checked, start):
+    found = [c for c in checked if c["claim"].startswith(start)]
+    assert len(found) == 1, [c["claim"] for c in checked]
+    return found[0]["holds"]
+
+
+def test_stage1_goal_needs_10_percent_beyond_the_seed_spread(claims):
+    lp = [branch("L_p", s, v) for s, v in enumerate((1.40, 1.42, 1.44))]
+    # -14 % and the spreads (0.04 + 0.02) are smaller than the gain (0.2): holds.
+    strong = [branch("L_p+L_q+L_t", s, v, d1=4.5) for s, v in enumerate((1.21, 1.22, 1.23))]
+    assert by_text(claims.stage1_claims({"branches": lp + strong}), "the best") is True
+    # -6 %: lower, but not the goal.
+    weak = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.32, 1.34, 1.36))]
+    checked = claims.stage1_claims({"branches": lp + weak})
+    assert by_text(checked, "L_p+L_q+L_t (sum) lowers") is True
+    assert by_text(checked, "the best") is False
+    # -14 % on the mean, but one seed overlaps L_p: the spread exceeds the gain.
+    noisy = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((0.90, 1.25, 1.50))]
+    assert by_text(claims.stage1_claims({"branches": lp + noisy}), "the best") is False
+    # a worse D1-all fails the goal too
+    worse_d1 = [branch("L_p+L_q+L_t", s, v, d1=6.0) for s, v in enumerate((1.21, 1.22, 1.23))]
+    assert by_text(claims.stage1_claims({"branches": lp + worse_d1}), "the best") is False
+    # one seed is not enough for the goal
+    assert by_text(claims.stage1_claims({"branches": lp[:1] + strong[:1]}), "the best") is False
+
+
+def test_stage1_without_branches_is_not_measured(claims):
+    assert by_text(claims.stage1_claims({"branches": []}), "a constraint branch") is None
+
+
+def student(variant, teacher, seed, epe_all, epe_occ=4.0, d1=4.0):
+    return {"variant": variant, "teacher": teacher, "seed": seed, "steps": 1000, "batch": 4,
+            **result(epe_all=epe_all, epe_occ=epe_occ, d1=d1)}
+
+
+def test_stage2_claims_follow_the_paper_rows(claims):
+    teachers = [{"loss": "L_p", **result(epe_all=2.5, epe_occ=7.0, d1=5.0)},
+                {"loss": "L_p+L_q+L_t", **result(epe_all=2.4, epe_occ=6.6, d1=4.5)}]
+    students = []
+    for seed in range(3):
+        students += [student("v1", "L_p", seed, 2.30 + 0.01 * seed),
+                     student("v2", "L_p", seed, 2.29 + 0.01 * seed),
+                     student("v3", "L_p", seed, 2.00 + 0.01 * seed),   # -20 %, EPE-occ 4.0: -43 %
+                     student("v4", "L_p", seed, 2.05 + 0.01 * seed),
+                     student("v3", "L_p+L_q+L_t", seed, 1.90 + 0.01 * seed)]
+    checked = claims.stage2_claims({"teachers": teachers, "students": students})
+    assert by_text(checked, "v3 from the L_p teacher") is True
+    assert by_text(checked, "L_p teacher: v1 and v2 are close") is True
+    assert by_text(checked, "L_p teacher: v3 is clearly better than v2") is True
+    assert by_text(checked, "L_p teacher: v4 is not better than v3") is True
+    assert by_text(checked, "the v3 student of the L_p+L_q+L_t teacher") is True
+    # a v3 that only gains 7 % EPE-all fails the student goal, and is no longer clearly better
+    weak = [s if not (s["variant"] == "v3" and s["teacher"] == "L_p") else
+            student("v3", "L_p", s["seed"], 2.32 + 0.01 * s["seed"]) for s in students]
+    checked = claims.stage2_claims({"teachers": teachers, "students": weak})
+    assert by_text(checked, "v3 from the L_p teacher") is False
+    assert by_text(checked, "L_p teacher: v3 is clearly better than v2") is False
+
+
+def test_stage2_missing_rows_are_not_measured(claims):
+    teachers = [{"loss": "L_p", **result()}]
+    checked = claims.stage2_claims({"teachers": teachers, "students": []})
+    assert by_text(checked, "v3 from the L_p teacher") is None
+    assert by_text(checked, "the v3 student of the L_p+L_q+L_t teacher") is None
