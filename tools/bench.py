@@ -18,7 +18,7 @@ leaves out whole groups:
                 ``conv_ceiling_fp32`` (the fastest of four lone convs, three of them the
                 network's own shapes): ``forward_fp32_S`` (matmul cost volume),
                 ``forward_bf16_S`` (mixed_bfloat16), ``forward_xla_S`` (fp32 + jit_compile),
-                ``forward_auto_S`` (correlation "auto", the package default), and for each
+                ``forward_auto_S`` (the inference defaults: precision and correlation "auto"), and for each
                 of --correlations ``forward_IMPL_S`` / ``forward_IMPL_bf16_S``; GFLOP/s,
                 ``ceiling_ratio`` (of the fp32 conv ceiling) and ``speedup_VARIANT_S``
                 (against forward_fp32_S);
@@ -151,11 +151,15 @@ def lone_rows(args, want):
 
 def forward_variants(correlations):
     """{variant: (label, correlation, policy, jit_compile)}; forward_fp32 is the reference."""
+    from flow2stereo_tf.hardware import resolve_precision
     from flow2stereo_tf.networks.layers import resolve_correlation
     v = {"fp32": ("fp32, matmul cost volume", "matmul", "float32", False),
          "bf16": ("mixed_bfloat16, matmul cost volume", "matmul", "mixed_bfloat16", False),
          "xla": ("fp32 + XLA (jit_compile), matmul cost volume", "matmul", "float32", True),
-         "auto": (f"fp32, correlation auto (-> {resolve_correlation('auto')})", "auto", "float32", False)}
+         # What predict / load_model(precision="auto") run here, with the default cost volume.
+         "auto": (f"the defaults: precision auto (-> {resolve_precision('auto', purpose='inference')}), "
+                  f"correlation auto (-> {resolve_correlation('auto')})", "auto",
+                  resolve_precision("auto", purpose="inference"), False)}
     for impl in correlations:
         if impl not in ("matmul", "auto"):  # those are the rows above
             v[impl] = (f"fp32, {impl} cost volume", impl, "float32", False)
