@@ -85,6 +85,13 @@ def test_stage2_claims_follow_the_paper_rows(claims):
     assert by_text(checked, "L_p teacher: v3 is clearly better than v2") is False
 
 
+def test_stage2_beyond_the_seeds_needs_two_seeds(claims):
+    teachers = [{"loss": "L_p", **result(epe_all=2.5, epe_occ=7.0, d1=5.0)}]
+    one_seed = [student("v2", "L_p", 0, 2.37), student("v3", "L_p", 0, 2.36)]
+    checked = claims.stage2_claims({"teachers": teachers, "students": one_seed})
+    assert by_text(checked, "L_p teacher: v3 is clearly better than v2") is None
+
+
 def test_stage2_missing_rows_are_not_measured(claims):
     teachers = [{"loss": "L_p", **result()}]
     checked = claims.stage2_claims({"teachers": teachers, "students": []})

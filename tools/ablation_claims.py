@@ -101,7 +101,9 @@ def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
                    f"v1 {v1['mean']:.3f} (spread {v1['spread']:.3f}), v2 {v2['mean']:.3f} "
                    f"(spread {v2['spread']:.3f})")
         if v2:
+            # "Beyond the seeds" needs seeds: with one each there is no spread to beat.
             _claim(out, f"{name} teacher: v3 is clearly better than v2 (EPE-all, beyond the seeds)",
+                   None if min(v2["n"], v3_all["n"]) < 2 else
                    v2["mean"] - v3_all["mean"] > v2["spread"] + v3_all["spread"],
                    f"v2 {v2['mean']:.3f} (spread {v2['spread']:.3f}), v3 {v3_all['mean']:.3f} "
                    f"(spread {v3_all['spread']:.3f})")
