@@ -23,6 +23,25 @@ def group_mean(rows: Sequence[dict], kind: str, key: str) -> Optional[dict]:
     return {"mean": statistics.fmean(values), "spread": max(values) - min(values), "n": len(values)}
 
 
+def seed_summary(rows: Sequence[dict], group_fields: Sequence[str], reported: Dict[str, Sequence[str]],
+                 defaults: Optional[dict] = None) -> List[dict]:
+    """Per group of ``rows`` (equal ``group_fields``): the fields, "seeds", and the mean and spread
+    (max - min over seeds) of each ``reported`` metric, as "<kind> <key> mean" / "... spread"."""
+    defaults = defaults or {}
+    groups: Dict[tuple, List[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r.get(f, defaults.get(f)) for f in group_fields), []).append(r)
+    out = []
+    for values, members in sorted(groups.items()):
+        entry = {**dict(zip(group_fields, values)), "seeds": len(members)}
+        for kind, keys in reported.items():
+            for key in keys:
+                g = group_mean(members, kind, key)
+                entry[f"{kind} {key} mean"], entry[f"{kind} {key} spread"] = g["mean"], g["spread"]
+        out.append(entry)
+    return out
+
+
 def _claim(out: List[dict], text: str, holds: Optional[bool], numbers: str) -> None:
     out.append({"claim": text, "holds": holds, "numbers": numbers})
 

@@ -17,7 +17,6 @@ import argparse
 import glob
 import json
 import os
-import statistics
 import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -48,22 +47,10 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
 
 
 def summarise(branches):
-    """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction)."""
-    groups = {}
-    for b in branches:
-        groups.setdefault((b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0)),
-                          []).append(b)
-    out = []
-    for (loss, reduction, scale), rows in sorted(groups.items()):
-        entry = {"loss": loss, "geometric_reduction": reduction, "lambda_scale": scale,
-                 "seeds": len(rows)}
-        for kind, keys in REPORTED.items():
-            for key in keys:
-                values = [r[kind][key] for r in rows]
-                entry[f"{kind} {key} mean"] = statistics.fmean(values)
-                entry[f"{kind} {key} spread"] = max(values) - min(values)
-        out.append(entry)
-    return out
+    """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction, scale)."""
+    from ablation_claims import seed_summary
+    return seed_summary(branches, ("loss", "geometric_reduction", "lambda_scale"), REPORTED,
+                        defaults={"lambda_scale": 1.0})
 
 
 def main(argv=None):

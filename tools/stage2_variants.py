@@ -21,7 +21,6 @@ import argparse
 import glob
 import json
 import os
-import statistics
 import sys
 import time
 
@@ -53,20 +52,9 @@ def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, s
 
 
 def summarise(students):
-    """Mean and spread (max - min over seeds) of the reported metrics per (teacher, variant)."""
-    groups = {}
-    for s in students:
-        groups.setdefault((s["teacher"], s["variant"], s["steps"]), []).append(s)
-    out = []
-    for (teacher, variant, steps), rows in sorted(groups.items()):
-        entry = {"teacher": teacher, "variant": variant, "steps": steps, "seeds": len(rows)}
-        for kind, keys in REPORTED.items():
-            for key in keys:
-                values = [r[kind][key] for r in rows]
-                entry[f"{kind} {key} mean"] = statistics.fmean(values)
-                entry[f"{kind} {key} spread"] = max(values) - min(values)
-        out.append(entry)
-    return out
+    """Mean and spread (max - min over seeds) of the reported metrics per (teacher, variant, steps)."""
+    from ablation_claims import seed_summary
+    return seed_summary(students, ("teacher", "variant", "steps"), REPORTED)
 
 
 def teacher_pair(text: str):
@@ -104,7 +92,7 @@ def main(argv=None):
     os.makedirs(out, exist_ok=True)
     samples = eval_samples(world, "synthetic")
     eval_cfg = Config().override({"eval.height": 0, "eval.width": 0}).eval
-    teachers, students = [], []
+    students = []  # this call's, for the closing log
 
     def evaluate(run, name):
         metrics = evaluate_model(load_model(run), samples, eval_cfg, dataset="synthetic",
@@ -133,8 +121,6 @@ def main(argv=None):
             row = {"loss": name, "checkpoint": teacher_dir, **evaluate(teacher_dir, name)}
             with open(done, "w", encoding="utf-8") as f:
                 json.dump(row, f, indent=1, allow_nan=False)
-        with open(done, encoding="utf-8") as f:
-            teachers.append(json.load(f))
         proxy_dir = os.path.join(out, f"proxies_{tag}")
         # Resumable by itself: complete proxy files are skipped.
         generate_proxies(load_model(teacher_dir), find_multiview_samples(world, ("training",)),
