@@ -1,0 +1,98 @@
+"""Where the student gains: flow EPE on non-occluded, in-frame occluded and out-of-frame pixels.
+
+    python tools/occlusion_breakdown.py --world runs/warm_fp32/world MODEL [MODEL ...]
+        [--out runs/stage2/occlusion_breakdown.json]
+
+The paper's stage-2 proxy that makes the largest difference, the random crop, hallucinates
+*out-of-frame* occlusions: a pixel whose match leaves the patch keeps the teacher's full-image
+flow as its target.  KITTI's occluded pixels are mostly of that kind (the camera moves forward,
+the image border moves out of view).  This tool splits the evaluation pairs' occluded pixels
+(``flow_occ`` valid, ``flow_noc`` not) by where the ground-truth match lands:
+
+* ``out-of-frame``: ``p + w(p)`` outside the image (the crop proxy's case);
+* ``in-frame``: inside it, i.e. hidden behind another surface (an independently moving object).
+
+and reports each model's EPE on ``noc``, ``occ-in-frame``, ``occ-out-of-frame`` with the share of
+each region, at the evaluation config of the MODEL's run (test-time resizing as
+``flow2stereo eval``).  Each MODEL is anything ``load_model`` reads (a run folder, a checkpoint).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+REGIONS = ("noc", "occ-in-frame", "occ-out-of-frame")
+
+
+def occlusion_regions(flow_gt: np.ndarray, valid_occ: np.ndarray, valid_noc: np.ndarray):
+    """{"noc", "occ-in-frame", "occ-out-of-frame"} -> [H, W] bool masks.
+
+    flow_gt [H, W, 2] (u, v) in pixels; a pixel's match is (x + u, y + v); out of frame when
+    that lies outside [0, W - 1] x [0, H - 1].
+    """
+    h, w = valid_occ.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    tx, ty = xs + flow_gt[..., 0], ys + flow_gt[..., 1]
+    outside = (tx < 0) | (tx > w - 1) | (ty < 0) | (ty > h - 1)
+    occluded = valid_occ & ~valid_noc
+    return {"noc": valid_noc & valid_occ, "occ-in-frame": occluded & ~outside,
+            "occ-out-of-frame": occluded & outside}
+
+
+def breakdown(flow_fn, samples) -> dict:
+    """Pixel-averaged EPE per region over all samples, and each region's share of valid pixels."""
+    err_sum = {r: 0.0 for r in REGIONS}
+    count = {r: 0 for r in REGIONS}
+    for sample in samples:
+        d = sample.load()
+        regions = occlusion_regions(d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"])
+        flow = np.asarray(flow_fn(d["image_1"], d["image_3"]), np.float64)
+        epe = np.linalg.norm(flow - d["flow_gt"], axis=-1)
+        for r, mask in regions.items():
+            err_sum[r] += float(epe[mask].sum())
+            count[r] += int(mask.sum())
+    total = sum(count.values())
+    return {r: {"EPE": err_sum[r] / count[r] if count[r] else None,
+                "share": count[r] / total if total else None, "pixels": count[r]}
+            for r in REGIONS}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("models", nargs="+")
+    p.add_argument("--world", required=True, help="the synthetic world's root")
+    p.add_argument("--out", default="")
+    args = p.parse_args(argv)
+
+    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.networks.model_io import config_near, load_model
+    from flow2stereo_tf.serving.predict import predict_flow
+
+    samples = eval_samples(args.world, "synthetic")
+    rows = []
+    for path in args.models:
+        cfg = config_near(path).eval
+        model = load_model(path)
+
+        def flow_fn(a, b, model=model, cfg=cfg):
+            return predict_flow(model, a, b, height=cfg.height, width=cfg.width,
+                                resize_method=cfg.resize_method)
+
+        row = {"model": os.path.abspath(path), "regions": breakdown(flow_fn, samples)}
+        rows.append(row)
+        print(os.path.basename(os.path.normpath(path)) + "  " + "  ".join(
+            f"{r} {v['EPE']:.3f} ({100 * v['share']:.1f} %)" for r, v in row["regions"].items()),
+            flush=True)
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as f:
+            json.dump({"world": os.path.abspath(args.world), "models": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
