@@ -18,6 +18,9 @@ GPU                         float32 (not measured       off (not measured here)
                             by hand)
 ==========================  ==========================  ===================================
 
+Dilated convs (the context network) run natively where this TF build can differentiate them
+(oneDNN, cuDNN: :func:`native_dilation_supported`), else as SpaceToBatch + Conv2D.
+
 Where ``auto`` applies: training (``[train] precision`` / ``jit_compile``), ``flow2stereo predict``
 (``--precision auto``, the default) and ``load_model(path, precision="auto")``.  ``flow2stereo
 export`` bakes float32 into a SavedModel unless told otherwise (``--precision``), since the
@@ -76,6 +79,27 @@ def has_amx() -> bool:
 def has_gpu() -> bool:
     import tensorflow as tf  # only when a setting is "auto"
     return bool(tf.config.list_physical_devices("GPU"))
+
+
+@functools.lru_cache(maxsize=1)
+def native_dilation_supported() -> bool:
+    """Whether a dilated conv and its gradients run natively here (one tiny probe, cached).
+
+    TF's oneDNN CPU kernels (x86 Linux, the default) and cuDNN do; TF's plain CPU kernels
+    (``TF_ENABLE_ONEDNN_OPTS=0``, most non-x86 builds) refuse the backward pass with
+    "Current CPU implementations do not yet support dilation rates larger than 1".
+    """
+    import tensorflow as tf
+    x = tf.zeros([1, 5, 5, 1])
+    kernel = tf.zeros([3, 3, 1, 1])
+    try:
+        with tf.GradientTape() as tape:
+            tape.watch([x, kernel])
+            y = tf.nn.conv2d(x, kernel, strides=1, padding="SAME", dilations=2)
+        tape.gradient(y, [x, kernel])
+        return True
+    except (tf.errors.InvalidArgumentError, tf.errors.UnimplementedError):
+        return False
 
 
 def describe() -> str:

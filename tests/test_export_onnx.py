@@ -17,6 +17,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.networks.model_io import load_model, save_model
 from flow2stereo_tf.serving.onnx_export import (
     check_onnx_friendly,
+    dilated_conv_nodes,
     onnx_function,
     require_tf2onnx,
     tf_op_types,
@@ -64,6 +65,26 @@ def test_graph_for_onnx_has_the_shifted_correlation_only():
     ops = tf_op_types(onnx_function(swapped).get_concrete_function())
     assert "ExtractImagePatches" not in ops
     assert "ResizeBilinear" in ops
+
+
+def test_graph_for_onnx_has_no_dilated_conv2d():
+    from flow2stereo_tf.hardware import native_dilation_supported
+    if not native_dilation_supported():
+        pytest.skip("this TF build has no native dilated conv gradient, so nothing to swap")
+    model = f2s.PWCFlow(correlation="shifted")
+    model.context_network.set_dilation_form("native")
+    native = onnx_function(model).get_concrete_function()
+    # the context network's dilations 2, 4, 8, 16 as native Conv2D attributes (ORT refuses them)
+    assert len(dilated_conv_nodes(native)) == 4
+    with pytest.raises(ExportError, match="space_to_batch"):
+        check_onnx_friendly(native)
+    portable = with_correlation(model, "shifted", dilation_form="space_to_batch")
+    assert portable is not model and model.context_network.convs[1].dilation_form == "native"
+    for a, b in zip(portable.get_weights(), model.get_weights()):
+        np.testing.assert_array_equal(a, b)
+    graph = onnx_function(portable).get_concrete_function()
+    assert dilated_conv_nodes(graph) == [] and "SpaceToBatchND" in tf_op_types(graph)
+    check_onnx_friendly(graph)
 
 
 # ------------------------------------------------------------ conversion

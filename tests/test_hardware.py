@@ -108,3 +108,41 @@ def test_load_model_rejects_an_unknown_precision(model_folder):
     from flow2stereo_tf.networks.model_io import load_model
     with pytest.raises(ValueError, match="precision"):
         load_model(model_folder, precision="float16")
+
+
+PLAIN_KERNELS_SCRIPT = """
+import numpy as np, tensorflow as tf
+from flow2stereo_tf import hardware
+from flow2stereo_tf.networks.layers import ContextNetwork
+print("native", hardware.native_dilation_supported())
+net = ContextNetwork(34)
+net.build((None, None, None, 34))
+x = tf.random.normal([2, 16, 24, 34], seed=3)
+
+@tf.function  # as the train step
+def grads_of(x):
+    with tf.GradientTape() as tape:
+        y = net(x)
+        loss = tf.reduce_sum(y * y)
+    return tape.gradient(loss, net.trainable_variables)
+
+grads = grads_of(x)
+print("finite", all(bool(np.isfinite(g.numpy()).all()) for g in grads))
+"""
+
+
+def test_auto_dilation_trains_on_plain_tf_kernels(tmp_path):
+    """With oneDNN off (as on most non-x86 builds) TF cannot differentiate a native dilated
+    conv; the probe says so and ``auto`` falls back to SpaceToBatch instead of failing."""
+    import os
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, TF_ENABLE_ONEDNN_OPTS="0", CUDA_VISIBLE_DEVICES="",
+               PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    script = tmp_path / "plain.py"
+    script.write_text(PLAIN_KERNELS_SCRIPT)
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "native False" in out.stdout and "finite True" in out.stdout

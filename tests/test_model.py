@@ -96,6 +96,12 @@ def test_selflow_directions_swap_under_time_reversal(rng):
     assert out["forward"]["full_res"].shape == (1, 48, 80, 2)
 
 
+def test_bad_dilation_form_is_rejected():
+    from flow2stereo_tf.networks.layers import FusedConv2D
+    with pytest.raises(ValueError, match="dilation_form"):
+        FusedConv2D(5, 3, dilation_form="im2col")
+
+
 def test_get_config_from_config_round_trip():
     model = f2s.PWCFlow(correlation="extract_patches", normalize_images=True)
     clone = f2s.PWCFlow.from_config(model.get_config())
@@ -135,21 +141,56 @@ def test_bad_inputs_are_rejected():
         model([np.zeros((1, 32, 32, 3), np.float32)] * 3)
 
 
-@pytest.mark.parametrize("stride,dilation,act", [(1, 1, True), (2, 1, True), (1, 4, True), (1, 1, False)])
-def test_fused_conv_matches_numpy_conv_and_lrelu(rng, stride, dilation, act):
-    """FusedConv2D (conv2d -> bias_add -> leaky_relu, fused by Grappler) = TF 'SAME' conv + max(x, 0.2x)."""
+def _native_forms():
+    from flow2stereo_tf.hardware import native_dilation_supported
+    return ["auto", "space_to_batch"] + (["native"] if native_dilation_supported() else [])
+
+
+@pytest.mark.parametrize("form", _native_forms())
+@pytest.mark.parametrize("stride,dilation,act", [(1, 1, True), (2, 1, True), (1, 4, True), (1, 1, False),
+                                                 (1, 16, True)])
+def test_fused_conv_matches_numpy_conv_and_lrelu(rng, stride, dilation, act, form):
+    """FusedConv2D (conv2d -> bias_add -> leaky_relu, fused by Grappler) = TF 'SAME' conv + max(x, 0.2x),
+    in every dilation form; its input and kernel gradients = the numpy adjoint of that conv."""
     from flow2stereo_tf.networks.layers import FusedConv2D
 
     from numpy_reference import conv2d_same_np, lrelu_np
-    layer = FusedConv2D(5, 3, strides=stride, dilation_rate=dilation, padding="same", lrelu=act)
+    layer = FusedConv2D(5, 3, strides=stride, dilation_rate=dilation, padding="same", lrelu=act,
+                        dilation_form=form)
     layer.build((None, None, None, 4))
     kernel = rng.normal(size=(3, 3, 4, 5)).astype(np.float32)
     bias = rng.normal(size=(5,)).astype(np.float32)
     layer.set_weights([kernel, bias])
     x = rng.normal(size=(2, 11, 13, 4)).astype(np.float32)
-    ref = conv2d_same_np(x, kernel, bias, stride, dilation)
-    ref = lrelu_np(ref) if act else ref
+    pre = conv2d_same_np(x, kernel, bias, stride, dilation)
+    ref = lrelu_np(pre) if act else pre
     got = tf.function(layer)(x).numpy()  # in a graph, where the fusion happens
     np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4)
+    # Gradients of sum(g * y): the conv is linear in x and in the kernel, so the adjoint is
+    # the conv's own numpy form applied to unit inputs, summed against the upstream g.
+    g = rng.normal(size=ref.shape).astype(np.float32)
+    g_pre = g * np.where(pre > 0, 1.0, 0.2) if act else g
+
+    @tf.function
+    def grads(x_):
+        with tf.GradientTape() as tape:
+            tape.watch(x_)
+            y = layer(x_)
+        return tape.gradient(y, [x_, layer.kernel], output_gradients=tf.constant(g))
+
+    dx, dk = (t.numpy() for t in grads(tf.constant(x)))
+    zero_bias = np.zeros_like(bias)
+    ref_dk = np.zeros_like(kernel)
+    for idx in np.ndindex(kernel.shape):
+        unit = np.zeros_like(kernel)
+        unit[idx] = 1.0
+        ref_dk[idx] = np.sum(g_pre * conv2d_same_np(x, unit, zero_bias, stride, dilation))
+    np.testing.assert_allclose(dk, ref_dk, rtol=1e-3, atol=1e-3)
+    probe = [(0, 0, 0, 0), (1, 5, 6, 2), (0, 10, 12, 3), (1, 3, 9, 1)]
+    for idx in probe:
+        unit = np.zeros_like(x)
+        unit[idx] = 1.0
+        ref_dx = np.sum(g_pre * conv2d_same_np(unit, kernel, zero_bias, stride, dilation))
+        np.testing.assert_allclose(dx[idx], ref_dx, rtol=1e-3, atol=1e-3)
     clone = FusedConv2D.from_config(layer.get_config())
-    assert clone.lrelu == act and clone.strides == layer.strides
+    assert clone.lrelu == act and clone.strides == layer.strides and clone.dilation_form == form

@@ -393,7 +393,7 @@ PEAK_METHOD = {"tf": "tf.config.experimental.get_memory_info peak over the step,
 def stage1_ids(args):
     return [f"{k}_{sid(s)}" for s in stage1_sizes(args)
             for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup",
-                      "stage1_lowmem_fp32", "stage1_lowmem_cost")]
+                      "stage1_lowmem_fp32", "stage1_lowmem_cost", "stage1_dilation_speedup")]
 
 
 def stage1_sizes(args):
@@ -406,15 +406,23 @@ def stage1_rows(args, want, sizes, meta):
         h, w = size
         s = sid(size)
         lowmem = want(f"stage1_lowmem_fp32_{s}") or want(f"stage1_lowmem_cost_{s}")
-        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem,
+        s2b = want(f"stage1_dilation_speedup_{s}")
+        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem or s2b,
                "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}"),
-               "lowmem": lowmem}
+               "lowmem": lowmem, "s2b": s2b}
         if not any(run.values()):
             continue
         model, images = _stage1_setup(args.checkpoint, size)
         opt = keras.optimizers.Adam(1e-4)
         steps = {k: stage1_step(model, images, k == "shared", opt) for k, on in run.items()
-                 if on and k != "lowmem"}
+                 if on and k in ("shared", "separate")}
+        if run["s2b"]:
+            # The same step with the context network's dilated convs as SpaceToBatch + Conv2D
+            # (the form before native dilation, and the ONNX export's).
+            s2b_model = _model("")
+            s2b_model.set_weights(model.get_weights())
+            s2b_model.context_network.set_dilation_form("space_to_batch")
+            steps["s2b"] = stage1_step(s2b_model, images, True, keras.optimizers.Adam(1e-4))
         if run["lowmem"]:
             low_model = _model("", recompute=LOWMEM["recompute"])
             low_model.set_weights(model.get_weights())
@@ -424,6 +432,8 @@ def stage1_rows(args, want, sizes, meta):
         peaks = {}
         if "peak_mb" not in args.skip_set:
             for k, step in steps.items():
+                if k == "s2b":
+                    continue
                 peaks[k] = None if meta.get("peak_mb_method") == "rss" else tf_peak_mb(step)
                 if peaks[k] is None:
                     meta["peak_mb_method"] = "rss"
@@ -448,6 +458,11 @@ def stage1_rows(args, want, sizes, meta):
                      and peaks.get("shared") else "")
             rows.append(row(f"stage1_lowmem_cost_{s}", f"  low-memory step time / plain step {s}",
                             value=low / shared, unit="x", note=ratio))
+        if times.get("s2b") is not None:
+            rows.append(row(f"stage1_dilation_speedup_{s}",
+                            f"  native dilated convs speed-up {s} (vs SpaceToBatch)",
+                            value=times["s2b"] / shared, unit="x",
+                            note=f"dilation_form {model.context_network.convs[1].dilation_form}"))
         if shared is not None and separate is not None:
             rows.append(row(f"stage1_speedup_{s}", f"  shared pyramid speed-up {s}", value=separate / shared,
                             unit="x", note=f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x"))

@@ -26,6 +26,10 @@ CONTEXT_DILATIONS = (1, 2, 4, 8, 16, 1, 1)
 
 
 LRELU_SLOPE = 0.2
+# How a dilated conv is computed (same numbers): "native" = one dilated Conv2D (oneDNN /
+# cuDNN), "space_to_batch" = SpaceToBatch + Conv2D + BatchToSpace (tf.nn.convolution's
+# form, which every backend and ONNX Runtime run), "auto" = native where it runs.
+DILATION_FORMS = ("auto", "native", "space_to_batch")
 
 
 @tf.custom_gradient
@@ -56,20 +60,47 @@ class FusedConv2D(keras.layers.Conv2D):
     two memory-bound passes over every activation (measured in tools/bench.py).
     """
 
-    def __init__(self, *args, lrelu: bool = False, **kwargs):
+    def __init__(self, *args, lrelu: bool = False, dilation_form: str = "auto", **kwargs):
         super().__init__(*args, **kwargs)
         self.lrelu = lrelu
+        self.dilation_form = dilation_form
+
+    @property
+    def dilation_form(self) -> str:
+        return self._dilation_form
+
+    @dilation_form.setter
+    def dilation_form(self, form: str) -> None:
+        if form not in DILATION_FORMS:
+            raise ValueError(f"dilation_form must be one of {DILATION_FORMS}, got {form!r}")
+        self._dilation_form = form
+
+    def _native_dilation(self) -> bool:
+        if tuple(self.dilation_rate) == (1, 1) or self.dilation_form == "space_to_batch":
+            return False
+        if self.dilation_form == "native":
+            return True
+        from flow2stereo_tf.hardware import native_dilation_supported
+        return native_dilation_supported()
 
     def call(self, inputs):
-        # tf.nn.convolution, like Keras: dilated convs become SpaceToBatch + Conv2D,
-        # which ONNX Runtime runs (its Conv refuses dilation with SAME auto-padding).
-        y = tf.nn.convolution(inputs, self.kernel, strides=self.strides, padding="SAME",
-                              dilations=self.dilation_rate)
+        if self._native_dilation():
+            # One oneDNN kernel: 1.3x (teacher, 12 x 16x48) to 1.6x (student, 48 x 12x40)
+            # faster than SpaceToBatch for the context network's forward + backward, whose
+            # batch of tiny dilated grids otherwise pays per-op overhead (tools/bench.py).
+            y = tf.nn.conv2d(inputs, self.kernel, strides=self.strides, padding="SAME",
+                             dilations=self.dilation_rate)
+        else:
+            # tf.nn.convolution, like Keras: SpaceToBatch + Conv2D, which ONNX Runtime runs
+            # (its Conv refuses dilation with SAME auto-padding) and TF's plain CPU kernels
+            # can differentiate.
+            y = tf.nn.convolution(inputs, self.kernel, strides=self.strides, padding="SAME",
+                                  dilations=self.dilation_rate)
         y = tf.nn.bias_add(y, self.bias)
         return lrelu(y) if self.lrelu else y
 
     def get_config(self):
-        return {**super().get_config(), "lrelu": self.lrelu}
+        return {**super().get_config(), "lrelu": self.lrelu, "dilation_form": self.dilation_form}
 
 
 def _conv(filters: int, name: str, strides: int = 1, dilation: int = 1,
@@ -209,6 +240,11 @@ class ContextNetwork(_ConvStack, keras.layers.Layer):
             setattr(self, f"dilated_conv{i + 1}",
                     _conv(c, f"dilated_conv{i + 1}", dilation=d, activation=not last))
         self._conv_names = tuple(f"dilated_conv{i + 1}" for i in range(len(CONTEXT_CHANNELS)))
+
+    def set_dilation_form(self, form: str) -> None:
+        """How the dilated convs compute (``DILATION_FORMS``); numbers and weights unchanged."""
+        for conv in self.convs:
+            conv.dilation_form = form
 
     def call(self, x):
         for conv in self.convs[:-1]:

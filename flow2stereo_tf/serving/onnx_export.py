@@ -15,6 +15,9 @@ Keras 3 (see docs/serving.md, "ONNX"):
   with dynamic H, W and onnxruntime refuses to load it.  :func:`export_onnx`
   swaps the implementation (same weights, same numbers) and checks that no
   ExtractImagePatches op is left in the TF graph;
+* the context network's dilated convs must be SpaceToBatch + Conv2D
+  (``dilation_form = "space_to_batch"``): ONNX Runtime's Conv refuses dilations with
+  SAME auto-padding, which is what a native dilated Conv2D converts to;
 * the align_corners resizes are the TF1 ResizeBilinear / ResizeNearestNeighbor
   kernels, which tf2onnx maps to ONNX Resize with
   ``coordinate_transformation_mode="align_corners"`` (opset >= 11);
@@ -71,19 +74,33 @@ def onnx_function(model, input_dtype: str = "float32", size: Optional[Tuple[int,
     return flow_and_disparity
 
 
+def _graph_nodes(concrete_function):
+    graph_def = concrete_function.graph.as_graph_def()
+    yield from graph_def.node
+    for fn in graph_def.library.function:
+        yield from fn.node_def
+
+
 def tf_op_types(concrete_function) -> set:
     """Every op type in a concrete function's graph, including nested function bodies."""
-    graph_def = concrete_function.graph.as_graph_def()
-    types = {node.op for node in graph_def.node}
-    for fn in graph_def.library.function:
-        types.update(node.op for node in fn.node_def)
-    return types
+    return {node.op for node in _graph_nodes(concrete_function)}
+
+
+def dilated_conv_nodes(concrete_function) -> list:
+    """Names of the Conv2D nodes with a dilation above 1 (ONNX Runtime cannot run them)."""
+    return [node.name for node in _graph_nodes(concrete_function)
+            if node.op == "Conv2D" and "dilations" in node.attr
+            and any(d > 1 for d in node.attr["dilations"].list.i)]
 
 
 def check_onnx_friendly(concrete_function) -> None:
     found = sorted(tf_op_types(concrete_function) & set(FORBIDDEN_TF_OPS))
     if found:
         raise ExportError(f"the graph still contains {found}: use the 'shifted' correlation for ONNX")
+    dilated = dilated_conv_nodes(concrete_function)
+    if dilated:
+        raise ExportError(f"the graph has dilated Conv2D nodes ({', '.join(dilated[:3])}, ...): "
+                          "set the context network's dilation_form to 'space_to_batch' for ONNX")
 
 
 def _add_metadata(model_proto, config: Config, meta: dict) -> None:
@@ -101,7 +118,8 @@ def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[C
     """Write ``model`` (a PWCFlow) as an ONNX file with dynamic batch, height and width.
 
     Args:
-      model: a PWCFlow; its correlation is switched to "shifted" (same numbers).
+      model: a PWCFlow; a copy with the "shifted" correlation and SpaceToBatch dilated
+        convs is converted (same numbers).
       path: the .onnx file to write.
       opset: ONNX opset (>= 11 for align_corners Resize; 17 tested).
       config: stored in the metadata as "config.ini" (default: the defaults).
@@ -121,7 +139,7 @@ def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[C
     check_exportable(model)
     if opset < 11:
         raise ExportError(f"opset {opset} has no align_corners Resize; use 11 or later")
-    model = with_correlation(model, "shifted")
+    model = with_correlation(model, "shifted", dilation_form="space_to_batch")
     function = onnx_function(model, input_dtype, size, resize_method)
     check_onnx_friendly(function.get_concrete_function())  # traced once, reused below
     model_proto, _ = tf2onnx.convert.from_function(

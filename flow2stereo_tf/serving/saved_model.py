@@ -72,20 +72,26 @@ def check_exportable(model) -> None:
                           "flow(image1, image2)")
 
 
-def with_correlation(model, implementation: Optional[str]):
-    """``model`` itself, or a copy with another cost-volume implementation and the same weights.
+def with_correlation(model, implementation: Optional[str], dilation_form: Optional[str] = None):
+    """``model`` itself, or a copy with another cost-volume implementation and / or another
+    form of the context network's dilated convs, and the same weights.
 
     All implementations give the same numbers; "matmul" (tiled GEMMs) is the
     fastest at inference on CPU, "shifted" (pad + static slices) is the one
-    tf2onnx turns into an ONNX graph that runs with dynamic H and W.
+    tf2onnx turns into an ONNX graph that runs with dynamic H and W; likewise the
+    dilated convs' "space_to_batch" form (``layers.DILATION_FORMS``) for ONNX Runtime.
     """
-    if implementation is None or model.correlation_implementation == implementation:
+    same_correlation = implementation is None or model.correlation_implementation == implementation
+    forms = {conv.dilation_form for conv in model.context_network.convs}
+    if same_correlation and (dilation_form is None or forms == {dilation_form}):
         return model
     from flow2stereo_tf.networks.precision import precision_policy
     with precision_policy(model.dtype_policy.name):  # a bf16 model stays bf16
-        clone = type(model)(correlation=implementation, normalize_images=model.normalize_images,
-                            name=model.name)
+        clone = type(model)(correlation=implementation or model.correlation_implementation,
+                            normalize_images=model.normalize_images, name=model.name)
     clone.set_weights(model.get_weights())
+    if dilation_form is not None:
+        clone.context_network.set_dilation_form(dilation_form)
     return clone
 
 
