@@ -5,6 +5,7 @@ from typing import Dict, Optional
 
 import tensorflow as tf
 
+from flow2stereo_tf.config import LossConfig
 from flow2stereo_tf.losses.confidence import confidence_masks
 from flow2stereo_tf.losses.geometric import geometric_losses
 from flow2stereo_tf.losses.photometric import photometric_loss
@@ -33,8 +34,6 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
       terms are unweighted, "total" is the weighted sum.  A term whose weight is
       0 is not computed and reported as 0.0.
     """
-    from flow2stereo_tf.config import LossConfig
-
     cfg = getattr(config, "loss", config) if config is not None else LossConfig()
     eps, q = cfg.robust_epsilon, cfg.robust_q
     w_p, w_q, w_t = cfg.weight_photometric, cfg.weight_quadrilateral, cfg.weight_triangle
