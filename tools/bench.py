@@ -393,7 +393,8 @@ PEAK_METHOD = {"tf": "tf.config.experimental.get_memory_info peak over the step,
 def stage1_ids(args):
     return [f"{k}_{sid(s)}" for s in stage1_sizes(args)
             for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup",
-                      "stage1_lowmem_fp32", "stage1_lowmem_cost", "stage1_dilation_speedup")]
+                      "stage1_lowmem_fp32", "stage1_lowmem_cost", "stage1_dilation_speedup",
+                      "stage1_ceiling_fp32")]
 
 
 def stage1_sizes(args):
@@ -428,7 +429,14 @@ def stage1_rows(args, want, sizes, meta):
             low_model.set_weights(model.get_weights())
             steps["lowmem"] = stage1_step(low_model, images, True, keras.optimizers.Adam(1e-4),
                                           loss_recompute=LOWMEM["loss_recompute"])
-        times = interleaved_ms(steps, max(2, args.repeats // 2), warmup=1)
+        # The in-run conv ceiling, interleaved with the steps (the fastest lone conv), so
+        # "of the conv ceiling" compares like with like on a shared machine.
+        convs = ceiling_conv_fns(tf.float32)
+        timed = {**steps, **{("ceiling", k): fn for k, (fn, _) in convs.items()}}
+        times = interleaved_ms(timed, max(2, args.repeats // 2), warmup=1,
+                               rewarm={("ceiling", k) for k in convs})
+        rates = [flops / (times.pop(("ceiling", k)) * 1e-3) / 1e9 for k, (_, flops) in convs.items()]
+        ceiling = max((r for r in rates if r == r), default=None)
         peaks = {}
         if "peak_mb" not in args.skip_set:
             for k, step in steps.items():
@@ -440,14 +448,23 @@ def stage1_rows(args, want, sizes, meta):
                     peaks[k] = run_peak_child(f"{k}:{sid(size)}")
                 else:
                     meta["peak_mb_method"] = "tf"
-        gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9
+        gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9  # fwd + bwd counted as 3x the forward
+
+        def of_ceiling(ms):
+            return gflop / (ms / 1e3) / ceiling if ceiling and ms == ms else None
+
+        if ceiling:
+            rows.append(row(f"stage1_ceiling_fp32_{s}", f"  fp32 conv ceiling interleaved with the {s} steps",
+                            gflops=ceiling, note="fastest lone conv"))
         shared, separate = times.get("shared"), times.get("separate")
         if shared is not None:
             rows.append(row(f"stage1_step_fp32_{s}", f"stage-1 step {s}: shared pyramid, 12 pairs batched",
-                            ms=shared, gflops=gflop / (shared / 1e3), peak_mb=peaks.get("shared")))
+                            ms=shared, gflops=gflop / (shared / 1e3), ceiling_ratio=of_ceiling(shared),
+                            peak_mb=peaks.get("shared"), note="GFLOP/s: fwd+bwd = 3x fwd FLOPs"))
         if separate is not None:
             rows.append(row(f"stage1_separate_fp32_{s}", f"stage-1 step {s}: 12 separate pair calls",
-                            ms=separate, gflops=gflop / (separate / 1e3), peak_mb=peaks.get("separate")))
+                            ms=separate, gflops=gflop / (separate / 1e3),
+                            ceiling_ratio=of_ceiling(separate), peak_mb=peaks.get("separate")))
         low = times.get("lowmem")
         if low is not None:
             rows.append(row(f"stage1_lowmem_fp32_{s}", f"stage-1 step {s}: [model] recompute = {LOWMEM['recompute']}, "
