@@ -97,3 +97,20 @@ def test_stage2_missing_rows_are_not_measured(claims):
     checked = claims.stage2_claims({"teachers": teachers, "students": []})
     assert by_text(checked, "v3 from the L_p teacher") is None
     assert by_text(checked, "the v3 student of the L_p+L_q+L_t teacher") is None
+
+
+def test_runs_of_another_length_are_not_averaged_in(claims):
+    """A single longer probe (here a 3000-step v3 far better than the rest) must not move the
+    3-seed means of the experiment's length, nor the other way round."""
+    teachers = [{"loss": "L_p", **result(epe_all=2.5, epe_occ=7.0, d1=5.0)}]
+    students = [student("v2", "L_p", s, 2.370 + 0.003 * s) for s in range(3)]
+    students += [student("v3", "L_p", s, 2.369 + 0.003 * s) for s in range(3)]   # within the seeds
+    longer = dict(student("v3", "L_p", 0, 1.50), steps=3000)
+    checked = claims.stage2_claims({"teachers": teachers, "students": students + [longer]})
+    assert by_text(checked, "L_p teacher: v3 is clearly better than v2") is False
+    assert claims.common_steps(students + [longer]) == 1000
+    only_long = claims.stage2_claims({"teachers": teachers, "students": students + [longer]},
+                                     steps=3000)
+    v3_goal = [c for c in only_long if c["claim"].startswith("v3 from the L_p teacher")][0]
+    assert "2.500 -> 1.500" in v3_goal["numbers"]  # the long run alone
+    assert not any(c["claim"].startswith("L_p teacher: v3 is clearly better") for c in only_long)

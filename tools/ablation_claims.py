@@ -46,9 +46,20 @@ def _claim(out: List[dict], text: str, holds: Optional[bool], numbers: str) -> N
     out.append({"claim": text, "holds": holds, "numbers": numbers})
 
 
+def common_steps(rows: List[dict]) -> Optional[int]:
+    """The step count most rows share (ties: the larger): runs of other lengths (a longer probe)
+    are not averaged with the experiment's seeds."""
+    counts: Dict[int, int] = {}
+    for r in rows:
+        counts[r["steps"]] = counts.get(r["steps"], 0) + 1
+    return max(counts, key=lambda k: (counts[k], k)) if counts else None
+
+
 def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
-    """L_q / L_t vs L_p from the same warm teacher (paper: EPE-noc -21 %, better disparity)."""
-    branches = [b for b in record.get("branches", []) if steps is None or b["steps"] == steps]
+    """L_q / L_t vs L_p from the same warm teacher (paper: EPE-noc -21 %, better disparity).
+    ``steps``: the branches' length to compare (default: the most common one)."""
+    steps = common_steps(record.get("branches", [])) if steps is None else steps
+    branches = [b for b in record.get("branches", []) if b["steps"] == steps]
 
     def rows(loss, reduction="sum", scale=1.0):
         return [b for b in branches if b["loss"] == loss and b["geometric_reduction"] == reduction
@@ -88,8 +99,10 @@ def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
 
 
 def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
-    """The stage-2 claims of the ablation (rows 5-9) on the students' seed means."""
-    students = [s for s in record.get("students", []) if steps is None or s["steps"] == steps]
+    """The stage-2 claims of the ablation (rows 5-9) on the students' seed means, for students of
+    ``steps`` steps (default: the most common length)."""
+    steps = common_steps(record.get("students", [])) if steps is None else steps
+    students = [s for s in record.get("students", []) if s["steps"] == steps]
     teachers: Dict[str, dict] = {t["loss"]: t for t in record.get("teachers", [])}
 
     def g(teacher, variant, kind, key):
