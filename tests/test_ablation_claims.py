@@ -1,19 +1,10 @@
 """tools/ablation_claims.py: the paper's claims on hand-made multi-seed records with known answers."""
-import importlib.util
-import os
-
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
+from tool_modules import load_tool
 
 @pytest.fixture(scope="module")
 def claims():
-    spec = importlib.util.spec_from_file_location("ablation_claims",
-                                                  os.path.join(ROOT, "tools", "ablation_claims.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("ablation_claims")
 
 
 def result(epe_noc=1.0, epe_all=2.0, epe_occ=6.0, d1=5.0):

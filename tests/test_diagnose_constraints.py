@@ -1,20 +1,13 @@
 """tools/diagnose_constraints.py on a tiny world and a random-init model: schema, floors, zero gradient."""
-import importlib.util
 import json
-import os
 import shutil
 
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from tool_modules import load_tool
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location(
-        "diagnose_constraints", os.path.join(ROOT, "tools", "diagnose_constraints.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("diagnose_constraints")
 
 
 @pytest.fixture(scope="module")

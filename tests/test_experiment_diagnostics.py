@@ -1,29 +1,20 @@
 """tools/occlusion_breakdown.py and tools/branch_curves.py on hand-made inputs with known answers."""
-import importlib.util
 import json
 import os
 
 import numpy as np
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _tool(name):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "tools", name + ".py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tool_modules import load_tool
 
 
 @pytest.fixture(scope="module")
 def breakdown_tool():
-    return _tool("occlusion_breakdown")
+    return load_tool("occlusion_breakdown")
 
 
 @pytest.fixture(scope="module")
 def curves_tool():
-    return _tool("branch_curves")
+    return load_tool("branch_curves")
 
 
 def test_occlusion_regions_split_by_where_the_match_lands(breakdown_tool):
@@ -53,13 +44,10 @@ def test_occlusion_regions_vertical_and_negative_motion(breakdown_tool):
     assert r["noc"].sum() == 0
 
 
-class _Sample:
-    def __init__(self, gt, noc):
-        self.d = {"image_1": np.zeros((2, 3, 3), np.uint8), "image_3": np.zeros((2, 3, 3), np.uint8),
-                  "flow_gt": gt, "flow_valid_occ": np.ones((2, 3), bool), "flow_valid_noc": noc}
-
-    def load(self):
-        return self.d
+def _scene(gt, noc):
+    """An EvalSample.load() dict with only the keys the breakdown reads."""
+    return {"image_1": np.zeros((2, 3, 3), np.uint8), "image_3": np.zeros((2, 3, 3), np.uint8),
+            "flow_gt": gt, "flow_valid_occ": np.ones((2, 3), bool), "flow_valid_noc": noc}
 
 
 def test_breakdown_averages_over_pixels_of_all_samples(breakdown_tool):
@@ -69,8 +57,8 @@ def test_breakdown_averages_over_pixels_of_all_samples(breakdown_tool):
     noc[:, 2] = False
     pred = np.zeros((2, 3, 2), np.float32)
     pred[0, 0] = (3.0, 4.0)            # EPE 5 at one noc pixel of the first sample
-    samples = [_Sample(gt, noc), _Sample(gt, noc)]
-    out = breakdown_tool.breakdown(lambda a, b: pred, samples)
+    scenes = [_scene(gt, noc), _scene(gt, noc)]
+    out = breakdown_tool.breakdown(lambda a, b: pred, scenes)
     assert out["noc"]["pixels"] == 8 and out["noc"]["EPE"] == pytest.approx(10.0 / 8)
     assert out["occ-out-of-frame"]["EPE"] == pytest.approx(5.0)
     assert out["occ-in-frame"]["EPE"] is None and out["occ-in-frame"]["pixels"] == 0

@@ -68,6 +68,7 @@ import tensorflow as tf  # noqa: E402
 import flow2stereo_tf as f2s  # noqa: E402
 from flow2stereo_tf.config import Config, parse_size, parse_sizes  # noqa: E402
 from flow2stereo_tf.errors import ConfigError  # noqa: E402
+from flow2stereo_tf.hardware import native_dilation_supported  # noqa: E402
 
 from benchlib import (  # noqa: E402
     ceiling_conv_fns,
@@ -439,9 +440,10 @@ def stage1_rows(args, want, sizes, meta):
         ceiling = max((r for r in rates if r == r), default=None)
         peaks = {}
         if "peak_mb" not in args.skip_set:
-            for k, step in steps.items():
-                if k == "s2b":
+            for k in ("shared", "separate", "lowmem"):  # not the SpaceToBatch copy: timing only
+                if k not in steps:
                     continue
+                step = steps[k]
                 peaks[k] = None if meta.get("peak_mb_method") == "rss" else tf_peak_mb(step)
                 if peaks[k] is None:
                     meta["peak_mb_method"] = "rss"
@@ -479,7 +481,8 @@ def stage1_rows(args, want, sizes, meta):
             rows.append(row(f"stage1_dilation_speedup_{s}",
                             f"  native dilated convs speed-up {s} (vs SpaceToBatch)",
                             value=times["s2b"] / shared, unit="x",
-                            note=f"dilation_form {model.context_network.convs[1].dilation_form}"))
+                            note="native" if native_dilation_supported() else
+                            "SpaceToBatch both (no native dilated gradient in this TF build)"))
         if shared is not None and separate is not None:
             rows.append(row(f"stage1_speedup_{s}", f"  shared pyramid speed-up {s}", value=separate / shared,
                             unit="x", note=f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x"))

@@ -12,6 +12,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import tensorflow as tf  # noqa: E402
 
+from flow2stereo_tf.hardware import native_dilation_supported
 from flow2stereo_tf.networks.layers import CONTEXT_CHANNELS, ESTIMATOR_CHANNELS, LEVELS, PYRAMID_CHANNELS
 
 
@@ -67,11 +68,16 @@ CEILING_CONVS = {"[1,96,320,115]->128 (level-2 estimator conv1)": (1, 96, 320, 1
 
 
 def lone_conv(n, h, w, cin, cout, dil, dtype=tf.float32):
-    """(fn, flops) of one 3x3 SAME conv + bias on random [n, h, w, cin] input."""
+    """(fn, flops) of one 3x3 SAME conv + bias on random [n, h, w, cin] input, a dilated one in
+    the form the network's ``FusedConv2D`` uses here (native where the TF build has it)."""
     x = tf.random.uniform([n, h, w, cin], dtype=dtype)
     k = tf.random.uniform([3, 3, cin, cout], dtype=dtype)
     bias = tf.zeros([cout], dtype=dtype)
-    fn = tf.function(lambda: tf.nn.bias_add(tf.nn.convolution(x, k, padding="SAME", dilations=dil), bias))
+    if dil > 1 and native_dilation_supported():
+        conv = lambda: tf.nn.conv2d(x, k, strides=1, padding="SAME", dilations=dil)  # noqa: E731
+    else:
+        conv = lambda: tf.nn.convolution(x, k, padding="SAME", dilations=dil)  # noqa: E731
+    fn = tf.function(lambda: tf.nn.bias_add(conv(), bias))
     return fn, 2 * 9 * cin * cout * n * h * w
 
 

@@ -13,6 +13,7 @@ with the metric keys of ``flow2stereo eval --json``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import re
@@ -64,9 +65,11 @@ def main(argv=None):
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.networks.model_io import load_model
 
+    samples_of = functools.lru_cache(maxsize=None)(lambda root: eval_samples(root, "synthetic"))
+
     def evaluate(run, prefix):
         cfg = Config.from_ini(os.path.join(run, "config.ini"))
-        return evaluate_model(load_model(prefix), eval_samples(cfg.data.root, "synthetic"), cfg.eval,
+        return evaluate_model(load_model(prefix), samples_of(cfg.data.root), cfg.eval,
                               dataset="synthetic", predictor=os.path.basename(run), progress=False)
 
     record = {"runs": [{"run": os.path.basename(os.path.normpath(r)),

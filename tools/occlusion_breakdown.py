@@ -45,12 +45,12 @@ def occlusion_regions(flow_gt: np.ndarray, valid_occ: np.ndarray, valid_noc: np.
             "occ-out-of-frame": occluded & outside}
 
 
-def breakdown(flow_fn, samples) -> dict:
-    """Pixel-averaged EPE per region over all samples, and each region's share of valid pixels."""
+def breakdown(flow_fn, scenes) -> dict:
+    """Pixel-averaged EPE per region over all scenes (``EvalSample.load()`` dicts), and each
+    region's share of the valid pixels."""
     err_sum = {r: 0.0 for r in REGIONS}
     count = {r: 0 for r in REGIONS}
-    for sample in samples:
-        d = sample.load()
+    for d in scenes:
         regions = occlusion_regions(d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"])
         flow = np.asarray(flow_fn(d["image_1"], d["image_3"]), np.float64)
         epe = np.linalg.norm(flow - d["flow_gt"], axis=-1)
@@ -74,7 +74,7 @@ def main(argv=None):
     from flow2stereo_tf.networks.model_io import config_near, load_model
     from flow2stereo_tf.serving.predict import predict_flow
 
-    samples = eval_samples(args.world, "synthetic")
+    scenes = [s.load() for s in eval_samples(args.world, "synthetic")]  # read once, for all models
     rows = []
     for path in args.models:
         cfg = config_near(path).eval
@@ -84,7 +84,7 @@ def main(argv=None):
             return predict_flow(model, a, b, height=cfg.height, width=cfg.width,
                                 resize_method=cfg.resize_method)
 
-        row = {"model": os.path.abspath(path), "regions": breakdown(flow_fn, samples)}
+        row = {"model": os.path.abspath(path), "regions": breakdown(flow_fn, scenes)}
         rows.append(row)
         print(os.path.basename(os.path.normpath(path)) + "  " + "  ".join(
             f"{r} {v['EPE']:.3f} ({100 * v['share']:.1f} %)" for r, v in row["regions"].items()),
