@@ -105,3 +105,17 @@ def test_runs_of_another_length_are_not_averaged_in(claims):
     v3_goal = [c for c in only_long if c["claim"].startswith("v3 from the L_p teacher")][0]
     assert "2.500 -> 1.500" in v3_goal["numbers"]  # the long run alone
     assert not any(c["claim"].startswith("L_p teacher: v3 is clearly better") for c in only_long)
+
+
+def test_stage1_settings_keep_the_geometric_masks_apart(claims):
+    """An in_frame-mask branch is its own setting: not averaged with the confident-mask seeds."""
+    lp = [branch("L_p", s, v) for s, v in enumerate((1.40, 1.42, 1.44))]
+    confident = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.32, 1.34, 1.36))]
+    in_frame = [dict(branch("L_p+L_q+L_t", s, v, d1=4.5), geometric_masks="in_frame")
+                for s, v in enumerate((1.21, 1.22, 1.23))]
+    checked = claims.stage1_claims({"branches": lp + confident + in_frame})
+    assert by_text(checked, "L_p+L_q+L_t (sum) lowers") is True
+    assert by_text(checked, "L_p+L_q+L_t (sum, in_frame masks) lowers") is True
+    assert by_text(checked, "the best") is True  # the in_frame rows alone: -14 %
+    goal = [c for c in checked if c["claim"].startswith("the best")][0]
+    assert "in_frame masks" in goal["numbers"]

@@ -515,3 +515,43 @@ def test_teacher_loss_reads_the_geometric_reduction_from_the_config():
     # exact maps: L_q = 4 psi(0) (sum) or psi(0) (mean), L_t = 8 psi(0) or psi(0)
     expected_gap = cfg.weight_quadrilateral * 3 * PSI0 + cfg.weight_triangle * 7 * PSI0
     assert abs((total_sum - total_mean) - expected_gap) < 1e-3
+
+
+def test_in_frame_masks_match_a_pixel_loop(rng):
+    flow = rng.uniform(-3, 3, (2, 5, 7, 2)).astype(np.float32)
+    flow[0, 0, 0] = [0.0, 0.0]      # the corner itself: inside
+    flow[0, 4, 6] = [0.0, 0.01]     # just below the last row: outside
+    flow[1, 2, 3] = [3.0, -2.0]     # lands on (6, 0), the last column: inside
+    got = L.in_frame_masks({(1, 2): flow})[(1, 2)].numpy()
+    expected = np.zeros((2, 5, 7, 1), np.float32)
+    for b in range(2):
+        for y in range(5):
+            for x in range(7):
+                u, v = flow[b, y, x]
+                expected[b, y, x, 0] = float(0 <= x + u <= 6 and 0 <= y + v <= 4)
+    np.testing.assert_array_equal(got, expected)
+    assert got[0, 0, 0, 0] == 1 and got[0, 4, 6, 0] == 0 and got[1, 2, 3, 0] == 1
+
+
+def test_teacher_loss_with_in_frame_geometric_masks(rng):
+    """``geometric_masks = in_frame``: L_q / L_t under the in-frame maps (numpy reference), L_p
+    still under the confidence maps passed in."""
+    images, flows, visible = _exact(scene_lib.moving_depth_scene())
+    noisy = {p: f + rng.normal(0, 0.8, f.shape).astype(np.float32) for p, f in flows.items()}
+    conf = _exact_masks(flows, visible)
+    h, w = next(iter(noisy.values())).shape[1:3]
+    yy, xx = np.mgrid[0:h, 0:w]
+    in_frame = {p: ((xx + f[0, ..., 0] >= 0) & (xx + f[0, ..., 0] <= w - 1) & (yy + f[0, ..., 1] >= 0)
+                    & (yy + f[0, ..., 1] <= h - 1))[None, ..., None].astype(np.float32)
+                for p, f in noisy.items()}
+    assert 0.7 < np.mean([m.mean() for m in in_frame.values()]) < 1.0  # some leave the frame
+    cfg = dataclasses.replace(LossConfig(), geometric_masks="in_frame")
+    out = L.teacher_loss(images, noisy, conf, cfg)
+    lq, lt = geometric_np(noisy, in_frame)
+    np.testing.assert_allclose(float(out["quadrilateral"]), lq, rtol=2e-5)
+    np.testing.assert_allclose(float(out["triangle"]), lt, rtol=2e-5)
+    confident = L.teacher_loss(images, noisy, conf, LossConfig())
+    np.testing.assert_allclose(float(out["photometric"]), float(confident["photometric"]), rtol=1e-6)
+    lq_conf, _ = geometric_np(noisy, conf)
+    np.testing.assert_allclose(float(confident["quadrilateral"]), lq_conf, rtol=2e-5)
+    assert abs(lq - lq_conf) > 1e-3  # the two mask choices are different losses here

@@ -55,31 +55,45 @@ def common_steps(rows: List[dict]) -> Optional[int]:
     return max(counts, key=lambda k: (counts[k], k)) if counts else None
 
 
+def branch_setting(b: dict) -> tuple:
+    """(loss, reduction, lambda scale, geometric masks) of a stage-1 branch; older records lack
+    the last two (1.0, "confident")."""
+    return (b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0),
+            b.get("geometric_masks", "confident"))
+
+
+def setting_label(loss: str, reduction: str, scale: float = 1.0, masks: str = "confident") -> str:
+    """"L_p+L_t (sum)", "L_p+L_q+L_t (sum, lambda x2)", "... (sum, in_frame masks)"."""
+    if loss == "L_p":
+        return loss
+    extra = ("" if scale == 1.0 else f", lambda x{scale:g}") + (
+        "" if masks == "confident" else f", {masks} masks")
+    return f"{loss} ({reduction}{extra})"
+
+
 def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
     """L_q / L_t vs L_p from the same warm teacher (paper: EPE-noc -21 %, better disparity).
     ``steps``: the branches' length to compare (default: the most common one)."""
     steps = common_steps(record.get("branches", [])) if steps is None else steps
     branches = [b for b in record.get("branches", []) if b["steps"] == steps]
 
-    def rows(loss, reduction="sum", scale=1.0):
-        return [b for b in branches if b["loss"] == loss and b["geometric_reduction"] == reduction
-                and b.get("lambda_scale", 1.0) == scale]
+    def rows(loss, reduction="sum", scale=1.0, masks="confident"):
+        return [b for b in branches if branch_setting(b) == (loss, reduction, scale, masks)]
 
     out: List[dict] = []
     base = group_mean(rows("L_p"), "flow", "EPE-noc")
     base_d1 = group_mean(rows("L_p"), "stereo", "D1-all")
-    settings = sorted({(b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0))
-                       for b in branches if b["loss"] != "L_p"})
+    settings = sorted({branch_setting(b) for b in branches if b["loss"] != "L_p"})
     if base is None or not settings:
         _claim(out, "a constraint branch lowers flow EPE-noc by >= 10 % vs L_p, beyond the seeds",
                None, "not measured")
         return out
     best = None
-    for loss, reduction, scale in settings:
-        g = group_mean(rows(loss, reduction, scale), "flow", "EPE-noc")
-        d1 = group_mean(rows(loss, reduction, scale), "stereo", "D1-all")
+    for setting in settings:
+        g = group_mean(rows(*setting), "flow", "EPE-noc")
+        d1 = group_mean(rows(*setting), "stereo", "D1-all")
         gain = 1 - g["mean"] / base["mean"]
-        label = f"{loss} ({reduction}{'' if scale == 1.0 else f', lambda x{scale:g}'})"
+        label = setting_label(*setting)
         if best is None or gain > best[0]:
             best = (gain, label, g, d1)
         _claim(out, f"{label} lowers flow EPE-noc vs L_p",

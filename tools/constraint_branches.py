@@ -5,7 +5,8 @@
 
 Branches (masks on, from the warm checkpoint's weights; a fresh optimizer and learning-rate
 schedule per branch): L_p, L_p+L_q, L_p+L_t, L_p+L_q+L_t at the paper's weights (0.1, 0.2), for
-each seed (data order) and each ``loss.geometric_reduction``.  Every branch is a run folder
+each seed (data order) and each ``loss.geometric_reduction`` (``--lambda-scale`` and
+``--geometric-masks in_frame`` are tries beyond the paper's setting, named in the folder).  Every branch is a run folder
 under ``--out`` and is evaluated once on the world's KITTI-style pairs; re-running skips what is
 done and resumes an interrupted branch.  The record (``--record``) has the schema
 ``{"world", "warm_teacher", "baselines", "branches": [{"loss", "geometric_reduction", "seed",
@@ -33,9 +34,9 @@ def log(msg):
 
 
 def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: int,
-                  steps: int, scale: float = 1.0) -> Config:
+                  steps: int, scale: float = 1.0, masks: str = "confident") -> Config:
     """The warm teacher's config, continued with masks on and the branch's constraint weights
-    (the paper's, times ``scale``)."""
+    (the paper's, times ``scale``) on the pixels of ``loss.geometric_masks = masks``."""
     w_q, w_t = (scale * w for w in LOSSES[loss])
     return warm.override({
         "train.init_checkpoint": warm_dir, "train.steps": steps, "train.seed": seed,
@@ -43,14 +44,14 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
         "train.decay_steps": max(steps // 2, 1), "train.checkpoint_every": max(steps // 4, 1),
         "train.precision": "float32", "train.jit_compile": "auto",
         "loss.weight_quadrilateral": w_q, "loss.weight_triangle": w_t,
-        "loss.geometric_reduction": reduction})
+        "loss.geometric_reduction": reduction, "loss.geometric_masks": masks})
 
 
 def summarise(branches):
     """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction, scale)."""
     from ablation_claims import seed_summary
-    return seed_summary(branches, ("loss", "geometric_reduction", "lambda_scale"), REPORTED,
-                        defaults={"lambda_scale": 1.0})
+    return seed_summary(branches, ("loss", "geometric_reduction", "lambda_scale", "geometric_masks"),
+                        REPORTED, defaults={"lambda_scale": 1.0, "geometric_masks": "confident"})
 
 
 def main(argv=None):
@@ -63,6 +64,8 @@ def main(argv=None):
     p.add_argument("--losses", default=",".join(LOSSES))
     p.add_argument("--lambda-scale", type=float, default=1.0,
                    help="multiply the paper's lambda_1 = 0.1, lambda_2 = 0.2 (a try, not the paper)")
+    p.add_argument("--geometric-masks", default="confident", choices=("confident", "in_frame"),
+                   help="loss.geometric_masks of the constraint branches (in_frame: a try, not the paper)")
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
     args = p.parse_args(argv)
 
@@ -85,11 +88,13 @@ def main(argv=None):
                 name = f"{loss.replace('+', '_')}_{reduction}_seed{seed}"
                 if args.lambda_scale != 1.0 and loss != "L_p":
                     name += f"_lambda_x{args.lambda_scale:g}"
+                if args.geometric_masks != "confident" and loss != "L_p":
+                    name += f"_{args.geometric_masks}"
                 run = os.path.join(out, name)
                 done = os.path.join(run, "branch_eval.json")
                 if not os.path.isfile(done):
                     cfg = branch_config(warm, warm_dir, loss, reduction, seed, args.steps,
-                                        args.lambda_scale)
+                                        args.lambda_scale, args.geometric_masks)
                     log(f"{name}: {args.steps} steps")
                     train(cfg, run, progress=False, log=log)
                     metrics = evaluate_model(load_model(run), samples, cfg.eval, dataset="synthetic",
@@ -97,6 +102,7 @@ def main(argv=None):
                     with open(done, "w", encoding="utf-8") as f:
                         json.dump({"loss": loss, "geometric_reduction": reduction, "seed": seed,
                                    "lambda_scale": args.lambda_scale if loss != "L_p" else 1.0,
+                                   "geometric_masks": cfg.loss.geometric_masks,
                                    "weight_quadrilateral": cfg.loss.weight_quadrilateral,
                                    "weight_triangle": cfg.loss.weight_triangle,
                                    "steps": args.steps, "flow": metrics["flow"],

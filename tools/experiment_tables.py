@@ -10,8 +10,12 @@ teacher, then its students' means and spreads, and the change against the teache
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ablation_claims import branch_setting, setting_label  # noqa: E402
 
 FLOW = ("EPE-noc", "EPE-occ", "EPE-all", "Fl-noc")
 STEREO = ("EPE-noc", "D1-all")
@@ -65,17 +69,16 @@ def stage1_table(record) -> str:
                              record["warm_teacher"]))
     groups = {}
     for b in record["branches"]:
-        key = (b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0), b["steps"])
+        key = branch_setting(b) + (b["steps"],)
         groups.setdefault(key, []).append(b)
     lp = {}
-    for (loss, _, _, steps), rows in groups.items():
+    for (loss, _, _, _, steps), rows in groups.items():
         if loss == "L_p":
             lp[steps] = {kind: {k: statistics.fmean(r[kind][k] for r in rows) for k in keys}
                          for kind, keys in (("flow", FLOW), ("stereo", STEREO))}
-    for (loss, reduction, scale, steps), rows in sorted(groups.items(), key=lambda kv: (kv[0][3], kv[0][0] != "L_p", kv[0])):
-        label = f"+{steps}: {loss}"
-        if loss != "L_p":
-            label += f" ({reduction}{'' if scale == 1.0 else f', lambda x{scale:g}'})"
+    for key, rows in sorted(groups.items(), key=lambda kv: (kv[0][-1], kv[0][0] != "L_p", kv[0])):
+        loss, steps = key[0], key[-1]
+        label = f"+{steps}: {setting_label(*key[:-1])}"
         lines.append(_row(label, rows, None if loss == "L_p" else lp.get(steps)))
     return "\n".join(lines)
 

@@ -54,6 +54,7 @@ _CHOICES = {
     ("data", "dataset"): {"synthetic", "kitti"},
     ("loss", "photometric"): {"census", "abs_robust"},
     ("loss", "geometric_reduction"): {"sum", "mean"},
+    ("loss", "geometric_masks"): {"confident", "in_frame"},
     ("train", "stage"): {1, 2},
     ("train", "strategy"): {"default", "mirrored", "multi_worker"},
     ("train", "precision"): {"auto", "float32", "mixed_bfloat16", "mixed_float16"},

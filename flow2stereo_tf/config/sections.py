@@ -68,6 +68,10 @@ class LossConfig:
     # How the 4 L_q corners and 8 L_t terms combine before the weights: "sum" (Eq. 13, 15) or
     # "mean" (divided by 4 and 8).
     geometric_reduction: str = "sum"
+    # Which pixels L_q and L_t see: "confident" (the forward-backward confidence maps, as the
+    # paper applies them "only to those confident pixels") or "in_frame" (every pixel whose
+    # correspondence stays inside the image; a try, docs/reproduction.md).
+    geometric_masks: str = "confident"
     occ_alpha1: float = 0.01
     occ_alpha2: float = 0.5
     robust_epsilon: float = 0.01

@@ -9,7 +9,7 @@
 
 The names below are re-exported so that ``from flow2stereo_tf.losses import teacher_loss`` works.
 """
-from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: F401
+from flow2stereo_tf.losses.confidence import confidence_masks, in_frame_masks  # noqa: F401
 from flow2stereo_tf.losses.geometric import (  # noqa: F401
                                           N_QUADRILATERAL_TERMS,
                                           N_TRIANGLE_TERMS,

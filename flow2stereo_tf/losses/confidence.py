@@ -32,3 +32,32 @@ def confidence_masks(flows: Flows, alpha1: float = 0.01, alpha2: float = 0.5
         masks[(i, j)] = 1.0 - occ_ij
         masks[(j, i)] = 1.0 - occ_ji
     return masks
+
+
+def in_frame_masks(flows: Flows) -> Dict[Pair, tf.Tensor]:
+    """M_i->j = 1 where p + w_i->j(p) lands inside the image, 0 where it leaves the frame.
+
+    Args:
+      flows: ``{(i, j): w_i->j [B,H,W,2]}`` in pixels, (u, v) order.
+
+    Returns:
+      ``{(i, j): [B,H,W,1]}`` float 0/1 with no gradient: x + u in [0, W-1] and y + v in
+      [0, H-1] (the grid ``ops.warp`` samples without clamping).
+
+    A geometric occlusion check without the forward-backward test: it masks the pixels whose
+    correspondence is out of view (most of the occlusion in driving scenes) but keeps the
+    visible pixels a wrong map makes fb-inconsistent.  ``[loss] geometric_masks = in_frame``
+    puts L_q / L_t under these maps (a try, not the paper: Sec. 3.2 applies the constraints
+    to confident pixels).
+    """
+    masks: Dict[Pair, tf.Tensor] = {}
+    for pair, flow in flows.items():
+        flow = tf.stop_gradient(tf.cast(flow, tf.float32))
+        shape = tf.shape(flow)
+        h, w = shape[1], shape[2]
+        xs = tf.cast(tf.range(w), tf.float32)[tf.newaxis, tf.newaxis, :] + flow[..., 0]
+        ys = tf.cast(tf.range(h), tf.float32)[tf.newaxis, :, tf.newaxis] + flow[..., 1]
+        inside = ((xs >= 0.0) & (xs <= tf.cast(w - 1, tf.float32))
+                  & (ys >= 0.0) & (ys <= tf.cast(h - 1, tf.float32)))
+        masks[pair] = tf.cast(inside, tf.float32)[..., tf.newaxis]
+    return masks

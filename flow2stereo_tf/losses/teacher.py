@@ -6,7 +6,7 @@ from typing import Dict, Optional
 import tensorflow as tf
 
 from flow2stereo_tf.config import LossConfig
-from flow2stereo_tf.losses.confidence import confidence_masks
+from flow2stereo_tf.losses.confidence import confidence_masks, in_frame_masks
 from flow2stereo_tf.losses.geometric import geometric_losses
 from flow2stereo_tf.losses.photometric import photometric_loss
 from flow2stereo_tf.views import Flows, Masks
@@ -26,8 +26,9 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
       config: ``LossConfig`` (or a ``Config``, its ``loss`` section is used); None =
         defaults.  ``photometric`` picks census / abs_robust; ``use_occlusion = False``
         drops the masks from L_p only (TF1's first, no-occlusion phase) - the
-        geometric terms always use the confidence maps, as the paper applies them
-        "only to those confident pixels".
+        geometric terms use the confidence maps whatever the phase, as the paper
+        applies them "only to those confident pixels" (``geometric_masks =
+        in_frame``: the in-frame maps of ``in_frame_masks`` instead).
 
     Returns:
       {"photometric", "quadrilateral", "triangle", "total"} scalars; the three
@@ -37,7 +38,9 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
     cfg = getattr(config, "loss", config) if config is not None else LossConfig()
     eps, q = cfg.robust_epsilon, cfg.robust_q
     w_p, w_q, w_t = cfg.weight_photometric, cfg.weight_quadrilateral, cfg.weight_triangle
-    need_masks = (w_p != 0 and cfg.use_occlusion) or w_q != 0 or w_t != 0
+    geometric_on = w_q != 0 or w_t != 0
+    need_masks = (w_p != 0 and cfg.use_occlusion) or (
+        geometric_on and cfg.geometric_masks == "confident")
     if masks is None and need_masks:
         masks = confidence_masks(flows, cfg.occ_alpha1, cfg.occ_alpha2)
     zero = tf.constant(0.0)
@@ -47,8 +50,9 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
                                        cfg.photometric, cfg.census_max_distance, eps, q,
                                        cfg.recompute)
     geometric = {"quadrilateral": zero, "triangle": zero}
-    if w_q != 0 or w_t != 0:
-        geometric = geometric_losses(flows, masks, w_q != 0, w_t != 0, eps, q,
+    if geometric_on:
+        geo_masks = masks if cfg.geometric_masks == "confident" else in_frame_masks(flows)
+        geometric = geometric_losses(flows, geo_masks, w_q != 0, w_t != 0, eps, q,
                                      cfg.geometric_reduction)
     total = (w_p * photometric + w_q * geometric["quadrilateral"]
              + w_t * geometric["triangle"])
