@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """How much of a teacher's error the geometric constraints can see.
 
-    python tools/error_consistency.py --checkpoint runs/x/teacher --world runs/x/world \
-        [--samples 8] [--json OUT]
+    python tools/error_consistency.py --checkpoint runs/x/teacher [--checkpoint ...] \
+        --world runs/x/world [--samples 8] [--json OUT]
 
 L_q and L_t (Eq. 10-11, 13-16) penalise a signed sum of maps, r = sum_k s_k w_k (the sampled legs
 w_b->d(p + w_a->b), w_c->d(p + w_a->c) included).  The world's exact maps satisfy every
@@ -193,24 +193,27 @@ def format_report(r) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True, help="run folder, model folder or checkpoint prefix")
+    p.add_argument("--checkpoint", required=True, action="append",
+                   help="run folder, model folder or checkpoint prefix (repeat for several)")
     p.add_argument("--world", required=True, help="synthetic world folder (world.json)")
     p.add_argument("--samples", type=int, default=8)
-    p.add_argument("--json", default=None, help="write the report here")
+    p.add_argument("--json", default=None, help='write {"reports": [one per checkpoint]} here')
     args = p.parse_args(argv)
     if args.samples < 1:
         print("error: --samples must be >= 1", file=sys.stderr)
         return 2
-    try:
-        report = run(args.checkpoint, args.world, args.samples)
-    except (Flow2StereoError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(format_report(report))
+    reports = []
+    for checkpoint in args.checkpoint:
+        try:
+            reports.append(run(checkpoint, args.world, args.samples))
+        except (Flow2StereoError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(format_report(reports[-1]))
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(report, f, indent=1)
+            json.dump({"reports": reports}, f, indent=1, allow_nan=False)
     return 0
 
 
