@@ -71,19 +71,13 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.evaluation.loop import model_flow_fn
     from flow2stereo_tf.networks.model_io import config_near, load_model
-    from flow2stereo_tf.serving.predict import predict_flow
 
     scenes = [s.load() for s in eval_samples(args.world, "synthetic")]  # read once, for all models
     rows = []
     for path in args.models:
-        cfg = config_near(path).eval
-        model = load_model(path)
-
-        def flow_fn(a, b, model=model, cfg=cfg):
-            return predict_flow(model, a, b, height=cfg.height, width=cfg.width,
-                                resize_method=cfg.resize_method)
-
+        flow_fn = model_flow_fn(load_model(path), config_near(path).eval)
         row = {"model": os.path.abspath(path), "regions": breakdown(flow_fn, scenes)}
         rows.append(row)
         print(os.path.basename(os.path.normpath(path)) + "  " + "  ".join(

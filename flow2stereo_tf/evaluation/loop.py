@@ -72,15 +72,10 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
             "protocol": protocol}
 
 
-def evaluate_model(model, samples: Iterable, config_eval=None, progress: bool = True,
-                   dataset: str = "", predictor: str = "model") -> dict:
-    """Evaluate a Keras flow model with the paper's test-time resizing.
-
-    Images go through ``flow2stereo_tf.predict_flow`` at config_eval's
-    height x width (0 = native padded to 64) with its resize_method; the flow
-    comes back at the original size with u, v rescaled.  Same JSON as
-    :func:`evaluate_predictor`.
-    """
+def model_flow_fn(model, config_eval=None) -> FlowFn:
+    """``(image1, image2) -> flow [H,W,2]`` of a Keras flow model with the paper's test-time
+    resizing: ``flow2stereo_tf.predict_flow`` at config_eval's height x width (0 = native
+    padded to 64) with its resize_method, the flow back at the original size, u, v rescaled."""
     from flow2stereo_tf.config import EvalConfig
     from flow2stereo_tf.serving.predict import predict_flow
     cfg = config_eval if config_eval is not None else EvalConfig()
@@ -88,7 +83,18 @@ def evaluate_model(model, samples: Iterable, config_eval=None, progress: bool = 
     def fn(image1, image2):
         return predict_flow(model, image1, image2, height=cfg.height, width=cfg.width,
                             resize_method=cfg.resize_method)
+    return fn
 
+
+def evaluate_model(model, samples: Iterable, config_eval=None, progress: bool = True,
+                   dataset: str = "", predictor: str = "model") -> dict:
+    """Evaluate a Keras flow model with the paper's test-time resizing.
+
+    The predictions are :func:`model_flow_fn`'s.  Same JSON as :func:`evaluate_predictor`.
+    """
+    from flow2stereo_tf.config import EvalConfig
+    cfg = config_eval if config_eval is not None else EvalConfig()
+    fn = model_flow_fn(model, cfg)
     size = [cfg.height, cfg.width] if cfg.height and cfg.width else "native, padded to 64"
     return evaluate_predictor(fn, samples, cfg, dataset=dataset, progress=progress,
                               predictor=predictor, inference_size=size)

@@ -102,15 +102,9 @@ def write_submission(flow_fn: Optional[FlowFn], samples: Iterable, out_dir: str,
 def submit_model(model, samples: Iterable, out_dir: str, dataset: str, config_eval=None,
                  progress: bool = True) -> Dict[str, str]:
     """write_submission with the model at the evaluation's inference size and resizing."""
-    from flow2stereo_tf.config import EvalConfig
-    from flow2stereo_tf.serving.predict import predict_flow
-    cfg = config_eval if config_eval is not None else EvalConfig()
-
-    def fn(a, b):
-        return predict_flow(model, a, b, height=cfg.height, width=cfg.width,
-                            resize_method=cfg.resize_method)
-
-    return write_submission(fn, samples, out_dir, dataset, progress=progress)
+    from flow2stereo_tf.evaluation.loop import model_flow_fn
+    return write_submission(model_flow_fn(model, config_eval), samples, out_dir, dataset,
+                            progress=progress)
 
 
 def main(argv=None) -> int:
