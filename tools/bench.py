@@ -395,7 +395,7 @@ def stage1_ids(args):
     return [f"{k}_{sid(s)}" for s in stage1_sizes(args)
             for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup",
                       "stage1_lowmem_fp32", "stage1_lowmem_cost", "stage1_dilation_speedup",
-                      "stage1_ceiling_fp32")]
+                      "stage1_ceiling_fp32", "stage1_step_bf16", "stage1_bf16_speedup")]
 
 
 def stage1_sizes(args):
@@ -409,9 +409,11 @@ def stage1_rows(args, want, sizes, meta):
         s = sid(size)
         lowmem = want(f"stage1_lowmem_fp32_{s}") or want(f"stage1_lowmem_cost_{s}")
         s2b = want(f"stage1_dilation_speedup_{s}")
-        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem or s2b,
+        bf16 = want(f"stage1_step_bf16_{s}") or want(f"stage1_bf16_speedup_{s}")
+        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem
+               or s2b or bf16,
                "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}"),
-               "lowmem": lowmem, "s2b": s2b}
+               "lowmem": lowmem, "s2b": s2b, "bf16": bf16}
         if not any(run.values()):
             continue
         model, images = _stage1_setup(args.checkpoint, size)
@@ -425,6 +427,12 @@ def stage1_rows(args, want, sizes, meta):
             s2b_model.set_weights(model.get_weights())
             s2b_model.context_network.set_dilation_form("space_to_batch")
             steps["s2b"] = stage1_step(s2b_model, images, True, keras.optimizers.Adam(1e-4))
+        if run["bf16"]:
+            # The same step under mixed_bfloat16 ([train] precision): bf16 convs and cost
+            # volume, float32 flows, warps and losses (networks/precision.py).
+            bf16_model = _model("", policy="mixed_bfloat16")
+            bf16_model.set_weights(model.get_weights())
+            steps["bf16"] = stage1_step(bf16_model, images, True, keras.optimizers.Adam(1e-4))
         if run["lowmem"]:
             low_model = _model("", recompute=LOWMEM["recompute"])
             low_model.set_weights(model.get_weights())
@@ -483,6 +491,13 @@ def stage1_rows(args, want, sizes, meta):
                             value=times["s2b"] / shared, unit="x",
                             note="native" if native_dilation_supported() else
                             "SpaceToBatch both (no native dilated gradient in this TF build)"))
+        if times.get("bf16") is not None:
+            bf = times["bf16"]
+            rows.append(row(f"stage1_step_bf16_{s}", f"stage-1 step {s}: mixed_bfloat16",
+                            ms=bf, gflops=gflop / (bf / 1e3), note="GFLOP/s: fwd+bwd = 3x fwd FLOPs"))
+            rows.append(row(f"stage1_bf16_speedup_{s}", f"  bf16 speed-up {s} (fp32 step / bf16 step)",
+                            value=shared / bf, unit="x",
+                            note="AMX" if "amx_bf16" in cpu_flags() else "no AMX: bf16 emulated"))
         if shared is not None and separate is not None:
             rows.append(row(f"stage1_speedup_{s}", f"  shared pyramid speed-up {s}", value=separate / shared,
                             unit="x", note=f"FLOP bound {shared_pyramid_flop_bound(h, w):.3f}x"))
