@@ -119,3 +119,17 @@ def test_stage1_settings_keep_the_geometric_masks_apart(claims):
     assert by_text(checked, "the best") is True  # the in_frame rows alone: -14 %
     goal = [c for c in checked if c["claim"].startswith("the best")][0]
     assert "in_frame masks" in goal["numbers"]
+
+
+def test_stage1_a_bf16_lp_branch_is_not_the_baseline(claims):
+    """A mixed_bfloat16 L_p branch is a setting of its own: not averaged into the float32 L_p
+    baseline, and never "the best constraint branch"."""
+    lp = [branch("L_p", s, v) for s, v in enumerate((1.40, 1.42, 1.44))]
+    bf16 = [dict(branch("L_p", s, 1.0), precision="mixed_bfloat16") for s in range(3)]
+    checked = claims.stage1_claims({"branches": lp + bf16})
+    assert by_text(checked, "L_p (bf16) lowers") is True
+    assert by_text(checked, "the best") is None  # no constraint branch
+    constrained = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.32, 1.34, 1.36))]
+    checked = claims.stage1_claims({"branches": lp + bf16 + constrained})
+    goal = [c for c in checked if c["claim"].startswith("the best")][0]
+    assert goal["numbers"].startswith("L_p+L_q+L_t (sum): +5.6%")  # a 5.6 % gain on 1.42, not on 1.0

@@ -56,18 +56,20 @@ def common_steps(rows: List[dict]) -> Optional[int]:
 
 
 def branch_setting(b: dict) -> tuple:
-    """(loss, reduction, lambda scale, geometric masks) of a stage-1 branch; older records lack
-    the last two (1.0, "confident")."""
+    """(loss, reduction, lambda scale, geometric masks, precision) of a stage-1 branch; older
+    records lack the last three (1.0, "confident", "float32")."""
     return (b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0),
-            b.get("geometric_masks", "confident"))
+            b.get("geometric_masks", "confident"), b.get("precision", "float32"))
 
 
-def setting_label(loss: str, reduction: str, scale: float = 1.0, masks: str = "confident") -> str:
-    """"L_p+L_t (sum)", "L_p+L_q+L_t (sum, lambda x2)", "... (sum, in_frame masks)"."""
+def setting_label(loss: str, reduction: str, scale: float = 1.0, masks: str = "confident",
+                  precision: str = "float32") -> str:
+    """"L_p+L_t (sum)", "L_p+L_q+L_t (sum, lambda x2)", "... (sum, in_frame masks)", "L_p (bf16)"."""
+    bf16 = "" if precision == "float32" else ", bf16"
     if loss == "L_p":
-        return loss
+        return loss + (f" ({bf16[2:]})" if bf16 else "")
     extra = ("" if scale == 1.0 else f", lambda x{scale:g}") + (
-        "" if masks == "confident" else f", {masks} masks")
+        "" if masks == "confident" else f", {masks} masks") + bf16
     return f"{loss} ({reduction}{extra})"
 
 
@@ -77,13 +79,16 @@ def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
     steps = common_steps(record.get("branches", [])) if steps is None else steps
     branches = [b for b in record.get("branches", []) if b["steps"] == steps]
 
-    def rows(loss, reduction="sum", scale=1.0, masks="confident"):
-        return [b for b in branches if branch_setting(b) == (loss, reduction, scale, masks)]
+    def rows(loss, reduction="sum", scale=1.0, masks="confident", precision="float32"):
+        return [b for b in branches
+                if branch_setting(b) == (loss, reduction, scale, masks, precision)]
 
     out: List[dict] = []
     base = group_mean(rows("L_p"), "flow", "EPE-noc")
     base_d1 = group_mean(rows("L_p"), "stereo", "D1-all")
-    settings = sorted({branch_setting(b) for b in branches if b["loss"] != "L_p"})
+    # Every setting but the float32 L_p baseline itself (a bf16 L_p is a try like any other).
+    settings = sorted({branch_setting(b) for b in branches} - {branch_setting(
+        {"loss": "L_p", "geometric_reduction": "sum"})})
     if base is None or not settings:
         _claim(out, "a constraint branch lowers flow EPE-noc by >= 10 % vs L_p, beyond the seeds",
                None, "not measured")
@@ -94,12 +99,16 @@ def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
         d1 = group_mean(rows(*setting), "stereo", "D1-all")
         gain = 1 - g["mean"] / base["mean"]
         label = setting_label(*setting)
-        if best is None or gain > best[0]:
+        if setting[0] != "L_p" and (best is None or gain > best[0]):
             best = (gain, label, g, d1)
         _claim(out, f"{label} lowers flow EPE-noc vs L_p",
                g["mean"] < base["mean"],
                f"{g['mean']:.3f} (spread {g['spread']:.3f}, {g['n']} seeds) vs {base['mean']:.3f} "
                f"(spread {base['spread']:.3f}, {base['n']} seeds): {gain:+.1%}")
+    if best is None:
+        _claim(out, "the best constraint branch lowers flow EPE-noc by >= 10 % vs L_p, beyond the "
+                    "seed spread, without worsening D1-all", None, "no constraint branch")
+        return out
     gain, label, g, d1 = best
     beyond = base["mean"] - g["mean"] > base["spread"] + g["spread"]
     not_worse = d1 is not None and base_d1 is not None and d1["mean"] <= base_d1["mean"]

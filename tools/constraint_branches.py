@@ -34,7 +34,8 @@ def log(msg):
 
 
 def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: int,
-                  steps: int, scale: float = 1.0, masks: str = "confident") -> Config:
+                  steps: int, scale: float = 1.0, masks: str = "confident",
+                  precision: str = "float32") -> Config:
     """The warm teacher's config, continued with masks on and the branch's constraint weights
     (the paper's, times ``scale``) on the pixels of ``loss.geometric_masks = masks``."""
     w_q, w_t = (scale * w for w in LOSSES[loss])
@@ -42,7 +43,7 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
         "train.init_checkpoint": warm_dir, "train.steps": steps, "train.seed": seed,
         "train.no_occlusion_steps": 0, "train.geometric_start_step": 0,
         "train.decay_steps": max(steps // 2, 1), "train.checkpoint_every": max(steps // 4, 1),
-        "train.precision": "float32", "train.jit_compile": "auto",
+        "train.precision": precision, "train.jit_compile": "auto",
         "loss.weight_quadrilateral": w_q, "loss.weight_triangle": w_t,
         "loss.geometric_reduction": reduction, "loss.geometric_masks": masks})
 
@@ -50,8 +51,10 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
 def summarise(branches):
     """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction, scale)."""
     from ablation_claims import seed_summary
-    return seed_summary(branches, ("loss", "geometric_reduction", "lambda_scale", "geometric_masks"),
-                        REPORTED, defaults={"lambda_scale": 1.0, "geometric_masks": "confident"})
+    return seed_summary(branches, ("loss", "geometric_reduction", "lambda_scale", "geometric_masks",
+                                   "precision"), REPORTED,
+                        defaults={"lambda_scale": 1.0, "geometric_masks": "confident",
+                                  "precision": "float32"})
 
 
 def main(argv=None):
@@ -66,6 +69,8 @@ def main(argv=None):
                    help="multiply the paper's lambda_1 = 0.1, lambda_2 = 0.2 (a try, not the paper)")
     p.add_argument("--geometric-masks", default="confident", choices=("confident", "in_frame"),
                    help="loss.geometric_masks of the constraint branches (in_frame: a try, not the paper)")
+    p.add_argument("--precision", default="float32", choices=("float32", "mixed_bfloat16"),
+                   help="train.precision of every branch (mixed_bfloat16: a speed try, named in the folder)")
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
     args = p.parse_args(argv)
 
@@ -90,11 +95,13 @@ def main(argv=None):
                     name += f"_lambda_x{args.lambda_scale:g}"
                 if args.geometric_masks != "confident" and loss != "L_p":
                     name += f"_{args.geometric_masks}"
+                if args.precision != "float32":
+                    name += "_bf16"
                 run = os.path.join(out, name)
                 done = os.path.join(run, "branch_eval.json")
                 if not os.path.isfile(done):
                     cfg = branch_config(warm, warm_dir, loss, reduction, seed, args.steps,
-                                        args.lambda_scale, args.geometric_masks)
+                                        args.lambda_scale, args.geometric_masks, args.precision)
                     log(f"{name}: {args.steps} steps")
                     train(cfg, run, progress=False, log=log)
                     metrics = evaluate_model(load_model(run), samples, cfg.eval, dataset="synthetic",
@@ -103,6 +110,7 @@ def main(argv=None):
                         json.dump({"loss": loss, "geometric_reduction": reduction, "seed": seed,
                                    "lambda_scale": args.lambda_scale if loss != "L_p" else 1.0,
                                    "geometric_masks": cfg.loss.geometric_masks,
+                                   "precision": cfg.train.precision,
                                    "weight_quadrilateral": cfg.loss.weight_quadrilateral,
                                    "weight_triangle": cfg.loss.weight_triangle,
                                    "steps": args.steps, "flow": metrics["flow"],

@@ -72,14 +72,16 @@ def stage1_table(record) -> str:
         key = branch_setting(b) + (b["steps"],)
         groups.setdefault(key, []).append(b)
     lp = {}
-    for (loss, _, _, _, steps), rows in groups.items():
-        if loss == "L_p":
+    baseline = branch_setting({"loss": "L_p", "geometric_reduction": "sum"})
+    for key, rows in groups.items():
+        steps = key[-1]
+        if key[:-1] == baseline:
             lp[steps] = {kind: {k: statistics.fmean(r[kind][k] for r in rows) for k in keys}
                          for kind, keys in (("flow", FLOW), ("stereo", STEREO))}
     for key, rows in sorted(groups.items(), key=lambda kv: (kv[0][-1], kv[0][0] != "L_p", kv[0])):
         loss, steps = key[0], key[-1]
         label = f"+{steps}: {setting_label(*key[:-1])}"
-        lines.append(_row(label, rows, None if loss == "L_p" else lp.get(steps)))
+        lines.append(_row(label, rows, None if key[:-1] == baseline else lp.get(steps)))
     return "\n".join(lines)
 
 
