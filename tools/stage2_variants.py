@@ -25,6 +25,7 @@ import sys
 import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # ablation_claims
 
 from flow2stereo_tf.config import Config  # noqa: E402
 
