@@ -32,8 +32,10 @@ XLA compiles for 17-30 s more than the plain graph, which short runs and tests n
 Training stays float32 under ``auto`` on every machine: a mixed_bfloat16 teacher did not learn.
 Same recipe, seed and 300 steps on the synthetic world (AMX Xeon): float32 reached flow EPE-noc
 2.75 and D1-all 27.9 %, mixed_bfloat16 stayed at the zero-flow solution (3.87 and 64.8 %),
-although its steps were 1.57x faster (docs/reproduction.md).  bf16 training is still available
-by setting ``precision = mixed_bfloat16``.
+although its steps were 1.57x faster (docs/reproduction.md).  Continued from a float32 warm
+teacher, a mixed_bfloat16 L_p branch did learn (flow EPE-noc 1.418 against 1.403-1.433 for three
+float32 seeds), so bf16 training is available by setting ``precision = mixed_bfloat16``, best
+from a warm checkpoint.
 
 Nothing here reads global flags; :func:`cpu_flags` reads ``/proc/cpuinfo`` (empty elsewhere).
 """
