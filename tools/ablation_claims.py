@@ -55,11 +55,18 @@ def common_steps(rows: List[dict]) -> Optional[int]:
     return max(counts, key=lambda k: (counts[k], k)) if counts else None
 
 
+# What tells one stage-1 branch setting from another, and the values older records leave out.
+SETTING_FIELDS = ("loss", "geometric_reduction", "lambda_scale", "geometric_masks", "precision")
+SETTING_DEFAULTS = {"lambda_scale": 1.0, "geometric_masks": "confident", "precision": "float32"}
+
+
 def branch_setting(b: dict) -> tuple:
-    """(loss, reduction, lambda scale, geometric masks, precision) of a stage-1 branch; older
-    records lack the last three (1.0, "confident", "float32")."""
-    return (b["loss"], b["geometric_reduction"], b.get("lambda_scale", 1.0),
-            b.get("geometric_masks", "confident"), b.get("precision", "float32"))
+    """(loss, reduction, lambda scale, geometric masks, precision) of a stage-1 branch."""
+    return tuple(b[f] if f in b else SETTING_DEFAULTS[f] for f in SETTING_FIELDS)
+
+
+# The float32 L_p branch at the paper's settings: what every other setting is compared with.
+BASELINE_SETTING = branch_setting({"loss": "L_p", "geometric_reduction": "sum"})
 
 
 def setting_label(loss: str, reduction: str, scale: float = 1.0, masks: str = "confident",
@@ -87,8 +94,7 @@ def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
     base = group_mean(rows("L_p"), "flow", "EPE-noc")
     base_d1 = group_mean(rows("L_p"), "stereo", "D1-all")
     # Every setting but the float32 L_p baseline itself (a bf16 L_p is a try like any other).
-    settings = sorted({branch_setting(b) for b in branches} - {branch_setting(
-        {"loss": "L_p", "geometric_reduction": "sum"})})
+    settings = sorted({branch_setting(b) for b in branches} - {BASELINE_SETTING})
     if base is None or not settings:
         _claim(out, "a constraint branch lowers flow EPE-noc by >= 10 % vs L_p, beyond the seeds",
                None, "not measured")

@@ -50,12 +50,10 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
 
 
 def summarise(branches):
-    """Mean and spread (max - min over seeds) of the reported metrics per (loss, reduction, scale)."""
-    from ablation_claims import seed_summary
-    return seed_summary(branches, ("loss", "geometric_reduction", "lambda_scale", "geometric_masks",
-                                   "precision"), REPORTED,
-                        defaults={"lambda_scale": 1.0, "geometric_masks": "confident",
-                                  "precision": "float32"})
+    """Mean and spread (max - min over seeds) of the reported metrics per setting
+    (``ablation_claims.SETTING_FIELDS``)."""
+    from ablation_claims import SETTING_DEFAULTS, SETTING_FIELDS, seed_summary
+    return seed_summary(branches, SETTING_FIELDS, REPORTED, defaults=SETTING_DEFAULTS)
 
 
 def main(argv=None):

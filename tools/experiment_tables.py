@@ -15,7 +15,7 @@ import statistics
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ablation_claims import branch_setting, setting_label  # noqa: E402
+from ablation_claims import BASELINE_SETTING, branch_setting, setting_label  # noqa: E402
 
 FLOW = ("EPE-noc", "EPE-occ", "EPE-all", "Fl-noc")
 STEREO = ("EPE-noc", "D1-all")
@@ -72,16 +72,13 @@ def stage1_table(record) -> str:
         key = branch_setting(b) + (b["steps"],)
         groups.setdefault(key, []).append(b)
     lp = {}
-    baseline = branch_setting({"loss": "L_p", "geometric_reduction": "sum"})
     for key, rows in groups.items():
-        steps = key[-1]
-        if key[:-1] == baseline:
-            lp[steps] = {kind: {k: statistics.fmean(r[kind][k] for r in rows) for k in keys}
+        if key[:-1] == BASELINE_SETTING:
+            lp[key[-1]] = {kind: {k: statistics.fmean(r[kind][k] for r in rows) for k in keys}
                          for kind, keys in (("flow", FLOW), ("stereo", STEREO))}
     for key, rows in sorted(groups.items(), key=lambda kv: (kv[0][-1], kv[0][0] != "L_p", kv[0])):
-        loss, steps = key[0], key[-1]
-        label = f"+{steps}: {setting_label(*key[:-1])}"
-        lines.append(_row(label, rows, None if key[:-1] == baseline else lp.get(steps)))
+        label = f"+{key[-1]}: {setting_label(*key[:-1])}"
+        lines.append(_row(label, rows, None if key[:-1] == BASELINE_SETTING else lp.get(key[-1])))
     return "\n".join(lines)
 
 

@@ -61,3 +61,20 @@ def in_frame_masks(flows: Flows) -> Dict[Pair, tf.Tensor]:
                   & (ys >= 0.0) & (ys <= tf.cast(h - 1, tf.float32)))
         masks[pair] = tf.cast(inside, tf.float32)[..., tf.newaxis]
     return masks
+
+
+GEOMETRIC_MASKS = ("confident", "in_frame")
+
+
+def geometric_masks(flows: Flows, confident: Dict[Pair, tf.Tensor], mode: str = "confident"
+                    ) -> Dict[Pair, tf.Tensor]:
+    """The masks L_q / L_t are taken under (``[loss] geometric_masks``).
+
+    ``confident``: the confidence maps ``confident`` as given (the paper); ``in_frame``:
+    :func:`in_frame_masks` of ``flows`` (``confident`` is not read and may be None).
+    """
+    if mode == "confident":
+        return confident
+    if mode == "in_frame":
+        return in_frame_masks(flows)
+    raise ValueError(f"geometric masks must be one of {GEOMETRIC_MASKS}, got {mode!r}")

@@ -6,7 +6,7 @@ from typing import Dict, Optional
 import tensorflow as tf
 
 from flow2stereo_tf.config import LossConfig
-from flow2stereo_tf.losses.confidence import confidence_masks, in_frame_masks
+from flow2stereo_tf.losses.confidence import confidence_masks, geometric_masks
 from flow2stereo_tf.losses.geometric import geometric_losses
 from flow2stereo_tf.losses.photometric import photometric_loss
 from flow2stereo_tf.views import Flows, Masks
@@ -51,9 +51,8 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
                                        cfg.recompute)
     geometric = {"quadrilateral": zero, "triangle": zero}
     if geometric_on:
-        geo_masks = masks if cfg.geometric_masks == "confident" else in_frame_masks(flows)
-        geometric = geometric_losses(flows, geo_masks, w_q != 0, w_t != 0, eps, q,
-                                     cfg.geometric_reduction)
+        geometric = geometric_losses(flows, geometric_masks(flows, masks, cfg.geometric_masks),
+                                     w_q != 0, w_t != 0, eps, q, cfg.geometric_reduction)
     total = (w_p * photometric + w_q * geometric["quadrilateral"]
              + w_t * geometric["triangle"])
     return {"photometric": photometric, "quadrilateral": geometric["quadrilateral"],

@@ -109,10 +109,8 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
     terms = {"self_supervision": ls}
     total = lc.weight_self_supervision * ls
     if ss.geometric_constraints:
-        geo_masks = student_masks
-        if lc.geometric_masks == "in_frame":
-            from flow2stereo_tf.losses.confidence import in_frame_masks
-            geo_masks = in_frame_masks(student_flows)
+        from flow2stereo_tf.losses.confidence import geometric_masks
+        geo_masks = geometric_masks(student_flows, student_masks, lc.geometric_masks)
         geo = geometric_losses(student_flows, geo_masks, lc.weight_quadrilateral != 0,
                                lc.weight_triangle != 0, eps, q, lc.geometric_reduction)
         terms.update(geo)
