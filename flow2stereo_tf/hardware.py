@@ -92,16 +92,25 @@ def native_dilation_supported() -> bool:
     "Current CPU implementations do not yet support dilation rates larger than 1".
     """
     import tensorflow as tf
-    x = tf.zeros([1, 5, 5, 1])
-    kernel = tf.zeros([3, 3, 1, 1])
-    try:
-        with tf.GradientTape() as tape:
-            tape.watch([x, kernel])
+    # The first call often comes from a layer being traced into a tf.function: init_scope
+    # runs the probe eagerly, so it really executes (a graph would defer the error) and
+    # its conv does not land in the caller's graph.  init_scope also pauses gradient
+    # tapes, so the backward kernels are called directly.
+    with tf.init_scope():
+        x = tf.zeros([1, 5, 5, 1])
+        kernel = tf.zeros([3, 3, 1, 1])
+        dilations = [1, 2, 2, 1]
+        try:
             y = tf.nn.conv2d(x, kernel, strides=1, padding="SAME", dilations=2)
-        tape.gradient(y, [x, kernel])
-        return True
-    except (tf.errors.InvalidArgumentError, tf.errors.UnimplementedError):
-        return False
+            tf.raw_ops.Conv2DBackpropInput(input_sizes=tf.shape(x), filter=kernel,
+                                           out_backprop=y, strides=[1, 1, 1, 1],
+                                           padding="SAME", dilations=dilations)
+            tf.raw_ops.Conv2DBackpropFilter(input=x, filter_sizes=tf.shape(kernel),
+                                            out_backprop=y, strides=[1, 1, 1, 1],
+                                            padding="SAME", dilations=dilations)
+            return True
+        except (tf.errors.InvalidArgumentError, tf.errors.UnimplementedError):
+            return False
 
 
 def describe() -> str:

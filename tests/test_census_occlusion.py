@@ -12,7 +12,8 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.errors import ShapeError
-from flow2stereo_tf.ops.census import border_mask, census_distance, census_transform, soft_hamming
+from flow2stereo_tf.ops.census import (border_mask, census_distance, census_distance_to,
+                                       census_transform, soft_hamming)
 from flow2stereo_tf.ops.occlusion import occlusion, occlusion_margin
 from flow2stereo_tf.ops.warp import warp
 
@@ -97,6 +98,54 @@ def test_soft_hamming_matches_numpy(rng):
     b = rng.uniform(-1, 1, (1, 5, 6, 49)).astype(np.float32)
     np.testing.assert_allclose(soft_hamming(a, b).numpy(), hamming_np(a, b), rtol=1e-5)
     assert soft_hamming(a, a).numpy().max() == 0
+
+
+def test_census_distance_to_matches_numpy(rng):
+    ref = rng.uniform(0, 1, (2, 9, 11, 3)).astype(np.float32)
+    img = rng.uniform(0, 1, (2, 9, 11, 3)).astype(np.float32)
+    for r in (3, 2):
+        got = census_distance_to(census_transform(ref, r), img, r).numpy()
+        want = hamming_np(census_np(ref, r), census_np(img, r))
+        assert got.shape == (2, 9, 11, 1)
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("max_distance", [3, 2])
+def test_census_distance_to_gradient_matches_finite_differences(rng, max_distance):
+    # The hand-written backward against float64 central differences of the numpy census
+    # distance, for both inputs, with a random weighting of the output pixels.  Grey
+    # differences of a few levels keep every pixel in the steep part of the ternary map.
+    h, w = 7, 8
+    ref = rng.uniform(0.3, 0.7, (1, h, w, 3))
+    img = rng.uniform(0.3, 0.7, (1, h, w, 3))
+    weights = rng.uniform(0.5, 1.5, (1, h, w, 1))
+    t_ref64 = census_np(ref, max_distance).astype(np.float64)
+
+    def objective(t_ref, image):
+        return float((hamming_np(t_ref, census_np(image, max_distance)) * weights).sum())
+
+    t_ref = tf.Variable(t_ref64.astype(np.float32))
+    image = tf.Variable(img.astype(np.float32))
+    with tf.GradientTape() as tape:
+        out = census_distance_to(t_ref, image, max_distance)
+        loss = tf.reduce_sum(out * weights.astype(np.float32))
+    g_t, g_img = (g.numpy() for g in tape.gradient(loss, [t_ref, image]))
+
+    eps = 1e-4
+    for idx in [(0, 0, 0, 0), (0, 3, 4, 1), (0, 6, 7, 2), (0, 2, 5, 0), (0, 5, 1, 2)]:
+        up, down = img.copy(), img.copy()
+        up[idx] += eps
+        down[idx] -= eps
+        numeric = (objective(t_ref64, up) - objective(t_ref64, down)) / (2 * eps)
+        assert g_img[idx] == pytest.approx(numeric, rel=2e-3, abs=1e-3), idx
+    for idx in [(0, 0, 0, 0), (0, 3, 4, 24), (0, 6, 7, 10), (0, 2, 5, 3)]:
+        if idx[3] >= t_ref64.shape[3]:
+            continue
+        up, down = t_ref64.copy(), t_ref64.copy()
+        up[idx] += eps
+        down[idx] -= eps
+        numeric = (objective(up, img) - objective(down, img)) / (2 * eps)
+        assert g_t[idx] == pytest.approx(numeric, rel=2e-3, abs=1e-3), idx
 
 
 def test_border_mask_shape_values_and_no_gradient():

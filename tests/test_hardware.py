@@ -114,7 +114,6 @@ PLAIN_KERNELS_SCRIPT = """
 import numpy as np, tensorflow as tf
 from flow2stereo_tf import hardware
 from flow2stereo_tf.networks.layers import ContextNetwork
-print("native", hardware.native_dilation_supported())
 net = ContextNetwork(34)
 net.build((None, None, None, 34))
 x = tf.random.normal([2, 16, 24, 34], seed=3)
@@ -126,7 +125,9 @@ def grads_of(x):
         loss = tf.reduce_sum(y * y)
     return tape.gradient(loss, net.trainable_variables)
 
+# The probe's first call happens while grads_of is traced: it must still really run.
 grads = grads_of(x)
+print("native", hardware.native_dilation_supported())
 print("finite", all(bool(np.isfinite(g.numpy()).all()) for g in grads))
 """
 
@@ -146,3 +147,17 @@ def test_auto_dilation_trains_on_plain_tf_kernels(tmp_path):
                          timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "native False" in out.stdout and "finite True" in out.stdout
+
+
+def test_dilation_probe_stays_out_of_the_graph_that_triggers_it():
+    """A layer traced into a tf.function is often the probe's first caller: the probe runs
+    eagerly and its conv is not added to that graph (7 convs for the context network's 7)."""
+    import tensorflow as tf
+    from flow2stereo_tf.networks.layers import ContextNetwork
+    net = ContextNetwork(34)
+    net.build((None, None, None, 34))
+    hardware.native_dilation_supported.cache_clear()
+    traced = tf.function(net).get_concrete_function(tf.TensorSpec([1, 16, 24, 34]))
+    convs = [op.name for op in traced.graph.get_operations() if op.type == "Conv2D"]
+    assert len(convs) == 7, convs
+    assert hardware.native_dilation_supported.cache_info().currsize == 1

@@ -13,7 +13,7 @@ from flow2stereo_tf.losses.robust import (
     robust_loss,
     robust_loss_per_group,
 )
-from flow2stereo_tf.ops.census import border_mask, census_transform, soft_hamming
+from flow2stereo_tf.ops.census import border_mask, census_distance_to, census_transform
 from flow2stereo_tf.ops.recompute import checkpointed
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import Flows, Masks, Pair, as_views
@@ -39,8 +39,7 @@ def census_loss(image1: tf.Tensor, image2_warped: tf.Tensor, mask: Optional[tf.T
     Mirrors ``DDFlowModel.census_loss(img1, img2_warped, mask, max_distance=3)``.
     """
     image1 = tf.convert_to_tensor(image1, tf.float32)
-    dist = soft_hamming(census_transform(image1, max_distance),
-                        census_transform(image2_warped, max_distance))
+    dist = census_distance_to(census_transform(image1, max_distance), image2_warped, max_distance)
     if mask is None:
         mask = tf.ones_like(dist)
     mask = tf.convert_to_tensor(mask, tf.float32)
@@ -121,7 +120,7 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
         # Census of each view once, then gathered per pair (3 pairs share a reference).
         t_views = {v: census_transform(img, max_distance) for v, img in views.items()}
         t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
-        diff = soft_hamming(t_reference, census_transform(warped, max_distance))
+        diff = census_distance_to(t_reference, warped, max_distance)
         mask = mask * border_mask(diff, max_distance)
     else:
         diff = reference - warped

@@ -83,6 +83,77 @@ def soft_hamming(t1: tf.Tensor, t2: tf.Tensor) -> tf.Tensor:
     return tf.reduce_sum(dist / (HAMMING_EPS + dist), axis=3, keepdims=True)
 
 
+def _difference_kernel(patch_size: int) -> np.ndarray:
+    """[k, k, 1, k*k] kernel whose output channel n is neighbour n minus the centre."""
+    kernel = _identity_kernel(patch_size)
+    kernel[patch_size // 2, patch_size // 2, 0, :] -= 1.0
+    return kernel
+
+
+def _neighbour_sum_adjoint(grad: tf.Tensor, max_distance: int) -> tf.Tensor:
+    """Adjoint of the identity-kernel conv: [B,H,W,K] -> [B,H,W,1], out(p) = sum_n grad_n(p - o_n).
+
+    Channel n was the neighbour at offset o_n, so its gradient flows back to p + o_n.  Each
+    channel is a contiguous plane after one transpose, and the planes are summed with
+    shifted slices: memory-bound passes, where oneDNN's transposed 49 -> 1 conv is not.
+    """
+    r = int(max_distance)
+    size = 2 * r + 1
+    height, width = tf.shape(grad)[1], tf.shape(grad)[2]
+    planes = tf.pad(tf.transpose(grad, [3, 0, 1, 2]), [[0, 0], [0, 0], [r, r], [r, r]])
+    shifted = [planes[n, :, 2 * r - n // size:2 * r - n // size + height,
+                      2 * r - n % size:2 * r - n % size + width]
+               for n in range(size * size)]
+    return tf.add_n(shifted)[..., tf.newaxis]
+
+
+def census_distance_to(t_reference: tf.Tensor, image: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
+    """``soft_hamming(t_reference, census_transform(image))`` with a hand-written gradient.
+
+    The photometric loss compares each warped target image with a reference view whose
+    census map is computed once; only ``image`` (the warped image) carries a gradient in
+    training.  Autodiff of the census chain runs oneDNN's backward of a 1 -> 49 channel conv,
+    a broadcast reduction and a dozen elementwise passes over [B,H,W,49]; this backward uses
+    the closed-form derivatives and keeps only the neighbour differences d, the ternary map
+    and q for it (2.4x less time for the census part of a 12-pair step, tools/bench.py).
+
+    Args:
+      t_reference: [B, H, W, K] ``census_transform`` of the reference image.
+      image: [B, H, W, 3] RGB in [0, 1] (the warped target image).
+
+    Returns:
+      [B, H, W, 1] the same numbers as ``census_distance`` up to rounding; gradients
+      reach both inputs: d out/d q = 0.1 / (0.1 + q)^2 with q = (t - t_ref)^2, and
+      d t/d d = 0.81 / (0.81 + d^2)^(3/2).
+    """
+    image = tf.convert_to_tensor(image, tf.float32)
+    _check_rank4(image, "image", 3)
+    patch_size = 2 * int(max_distance) + 1
+    kernel = tf.constant(_difference_kernel(patch_size))
+
+    @tf.custom_gradient
+    def distance(t_ref, intensities):
+        # Neighbour minus centre in one conv: the same numbers as patches - centre (two
+        # non-zero terms per output, one rounding).
+        d = tf.nn.conv2d(intensities, kernel, strides=1, padding="SAME")
+        t = d / tf.sqrt(TERNARY_EPS + tf.square(d))
+        q = tf.square(t - t_ref)
+        out = tf.reduce_sum(q / (HAMMING_EPS + q), axis=3, keepdims=True)
+
+        def grad(upstream):
+            grad_t = upstream * (2.0 * HAMMING_EPS) * (t - t_ref) / tf.square(HAMMING_EPS + q)
+            s = TERNARY_EPS + tf.square(d)
+            grad_d = grad_t * (TERNARY_EPS / (s * tf.sqrt(s)))
+            grad_intensities = (_neighbour_sum_adjoint(grad_d, max_distance)
+                                - tf.reduce_sum(grad_d, axis=3, keepdims=True))
+            return -grad_t, grad_intensities
+
+        return out, grad
+
+    t_reference = tf.convert_to_tensor(t_reference, tf.float32)
+    return distance(t_reference, tf.image.rgb_to_grayscale(image) * 255.0)
+
+
 def census_distance(image1: tf.Tensor, image2: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
     """[B,H,W,1] soft Hamming distance between the census transforms of two RGB images.
 
