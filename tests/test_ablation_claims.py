@@ -2,6 +2,7 @@
 import pytest
 from tool_modules import load_tool
 
+
 @pytest.fixture(scope="module")
 def claims():
     return load_tool("ablation_claims")

@@ -12,8 +12,13 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.errors import ShapeError
-from flow2stereo_tf.ops.census import (border_mask, census_distance, census_distance_to,
-                                       census_transform, soft_hamming)
+from flow2stereo_tf.ops.census import (
+    border_mask,
+    census_distance,
+    census_distance_to,
+    census_transform,
+    soft_hamming,
+)
 from flow2stereo_tf.ops.occlusion import occlusion, occlusion_margin
 from flow2stereo_tf.ops.warp import warp
 

@@ -153,6 +153,7 @@ def test_dilation_probe_stays_out_of_the_graph_that_triggers_it():
     """A layer traced into a tf.function is often the probe's first caller: the probe runs
     eagerly and its conv is not added to that graph (7 convs for the context network's 7)."""
     import tensorflow as tf
+
     from flow2stereo_tf.networks.layers import ContextNetwork
     net = ContextNetwork(34)
     net.build((None, None, None, 34))
