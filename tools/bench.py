@@ -299,6 +299,23 @@ def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False):
     return step
 
 
+def autodiff_census_step(model, images):
+    """``stage1_step`` traced with autodiff through the census chain: the photometric loss's
+    ``census_distance_to`` is swapped for ``soft_hamming(t_ref, census_transform(image))``
+    while the step is traced (same numbers, TF's own gradients)."""
+    import flow2stereo_tf.losses.photometric as photometric
+    from flow2stereo_tf.ops.census import census_transform, soft_hamming
+    fused = photometric.census_distance_to
+    photometric.census_distance_to = lambda t_ref, image, r=3: soft_hamming(
+        t_ref, census_transform(image, r))
+    try:
+        step = stage1_step(model, images, True, keras.optimizers.Adam(1e-4))
+        step.get_concrete_function()  # trace now, with the autodiff census
+    finally:
+        photometric.census_distance_to = fused
+    return step
+
+
 def _stage1_setup(checkpoint, size, recompute="none"):
     h, w = size
     return (_model(checkpoint, recompute=recompute),
@@ -395,7 +412,8 @@ def stage1_ids(args):
     return [f"{k}_{sid(s)}" for s in stage1_sizes(args)
             for k in ("stage1_step_fp32", "stage1_separate_fp32", "stage1_speedup",
                       "stage1_lowmem_fp32", "stage1_lowmem_cost", "stage1_dilation_speedup",
-                      "stage1_ceiling_fp32", "stage1_step_bf16", "stage1_bf16_speedup")]
+                      "stage1_census_speedup", "stage1_ceiling_fp32", "stage1_step_bf16",
+                      "stage1_bf16_speedup")]
 
 
 def stage1_sizes(args):
@@ -409,11 +427,12 @@ def stage1_rows(args, want, sizes, meta):
         s = sid(size)
         lowmem = want(f"stage1_lowmem_fp32_{s}") or want(f"stage1_lowmem_cost_{s}")
         s2b = want(f"stage1_dilation_speedup_{s}")
+        census = want(f"stage1_census_speedup_{s}")
         bf16 = want(f"stage1_step_bf16_{s}") or want(f"stage1_bf16_speedup_{s}")
         run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem
-               or s2b or bf16,
+               or s2b or census or bf16,
                "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}"),
-               "lowmem": lowmem, "s2b": s2b, "bf16": bf16}
+               "lowmem": lowmem, "s2b": s2b, "census": census, "bf16": bf16}
         if not any(run.values()):
             continue
         model, images = _stage1_setup(args.checkpoint, size)
@@ -427,6 +446,10 @@ def stage1_rows(args, want, sizes, meta):
             s2b_model.set_weights(model.get_weights())
             s2b_model.context_network.set_dilation_form("space_to_batch")
             steps["s2b"] = stage1_step(s2b_model, images, True, keras.optimizers.Adam(1e-4))
+        if run["census"]:
+            # The same step with autodiff through the census chain (census_transform then
+            # soft_hamming) instead of census_distance_to's hand-written backward.
+            steps["census_autodiff"] = autodiff_census_step(model, images)
         if run["bf16"]:
             # The same step under mixed_bfloat16 ([train] precision): bf16 convs and cost
             # volume, float32 flows, warps and losses (networks/precision.py).
@@ -491,6 +514,10 @@ def stage1_rows(args, want, sizes, meta):
                             value=times["s2b"] / shared, unit="x",
                             note="native" if native_dilation_supported() else
                             "SpaceToBatch both (no native dilated gradient in this TF build)"))
+        if times.get("census_autodiff") is not None:
+            rows.append(row(f"stage1_census_speedup_{s}",
+                            f"  census hand-written backward speed-up {s} (vs autodiff)",
+                            value=times["census_autodiff"] / shared, unit="x"))
         if times.get("bf16") is not None:
             bf = times["bf16"]
             rows.append(row(f"stage1_step_bf16_{s}", f"stage-1 step {s}: mixed_bfloat16",
