@@ -4,7 +4,8 @@
 
 Replaces the text between ``<!-- stage1-constraints-table -->`` and its end marker with
 ``tools/experiment_tables.py``'s table of docs/runs/stage1_constraints.json, and likewise for
-``<!-- stage2-table -->`` and docs/runs/stage2_variants.json.
+``<!-- stage1-constraints-2000-table -->`` and docs/runs/stage1_constraints_2000.json (the
+2000-step branches), and ``<!-- stage2-table -->`` and docs/runs/stage2_variants.json.
 """
 from __future__ import annotations
 
@@ -31,6 +32,8 @@ def main() -> int:
     with open(doc, encoding="utf-8") as f:
         text = f.read()
     for marker, record, make in (("stage1-constraints-table", "stage1_constraints.json", stage1_table),
+                                 ("stage1-constraints-2000-table", "stage1_constraints_2000.json",
+                                  stage1_table),
                                  ("stage2-table", "stage2_variants.json", stage2_table)):
         with open(os.path.join(ROOT, "docs", "runs", record), encoding="utf-8") as f:
             text = fill(text, marker, make(json.load(f)))
