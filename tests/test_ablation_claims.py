@@ -29,11 +29,17 @@ def test_stage1_goal_needs_10_percent_beyond_the_seed_spread(claims):
     # -14 % and the spreads (0.04 + 0.02) are smaller than the gain (0.2): holds.
     strong = [branch("L_p+L_q+L_t", s, v, d1=4.5) for s, v in enumerate((1.21, 1.22, 1.23))]
     assert by_text(claims.stage1_claims({"branches": lp + strong}), "the best") is True
-    # -6 %: lower, but not the goal.
-    weak = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.32, 1.34, 1.36))]
+    # -6 %: lower beyond the seeds (0.08 against 0.04 + 0.02), but not the goal.
+    weak = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.33, 1.34, 1.35))]
     checked = claims.stage1_claims({"branches": lp + weak})
     assert by_text(checked, "L_p+L_q+L_t (sum) lowers") is True
     assert by_text(checked, "the best") is False
+    # a lower mean inside the seed ranges is no gain; one seed cannot tell
+    within = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.36, 1.41, 1.43))]
+    assert by_text(claims.stage1_claims({"branches": lp + within}),
+                   "L_p+L_q+L_t (sum) lowers") is False
+    assert by_text(claims.stage1_claims({"branches": lp + weak[:1]}),
+                   "L_p+L_q+L_t (sum) lowers") is None
     # -14 % on the mean, but one seed overlaps L_p: the spread exceeds the gain.
     noisy = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((0.90, 1.25, 1.50))]
     assert by_text(claims.stage1_claims({"branches": lp + noisy}), "the best") is False
@@ -111,7 +117,7 @@ def test_runs_of_another_length_are_not_averaged_in(claims):
 def test_stage1_settings_keep_the_geometric_masks_apart(claims):
     """An in_frame-mask branch is its own setting: not averaged with the confident-mask seeds."""
     lp = [branch("L_p", s, v) for s, v in enumerate((1.40, 1.42, 1.44))]
-    confident = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.32, 1.34, 1.36))]
+    confident = [branch("L_p+L_q+L_t", s, v) for s, v in enumerate((1.33, 1.34, 1.35))]
     in_frame = [dict(branch("L_p+L_q+L_t", s, v, d1=4.5), geometric_masks="in_frame")
                 for s, v in enumerate((1.21, 1.22, 1.23))]
     checked = claims.stage1_claims({"branches": lp + confident + in_frame})

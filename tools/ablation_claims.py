@@ -107,8 +107,11 @@ def stage1_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
         label = setting_label(*setting)
         if setting[0] != "L_p" and (best is None or gain > best[0]):
             best = (gain, label, g, d1)
-        _claim(out, f"{label} lowers flow EPE-noc vs L_p",
-               g["mean"] < base["mean"],
+        # A lower mean alone is not a gain: it must exceed both seed ranges, which a single
+        # seed does not have (then the claim is not measured).
+        lower = (None if min(g["n"], base["n"]) < 2 else
+                 base["mean"] - g["mean"] > base["spread"] + g["spread"])
+        _claim(out, f"{label} lowers flow EPE-noc vs L_p, beyond the seed spread", lower,
                f"{g['mean']:.3f} (spread {g['spread']:.3f}, {g['n']} seeds) vs {base['mean']:.3f} "
                f"(spread {base['spread']:.3f}, {base['n']} seeds): {gain:+.1%}")
     if best is None:

@@ -233,7 +233,8 @@ def main():
     print(format_table(rows, title=title))
     print("\nThe paper's claims on these numbers:")
     for c in checked:
-        print(f"  [{'HOLDS' if c['holds'] else 'DOES NOT HOLD'}] {c['claim']}: {c['numbers']}")
+        tag = {True: "HOLDS", False: "DOES NOT HOLD"}.get(c["holds"], "NOT MEASURED")
+        print(f"  [{tag}] {c['claim']}: {c['numbers']}")
     print(f"\ntotal {seconds / 60:.1f} min; outputs in {out}")
 
 
