@@ -144,8 +144,6 @@ def test_census_distance_to_gradient_matches_finite_differences(rng, max_distanc
         numeric = (objective(t_ref64, up) - objective(t_ref64, down)) / (2 * eps)
         assert g_img[idx] == pytest.approx(numeric, rel=2e-3, abs=1e-3), idx
     for idx in [(0, 0, 0, 0), (0, 3, 4, 24), (0, 6, 7, 10), (0, 2, 5, 3)]:
-        if idx[3] >= t_ref64.shape[3]:
-            continue
         up, down = t_ref64.copy(), t_ref64.copy()
         up[idx] += eps
         down[idx] -= eps

@@ -114,8 +114,9 @@ def census_distance_to(t_reference: tf.Tensor, image: tf.Tensor, max_distance: i
     census map is computed once; only ``image`` (the warped image) carries a gradient in
     training.  Autodiff of the census chain runs oneDNN's backward of a 1 -> 49 channel conv,
     a broadcast reduction and a dozen elementwise passes over [B,H,W,49]; this backward uses
-    the closed-form derivatives and keeps only the neighbour differences d, the ternary map
-    and q for it (2.4x less time for the census part of a 12-pair step, tools/bench.py).
+    the closed-form derivatives and keeps only sqrt(0.81 + d^2), t - t_ref and q for it (the
+    census part of a 12 x 128x384 step: 185 ms against 430 ms; the whole step:
+    ``stage1_census_speedup`` of tools/bench.py).
 
     Args:
       t_reference: [B, H, W, K] ``census_transform`` of the reference image.
@@ -136,14 +137,15 @@ def census_distance_to(t_reference: tf.Tensor, image: tf.Tensor, max_distance: i
         # Neighbour minus centre in one conv: the same numbers as patches - centre (two
         # non-zero terms per output, one rounding).
         d = tf.nn.conv2d(intensities, kernel, strides=1, padding="SAME")
-        t = d / tf.sqrt(TERNARY_EPS + tf.square(d))
-        q = tf.square(t - t_ref)
+        root = tf.sqrt(TERNARY_EPS + tf.square(d))
+        diff = d / root - t_ref
+        q = tf.square(diff)
         out = tf.reduce_sum(q / (HAMMING_EPS + q), axis=3, keepdims=True)
 
         def grad(upstream):
-            grad_t = upstream * (2.0 * HAMMING_EPS) * (t - t_ref) / tf.square(HAMMING_EPS + q)
-            s = TERNARY_EPS + tf.square(d)
-            grad_d = grad_t * (TERNARY_EPS / (s * tf.sqrt(s)))
+            # The backward reuses the forward's sqrt(0.81 + d^2), t - t_ref and q.
+            grad_t = upstream * (2.0 * HAMMING_EPS) * diff / tf.square(HAMMING_EPS + q)
+            grad_d = grad_t * (TERNARY_EPS / (root * root * root))
             grad_intensities = (_neighbour_sum_adjoint(grad_d, max_distance)
                                 - tf.reduce_sum(grad_d, axis=3, keepdims=True))
             return -grad_t, grad_intensities

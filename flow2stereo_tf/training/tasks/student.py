@@ -96,6 +96,7 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
     Returns:
       {"self_supervision", ["quadrilateral", "triangle"], ["photometric"], "total"} scalars.
     """
+    from flow2stereo_tf.losses.confidence import geometric_masks
     from flow2stereo_tf.losses.geometric import geometric_losses
     from flow2stereo_tf.losses.photometric import photometric_loss
     from flow2stereo_tf.losses.self_supervision import self_supervision_loss
@@ -109,7 +110,6 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
     terms = {"self_supervision": ls}
     total = lc.weight_self_supervision * ls
     if ss.geometric_constraints:
-        from flow2stereo_tf.losses.confidence import geometric_masks
         geo_masks = geometric_masks(student_flows, student_masks, lc.geometric_masks)
         geo = geometric_losses(student_flows, geo_masks, lc.weight_quadrilateral != 0,
                                lc.weight_triangle != 0, eps, q, lc.geometric_reduction)
