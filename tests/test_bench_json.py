@@ -1,4 +1,5 @@
-"""tools/bench.py --json: the schema of a tiny smoke run (no timing assertions)."""
+"""tools/bench.py --json and tools/step_breakdown.py --json: the schema of tiny smoke runs
+(no timing assertions)."""
 import json
 import math
 import os
@@ -22,28 +23,76 @@ def _positive(x):
 
 def test_bench_json_schema(tmp_path):
     out = tmp_path / "bench.json"
-    env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="2")
     res = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "bench.py"),
                           "--only", "conv_ceiling,forward_fp32", "--size", "64x128",
                           "--repeats", "1", "--json", str(out)],
-                         capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+                         capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text(), parse_constant=_reject_nan)
-
-    assert isinstance(data["device"], str) and data["device"]
-    assert isinstance(data["tf_version"], str) and data["tf_version"]
-    assert isinstance(data["cpu_flags"], list) and set(data["cpu_flags"]) <= KNOWN_FLAGS
+    _check_meta(data)
     assert "peak_mb_method" in data  # null here: no stage-1 row ran
     rows = {r["id"]: r for r in data["rows"]}
     assert len(rows) == len(data["rows"])
     assert set(rows) == {"conv_ceiling_fp32", "forward_fp32_64x128"}  # --only, and the size run
-    for r in data["rows"]:
-        assert set(r) == ROW_KEYS
-        for key in ("ms", "gflops", "ceiling_ratio", "peak_mb", "value"):
-            assert r[key] is None or _positive(r[key]), (r["id"], key, r[key])
-        assert r["id"] in res.stdout  # every JSON row is a printed row
+    _check_rows(data["rows"], res.stdout, ("ms", "gflops", "ceiling_ratio", "peak_mb", "value"))
 
     ceiling, fwd = rows["conv_ceiling_fp32"], rows["forward_fp32_64x128"]
     assert _positive(ceiling["gflops"]) and _positive(ceiling["ms"])
     assert _positive(fwd["ms"]) and _positive(fwd["gflops"]) and _positive(fwd["ceiling_ratio"])
     assert fwd["ceiling_ratio"] == pytest.approx(fwd["gflops"] / ceiling["gflops"], rel=1e-3, abs=1e-4)
+
+
+def _env():
+    # The tools import the package from the checkout, installed or not.
+    path = os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH", "")]))
+    return dict(os.environ, TF_CPP_MIN_LOG_LEVEL="2", PYTHONPATH=path)
+
+
+def _check_meta(data):
+    assert isinstance(data["device"], str) and data["device"]
+    assert isinstance(data["tf_version"], str) and data["tf_version"]
+    assert isinstance(data["cpu_flags"], list) and set(data["cpu_flags"]) <= KNOWN_FLAGS
+
+
+def _check_rows(rows, stdout, positive):
+    for r in rows:
+        assert set(r) == ROW_KEYS
+        for key in positive:
+            assert r[key] is None or _positive(r[key]), (r["id"], key, r[key])
+        assert r["id"] in stdout  # every JSON row is a printed row
+
+
+def test_step_breakdown_json_schema(tmp_path):
+    out = tmp_path / "breakdown.json"
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "step_breakdown.py"),
+                          "--sizes", "64x128", "--repeats", "1", "--freeze", "context_network",
+                          "--json", str(out)],
+                         capture_output=True, text=True, timeout=600, env=_env(), cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text(), parse_constant=_reject_nan)
+    _check_meta(data)
+    rows = {r["id"]: r for r in data["rows"]}
+    parts = ("forward", "backward", "adam", "loss")
+    losses = ("loss_photometric", "loss_geometric", "loss_masks")
+    assert set(rows) == {f"breakdown_{k}_64x128" for k in
+                         ("ceiling_fp32", "step", "frozen_context_network", *parts, *losses)}
+    # Parts by subtraction may come out negative on a noisy machine; the whole may not.
+    _check_rows(data["rows"], res.stdout, ("gflops", "ceiling_ratio", "peak_mb"))
+    step = rows["breakdown_step_64x128"]
+    assert _positive(step["ms"]) and _positive(step["ceiling_ratio"])
+    assert step["ceiling_ratio"] == pytest.approx(
+        step["gflops"] / rows["breakdown_ceiling_fp32_64x128"]["gflops"], rel=1e-3, abs=1e-4)
+    # The four parts are the step, split (each share is its ms over the step's).
+    total = sum(rows[f"breakdown_{k}_64x128"]["ms"] for k in parts)
+    assert total == pytest.approx(step["ms"], rel=1e-3)
+    for k in (*parts, *losses):
+        r = rows[f"breakdown_{k}_64x128"]
+        assert r["value"] == pytest.approx(r["ms"] / step["ms"], abs=1e-3)
+    for k in ("forward", *losses):  # timed directly, not by subtraction
+        assert _positive(rows[f"breakdown_{k}_64x128"]["ms"])
+    assert _positive(rows["breakdown_frozen_context_network_64x128"]["ms"])
+    # The model's layer names are checked before anything is timed.
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "step_breakdown.py"),
+                          "--sizes", "64x128", "--freeze", "no_such_layer"],
+                         capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT)
+    assert bad.returncode != 0 and "no layer 'no_such_layer'" in bad.stderr

@@ -1,0 +1,196 @@
+"""Where the stage-1 training step's time goes: forward, backward, loss, Adam, and per layer.
+
+    python tools/step_breakdown.py [--sizes 64x192,128x384] [--repeats 5]
+                                   [--freeze context_network,estimator_level_2,dilated_conv5]
+                                   [--json OUT.json]
+
+A profiler's op times overlap (two inter-op threads, oneDNN's own pool) and once blamed 3 % of
+the 128x384 step on one dilated conv's filter gradient whose removal saved 1 %.  This tool
+measures by subtraction instead, every variant of a size timed in the same interleaved rounds
+(``benchlib.interleaved_ms``) with the fp32 conv ceiling:
+
+* ``breakdown_step_S``      the real stage-1 step (``bench.stage1_step``: 12 pairs with the
+                            shared pyramid, L_p + L_q + L_t with masks, Adam);
+* ``breakdown_forward_S``   the 12-pair forward alone (no tape);
+* ``breakdown_backward_S``  forward + backward of a trivial loss (mean of the flows), minus
+                            the forward: the network's backward (GFLOP/s at 2x the forward's);
+* ``breakdown_adam_S``      the trivial-loss step minus its gradients: the optimizer update;
+* ``breakdown_loss_S``      the real step minus the trivial-loss step: the loss's forward and
+                            backward (confidence masks, census L_p, L_q, L_t, the warps);
+* ``breakdown_loss_{photometric,geometric,masks}_S``  the loss alone on fixed random flows
+                            (its own interleaved rounds): L_p with the masks, L_q + L_t with
+                            the masks, the forward-backward check;
+* ``breakdown_frozen_NAME_S``  for each ``--freeze`` name (every layer of the model so named:
+                            ``conv1`` is in each estimator): the real step with those weights
+                            frozen, so TF computes no filter or bias gradient for them; ``value`` = the time saved as
+                            a fraction of the step (the most a faster filter gradient gains).
+
+``value`` on a part is its share of the step.  Parts by subtraction carry the noise of two
+timings; compare them within one run.  Same JSON schema as ``tools/bench.py --json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import keras  # noqa: E402
+import tensorflow as tf  # noqa: E402
+from bench import _sizes_arg, _stage1_setup, row, sid, stage1_step, table_cells  # noqa: E402
+
+from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
+from flow2stereo_tf.losses.teacher import teacher_loss  # noqa: E402
+from flow2stereo_tf.networks.all_pairs import forward_all_pairs  # noqa: E402
+from flow2stereo_tf.views import PAIRS  # noqa: E402
+
+from benchlib import (  # noqa: E402
+    ceiling_conv_fns,
+    cpu_flags,
+    device_description,
+    interleaved_ms,
+    print_table,
+    pwc_flops,
+)
+
+
+def _trivial_loss(outs):
+    # Reaches every weight through the same graph as the real loss's flows, at no cost.
+    return tf.add_n([tf.reduce_mean(v["full_res"]) * 0.01 for v in outs.values()])
+
+
+def network_fns(model, images, opt):
+    """{name: fn}: the forward alone, forward + backward, and + Adam, of a trivial loss."""
+    @tf.function(autograph=False)
+    def forward():
+        return _trivial_loss(forward_all_pairs(model, images))
+
+    @tf.function(autograph=False)
+    def gradients():
+        with tf.GradientTape() as tape:
+            loss = _trivial_loss(forward_all_pairs(model, images))
+        return tape.gradient(loss, model.trainable_variables)
+
+    @tf.function(autograph=False)
+    def trivial_step():
+        grads = gradients()
+        opt.apply_gradients(zip(grads, model.trainable_variables))
+        return grads[0]
+
+    return {"forward": forward, "gradients": gradients, "trivial_step": trivial_step}
+
+
+def loss_fns(size):
+    """{part: fn}: the stage-1 loss's parts, forward + backward, on fixed random flows."""
+    h, w = size
+    images = [tf.random.uniform([1, h, w, 3], seed=i) for i in range(4)]
+    flows = {p: tf.Variable(tf.random.normal([1, h, w, 2], stddev=2.0, seed=7)) for p in PAIRS}
+
+    def part(overrides):
+        cfg = Config().override(overrides).loss
+
+        @tf.function(autograph=False)
+        def fn():
+            with tf.GradientTape() as tape:
+                current = {p: tf.identity(v) for p, v in flows.items()}
+                masks = confidence_masks({p: tf.stop_gradient(v) for p, v in current.items()})
+                loss = teacher_loss(images, current, masks, cfg)["total"]
+            return tape.gradient(loss, list(flows.values()))
+        return fn
+
+    @tf.function(autograph=False)
+    def masks():
+        return confidence_masks({p: tf.identity(v) for p, v in flows.items()})
+
+    return {"photometric": part({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}),
+            "geometric": part({"loss.weight_photometric": 0.0}), "masks": masks}
+
+
+def frozen_step(size, name, images):
+    model, _ = _stage1_setup(None, size)
+    layers = [layer for layer in model._flatten_layers() if layer.name == name]
+    if not layers:
+        names = sorted({layer.name for layer in model._flatten_layers(include_self=False)})
+        raise SystemExit(f"--freeze: no layer {name!r}; layers: {', '.join(names)}")
+    for layer in layers:
+        layer.trainable = False
+    return stage1_step(model, images, True, keras.optimizers.Adam(1e-4))
+
+
+def size_rows(size, repeats, freeze):
+    s = sid(size)
+    model, images = _stage1_setup(None, size)
+    opt = keras.optimizers.Adam(1e-4)
+    fns = {"step": stage1_step(model, images, True, opt), **network_fns(model, images, opt)}
+    for name in freeze:
+        fns[("frozen", name)] = frozen_step(size, name, images)
+    convs = ceiling_conv_fns(tf.float32)
+    fns.update({("ceiling", k): fn for k, (fn, _) in convs.items()})
+    t = interleaved_ms(fns, repeats, warmup=1, rewarm={("ceiling", k) for k in convs})
+    ceiling = max(flops / (t[("ceiling", k)] * 1e-3) / 1e9 for k, (_, flops) in convs.items())
+    fwd_gflop = pwc_flops(*size, pairs=12) / 1e9  # counted as bench.py counts the step
+
+    def rate(gflop, ms):
+        return (gflop / (ms / 1e3), gflop / (ms / 1e3) / ceiling) if ms > 0 else (None, None)
+
+    step = t["step"]
+    parts = {"forward": (t["forward"], fwd_gflop),
+             "backward": (t["gradients"] - t["forward"], 2 * fwd_gflop),
+             "adam": (t["trivial_step"] - t["gradients"], None),
+             "loss": (step - t["trivial_step"], None)}
+    rows = [row(f"breakdown_ceiling_fp32_{s}", f"fp32 conv ceiling, interleaved ({s})", gflops=ceiling),
+            row(f"breakdown_step_{s}", f"stage-1 step {s}", step, *rate(3 * fwd_gflop, step),
+                note="GFLOP/s: fwd+bwd = 3x fwd FLOPs")]
+    for name, (ms, gflop) in parts.items():
+        g, c = rate(gflop, ms) if gflop else (None, None)
+        rows.append(row(f"breakdown_{name}_{s}", f"  {name} of the step", ms, g, c,
+                        value=ms / step, unit="of step"))
+    for name in freeze:
+        saved = step - t[("frozen", name)]
+        rows.append(row(f"breakdown_frozen_{name}_{s}", f"  step with {name} frozen", t[("frozen", name)],
+                        value=saved / step, unit="of step saved",
+                        note="no filter/bias gradient for the layer"))
+    what = {"photometric": "L_p under the masks, fwd+bwd", "geometric": "L_q + L_t, fwd+bwd",
+            "masks": "the fb check, forward"}
+    for name, ms in interleaved_ms(loss_fns(size), repeats, warmup=1).items():
+        rows.append(row(f"breakdown_loss_{name}_{s}", f"  loss alone on fixed flows: {what[name]}",
+                        ms, value=ms / step, unit="of step"))
+    return rows
+
+
+def cells(r):
+    """bench.table_cells, with the shares as percentages."""
+    out = list(table_cells(r))
+    if r["value"] is not None:
+        out[6] = f"{r['value']:.1%} {r['unit']}"
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=_sizes_arg("--sizes"), default=[(64, 192), (128, 384)])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--freeze", default="", help="comma-separated layer names to freeze, one row each")
+    p.add_argument("--json", default="", metavar="OUT")
+    args = p.parse_args(argv)
+    meta = {"device": device_description(), "cpu_flags": cpu_flags(), "tf_version": tf.__version__,
+            "date": time.strftime("%Y-%m-%d %H:%M"), "argv": sys.argv[1:] if argv is None else argv}
+    print(f"device: {meta['device']}; CPU flags: {' '.join(meta['cpu_flags']) or '-'}; "
+          f"TF {meta['tf_version']}", flush=True)
+    rows = []
+    for size in args.sizes:
+        rows.extend(size_rows(size, args.repeats, [n for n in args.freeze.split(",") if n]))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({**meta, "rows": rows}, f, indent=1, allow_nan=False)
+    print_table(["id", "what", "ms (median)", "GFLOP/s", "of fp32 conv ceiling", "peak MB", "share", "note"],
+                [cells(r) for r in rows])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
