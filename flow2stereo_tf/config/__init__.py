@@ -36,7 +36,7 @@ from flow2stereo_tf.errors import ConfigError
 
 __all__ = ["Config", "ModelConfig", "DataConfig", "LossConfig", "TrainConfig",
            "SelfSupervisionConfig", "EvalConfig", "CONFIG_FILENAME", "load_config", "parse_size",
-           "parse_sizes"]
+           "parse_sizes", "choices"]
 
 _SECTIONS = {
     "model": ModelConfig,
@@ -47,24 +47,32 @@ _SECTIONS = {
     "eval": EvalConfig,
 }
 
+# The allowed values of each enumerated key, in the order the docs list them.  The library
+# functions that take the same names (losses, stage-2 tasks) validate against ``choices``;
+# networks and ops keep their own tuples, tied to this table by tests/test_config.py.
 _CHOICES = {
-    ("model", "architecture"): {"ddflow", "selflow"},
-    ("model", "correlation"): {"auto", "extract_patches", "shifted", "matmul"},
-    ("model", "recompute"): {"none", "estimators", "all"},
-    ("data", "dataset"): {"synthetic", "kitti"},
-    ("loss", "photometric"): {"census", "abs_robust"},
-    ("loss", "geometric_reduction"): {"sum", "mean"},
-    ("loss", "geometric_masks"): {"confident", "in_frame"},
-    ("train", "stage"): {1, 2},
-    ("train", "strategy"): {"default", "mirrored", "multi_worker"},
-    ("train", "precision"): {"auto", "float32", "mixed_bfloat16", "mixed_float16"},
-    ("train", "jit_compile"): {"auto", "true", "false"},
-    ("self_supervision", "proxy_mode"): {"offline", "online"},
-    ("self_supervision", "noise_type"): {"superpixel", "gaussian", "none"},
-    ("eval", "resize_method"): {"bilinear", "nearest"},
-    ("eval", "aggregation"): {"pooled", "per_image"},
-    ("eval", "outlier_rule"): {"paper", "absolute"},
+    ("model", "architecture"): ("ddflow", "selflow"),
+    ("model", "correlation"): ("auto", "extract_patches", "shifted", "matmul"),
+    ("model", "recompute"): ("none", "estimators", "all"),
+    ("data", "dataset"): ("synthetic", "kitti"),
+    ("loss", "photometric"): ("census", "abs_robust"),
+    ("loss", "geometric_reduction"): ("sum", "mean"),
+    ("loss", "geometric_masks"): ("confident", "in_frame"),
+    ("train", "stage"): (1, 2),
+    ("train", "strategy"): ("default", "mirrored", "multi_worker"),
+    ("train", "precision"): ("auto", "float32", "mixed_bfloat16", "mixed_float16"),
+    ("train", "jit_compile"): ("auto", "true", "false"),
+    ("self_supervision", "proxy_mode"): ("offline", "online"),
+    ("self_supervision", "noise_type"): ("superpixel", "gaussian", "none"),
+    ("eval", "resize_method"): ("bilinear", "nearest"),
+    ("eval", "aggregation"): ("pooled", "per_image"),
+    ("eval", "outlier_rule"): ("paper", "absolute"),
 }
+
+
+def choices(section: str, key: str) -> Tuple[Any, ...]:
+    """The allowed values of ``[section] key``; KeyError for a key that is not enumerated."""
+    return _CHOICES[(section, key)]
 
 
 # The allowed interval of each numeric key (others: any finite number); floats must be finite.

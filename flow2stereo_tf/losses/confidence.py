@@ -5,6 +5,7 @@ from typing import Dict
 
 import tensorflow as tf
 
+from flow2stereo_tf.config import choices
 from flow2stereo_tf.ops.occlusion import occlusion
 from flow2stereo_tf.views import Flows, Pair
 
@@ -63,7 +64,7 @@ def in_frame_masks(flows: Flows) -> Dict[Pair, tf.Tensor]:
     return masks
 
 
-GEOMETRIC_MASKS = ("confident", "in_frame")
+GEOMETRIC_MASKS = choices("loss", "geometric_masks")
 
 
 def geometric_masks(flows: Flows, confident: Dict[Pair, tf.Tensor], mode: str = "confident"

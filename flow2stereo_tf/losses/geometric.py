@@ -5,6 +5,7 @@ from typing import Dict, Iterable, Mapping, Tuple
 
 import tensorflow as tf
 
+from flow2stereo_tf.config import choices
 from flow2stereo_tf.losses.robust import PSI_ZERO, ROBUST_EPSILON, ROBUST_Q, check_mask, robust_loss
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import SQUARE_CORNERS, Flows, Masks, Pair
@@ -145,7 +146,7 @@ def triangle_loss(flows: Flows, masks: Masks, epsilon: float = ROBUST_EPSILON,
                          ["triangle"].values()))
 
 
-REDUCTIONS = ("sum", "mean")
+REDUCTIONS = choices("loss", "geometric_reduction")
 
 
 def geometric_losses(flows: Flows, masks: Masks, quadrilateral: bool = True,

@@ -56,11 +56,12 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import tensorflow as tf
 
+from flow2stereo_tf.config import choices
 from flow2stereo_tf.ops.resize import resize_align_corners
 from flow2stereo_tf.views import VIEWS
 
 Example = Dict[str, Dict]
-NOISE_TYPES = ("superpixel", "gaussian", "none")
+NOISE_TYPES = choices("self_supervision", "noise_type")
 DEFAULT_NUM_CELLS = 100  # skimage.segmentation.slic's default n_segments
 VORONOI_STRIDE = 4
 

@@ -1,0 +1,42 @@
+"""The config's enumerated keys and the library's own tuples of the same names agree."""
+import pytest
+
+from flow2stereo_tf.config import Config, choices
+from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.hardware import PRECISIONS
+from flow2stereo_tf.losses.confidence import GEOMETRIC_MASKS
+from flow2stereo_tf.losses.geometric import REDUCTIONS
+from flow2stereo_tf.networks.pwc_net import RECOMPUTE
+from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS
+from flow2stereo_tf.training.challenging import NOISE_TYPES
+
+# (section, key, what the library accepts, the values only the config resolves)
+LIBRARY = [
+    ("model", "correlation", IMPLEMENTATIONS, {"auto"}),
+    ("model", "recompute", RECOMPUTE, set()),
+    ("train", "precision", PRECISIONS, {"auto"}),
+    ("loss", "geometric_masks", GEOMETRIC_MASKS, set()),
+    ("loss", "geometric_reduction", REDUCTIONS, set()),
+    ("self_supervision", "noise_type", NOISE_TYPES, set()),
+]
+
+
+@pytest.mark.parametrize("section,key,library,config_only", LIBRARY,
+                         ids=[f"{s}.{k}" for s, k, _, _ in LIBRARY])
+def test_library_names_are_the_configs(section, key, library, config_only):
+    assert set(choices(section, key)) == set(library) | config_only
+    assert len(set(library)) == len(library)
+
+
+@pytest.mark.parametrize("section,key,library,config_only", LIBRARY,
+                         ids=[f"{s}.{k}" for s, k, _, _ in LIBRARY])
+def test_every_choice_is_accepted_and_another_refused(section, key, library, config_only):
+    for value in choices(section, key):
+        assert getattr(getattr(Config().override({f"{section}.{key}": value}), section), key) == value
+    with pytest.raises(ConfigError, match=key):
+        Config().override({f"{section}.{key}": "no_such_value"})
+
+
+def test_a_key_that_is_not_enumerated_has_no_choices():
+    with pytest.raises(KeyError):
+        choices("train", "learning_rate")
