@@ -22,7 +22,7 @@ from flow2stereo_tf.serving.onnx_export import (
     require_tf2onnx,
     tf_op_types,
 )
-from flow2stereo_tf.serving.saved_model import ExportError, with_correlation
+from flow2stereo_tf.serving.saved_model import ExportError, with_implementations
 
 HAVE_EXTRA = all(importlib.util.find_spec(m) is not None for m in ("tf2onnx", "onnx", "onnxruntime"))
 needs_extra = pytest.mark.skipif(
@@ -58,7 +58,7 @@ def test_graph_for_onnx_has_the_shifted_correlation_only():
     with pytest.raises(ExportError, match="shifted"):
         check_onnx_friendly(original)
     # ...the export's copy has none, keeps the weights, and resizes with align_corners
-    swapped = with_correlation(model, "shifted")
+    swapped = with_implementations(model, "shifted")
     assert swapped.correlation_implementation == "shifted"
     for a, b in zip(swapped.get_weights(), model.get_weights()):
         np.testing.assert_array_equal(a, b)
@@ -78,7 +78,7 @@ def test_graph_for_onnx_has_no_dilated_conv2d():
     assert len(dilated_conv_nodes(native)) == 4
     with pytest.raises(ExportError, match="space_to_batch"):
         check_onnx_friendly(native)
-    portable = with_correlation(model, "shifted", dilation_form="space_to_batch")
+    portable = with_implementations(model, "shifted", dilation_form="space_to_batch")
     assert portable is not model and model.context_network.convs[1].dilation_form == "native"
     for a, b in zip(portable.get_weights(), model.get_weights()):
         np.testing.assert_array_equal(a, b)

@@ -90,7 +90,7 @@ def test_bf16_model_gives_the_float32_flow_up_to_bf16_rounding(model_folder):
     import tensorflow as tf
 
     from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.serving.saved_model import with_correlation
+    from flow2stereo_tf.serving.saved_model import with_implementations
     rng = np.random.default_rng(0)
     a, b = (tf.constant(rng.random((1, 64, 128, 3), dtype=np.float32)) for _ in range(2))
     ref = load_model(model_folder)([a, b])["full_res"].numpy()
@@ -100,7 +100,7 @@ def test_bf16_model_gives_the_float32_flow_up_to_bf16_rounding(model_folder):
     scale = np.abs(ref).mean()
     assert scale > 0 and np.abs(flow.numpy() - ref).mean() < 0.05 * scale  # bf16: 8-bit mantissa
     assert np.abs(flow.numpy() - ref).max() > 0  # it did compute in bf16
-    clone = with_correlation(bf16, "shifted")  # the export's copy keeps the policy
+    clone = with_implementations(bf16, "shifted")  # the export's copy keeps the policy
     assert clone.feature_extractor.conv1_1.compute_dtype == "bfloat16"
 
 

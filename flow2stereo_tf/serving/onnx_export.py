@@ -35,7 +35,7 @@ import tensorflow as tf
 from flow2stereo_tf import __version__
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.serving.predict import disparity_from_flow_tf, infer_flow
-from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_correlation
+from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_implementations
 
 DEFAULT_OPSET = 17
 ONNX_INPUTS = ("image1", "image2")
@@ -139,7 +139,7 @@ def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[C
     check_exportable(model)
     if opset < 11:
         raise ExportError(f"opset {opset} has no align_corners Resize; use 11 or later")
-    model = with_correlation(model, "shifted", dilation_form="space_to_batch")
+    model = with_implementations(model, "shifted", dilation_form="space_to_batch")
     function = onnx_function(model, input_dtype, size, resize_method)
     check_onnx_friendly(function.get_concrete_function())  # traced once, reused below
     model_proto, _ = tf2onnx.convert.from_function(

@@ -72,22 +72,23 @@ def check_exportable(model) -> None:
                           "flow(image1, image2)")
 
 
-def with_correlation(model, implementation: Optional[str], dilation_form: Optional[str] = None):
-    """``model`` itself, or a copy with another cost-volume implementation and / or another
-    form of the context network's dilated convs, and the same weights.
+def with_implementations(model, correlation: Optional[str], dilation_form: Optional[str] = None):
+    """``model`` itself, or a copy with another cost-volume implementation (``correlation``)
+    and / or another form of the context network's dilated convs, and the same weights and
+    precision policy (None keeps the model's).
 
     All implementations give the same numbers; "matmul" (tiled GEMMs) is the
     fastest at inference on CPU, "shifted" (pad + static slices) is the one
     tf2onnx turns into an ONNX graph that runs with dynamic H and W; likewise the
     dilated convs' "space_to_batch" form (``layers.DILATION_FORMS``) for ONNX Runtime.
     """
-    same_correlation = implementation is None or model.correlation_implementation == implementation
+    same_correlation = correlation is None or model.correlation_implementation == correlation
     forms = {conv.dilation_form for conv in model.context_network.convs}
     if same_correlation and (dilation_form is None or forms == {dilation_form}):
         return model
     from flow2stereo_tf.networks.precision import precision_policy
     with precision_policy(model.dtype_policy.name):  # a bf16 model stays bf16
-        clone = type(model)(correlation=implementation or model.correlation_implementation,
+        clone = type(model)(correlation=correlation or model.correlation_implementation,
                             normalize_images=model.normalize_images, name=model.name)
     clone.set_weights(model.get_weights())
     if dilation_form is not None:
@@ -311,7 +312,7 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
     if size is not None and (size[0] % 64 or size[1] % 64 or min(size) <= 0):
         raise ExportError(f"inference size must be positive multiples of 64, got {tuple(size)}")
     _prepare_out_dir(out_dir)
-    model = with_correlation(model, correlation)
+    model = with_implementations(model, correlation)
     config = (config or Config()).override({"model.architecture": "ddflow",
                                             "model.correlation": model.correlation_implementation,
                                             "model.normalize_images": bool(model.normalize_images)})
