@@ -16,7 +16,9 @@ from flow2stereo_tf.ops.census import (
     border_mask,
     census_distance,
     census_distance_to,
+    census_distance_to_grey,
     census_transform,
+    census_transform_grey,
     soft_hamming,
 )
 from flow2stereo_tf.ops.occlusion import occlusion, occlusion_margin
@@ -168,6 +170,11 @@ def test_border_mask_shape_values_and_no_gradient():
 def test_census_rejects_wrong_channels():
     with pytest.raises(ShapeError):
         census_transform(tf.zeros((1, 8, 8, 1)))
+    # The grey-level forms take one channel: an RGB image there is a mistake, not a batch.
+    with pytest.raises(ShapeError):
+        census_transform_grey(tf.zeros((1, 8, 8, 3)))
+    with pytest.raises(ShapeError):
+        census_distance_to_grey(tf.zeros((1, 8, 8, 49)), tf.zeros((1, 8, 8, 3)))
 
 
 def test_occlusion_matches_numpy_strict_and_no_gradient(rng):

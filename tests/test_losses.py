@@ -292,6 +292,29 @@ def test_photometric_loss_is_lowest_at_the_exact_maps(rng):
     np.testing.assert_allclose(float(L.photometric_loss(stacked, flows, masks)), exact, rtol=1e-6)
 
 
+def test_photometric_terms_warp_the_grey_levels_with_the_rgb_warps_gradient(rng):
+    """L_p warps the grey levels (the census reads nothing else); the TF1 way warps RGB and
+    then takes the grey levels.  The warp is linear in the image, so value and flow gradient
+    agree up to rounding, at sub-pixel flows and with matches out of the frame.  (The census
+    sums 49 neighbour terms that nearly cancel, so a few small entries of the gradient differ
+    by up to 0.5 % relative: compared in L2 and against the largest entry.)"""
+    images = {v: tf.constant(rng.random((2, 20, 28, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
+    pairs = ((1, 2), (3, 1), (4, 2))
+    flows = {p: tf.Variable(rng.normal(0, 3, (2, 20, 28, 2)).astype(np.float32)) for p in pairs}
+    masks = {p: tf.constant((rng.random((2, 20, 28, 1)) > 0.2).astype(np.float32)) for p in pairs}
+    with tf.GradientTape(persistent=True) as tape:
+        got = tf.add_n(list(L.photometric_terms(images, flows, masks).values()))
+        want = tf.add_n([L.census_loss(images[i], warp(images[j], flows[(i, j)]), masks[(i, j)])
+                         for i, j in pairs])
+    np.testing.assert_allclose(float(got), float(want), rtol=1e-5)
+    for p in pairs:
+        g_got, g_want = tape.gradient(got, flows[p]).numpy(), tape.gradient(want, flows[p]).numpy()
+        scale = np.abs(g_want).max()
+        assert scale > 0
+        assert np.linalg.norm(g_got - g_want) <= 1e-4 * np.linalg.norm(g_want), p
+        np.testing.assert_allclose(g_got, g_want, rtol=0, atol=2e-4 * scale)
+
+
 def test_census_loss_ignores_brightness_and_contrast():
     """Census (Sec. 4.3: "robust for illumination change") vs the RGB psi loss.
 

@@ -9,6 +9,7 @@ plain model's own eager-vs-tf.function difference. So the exact comparison of "a
 with that pass off (in both runs), and the default graph is held to the rounding level."""
 import contextlib
 
+import keras
 import numpy as np
 import pytest
 import tensorflow as tf
@@ -70,6 +71,9 @@ def _arithmetic_optimization(on: bool):
 def case():
     rng = np.random.default_rng(7)
     images = {v: tf.constant(rng.random((2, 64, 128, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
+    # Seeded: the weights (and so the rounding the tolerances are sized for) do not depend
+    # on which tests ran before.
+    keras.utils.set_random_seed(7)
     weights = f2s.PWCFlow().get_weights()
     return images, weights, _run("none", weights, images)
 

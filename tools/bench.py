@@ -301,18 +301,18 @@ def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False):
 
 def autodiff_census_step(model, images):
     """``stage1_step`` traced with autodiff through the census chain: the photometric loss's
-    ``census_distance_to`` is swapped for ``soft_hamming(t_ref, census_transform(image))``
+    ``census_distance_to_grey`` is swapped for ``soft_hamming(t_ref, census_transform_grey(grey))``
     while the step is traced (same numbers, TF's own gradients)."""
     import flow2stereo_tf.losses.photometric as photometric
-    from flow2stereo_tf.ops.census import census_transform, soft_hamming
-    fused = photometric.census_distance_to
-    photometric.census_distance_to = lambda t_ref, image, r=3: soft_hamming(
-        t_ref, census_transform(image, r))
+    from flow2stereo_tf.ops.census import census_transform_grey, soft_hamming
+    fused = photometric.census_distance_to_grey
+    photometric.census_distance_to_grey = lambda t_ref, grey, r=3: soft_hamming(
+        t_ref, census_transform_grey(grey, r))
     try:
         step = stage1_step(model, images, True, keras.optimizers.Adam(1e-4))
         step.get_concrete_function()  # trace now, with the autodiff census
     finally:
-        photometric.census_distance_to = fused
+        photometric.census_distance_to_grey = fused
     return step
 
 
@@ -448,7 +448,7 @@ def stage1_rows(args, want, sizes, meta):
             steps["s2b"] = stage1_step(s2b_model, images, True, keras.optimizers.Adam(1e-4))
         if run["census"]:
             # The same step with autodiff through the census chain (census_transform then
-            # soft_hamming) instead of census_distance_to's hand-written backward.
+            # soft_hamming) instead of census_distance_to_grey's hand-written backward.
             steps["census_autodiff"] = autodiff_census_step(model, images)
         if run["bf16"]:
             # The same step under mixed_bfloat16 ([train] precision): bf16 convs and cost

@@ -13,7 +13,13 @@ from flow2stereo_tf.losses.robust import (
     robust_loss,
     robust_loss_per_group,
 )
-from flow2stereo_tf.ops.census import border_mask, census_distance_to, census_transform
+from flow2stereo_tf.ops.census import (
+    border_mask,
+    census_distance_to,
+    census_distance_to_grey,
+    census_transform,
+    grey_levels,
+)
 from flow2stereo_tf.ops.recompute import checkpointed
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import Flows, Masks, Pair, as_views
@@ -108,11 +114,8 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
     if recompute:
         return _recomputed_terms(views, flows, masks, kind, max_distance, epsilon, q)
     flow = _stack([tf.cast(flows[p], tf.float32) for p in pairs], "flows")
-    target = tf.concat([views[j] for (_, j) in pairs], axis=0)
-    reference = tf.concat([views[i] for (i, _) in pairs], axis=0)
-    warped = warp(target, flow)  # I^w_{j->i}, [P*B, H, W, 3]
     if masks is None:
-        mask = tf.ones_like(warped[..., :1])
+        mask = tf.ones_like(flow[..., :1])
     else:
         mask = _stack([tf.cast(masks[p], tf.float32) for p in pairs], "masks")
         check_mask(mask)
@@ -120,10 +123,16 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
         # Census of each view once, then gathered per pair (3 pairs share a reference).
         t_views = {v: census_transform(img, max_distance) for v, img in views.items()}
         t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
-        diff = census_distance_to(t_reference, warped, max_distance)
+        # The census reads only the grey levels of I^w_{j->i}; the warp is linear in the
+        # image, so warping the grey levels gives them with a third of the warp's work.
+        grey = {v: grey_levels(img) for v, img in views.items()}
+        warped = warp(tf.concat([grey[j] for (_, j) in pairs], axis=0), flow)  # [P*B,H,W,1]
+        diff = census_distance_to_grey(t_reference, warped, max_distance)
         mask = mask * border_mask(diff, max_distance)
     else:
-        diff = reference - warped
+        target = tf.concat([views[j] for (_, j) in pairs], axis=0)
+        reference = tf.concat([views[i] for (i, _) in pairs], axis=0)
+        diff = reference - warp(target, flow)  # I_i - I^w_{j->i}, [P*B, H, W, 3]
     values = robust_loss_per_group(diff, mask, len(pairs), epsilon, q)
     return {p: values[k] for k, p in enumerate(pairs)}
 

@@ -45,6 +45,18 @@ def _identity_kernel(patch_size: int) -> np.ndarray:
     return np.eye(n, dtype=np.float32).reshape((patch_size, patch_size, 1, n))
 
 
+def grey_levels(image: tf.Tensor) -> tf.Tensor:
+    """[B, H, W, 3] RGB in [0, 1] -> [B, H, W, 1] grey levels 0..255 (step 1 above).
+
+    Linear with no offset, so it commutes with any linear resampling: warping the grey
+    levels is warping the RGB image and then taking its grey levels (what the loss does
+    with a third of the warp's work).
+    """
+    image = tf.convert_to_tensor(image, tf.float32)
+    _check_rank4(image, "image", 3)
+    return tf.image.rgb_to_grayscale(image) * 255.0
+
+
 def census_transform(image: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
     """Soft ternary census transform of an RGB image.
 
@@ -58,13 +70,17 @@ def census_transform(image: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
 
     Mirrors ``_ternary_transform`` inside ``DDFlowModel.census_loss``.
     """
-    image = tf.convert_to_tensor(image, tf.float32)
-    _check_rank4(image, "image", 3)
+    return census_transform_grey(grey_levels(image), max_distance)
+
+
+def census_transform_grey(grey: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
+    """:func:`census_transform` of an image given by its [B, H, W, 1] ``grey_levels``."""
+    grey = tf.convert_to_tensor(grey, tf.float32)
+    _check_rank4(grey, "grey", 1)
     patch_size = 2 * int(max_distance) + 1
-    intensities = tf.image.rgb_to_grayscale(image) * 255.0
     kernel = tf.constant(_identity_kernel(patch_size))
-    patches = tf.nn.conv2d(intensities, kernel, strides=1, padding="SAME")
-    transf = patches - intensities
+    patches = tf.nn.conv2d(grey, kernel, strides=1, padding="SAME")
+    transf = patches - grey
     return transf / tf.sqrt(TERNARY_EPS + tf.square(transf))
 
 
@@ -108,7 +124,15 @@ def _neighbour_sum_adjoint(grad: tf.Tensor, max_distance: int) -> tf.Tensor:
 
 
 def census_distance_to(t_reference: tf.Tensor, image: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
-    """``soft_hamming(t_reference, census_transform(image))`` with a hand-written gradient.
+    """``soft_hamming(t_reference, census_transform(image))``: ``census_distance_to_grey`` of
+    the RGB ``image``'s grey levels ([B, H, W, 3] in [0, 1]; returns [B, H, W, 1])."""
+    return census_distance_to_grey(t_reference, grey_levels(image), max_distance)
+
+
+def census_distance_to_grey(t_reference: tf.Tensor, grey: tf.Tensor, max_distance: int = 3
+                            ) -> tf.Tensor:
+    """The census distance of ``t_reference`` to an image given by its grey levels, with a
+    hand-written gradient.
 
     The photometric loss compares each warped target image with a reference view whose
     census map is computed once; only ``image`` (the warped image) carries a gradient in
@@ -120,15 +144,15 @@ def census_distance_to(t_reference: tf.Tensor, image: tf.Tensor, max_distance: i
 
     Args:
       t_reference: [B, H, W, K] ``census_transform`` of the reference image.
-      image: [B, H, W, 3] RGB in [0, 1] (the warped target image).
+      grey: [B, H, W, 1] ``grey_levels`` (0..255) of the warped target image.
 
     Returns:
       [B, H, W, 1] the same numbers as ``census_distance`` up to rounding; gradients
       reach both inputs: d out/d q = 0.1 / (0.1 + q)^2 with q = (t - t_ref)^2, and
       d t/d d = 0.81 / (0.81 + d^2)^(3/2).
     """
-    image = tf.convert_to_tensor(image, tf.float32)
-    _check_rank4(image, "image", 3)
+    grey = tf.convert_to_tensor(grey, tf.float32)
+    _check_rank4(grey, "grey", 1)
     patch_size = 2 * int(max_distance) + 1
     kernel = tf.constant(_difference_kernel(patch_size))
 
@@ -152,8 +176,7 @@ def census_distance_to(t_reference: tf.Tensor, image: tf.Tensor, max_distance: i
 
         return out, grad
 
-    t_reference = tf.convert_to_tensor(t_reference, tf.float32)
-    return distance(t_reference, tf.image.rgb_to_grayscale(image) * 255.0)
+    return distance(tf.convert_to_tensor(t_reference, tf.float32), grey)
 
 
 def census_distance(image1: tf.Tensor, image2: tf.Tensor, max_distance: int = 3) -> tf.Tensor:
