@@ -75,7 +75,8 @@ def test_step_breakdown_json_schema(tmp_path):
     parts = ("forward", "backward", "adam", "loss")
     losses = ("loss_photometric", "loss_geometric", "loss_masks")
     assert set(rows) == {f"breakdown_{k}_64x128" for k in
-                         ("ceiling_fp32", "step", "frozen_context_network", *parts, *losses)}
+                         ("ceiling_fp32", "step", "frozen_context_network", "adam_keras", *parts,
+                          *losses)}
     # Parts by subtraction may come out negative on a noisy machine; the whole may not.
     _check_rows(data["rows"], res.stdout, ("gflops", "ceiling_ratio", "peak_mb"))
     step = rows["breakdown_step_64x128"]

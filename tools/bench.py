@@ -278,6 +278,12 @@ def shared_pyramid_flop_bound(h: int, w: int) -> float:
     return 12 * pair / (4 * pyramid + 12 * (pair - 2 * pyramid))
 
 
+def training_optimizer():
+    """The optimizer training builds (``make_optimizer``: the fused Adam), at lr 1e-4."""
+    from flow2stereo_tf.training.optimizer import make_optimizer
+    return make_optimizer(Config().override({"train.learning_rate": 1e-4}).train, "float32")
+
+
 def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False):
     """One stage-1 teacher step (12 pairs, forward + backward + Adam) as a tf.function."""
     from flow2stereo_tf.losses.confidence import confidence_masks
@@ -309,7 +315,7 @@ def autodiff_census_step(model, images):
     photometric.census_distance_to_grey = lambda t_ref, grey, r=3: soft_hamming(
         t_ref, census_transform_grey(grey, r))
     try:
-        step = stage1_step(model, images, True, keras.optimizers.Adam(1e-4))
+        step = stage1_step(model, images, True, training_optimizer())
         step.get_concrete_function()  # trace now, with the autodiff census
     finally:
         photometric.census_distance_to_grey = fused
@@ -397,7 +403,7 @@ def peak_child(spec: str) -> int:
     lowmem = kind == "lowmem"
     model, images = _stage1_setup("", parse_size(size, "--peak-child"),
                                   LOWMEM["recompute"] if lowmem else "none")
-    step = stage1_step(model, images, kind != "separate", keras.optimizers.Adam(1e-4),
+    step = stage1_step(model, images, kind != "separate", training_optimizer(),
                        loss_recompute=lowmem)
     print(f"PEAK_MB {steady_step_peak_mb(step):.1f}")
     return 0
@@ -436,7 +442,7 @@ def stage1_rows(args, want, sizes, meta):
         if not any(run.values()):
             continue
         model, images = _stage1_setup(args.checkpoint, size)
-        opt = keras.optimizers.Adam(1e-4)
+        opt = training_optimizer()
         steps = {k: stage1_step(model, images, k == "shared", opt) for k, on in run.items()
                  if on and k in ("shared", "separate")}
         if run["s2b"]:
@@ -445,7 +451,7 @@ def stage1_rows(args, want, sizes, meta):
             s2b_model = _model("")
             s2b_model.set_weights(model.get_weights())
             s2b_model.context_network.set_dilation_form("space_to_batch")
-            steps["s2b"] = stage1_step(s2b_model, images, True, keras.optimizers.Adam(1e-4))
+            steps["s2b"] = stage1_step(s2b_model, images, True, training_optimizer())
         if run["census"]:
             # The same step with autodiff through the census chain (census_transform then
             # soft_hamming) instead of census_distance_to_grey's hand-written backward.
@@ -455,11 +461,11 @@ def stage1_rows(args, want, sizes, meta):
             # volume, float32 flows, warps and losses (networks/precision.py).
             bf16_model = _model("", policy="mixed_bfloat16")
             bf16_model.set_weights(model.get_weights())
-            steps["bf16"] = stage1_step(bf16_model, images, True, keras.optimizers.Adam(1e-4))
+            steps["bf16"] = stage1_step(bf16_model, images, True, training_optimizer())
         if run["lowmem"]:
             low_model = _model("", recompute=LOWMEM["recompute"])
             low_model.set_weights(model.get_weights())
-            steps["lowmem"] = stage1_step(low_model, images, True, keras.optimizers.Adam(1e-4),
+            steps["lowmem"] = stage1_step(low_model, images, True, training_optimizer(),
                                           loss_recompute=LOWMEM["loss_recompute"])
         # The in-run conv ceiling, interleaved with the steps (the fastest lone conv), so
         # "of the conv ceiling" compares like with like on a shared machine.
@@ -585,7 +591,7 @@ def stage2_step(task, model, batch, micro: int, opt):
 
 def stage2_peak_child(micro: int, size) -> int:
     task, model, batch, _ = _stage2_setup("", size)
-    step = stage2_step(task, model, batch, micro, keras.optimizers.Adam(1e-4))
+    step = stage2_step(task, model, batch, micro, training_optimizer())
     print(f"PEAK_MB {steady_step_peak_mb(step):.1f}")
     return 0
 
@@ -598,7 +604,7 @@ def stage2_rows(args, want):
         if not ids:
             continue
         task, model, batch, (ph, pw) = _stage2_setup(args.checkpoint, size)
-        opt = keras.optimizers.Adam(1e-4)
+        opt = training_optimizer()
         steps = {k: stage2_step(task, model, batch, STAGE2_MICRO[k], opt) for k in ids}
         times = interleaved_ms(steps, max(2, args.repeats // 2), warmup=1)
         gflop = 3 * pwc_flops(ph, pw, pairs=12) * 4 / 1e9  # the student sees the patches

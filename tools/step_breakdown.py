@@ -14,7 +14,9 @@ measures by subtraction instead, every variant of a size timed in the same inter
 * ``breakdown_forward_S``   the 12-pair forward alone (no tape);
 * ``breakdown_backward_S``  forward + backward of a trivial loss (mean of the flows), minus
                             the forward: the network's backward (GFLOP/s at 2x the forward's);
-* ``breakdown_adam_S``      the trivial-loss step minus its gradients: the optimizer update;
+* ``breakdown_adam_S``      the trivial-loss step minus its gradients: the optimizer update
+                            (training's ``FusedAdam``); ``breakdown_adam_keras_S`` the same
+                            with ``keras.optimizers.Adam`` (not part of the step);
 * ``breakdown_loss_S``      the real step minus the trivial-loss step: the loss's forward and
                             backward (confidence masks, census L_p, L_q, L_t, the warps);
 * ``breakdown_loss_{photometric,geometric,masks}_S``  the loss alone on fixed random flows
@@ -40,7 +42,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import keras  # noqa: E402
 import tensorflow as tf  # noqa: E402
-from bench import _sizes_arg, _stage1_setup, row, sid, stage1_step, table_cells  # noqa: E402
+from bench import (  # noqa: E402
+    _sizes_arg,
+    _stage1_setup,
+    row,
+    sid,
+    stage1_step,
+    table_cells,
+    training_optimizer,
+)
 
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
@@ -118,14 +128,16 @@ def frozen_step(size, name, images):
         raise SystemExit(f"--freeze: no layer {name!r}; layers: {', '.join(names)}")
     for layer in layers:
         layer.trainable = False
-    return stage1_step(model, images, True, keras.optimizers.Adam(1e-4))
+    return stage1_step(model, images, True, training_optimizer())
 
 
 def size_rows(size, repeats, freeze):
     s = sid(size)
     model, images = _stage1_setup(None, size)
-    opt = keras.optimizers.Adam(1e-4)
+    opt = training_optimizer()
     fns = {"step": stage1_step(model, images, True, opt), **network_fns(model, images, opt)}
+    # Keras's own Adam on the same gradients: what the fused kernel saves.
+    fns["trivial_step_keras_adam"] = network_fns(model, images, keras.optimizers.Adam(1e-4))["trivial_step"]
     for name in freeze:
         fns[("frozen", name)] = frozen_step(size, name, images)
     convs = ceiling_conv_fns(tf.float32)
@@ -141,14 +153,16 @@ def size_rows(size, repeats, freeze):
     parts = {"forward": (t["forward"], fwd_gflop),
              "backward": (t["gradients"] - t["forward"], 2 * fwd_gflop),
              "adam": (t["trivial_step"] - t["gradients"], None),
+             "adam_keras": (t["trivial_step_keras_adam"] - t["gradients"], None),
              "loss": (step - t["trivial_step"], None)}
     rows = [row(f"breakdown_ceiling_fp32_{s}", f"fp32 conv ceiling, interleaved ({s})", gflops=ceiling),
             row(f"breakdown_step_{s}", f"stage-1 step {s}", step, *rate(3 * fwd_gflop, step),
                 note="GFLOP/s: fwd+bwd = 3x fwd FLOPs")]
     for name, (ms, gflop) in parts.items():
         g, c = rate(gflop, ms) if gflop else (None, None)
-        rows.append(row(f"breakdown_{name}_{s}", f"  {name} of the step", ms, g, c,
-                        value=ms / step, unit="of step"))
+        label = ("  adam with keras.optimizers.Adam instead (not in the step)"
+                 if name == "adam_keras" else f"  {name} of the step")
+        rows.append(row(f"breakdown_{name}_{s}", label, ms, g, c, value=ms / step, unit="of step"))
     for name in freeze:
         saved = step - t[("frozen", name)]
         rows.append(row(f"breakdown_frozen_{name}_{s}", f"  step with {name} frozen", t[("frozen", name)],
