@@ -73,7 +73,7 @@ def test_step_breakdown_json_schema(tmp_path):
     _check_meta(data)
     rows = {r["id"]: r for r in data["rows"]}
     parts = ("forward", "backward", "adam", "loss")
-    losses = ("loss_photometric", "loss_geometric", "loss_masks")
+    losses = ("loss_photometric", "loss_photometric_rgb_warp", "loss_geometric", "loss_masks")
     assert set(rows) == {f"breakdown_{k}_64x128" for k in
                          ("ceiling_fp32", "step", "frozen_context_network", "adam_keras", *parts,
                           *losses)}

@@ -21,7 +21,10 @@ measures by subtraction instead, every variant of a size timed in the same inter
                             backward (confidence masks, census L_p, L_q, L_t, the warps);
 * ``breakdown_loss_{photometric,geometric,masks}_S``  the loss alone on fixed random flows
                             (its own interleaved rounds): L_p with the masks, L_q + L_t with
-                            the masks, the forward-backward check;
+                            the masks, the forward-backward check; and
+                            ``breakdown_loss_photometric_rgb_warp_S``, L_p computed in the TF1
+                            order (RGB images warped, then their grey levels), which the
+                            library's grey-level warp replaced;
 * ``breakdown_frozen_NAME_S``  for each ``--freeze`` name (every layer of the model so named:
                             ``conv1`` is in each estimator): the real step with those weights
                             frozen, so TF computes no filter or bias gradient for them; ``value`` = the time saved as
@@ -54,8 +57,11 @@ from bench import (  # noqa: E402
 
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
+from flow2stereo_tf.losses.robust import ROBUST_EPSILON, ROBUST_Q, robust_loss_per_group  # noqa: E402
 from flow2stereo_tf.losses.teacher import teacher_loss  # noqa: E402
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs  # noqa: E402
+from flow2stereo_tf.ops.census import border_mask, census_distance_to, census_transform  # noqa: E402
+from flow2stereo_tf.ops.warp import warp  # noqa: E402
 from flow2stereo_tf.views import PAIRS  # noqa: E402
 
 from benchlib import (  # noqa: E402
@@ -116,8 +122,30 @@ def loss_fns(size):
     def masks():
         return confidence_masks({p: tf.identity(v) for p, v in flows.items()})
 
+    @tf.function(autograph=False)
+    def photometric_rgb_warp():
+        with tf.GradientTape() as tape:
+            current = {p: tf.identity(v) for p, v in flows.items()}
+            masks = confidence_masks({p: tf.stop_gradient(v) for p, v in current.items()})
+            loss = census_l_p_rgb_warp(images, current, masks)
+        return tape.gradient(loss, list(flows.values()))
+
     return {"photometric": part({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}),
+            "photometric_rgb_warp": photometric_rgb_warp,
             "geometric": part({"loss.weight_photometric": 0.0}), "masks": masks}
+
+
+def census_l_p_rgb_warp(images, flows, masks, r=3):
+    """L_p in the TF1 order, batched as ``photometric_terms``: warp the RGB targets, then
+    take their grey levels (the library warps the grey levels: same numbers)."""
+    pairs = tuple(flows)
+    flow = tf.concat([flows[p] for p in pairs], axis=0)
+    warped = warp(tf.concat([images[j - 1] for _, j in pairs], axis=0), flow)
+    t_views = [census_transform(img, r) for img in images]
+    t_reference = tf.concat([t_views[i - 1] for i, _ in pairs], axis=0)
+    diff = census_distance_to(t_reference, warped, r)
+    mask = tf.concat([masks[p] for p in pairs], axis=0) * border_mask(diff, r)
+    return tf.reduce_sum(robust_loss_per_group(diff, mask, len(pairs), ROBUST_EPSILON, ROBUST_Q))
 
 
 def frozen_step(size, name, images):
@@ -168,8 +196,9 @@ def size_rows(size, repeats, freeze):
         rows.append(row(f"breakdown_frozen_{name}_{s}", f"  step with {name} frozen", t[("frozen", name)],
                         value=saved / step, unit="of step saved",
                         note="no filter/bias gradient for the layer"))
-    what = {"photometric": "L_p under the masks, fwd+bwd", "geometric": "L_q + L_t, fwd+bwd",
-            "masks": "the fb check, forward"}
+    what = {"photometric": "L_p under the masks, fwd+bwd",
+            "photometric_rgb_warp": "the same L_p, RGB warped (TF1 order; not in the step)",
+            "geometric": "L_q + L_t, fwd+bwd", "masks": "the fb check, forward"}
     for name, ms in interleaved_ms(loss_fns(size), repeats, warmup=1).items():
         rows.append(row(f"breakdown_loss_{name}_{s}", f"  loss alone on fixed flows: {what[name]}",
                         ms, value=ms / step, unit="of step"))
