@@ -83,6 +83,18 @@ def test_stage2_claims_follow_the_paper_rows(claims):
     assert by_text(checked, "L_p teacher: v3 is clearly better than v2") is False
 
 
+def test_rows_8_vs_7_for_every_l_p_l_q_l_t_teacher(claims):
+    """Each L_p+L_q+L_t teacher (the paper's masks, the in-frame variant) gets its own rows-8-vs-7
+    claim against the L_p teacher's v3; one that is worse does not hide behind one that is better."""
+    teachers = [{"loss": name, **result(epe_all=2.5, epe_occ=7.0, d1=5.0)}
+                for name in ("L_p", "L_p+L_q+L_t", "L_p+L_q+L_t_in_frame")]
+    students = [student("v3", t, seed, base + 0.01 * seed) for seed in range(3)
+                for t, base in (("L_p", 2.30), ("L_p+L_q+L_t", 2.40), ("L_p+L_q+L_t_in_frame", 2.10))]
+    checked = claims.stage2_claims({"teachers": teachers, "students": students})
+    assert by_text(checked, "the v3 student of the L_p+L_q+L_t teacher beats") is False
+    assert by_text(checked, "the v3 student of the L_p+L_q+L_t_in_frame teacher beats") is True
+
+
 def test_stage2_beyond_the_seeds_needs_two_seeds(claims):
     teachers = [{"loss": "L_p", **result(epe_all=2.5, epe_occ=7.0, d1=5.0)}]
     one_seed = [student("v2", "L_p", 0, 2.37), student("v3", "L_p", 0, 2.36)]

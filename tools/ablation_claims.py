@@ -175,12 +175,16 @@ def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
             _claim(out, f"{name} teacher: v4 is not better than v3 (EPE-all)",
                    v4["mean"] >= v3_all["mean"] - (v4["spread"] + v3_all["spread"]),
                    f"v4 {v4['mean']:.3f}, v3 {v3_all['mean']:.3f}")
-    full, plain = g("L_p+L_q+L_t", "v3", "flow", "EPE-all"), g("L_p", "v3", "flow", "EPE-all")
-    _claim(out, "the v3 student of the L_p+L_q+L_t teacher beats the v3 student of the L_p teacher "
-                "(rows 8 vs 7, EPE-all)",
-           None if not (full and plain) else full["mean"] < plain["mean"],
-           "not measured" if not (full and plain) else
-           f"{full['mean']:.3f} vs {plain['mean']:.3f}")
+    # Rows 8 vs 7, for every L_p+L_q+L_t teacher (the paper's masks, and variants such as
+    # in-frame masks, whose loss names extend it).
+    plain = g("L_p", "v3", "flow", "EPE-all")
+    for name in [n for n in teachers if n.startswith("L_p+L_q+L_t")] or ["L_p+L_q+L_t"]:
+        full = g(name, "v3", "flow", "EPE-all")
+        _claim(out, f"the v3 student of the {name} teacher beats the v3 student of the L_p teacher "
+                    "(rows 8 vs 7, EPE-all)",
+               None if not (full and plain) else full["mean"] < plain["mean"],
+               "not measured" if not (full and plain) else
+               f"{full['mean']:.3f} vs {plain['mean']:.3f}")
     return out
 
 
