@@ -49,7 +49,7 @@ _SECTIONS = {
 
 # The allowed values of each enumerated key, in the order the docs list them.  The library
 # functions that take the same names (losses, stage-2 tasks) validate against ``choices``;
-# networks and ops keep their own tuples, tied to this table by tests/test_config.py.
+# networks and ops keep their own tuples, tied to this table by tests/test_config_choices.py.
 _CHOICES = {
     ("model", "architecture"): ("ddflow", "selflow"),
     ("model", "correlation"): ("auto", "extract_patches", "shifted", "matmul"),

@@ -135,7 +135,7 @@ def census_distance_to_grey(t_reference: tf.Tensor, grey: tf.Tensor, max_distanc
     hand-written gradient.
 
     The photometric loss compares each warped target image with a reference view whose
-    census map is computed once; only ``image`` (the warped image) carries a gradient in
+    census map is computed once; only ``grey`` (the warped image) carries a gradient in
     training.  Autodiff of the census chain runs oneDNN's backward of a 1 -> 49 channel conv,
     a broadcast reduction and a dozen elementwise passes over [B,H,W,49]; this backward uses
     the closed-form derivatives and keeps only sqrt(0.81 + d^2), t - t_ref and q for it (the
