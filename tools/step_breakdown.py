@@ -27,8 +27,9 @@ measures by subtraction instead, every variant of a size timed in the same inter
                             library's grey-level warp replaced;
 * ``breakdown_frozen_NAME_S``  for each ``--freeze`` name (every layer of the model so named:
                             ``conv1`` is in each estimator): the real step with those weights
-                            frozen, so TF computes no filter or bias gradient for them; ``value`` = the time saved as
-                            a fraction of the step (the most a faster filter gradient gains).
+                            frozen, so TF computes no filter or bias gradient for them;
+                            ``value`` = the time saved as a fraction of the step (the most a
+                            faster filter gradient could gain).
 
 ``value`` on a part is its share of the step.  Parts by subtraction carry the noise of two
 timings; compare them within one run.  Same JSON schema as ``tools/bench.py --json``.
