@@ -11,6 +11,9 @@ measures by subtraction instead, every variant of a size timed in the same inter
 
 * ``breakdown_step_S``      the real stage-1 step (``bench.stage1_step``: 12 pairs with the
                             shared pyramid, L_p + L_q + L_t with masks, Adam);
+* ``breakdown_step_tf1_order_S``  the same step with L_p in the TF1 order (RGB warped) and
+                            ``keras.optimizers.Adam``, as before the library's grey-level warp
+                            and fused Adam; ``value`` = its time over the step's;
 * ``breakdown_forward_S``   the 12-pair forward alone (no tape);
 * ``breakdown_backward_S``  forward + backward of a trivial loss (mean of the flows), minus
                             the forward: the network's backward (GFLOP/s at 2x the forward's);
@@ -149,6 +152,27 @@ def census_l_p_rgb_warp(images, flows, masks, r=3):
     return tf.reduce_sum(robust_loss_per_group(diff, mask, len(pairs), ROBUST_EPSILON, ROBUST_Q))
 
 
+def tf1_order_step(model, images):
+    """``bench.stage1_step`` with L_p in the TF1 order (:func:`census_l_p_rgb_warp`) and
+    ``keras.optimizers.Adam``: the step before the grey-level warp and the fused Adam."""
+    cfg = Config().loss
+    geometric_only = Config().override({"loss.weight_photometric": 0.0}).loss
+    opt = keras.optimizers.Adam(1e-4)
+
+    @tf.function(autograph=False)
+    def step():
+        with tf.GradientTape() as tape:
+            flows = {k: v["full_res"] for k, v in forward_all_pairs(model, images).items()}
+            masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()},
+                                     cfg.occ_alpha1, cfg.occ_alpha2)
+            loss = (cfg.weight_photometric * census_l_p_rgb_warp(images, flows, masks)
+                    + teacher_loss(images, flows, masks, geometric_only)["total"])
+        grads = tape.gradient(loss, model.trainable_variables)
+        opt.apply_gradients(zip(grads, model.trainable_variables))
+        return loss
+    return step
+
+
 def frozen_step(size, name, images):
     model, _ = _stage1_setup(None, size)
     layers = [layer for layer in model._flatten_layers() if layer.name == name]
@@ -167,6 +191,7 @@ def size_rows(size, repeats, freeze):
     fns = {"step": stage1_step(model, images, True, opt), **network_fns(model, images, opt)}
     # Keras's own Adam on the same gradients: what the fused kernel saves.
     fns["trivial_step_keras_adam"] = network_fns(model, images, keras.optimizers.Adam(1e-4))["trivial_step"]
+    fns["tf1_order_step"] = tf1_order_step(model, images)
     for name in freeze:
         fns[("frozen", name)] = frozen_step(size, name, images)
     convs = ceiling_conv_fns(tf.float32)
@@ -186,7 +211,10 @@ def size_rows(size, repeats, freeze):
              "loss": (step - t["trivial_step"], None)}
     rows = [row(f"breakdown_ceiling_fp32_{s}", f"fp32 conv ceiling, interleaved ({s})", gflops=ceiling),
             row(f"breakdown_step_{s}", f"stage-1 step {s}", step, *rate(3 * fwd_gflop, step),
-                note="GFLOP/s: fwd+bwd = 3x fwd FLOPs")]
+                note="GFLOP/s: fwd+bwd = 3x fwd FLOPs"),
+            row(f"breakdown_step_tf1_order_{s}", "  the step with the TF1-order L_p and Keras's Adam",
+                t["tf1_order_step"], *rate(3 * fwd_gflop, t["tf1_order_step"]),
+                value=t["tf1_order_step"] / step, unit="x", note="value: its time / the step's")]
     for name, (ms, gflop) in parts.items():
         g, c = rate(gflop, ms) if gflop else (None, None)
         label = ("  adam with keras.optimizers.Adam instead (not in the step)"
@@ -209,7 +237,7 @@ def size_rows(size, repeats, freeze):
 def cells(r):
     """bench.table_cells, with the shares as percentages."""
     out = list(table_cells(r))
-    if r["value"] is not None:
+    if r["value"] is not None and r["unit"] != "x":
         out[6] = f"{r['value']:.1%} {r['unit']}"
     return out
 
