@@ -97,3 +97,25 @@ def test_step_breakdown_json_schema(tmp_path):
                           "--sizes", "64x128", "--freeze", "no_such_layer"],
                          capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT)
     assert bad.returncode != 0 and "no layer 'no_such_layer'" in bad.stderr
+
+
+def test_bench_times_the_training_loss():
+    """bench.stage1_step assembles the stage-1 loss itself; it must be the loss the training
+    loop optimises (TeacherTask, default config: L_p + L_q + L_t with masks), or its timings
+    describe another computation.  Same weights and images, one step's loss."""
+
+    from tool_modules import load_tool
+
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.training.tasks.teacher import TeacherTask
+    from flow2stereo_tf.views import IMAGE_KEYS
+
+    bench = load_tool("bench")
+    model, images = bench._stage1_setup(None, (64, 128))
+    task = TeacherTask(Config())
+    phase = task.phase(10 ** 6)  # after every warm-up phase: masks and L_q / L_t on
+    batch = dict(zip(IMAGE_KEYS, images))
+    want = float(task.per_example_losses(model, batch, phase, 1)["total"][0])
+    got = float(bench.stage1_step(model, images, True, bench.training_optimizer())())
+    assert want > 0
+    assert got == pytest.approx(want, rel=1e-5)
