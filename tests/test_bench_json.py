@@ -103,7 +103,6 @@ def test_bench_times_the_training_loss():
     """bench.stage1_step assembles the stage-1 loss itself; it must be the loss the training
     loop optimises (TeacherTask, default config: L_p + L_q + L_t with masks), or its timings
     describe another computation.  Same weights and images, one step's loss."""
-
     from tool_modules import load_tool
 
     from flow2stereo_tf.config import Config
