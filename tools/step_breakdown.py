@@ -110,33 +110,28 @@ def loss_fns(size):
     images = [tf.random.uniform([1, h, w, 3], seed=i) for i in range(4)]
     flows = {p: tf.Variable(tf.random.normal([1, h, w, 2], stddev=2.0, seed=7)) for p in PAIRS}
 
-    def part(overrides):
-        cfg = Config().override(overrides).loss
-
+    def differentiated(loss_of):
+        """forward + backward of ``loss_of(flows, masks)``, the masks from the flows."""
         @tf.function(autograph=False)
         def fn():
             with tf.GradientTape() as tape:
                 current = {p: tf.identity(v) for p, v in flows.items()}
                 masks = confidence_masks({p: tf.stop_gradient(v) for p, v in current.items()})
-                loss = teacher_loss(images, current, masks, cfg)["total"]
+                loss = loss_of(current, masks)
             return tape.gradient(loss, list(flows.values()))
         return fn
+
+    def terms(overrides):
+        cfg = Config().override(overrides).loss
+        return differentiated(lambda f, m: teacher_loss(images, f, m, cfg)["total"])
 
     @tf.function(autograph=False)
     def masks():
         return confidence_masks({p: tf.identity(v) for p, v in flows.items()})
 
-    @tf.function(autograph=False)
-    def photometric_rgb_warp():
-        with tf.GradientTape() as tape:
-            current = {p: tf.identity(v) for p, v in flows.items()}
-            masks = confidence_masks({p: tf.stop_gradient(v) for p, v in current.items()})
-            loss = census_l_p_rgb_warp(images, current, masks)
-        return tape.gradient(loss, list(flows.values()))
-
-    return {"photometric": part({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}),
-            "photometric_rgb_warp": photometric_rgb_warp,
-            "geometric": part({"loss.weight_photometric": 0.0}), "masks": masks}
+    return {"photometric": terms({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}),
+            "photometric_rgb_warp": differentiated(lambda f, m: census_l_p_rgb_warp(images, f, m)),
+            "geometric": terms({"loss.weight_photometric": 0.0}), "masks": masks}
 
 
 def census_l_p_rgb_warp(images, flows, masks, r=3):
