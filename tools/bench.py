@@ -284,13 +284,19 @@ def training_optimizer():
     return make_optimizer(Config().override({"train.learning_rate": 1e-4}).train, "float32")
 
 
-def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False):
-    """One stage-1 teacher step (12 pairs, forward + backward + Adam) as a tf.function."""
+def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False, loss_fn=None):
+    """One stage-1 teacher step (12 pairs, forward + backward + Adam) as a tf.function.
+
+    ``loss_fn(images, flows, masks)``: the scalar loss; default the default config's
+    ``teacher_loss`` (L_p + L_q + L_t with masks), as training computes it.
+    """
     from flow2stereo_tf.losses.confidence import confidence_masks
     from flow2stereo_tf.losses.teacher import teacher_loss
     from flow2stereo_tf.networks.all_pairs import forward_all_pairs, forward_pairs_separately
     forward = forward_all_pairs if shared else forward_pairs_separately
-    loss_cfg = Config().override({"loss.recompute": loss_recompute}).loss
+    if loss_fn is None:
+        loss_cfg = Config().override({"loss.recompute": loss_recompute}).loss
+        loss_fn = lambda im, f, m: teacher_loss(im, f, m, loss_cfg)["total"]  # noqa: E731
 
     @tf.function(autograph=False)
     def step():
@@ -298,7 +304,7 @@ def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False):
             outs = forward(model, images)
             flows = {k: v["full_res"] for k, v in outs.items()}
             masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()})
-            loss = teacher_loss(images, flows, masks, loss_cfg)["total"]
+            loss = loss_fn(images, flows, masks)
         grads = tape.gradient(loss, model.trainable_variables)
         opt.apply_gradients(zip(grads, model.trainable_variables))
         return loss

@@ -152,20 +152,11 @@ def tf1_order_step(model, images):
     ``keras.optimizers.Adam``: the step before the grey-level warp and the fused Adam."""
     cfg = Config().loss
     geometric_only = Config().override({"loss.weight_photometric": 0.0}).loss
-    opt = keras.optimizers.Adam(1e-4)
 
-    @tf.function(autograph=False)
-    def step():
-        with tf.GradientTape() as tape:
-            flows = {k: v["full_res"] for k, v in forward_all_pairs(model, images).items()}
-            masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()},
-                                     cfg.occ_alpha1, cfg.occ_alpha2)
-            loss = (cfg.weight_photometric * census_l_p_rgb_warp(images, flows, masks)
-                    + teacher_loss(images, flows, masks, geometric_only)["total"])
-        grads = tape.gradient(loss, model.trainable_variables)
-        opt.apply_gradients(zip(grads, model.trainable_variables))
-        return loss
-    return step
+    def loss_fn(images, flows, masks):
+        return (cfg.weight_photometric * census_l_p_rgb_warp(images, flows, masks)
+                + teacher_loss(images, flows, masks, geometric_only)["total"])
+    return stage1_step(model, images, True, keras.optimizers.Adam(1e-4), loss_fn=loss_fn)
 
 
 def frozen_step(size, name, images):

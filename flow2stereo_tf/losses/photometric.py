@@ -18,6 +18,7 @@ from flow2stereo_tf.ops.census import (
     census_distance_to,
     census_distance_to_grey,
     census_transform,
+    census_transform_grey,
     grey_levels,
 )
 from flow2stereo_tf.ops.recompute import checkpointed
@@ -120,12 +121,12 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
         mask = _stack([tf.cast(masks[p], tf.float32) for p in pairs], "masks")
         check_mask(mask)
     if kind == "census":
-        # Census of each view once, then gathered per pair (3 pairs share a reference).
-        t_views = {v: census_transform(img, max_distance) for v, img in views.items()}
-        t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
-        # The census reads only the grey levels of I^w_{j->i}; the warp is linear in the
-        # image, so warping the grey levels gives them with a third of the warp's work.
+        # Grey levels and census of each view once, then gathered per pair (3 pairs share a
+        # reference).  The census reads only the grey levels of I^w_{j->i}; the warp is linear
+        # in the image, so warping the grey levels gives them with a third of the warp's work.
         grey = {v: grey_levels(img) for v, img in views.items()}
+        t_views = {v: census_transform_grey(g, max_distance) for v, g in grey.items()}
+        t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
         warped = warp(tf.concat([grey[j] for (_, j) in pairs], axis=0), flow)  # [P*B,H,W,1]
         diff = census_distance_to_grey(t_reference, warped, max_distance)
         mask = mask * border_mask(diff, max_distance)
