@@ -3,16 +3,21 @@
     python tools/stage2_variants.py --teacher L_p=runs/constraints/L_p_sum_seed0 \
         --teacher L_p+L_q+L_t=runs/constraints/L_p_L_q_L_t_sum_seed0 --world runs/warm/world \
         [--variants v1,v2,v3,v4] [--seeds 0,1,2] [--steps 1000] [--batch 4] \
-        [--out runs/stage2] [--record docs/runs/stage2_variants.json]
+        [--out runs/stage2] [--record docs/runs/stage2_variants.json] [--oracle-init RUN_FOLDER]
 
 For each teacher: its 12 maps and confidence maps on the world's training samples
 (``generate-proxies``, once), then each variant (``configs/stage2_v*.ini`` at the CPU scale
 ``warm``: the teacher's 64x192 crops, 48x160 challenging patches, Adam 1e-4 halved at half
 the steps) for each seed (data order and challenging draws), initialised from the teacher,
-evaluated once on the world's KITTI-style pairs.  Re-running skips what is done and resumes
-an interrupted student.  The record has the schema
+evaluated once on the world's KITTI-style pairs (with the occluded pixels split into in frame /
+out of frame, ``tools/occlusion_breakdown.py``).  ``--oracle-init RUN`` adds the oracle teacher
+"oracle": the world's exact non-occluded maps as targets and their visibility as confidence
+(``training.oracle_targets``), the students initialised from RUN (the warm teacher): the bound
+of what stage 2 learns from perfect targets.  Re-running skips what is done and resumes an
+interrupted student.  The record has the schema
 ``{"world", "teachers": [{"loss", "checkpoint", "flow", "stereo"}], "students": [{"variant",
-"teacher", "seed", "steps", "batch", "flow", "stereo"}], "summary": [...]}`` (metric keys of
+"teacher", "seed", "steps", "batch", "flow", "stereo", "occlusion_split"}], "fills": [...],
+"summary": [...]}`` (``fills`` from ``tools/stage2_references.py``) (metric keys of
 ``flow2stereo eval --json``), plus the mean and spread of each (teacher, variant).
 """
 from __future__ import annotations
@@ -76,6 +81,9 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch", type=int, default=4, help="student batch (paper: 4)")
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
+    p.add_argument("--oracle-init", default="",
+                   help="RUN_FOLDER: also train the oracle students (ground-truth targets), "
+                        "initialised from this run")
     args = p.parse_args(argv)
     variants = args.variants.split(",")
     unknown = sorted(set(variants) - set(VARIANTS))
@@ -83,10 +91,13 @@ def main(argv=None):
         p.error(f"--variants: unknown {unknown}; of {','.join(VARIANTS)}")
 
     from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
-    from flow2stereo_tf.evaluation.loop import evaluate_model
+    from flow2stereo_tf.evaluation.loop import evaluate_model, model_flow_fn
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train
+    from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets
     from flow2stereo_tf.training.proxies import generate_proxies
+    from occlusion_breakdown import breakdown
+    from provenance import provenance
 
     world = os.path.abspath(args.world)
     out = os.path.abspath(args.out)
@@ -95,10 +106,16 @@ def main(argv=None):
     eval_cfg = Config().override({"eval.height": 0, "eval.width": 0}).eval
     students = []  # this call's, for the closing log
 
+    scenes = None
+
     def evaluate(run, name):
-        metrics = evaluate_model(load_model(run), samples, eval_cfg, dataset="synthetic",
+        nonlocal scenes
+        model = load_model(run)
+        metrics = evaluate_model(model, samples, eval_cfg, dataset="synthetic",
                                  predictor=name, progress=False)
-        return {"flow": metrics["flow"], "stereo": metrics["stereo"]}
+        scenes = scenes or [s.load() for s in samples]
+        split = breakdown(model_flow_fn(model, eval_cfg), scenes)
+        return {"flow": metrics["flow"], "stereo": metrics["stereo"], "occlusion_split": split}
 
     def write_record():
         # Every teacher and student under --out, this call's and earlier calls'.
@@ -109,23 +126,33 @@ def main(argv=None):
                     rows.append(json.load(f))
             return rows
         students_all = gather(os.path.join("*", "student_eval.json"))
+        fills = gather("fills_*.json")
         record = {"world": world, "teachers": gather("teacher_*.json"), "students": students_all,
-                  "summary": summarise(students_all)}
+                  "fills": [row for rows in fills for row in rows],
+                  "summary": summarise(students_all),
+                  "provenance": provenance(sys.argv)}
         for path in filter(None, (os.path.join(out, "stage2_variants.json"), args.record)):
             with open(path, "w", encoding="utf-8") as f:
                 json.dump(record, f, indent=1, allow_nan=False)
 
-    for name, teacher_dir in args.teacher:
+    teachers = list(args.teacher)
+    if args.oracle_init:
+        teachers.append(("oracle", os.path.abspath(args.oracle_init)))
+    for name, teacher_dir in teachers:
         tag = name.replace("+", "_")
         done = os.path.join(out, f"teacher_{tag}.json")
-        if not os.path.isfile(done):
+        if not os.path.isfile(done) and name != "oracle":
             row = {"loss": name, "checkpoint": teacher_dir, **evaluate(teacher_dir, name)}
             with open(done, "w", encoding="utf-8") as f:
                 json.dump(row, f, indent=1, allow_nan=False)
         proxy_dir = os.path.join(out, f"proxies_{tag}")
         # Resumable by itself: complete proxy files are skipped.
-        generate_proxies(load_model(teacher_dir), find_multiview_samples(world, ("training",)),
-                         proxy_dir, progress=False, teacher_name=teacher_dir, log=log)
+        training_samples = find_multiview_samples(world, ("training",))
+        if name == "oracle":
+            write_ground_truth_targets(world, training_samples, proxy_dir, log=log)
+        else:
+            generate_proxies(load_model(teacher_dir), training_samples, proxy_dir,
+                             progress=False, teacher_name=teacher_dir, log=log)
         for seed in (int(s) for s in args.seeds.split(",")):
             for variant in variants:
                 run = os.path.join(out, f"{tag}_{variant}_seed{seed}_{args.steps}steps")
@@ -138,6 +165,7 @@ def main(argv=None):
                     train(cfg, run, progress=False, log=log)
                     minutes = (time.perf_counter() - t0) / 60
                     row = {"variant": variant, "teacher": name, "seed": seed, "steps": args.steps,
+                           "init": teacher_dir, "provenance": provenance(sys.argv),
                            "batch": args.batch, "minutes_this_call": round(minutes, 1),
                            **evaluate(run, os.path.basename(run))}
                     with open(done, "w", encoding="utf-8") as f:

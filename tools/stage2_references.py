@@ -1,0 +1,93 @@
+"""Stage 2's fill references: a teacher's confident flow, filled without learning anything.
+
+    python tools/stage2_references.py --world runs/warm_teacher/world \
+        --teacher L_p=runs/warm_teacher/teacher [--teacher ...] --out runs/stage2
+
+For each teacher, each fill method (``evaluation.fill``: the nearest confident pixel, OpenCV
+Navier-Stokes inpainting) is evaluated on the world's KITTI-style pairs like a model (flow left t ->
+left t+1, stereo left -> right), with the occluded pixels split into in frame / out of frame
+(``tools/occlusion_breakdown.py``); ``ground truth`` is the same fill applied to the ground
+truth's non-occluded flow and disparity (the headroom the visible motion leaves).  Rows go to
+``OUT/fills_<teacher>.json``; ``tools/stage2_variants.py --out OUT`` gathers them into the
+record's ``"fills"`` list.  Done rows are kept on a re-run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.evaluation.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
+from flow2stereo_tf.evaluation.loop import evaluate_predictor  # noqa: E402
+from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
+from occlusion_breakdown import breakdown  # noqa: E402
+from provenance import provenance  # noqa: E402
+
+
+def log(msg):
+    print(f"[references] {msg}", file=sys.stderr, flush=True)
+
+
+def ground_truth_fill_predictors(scenes, method):
+    """(flow_fn, stereo_fn) returning each pair's ground truth, non-occluded pixels kept and the
+    rest filled by ``method`` (looked up by the images, which identify the pair)."""
+    flows, stereo = {}, {}
+    for d in scenes:
+        flows[d["image_1"].tobytes() + d["image_3"].tobytes()] = fill(
+            d["flow_gt"], d["flow_valid_noc"] & d["flow_valid_occ"], method)
+        disp = fill(d["disp_gt"][..., None], d["disp_valid_noc"] & d["disp_valid_occ"], method)
+        stereo[d["image_1"].tobytes() + d["image_2"].tobytes()] = np.concatenate(
+            [-disp, np.zeros_like(disp)], axis=-1)
+    return (lambda a, b: flows[a.tobytes() + b.tobytes()],
+            lambda a, b: stereo[a.tobytes() + b.tobytes()])
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--world", required=True)
+    p.add_argument("--teacher", action="append", default=[], help="NAME=RUN_FOLDER (repeatable)")
+    p.add_argument("--out", required=True, help="the stage-2 folder of tools/stage2_variants.py")
+    p.add_argument("--methods", default=",".join(FILL_METHODS))
+    args = p.parse_args(argv)
+    samples = eval_samples(args.world, "synthetic")
+    scenes = [s.load() for s in samples]
+    cfg = Config().override({"eval.height": 0, "eval.width": 0})
+    os.makedirs(args.out, exist_ok=True)
+    jobs = [("ground truth", None)] + [tuple(t.split("=", 1)) for t in args.teacher]
+    for name, run in jobs:
+        path = os.path.join(args.out, f"fills_{name.replace('+', '_').replace(' ', '_')}.json")
+        rows = json.load(open(path, encoding="utf-8")) if os.path.isfile(path) else []
+        done = {r["method"] for r in rows}
+        model = load_model(run) if run else None
+        for method in args.methods.split(","):
+            if method in done:
+                continue
+            if model is None:
+                flow_fn, stereo_fn = ground_truth_fill_predictors(scenes, method)
+            else:
+                flow_fn = stereo_fn = filled_teacher_predictor(
+                    model, cfg.eval, method, cfg.loss.occ_alpha1, cfg.loss.occ_alpha2)
+            metrics = evaluate_predictor(flow_fn, samples, cfg.eval, stereo_fn=stereo_fn,
+                                         dataset="synthetic", progress=False,
+                                         predictor=f"{name} + {method} fill")
+            rows.append({"teacher": name, "checkpoint": os.path.abspath(run) if run else None,
+                         "method": method, "flow": metrics["flow"], "stereo": metrics["stereo"],
+                         "occlusion_split": breakdown(flow_fn, scenes),
+                         "provenance": provenance(sys.argv)})
+            log(f"{name} + {method}: flow EPE-all {metrics['flow']['EPE-all']:.3f}, EPE-occ "
+                f"{metrics['flow']['EPE-occ']:.3f}, D1-all {metrics['stereo']['D1-all']:.2f} %")
+            with open(path + ".tmp", "w", encoding="utf-8") as f:
+                json.dump(rows, f, indent=1, allow_nan=False)
+            os.replace(path + ".tmp", path)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
