@@ -120,9 +120,17 @@ def test_configs_encode_the_ablation_table():
         da, db = configs[a].as_dict(), configs[b].as_dict()
         return {f"{s}.{k}" for s in da for k in da[s] if da[s][k] != db[s][k]}
 
-    # Each variant is its predecessor plus exactly the keys of its definition.
-    assert differing("v1", "v2") == {"self_supervision.distinguish_occlusion"}
-    assert differing("v2", "v3") == {"self_supervision.scale_probability"}
+    # Each variant is its predecessor plus exactly the keys of its definition.  v1 is DDFlow's
+    # recipe (its census term kept); v1 and v2 come from the L_p teacher (Table 3 rows 5, 6), the
+    # shipped v3 and v4 from the L_p + L_q + L_t teacher (rows 8, 9).
+    teacher = {"self_supervision.teacher_checkpoint", "self_supervision.proxy_dir"}
+    assert differing("v1", "v2") == {"self_supervision.distinguish_occlusion",
+                                     "self_supervision.weight_photometric"}
+    assert differing("v2", "v3") == {"self_supervision.scale_probability"} | teacher
+    for v in ("v1", "v2"):
+        assert configs[v].self_supervision.teacher_checkpoint == "runs/stage1_lp"
+    for v in ("v3", "v4"):
+        assert configs[v].self_supervision.teacher_checkpoint == "runs/stage1_lp_lq_lt"
     assert differing("v3", "v4") == {"self_supervision.geometric_constraints",
                                      "loss.weight_quadrilateral", "loss.weight_triangle"}
     ss = {v: c.self_supervision for v, c in configs.items()}
@@ -131,7 +139,7 @@ def test_configs_encode_the_ablation_table():
     for v in ("v1", "v2", "v3", "v4"):
         assert ss[v].crop_probability == 1 and (ss[v].patch_height, ss[v].patch_width) == (224, 640)
         assert ss[v].noise_type == "superpixel" and ss[v].noise_probability > 0
-        assert ss[v].weight_photometric == 0
+        assert ss[v].weight_photometric == (1.0 if v == "v1" else 0.0)
     assert ss["v2"].scale_probability == 0 and ss["v3"].scale_probability > 0
     assert ss["v3"].scale_min < ss["v3"].scale_max <= 1
     assert not ss["v3"].geometric_constraints and ss["v4"].geometric_constraints
