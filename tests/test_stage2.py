@@ -107,8 +107,10 @@ def test_v4_adds_the_geometric_terms_and_v3_does_not():
     v3 = student_loss(flows, flows, ones, variant("v3"), student_masks=ones)
     assert set(v3) == {"self_supervision", "total"}
     assert float(v3["total"]) == pytest.approx(float(terms["self_supervision"]), rel=1e-6)
-    for v in ("v1", "v2", "v3"):
+    for v in ("v2", "v3"):
         assert StudentTask(variant(v)).loss_names == ("self_supervision",), v
+    # v1 is DDFlow's student: L_s plus its census loss
+    assert StudentTask(variant("v1")).loss_names == ("self_supervision", "photometric")
 
 
 def test_configs_encode_the_ablation_table():

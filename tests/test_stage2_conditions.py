@@ -66,3 +66,41 @@ def test_v4_constraints_use_the_students_confidence_not_the_teachers():
     assert float(full["quadrilateral"]) > 0.1 and float(full["triangle"]) > 0.1
     # and L_s follows the teacher's masks: zero where the teacher is confident nowhere
     assert float(full["self_supervision"]) == 0.0 < float(none["self_supervision"])
+
+
+def test_out_of_frame_weight_scales_only_the_targets_that_leave_the_input():
+    from flow2stereo_tf.losses.self_supervision import out_of_frame_weighted
+
+    h, w = 4, 6
+    flow = np.zeros((1, h, w, 2), np.float32)
+    flow[0, :, -1, 0] = 2.0  # the last column's matches land at x = 7 > 5: out of frame
+    flow[0, 0, 0, 1] = -0.5  # y = -0.5: out of frame
+    mask = np.ones((1, h, w, 1), np.float32)
+    mask[0, 1, -1] = 0.0     # not confident: stays 0 whatever the weight
+    out = out_of_frame_weighted({(1, 2): tf.constant(mask)}, {(1, 2): tf.constant(flow)}, 4.0)
+    expected = mask.copy()
+    expected[0, :, -1] *= 4.0
+    expected[0, 0, 0] = 4.0
+    np.testing.assert_array_equal(np.asarray(out[(1, 2)]), expected)
+    same = out_of_frame_weighted({(1, 2): tf.constant(mask)}, {(1, 2): tf.constant(flow)}, 1.0)
+    np.testing.assert_array_equal(np.asarray(same[(1, 2)]), mask)
+    # and the student's L_s follows it: a student wrong only out of frame loses 4x as much
+    cfg = Config()
+    heavy = cfg.override({"self_supervision.out_of_frame_weight": 4.0})
+    student = {p: tf.constant(flow) for p in PAIRS}
+    wrong = flow.copy()
+    wrong[0, :, -1, 0] += 3.0
+    teacher = {p: tf.constant(wrong) for p in PAIRS}
+    ones = {p: tf.ones([1, h, w, 1]) for p in PAIRS}
+    weights = np.ones((h, w))
+    weights[:, -1] = 4.0  # the teacher's last column (x + 5 > 5) leaves the frame
+    weights[0, 0] = 4.0
+
+    def expected(wt):  # Eq. 17 per pair: sum psi(d) M / (2 sum M + 1e-6), psi = (|d| + 0.01)^0.4
+        psi = ((np.abs(flow[0] - wrong[0]) + 0.01) ** 0.4).sum(-1)
+        return len(PAIRS) * (psi * wt).sum() / (2 * wt.sum() + 1e-6)
+    plain = float(student_loss(student, teacher, ones, cfg)["self_supervision"])
+    weighted = float(student_loss(student, teacher, ones, heavy)["self_supervision"])
+    np.testing.assert_allclose([plain, weighted], [expected(np.ones((h, w))), expected(weights)],
+                               rtol=1e-5)
+    assert weighted > 1.5 * plain

@@ -23,13 +23,14 @@ import numpy as np
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from occlusion_breakdown import breakdown  # noqa: E402
+from provenance import provenance  # noqa: E402
+
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
-from occlusion_breakdown import breakdown  # noqa: E402
-from provenance import provenance  # noqa: E402
 
 
 def log(msg):

@@ -44,7 +44,7 @@ def log(msg):
 
 
 def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, seed: int,
-                   steps: int, batch: int) -> Config:
+                   steps: int, batch: int, overrides=None) -> Config:
     """``configs/stage2_<variant>.ini`` at the ``warm`` CPU scale, float32."""
     from flow2stereo_tf.training import recipes
     base = Config.from_ini(os.path.join(CONFIGS, f"stage2_{variant}.ini"))
@@ -54,13 +54,14 @@ def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, s
                          "train.decay_steps": max(steps // 2, 1),
                          "train.checkpoint_every": max(steps // 4, 1),
                          "train.log_every": max(steps // 10, 1),
-                         "train.precision": "float32"})
+                         "train.precision": "float32", **(overrides or {})})
 
 
 def summarise(students):
     """Mean and spread (max - min over seeds) of the reported metrics per (teacher, variant, steps)."""
     from ablation_claims import seed_summary
-    return seed_summary(students, ("teacher", "variant", "steps"), REPORTED)
+    return seed_summary(students, ("teacher", "variant", "steps", "lever"), REPORTED,
+                        defaults={"lever": ""})
 
 
 def teacher_pair(text: str):
@@ -81,14 +82,24 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch", type=int, default=4, help="student batch (paper: 4)")
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override of the students (a lever to try; repeatable)")
+    p.add_argument("--lever", default="",
+                   help="name of the --set overrides, part of the run names and the record's rows")
     p.add_argument("--oracle-init", default="",
                    help="RUN_FOLDER: also train the oracle students (ground-truth targets), "
                         "initialised from this run")
     args = p.parse_args(argv)
     variants = args.variants.split(",")
+    overrides = dict(o.split("=", 1) for o in args.overrides)
+    if overrides and not args.lever:
+        p.error("--set needs --lever NAME (the run names and the record tell levers apart)")
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         p.error(f"--variants: unknown {unknown}; of {','.join(VARIANTS)}")
+
+    from occlusion_breakdown import breakdown
+    from provenance import provenance
 
     from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model, model_flow_fn
@@ -96,8 +107,6 @@ def main(argv=None):
     from flow2stereo_tf.training.loop import train
     from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets
     from flow2stereo_tf.training.proxies import generate_proxies
-    from occlusion_breakdown import breakdown
-    from provenance import provenance
 
     world = os.path.abspath(args.world)
     out = os.path.abspath(args.out)
@@ -155,17 +164,19 @@ def main(argv=None):
                              progress=False, teacher_name=teacher_dir, log=log)
         for seed in (int(s) for s in args.seeds.split(",")):
             for variant in variants:
-                run = os.path.join(out, f"{tag}_{variant}_seed{seed}_{args.steps}steps")
+                lever = f"_{args.lever}" if args.lever else ""
+                run = os.path.join(out, f"{tag}_{variant}{lever}_seed{seed}_{args.steps}steps")
                 done = os.path.join(run, "student_eval.json")
                 if not os.path.isfile(done):
                     cfg = student_config(variant, world, teacher_dir, proxy_dir, seed, args.steps,
-                                         args.batch)
+                                         args.batch, overrides)
                     log(f"{os.path.basename(run)}: {args.steps} steps, batch {args.batch}")
                     t0 = time.perf_counter()
                     train(cfg, run, progress=False, log=log)
                     minutes = (time.perf_counter() - t0) / 60
                     row = {"variant": variant, "teacher": name, "seed": seed, "steps": args.steps,
                            "init": teacher_dir, "provenance": provenance(sys.argv),
+                           "lever": args.lever, "overrides": overrides,
                            "batch": args.batch, "minutes_this_call": round(minutes, 1),
                            **evaluate(run, os.path.basename(run))}
                     with open(done, "w", encoding="utf-8") as f:

@@ -163,6 +163,10 @@ class SelfSupervisionConfig:
     scale_max: float = 1.0
     # DDFlow also kept its census loss in stage 2; the paper optimises L_s only (0 = off).
     weight_photometric: float = 0.0
+    # Weight in L_s of the targets whose match leaves the student's (cropped, scaled) input:
+    # the hallucinated out-of-frame occlusions.  1 = the paper (every confident target alike);
+    # a try for the synthetic world, not the paper (docs/stage2.md).
+    out_of_frame_weight: float = 1.0
 
 
 @dataclass

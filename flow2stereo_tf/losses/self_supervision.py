@@ -3,9 +3,30 @@ from __future__ import annotations
 
 import tensorflow as tf
 
+from flow2stereo_tf.losses.confidence import in_frame_masks
 from flow2stereo_tf.losses.geometric import require_pairs
 from flow2stereo_tf.losses.robust import ROBUST_EPSILON, ROBUST_Q, robust_loss
 from flow2stereo_tf.views import Flows, Masks
+
+
+def out_of_frame_weighted(teacher_masks: Masks, teacher_flows: Flows, weight: float) -> Masks:
+    """M~_i->j times ``weight`` where the target's match p + w~_i->j(p) leaves the input.
+
+    Args:
+      teacher_masks: ``{(i, j): M~ [B,H,W,1]}``; teacher_flows: ``{(i, j): w~ [B,H,W,2]}`` on
+        the student's (cropped, scaled) grid.
+      weight: the weight of the out-of-frame targets (the hallucinated occlusions of the crop);
+        1 returns the masks unchanged (the paper's L_s).
+
+    Returns:
+      ``{(i, j): [B,H,W,1]}``: M~ (1 + (weight - 1) (1 - in_frame(w~))), no gradient.  Not in
+      the paper: a lever for the share of hallucinated pixels in L_s (docs/stage2.md).
+    """
+    if weight == 1.0:
+        return dict(teacher_masks)
+    inside = in_frame_masks({p: teacher_flows[p] for p in teacher_masks})
+    return {p: tf.stop_gradient(tf.cast(m, tf.float32) * (1.0 + (weight - 1.0) * (1.0 - inside[p])))
+            for p, m in teacher_masks.items()}
 
 
 def self_supervision_loss(student_flows: Flows, teacher_flows: Flows, teacher_masks: Masks,

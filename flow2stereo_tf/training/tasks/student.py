@@ -99,13 +99,14 @@ def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
     from flow2stereo_tf.losses.confidence import geometric_masks
     from flow2stereo_tf.losses.geometric import geometric_losses
     from flow2stereo_tf.losses.photometric import photometric_loss
-    from flow2stereo_tf.losses.self_supervision import self_supervision_loss
+    from flow2stereo_tf.losses.self_supervision import out_of_frame_weighted, self_supervision_loss
 
     ss, lc = config.self_supervision, config.loss
     eps, q = lc.robust_epsilon, lc.robust_q
     masks = teacher_masks
     if ss.distinguish_occlusion:
         masks = {p: v1_mask(teacher_masks[p], student_masks[p]) for p in teacher_flows}
+    masks = out_of_frame_weighted(masks, teacher_flows, ss.out_of_frame_weight)
     ls = self_supervision_loss(student_flows, teacher_flows, masks, eps, q)
     terms = {"self_supervision": ls}
     total = lc.weight_self_supervision * ls
