@@ -48,11 +48,11 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.cli.paths import check_out_dir
     check_out_dir(out_dir)
 
-    from flow2stereo_tf.data.kitti import find_multiview_samples
+    from flow2stereo_tf.data.training_samples import find_training_samples
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.proxies import generate_proxies
 
-    samples = list(find_multiview_samples(config.data.root, config.data.splits))
+    samples = list(find_training_samples(config.data))
     if args.limit is not None:
         samples = samples[:args.limit]
     model = load_model(args.checkpoint)

@@ -54,7 +54,7 @@ _CHOICES = {
     ("model", "architecture"): ("ddflow", "selflow"),
     ("model", "correlation"): ("auto", "extract_patches", "shifted", "matmul"),
     ("model", "recompute"): ("none", "estimators", "all"),
-    ("data", "dataset"): ("synthetic", "kitti"),
+    ("data", "dataset"): ("synthetic", "kitti", "folders"),
     ("loss", "photometric"): ("census", "abs_robust"),
     ("loss", "geometric_reduction"): ("sum", "mean"),
     ("loss", "geometric_masks"): ("confident", "in_frame"),

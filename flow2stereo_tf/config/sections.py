@@ -24,7 +24,8 @@ class ModelConfig:
 
 @dataclass
 class DataConfig:
-    # "synthetic" (make-synthetic output) or "kitti" (multi-view extension trees).
+    # "synthetic" (make-synthetic output), "kitti" (multi-view extension trees) or "folders"
+    # (left/ and right/ frames of your own rectified stereo video; docs/data.md).
     dataset: str = "synthetic"
     # Dataset root(s); several roots separated by commas (e.g. KITTI 2012 and 2015).
     root: str = ""

@@ -21,35 +21,23 @@ from __future__ import annotations
 
 import os
 import re
-import struct
 from typing import Callable, Dict, Iterator, Mapping, Optional, Sequence, Tuple
 
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data import augment, io
+from flow2stereo_tf.data import augment
+from flow2stereo_tf.data.image_files import check_frame, image_header
 from flow2stereo_tf.data.kitti import EvalSample, FourViewSample
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.views import IMAGE_KEYS
 
 
 # --------------------------------------------------------------------------- checks before the graph
-def png_header(path: str) -> Tuple[int, int, int, int]:
-    """(height, width, bit_depth, colour_type) from a PNG's IHDR chunk, without decoding it."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(33)
-    except OSError as e:
-        raise DataError(f"image cannot be read: {path} ({e.strerror})") from None
-    if len(head) < 33 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        raise DataError(f"not a PNG image (bad signature or header): {path}")
-    width, height, depth, colour = struct.unpack(">IIBB", head[16:26])
-    return height, width, depth, colour
-
-
 # What check_training_images reads of each image, and why:
-# * always the PNG header (size, bit depth) and the last 8 bytes, which must be the IEND chunk:
-#   a truncated file (an interrupted copy or download) fails this, at two small reads a file;
+# * always the PNG / JPEG header (size, bit depth) and the end of the file, which must hold the
+#   PNG IEND chunk or the JPEG EOI marker: a truncated file (an interrupted copy or download)
+#   fails this, at two small reads a file (data/image_files.py);
 # * a full decode only for a set of at most FULL_DECODE_MAX_FILES files: cheap there, but
 #   minutes for KITTI's multi-view sets (thousands of frames), where damage inside a complete
 #   file (a flipped bit, a bad CRC) is rare.  For those the training loop catches the decode
@@ -65,25 +53,35 @@ def tf_error_text(error: Exception) -> str:
     return re.sub(r"\s*\[Op:.*$", "", lines[0]).strip() if lines else type(error).__name__
 
 
+def decode_error(path: str) -> Optional[str]:
+    """Decode ``path`` as training does: None if it decodes, else TF's reason (cached per file version)."""
+    key = (path, os.path.getsize(path), os.path.getmtime(path))
+    if key in _DECODED:
+        return None
+    try:
+        decode_image(tf.constant(path))
+    except tf.errors.OpError as e:
+        return tf_error_text(e)
+    _DECODED.add(key)  # the training stream re-checks every data block
+    return None
+
+
 def find_unreadable_image(samples: Sequence[FourViewSample]) -> Optional[str]:
     """Decode every distinct image as training does; a message naming the first bad one, or None."""
     for p in dict.fromkeys(p for s in samples for p in s.paths):
         try:
-            io._check_png_file(p, "training image")
-            key = (p, os.path.getsize(p), os.path.getmtime(p))
-            if key not in _DECODED:  # the training stream re-checks every data block
-                tf.io.decode_png(tf.io.read_file(p), channels=3)
-                _DECODED.add(key)
+            check_frame(p)
+            error = decode_error(p)
         except DataError as e:
             return str(e)
-        except tf.errors.OpError as e:
-            return f"training image cannot be decoded ({tf_error_text(e)}): {p}"
+        if error:
+            return f"training image cannot be decoded ({error}): {p}"
     return None
 
 
 def check_training_images(samples: Sequence[FourViewSample], crop_height: int, crop_width: int) -> None:
-    """Raise DataError (naming the file) unless every image is a complete 8-bit PNG at least as
-    large as the crop and the 4 images of each sample share one size.
+    """Raise DataError (naming the file) unless every image is a complete 8-bit PNG or JPEG at
+    least as large as the crop and the 4 images of each sample share one size.
 
     Done in Python before building the graph, because an error inside ``Dataset.map``
     surfaces later as an InvalidArgumentError that names no file.  See FULL_DECODE_MAX_FILES.
@@ -93,10 +91,11 @@ def check_training_images(samples: Sequence[FourViewSample], crop_height: int, c
         sizes = []
         for p in s.paths:
             if p not in seen:
-                h, w, depth, _ = png_header(p)
-                io._check_png_file(p, "training image")  # the IEND trailer
-                if depth != 8:
-                    raise DataError(f"training image must be an 8-bit PNG, got {depth}-bit: {p}")
+                header = image_header(p)  # and the PNG IEND / JPEG EOI trailer
+                if header.bit_depth != 8:
+                    raise DataError(f"training image must be an 8-bit PNG or JPEG, "
+                                    f"got {header.bit_depth}-bit: {p}")
+                h, w = header.height, header.width
                 if h < crop_height or w < crop_width:
                     raise DataError(f"image {w}x{h} is smaller than the {crop_width}x{crop_height} "
                                     f"crop (data.crop_width x data.crop_height): {p}")
@@ -111,8 +110,9 @@ def check_training_images(samples: Sequence[FourViewSample], crop_height: int, c
 
 # --------------------------------------------------------------------------- TF decoding
 def decode_image(path: tf.Tensor) -> tf.Tensor:
-    """PNG file -> uint8 [H, W, 3] RGB (TF1 ``decode_png(channels=3)``)."""
-    return tf.ensure_shape(tf.io.decode_png(tf.io.read_file(path), channels=3), [None, None, 3])
+    """PNG or JPEG file -> uint8 [H, W, 3] RGB (for a PNG, TF1's ``decode_png(channels=3)``)."""
+    image = tf.io.decode_image(tf.io.read_file(path), channels=3, expand_animations=False)
+    return tf.ensure_shape(image, [None, None, 3])
 
 
 def to_float(image: tf.Tensor) -> tf.Tensor:

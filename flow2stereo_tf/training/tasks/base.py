@@ -7,7 +7,6 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.errors import ConfigError
 
 Batch = Dict[str, tf.Tensor]
 Phase = Dict[str, bool]
@@ -83,11 +82,8 @@ class FourViewTask(TrainTask):
 
     def samples(self):
         if self._samples is None:
-            from flow2stereo_tf.data.kitti import find_multiview_samples
-            if not self.config.data.root:
-                raise ConfigError("[data] root is empty: set it to the dataset folder "
-                                  "(e.g. --set data.root=/data/kitti)")
-            self._samples = find_multiview_samples(self.config.data.root, self.config.data.splits)
+            from flow2stereo_tf.data.training_samples import find_training_samples
+            self._samples = find_training_samples(self.config.data)
         return self._samples
 
     def check_inputs(self) -> None:
