@@ -176,21 +176,21 @@ def case_train_truncated_training_png(env, tmp):
 def case_predict_missing_image(env, tmp):
     missing, out = os.path.join(tmp, "missing.png"), os.path.join(tmp, "pred")
     return Case(["predict", env["good"], missing, "--checkpoint", env["model"], "--out", out],
-                [missing], new=[out], forbid=["flow2stereo_tf:load_model"])
+                [missing], new=[out], forbid=["flow2stereo_tf.networks.model_io:load_model"])
 
 
 def _predict_image(key):
     def make(env, tmp):
         out = os.path.join(tmp, "pred")
         return Case(["predict", env["good"], env[key], "--checkpoint", env["model"], "--out", out],
-                    [env[key]], new=[out], kept=[env[key]], forbid=["flow2stereo_tf:load_model"])
+                    [env[key]], new=[out], kept=[env[key]], forbid=["flow2stereo_tf.networks.model_io:load_model"])
     return make
 
 
 def case_predict_different_sizes(env, tmp):
     out = os.path.join(tmp, "pred")
     return Case(["predict", env["good"], env["wide"], "--checkpoint", env["model"], "--out", out],
-                [env["good"], env["wide"]], new=[out], forbid=["flow2stereo_tf:load_model"])
+                [env["good"], env["wide"]], new=[out], forbid=["flow2stereo_tf.networks.model_io:load_model"])
 
 
 def _predict_size(*flags, names=("--height",)):
@@ -198,14 +198,14 @@ def _predict_size(*flags, names=("--height",)):
         out = os.path.join(tmp, "pred")
         return Case(["predict", env["good"], env["good2"], "--checkpoint", env["model"],
                      "--out", out, *flags], list(names), new=[out],
-                    forbid=["flow2stereo_tf:load_model"])
+                    forbid=["flow2stereo_tf.networks.model_io:load_model"])
     return make
 
 
 def case_predict_out_is_a_file(env, tmp):
     out = write_bytes(os.path.join(tmp, "results.txt"), b"my notes\n")
     return Case(["predict", env["good"], env["good2"], "--checkpoint", env["model"], "--out", out],
-                [out], kept=[out], forbid=["flow2stereo_tf:load_model", "flow2stereo_tf:predict_flow"])
+                [out], kept=[out], forbid=["flow2stereo_tf.networks.model_io:load_model", "flow2stereo_tf.serving.predict_files:predict_pair_files"])
 
 
 def _predict_damaged(env, tmp):

@@ -5,6 +5,7 @@ Example::
     flow2stereo make-synthetic data/synth --scenes 20 --size 128x384 --seed 0 --difficulty medium
     flow2stereo make-synthetic data/easy --difficulty easy --option noise=0 --option objects=2-4
     flow2stereo make-synthetic data/synth --scenes 5 --overwrite     # replace the world in data/synth
+    flow2stereo make-synthetic data/folders --layout folders   # training frames as sequences/*/{left,right}/
 
 OUT must be new or empty: a previous world there is replaced only with ``--overwrite``
 (which deletes just the world's own folders and world.json), and a non-empty folder
@@ -18,6 +19,7 @@ import os
 from typing import Dict, Tuple
 
 from flow2stereo_tf.config import parse_size
+from flow2stereo_tf.data.synthetic import LAYOUTS
 from flow2stereo_tf.data.synthetic_world import PRESETS, WorldOptions
 from flow2stereo_tf.errors import ConfigError
 
@@ -62,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(~40 MB/scene at 128x384), the first (default) or none")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel processes (default min(2, CPUs)); output does not depend on it")
+    parser.add_argument("--layout", default="kitti", choices=LAYOUTS,
+                        help="how the training frames are stored: kitti (the KITTI 2015 multi-view "
+                             "tree, [data] dataset = synthetic; default) or folders (sequences/*/left "
+                             "and right, [data] dataset = folders)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the synthetic world already in OUT (deletes its scenes first; "
                              "a non-empty folder without world.json is never touched)")
@@ -77,10 +83,12 @@ def run(args: argparse.Namespace) -> int:
     world = render_world(args.out, scenes=args.scenes, size=size, seed=args.seed,
                          difficulty=args.difficulty, correspondences=args.correspondences,
                          workers=args.workers, progress=not args.quiet,
-                         overwrite=args.overwrite, **overrides)
+                         overwrite=args.overwrite, layout=args.layout, **overrides)
     if not args.quiet:
         mb = sum(world["disk_bytes"].values()) / 1e6
         print(f"wrote {world['scenes']} scenes ({size[0]}x{size[1]}, {args.difficulty}) to {args.out} "
               f"in {world['render_seconds']:.1f} s, {mb:.1f} MB")
         print(format_statistics(world["statistics"]))
+        dataset = "folders" if args.layout == "folders" else "synthetic"
+        print(f"train on it with --set data.dataset={dataset} --set data.root={args.out}")
     return 0

@@ -1,34 +1,42 @@
-"""``flow2stereo predict``: flow (and disparity) for one image pair.
+"""``flow2stereo predict``: flow (and disparity) for an image pair or whole stereo sequences.
 
 Example::
 
     flow2stereo predict frame10.png frame11.png --checkpoint runs/student --out pred/
     flow2stereo predict left.png right.png --checkpoint runs/student --out pred/ --stereo
+    flow2stereo predict my_video/ --checkpoint runs/student --out pred/        # my_video/{left,right}/
+    flow2stereo predict cam_left/ cam_right/ --checkpoint runs/student --out pred/
 
-writes ``flow.flo`` (Middlebury), ``flow.png`` (KITTI 16-bit) and
-``flow_color.png`` (Baker et al. colour wheel); with ``--stereo`` the pair is
-read as (left, right) and ``disparity.png`` (KITTI 16-bit, d = max(-u, 0)) and
-``disparity_color.png`` (KITTI devkit colours) are written as well.
+A pair writes ``flow.flo`` (Middlebury), ``flow.png`` (KITTI 16-bit) and ``flow_color.png``
+(Baker et al. colour wheel); with ``--stereo`` the pair is read as (left, right) and
+``disparity.png`` (KITTI 16-bit) and ``disparity_color.png`` (KITTI devkit colours) as well.
+A sequence writes the same formats per frame into ``flow/``, ``flow_color/``, ``disparity/``
+and ``disparity_color/``, and resumes where a killed run stopped.  Both are
+:mod:`flow2stereo_tf.serving.predict_files`; this module only parses the arguments.
 """
 from __future__ import annotations
 
 import argparse
 import os
-from typing import Dict, Optional
+import sys
 
-import numpy as np
+from flow2stereo_tf.config import choices
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("image1", help="first image (left image with --stereo)")
-    parser.add_argument("image2", help="second image (right image with --stereo)")
+    parser.add_argument("image1", help="first image (left image with --stereo), or a folder of stereo "
+                                       "frames (left/ and right/, or several such sequence folders), "
+                                       "or the left folder of a sequence")
+    parser.add_argument("image2", nargs="?", default=None,
+                        help="second image (right image with --stereo), or the right folder")
     parser.add_argument("--checkpoint", required=True,
                         help="model folder, training run, exported SavedModel, TF2 checkpoint "
                              "prefix or TF1 prefix")
     parser.add_argument("--out", required=True,
                         help="output folder (created, with its parents, if missing)")
     parser.add_argument("--stereo", action="store_true",
-                        help="the images are a rectified stereo pair: also write the disparity")
+                        help="the images are a rectified stereo pair: also write the disparity "
+                             "(always on for folders of stereo frames)")
     parser.add_argument("--config", default=None,
                         help="INI file whose [eval] section sets the inference size and resizing")
     parser.add_argument("--height", type=int, default=None,
@@ -36,36 +44,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "[eval] size, else each pair's size rounded up to a multiple of 64)")
     parser.add_argument("--width", type=int, default=None,
                         help="inference width, a multiple of 64, with --height (0 x 0 = round up)")
-    parser.add_argument("--precision", choices=("auto", "float32", "mixed_bfloat16", "mixed_float16"),
-                        default="auto",
+    parser.add_argument("--precision", choices=choices("train", "precision"), default="auto",
                         help="compute precision (default auto: bfloat16 on CPUs with AMX, 2.7x faster "
                              "at 384x1280 with the same EPE; float32 elsewhere)")
-    parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default=None,
+    parser.add_argument("--resize-method", choices=choices("eval", "resize_method"), default=None,
                         help="override [eval] resize_method")
-
-
-def write_outputs(out_dir: str, flow, disparity=None, prefix: str = "") -> Dict[str, str]:
-    """Write flow [H,W,2] (and disparity [H,W]) files into out_dir; returns {kind: path}."""
-    from flow2stereo_tf.data.io import write_disp_png, write_flo, write_flow_png
-    from flow2stereo_tf.visualize import disparity_to_color, flow_to_color, write_png
-    os.makedirs(out_dir, exist_ok=True)
-    base = os.path.join(out_dir, prefix)
-    paths = {"flo": base + "flow.flo", "flow_png": base + "flow.png",
-             "flow_color": base + "flow_color.png"}
-    write_flo(paths["flo"], flow)
-    write_flow_png(paths["flow_png"], flow)
-    write_png(paths["flow_color"], flow_to_color(flow))
-    if disparity is not None:
-        d = np.asarray(disparity, np.float32)
-        paths["disp_png"] = base + "disparity.png"
-        paths["disp_color"] = base + "disparity_color.png"
-        write_disp_png(paths["disp_png"], d, valid=np.isfinite(d) & (d >= 0))
-        write_png(paths["disp_color"], disparity_to_color(d))
-    return paths
+    parser.add_argument("--batch-size", type=int, default=4,
+                        help="frames of a sequence per network call (default 4; each frame is up to "
+                             "two pairs: flow and stereo)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar for sequences")
 
 
 def _inference_args(args) -> dict:
-    """predict_flow's size and resize_method from the flags and --config (validated here)."""
+    """predict's size and resize_method from the flags and --config (validated here)."""
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.errors import ConfigError
     from flow2stereo_tf.serving.predict import check_inference_size
@@ -84,25 +75,45 @@ def _inference_args(args) -> dict:
             "resize_method": args.resize_method or cfg.resize_method}
 
 
+def _print_sequence_result(result: dict, out: str) -> None:
+    print(f"predict: wrote {result['written']} frame(s), skipped {result['skipped']} already complete, "
+          f"of {result['frames']}, in {out}")
+    problems = result["problems"]
+    if problems:
+        shown = "; ".join(problems[:3]) + (f"; ... and {len(problems) - 3} more" if len(problems) > 3 else "")
+        print(f"predict: {len(problems)} frame problem(s): {shown}", file=sys.stderr)
+
+
 def run(args) -> int:
-    from flow2stereo_tf.data.io import read_image
-    from flow2stereo_tf.errors import ShapeError
+    from flow2stereo_tf.cli.paths import check_out_dir
+    from flow2stereo_tf.errors import ConfigError
+    from flow2stereo_tf.serving import predict_files
 
     # Every user mistake is reported before the (slow) model load and inference.
     kw = _inference_args(args)
-    from flow2stereo_tf.cli.paths import check_out_dir
+    if args.batch_size < 1:
+        raise ConfigError(f"--batch-size must be at least 1, got {args.batch_size}")
     check_out_dir(args.out)
-    image1, image2 = read_image(args.image1), read_image(args.image2)
-    if image1.shape != image2.shape:
-        raise ShapeError(f"{args.image1} is {image1.shape[1]}x{image1.shape[0]} but "
-                         f"{args.image2} is {image2.shape[1]}x{image2.shape[0]}")
-    from flow2stereo_tf import load_model, predict_flow
+    folders = os.path.isdir(args.image1)
+    if folders:
+        inputs = [args.image1] + ([args.image2] if args.image2 else [])
+        job = predict_files.prepare_sequences(inputs, args.out)
+    else:
+        if args.image2 is None:
+            raise ConfigError(f"{args.image1} is not a folder: give two images, or a folder of stereo frames")
+        job = predict_files.prepare_pair(args.image1, args.image2, args.out, args.stereo)
+    from flow2stereo_tf.networks.model_io import load_model
     model = load_model(args.checkpoint, precision=args.precision)
-    flow = predict_flow(model, image1, image2, **kw)
-    disparity: Optional[np.ndarray] = None
-    if args.stereo:
-        disparity = np.maximum(-flow[..., 0], 0.0)  # same as predict_disparity
-    paths = write_outputs(args.out, flow, disparity)
-    for kind, path in paths.items():
-        print(f"{kind:11s} {path}")
+    if folders:
+        result = predict_files.predict_sequences(model, job, batch_size=args.batch_size,
+                                                 progress=not args.no_progress, **kw)
+        _print_sequence_result(result, args.out)
+    else:
+        result = predict_files.predict_pair_files(model, job, **kw)
+        for kind, path in result["paths"].items():
+            print(f"{kind:11s} {path}")
+    if result["mean_abs_v"] is not None:
+        print(f"rectification check: mean |v| of the left -> right flow {result['mean_abs_v']:.3f} px")
+    if result["warning"]:
+        print(f"predict: {result['warning']}", file=sys.stderr)
     return 0

@@ -110,8 +110,15 @@ def check_training_images(samples: Sequence[FourViewSample], crop_height: int, c
 
 # --------------------------------------------------------------------------- TF decoding
 def decode_image(path: tf.Tensor) -> tf.Tensor:
-    """PNG or JPEG file -> uint8 [H, W, 3] RGB (for a PNG, TF1's ``decode_png(channels=3)``)."""
-    image = tf.io.decode_image(tf.io.read_file(path), channels=3, expand_animations=False)
+    """PNG or JPEG file -> uint8 [H, W, 3] RGB (for a PNG, TF1's ``decode_png(channels=3)``).
+
+    JPEG uses the accurate integer IDCT, as OpenCV (``data.io.read_image``, the teacher targets,
+    ``predict``) does; TF's default fast IDCT differs from it by several grey levels.
+    """
+    contents = tf.io.read_file(path)
+    image = tf.cond(tf.io.is_jpeg(contents),
+                    lambda: tf.io.decode_jpeg(contents, channels=3, dct_method="INTEGER_ACCURATE"),
+                    lambda: tf.io.decode_png(contents, channels=3))
     return tf.ensure_shape(image, [None, None, 3])
 
 

@@ -39,8 +39,8 @@ class FolderFrameWarning(UserWarning):
 
 def natural_key(name: str) -> Tuple:
     """Sort key comparing the digit runs of ``name`` as numbers: f2.png < f10.png."""
-    return tuple((0, int(part), part) if part.isdigit() else (1, 0, part.lower())
-                 for part in _DIGITS.split(name) if part)
+    parts = tuple((0, int(part)) if part.isdigit() else (1, part.lower()) for part in _DIGITS.split(name) if part)
+    return parts, name  # names equal as numbers (07 / 7) still sort one way
 
 
 def is_sequence(folder: str) -> bool:
@@ -106,13 +106,13 @@ class FolderReport:
     def add(self, kind: str, text: str) -> None:
         self.problems.setdefault(kind, []).append(text)
 
-    def summary(self) -> str:
+    def summary(self, separator: str = "\n  ") -> str:
         lines = [f"{len(self.skipped_samples)} sample(s) skipped in {len(self.sequences)} "
                  f"sequence(s) of stereo frames:"]
         for kind, items in self.problems.items():
             more = f" ... and {len(items) - _SHOWN} more" if len(items) > _SHOWN else ""
-            lines.append(f"  {kind}: {len(items)}: " + "; ".join(items[:_SHOWN]) + more)
-        return "\n".join(lines)
+            lines.append(f"{kind}: {len(items)}: " + "; ".join(items[:_SHOWN]) + more)
+        return separator.join(lines)
 
 
 def _frame_size(frame: StereoFrame, seq: str, report: FolderReport,
@@ -197,12 +197,12 @@ def find_folder_samples(root: RootArg, strict: bool = False) -> SampleList:
     _check_unique(samples)
     if report.problems:
         if strict:
-            raise DataError(report.summary())
+            raise DataError(report.summary("; "))
         warnings.warn(report.summary(), FolderFrameWarning, stacklevel=2)
     if not samples:
         raise DataError(f"no pair of consecutive stereo frames under {root} "
                         f"({report.num_frames} frame(s) in {len(sequences)} sequence(s))"
-                        + (f"\n{report.summary()}" if report.problems else ""))
+                        + (f"; {report.summary('; ')}" if report.problems else ""))
     return SampleList(samples, report)
 
 

@@ -9,7 +9,9 @@ Public API::
 
 Layout written under ROOT (see docs/synthetic.md)::
 
-    data_scene_flow_multiview/training/image_{2,3}/SSSSSS_TT.png     TT = 00..20
+    data_scene_flow_multiview/training/image_{2,3}/SSSSSS_TT.png     TT = 00..20 (layout "kitti")
+    sequences/SSSSSS_AA-BB/{left,right}/TT.png   (layout "folders", instead of the line above:
+                                   the frames of the training samples, 00-08 and 13-20)
     data_scene_flow/training/image_{2,3}/SSSSSS_{10,11}.png
     data_scene_flow/training/{flow_occ,flow_noc,disp_occ_0,disp_noc_0,disp_occ_1,disp_noc_1,obj_map}/SSSSSS_10.png
     correspondences/SSSSSS_TT.npz   image_1..4, flow_I_J, valid_I_J (I != J in 1..4)
@@ -27,6 +29,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from flow2stereo_tf.data.io import write_disp_png, write_flow_png, write_image
 from flow2stereo_tf.data.synthetic_render import (
     Correspondence,
     View,
@@ -51,6 +54,9 @@ DEFAULT_SIZE = (128, 384)
 # First frames of the 4-view training samples (t, t+1) that do not touch frames 9-12.
 SAMPLE_FRAMES = tuple(t for t in range(NUM_FRAMES - 1) if t + 1 < 9 or t > 12)
 CORRESPONDENCE_MODES = ("all", "first", "none")
+# How the training frames are stored: KITTI's multi-view tree, or data/stereo_folders' layout.
+LAYOUTS = ("kitti", "folders")
+SEQUENCES_DIR = "sequences"
 KITTI_GT_DIRS = ("flow_occ", "flow_noc", "disp_occ_0", "disp_noc_0", "disp_occ_1", "disp_noc_1",
                  "obj_map")
 # The four views of a sample starting at frame t: I1 = left t, I2 = right t, I3 = left t+1, I4 = right t+1.
@@ -116,29 +122,62 @@ def benchmark_ground_truth(scene: Scene, views: Optional[Dict] = None) -> Dict[s
                 obj_map=np.clip(ref.object_id, 0, 255).astype(np.uint8))
 
 
-def _paths(root: str) -> Dict[str, str]:
+def training_sequences() -> Tuple[Tuple[int, ...], ...]:
+    """The runs of consecutive frames the training samples use: (0..8), (13..20).
+
+    The folders layout writes one sequence per run, so its consecutive-frame samples are
+    exactly SAMPLE_FRAMES (frames 10/11, the benchmark pair, never become training data).
+    """
+    runs: List[List[int]] = []
+    for t in SAMPLE_FRAMES:
+        if runs and runs[-1][-1] == t:
+            runs[-1].append(t + 1)
+        else:
+            runs.append([t, t + 1])
+    return tuple(tuple(r) for r in runs)
+
+
+def sequence_name(scene: str, frames: Sequence[int]) -> str:
+    """``SSSSSS_AA-BB``: the folder of one training run of a scene in the folders layout."""
+    return f"{scene}_{frames[0]:02d}-{frames[-1]:02d}"
+
+
+def _paths(root: str, layout: str = "kitti") -> Dict[str, str]:
     mv = os.path.join(root, "data_scene_flow_multiview", "training")
     tr = os.path.join(root, "data_scene_flow", "training")
-    p = {"mv_2": os.path.join(mv, "image_2"), "mv_3": os.path.join(mv, "image_3"),
-         "tr_2": os.path.join(tr, "image_2"), "tr_3": os.path.join(tr, "image_3"),
+    p = {"tr_2": os.path.join(tr, "image_2"), "tr_3": os.path.join(tr, "image_3"),
          "corr": os.path.join(root, "correspondences")}
+    if layout == "folders":
+        p["sequences"] = os.path.join(root, SEQUENCES_DIR)
+    else:
+        p.update({"mv_2": os.path.join(mv, "image_2"), "mv_3": os.path.join(mv, "image_3")})
     p.update({d: os.path.join(tr, d) for d in KITTI_GT_DIRS})
     return p
 
 
-def _write_scene(root: str, index: int, seed: int, size: Tuple[int, int], options: WorldOptions,
-                 corr_mode: str) -> Dict[str, object]:
-    """Render scene ``index`` and write all its files; returns its frame statistics + timings."""
-    from flow2stereo_tf.data.io import write_disp_png, write_flow_png, write_image
+def _write_training_frames(p: Dict[str, str], name: str, views: Dict, layout: str) -> None:
+    if layout == "kitti":
+        for t in range(NUM_FRAMES):
+            write_image(os.path.join(p["mv_2"], f"{name}_{t:02d}.png"), views[(0, t)].image)
+            write_image(os.path.join(p["mv_3"], f"{name}_{t:02d}.png"), views[(1, t)].image)
+        return
+    for frames in training_sequences():
+        folder = os.path.join(p["sequences"], sequence_name(name, frames))
+        for cam, side in ((0, "left"), (1, "right")):
+            os.makedirs(os.path.join(folder, side), exist_ok=True)
+            for t in frames:
+                write_image(os.path.join(folder, side, f"{t:02d}.png"), views[(cam, t)].image)
 
+
+def _write_scene(root: str, index: int, seed: int, size: Tuple[int, int], options: WorldOptions,
+                 corr_mode: str, layout: str = "kitti") -> Dict[str, object]:
+    """Render scene ``index`` and write all its files; returns its frame statistics + timings."""
     start = time.perf_counter()
-    p = _paths(root)
+    p = _paths(root, layout)
     scene = make_scene(scene_rng(seed, index), size, options)
     views = {(cam, t): render_view(scene, cam, t) for t in range(NUM_FRAMES) for cam in (0, 1)}
     name = f"{index:06d}"
-    for t in range(NUM_FRAMES):
-        write_image(os.path.join(p["mv_2"], f"{name}_{t:02d}.png"), views[(0, t)].image)
-        write_image(os.path.join(p["mv_3"], f"{name}_{t:02d}.png"), views[(1, t)].image)
+    _write_training_frames(p, name, views, layout)
     for t in (REFERENCE_FRAME, REFERENCE_FRAME + 1):
         write_image(os.path.join(p["tr_2"], f"{name}_{t}.png"), views[(0, t)].image)
         write_image(os.path.join(p["tr_3"], f"{name}_{t}.png"), views[(1, t)].image)
@@ -168,7 +207,9 @@ def _write_scene_args(args):
 
 def _disk_bytes(root: str) -> Dict[str, int]:
     out = {}
-    for part in ("data_scene_flow_multiview", "data_scene_flow", "correspondences"):
+    for part in ("data_scene_flow_multiview", SEQUENCES_DIR, "data_scene_flow", "correspondences"):
+        if not os.path.isdir(os.path.join(root, part)):
+            continue
         total = 0
         for dirpath, _, files in os.walk(os.path.join(root, part)):
             total += sum(os.path.getsize(os.path.join(dirpath, f)) for f in files)
@@ -198,8 +239,8 @@ WORLD_FILE = "world.json"
 # Written first and removed last: a folder holding it is an interrupted render of ours.
 PARTIAL_MARKER = ".rendering"
 # Everything render_world writes at the top of its folder (and all --overwrite deletes).
-WORLD_ENTRIES = ("data_scene_flow_multiview", "data_scene_flow", "correspondences", WORLD_FILE,
-                 PARTIAL_MARKER)
+WORLD_ENTRIES = ("data_scene_flow_multiview", SEQUENCES_DIR, "data_scene_flow", "correspondences",
+                 WORLD_FILE, PARTIAL_MARKER)
 
 
 def prepare_world_dir(out_dir: str, overwrite: bool = False) -> None:
@@ -244,8 +285,9 @@ def prepare_world_dir(out_dir: str, overwrite: bool = False) -> None:
 
 def render_world(out_dir: str, scenes: int = 20, size: Sequence[int] = DEFAULT_SIZE, seed: int = 0,
                  difficulty: str = "medium", correspondences: str = "first", workers: int = 1,
-                 progress: bool = False, overwrite: bool = False, **options) -> Dict[str, object]:
-    """Render ``scenes`` scenes of 21 stereo frames into ``out_dir`` (KITTI 2015 layout).
+                 progress: bool = False, overwrite: bool = False, layout: str = "kitti",
+                 **options) -> Dict[str, object]:
+    """Render ``scenes`` scenes of 21 stereo frames into ``out_dir``.
 
     Args:
       out_dir: ROOT folder (created).
@@ -259,20 +301,38 @@ def render_world(out_dir: str, scenes: int = 20, size: Sequence[int] = DEFAULT_S
       progress: show a tqdm bar.
       overwrite: replace a world already in ``out_dir`` (see :func:`prepare_world_dir`;
         a non-empty folder that is not a world is always refused).
+      layout: how the training frames are stored: "kitti" (the KITTI 2015 multi-view tree,
+        ``[data] dataset = synthetic``) or "folders" (``sequences/``, ``[data] dataset =
+        folders``).  The evaluation tree, ground truth and correspondences are the same in both.
     Returns: the world.json content (parameters and statistics).
+    Raises: ConfigError for bad arguments, DataError when a file cannot be written.
     """
     h, w = _check_args(scenes, size, seed, workers)
+    if layout not in LAYOUTS:
+        raise ConfigError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     opts = world_options(difficulty, **options)
     sample_frames(correspondences)  # validates the mode
+    try:
+        return _render(out_dir, scenes, (h, w), seed, difficulty, opts, correspondences, workers,
+                       progress, overwrite, layout)
+    except OSError as e:  # /proc, /sys, a full disk, a read-only mount: one line, not a traceback
+        where = f" ({e.filename})" if e.filename else ""
+        raise DataError(f"cannot write the world into {out_dir}: {e.strerror or e}{where}") from None
+
+
+def _render(out_dir: str, scenes: int, size: Tuple[int, int], seed: int, difficulty: str,
+            opts: WorldOptions, correspondences: str, workers: int, progress: bool, overwrite: bool,
+            layout: str) -> Dict[str, object]:
+    h, w = size
     prepare_world_dir(out_dir, overwrite)
-    for path in _paths(out_dir).values():
+    for path in _paths(out_dir, layout).values():
         os.makedirs(path, exist_ok=True)
     marker = os.path.join(out_dir, PARTIAL_MARKER)
     with open(marker, "w", encoding="utf-8") as f:
         f.write("flow2stereo make-synthetic is writing (or was interrupted writing) this world\n")
 
     start = time.perf_counter()
-    jobs = [(out_dir, i, seed, (h, w), opts, correspondences) for i in range(scenes)]
+    jobs = [(out_dir, i, seed, (h, w), opts, correspondences, layout) for i in range(scenes)]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -294,7 +354,7 @@ def render_world(out_dir: str, scenes: int = 20, size: Sequence[int] = DEFAULT_S
     summary = merge_statistics(results)
     summary["objects_per_scene"] = round(float(np.mean([r["objects"] for r in results])), 2)
     world = dict(
-        format="flow2stereo-synthetic-1", seed=int(seed), scenes=int(scenes), size=[h, w],
+        format="flow2stereo-synthetic-1", layout=layout, seed=int(seed), scenes=int(scenes), size=[h, w],
         frames=NUM_FRAMES, focal=opts.focal * w, baseline=opts.baseline,
         principal_point=[(w - 1) / 2.0, (h - 1) / 2.0], difficulty=difficulty,
         options=dataclasses.asdict(opts), correspondences=correspondences,

@@ -1,0 +1,340 @@
+"""Files in, files out: what ``flow2stereo predict`` does with an image pair or stereo sequences.
+
+One pair (``IMG1 IMG2``) writes today's files into OUT::
+
+    flow.flo  flow.png  flow_color.png  [disparity.png  disparity_color.png]   (with stereo=True)
+
+A stereo sequence (a folder holding left/ and right/, several such folders, or a left and a
+right folder; frames as in ``data/stereo_folders``) writes, for every frame t of the left view::
+
+    flow/<t>.flo  flow/<t>.png  flow_color/<t>.png     the flow left t -> left t+1 (not for the last frame)
+    disparity/<t>.png  disparity_color/<t>.png          from the flow left t -> right t
+
+into OUT (one sequence) or OUT/<sequence>/ (several).  Every file is written under a temporary
+name and renamed into place, so a file that exists is complete; a frame whose files all exist
+is skipped, so a killed run resumes where it stopped.  The flow format is data.io's
+(.flo: Middlebury, .png: KITTI 16-bit); disparity comes from ``views.disparity_from_flow``.
+
+The stereo model assumes rectified cameras: rows aligned, disparity purely horizontal.  The
+net's left -> right flow still has a vertical component, and its mean |v| is the check
+reported (:data:`RECTIFICATION_TOLERANCE`): much above zero, the pair is not rectified.
+"""
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import tensorflow as tf
+from tqdm import tqdm
+
+from flow2stereo_tf.data.image_files import check_frame
+from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png
+from flow2stereo_tf.data.stereo_folders import (
+    LEFT,
+    RIGHT,
+    StereoFrame,
+    find_sequences,
+    is_sequence,
+    sequence_frames,
+)
+from flow2stereo_tf.errors import DataError, ShapeError
+from flow2stereo_tf.serving.predict import infer_flow
+from flow2stereo_tf.views import disparity_from_flow
+from flow2stereo_tf.visualize import disparity_to_color, flow_to_color, write_png
+
+# Mean |v| (pixels) of the left -> right flow above which the pair is reported as not rectified.
+RECTIFICATION_TOLERANCE = 1.0
+FLOW_KINDS = ("flo", "flow_png", "flow_color")
+DISPARITY_KINDS = ("disp_png", "disp_color")
+_SEQUENCE_FILES = {"flo": ("flow", ".flo"), "flow_png": ("flow", ".png"), "flow_color": ("flow_color", ".png"),
+                   "disp_png": ("disparity", ".png"), "disp_color": ("disparity_color", ".png")}
+_TEMPORARY = re.compile(r"^\..+\.tmp-(\d+)\.[a-z]+$")
+_PAIR_FILES = {"flo": "flow.flo", "flow_png": "flow.png", "flow_color": "flow_color.png",
+               "disp_png": "disparity.png", "disp_color": "disparity_color.png"}
+
+
+# ----------------------------------------------------------------------------- writing
+def _make_dirs(path: str) -> None:
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as e:
+        raise DataError(f"cannot create the output folder {path}: {e.strerror or e}") from None
+
+
+def _atomic(path: str, write: Callable[[str], object]) -> None:
+    """``write(tmp)`` then rename onto ``path``: a killed run never leaves a half-written file."""
+    folder, name = os.path.split(path)
+    tmp = os.path.join(folder, f".{name}.tmp-{os.getpid()}{os.path.splitext(name)[1]}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise DataError(f"cannot write {path}: {e.strerror or e}") from None
+    finally:
+        if os.path.lexists(tmp):
+            os.remove(tmp)
+
+
+def write_flow_files(paths: Dict[str, str], flow: np.ndarray) -> None:
+    """flow [H, W, 2] as .flo, KITTI PNG and colour image at ``paths["flo" | "flow_png" | "flow_color"]``."""
+    _atomic(paths["flo"], lambda p: write_flo(p, flow))
+    _atomic(paths["flow_png"], lambda p: write_flow_png(p, flow))
+    _atomic(paths["flow_color"], lambda p: write_png(p, flow_to_color(flow)))
+
+
+def write_disparity_files(paths: Dict[str, str], disparity: np.ndarray) -> None:
+    """disparity [H, W] as KITTI PNG (negative or non-finite: invalid) and colour image."""
+    d = np.asarray(disparity, np.float32)
+    _atomic(paths["disp_png"], lambda p: write_disp_png(p, d, valid=np.isfinite(d) & (d >= 0)))
+    _atomic(paths["disp_color"], lambda p: write_png(p, disparity_to_color(d)))
+
+
+def pair_output_paths(out_dir: str, stereo: bool) -> Dict[str, str]:
+    kinds = FLOW_KINDS + (DISPARITY_KINDS if stereo else ())
+    return {k: os.path.join(out_dir, _PAIR_FILES[k]) for k in kinds}
+
+
+def frame_output_paths(out_dir: str, stem: str, kinds: Sequence[str]) -> Dict[str, str]:
+    return {k: os.path.join(out_dir, _SEQUENCE_FILES[k][0], stem + _SEQUENCE_FILES[k][1]) for k in kinds}
+
+
+# ----------------------------------------------------------------------------- inference
+def mean_abs_vertical(flow_l2r) -> float:
+    """Mean |v| in pixels of left -> right flow(s) [..., 2]: about 0 for a rectified pair."""
+    return float(np.mean(np.abs(np.asarray(flow_l2r)[..., 1])))
+
+
+def rectification_warning(mean_abs_v: float) -> Optional[str]:
+    """A warning line when the left -> right flow is too vertical for rectified cameras, else None."""
+    if mean_abs_v <= RECTIFICATION_TOLERANCE:
+        return None
+    return (f"warning: the left -> right flow has a mean vertical component |v| of {mean_abs_v:.2f} px "
+            f"(> {RECTIFICATION_TOLERANCE:g}): the images look unrectified (rows not aligned), "
+            "so the disparity (horizontal only) is not reliable; rectify the pair first")
+
+
+class FlowRunner:
+    """``infer_flow`` of one model at one inference size, traced once per input size."""
+
+    def __init__(self, model, size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear"):
+        self._infer = tf.function(lambda a, b: infer_flow(model, a, b, size, resize_method),
+                                  reduce_retracing=True)
+
+    def __call__(self, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+        """uint8 [B, H, W, 3] x2 -> float32 [B, H, W, 2]."""
+        return self._infer(tf.constant(first), tf.constant(second)).numpy()
+
+
+def disparity_of(flow_l2r: np.ndarray) -> np.ndarray:
+    """[B, H, W, 2] left -> right flow -> [B, H, W] disparity (views.disparity_from_flow)."""
+    return disparity_from_flow(tf.constant(flow_l2r)).numpy()[..., 0]
+
+
+# ----------------------------------------------------------------------------- one pair
+@dataclass
+class PairJob:
+    image1: np.ndarray
+    image2: np.ndarray
+    out_dir: str
+    stereo: bool
+
+
+def prepare_pair(image1: str, image2: str, out_dir: str, stereo: bool) -> PairJob:
+    """Read and check the two images (DataError / ShapeError naming them) before any model is loaded."""
+    a, b = read_image(image1), read_image(image2)
+    if a.shape != b.shape:
+        raise ShapeError(f"{image1} is {a.shape[1]}x{a.shape[0]} but {image2} is {b.shape[1]}x{b.shape[0]}")
+    return PairJob(a, b, out_dir, stereo)
+
+
+def predict_pair_files(model, job: PairJob, size=None, resize_method: str = "bilinear") -> Dict[str, object]:
+    """Flow (and, for a stereo pair, disparity) of one pair written into ``job.out_dir``.
+
+    Returns {"paths": {kind: path}, "mean_abs_v": float or None (stereo only), "warning": str or None}.
+    """
+    _make_dirs(job.out_dir)
+    flow = FlowRunner(model, size, resize_method)(job.image1[None], job.image2[None])
+    paths = pair_output_paths(job.out_dir, job.stereo)
+    write_flow_files(paths, flow[0])
+    result: Dict[str, object] = {"paths": paths, "mean_abs_v": None, "warning": None}
+    if job.stereo:
+        write_disparity_files(paths, disparity_of(flow)[0])
+        result["mean_abs_v"] = mean_abs_vertical(flow)
+        result["warning"] = rectification_warning(result["mean_abs_v"])
+    return result
+
+
+# ----------------------------------------------------------------------------- sequences
+@dataclass
+class FrameTask:
+    """What to compute for frame ``stem``: flow (left t -> left t+1) and / or disparity (left t -> right t)."""
+
+    stem: str
+    paths: Dict[str, str]
+    flow_pair: Optional[Tuple[str, str]]
+    stereo_pair: Optional[Tuple[str, str]]
+
+    def done(self) -> bool:
+        return all(os.path.exists(p) for p in self.paths.values())
+
+
+@dataclass
+class SequenceJob:
+    name: str
+    out_dir: str
+    frames: List[FrameTask]
+    problems: List[str] = field(default_factory=list)
+
+
+def _usable(path: Optional[str], problems: List[str], seen: Dict[str, bool]) -> bool:
+    if path is None:
+        return False
+    if path not in seen:
+        try:
+            check_frame(path)
+            seen[path] = True
+        except DataError as e:
+            problems.append(str(e))
+            seen[path] = False
+    return seen[path]
+
+
+def _frame_tasks(frames: Sequence[StereoFrame], out_dir: str, problems: List[str]) -> List[FrameTask]:
+    seen: Dict[str, bool] = {}
+    tasks = []
+    for t, frame in enumerate(frames):
+        if frame.left is None:
+            problems.append(f"no left frame {frame.name} (only right/ has it): nothing written for it")
+            continue
+        if not _usable(frame.left, problems, seen):
+            continue
+        nxt = frames[t + 1].left if t + 1 < len(frames) else None
+        flow_pair = (frame.left, nxt) if _usable(nxt, problems, seen) else None
+        if frame.right is None:
+            problems.append(f"no right frame {frame.name}: no disparity for it")
+        stereo_pair = (frame.left, frame.right) if _usable(frame.right, problems, seen) else None
+        kinds = (FLOW_KINDS if flow_pair else ()) + (DISPARITY_KINDS if stereo_pair else ())
+        if kinds:
+            tasks.append(FrameTask(frame.stem, frame_output_paths(out_dir, frame.stem, kinds),
+                                   flow_pair, stereo_pair))
+    return tasks
+
+
+def prepare_sequences(inputs: Sequence[str], out_dir: str) -> List[SequenceJob]:
+    """The sequences named by ``inputs``: [LEFT_DIR, RIGHT_DIR], or [FOLDER] holding left/ and right/
+    (written into ``out_dir``) or several sequence folders (into ``out_dir/<sequence>``).
+
+    Lists and header-checks every frame (a missing or unreadable one is noted in ``problems``);
+    reads no pixels and writes nothing.
+    """
+    if len(inputs) == 2:
+        for p in inputs:
+            if not os.path.isdir(p):
+                raise DataError(f"{p} is not a folder: give a left and a right folder, or two images")
+        pairs = [(os.path.basename(os.path.abspath(inputs[0])), out_dir, inputs[0], inputs[1])]
+    else:
+        (root,) = inputs
+        pairs = [(name, out_dir if is_sequence(root) else os.path.join(out_dir, name),
+                  os.path.join(folder, LEFT), os.path.join(folder, RIGHT)) for name, folder in find_sequences(root)]
+    jobs = []
+    for name, seq_out, left, right in pairs:
+        problems: List[str] = []
+        jobs.append(SequenceJob(name, seq_out, _frame_tasks(sequence_frames(left, right), seq_out, problems),
+                                problems))
+    if not any(job.frames for job in jobs):
+        raise DataError(f"no stereo frames to predict in {', '.join(inputs)}"
+                        + (f" ({jobs[0].problems[0]})" if jobs and jobs[0].problems else ""))
+    return jobs
+
+
+def _open_outputs(job: SequenceJob) -> None:
+    for kind in sorted({_SEQUENCE_FILES[k][0] for t in job.frames for k in t.paths}):
+        _make_dirs(os.path.join(job.out_dir, kind))
+        _remove_stale_temporaries(os.path.join(job.out_dir, kind))
+
+
+def _remove_stale_temporaries(folder: str) -> None:
+    """The temporary files of a killed earlier run (its pid no longer alive) in ``folder``."""
+    for name in os.listdir(folder):
+        match = _TEMPORARY.match(name)
+        if match and not _alive(int(match.group(1))):
+            try:
+                os.remove(os.path.join(folder, name))
+            except OSError:
+                pass  # gone already, or not ours to remove: harmless either way
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def _run_batch(runner: FlowRunner, batch: List[FrameTask], totals: Dict[str, float],
+               problems: List[str]) -> None:
+    """Infer every pair of a few frames in as few calls as their sizes allow, then write them."""
+    images: Dict[str, np.ndarray] = {}
+    work = []  # (task, kind, pair)
+    for task in batch:
+        for kind, pair in (("flow", task.flow_pair), ("stereo", task.stereo_pair)):
+            if pair is None:
+                continue
+            try:
+                for p in pair:
+                    images.setdefault(p, read_image(p))
+            except DataError as e:
+                problems.append(str(e))
+                continue
+            if images[pair[0]].shape != images[pair[1]].shape:
+                problems.append(f"{pair[1]} is not the size of {pair[0]}: no {kind} for frame {task.stem}")
+                continue
+            work.append((task, kind, pair))
+    by_size: Dict[tuple, list] = {}
+    for item in work:
+        by_size.setdefault(images[item[2][0]].shape, []).append(item)
+    for items in by_size.values():
+        flows = runner(np.stack([images[p[0]] for _, _, p in items]), np.stack([images[p[1]] for _, _, p in items]))
+        stereo = [k for k, (_, kind, _) in enumerate(items) if kind == "stereo"]
+        disparities = dict(zip(stereo, disparity_of(flows[stereo]))) if stereo else {}
+        for k, (task, kind, _) in enumerate(items):
+            if kind == "flow":
+                write_flow_files(task.paths, flows[k])
+            else:
+                write_disparity_files(task.paths, disparities[k])
+                totals["abs_v"] += float(np.abs(flows[k][..., 1]).sum())
+                totals["pixels"] += flows[k][..., 1].size
+
+
+def predict_sequences(model, jobs: Sequence[SequenceJob], size=None, resize_method: str = "bilinear",
+                      batch_size: int = 4, progress: bool = True) -> Dict[str, object]:
+    """Flow and disparity files for every frame of ``jobs`` (see the module docstring).
+
+    Returns {"written", "skipped" (frames already complete), "frames", "problems" (one line
+    each), "mean_abs_v" (over the stereo pairs computed now, None if none), "warning"}.
+    """
+    if batch_size < 1:
+        raise ShapeError(f"batch size must be at least 1, got {batch_size}")
+    for job in jobs:
+        _open_outputs(job)
+    runner = FlowRunner(model, size, resize_method)
+    totals = {"abs_v": 0.0, "pixels": 0}
+    problems = [p for job in jobs for p in job.problems]
+    tasks = [t for job in jobs for t in job.frames]
+    todo = [t for t in tasks if not t.done()]
+    with tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="frame", desc="predict",
+              disable=not progress) as bar:
+        for start in range(0, len(todo), batch_size):
+            batch = todo[start:start + batch_size]
+            _run_batch(runner, batch, totals, problems)
+            bar.update(len(batch))
+    mean_v = totals["abs_v"] / totals["pixels"] if totals["pixels"] else None
+    return {"written": sum(t.done() for t in todo), "skipped": len(tasks) - len(todo), "frames": len(tasks),
+            "problems": problems, "mean_abs_v": mean_v,
+            "warning": rectification_warning(mean_v) if mean_v is not None else None}
