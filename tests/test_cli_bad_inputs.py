@@ -271,6 +271,31 @@ def case_proxies_missing_teacher(env, tmp):
                 [missing], new=[out])
 
 
+# Output paths the kernel refuses (procfs, sysfs) whatever the permissions say, so even root
+# meets the OSError: one line and exit 2, like every other bad --out.
+UNWRITABLE_OUTPUTS = ("/proc/flow2stereo_out", "/sys/kernel/flow2stereo_out")
+
+
+def _predict_unwritable(out, folder=False):
+    def make(env, tmp):
+        if folder:  # a stereo sequence of two frames
+            for side, key in (("left", "good"), ("right", "good2")):
+                for t in (0, 1):
+                    write_bytes(os.path.join(tmp, "video", side, f"{t}.png"), open(env[key], "rb").read())
+            inputs = [os.path.join(tmp, "video")]
+        else:
+            inputs = [env["good"], env["good2"]]
+        return Case(["predict", *inputs, "--checkpoint", env["model"], "--out", out], [out], new=[out])
+    return make
+
+
+def _make_synthetic_unwritable(out):
+    def make(env, tmp):
+        return Case(["make-synthetic", out, "--scenes", "1", "--size", "32x64", "--difficulty", "easy",
+                     "--correspondences", "none", "--workers", "1", "--quiet"], [out], new=[out])
+    return make
+
+
 def _make_synthetic(into):
     def make(env, tmp):
         out = os.path.join(tmp, "data")
@@ -376,6 +401,11 @@ CASES = [
     pytest.param(case_train_missing_data_root, id="train-missing-data-root"),
     # outputs in the way
     pytest.param(case_predict_out_is_a_file, id="predict-out-is-a-file"),
+    *[pytest.param(_predict_unwritable(p), id=f"predict-out-{p.split('/')[1]}") for p in UNWRITABLE_OUTPUTS],
+    *[pytest.param(_predict_unwritable(p, folder=True), id=f"predict-sequence-out-{p.split('/')[1]}")
+      for p in UNWRITABLE_OUTPUTS],
+    *[pytest.param(_make_synthetic_unwritable(p), id=f"make-synthetic-out-{p.split('/')[1]}")
+      for p in UNWRITABLE_OUTPUTS],
     pytest.param(case_export_out_is_a_file, id="export-out-is-a-file"),
     pytest.param(case_train_out_is_a_file, id="train-out-is-a-file"),
     pytest.param(case_eval_out_is_a_file, id="eval-out-is-a-file"),

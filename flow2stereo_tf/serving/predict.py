@@ -107,8 +107,8 @@ def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
         single = False
     else:
         raise ShapeError(f"{name} must be [H,W,3] or [B,H,W,3], got shape {arr.shape}")
-    if arr.shape[-1] != 3:
-        raise ShapeError(f"{name} must have 3 channels (RGB), got shape {arr.shape}")
+    if arr.shape[-1] != 3:  # the shape as given, not as batched here
+        raise ShapeError(f"{name} must have 3 channels (RGB), got shape {given}")
     if min(arr.shape[:3]) < 1:
         raise ShapeError(f"{name} is empty (shape {given}): batch, height and width must all "
                          "be at least 1")
@@ -130,7 +130,7 @@ def _pair(image1, image2, names=("image1", "image2")):
     a, single_a = _as_batch(image1, names[0])
     b, single_b = _as_batch(image2, names[1])
     if a.shape[:3] != b.shape[:3] or single_a != single_b:
-        raise ShapeError(f"{names[0]} {a.shape} and {names[1]} {b.shape} differ in size")
+        raise ShapeError(f"{names[0]} {np.shape(image1)} and {names[1]} {np.shape(image2)} differ in size")
     if a.dtype != b.dtype:  # one uint8, one float: bring both to float in [0, 1]
         a = a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a
         b = b.astype(np.float32) / 255.0 if b.dtype == np.uint8 else b

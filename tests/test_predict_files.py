@@ -1,0 +1,217 @@
+"""``flow2stereo predict`` on files and stereo sequences (serving/predict_files.py).
+
+Most tests run a stand-in network whose flow is known in closed form from its two inputs, so every
+written file has an exact expected value: u = 255 (mean(I2) - mean(I1)), v = 255 mean(I1) / 10.
+Frames are flat grey levels chosen so that each (frame, pair) gives a different flow.  One test
+runs the real network through the command line against ``predict_flow``.
+"""
+import os
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from flow2stereo_tf.data.io import read_disp_png, read_flo, read_flow_png
+from flow2stereo_tf.errors import DataError, ShapeError
+from flow2stereo_tf.serving import predict_files
+from flow2stereo_tf.serving.predict import predict_flow
+
+H, W = 64, 128  # a multiple of 64: the flow is not rescaled on the way back
+
+
+class KnownFlow:
+    """A stand-in for PWCFlow: {"full_res": [B, H, W, 2]} with u, v from the inputs' mean levels."""
+
+    def __init__(self, vertical=True):
+        self.vertical = vertical
+
+    def __call__(self, inputs, training=False):
+        first, second = inputs
+        level = lambda x: tf.reduce_mean(x, axis=[1, 2, 3], keepdims=True) * 255.0  # noqa: E731
+        ones = tf.ones_like(first[..., :1])
+        u = (level(second) - level(first)) * ones
+        v = (level(first) / 10.0 if self.vertical else 0.0) * ones
+        return {"full_res": tf.concat([u, v], axis=-1)}
+
+
+def left_level(t):
+    return 20 + 10 * t
+
+
+def right_level(t):
+    return left_level(t) - 4 - t  # disparity 4 + t
+
+
+def write_sequence(folder, frames=5, ext=".png"):
+    for t in range(frames):
+        for side, level in (("left", left_level(t)), ("right", right_level(t))):
+            os.makedirs(os.path.join(folder, side), exist_ok=True)
+            cv2.imwrite(os.path.join(folder, side, f"{t:06d}{ext}"), np.full((H, W, 3), level, np.uint8))
+    return folder
+
+
+def run_sequences(inputs, out, model=None, **kw):
+    jobs = predict_files.prepare_sequences(inputs, out)
+    return predict_files.predict_sequences(model or KnownFlow(), jobs, progress=False, **kw)
+
+
+def test_every_frame_gets_its_flow_to_the_next_left_frame_and_its_disparity(tmp_path):
+    seq = write_sequence(str(tmp_path / "video"))
+    out = str(tmp_path / "out")
+    result = run_sequences([seq], out, batch_size=3)  # 5 frames: a batch of 3, then 2
+    assert (result["written"], result["skipped"], result["frames"]) == (5, 0, 5)
+    for t in range(5):
+        stem = f"{t:06d}"
+        disp, valid = read_disp_png(os.path.join(out, "disparity", stem + ".png"))
+        assert valid.all() and np.allclose(disp, 4 + t, atol=1 / 256)
+        assert os.path.isfile(os.path.join(out, "disparity_color", stem + ".png"))
+        flo = os.path.join(out, "flow", stem + ".flo")
+        if t == 4:  # the last frame has no t+1
+            assert not os.path.exists(flo)
+            continue
+        expected = np.array([left_level(t + 1) - left_level(t), left_level(t) / 10.0], np.float32)
+        np.testing.assert_allclose(read_flo(flo), np.broadcast_to(expected, (H, W, 2)), atol=1e-3)
+        np.testing.assert_allclose(read_flow_png(os.path.join(out, "flow", stem + ".png"))[0],
+                                   np.broadcast_to(expected, (H, W, 2)), atol=1 / 64)
+        assert os.path.isfile(os.path.join(out, "flow_color", stem + ".png"))
+    # mean |v| of the left -> right flows: mean of left_level(t) / 10 over the 5 frames
+    assert result["mean_abs_v"] == pytest.approx(np.mean([left_level(t) / 10 for t in range(5)]), rel=1e-5)
+    assert "unrectified" in result["warning"]
+
+
+def test_a_rectified_input_gets_no_warning_and_left_right_folders_work_as_well(tmp_path):
+    seq = write_sequence(str(tmp_path / "video"), frames=3, ext=".jpg")
+    out = str(tmp_path / "out")
+    result = run_sequences([os.path.join(seq, "left"), os.path.join(seq, "right")], out,
+                           model=KnownFlow(vertical=False))
+    assert result["mean_abs_v"] == 0.0 and result["warning"] is None
+    assert sorted(os.listdir(os.path.join(out, "disparity"))) == ["000000.png", "000001.png", "000002.png"]
+
+
+def test_several_sequences_go_to_their_own_folders(tmp_path):
+    write_sequence(str(tmp_path / "in" / "a"), frames=2)
+    write_sequence(str(tmp_path / "in" / "b"), frames=3)
+    out = str(tmp_path / "out")
+    result = run_sequences([str(tmp_path / "in")], out)
+    assert result["frames"] == 5
+    assert sorted(os.listdir(os.path.join(out, "a", "flow"))) == ["000000.flo", "000000.png"]
+    assert len(os.listdir(os.path.join(out, "b", "disparity"))) == 3
+
+
+def test_a_second_run_skips_complete_frames_and_redoes_only_what_is_missing(tmp_path):
+    seq = write_sequence(str(tmp_path / "video"))
+    out = str(tmp_path / "out")
+    run_sequences([seq], out)
+    os.remove(os.path.join(out, "disparity_color", "000002.png"))
+    kept = os.path.join(out, "flow", "000001.flo")
+    before = os.stat(kept).st_mtime_ns
+    result = run_sequences([seq], out)
+    assert (result["written"], result["skipped"]) == (1, 4)
+    assert os.path.isfile(os.path.join(out, "disparity_color", "000002.png"))
+    assert os.stat(kept).st_mtime_ns == before
+
+
+def test_a_killed_write_leaves_no_file_and_its_temporary_is_removed_by_the_next_run(tmp_path, monkeypatch):
+    seq = write_sequence(str(tmp_path / "video"), frames=3)
+    out = str(tmp_path / "out")
+
+    def dies_half_way(path, flow):
+        with open(path, "wb") as f:
+            f.write(b"PIEH")  # a few bytes, then the process "dies"
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(predict_files, "write_flo", dies_half_way)
+    with pytest.raises(KeyboardInterrupt):
+        run_sequences([seq], out)
+    assert os.listdir(os.path.join(out, "flow")) == []  # neither a half file nor its temporary
+    monkeypatch.undo()
+    # what a SIGKILL leaves: a temporary of a process that no longer runs
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    stale = os.path.join(out, "flow", f".000000.flo.tmp-{dead}.flo")
+    with open(stale, "wb") as f:
+        f.write(b"PIEH")
+    result = run_sequences([seq], out)
+    assert result["written"] == 3 and not os.path.exists(stale)
+    assert read_flo(os.path.join(out, "flow", "000000.flo")).shape == (H, W, 2)
+
+
+def test_missing_and_unreadable_frames_are_reported_and_the_rest_is_written(tmp_path):
+    seq = write_sequence(str(tmp_path / "video"), frames=4)
+    os.remove(os.path.join(seq, "right", "000001.png"))
+    with open(os.path.join(seq, "left", "000003.png"), "wb") as f:
+        f.write(b"not an image")
+    out = str(tmp_path / "out")
+    result = run_sequences([seq], out)
+    assert any("000001" in p for p in result["problems"]) and any("000003" in p for p in result["problems"])
+    assert sorted(os.listdir(os.path.join(out, "disparity"))) == ["000000.png", "000002.png"]
+    # frame 2's flow needs left 3, which is unreadable; frame 1 has a flow but no disparity
+    assert sorted(os.listdir(os.path.join(out, "flow"))) == ["000000.flo", "000000.png", "000001.flo",
+                                                             "000001.png"]
+
+
+def test_bad_sequence_inputs_are_one_clear_error(tmp_path):
+    with pytest.raises(DataError, match="no stereo frames under"):
+        predict_files.prepare_sequences([str(tmp_path)], str(tmp_path / "out"))
+    with pytest.raises(DataError, match="is not a folder"):
+        predict_files.prepare_sequences([str(tmp_path), str(tmp_path / "x.png")], str(tmp_path / "out"))
+    assert not os.path.exists(tmp_path / "out")
+    jobs = predict_files.prepare_sequences([write_sequence(str(tmp_path / "v"), frames=2)], "/proc/x")
+    with pytest.raises(DataError, match="cannot create the output folder /proc/x"):
+        predict_files.predict_sequences(KnownFlow(), jobs, progress=False)
+
+
+def test_an_h_w_1_image_is_reported_with_the_shape_the_user_gave():
+    grey = np.zeros((8, 16, 1), np.uint8)
+    with pytest.raises(ShapeError, match=r"got shape \(8, 16, 1\)$"):
+        predict_flow(None, grey, grey)  # refused before the model is used
+    with pytest.raises(ShapeError, match=r"image1 \(8, 16, 3\) and image2 \(8, 32, 3\) differ"):
+        predict_flow(None, np.zeros((8, 16, 3), np.uint8), np.zeros((8, 32, 3), np.uint8))
+
+
+# ------------------------------------------------------------------ the command, with the real network
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.networks.model_io import build_model, save_model
+
+    model = build_model(Config())
+    model([tf.zeros([1, H, W, 3]), tf.zeros([1, H, W, 3])])
+    return save_model(model, Config(), str(tmp_path_factory.mktemp("model") / "model"))
+
+
+def textured(seed):
+    return cv2.GaussianBlur(np.random.default_rng(seed).integers(0, 256, (H, W, 3), dtype=np.uint8), (0, 0), 2)
+
+
+def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, tmp_path, capsys):
+    from flow2stereo_tf.cli import main
+    from flow2stereo_tf.networks.model_io import load_model
+
+    seq = tmp_path / "video"
+    frames = {(side, t): textured(10 * t + (side == "right")) for side in ("left", "right") for t in range(3)}
+    for (side, t), image in frames.items():
+        os.makedirs(seq / side, exist_ok=True)
+        cv2.imwrite(str(seq / side / f"{t}.png"), image[..., ::-1])
+    out = str(tmp_path / "out")
+    assert main(["predict", str(seq), "--checkpoint", model_dir, "--out", out, "--no-progress",
+                 "--precision", "float32", "--batch-size", "2"]) == 0
+    assert "rectification check: mean |v|" in capsys.readouterr().out
+    model = load_model(model_dir, precision="float32")
+    for t in range(2):
+        expected = predict_flow(model, frames[("left", t)], frames[("left", t + 1)])
+        np.testing.assert_allclose(read_flo(os.path.join(out, "flow", f"{t}.flo")), expected, atol=1e-3)
+    stereo = predict_flow(model, frames[("left", 1)], frames[("right", 1)])
+    disp, valid = read_disp_png(os.path.join(out, "disparity", "1.png"))
+    np.testing.assert_allclose(disp[valid], -stereo[..., 0][valid], atol=1 / 256 + 1e-3)
+    # the pair form writes today's file names
+    pair_out = str(tmp_path / "pair")
+    assert main(["predict", str(seq / "left" / "0.png"), str(seq / "right" / "0.png"), "--checkpoint",
+                 model_dir, "--out", pair_out, "--stereo", "--precision", "float32"]) == 0
+    assert sorted(os.listdir(pair_out)) == ["disparity.png", "disparity_color.png", "flow.flo", "flow.png",
+                                            "flow_color.png"]
+    np.testing.assert_allclose(read_flo(os.path.join(pair_out, "flow.flo")),
+                               predict_flow(model, frames[("left", 0)], frames[("right", 0)]), atol=1e-3)
