@@ -19,7 +19,7 @@ from flow2stereo_tf.errors import Flow2StereoError
 # (command, module that implements it, one-line help)
 _COMMANDS = [
     ("make-synthetic", "flow2stereo_tf.cli.make_synthetic",
-     "render the synthetic stereo-video world in the KITTI 2015 layout"),
+     "render the synthetic stereo-video world (KITTI 2015 layout, or left/ and right/ folders)"),
     ("train", "flow2stereo_tf.cli.train",
      "train the teacher (stage 1) or the student (stage 2) from an INI config"),
     ("generate-proxies", "flow2stereo_tf.cli.proxies",
@@ -27,7 +27,7 @@ _COMMANDS = [
     ("eval", "flow2stereo_tf.cli.evaluate",
      "evaluate a checkpoint on KITTI 2012/2015 or the synthetic world and write tables"),
     ("predict", "flow2stereo_tf.cli.predict",
-     "estimate flow (and disparity for a stereo pair) for two images"),
+     "estimate flow (and disparity) for two images or for every frame of stereo sequences"),
     ("export", "flow2stereo_tf.cli.export",
      "export a checkpoint as a TF SavedModel (or ONNX)"),
     ("convert-tf1", "flow2stereo_tf.cli.convert_tf1",
