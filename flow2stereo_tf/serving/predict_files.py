@@ -41,7 +41,7 @@ from flow2stereo_tf.data.stereo_folders import (
     sequence_frames,
 )
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.serving.predict import infer_flow
+from flow2stereo_tf.serving.predict import predict_flow
 from flow2stereo_tf.views import disparity_from_flow
 from flow2stereo_tf.visualize import disparity_to_color, flow_to_color, write_png
 
@@ -117,15 +117,18 @@ def rectification_warning(mean_abs_v: float) -> Optional[str]:
 
 
 class FlowRunner:
-    """``infer_flow`` of one model at one inference size, traced once per input size."""
+    """``predict_flow`` of one model at one inference size.
+
+    Eager, as ``predict_flow`` and the evaluation run: a traced graph would differ from them by
+    up to ~1e-3 px (other kernel fusions), and a frame must get the numbers of the pair form.
+    """
 
     def __init__(self, model, size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear"):
-        self._infer = tf.function(lambda a, b: infer_flow(model, a, b, size, resize_method),
-                                  reduce_retracing=True)
+        self.model, self.size, self.resize_method = model, size, resize_method
 
     def __call__(self, first: np.ndarray, second: np.ndarray) -> np.ndarray:
         """uint8 [B, H, W, 3] x2 -> float32 [B, H, W, 2]."""
-        return self._infer(tf.constant(first), tf.constant(second)).numpy()
+        return predict_flow(self.model, first, second, size=self.size, resize_method=self.resize_method)
 
 
 def disparity_of(flow_l2r: np.ndarray) -> np.ndarray:
