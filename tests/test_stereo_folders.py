@@ -59,6 +59,8 @@ def test_several_sequences_at_any_depth_never_pair_across_sequences(tmp_path):
     make_sequence(str(tmp_path / "drive_2"), ["0.jpg", "1.jpg", "2.jpg"], quality=95)
     make_sequence(str(tmp_path / "city" / "drive_10"), ["0.png", "1.png"])
     (tmp_path / "notes").mkdir()  # a folder without left/ and right/ is not a sequence
+    os.symlink(tmp_path, tmp_path / "notes" / "loop")  # a link back up the tree is not followed twice
+    (tmp_path / "drive_2" / "left" / "._0.jpg").write_bytes(b"macOS metadata, not a frame")
     samples = find_folder_samples(str(tmp_path))
     assert [s.name for s in samples] == ["city_drive_10_0", "drive_2_0", "drive_2_1"]
     assert samples.report.sequences == [os.path.join("city", "drive_10"), "drive_2"]

@@ -7,7 +7,7 @@ several sequence folders (at any depth) that each hold them::
     ROOT/drive_1/left/...  ROOT/drive_1/right/...  ROOT/drive_2/...   several
 
 A frame is a file name present in both ``left/`` and ``right/`` (PNG or JPEG, 8 bits, any
-size).  Frames follow each other in sorted name order, numbers compared as numbers
+size; hidden names, starting with ".", are ignored).  Frames follow each other in sorted name order, numbers compared as numbers
 (``f2.png`` before ``f10.png``); the sample of frames (t, t+1) is (I1, I2, I3, I4) = (left t,
 right t, left t+1, right t+1), as in views.VIEWS.  A frame missing on one side, a file that
 is not a complete PNG / JPEG, and a size change between two frames (or between the left and
@@ -57,8 +57,13 @@ def find_sequences(root: str) -> List[Tuple[str, str]]:
         raise DataError(f"dataset root not found: {root}")
     if is_sequence(root):
         return [(os.path.basename(os.path.abspath(root)), root)]
-    found = []
+    found, visited = [], set()
     for dirpath, dirnames, _ in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        if real in visited:  # a link back up the tree
+            dirnames[:] = []
+            continue
+        visited.add(real)
         if is_sequence(dirpath):
             found.append((os.path.relpath(dirpath, root), dirpath))
             dirnames[:] = []  # left/ and right/ hold frames, not sequences
@@ -89,7 +94,8 @@ def sequence_frames(left_dir: str, right_dir: str) -> List[StereoFrame]:
     names = {}
     for side, folder in ((LEFT, left_dir), (RIGHT, right_dir)):
         for name in os.listdir(folder):
-            if is_image_file(name) and os.path.isfile(os.path.join(folder, name)):
+            # hidden files (macOS "._*" companions, temporaries) are not frames
+            if is_image_file(name) and not name.startswith(".") and os.path.isfile(os.path.join(folder, name)):
                 names.setdefault(name, {})[side] = os.path.join(folder, name)
     return [StereoFrame(n, names[n].get(LEFT), names[n].get(RIGHT)) for n in sorted(names, key=natural_key)]
 
