@@ -207,6 +207,10 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
     stereo = predict_flow(model, frames[("left", 1)], frames[("right", 1)])
     disp, valid = read_disp_png(os.path.join(out, "disparity", "1.png"))
     np.testing.assert_allclose(disp[valid], -stereo[..., 0][valid], atol=1 / 256 + 1e-3)
+    # a finished run needs no model: a missing checkpoint is not even looked at
+    capsys.readouterr()
+    assert main(["predict", str(seq), "--checkpoint", str(tmp_path / "nowhere"), "--out", out]) == 0
+    assert "all 3 frame(s) already complete" in capsys.readouterr().out
     # the pair form writes today's file names
     pair_out = str(tmp_path / "pair")
     assert main(["predict", str(seq / "left" / "0.png"), str(seq / "right" / "0.png"), "--checkpoint",

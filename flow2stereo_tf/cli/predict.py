@@ -102,6 +102,10 @@ def run(args) -> int:
         if args.image2 is None:
             raise ConfigError(f"{args.image1} is not a folder: give two images, or a folder of stereo frames")
         job = predict_files.prepare_pair(args.image1, args.image2, args.out, args.stereo)
+    if folders and not predict_files.frames_to_do(job):
+        frames = sum(len(j.frames) for j in job)
+        print(f"predict: all {frames} frame(s) already complete in {args.out}")
+        return 0
     from flow2stereo_tf.networks.model_io import load_model
     model = load_model(args.checkpoint, precision=args.precision)
     if folders:

@@ -253,6 +253,11 @@ def prepare_sequences(inputs: Sequence[str], out_dir: str) -> List[SequenceJob]:
     return jobs
 
 
+def frames_to_do(jobs: Sequence[SequenceJob]) -> int:
+    """How many frames of ``jobs`` still lack a file (0: a finished run; no model needed)."""
+    return sum(not t.done() for job in jobs for t in job.frames)
+
+
 def _open_outputs(job: SequenceJob) -> None:
     for kind in sorted({_SEQUENCE_FILES[k][0] for t in job.frames for k in t.paths}):
         _make_dirs(os.path.join(job.out_dir, kind))
