@@ -339,6 +339,25 @@ def test_cli_make_synthetic(tmp_path, capsys):
     assert "speed" in capsys.readouterr().err
 
 
+def test_cli_make_synthetic_folders_layout_and_overwrite_between_layouts(tmp_path):
+    from flow2stereo_tf.cli import main
+    out = str(tmp_path / "w")
+    args = ["make-synthetic", out, "--scenes", "1", "--size", "24x48", "--difficulty", "easy",
+            "--correspondences", "none", "--workers", "1", "--quiet"]
+    assert main([*args, "--layout", "folders"]) == 0
+    assert json.load(open(os.path.join(out, "world.json")))["layout"] == "folders"
+    assert sorted(os.listdir(out)) == ["correspondences", "data_scene_flow", "sequences", "world.json"]
+    assert sorted(os.listdir(os.path.join(out, "sequences"))) == ["000000_00-08", "000000_13-20"]
+    for seq, frames in (("000000_00-08", range(0, 9)), ("000000_13-20", range(13, 21))):
+        for side in ("left", "right"):
+            assert sorted(os.listdir(os.path.join(out, "sequences", seq, side))) == [f"{t:02d}.png" for t in frames]
+    # --overwrite replaces a folders world by a KITTI one without leaving the old layout behind
+    assert main([*args, "--overwrite"]) == 0
+    assert "sequences" not in os.listdir(out) and "data_scene_flow_multiview" in os.listdir(out)
+    with pytest.raises(ConfigError, match="layout"):
+        S.render_world(str(tmp_path / "x"), scenes=1, size=(24, 48), layout="flat")
+
+
 def test_statistics_tool(world):
     root, info = world
     st = info["statistics"]
