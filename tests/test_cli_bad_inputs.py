@@ -176,21 +176,21 @@ def case_train_truncated_training_png(env, tmp):
 def case_predict_missing_image(env, tmp):
     missing, out = os.path.join(tmp, "missing.png"), os.path.join(tmp, "pred")
     return Case(["predict", env["good"], missing, "--checkpoint", env["model"], "--out", out],
-                [missing], new=[out], forbid=["flow2stereo_tf:load_model"])
+                [missing], new=[out], forbid=["flow2stereo_tf.networks.model_io:load_model"])
 
 
 def _predict_image(key):
     def make(env, tmp):
         out = os.path.join(tmp, "pred")
         return Case(["predict", env["good"], env[key], "--checkpoint", env["model"], "--out", out],
-                    [env[key]], new=[out], kept=[env[key]], forbid=["flow2stereo_tf:load_model"])
+                    [env[key]], new=[out], kept=[env[key]], forbid=["flow2stereo_tf.networks.model_io:load_model"])
     return make
 
 
 def case_predict_different_sizes(env, tmp):
     out = os.path.join(tmp, "pred")
     return Case(["predict", env["good"], env["wide"], "--checkpoint", env["model"], "--out", out],
-                [env["good"], env["wide"]], new=[out], forbid=["flow2stereo_tf:load_model"])
+                [env["good"], env["wide"]], new=[out], forbid=["flow2stereo_tf.networks.model_io:load_model"])
 
 
 def _predict_size(*flags, names=("--height",)):
@@ -198,14 +198,14 @@ def _predict_size(*flags, names=("--height",)):
         out = os.path.join(tmp, "pred")
         return Case(["predict", env["good"], env["good2"], "--checkpoint", env["model"],
                      "--out", out, *flags], list(names), new=[out],
-                    forbid=["flow2stereo_tf:load_model"])
+                    forbid=["flow2stereo_tf.networks.model_io:load_model"])
     return make
 
 
 def case_predict_out_is_a_file(env, tmp):
     out = write_bytes(os.path.join(tmp, "results.txt"), b"my notes\n")
     return Case(["predict", env["good"], env["good2"], "--checkpoint", env["model"], "--out", out],
-                [out], kept=[out], forbid=["flow2stereo_tf:load_model", "flow2stereo_tf:predict_flow"])
+                [out], kept=[out], forbid=["flow2stereo_tf.networks.model_io:load_model", "flow2stereo_tf.serving.predict_files:predict_pair_files"])
 
 
 def _predict_damaged(env, tmp):
@@ -269,6 +269,31 @@ def case_proxies_missing_teacher(env, tmp):
     return Case(["generate-proxies", "--checkpoint", missing, "--config", TINY_INI,
                  "--set", f"data.root={env['world']}", "--out", out, "--no-progress"],
                 [missing], new=[out])
+
+
+# Output paths the kernel refuses (procfs, sysfs) whatever the permissions say, so even root
+# meets the OSError: one line and exit 2, like every other bad --out.
+UNWRITABLE_OUTPUTS = ("/proc/flow2stereo_out", "/sys/kernel/flow2stereo_out")
+
+
+def _predict_unwritable(out, folder=False):
+    def make(env, tmp):
+        if folder:  # a stereo sequence of two frames
+            for side, key in (("left", "good"), ("right", "good2")):
+                for t in (0, 1):
+                    write_bytes(os.path.join(tmp, "video", side, f"{t}.png"), open(env[key], "rb").read())
+            inputs = [os.path.join(tmp, "video")]
+        else:
+            inputs = [env["good"], env["good2"]]
+        return Case(["predict", *inputs, "--checkpoint", env["model"], "--out", out], [out], new=[out])
+    return make
+
+
+def _make_synthetic_unwritable(out):
+    def make(env, tmp):
+        return Case(["make-synthetic", out, "--scenes", "1", "--size", "32x64", "--difficulty", "easy",
+                     "--correspondences", "none", "--workers", "1", "--quiet"], [out], new=[out])
+    return make
 
 
 def _make_synthetic(into):
@@ -376,6 +401,11 @@ CASES = [
     pytest.param(case_train_missing_data_root, id="train-missing-data-root"),
     # outputs in the way
     pytest.param(case_predict_out_is_a_file, id="predict-out-is-a-file"),
+    *[pytest.param(_predict_unwritable(p), id=f"predict-out-{p.split('/')[1]}") for p in UNWRITABLE_OUTPUTS],
+    *[pytest.param(_predict_unwritable(p, folder=True), id=f"predict-sequence-out-{p.split('/')[1]}")
+      for p in UNWRITABLE_OUTPUTS],
+    *[pytest.param(_make_synthetic_unwritable(p), id=f"make-synthetic-out-{p.split('/')[1]}")
+      for p in UNWRITABLE_OUTPUTS],
     pytest.param(case_export_out_is_a_file, id="export-out-is-a-file"),
     pytest.param(case_train_out_is_a_file, id="train-out-is-a-file"),
     pytest.param(case_eval_out_is_a_file, id="eval-out-is-a-file"),
