@@ -152,3 +152,54 @@ def test_recomputed_photometric_loss_has_the_same_value_and_gradients(kind):
         assert abs(plain - recomputed) <= 1e-6 * abs(plain)
         assert np.abs(g_plain).max() > 0
         np.testing.assert_allclose(g_rec, g_plain, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("stage", [1, 2])
+def test_both_stages_objectives_honour_loss_recompute(stage, monkeypatch):
+    """``[loss] recompute = photometric`` sends L_p of either stage's objective through the
+    recomputed groups (one per reference view), ``none`` does not, and the value is the same."""
+    from flow2stereo_tf.losses import photometric
+    from flow2stereo_tf.losses.student import student_loss
+    from flow2stereo_tf.losses.teacher import teacher_loss
+    from flow2stereo_tf.views import PAIRS
+    calls = []
+    real = photometric._recomputed_terms
+
+    def spy(views, flows, *args):
+        calls.append(sorted({i for i, _ in flows}))
+        return real(views, flows, *args)
+
+    monkeypatch.setattr(photometric, "_recomputed_terms", spy)
+    rng = np.random.default_rng(4)
+    images = {v: tf.constant(rng.random((1, 16, 24, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
+    flows = {p: tf.constant(rng.normal(0, 2, (1, 16, 24, 2)).astype(np.float32)) for p in PAIRS}
+    masks = {p: tf.constant((rng.random((1, 16, 24, 1)) > 0.3).astype(np.float32)) for p in PAIRS}
+    values = {}
+    for setting in ("none", "photometric"):
+        calls.clear()
+        config = Config().override({"loss.recompute": setting, "train.stage": stage})
+        if stage == 1:
+            terms = teacher_loss(images, flows, masks, config)
+        else:
+            terms = student_loss(flows, flows, masks, config, student_masks=masks, images=images,
+                                 photometric_weight=1.0)
+        values[setting] = float(terms["photometric"])
+        assert calls == ([[1, 2, 3, 4]] if setting == "photometric" else [])
+    assert values["photometric"] == pytest.approx(values["none"], rel=1e-6)
+
+
+@pytest.mark.parametrize("text, value", [("true", "photometric"), ("yes", "photometric"),
+                                         ("false", "none"), ("0", "none"),
+                                         ("photometric", "photometric"), ("none", "none")])
+def test_loss_recompute_reads_the_old_boolean_values(text, value):
+    """``[loss] recompute`` names what it recomputes, like ``[model] recompute``; the boolean
+    values of older config files still read, and anything else is a clear config error."""
+    config = Config.from_string(f"[loss]\nrecompute = {text}\n")
+    assert config.loss.recompute == value
+    assert Config.from_string(config.to_string()).loss.recompute == value
+    assert Config().override({"loss.recompute": value == "photometric"}).loss.recompute == value
+
+
+def test_loss_recompute_rejects_other_values():
+    with pytest.raises(ConfigError, match=r"recompute = 'all' is not one of \['none', 'photometric'\]"):
+        Config.from_string("[loss]\nrecompute = all\n")

@@ -10,7 +10,8 @@ from flow2stereo_tf import views
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.training import proxies
 from flow2stereo_tf.training.tasks import make_task
-from flow2stereo_tf.training.tasks.student import StudentTask, student_loss, v1_mask
+from flow2stereo_tf.losses.student import student_loss, v1_mask
+from flow2stereo_tf.training.tasks.student import StudentTask
 from flow2stereo_tf.views import PAIRS
 
 PSI0 = 0.01 ** 0.4

@@ -56,6 +56,7 @@ _CHOICES = {
     ("model", "recompute"): ("none", "estimators", "all"),
     ("data", "dataset"): ("synthetic", "kitti"),
     ("loss", "photometric"): ("census", "abs_robust"),
+    ("loss", "recompute"): ("none", "photometric"),
     ("loss", "geometric_reduction"): ("sum", "mean"),
     ("loss", "geometric_masks"): ("confident", "in_frame"),
     ("train", "stage"): (1, 2),
@@ -218,6 +219,8 @@ class Config:
             typ = types[key]
             if (section, key) in _TRISTATE:
                 value = _tristate(value)
+            if (section, key) in _FORMER_BOOLEANS:
+                value = _former_boolean(section, key, value)
             if isinstance(value, str):
                 value = _parse_value(section, key, typ, value)
             elif typ is float and isinstance(value, int) and not isinstance(value, bool):
@@ -257,6 +260,20 @@ def _tristate(value: Any) -> Any:
         return _format(value)
     low = value.strip().lower() if isinstance(value, str) else value
     return "true" if low in _TRUE else "false" if low in _FALSE else low
+
+
+# Keys that were booleans and now name what they switch on; the old values still read
+# (true -> the one thing they switched on, false -> "none"), so saved configs keep working.
+_FORMER_BOOLEANS = {("loss", "recompute"): "photometric"}
+
+
+def _former_boolean(section: str, key: str, value: Any) -> Any:
+    low = value.strip().lower() if isinstance(value, str) else value
+    if low is True or low in _TRUE:
+        return _FORMER_BOOLEANS[(section, key)]
+    if low is False or low in _FALSE:
+        return "none"
+    return value
 
 
 def _format(value: Any) -> str:

@@ -77,10 +77,12 @@ class LossConfig:
     robust_epsilon: float = 0.01
     robust_q: float = 0.4
     census_max_distance: int = 3
-    # Recompute the census maps of L_p in the backward pass instead of keeping them (one
-    # group of 3 pairs per reference view): the same loss and gradients, less memory, more
-    # time (docs/performance.md).
-    recompute: bool = False
+    # What the loss recomputes in the backward pass instead of keeping (like [model]
+    # recompute): "none", or "photometric" (the warps and census maps of L_p, one group of
+    # 3 pairs per reference view): the same loss and gradients, less memory, more time
+    # (docs/performance.md).  Both stages honour it.  The old boolean values still read:
+    # true = "photometric", false = "none".
+    recompute: str = "none"
     # Stage 2 only: weight of the self-supervision loss L_s.
     weight_self_supervision: float = 1.0
 

@@ -1,4 +1,4 @@
-"""Forward-backward confidence maps M_i->j (paper Eq. 1, TF1 ``occlusion``) for all 12 pairs."""
+"""Forward-backward confidence maps M_i->j (paper Sec. 4.2, TF1 ``occlusion``) for all 12 pairs."""
 from __future__ import annotations
 
 from typing import Dict
@@ -33,6 +33,18 @@ def confidence_masks(flows: Flows, alpha1: float = 0.01, alpha2: float = 0.5
         masks[(i, j)] = 1.0 - occ_ij
         masks[(j, i)] = 1.0 - occ_ji
     return masks
+
+
+def stopped_confidence_masks(flows: Flows, alpha1: float = 0.01, alpha2: float = 0.5
+                             ) -> Dict[Pair, tf.Tensor]:
+    """:func:`confidence_masks` of ``flows`` with the gradient stopped on both sides.
+
+    The masks are thresholds (no useful gradient); stopping the flows' gradient before the
+    check also keeps the fb warps out of the backward pass.  Both stages' losses (the
+    teacher's masks, the student's own masks) and the teacher's targets use this.
+    """
+    masks = confidence_masks({p: tf.stop_gradient(f) for p, f in flows.items()}, alpha1, alpha2)
+    return {p: tf.stop_gradient(m) for p, m in masks.items()}
 
 
 def in_frame_masks(flows: Flows) -> Dict[Pair, tf.Tensor]:

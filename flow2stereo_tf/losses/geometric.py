@@ -1,4 +1,4 @@
-"""The geometric constraint losses of stage 1: quadrilateral L_q (Eq. 5-7) and triangle L_t (Eq. 8-9)."""
+"""The geometric constraint losses of stage 1: quadrilateral L_q (Eq. 13-14) and triangle L_t (Eq. 15-16)."""
 from __future__ import annotations
 
 from typing import Dict, Iterable, Mapping, Tuple

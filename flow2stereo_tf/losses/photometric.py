@@ -1,4 +1,4 @@
-"""The census photometric loss L_p over the 12 directed maps (paper Eq. 3, DDFlow's census loss)."""
+"""The census photometric loss L_p over the 12 directed maps (paper Eq. 12, DDFlow's census loss)."""
 from __future__ import annotations
 
 from typing import Dict, Mapping, Optional, Sequence

@@ -1,4 +1,4 @@
-"""The robust penalty psi of the paper (Eq. 2) and the masked robust mean every loss term uses."""
+"""The robust penalty psi of the paper (Sec. 4.3, after Eq. 12) and the masked robust mean every loss term uses."""
 from __future__ import annotations
 
 from typing import Optional

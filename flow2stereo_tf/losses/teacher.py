@@ -1,4 +1,4 @@
-"""The stage-1 objective: L_p + lambda_q L_q + lambda_t L_t (paper Sec. 4.3, an unnumbered equation)."""
+"""The stage-1 objective: L = L_p + lambda_1 L_q + lambda_2 L_t (paper Sec. 4.3, unnumbered)."""
 from __future__ import annotations
 
 from typing import Dict, Optional
@@ -6,14 +6,10 @@ from typing import Dict, Optional
 import tensorflow as tf
 
 from flow2stereo_tf.config import LossConfig
-from flow2stereo_tf.losses.confidence import confidence_masks, geometric_masks
-from flow2stereo_tf.losses.geometric import geometric_losses
-from flow2stereo_tf.losses.photometric import photometric_loss
+from flow2stereo_tf.losses.confidence import confidence_masks
+from flow2stereo_tf.losses.stage_terms import configured_geometric_losses, configured_photometric_loss
 from flow2stereo_tf.views import Flows, Masks
 
-# --------------------------------------------------------------------------------------
-# L = L_p + 0.1 L_q + 0.2 L_t (stage 1) and L_s (Eq. 17, stage 2)
-# --------------------------------------------------------------------------------------
 
 def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=None
                  ) -> Dict[str, tf.Tensor]:
@@ -32,11 +28,10 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
 
     Returns:
       {"photometric", "quadrilateral", "triangle", "total"} scalars; the three
-      terms are unweighted, "total" is the weighted sum.  A term whose weight is
-      0 is not computed and reported as 0.0.
+      terms are unweighted (L_p Eq. 12, L_q Eq. 13-14, L_t Eq. 15-16), "total" is the
+      weighted sum.  A term whose weight is 0 is not computed and reported as 0.0.
     """
     cfg = getattr(config, "loss", config) if config is not None else LossConfig()
-    eps, q = cfg.robust_epsilon, cfg.robust_q
     w_p, w_q, w_t = cfg.weight_photometric, cfg.weight_quadrilateral, cfg.weight_triangle
     geometric_on = w_q != 0 or w_t != 0
     need_masks = (w_p != 0 and cfg.use_occlusion) or (
@@ -46,13 +41,10 @@ def teacher_loss(images, flows: Flows, masks: Optional[Masks] = None, config=Non
     zero = tf.constant(0.0)
     photometric = zero
     if w_p != 0:
-        photometric = photometric_loss(images, flows, masks if cfg.use_occlusion else None,
-                                       cfg.photometric, cfg.census_max_distance, eps, q,
-                                       cfg.recompute)
+        photometric = configured_photometric_loss(images, flows, masks, cfg)
     geometric = {"quadrilateral": zero, "triangle": zero}
     if geometric_on:
-        geometric = geometric_losses(flows, geometric_masks(flows, masks, cfg.geometric_masks),
-                                     w_q != 0, w_t != 0, eps, q, cfg.geometric_reduction)
+        geometric = configured_geometric_losses(flows, masks, cfg)
     total = (w_p * photometric + w_q * geometric["quadrilateral"]
              + w_t * geometric["triangle"])
     return {"photometric": photometric, "quadrilateral": geometric["quadrilateral"],

@@ -56,7 +56,7 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import tensorflow as tf
 
-from flow2stereo_tf.config import choices
+from flow2stereo_tf.config import SelfSupervisionConfig, choices
 from flow2stereo_tf.ops.resize import resize_align_corners
 from flow2stereo_tf.views import VIEWS
 
@@ -289,8 +289,6 @@ def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
       (transformed example, {view: [B, h, w, 1] noised region}); the example has
       ``target_images`` (the second-image role) when noise is on, see :func:`random_noise`.
     """
-    from flow2stereo_tf.config import SelfSupervisionConfig
-
     c = getattr(config, "self_supervision", config) if config is not None else SelfSupervisionConfig()
     seeds = tf.cast(seeds, tf.int64)
     batch_seed = seeds[0] if batch_seed is None else tf.cast(batch_seed, tf.int64)

@@ -35,7 +35,10 @@ from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.errors import DataError, ShapeError
+from flow2stereo_tf.losses.confidence import stopped_confidence_masks
+from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.views import PAIRS, Pair, conf_key, flow_key
 
 FORMAT = "flow2stereo-teacher-proxies-1"
@@ -193,19 +196,13 @@ def teacher_proxies(model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
     Returns:
       ({pair: w~ [B,H,W,2]}, {pair: M~ [B,H,W,1]}) for the 12 pairs.
     """
-    from flow2stereo_tf.losses.confidence import confidence_masks
-    from flow2stereo_tf.networks.all_pairs import forward_all_pairs
-
     outputs = forward_all_pairs(model, list(images))
     flows = {p: tf.stop_gradient(tf.cast(o["full_res"], tf.float32)) for p, o in outputs.items()}
-    masks = confidence_masks(flows, alpha1, alpha2)
-    return flows, {p: tf.stop_gradient(m) for p, m in masks.items()}
+    return flows, stopped_confidence_masks(flows, alpha1, alpha2)
 
 
 def _load_sample_images(sample) -> np.ndarray:
     """[4, H, W, 3] float32 in [0, 1] of a FourViewSample (DataError if the sizes differ)."""
-    from flow2stereo_tf.data.io import read_image
-
     imgs = [read_image(p) for p in sample.paths]
     shapes = {im.shape for im in imgs}
     if len(shapes) != 1:

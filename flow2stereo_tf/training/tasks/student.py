@@ -19,24 +19,12 @@ Per step:
 4. the student's 12 maps on the transformed images (:func:`student_forward`): pair (i, j)
    gets the clean reference ``images[i]`` and the target ``target_images[j]`` (noisy for
    the view that drew noise), so the noise sits only in the second image of a pair;
-5. loss (per example):
-   ``total = w_s L_s [+ w_q L_q + w_t L_t (v4)] [+ w_p L_p (photometric_weight, default 0)]``
-   with L_s = ``losses.self_supervision_loss`` (Eq. 17, summed over the 12 pairs) under
-   the mask of the variant:
+5. loss (per example): ``losses.student.student_loss``, L_s (Eq. 17) under the mask of
+   the variant (v1: ``v1_mask``), plus v4's L_q / L_t and DDFlow's optional census term.
 
-   * v2 / v3 / v4 (paper): M~_i->j, every teacher-confident pixel, occluded or not;
-   * v1 (DDFlow / SelFlow, ``distinguish_occlusion``): clip(O_s - O_t, 0, 1) with
-     O_t = 1 - M~ and O_s = 1 - M_s, the student's own fb check on its transformed
-     input: pixels confident for the teacher but not for the student.
-
-   The variants' inputs: v1 and v2 get DDFlow's patch crop (hallucinated occlusions)
-   and SelFlow's superpixel noise; v3 and v4 add the random down-scaling
-   (``configs/stage2_v*.ini``, docs/stage2.md).
-
-   v4's L_q / L_t use the student's flows under the student's confidence maps (stage 1's
-   definition).  The paper applies only L_s in stage 2; DDFlow added its census loss,
-   available here as ``photometric_weight`` (on the clean ``images``: its warp
-   compares I_i with I_j, and the noised pixels would be photometric outliers).
+The variants' inputs: v1 and v2 get DDFlow's patch crop (hallucinated occlusions) and
+SelFlow's superpixel noise; v3 and v4 add the random down-scaling
+(``configs/stage2_v*.ini``, docs/stage2.md).
 """
 from __future__ import annotations
 
@@ -45,7 +33,20 @@ from typing import Dict
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.pipeline import train_dataset
 from flow2stereo_tf.errors import CheckpointError, ConfigError
+from flow2stereo_tf.losses.confidence import stopped_confidence_masks
+from flow2stereo_tf.losses.student import student_loss
+from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.networks.model_io import build_model, init_weights, load_model
+from flow2stereo_tf.training.challenging import challenging_transform
+from flow2stereo_tf.training.proxies import (
+    check_proxies,
+    find_unreadable_proxy,
+    proxy_path,
+    teacher_proxies,
+    tf_read_proxies,
+)
 from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
@@ -57,17 +58,6 @@ BATCH_SEED_KEY = "task_batch_seed"
 _TASK_SEED_PURPOSE = 7919  # fold_in constant: the task seed is independent of the augmentation's
 
 
-def v1_mask(teacher_mask: tf.Tensor, student_mask: tf.Tensor) -> tf.Tensor:
-    """DDFlow's distillation mask clip(O_s - O_t, 0, 1) from confidence maps M = 1 - O.
-
-    teacher_mask, student_mask: [B, H, W, 1] 0/1 confidence.  Returns [B, H, W, 1]:
-    1 where the teacher is confident and the student is not.
-    """
-    occ_s = 1.0 - tf.cast(student_mask, tf.float32)
-    occ_t = 1.0 - tf.cast(teacher_mask, tf.float32)
-    return tf.clip_by_value(occ_s - occ_t, 0.0, 1.0)
-
-
 def student_forward(model, example) -> Dict:
     """The student's 12 pair outputs on a challenging example (``challenging_transform``'s).
 
@@ -75,53 +65,9 @@ def student_forward(model, example) -> Dict:
     ``example["target_images"][j]`` as its target (second) image when the example has
     target images (noise on), else ``images[j]``.  Returns ``forward_all_pairs``'s dict.
     """
-    from flow2stereo_tf.networks.all_pairs import forward_all_pairs
-
     targets = example.get("target_images")
     return forward_all_pairs(model, [example["images"][v] for v in VIEWS],
                              target_images=None if targets is None else [targets[v] for v in VIEWS])
-
-
-def student_loss(student_flows, teacher_flows, teacher_masks, config: Config,
-                 student_masks=None, images=None, photometric_weight: float = 0.0
-                 ) -> Dict[str, tf.Tensor]:
-    """The stage-2 loss of one batch (all tensors [B, ...]; see the module docstring).
-
-    Args:
-      student_flows, teacher_flows: {pair: [B,H,W,2]}; teacher_masks: {pair: [B,H,W,1]}.
-      config: uses ``[self_supervision] distinguish_occlusion, geometric_constraints`` and
-        ``[loss]`` (weights, robust constants, photometric kind).
-      student_masks: {pair: [B,H,W,1]} student confidence (needed for v1, v4 and L_p).
-      images: {view: [B,H,W,3]} the student's clean inputs (needed for L_p only).
-    Returns:
-      {"self_supervision", ["quadrilateral", "triangle"], ["photometric"], "total"} scalars.
-    """
-    from flow2stereo_tf.losses.confidence import geometric_masks
-    from flow2stereo_tf.losses.geometric import geometric_losses
-    from flow2stereo_tf.losses.photometric import photometric_loss
-    from flow2stereo_tf.losses.self_supervision import self_supervision_loss
-
-    ss, lc = config.self_supervision, config.loss
-    eps, q = lc.robust_epsilon, lc.robust_q
-    masks = teacher_masks
-    if ss.distinguish_occlusion:
-        masks = {p: v1_mask(teacher_masks[p], student_masks[p]) for p in teacher_flows}
-    ls = self_supervision_loss(student_flows, teacher_flows, masks, eps, q)
-    terms = {"self_supervision": ls}
-    total = lc.weight_self_supervision * ls
-    if ss.geometric_constraints:
-        geo_masks = geometric_masks(student_flows, student_masks, lc.geometric_masks)
-        geo = geometric_losses(student_flows, geo_masks, lc.weight_quadrilateral != 0,
-                               lc.weight_triangle != 0, eps, q, lc.geometric_reduction)
-        terms.update(geo)
-        total += lc.weight_quadrilateral * geo["quadrilateral"] + lc.weight_triangle * geo["triangle"]
-    if photometric_weight:
-        lp = photometric_loss(images, student_flows, student_masks if lc.use_occlusion else None,
-                              lc.photometric, lc.census_max_distance, eps, q)
-        terms["photometric"] = lp
-        total += photometric_weight * lp
-    terms["total"] = total
-    return terms
 
 
 class StudentTask(FourViewTask):
@@ -166,12 +112,9 @@ class StudentTask(FourViewTask):
         return path
 
     def build_model(self):
-        from flow2stereo_tf.networks.model_io import build_model, load_model
-
         ss = self.config.self_supervision
         model = build_model(self.config)
         if ss.init_from_teacher:
-            from flow2stereo_tf.networks.model_io import init_weights
             init_weights(model, self._teacher_path())
         if ss.proxy_mode == "online" and self.teacher is None:
             self.teacher = load_model(self._teacher_path())
@@ -181,7 +124,6 @@ class StudentTask(FourViewTask):
 
     # ------------------------------------------------------------------- data
     def find_unreadable_input(self):
-        from flow2stereo_tf.training.proxies import find_unreadable_proxy
         ss = self.config.self_supervision
         return super().find_unreadable_input() or (
             find_unreadable_proxy(self.samples(), ss.proxy_dir) if ss.proxy_mode == "offline" else None)
@@ -189,9 +131,6 @@ class StudentTask(FourViewTask):
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
         """The stage-1 stream (``data.pipeline.train_dataset``) plus, offline, the teacher's
         12 flows and confidence maps given the same crop and flips, and a per-example seed."""
-        from flow2stereo_tf.data.pipeline import train_dataset
-        from flow2stereo_tf.training.proxies import check_proxies, proxy_path, tf_read_proxies
-
         ss = self.config.self_supervision
         samples = list(self.samples())
         extra, load_targets = None, None
@@ -220,7 +159,6 @@ class StudentTask(FourViewTask):
     def targets(self, images: Dict[int, tf.Tensor], batch, batch_size: int):
         """({pair: w~}, {pair: M~}) from the batch (offline) or the frozen teacher (online)."""
         if self.config.self_supervision.proxy_mode == "online":
-            from flow2stereo_tf.training.proxies import teacher_proxies
             if self.teacher is None:
                 raise CheckpointError("online mode: no teacher (build_model loads it)")
             lc = self.config.loss
@@ -234,8 +172,6 @@ class StudentTask(FourViewTask):
 
     def transformed_example(self, batch, batch_size: int):
         """The challenging example (images, targets) of a batch and the noised regions."""
-        from flow2stereo_tf.training.challenging import challenging_transform
-
         images = {v: tf.ensure_shape(batch[f"image_{v}"], [batch_size, None, None, 3]) for v in VIEWS}
         flows, masks = self.targets(images, batch, batch_size)
         seeds = tf.ensure_shape(batch[SEED_KEY], [batch_size, 2])
@@ -244,8 +180,6 @@ class StudentTask(FourViewTask):
                                      self.config, self.num_cells, batch_seed)
 
     def per_example_losses(self, model, batch, phase, replica_batch_size: int) -> Dict[str, tf.Tensor]:
-        from flow2stereo_tf.losses.confidence import confidence_masks
-
         ss, lc = self.config.self_supervision, self.config.loss
         example, _ = self.transformed_example(batch, replica_batch_size)
         images = example["images"]
@@ -253,9 +187,7 @@ class StudentTask(FourViewTask):
         flows = {p: tf.cast(o["full_res"], tf.float32) for p, o in outputs.items()}
         student_masks = {}
         if ss.distinguish_occlusion or ss.geometric_constraints or self.photometric_weight:
-            masks = confidence_masks({p: tf.stop_gradient(f) for p, f in flows.items()},
-                                     lc.occ_alpha1, lc.occ_alpha2)
-            student_masks = {p: tf.stop_gradient(m) for p, m in masks.items()}
+            student_masks = stopped_confidence_masks(flows, lc.occ_alpha1, lc.occ_alpha2)
 
         def one(flows_b, targets_b, masks_b, student_b, images_b):
             return student_loss(flows_b, targets_b, masks_b, self.config, student_b or None,

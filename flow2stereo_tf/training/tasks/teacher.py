@@ -6,6 +6,11 @@ from typing import Dict
 
 import tensorflow as tf
 
+from flow2stereo_tf.data.pipeline import train_dataset
+from flow2stereo_tf.losses.confidence import stopped_confidence_masks
+from flow2stereo_tf.losses.teacher import teacher_loss
+from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.networks.model_io import build_model
 from flow2stereo_tf.training.tasks.base import (
     Batch,
     FourViewTask,
@@ -20,7 +25,7 @@ from flow2stereo_tf.views import IMAGE_KEYS
 class TeacherTask(FourViewTask):
     """Stage 1: the teacher trained on all 12 cross-view maps of the 4 images.
 
-    Loss (paper Eq. 12-16): L = w_p L_p + w_q L_q + w_t L_t with the weights of
+    Loss (paper Sec. 4.3: L_p Eq. 12, L_q Eq. 13-14, L_t Eq. 15-16): L = w_p L_p + w_q L_q + w_t L_t with the weights of
     ``[loss]``; Table 3's rows are configs that set ``weight_quadrilateral`` /
     ``weight_triangle`` to 0.  The forward-backward confidence masks are
     computed on the ``full_res`` flows with no gradient; during the first
@@ -38,11 +43,9 @@ class TeacherTask(FourViewTask):
     loss_names = ("photometric", "quadrilateral", "triangle")
 
     def build_model(self):
-        from flow2stereo_tf.networks.model_io import build_model
         return build_model(self.config)
 
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
-        from flow2stereo_tf.data.pipeline import train_dataset
         return train_dataset(self.samples(), self.config, seed, batch_size=global_batch_size)
 
     def phase(self, step: int) -> Phase:
@@ -69,25 +72,16 @@ class TeacherTask(FourViewTask):
         Masks are None when no term uses them (L_p without occlusion and
         weight 0 for L_q and L_t); ``teacher_loss`` then skips them too.
         """
-        from flow2stereo_tf.losses.confidence import confidence_masks
-        from flow2stereo_tf.networks.all_pairs import forward_all_pairs
-
         outputs = forward_all_pairs(model, [images[k] for k in IMAGE_KEYS])
         flows = {pair: tf.cast(out["full_res"], tf.float32) for pair, out in outputs.items()}
         c = loss_config
         if not ((c.weight_photometric and c.use_occlusion) or c.weight_quadrilateral
                 or c.weight_triangle):
             return flows, None
-        # The masks are thresholds (no useful gradient); stopping the flows'
-        # gradient here also keeps the fb warps out of the backward pass.
-        masks = confidence_masks({p: tf.stop_gradient(f) for p, f in flows.items()},
-                                 c.occ_alpha1, c.occ_alpha2)
-        return flows, {p: tf.stop_gradient(m) for p, m in masks.items()}
+        return flows, stopped_confidence_masks(flows, c.occ_alpha1, c.occ_alpha2)
 
     def per_example_losses(self, model, batch: Batch, phase: Phase,
                            replica_batch_size: int) -> Dict[str, tf.Tensor]:
-        from flow2stereo_tf.losses.teacher import teacher_loss
-
         images = fixed_batch(batch, IMAGE_KEYS, replica_batch_size)
         loss_config = self.loss_config(phase)
         flows, masks = self.flows_and_masks(model, images, loss_config)
