@@ -36,7 +36,7 @@ from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
 from flow2stereo_tf.serving.saved_model import export_saved_model
 from flow2stereo_tf.training.loop import train
-from flow2stereo_tf.training.proxies import generate_proxies
+from flow2stereo_tf.training.teacher_targets import generate_proxies
 from flow2stereo_tf.training.recipes import CpuScale, get_scale, student_config, teacher_config
 from flow2stereo_tf.visualize import (
     disparity_error_image,

@@ -20,7 +20,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import kitti, pipeline
 from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError
 from flow2stereo_tf.networks import model_io
-from flow2stereo_tf.training import proxies
+from flow2stereo_tf.training import teacher_targets
 from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.views import PAIRS
 
@@ -148,26 +148,26 @@ def _proxy_files(folder, names, rng):
     for name in names:
         flows = {p: rng.normal(size=(64, 128, 2)) for p in PAIRS}
         masks = {p: rng.random((64, 128)) > 0.5 for p in PAIRS}
-        proxies.write_proxy_file(proxies.proxy_path(folder, name), flows, masks)
+        teacher_targets.write_proxy_file(teacher_targets.proxy_path(folder, name), flows, masks)
 
 
 def test_damaged_teacher_proxies_are_named(samples, tmp_path, rng, monkeypatch):
     folder = str(tmp_path / "proxies")
     _proxy_files(folder, [s.name for s in samples], rng)
-    proxies.check_proxies(samples, folder)
-    inside = proxies.proxy_path(folder, samples[1].name)
+    teacher_targets.check_proxies(samples, folder)
+    inside = teacher_targets.proxy_path(folder, samples[1].name)
     corrupt_inside(inside)
     with pytest.raises(DataError) as info:
-        proxies.check_proxies(samples, folder)
+        teacher_targets.check_proxies(samples, folder)
     assert inside in str(info.value)
     monkeypatch.setattr(proxies, "FULL_READ_MAX_SAMPLES", 0)
-    proxies.check_proxies(samples, folder)  # a large set: left to the loop, which asks the task
+    teacher_targets.check_proxies(samples, folder)  # a large set: left to the loop, which asks the task
     from flow2stereo_tf.training.tasks.student import StudentTask
     cfg = Config().override({"train.stage": 2, "self_supervision.proxy_dir": folder})
     assert inside in StudentTask(cfg, samples=samples).find_unreadable_input()
-    truncate(proxies.proxy_path(folder, samples[2].name))
+    truncate(teacher_targets.proxy_path(folder, samples[2].name))
     with pytest.raises(DataError, match=f"incomplete.*{samples[2].name}"):
-        proxies.check_proxies(samples, folder)
+        teacher_targets.check_proxies(samples, folder)
 
 
 class ProxyToyTask(ToyTask):
@@ -178,20 +178,20 @@ class ProxyToyTask(ToyTask):
         self.paths = paths
 
     def dataset(self, seed, global_batch_size):
-        paths = tf.data.Dataset.from_tensor_slices(self.paths).map(proxies.tf_read_proxies)
+        paths = tf.data.Dataset.from_tensor_slices(self.paths).map(teacher_targets.tf_read_proxies)
         pairs = tf.data.Dataset.zip(super().dataset(seed, 1).unbatch(), paths)
         ds = pairs.map(lambda ex, pm: {k: v + 0.0 * tf.reduce_sum(pm[0]) for k, v in ex.items()})
         return ds.batch(global_batch_size, drop_remainder=True)
 
     def find_unreadable_input(self):
-        names = [SimpleNamespace(name=os.path.basename(p)[:-len(proxies.SUFFIX)]) for p in self.paths]
-        return proxies.find_unreadable_proxy(names, os.path.dirname(self.paths[0]))
+        names = [SimpleNamespace(name=os.path.basename(p)[:-len(teacher_targets.SUFFIX)]) for p in self.paths]
+        return teacher_targets.find_unreadable_proxy(names, os.path.dirname(self.paths[0]))
 
 
 def test_the_loop_saves_the_steps_done_and_names_a_proxy_it_cannot_read(tmp_path, rng):
     folder = str(tmp_path / "proxies")
     _proxy_files(folder, ["a", "b", "c"], rng)
-    paths = [proxies.proxy_path(folder, n) for n in ("a", "b", "c")]
+    paths = [teacher_targets.proxy_path(folder, n) for n in ("a", "b", "c")]
     corrupt_inside(paths[2])
     cfg = toy_config(steps=5, checkpoint_every=0)
     with pytest.raises(DataError) as info:

@@ -8,7 +8,7 @@ from scipy.ndimage import map_coordinates
 
 from flow2stereo_tf import views
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.training import proxies
+from flow2stereo_tf.training import teacher_targets
 from flow2stereo_tf.training.tasks import make_task
 from flow2stereo_tf.losses.student import student_loss, v1_mask
 from flow2stereo_tf.training.tasks.student import StudentTask
@@ -204,7 +204,7 @@ def world(tmp_path_factory):
     sample = [s for s in find_multiview_samples(str(root), "training") if s.frame == 0][0]
     z = np.load(root / "correspondences" / "000000_00.npz")
     exact = tmp_path_factory.mktemp("exact_proxies")
-    proxies.write_proxy_file(proxies.proxy_path(str(exact), sample.name),
+    teacher_targets.write_proxy_file(teacher_targets.proxy_path(str(exact), sample.name),
                              {p: z[f"flow_{p[0]}_{p[1]}"] for p in PAIRS},
                              {p: z[f"valid_{p[0]}_{p[1]}"] for p in PAIRS})
     return {"root": str(root), "sample": sample, "exact": str(exact)}
@@ -260,7 +260,7 @@ def test_online_targets_equal_offline_proxies(world, tmp_path):
 
     tf.keras.utils.set_random_seed(3)
     teacher = build_model()
-    proxies.generate_proxies(teacher, [world["sample"]], str(tmp_path), progress=False)
+    teacher_targets.generate_proxies(teacher, [world["sample"]], str(tmp_path), progress=False)
     no_aug = {"data.flip_horizontal": 0.0, "data.flip_vertical": 0.0, "data.channel_permutation": False,
               "self_supervision.proxy_dir": str(tmp_path)}
     offline = first_batch(data_config(world, **no_aug), world)

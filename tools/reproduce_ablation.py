@@ -157,7 +157,7 @@ def main():
     from flow2stereo_tf.evaluation.tables import format_table, write_all
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train
-    from flow2stereo_tf.training.proxies import generate_proxies
+    from flow2stereo_tf.training.teacher_targets import generate_proxies
 
     start = time.perf_counter()
     out = os.path.abspath(args.out)

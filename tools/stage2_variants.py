@@ -86,7 +86,7 @@ def main(argv=None):
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train
-    from flow2stereo_tf.training.proxies import generate_proxies
+    from flow2stereo_tf.training.teacher_targets import generate_proxies
 
     world = os.path.abspath(args.world)
     out = os.path.abspath(args.out)

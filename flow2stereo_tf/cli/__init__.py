@@ -22,7 +22,7 @@ _COMMANDS = [
      "render the synthetic stereo-video world in the KITTI 2015 layout"),
     ("train", "flow2stereo_tf.cli.train",
      "train the teacher (stage 1) or the student (stage 2) from an INI config"),
-    ("generate-proxies", "flow2stereo_tf.cli.proxies",
+    ("generate-proxies", "flow2stereo_tf.cli.generate_proxies",
      "run a trained teacher and write its 12 flows and confidence maps per sample"),
     ("eval", "flow2stereo_tf.cli.evaluate",
      "evaluate a checkpoint on KITTI 2012/2015 or the synthetic world and write tables"),

@@ -11,9 +11,9 @@ Pure TF functions on a batched *proxy example*::
 The student sees the transformed images; the targets are transformed *exactly* so
 that w~ still maps the transformed I_i onto the transformed I_j:
 
-* **crop** (DDFlow's second crop, 224x640 out of the 320x896 training crop): one window
-  for the whole batch and every tensor; flows are unchanged (a crop moves both
-  images by the same offset).  Offsets ``uniform(0, size - patch)`` with the maximum
+* **patch crop** (:func:`random_patch_crop`; DDFlow's second crop, 224x640 out of the
+  320x896 training crop): one window for the whole batch and every tensor; flows are
+  unchanged (a crop moves both images by the same offset).  Offsets ``uniform(0, size - patch)`` with the maximum
   **exclusive**, as DDFlow's ``build_data_distillation``.  Pixels whose match leaves
   the patch keep the teacher's (full-image) target: hallucinated occlusions.
 * **scale** (the paper's "random scale (down-sample)"): all 4 images resized by one
@@ -92,8 +92,9 @@ def _reference(example: Mapping) -> tf.Tensor:
     return example["images"][next(iter(example["images"]))]
 
 
-# ----------------------------------------------------------------------------- crop
-def crop(example: Mapping, offset_y, offset_x, patch_height, patch_width) -> Example:
+# ----------------------------------------------------------------------------- patch crop
+# (named apart from data.augment.crop, the stage-1 crop of one tensor to the training size)
+def crop_patch(example: Mapping, offset_y, offset_x, patch_height, patch_width) -> Example:
     """Cut the window [oy, oy + ph) x [ox, ox + pw) out of every tensor; flows unchanged.
 
     Args:
@@ -106,7 +107,7 @@ def crop(example: Mapping, offset_y, offset_x, patch_height, patch_width) -> Exa
     return _map(example, cut, cut, cut)
 
 
-def crop_offsets(seed, height, width, patch_height, patch_width) -> Tuple[tf.Tensor, tf.Tensor]:
+def patch_offsets(seed, height, width, patch_height, patch_width) -> Tuple[tf.Tensor, tf.Tensor]:
     """DDFlow offsets: uniform in [0, size - patch) (maxval exclusive; 0 when size == patch)."""
     def draw(purpose, size, patch):
         hi = tf.maximum(size - patch, 1)
@@ -114,7 +115,7 @@ def crop_offsets(seed, height, width, patch_height, patch_width) -> Tuple[tf.Ten
     return draw(_CROP_Y, height, patch_height), draw(_CROP_X, width, patch_width)
 
 
-def random_crop(example: Mapping, seed, patch_height: int, patch_width: int,
+def random_patch_crop(example: Mapping, seed, patch_height: int, patch_width: int,
                 probability: float = 1.0) -> Example:
     """With ``probability``, crop one ``patch_height x patch_width`` window for the whole batch.
 
@@ -123,11 +124,11 @@ def random_crop(example: Mapping, seed, patch_height: int, patch_width: int,
     height, width = _size(_reference(example))
     ph = tf.minimum(tf.constant(patch_height, tf.int32), height)
     pw = tf.minimum(tf.constant(patch_width, tf.int32), width)
-    oy, ox = crop_offsets(seed, height, width, ph, pw)
+    oy, ox = patch_offsets(seed, height, width, ph, pw)
     apply = tf.random.stateless_uniform([], _sub(seed, _CROP_APPLY)) < probability
     oy = tf.where(apply, oy, 0)
     ox = tf.where(apply, ox, 0)
-    return crop(example, oy, ox, tf.where(apply, ph, height), tf.where(apply, pw, width))
+    return crop_patch(example, oy, ox, tf.where(apply, ph, height), tf.where(apply, pw, width))
 
 
 # ----------------------------------------------------------------------------- scale
@@ -294,7 +295,7 @@ def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
     batch_seed = seeds[0] if batch_seed is None else tf.cast(batch_seed, tf.int64)
     out = example
     if c.crop_probability > 0:
-        out = random_crop(out, _sub(batch_seed, 1), c.patch_height, c.patch_width, c.crop_probability)
+        out = random_patch_crop(out, _sub(batch_seed, 1), c.patch_height, c.patch_width, c.crop_probability)
     if c.scale_probability > 0:
         out = random_scale(out, _sub(batch_seed, 2), c.scale_probability, c.scale_min, c.scale_max)
     num_cells = c.noise_cells if num_cells is None else num_cells

@@ -13,7 +13,7 @@ Per step:
    the *same* crop and flips (flips negate u / v and swap the stereo views,
    ``data.augment.geometric_augment``), plus a per-example seed for step 3;
    ``proxy_mode = online`` instead runs a frozen in-memory teacher on the crop in step 2;
-2. (online) teacher targets w~, M~ = ``training.proxies.teacher_proxies(teacher, crop)``;
+2. (online) teacher targets w~, M~ = ``training.teacher_targets.teacher_proxies(teacher, crop)``;
 3. the challenging conditions (``training.challenging.challenging_transform``): a patch crop,
    down-scaling, noise in one view as a *target* image, targets transformed exactly;
 4. the student's 12 maps on the transformed images (:func:`student_forward`): pair (i, j)
@@ -40,7 +40,7 @@ from flow2stereo_tf.losses.student import student_loss
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.networks.model_io import build_model, init_weights, load_model
 from flow2stereo_tf.training.challenging import challenging_transform
-from flow2stereo_tf.training.proxies import (
+from flow2stereo_tf.training.teacher_targets import (
     check_proxies,
     find_unreadable_proxy,
     proxy_path,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from flow2stereo_tf.training import proxies
+from flow2stereo_tf.training import teacher_targets
 from flow2stereo_tf.views import PAIRS
 
 SIZE = (64, 96)
@@ -39,7 +39,7 @@ def setup(tmp_path_factory):
     tf.keras.utils.set_random_seed(0)
     model = build_model()
     out = tmp_path_factory.mktemp("proxies")
-    result = proxies.generate_proxies(model, samples, str(out), progress=False)
+    result = teacher_targets.generate_proxies(model, samples, str(out), progress=False)
     return {"root": root, "samples": samples, "model": model, "out": out, "result": result}
 
 
@@ -48,15 +48,15 @@ def test_quantisation_round_trip_and_range():
     flow = rng.uniform(-500, 500, (8, 9, 2))
     flow[0, 0] = [600.0, 0.0]
     flow[0, 1] = [np.nan, 1.0]
-    q, ok = proxies.quantize_flow(flow)
-    back = proxies.dequantize_flow(q)
+    q, ok = teacher_targets.quantize_flow(flow)
+    back = teacher_targets.dequantize_flow(q)
     assert q.dtype == np.int16
     good = np.ones((8, 9), bool)
     good[0, :2] = False
     np.testing.assert_array_equal(ok, good)
     assert np.abs(back - flow)[good].max() <= 1 / 128 + 1e-6
     masks = {p: np.ones((8, 9, 1)) for p in PAIRS}
-    enc = proxies.encode_proxies({p: flow for p in PAIRS}, masks)
+    enc = teacher_targets.encode_proxies({p: flow for p in PAIRS}, masks)
     # A value the format cannot hold is never a target.
     assert enc["conf_1_2"][0, 0] == 0 and enc["conf_1_2"][0, 1] == 0 and enc["conf_1_2"][1, 1] == 1
 
@@ -66,9 +66,9 @@ def test_written_proxies_equal_the_teachers_outputs(setup):
 
     assert setup["result"] == {"written": 3, "skipped": 0, "total": 3}
     sample = setup["samples"][1]
-    path = proxies.proxy_path(str(setup["out"]), sample.name)
-    flows, masks = proxies.read_proxies(path)
-    meta = proxies.read_meta(path)
+    path = teacher_targets.proxy_path(str(setup["out"]), sample.name)
+    flows, masks = teacher_targets.read_proxies(path)
+    meta = teacher_targets.read_meta(path)
     assert meta["sample"] == sample.name and (meta["height"], meta["width"]) == SIZE
     views = [tf.constant(read_image(p)[None].astype(np.float32) / 255.0) for p in sample.paths]
     # Reference: one plain two-image model call per pair on the FULL images (not the
@@ -84,9 +84,9 @@ def test_written_proxies_equal_the_teachers_outputs(setup):
 
 def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
     out = str(setup["out"])
-    paths = [proxies.proxy_path(out, s.name) for s in setup["samples"]]
+    paths = [teacher_targets.proxy_path(out, s.name) for s in setup["samples"]]
     mtimes = [os.stat(p).st_mtime_ns for p in paths]
-    r = proxies.generate_proxies(setup["model"], setup["samples"], out, progress=False)
+    r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False)
     assert r == {"written": 0, "skipped": 3, "total": 3}
     assert [os.stat(p).st_mtime_ns for p in paths] == mtimes
     # A crash mid-write leaves at most a temp file (ignored) - simulate one, plus a
@@ -98,10 +98,10 @@ def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
     with open(paths[1], "wb") as f:
         f.write(data[: len(data) // 2])
     os.remove(paths[2])
-    assert not proxies.is_complete(paths[1]) and proxies.is_complete(paths[0])
-    r = proxies.generate_proxies(setup["model"], setup["samples"], out, progress=False)
+    assert not teacher_targets.is_complete(paths[1]) and teacher_targets.is_complete(paths[0])
+    r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False)
     assert r == {"written": 2, "skipped": 1, "total": 3}
-    assert all(proxies.is_complete(p) for p in paths)
+    assert all(teacher_targets.is_complete(p) for p in paths)
     assert os.stat(paths[0]).st_mtime_ns == mtimes[0]
 
 
@@ -116,23 +116,23 @@ def test_a_crash_while_writing_leaves_no_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(np, "savez_compressed", boom)
     with pytest.raises(OSError):
-        proxies.write_proxy_file(path, flows, masks)
+        teacher_targets.write_proxy_file(path, flows, masks)
     assert os.listdir(tmp_path) == []
 
 
 def test_check_proxies_names_missing_samples(setup, tmp_path):
     from flow2stereo_tf.errors import DataError
-    proxies.check_proxies(setup["samples"], str(setup["out"]))
+    teacher_targets.check_proxies(setup["samples"], str(setup["out"]))
     with pytest.raises(DataError, match="generate-proxies"):
-        proxies.check_proxies(setup["samples"], str(tmp_path))
+        teacher_targets.check_proxies(setup["samples"], str(tmp_path))
     with pytest.raises(DataError, match="proxy_dir is empty"):
-        proxies.check_proxies(setup["samples"], "")
+        teacher_targets.check_proxies(setup["samples"], "")
 
 
 def test_tf_reader_matches_numpy_reader(setup):
-    path = proxies.proxy_path(str(setup["out"]), setup["samples"][0].name)
-    f_tf, m_tf = proxies.tf_read_proxies(tf.constant(path))
-    flows, masks = proxies.read_proxies(path)
+    path = teacher_targets.proxy_path(str(setup["out"]), setup["samples"][0].name)
+    f_tf, m_tf = teacher_targets.tf_read_proxies(tf.constant(path))
+    flows, masks = teacher_targets.read_proxies(path)
     np.testing.assert_array_equal(f_tf.numpy()[PAIRS.index((3, 2))], flows[(3, 2)])
     np.testing.assert_array_equal(m_tf.numpy()[PAIRS.index((4, 1))], masks[(4, 1)])
 

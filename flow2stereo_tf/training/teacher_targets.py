@@ -1,7 +1,7 @@
-"""Teacher proxies for stage 2: the teacher's 12 flows and confidence maps per 4-view sample.
+"""Teacher targets for stage 2: the teacher's 12 flows and confidence maps per 4-view sample.
 
-Paper Sec. 4.2, Stage 2: the stage-1 teacher's predictions w~_i->j and its
-forward-backward confidence maps M~_i->j are the student's targets.  As in
+Paper Sec. 4.2, Stage 2: the stage-1 teacher's predictions w~_i->j (the paper's "proxy
+optical flow") and its forward-backward confidence maps M~_i->j are the student's targets.  As in
 DDFlow's ``generate_fake_flow_occlusion`` the teacher runs on the **full**
 training images (not on the training crop), so a pixel whose match leaves a
 crop is still supervised: that is what makes the crop a challenge.

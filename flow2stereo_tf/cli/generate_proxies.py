@@ -8,7 +8,7 @@ Example::
 
 The samples are those of ``[data] root`` / ``splits``; the output folder defaults to
 ``[self_supervision] proxy_dir``.  Re-running resumes: complete files are skipped.
-Format: :mod:`flow2stereo_tf.training.proxies` and docs/stage2.md.
+Format: :mod:`flow2stereo_tf.training.teacher_targets` and docs/stage2.md.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
 
     from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.training.proxies import generate_proxies
+    from flow2stereo_tf.training.teacher_targets import generate_proxies
 
     samples = list(find_multiview_samples(config.data.root, config.data.splits))
     if args.limit is not None:

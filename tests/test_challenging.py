@@ -52,7 +52,7 @@ def warp_error(example, pair):
 
 # ----------------------------------------------------------------------------- crop
 def test_crop_is_one_window_for_everything_and_keeps_flows(world):
-    out = as_np(pt.crop(as_tf(world), 5, 17, 40, 96))
+    out = as_np(pt.crop_patch(as_tf(world), 5, 17, 40, 96))
     for g in ("images", "flows", "masks"):
         for k, v in world[g].items():
             np.testing.assert_array_equal(out[g][k], v[:, 5:45, 17:113])
@@ -61,18 +61,18 @@ def test_crop_is_one_window_for_everything_and_keeps_flows(world):
 def test_random_crop_offsets_are_ddflow_exclusive_and_deterministic():
     seen_y, seen_x = set(), set()
     for s in range(300):
-        oy, ox = pt.crop_offsets(tf.constant([s, 1], tf.int64), 10, 12, 7, 8)
+        oy, ox = pt.patch_offsets(tf.constant([s, 1], tf.int64), 10, 12, 7, 8)
         seen_y.add(int(oy)), seen_x.add(int(ox))
     assert seen_y == {0, 1, 2} and seen_x == {0, 1, 2, 3}  # maxval size - patch excluded
-    a = pt.random_crop(as_tf({"images": {1: np.random.rand(1, 30, 40, 3)}}), tf.constant([4, 2], tf.int64), 20, 24)
-    b = pt.random_crop(as_tf({"images": {1: np.random.rand(1, 30, 40, 3)}}), tf.constant([4, 2], tf.int64), 20, 24)
+    a = pt.random_patch_crop(as_tf({"images": {1: np.random.rand(1, 30, 40, 3)}}), tf.constant([4, 2], tf.int64), 20, 24)
+    b = pt.random_patch_crop(as_tf({"images": {1: np.random.rand(1, 30, 40, 3)}}), tf.constant([4, 2], tf.int64), 20, 24)
     assert a["images"][1].shape == (1, 20, 24, 3) == b["images"][1].shape
 
 
 def test_crop_keeps_the_exact_flows_mapping_image_1_onto_image_2(world):
     base = {p: warp_error(world, p) for p in PAIRS}
     for s in range(3):
-        out = as_np(pt.random_crop(as_tf(world), tf.constant([s, 9], tf.int64), 48, 112))
+        out = as_np(pt.random_patch_crop(as_tf(world), tf.constant([s, 9], tf.int64), 48, 112))
         assert out["images"][1].shape[1:3] == (48, 112)
         for p in PAIRS:
             err, n = warp_error(out, p)
@@ -81,8 +81,8 @@ def test_crop_keeps_the_exact_flows_mapping_image_1_onto_image_2(world):
             # subset of pixels whose match stays inside the crop differs).
             assert err <= 1.3 * base[p][0] + 0.01, (p, err, base[p])
     # The test has power: a flow cut with a different window does not map the images.
-    shifted = as_np(pt.crop(as_tf(world), 0, 0, 48, 112))
-    wrong = as_np(pt.crop(as_tf(world), 8, 24, 48, 112))
+    shifted = as_np(pt.crop_patch(as_tf(world), 0, 0, 48, 112))
+    wrong = as_np(pt.crop_patch(as_tf(world), 8, 24, 48, 112))
     shifted["flows"] = wrong["flows"]
     # (Flow pairs only: the world's two cameras differ in response, so stereo pairs have a
     # photometric floor that hides the effect.)
