@@ -26,7 +26,8 @@ import time
 from typing import Dict
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+from flow2stereo_tf.data.datasets import eval_samples
+from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_world
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.evaluation.baselines import baseline_results

@@ -20,7 +20,7 @@ cross maps (1<->4, 2<->3) are the "diagonal" cross-view flows.
 
 Disparity sign convention: d >= 0 (paper, after Eq. 5); a left->right map
 shifts a point to the left in the right image, so u_1->2 = -d_t, u_3->4 = -d_t+1
-and ``disparity_from_flow(w_left_to_right) = -u``.
+and ``disparity_from_flow(w_left_to_right) = max(-u, 0)``.
 
 Keys: a view is an int (1..4) in code and ``image_key(view)`` = ``"image_<view>"`` (``IMAGE_KEYS``)
 in every dict of images - training batches, evaluation samples, proxies; a pair (i, j) is
@@ -100,24 +100,27 @@ def square_corner(reference: int) -> Tuple[int, int, int, int]:
 SQUARE_CORNERS: Tuple[Tuple[int, int, int, int], ...] = tuple(square_corner(v) for v in VIEWS)
 
 
-def disparity_from_flow(flow_l2r: tf.Tensor) -> tf.Tensor:
-    """Disparity d = -u of a left->right map.
+def disparity_from_flow(flow_l2r) -> tf.Tensor:
+    """Disparity d = max(-u, 0) of a left->right map, the KITTI convention (d >= 0).
 
     Args:
-      flow_l2r: [B, H, W, 2] map w_1->2 (or w_3->4) on the left image's grid.
+      flow_l2r: [..., 2] map w_1->2 (or w_3->4) on the left image's grid (e.g. [B,H,W,2]
+        or [H,W,2]), a tensor or numpy array.
 
     Returns:
-      [B, H, W, 1] disparity; d >= 0 for points in front of the cameras.
+      [..., 1] float disparity tensor.  A rectified pair has d >= 0 for points in front of
+      the cameras, so a positive u (a match to the right, which no point has) is clamped
+      to 0 - as the KITTI PNGs store disparity and the benchmarks score it.  NaN stays NaN.
+      Every disparity of the package (evaluation, submission, serving) is this one.
     """
     flow_l2r = tf.convert_to_tensor(flow_l2r)
-    if flow_l2r.shape.rank is not None and (flow_l2r.shape.rank != 4
-                                            or flow_l2r.shape[-1] not in (None, 2)):
-        raise ShapeError(f"flow_l2r must be [B,H,W,2], got shape {flow_l2r.shape}")
-    return -flow_l2r[..., 0:1]
+    if flow_l2r.shape.rank == 0 or (flow_l2r.shape.rank and flow_l2r.shape[-1] not in (None, 2)):
+        raise ShapeError(f"flow_l2r must be [..., 2], got shape {flow_l2r.shape}")
+    return tf.maximum(-flow_l2r[..., 0:1], 0.0)
 
 
 def flow_from_disparity(disparity: tf.Tensor) -> tf.Tensor:
-    """[B,H,W,1] disparity d -> [B,H,W,2] left->right map (-d, 0) (inverse of the above)."""
+    """[B,H,W,1] disparity d >= 0 -> [B,H,W,2] left->right map (-d, 0) (inverse of the above)."""
     disparity = tf.convert_to_tensor(disparity)
     return tf.concat([-disparity, tf.zeros_like(disparity)], axis=-1)
 

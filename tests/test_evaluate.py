@@ -228,12 +228,12 @@ def test_evaluate_predictor_schema_and_sign_convention():
 def test_synthetic_world_perfect_and_perturbed(tmp_path):
     """Exact synthetic ground truth -> 0; gt + 4 px -> EPE 4 and Fl = share of |gt| < 80."""
     try:
-        from flow2stereo_tf.data import kitti
+        from flow2stereo_tf.data import datasets
         from flow2stereo_tf.data.synthetic import render_world
     except ImportError as e:
         pytest.skip(f"synthetic world not available: {e}")
     render_world(str(tmp_path), scenes=2, size=(64, 128), seed=0, correspondences="none")
-    samples = kitti.eval_samples(str(tmp_path), "synthetic")
+    samples = datasets.eval_samples(str(tmp_path), "synthetic")
     acc0 = E.MetricAccumulator("flow")
     acc4 = E.MetricAccumulator("flow")
     d0 = E.MetricAccumulator("stereo")
@@ -347,7 +347,7 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data import io
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.networks.model_io import build_model, save_model
     root = _write_tree(str(tmp_path / "kitti"))
     cfg = Config().override({"eval.height": 0, "eval.width": 0, "eval.aggregation": "per_image"})
@@ -400,7 +400,7 @@ def test_submission_layout(tmp_path, dataset, flow_arc, disp_arc):
     import zipfile
 
     from flow2stereo_tf.data import io
-    from flow2stereo_tf.data.kitti import test_samples
+    from flow2stereo_tf.data.datasets import test_samples
     from flow2stereo_tf.evaluation.submission import write_submission
     root = _write_tree(str(tmp_path / "k"), dataset, "testing", scenes=2, h=8, w=16)
 
@@ -423,3 +423,60 @@ def test_submission_layout(tmp_path, dataset, flow_arc, disp_arc):
     with zipfile.ZipFile(paths["stereo_zip"]) as z:
         assert sorted(z.namelist())[-1] == disp_arc
     assert os.path.basename(paths["flow_zip"]) == f"{dataset}_flow.zip"
+
+
+def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys):
+    """``flow2stereo submit``: the PNGs hold predict_flow's flow and max(-u, 0) of its
+    left->right flow (recomputed here), at the [eval] size of --config, plus the zips."""
+    import zipfile
+
+    from flow2stereo_tf import load_model, predict_flow
+    from flow2stereo_tf.cli import build_parser, main
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.data import io
+    from flow2stereo_tf.networks.model_io import build_model, save_model
+    assert "submit" in build_parser().format_help()
+    root = _write_tree(str(tmp_path / "k"), "kitti2015", "testing", scenes=1, h=64, w=128)
+    cfg = Config().override({"eval.height": 0, "eval.width": 0})
+    ini = str(tmp_path / "eval.ini")
+    cfg.to_ini(ini)
+    model_dir = save_model(build_model(cfg), cfg, str(tmp_path / "model"))
+    out = str(tmp_path / "sub")
+    assert main(["submit", "--dataset", "kitti2015", "--root", root, "--checkpoint", model_dir,
+                 "--out", out, "--config", ini, "--no-progress"]) == 0
+    assert "stereo_zip" in capsys.readouterr().out
+    model = load_model(model_dir)
+    img = os.path.join(root, "data_scene_flow", "testing", "image_")
+    left, left1, right = (io.read_image(f"{img}{cam}/000000_{fr}.png")
+                          for cam, fr in (("2", 10), ("2", 11), ("3", 10)))
+    flow, _ = io.read_flow_png(os.path.join(out, "flow", "000000_10.png"))
+    np.testing.assert_allclose(flow, predict_flow(model, left, left1, height=0, width=0), atol=1 / 64)
+    disp, _ = io.read_disp_png(os.path.join(out, "disp_0", "000000_10.png"))
+    u = predict_flow(model, left, right, height=0, width=0)[..., 0]
+    np.testing.assert_allclose(disp, np.maximum(-u, 0), atol=1 / 256)
+    with zipfile.ZipFile(os.path.join(out, "kitti2015_stereo.zip")) as z:
+        assert z.namelist() == ["disp_0/000000_10.png"]
+    # A user mistake: one line, exit status 2.
+    assert main(["submit", "--dataset", "kitti2012", "--root", root, "--checkpoint", model_dir,
+                 "--out", out]) == 2
+    assert "kitti2012" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("dataset, config_size, size, expected", [
+    ("kitti2015", None, None, (384, 1280)),    # the dataset's own default
+    ("synthetic", None, None, (0, 0)),         # the world at its own size
+    ("synthetic", (128, 256), None, (128, 256)),  # the config file names a size
+    ("kitti2012", (128, 256), (64, 192), (64, 192)),  # the command line wins
+])
+def test_evaluation_size_policy(tmp_path, dataset, config_size, size, expected):
+    from flow2stereo_tf.evaluation.size_policy import evaluation_config
+    ini = str(tmp_path / "eval.ini")
+    with open(ini, "w") as f:
+        f.write("[eval]\naggregation = per_image\n")
+        if config_size:
+            f.write(f"height = {config_size[0]}\nwidth = {config_size[1]}\n")
+    cfg = evaluation_config(dataset, ini, size, {"outlier_rule": "absolute", "resize_method": None})
+    assert (cfg.height, cfg.width) == expected
+    assert (cfg.aggregation, cfg.outlier_rule, cfg.resize_method) == ("per_image", "absolute", "bilinear")
+    with pytest.raises(ShapeError, match="--height/--width"):
+        evaluation_config(dataset, ini, (100, 200))

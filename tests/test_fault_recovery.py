@@ -17,7 +17,7 @@ from test_train import ToyTask, checkpoint_steps, checkpoint_value, read_metrics
 
 from flow2stereo_tf.cli import main
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data import kitti, pipeline
+from flow2stereo_tf.data import datasets, kitti, pipeline
 from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError
 from flow2stereo_tf.networks import model_io
 from flow2stereo_tf.training import teacher_targets
@@ -131,16 +131,16 @@ def _eval_tree(root, rng):
 
 def test_a_damaged_evaluation_file_is_named(tmp_path, rng):
     folder = _eval_tree(str(tmp_path), rng)
-    assert kitti.eval_samples(str(tmp_path), "kitti2012")[0].load()["disp_gt"].shape == (64, 128)
+    assert datasets.eval_samples(str(tmp_path), "kitti2012")[0].load()["disp_gt"].shape == (64, 128)
     inside = os.path.join(folder, "colored_0", "000000_11.png")
     corrupt_inside(inside)
     with pytest.raises(DataError, match="could not be decoded") as info:
-        kitti.eval_samples(str(tmp_path), "kitti2012")[0].load()
+        datasets.eval_samples(str(tmp_path), "kitti2012")[0].load()
     assert inside in str(info.value)
     cut = os.path.join(folder, "flow_noc", "000000_10.png")
     truncate(cut)
     with pytest.raises(DataError, match="truncated") as info:  # up front, when listing
-        kitti.eval_samples(str(tmp_path), "kitti2012")
+        datasets.eval_samples(str(tmp_path), "kitti2012")
     assert cut in str(info.value)
 
 
@@ -160,7 +160,7 @@ def test_damaged_teacher_proxies_are_named(samples, tmp_path, rng, monkeypatch):
     with pytest.raises(DataError) as info:
         teacher_targets.check_proxies(samples, folder)
     assert inside in str(info.value)
-    monkeypatch.setattr(proxies, "FULL_READ_MAX_SAMPLES", 0)
+    monkeypatch.setattr(teacher_targets, "FULL_READ_MAX_SAMPLES", 0)
     teacher_targets.check_proxies(samples, folder)  # a large set: left to the loop, which asks the task
     from flow2stereo_tf.training.tasks.student import StudentTask
     cfg = Config().override({"train.stage": 2, "self_supervision.proxy_dir": folder})

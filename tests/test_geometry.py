@@ -64,6 +64,21 @@ def test_disparity_sign_and_eq9_on_the_analytic_scene():
     assert abs(d_t1_expected - 2.5) > 0.2  # the scene really changes depth
 
 
+def test_disparity_is_the_clamped_minus_u_for_numpy_and_tensors():
+    """d = max(-u, 0) (KITTI: d >= 0), [..., 2] -> [..., 1], from numpy or tensors."""
+    u = np.array([[-3.5, 0.0, 2.0, -0.25]], np.float32)
+    flow = np.stack([u, np.ones_like(u)], -1)  # [1, 4, 2]
+    expected = np.array([[3.5, 0.0, 0.0, 0.25]], np.float32)[..., None]
+    d = views.disparity_from_flow(flow).numpy()
+    assert d.dtype == np.float32
+    np.testing.assert_array_equal(d, expected)
+    t = views.disparity_from_flow(tf.constant(flow[None]))
+    assert t.shape == (1, 1, 4, 1)
+    np.testing.assert_array_equal(t.numpy()[0], expected)
+    with pytest.raises(ShapeError):
+        views.disparity_from_flow(np.zeros((4, 4, 3), np.float32))
+
+
 def test_as_views_forms_and_errors(rng):
     imgs = rng.uniform(size=(2, 4, 8, 8, 3)).astype(np.float32)
     from_tensor = views.as_views(imgs)

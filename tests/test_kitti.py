@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from flow2stereo_tf.data import kitti
+from flow2stereo_tf.data import datasets, kitti
 from flow2stereo_tf.errors import DataError
 
 H, W = 4, 6
@@ -141,7 +141,7 @@ def make_eval_2015(split_dir, scenes=2, gt=True):
 def test_eval_2015_and_synthetic_load(tmp_path):
     truth = make_eval_2015(tmp_path / "data_scene_flow" / "training", scenes=2)
     for dataset in ("kitti2015", "synthetic"):
-        samples = kitti.eval_samples(str(tmp_path), dataset)
+        samples = datasets.eval_samples(str(tmp_path), dataset)
         assert [s.name for s in samples] == ["000000", "000001"]
     ex = samples[1].load()
     u, v, occ, noc, d, fg = truth["000001"]
@@ -158,7 +158,7 @@ def test_eval_2015_and_synthetic_load(tmp_path):
     np.testing.assert_array_equal(ex["fg_mask"], fg)
     assert ex["flow_gt"].dtype == np.float32 and ex["disp_gt"].dtype == np.float32
     # the split folder's parent directly
-    assert len(kitti.eval_samples(str(tmp_path / "data_scene_flow"), "kitti2015")) == 2
+    assert len(datasets.eval_samples(str(tmp_path / "data_scene_flow"), "kitti2015")) == 2
 
 
 def test_eval_2012_layout(tmp_path):
@@ -170,7 +170,7 @@ def test_eval_2012_layout(tmp_path):
     _flow_png(os.path.join(split, "flow_noc", "000007_10.png"), np.ones((H, W)), np.zeros((H, W)), np.zeros((H, W)))
     for sub in ("disp_occ", "disp_noc"):
         _png(os.path.join(split, sub, "000007_10.png"), np.full((H, W), 512, np.uint16))
-    (s,) = kitti.eval_samples(str(tmp_path), "kitti2012")
+    (s,) = datasets.eval_samples(str(tmp_path), "kitti2012")
     ex = s.load()
     assert s.name == "000007"
     assert ex["disp1_gt"] is None and ex["fg_mask"] is None
@@ -183,21 +183,21 @@ def test_eval_errors_and_test_split(tmp_path):
     make_eval_2015(split, scenes=2)
     os.remove(split / "disp_noc_1" / "000001_10.png")
     with pytest.raises(DataError, match="disp_noc_1/000001_10.png"):
-        kitti.eval_samples(str(tmp_path), "kitti2015")
+        datasets.eval_samples(str(tmp_path), "kitti2015")
     for f in os.listdir(split / "obj_map"):
         os.remove(split / "obj_map" / f)
     os.rmdir(split / "obj_map")
     with pytest.raises(DataError, match="obj_map/ missing"):
-        kitti.eval_samples(str(tmp_path), "kitti2015")
+        datasets.eval_samples(str(tmp_path), "kitti2015")
     with pytest.raises(DataError, match="no kitti2012 training folder"):
-        kitti.eval_samples(str(tmp_path / "data_scene_flow" / "training"), "kitti2012")
-    with pytest.raises(DataError, match="unknown evaluation dataset"):
-        kitti.eval_samples(str(tmp_path), "sintel")
+        datasets.eval_samples(str(tmp_path / "data_scene_flow" / "training"), "kitti2012")
+    with pytest.raises(DataError, match=r"unknown dataset 'sintel' \(known: kitti2015, kitti2012, synthetic\)"):
+        datasets.eval_samples(str(tmp_path), "sintel")
     with pytest.raises(DataError, match="testing"):
-        kitti.test_samples(str(tmp_path), "synthetic")
+        datasets.test_samples(str(tmp_path), "synthetic")
     make_eval_2015(tmp_path / "data_scene_flow" / "testing", scenes=3, gt=False)
     os.remove(tmp_path / "data_scene_flow" / "testing" / "image_3" / "000002_11.png")
-    tests = kitti.test_samples(str(tmp_path), "kitti2015")
+    tests = datasets.test_samples(str(tmp_path), "kitti2015")
     assert len(tests) == 3
     ex = tests[2].load()
     assert ex["flow_gt"] is None and ex["image_4"] is None and ex["image_3"].shape == (H, W, 3)
@@ -208,4 +208,49 @@ def test_load_size_mismatch(tmp_path):
     make_eval_2015(split, scenes=1)
     _png(os.path.join(split, "obj_map", "000000_10.png"), np.zeros((H + 1, W), np.uint8))
     with pytest.raises(DataError, match="fg_mask"):
-        kitti.eval_samples(str(tmp_path), "kitti2015")[0].load()
+        datasets.eval_samples(str(tmp_path), "kitti2015")[0].load()
+
+
+# --------------------------------------------------------------------------- the registry
+def test_registry_lists_each_dataset_once_with_what_it_has():
+    assert datasets.dataset_names() == ("kitti2015", "kitti2012", "synthetic")
+    assert datasets.dataset_names(ground_truth=True) == datasets.dataset_names()
+    assert datasets.dataset_names(ground_truth=False) == ()
+    layouts = {n: datasets.get_dataset(n).submission for n in datasets.dataset_names(submission=True)}
+    assert {n: (s.flow_folder, s.disparity_folder, s.zip_keeps_folder) for n, s in layouts.items()} == {
+        "kitti2015": ("flow", "disp_0", True), "kitti2012": ("flow", "disp", False),
+        "synthetic": ("flow", "disp_0", True)}
+    assert datasets.get_dataset("kitti2012").eval_size == (384, 1280)
+    assert datasets.get_dataset("synthetic").eval_size == (0, 0)
+
+
+def test_a_new_dataset_is_one_registry_entry(tmp_path, monkeypatch, capsys):
+    """One entry makes a dataset known to the commands; without ground truth it can be
+    submitted (given a layout) but not scored."""
+    from flow2stereo_tf.cli import build_parser
+    found = []
+
+    def find(root, split):
+        found.append((root, split))
+        return []
+
+    entry = datasets.Dataset("toy", find, False, (0, 0), None, "a toy")
+    monkeypatch.setitem(datasets.DATASETS, "toy", entry)
+    assert "toy" in datasets.dataset_names(ground_truth=False)
+    assert datasets.test_samples(str(tmp_path), "toy") == [] and found == [(str(tmp_path), "testing")]
+    with pytest.raises(DataError, match="no ground truth"):
+        datasets.eval_samples(str(tmp_path), "toy")
+    parser = build_parser()
+    args = parser.parse_args(["submit", "--dataset", "kitti2015", "--root", "r", "--checkpoint", "c",
+                              "--out", "o"])
+    assert args.dataset == "kitti2015"
+    # eval offers the datasets with ground truth, submit those with a layout: not "toy".
+    for command in (["eval"], ["submit", "--out", str(tmp_path)]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(command + ["--dataset", "toy", "--root", "r", "--checkpoint", "c"])
+        assert "invalid choice: 'toy'" in capsys.readouterr().err
+    monkeypatch.setitem(datasets.DATASETS, "toy", datasets.Dataset(
+        "toy", find, True, (0, 0), datasets.SubmissionLayout("f", "d", False), "a toy"))
+    assert parser.parse_args(["eval", "--dataset", "toy", "--root", "r", "--checkpoint", "c"]).dataset == "toy"
+    assert parser.parse_args(["submit", "--dataset", "toy", "--root", "r", "--checkpoint", "c",
+                              "--out", "o"]).dataset == "toy"

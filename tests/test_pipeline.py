@@ -8,7 +8,7 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data import augment, kitti, pipeline
+from flow2stereo_tf.data import augment, datasets, kitti, pipeline
 from flow2stereo_tf.errors import DataError
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "tf1_golden")
@@ -299,7 +299,7 @@ def test_eval_dataset_yields_full_size_examples(tmp_path):
         for sub in ("disp_occ_0", "disp_noc_0", "disp_occ_1", "disp_noc_1"):
             cv2.imwrite(str(split / sub / f"{s}_10.png"), np.full((h, w), 768, np.uint16))
         cv2.imwrite(str(split / "obj_map" / f"{s}_10.png"), np.zeros((h, w), np.uint8))
-    examples = list(pipeline.eval_dataset(kitti.eval_samples(str(tmp_path), "synthetic")))
+    examples = list(pipeline.eval_dataset(datasets.eval_samples(str(tmp_path), "synthetic")))
     assert [e["name"] for e in examples] == ["000000", "000001"]
     e = examples[0]
     np.testing.assert_array_equal(e["image_1"], rgb)

@@ -33,7 +33,7 @@ def _make(out, scenes, *extra):
 
 # ------------------------------------------------------------------ make-synthetic
 def test_make_synthetic_refuses_a_used_folder_and_overwrite_replaces_only_the_world(tmp_path, capsys):
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     out = tmp_path / "world"
     assert _make(out, 2) == 0
     before = _image_files(out)
@@ -206,7 +206,7 @@ def test_predict_flags_are_checked_before_the_model_loads(tmp_path, capsys, flag
 
 # ------------------------------------------------------------------ eval size on the synthetic world
 def test_eval_synthetic_runs_at_the_worlds_own_size(tmp_path, capsys):
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import build_model
     root = str(tmp_path / "world")

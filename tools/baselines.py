@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.datasets import dataset_names, eval_samples
 from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.evaluation.baselines import baseline_results
 from flow2stereo_tf.evaluation.samples import motorcycle_sample
@@ -24,7 +25,7 @@ ROW_NAMES = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS-medium / SGBM"}
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", required=True,
-                   choices=("kitti2012", "kitti2015", "synthetic", "motorcycle"))
+                   choices=(*dataset_names(ground_truth=True), "motorcycle"))
     p.add_argument("--root", default=None, help="dataset root (not needed for motorcycle)")
     p.add_argument("--config", default=None, help="INI file with an [eval] section")
     p.add_argument("--aggregation", choices=("pooled", "per_image"), default=None)
@@ -48,7 +49,6 @@ def main(argv=None) -> int:
         else:
             if not args.root:
                 raise Flow2StereoError(f"--root is required for --dataset {args.dataset}")
-            from flow2stereo_tf.data.kitti import eval_samples
             samples, nd = eval_samples(args.root, args.dataset), args.num_disparities or 128
         if args.limit:
             samples = samples[:args.limit]

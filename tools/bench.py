@@ -233,7 +233,7 @@ def forward_rows(args, want):
 
 
 def bf16_epe_rows(args, want):
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.metrics import flow_metrics
     from flow2stereo_tf.serving.predict import predict_flow
 

@@ -9,7 +9,7 @@ import json
 import sys
 import time
 
-from flow2stereo_tf.data.kitti import eval_samples
+from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.training import recipes

@@ -61,7 +61,7 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     from flow2stereo_tf.config import Config
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.networks.model_io import load_model
 

@@ -73,7 +73,7 @@ def main(argv=None):
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train

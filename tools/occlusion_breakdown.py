@@ -70,7 +70,7 @@ def main(argv=None):
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import model_flow_fn
     from flow2stereo_tf.networks.model_io import config_near, load_model
 

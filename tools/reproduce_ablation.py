@@ -152,7 +152,8 @@ def main():
     if args.check:
         return check_records(args.check)
 
-    from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+    from flow2stereo_tf.data.datasets import eval_samples
+    from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.evaluation.baselines import baseline_results
     from flow2stereo_tf.evaluation.tables import format_table, write_all
     from flow2stereo_tf.networks.model_io import load_model

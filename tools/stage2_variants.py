@@ -82,7 +82,8 @@ def main(argv=None):
     if unknown:
         p.error(f"--variants: unknown {unknown}; of {','.join(VARIANTS)}")
 
-    from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+    from flow2stereo_tf.data.datasets import eval_samples
+    from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train

@@ -52,7 +52,7 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.evaluation.baselines import baseline_results
     from flow2stereo_tf.evaluation.loop import evaluate_model

@@ -26,6 +26,8 @@ _COMMANDS = [
      "run a trained teacher and write its 12 flows and confidence maps per sample"),
     ("eval", "flow2stereo_tf.cli.evaluate",
      "evaluate a checkpoint on KITTI 2012/2015 or the synthetic world and write tables"),
+    ("submit", "flow2stereo_tf.cli.submit",
+     "write the KITTI test-set submission folders and zips of a checkpoint"),
     ("predict", "flow2stereo_tf.cli.predict",
      "estimate flow (and disparity for a stereo pair) for two images"),
     ("export", "flow2stereo_tf.cli.export",

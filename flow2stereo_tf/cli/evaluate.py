@@ -9,38 +9,32 @@ protocol in the header, and writes ``eval_<dataset>.{json,csv,md,tex,txt}``
 next to the checkpoint (or into ``--out``).
 
 Inference size: ``--height``/``--width``, else the ``[eval]`` height/width that
-``--config`` sets, else the dataset's default: KITTI at the paper's 384x1280, the
-synthetic world at its own resolution (rounded up to a multiple of 64), as the demo does.
+``--config`` sets, else the dataset's default (``evaluation/size_policy.py``).
 """
 from __future__ import annotations
 
 import argparse
 import os
 
-from flow2stereo_tf.errors import DataError
-
-DATASETS = ("kitti2012", "kitti2015", "synthetic")
+from flow2stereo_tf.cli.options import add_checkpoint, add_config, add_dataset, add_no_progress
+from flow2stereo_tf.config import choices
+from flow2stereo_tf.errors import ConfigError, DataError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dataset", required=True, choices=DATASETS,
-                        help="benchmark training set to score (synthetic = make-synthetic's tree)")
-    parser.add_argument("--root", required=True,
-                        help="dataset root (the folder holding data_scene_flow/ or training/)")
-    parser.add_argument("--checkpoint", required=True,
-                        help="model folder, training run, exported SavedModel, TF2 checkpoint "
-                             "prefix or TF1 prefix")
-    parser.add_argument("--config", default=None,
-                        help="INI file whose [eval] section sets size, resizing, aggregation, rule")
+    add_dataset(parser, "benchmark training set to score: %(choices)s (synthetic = make-synthetic's "
+                "tree)", ground_truth=True)
+    add_checkpoint(parser)
+    add_config(parser, "INI file whose [eval] section sets size, resizing, aggregation, rule")
     parser.add_argument("--json", default=None, help="also write the result JSON to this path")
     parser.add_argument("--out", default=None,
                         help="folder for the tables (default: next to the checkpoint)")
     parser.add_argument("--name", default=None, help="row name in the table (default: checkpoint name)")
-    parser.add_argument("--aggregation", choices=("pooled", "per_image"), default=None,
+    parser.add_argument("--aggregation", choices=choices("eval", "aggregation"), default=None,
                         help="override [eval] aggregation (default pooled, the KITTI 2015 devkit)")
-    parser.add_argument("--outlier-rule", choices=("paper", "absolute"), default=None,
+    parser.add_argument("--outlier-rule", choices=choices("eval", "outlier_rule"), default=None,
                         help="override [eval] outlier_rule: paper = >3px and >5%%, absolute = >3px")
-    parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default=None,
+    parser.add_argument("--resize-method", choices=choices("eval", "resize_method"), default=None,
                         help="override [eval] resize_method (SelFlow's test code used nearest)")
     parser.add_argument("--height", type=int, default=None,
                         help="inference height, a multiple of 64, with --width; 0 x 0 = each "
@@ -50,43 +44,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inference width, a multiple of 64, with --height")
     parser.add_argument("--limit", type=int, default=0,
                         help="evaluate only the first N scenes (0 = all)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-# The inference size when neither --height/--width nor --config's [eval] sets one:
-# KITTI at the paper's 384x1280, the synthetic world at its own size (0 = round up to 64).
-DEFAULT_SIZES = {"kitti2012": (384, 1280), "kitti2015": (384, 1280), "synthetic": (0, 0)}
-
-
-def _config_sets_size(path: str) -> bool:
-    """Whether the INI file itself names [eval] height or width (not just the defaults)."""
-    import configparser
-    parser = configparser.ConfigParser(interpolation=None)
-    parser.optionxform = str
-    parser.read(path, encoding="utf-8")  # Config.from_ini has already checked the file
-    return parser.has_option("eval", "height") or parser.has_option("eval", "width")
+    add_no_progress(parser)
 
 
 def eval_config(args):
     """The EvalConfig from --config (or defaults) with the command-line overrides."""
-    from flow2stereo_tf.config import Config
-    from flow2stereo_tf.errors import ConfigError
-    from flow2stereo_tf.serving.predict import check_inference_size
-    cfg = Config.from_ini(args.config) if args.config else Config()
-    height, width = args.height, args.width
-    if (height is None) != (width is None):
+    if (args.height is None) != (args.width is None):
         raise ConfigError("give both --height and --width, or neither")
-    if height is not None:
-        what = "--height/--width"
-    elif args.config and _config_sets_size(args.config):
-        height, width, what = cfg.eval.height, cfg.eval.width, f"[eval] size of {args.config}"
-    else:
-        (height, width), what = DEFAULT_SIZES[args.dataset], "inference size"
-    height, width = check_inference_size(height, width, what) or (0, 0)
-    overrides = {"eval.aggregation": args.aggregation, "eval.outlier_rule": args.outlier_rule,
-                 "eval.resize_method": args.resize_method, "eval.height": height,
-                 "eval.width": width}
-    return cfg.override({k: v for k, v in overrides.items() if v is not None}).eval
+    from flow2stereo_tf.evaluation.size_policy import evaluation_config
+    size = None if args.height is None else (args.height, args.width)
+    return evaluation_config(args.dataset, args.config, size, {
+        "aggregation": args.aggregation, "outlier_rule": args.outlier_rule,
+        "resize_method": args.resize_method})
 
 
 def size_text(cfg, samples) -> str:
@@ -116,11 +85,11 @@ def row_name(checkpoint: str) -> str:
 
 
 def run(args) -> int:
-    from flow2stereo_tf import load_model
     from flow2stereo_tf.cli.paths import check_out_dir, check_out_file
-    from flow2stereo_tf.data.kitti import eval_samples
+    from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.evaluation.tables import format_table, write_all, write_json
+    from flow2stereo_tf.networks.model_io import load_model
 
     # Output paths are checked first: a bad one must not cost a whole evaluation.
     check_out_dir(output_dir(args.checkpoint, args.out))

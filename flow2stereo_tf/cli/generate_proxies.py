@@ -15,26 +15,30 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flow2stereo_tf.cli.options import (
+    add_checkpoint,
+    add_config,
+    add_no_progress,
+    add_overrides,
+    parse_overrides,
+)
 from flow2stereo_tf.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True, metavar="TEACHER",
-                        help="the stage-1 teacher: run folder, model folder, TF2 or TF1 checkpoint")
-    parser.add_argument("--config", required=True, metavar="CONFIG.ini",
-                        help="config with [data] root/splits and [loss] occ_alpha1/2 "
-                             "(and [self_supervision] proxy_dir unless --out is given)")
+    add_checkpoint(parser, "the stage-1 teacher: run folder, model folder, TF2 or TF1 checkpoint",
+                   metavar="TEACHER")
+    add_config(parser, "config with [data] root/splits and [loss] occ_alpha1/2 "
+                       "(and [self_supervision] proxy_dir unless --out is given)", required=True)
     parser.add_argument("--out", metavar="DIR", help="proxy folder (default: [self_supervision] proxy_dir)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="SECTION.KEY=VALUE", help="override one config value (repeatable)")
+    add_overrides(parser)
     parser.add_argument("--overwrite", action="store_true",
                         help="recompute every sample (default: skip complete files)")
     parser.add_argument("--limit", type=int, metavar="N", help="only the first N samples (for a quick look)")
-    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    add_no_progress(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    from flow2stereo_tf.cli.train import parse_overrides
     from flow2stereo_tf.config import Config
 
     config = Config.from_ini(args.config).override(parse_overrides(args.overrides), source="--set")

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import argparse
 import os
-from typing import Dict, List, Optional
+from typing import List, Optional
 
+from flow2stereo_tf.cli.options import parse_overrides
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError
 
@@ -31,17 +32,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="SECTION.KEY=VALUE",
                         help="override one config value (repeatable), e.g. --set data.root=/data/kitti")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
-
-
-def parse_overrides(items: List[str]) -> Dict[str, str]:
-    """``["train.seed=3", ...]`` -> ``{"train.seed": "3"}``; Config.override checks the keys."""
-    values: Dict[str, str] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.steps=1000")
-        values[key.strip()] = value.strip()
-    return values
 
 
 def resolve_config(config_path: Optional[str], out_dir: Optional[str], overrides: List[str],

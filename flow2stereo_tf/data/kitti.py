@@ -35,7 +35,6 @@ from flow2stereo_tf.views import IMAGE_KEYS
 NUM_FRAMES = 21
 # First frames t of the 4-view samples (t, t+1): the TF1 pairs (00,01)..(07,08), (13,14)..(19,20).
 TRAIN_FIRST_FRAMES: Tuple[int, ...] = tuple(range(0, 8)) + tuple(range(13, 20))
-EVAL_DATASETS = ("kitti2015", "kitti2012", "synthetic")
 
 _MULTIVIEW_TREES = (("kitti2015", "data_scene_flow_multiview"), ("kitti2012", "data_stereo_flow_multiview"))
 # Camera folders (left, right); some 2012 copies keep the colour frames in colored_0/1.
@@ -215,8 +214,9 @@ def find_multiview_samples(root: RootArg, splits: Union[str, Sequence[str]] = ("
 
 
 # --------------------------------------------------------------------------- evaluation sets
+# The benchmark trees' layouts; the datasets that use them are listed in data/datasets.py.
 _EVAL_LAYOUT = {
-    # dataset -> (tree folder name, image folders (left, right), GT folders by key)
+    # layout -> (tree folder name, image folders (left, right), GT folders by key)
     "kitti2015": ("data_scene_flow", ("image_2", "image_3"), {
         "flow_occ": "flow_occ", "flow_noc": "flow_noc",
         "disp_occ_0": "disp_occ_0", "disp_noc_0": "disp_noc_0",
@@ -225,7 +225,6 @@ _EVAL_LAYOUT = {
         "flow_occ": "flow_occ", "flow_noc": "flow_noc",
         "disp_occ_0": "disp_occ", "disp_noc_0": "disp_noc"}),
 }
-_EVAL_LAYOUT["synthetic"] = _EVAL_LAYOUT["kitti2015"]
 
 GT_KEYS = ("flow_gt", "flow_valid_occ", "flow_valid_noc", "disp_gt", "disp_valid_occ", "disp_valid_noc",
            "disp1_gt", "disp1_valid_occ", "disp1_valid_noc", "fg_mask")
@@ -281,13 +280,14 @@ class EvalSample:
         return out
 
 
-def eval_tree(root: str, dataset: str, split: str = "training") -> str:
-    """The benchmark split folder for ``dataset`` under ``root`` (see the module docstring)."""
-    if dataset not in _EVAL_LAYOUT:
-        raise DataError(f"unknown evaluation dataset {dataset!r} (known: {', '.join(EVAL_DATASETS)})")
+def eval_tree(root: str, layout: str, split: str = "training", dataset: Optional[str] = None) -> str:
+    """The benchmark split folder of a tree in ``layout`` under ``root`` (see the module docstring)."""
+    dataset = dataset or layout
+    if layout not in _EVAL_LAYOUT:
+        raise DataError(f"unknown benchmark layout {layout!r} (known: {', '.join(_EVAL_LAYOUT)})")
     if not os.path.isdir(root):
         raise DataError(f"dataset root not found: {root}")
-    tree_name = _EVAL_LAYOUT[dataset][0]
+    tree_name = _EVAL_LAYOUT[layout][0]
     candidates = [os.path.join(root, tree_name, split), os.path.join(root, split)]
     for c in candidates:
         if os.path.isdir(c):
@@ -295,9 +295,19 @@ def eval_tree(root: str, dataset: str, split: str = "training") -> str:
     raise DataError(f"no {dataset} {split} folder under {root}: looked for " + " and ".join(candidates))
 
 
-def _list_eval(root: str, dataset: str, split: str, with_gt: bool) -> List[EvalSample]:
-    folder = eval_tree(root, dataset, split)
-    _, (left, right), gt = _EVAL_LAYOUT[dataset]
+def find_benchmark_samples(root: str, split: str, layout: str, dataset: Optional[str] = None
+                           ) -> List[EvalSample]:
+    """The scenes (frames 10/11) of ``split`` of a benchmark tree in ``layout`` ("kitti2015",
+    "kitti2012"); "training" with the ground-truth paths, "testing" images only.
+
+    ``dataset`` (default ``layout``) names the samples and the messages: the synthetic world
+    is a tree in the KITTI 2015 layout.  A missing folder or file is a DataError; the
+    registry of datasets (``data/datasets.py``) calls this.
+    """
+    root, dataset = str(root), dataset or layout
+    with_gt = split == "training"
+    folder = eval_tree(root, layout, split, dataset)
+    _, (left, right), gt = _EVAL_LAYOUT[layout]
     left_dir = os.path.join(folder, left)
     if not os.path.isdir(left_dir):
         raise DataError(f"{dataset}: left image folder {left}/ missing in {folder}")
@@ -325,20 +335,3 @@ def _list_eval(root: str, dataset: str, split: str, with_gt: bool) -> List[EvalS
             io._check_png_file(path, f"{dataset} image or ground truth")
         samples.append(EvalSample(scene, dataset, split, paths))
     return samples
-
-
-def eval_samples(root: str, dataset: str) -> List[EvalSample]:
-    """The evaluation set: every scene of the ``training`` benchmark tree with its ground truth.
-
-    ``dataset`` is "kitti2015", "kitti2012" or "synthetic" (make-synthetic's KITTI 2015
-    training tree under ``ROOT/data_scene_flow``).  A missing folder or GT file is a DataError.
-    """
-    return _list_eval(str(root), dataset, "training", with_gt=True)
-
-
-def test_samples(root: str, dataset: str) -> List[EvalSample]:
-    """The benchmark test pairs (``testing`` tree, frames 10/11, no ground truth) for submissions."""
-    return _list_eval(str(root), dataset, "testing", with_gt=False)
-
-
-test_samples.__test__ = False  # not a pytest test, despite its name

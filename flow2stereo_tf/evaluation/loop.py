@@ -6,11 +6,11 @@ from typing import Callable, Dict, Iterable, Optional
 
 import numpy as np
 
+from flow2stereo_tf.config import EvalConfig
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.evaluation.metrics import FLOW_KEYS, STEREO_KEYS, MetricAccumulator
-
-# Real data (Middlebury Motorcycle) lives in evaluate_data; re-exported here.
-
+from flow2stereo_tf.serving.predict import predict_flow
+from flow2stereo_tf.views import disparity_from_flow
 
 # --------------------------------------------------------- evaluation loops
 FlowFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -27,13 +27,13 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
     """Evaluate any ``fn(image1, image2) -> flow [H,W,2]`` on EvalSamples.
 
     flow   = flow_fn(left_t, left_t1) against ``flow_gt`` (skipped if flow_fn is None);
-    stereo = d = max(-u, 0) of stereo_fn(left_t, right_t) against ``disp_gt``
+    stereo = d = max(-u, 0) (``views.disparity_from_flow``) of stereo_fn(left_t, right_t)
+             against ``disp_gt``
     (``stereo_fn="same"`` reuses flow_fn; None skips stereo).
     config_eval: an EvalConfig (aggregation, outlier_rule; sizes are only
     recorded here, predict_fn does the resizing).  Images are uint8 [H,W,3].
     Returns {"flow": {...}, "stereo": {...}, "protocol": {...}} (JSON-able).
     """
-    from flow2stereo_tf.config import EvalConfig
     cfg = config_eval if config_eval is not None else EvalConfig()
     if stereo_fn == "same":
         stereo_fn = flow_fn
@@ -53,9 +53,8 @@ def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval
         if stereo_fn is not None and d.get("disp_gt") is not None \
                 and d.get("image_2") is not None:
             flow_lr = np.asarray(stereo_fn(d["image_1"], d["image_2"]))
-            # d = max(-u, 0): a rectified pair has d >= 0 (as predict_disparity).
-            stereo_acc.add(np.maximum(-flow_lr[..., 0], 0.0), d["disp_gt"], d["disp_valid_occ"],
-                           d["disp_valid_noc"])
+            disparity = disparity_from_flow(flow_lr).numpy()[..., 0]
+            stereo_acc.add(disparity, d["disp_gt"], d["disp_valid_occ"], d["disp_valid_noc"])
     seconds = time.perf_counter() - start
     protocol = {
         "dataset": dataset, "predictor": predictor, "num_images": len(samples),
@@ -76,8 +75,6 @@ def model_flow_fn(model, config_eval=None) -> FlowFn:
     """``(image1, image2) -> flow [H,W,2]`` of a Keras flow model with the paper's test-time
     resizing: ``flow2stereo_tf.predict_flow`` at config_eval's height x width (0 = native
     padded to 64) with its resize_method, the flow back at the original size, u, v rescaled."""
-    from flow2stereo_tf.config import EvalConfig
-    from flow2stereo_tf.serving.predict import predict_flow
     cfg = config_eval if config_eval is not None else EvalConfig()
 
     def fn(image1, image2):
@@ -92,7 +89,6 @@ def evaluate_model(model, samples: Iterable, config_eval=None, progress: bool = 
 
     The predictions are :func:`model_flow_fn`'s.  Same JSON as :func:`evaluate_predictor`.
     """
-    from flow2stereo_tf.config import EvalConfig
     cfg = config_eval if config_eval is not None else EvalConfig()
     fn = model_flow_fn(model, cfg)
     size = [cfg.height, cfg.width] if cfg.height and cfg.width else "native, padded to 64"
