@@ -1,8 +1,10 @@
-"""The package layout stays readable: no import cycles, short modules, a small root, a public API.
+"""The package layout stays what docs/architecture.md says: the layer order, no import cycles,
+only ``cli/`` importing lazily, nothing reaching through the lazy package root, short modules,
+a small root and a public API.
 
-The import graph counts every ``import`` statement, including those inside functions, because a
-function-local import hides a cycle rather than removing it.  Only ``cli/`` may import lazily
-(to keep ``flow2stereo --help`` fast), and nothing inside the package imports ``cli``.
+The imports are read from the AST of every module, including those inside functions, because
+a function-local import hides a cycle rather than removing it.  Only ``cli/`` may import
+lazily (to keep ``flow2stereo --help`` fast), and nothing inside the package imports ``cli``.
 """
 import ast
 import os
@@ -16,6 +18,38 @@ MAX_MODULE_LINES = 400
 MAX_ROOT_MODULES = 8
 PUBLIC_API = ("PWCFlow", "SelFlowNet", "load_tf1_checkpoint", "load_model", "predict_flow",
               "predict_disparity")
+
+
+# The layer order of docs/architecture.md, bottom first: a part of the package (a root module
+# or a sub-package) imports only parts of lower layers.  Parts on one layer are independent.
+LAYERS = (
+    {"errors"},
+    {"config", "views", "hardware", "visualize"},
+    {"ops"},
+    {"networks", "losses"},
+    {"data"},
+    {"training", "serving"},
+    {"evaluation"},
+    {"demo"},
+    {"cli"},
+)
+# Names of the package root that are not lazy (``__init__`` defines them itself).
+ROOT_OWN_NAMES = {"__version__"}
+# A function-local import of the package is allowed outside cli/ only where an import cycle
+# forbids a module-level one, and a comment on its line (or the line above) says so.
+CYCLE_NOTE = "import cycle"
+# Function-local imports in modules whose owners have yet to move them to the module level:
+# {module: number of such imports}.  Each entry is a violation left to fix, listed here so
+# that the suite names it; the tests below fail for any other one, and for an entry whose
+# imports are gone (then delete it).
+PENDING_LOCAL_IMPORTS = {
+    "flow2stereo_tf.data.synthetic": 1,
+    "flow2stereo_tf.networks.model_io": 5,
+    "flow2stereo_tf.serving.saved_model": 2,
+}
+# Package modules that still import a lazy name through the package root, e.g.
+# ``from flow2stereo_tf import load_model`` (left to fix, as above).
+PENDING_ROOT_REACHES = {"flow2stereo_tf.cli.predict": 2}
 
 
 def _modules():
@@ -59,6 +93,89 @@ def _imports(module: str, path: str, modules):
 def _graph():
     modules = _modules()
     return {m: _imports(m, p, modules) for m, p in modules.items()}
+
+
+def _part(module: str) -> str:
+    """The root module or sub-package a module belongs to ("" for the package root)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def _function_local_imports(path: str):
+    """[(line, imported module)] of the package imports inside functions, without a
+    CYCLE_NOTE comment on their line or the line above."""
+    text = open(path, encoding="utf-8").read()
+    lines = text.splitlines()
+    found = []
+    for func in ast.walk(ast.parse(text)):
+        if not isinstance(func, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(func):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else
+                     ["flow2stereo_tf." + (node.module or "")] if isinstance(node, ast.ImportFrom) else [])
+            noted = any(CYCLE_NOTE in lines[i - 1] for i in (node.lineno - 1, node.lineno)
+                        if 0 < i <= len(lines)) if names else False
+            found += [(node.lineno, n) for n in names
+                      if n.split(".")[0] == "flow2stereo_tf" and not noted]
+    return sorted(set(found))
+
+
+def _root_reaches(path: str):
+    """[(line, name)]: lazy names of the package root imported from it
+    (``from flow2stereo_tf import load_model``) or read off it (``flow2stereo_tf.load_model``)."""
+    modules = _modules()
+    tree = ast.parse(open(path, encoding="utf-8").read())
+    aliases = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+               for a in node.names if a.name == "flow2stereo_tf"}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module == "flow2stereo_tf" and not node.level:
+            found += [(node.lineno, a.name) for a in node.names
+                      if a.name not in ROOT_OWN_NAMES and f"flow2stereo_tf.{a.name}" not in modules]
+        elif (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+              and node.value.id in aliases and node.attr not in ROOT_OWN_NAMES
+              and f"flow2stereo_tf.{node.attr}" not in modules):
+            found.append((node.lineno, node.attr))
+    return found
+
+
+def test_the_layers_import_only_downwards():
+    """Every import, module-level or not, goes from a part of the package to a lower layer."""
+    layer_of = {part: k for k, layer in enumerate(LAYERS) for part in layer}
+    modules = _modules()
+    unknown = sorted({_part(m) for m in modules} - set(layer_of) - {""})
+    assert not unknown, f"parts of the package missing from LAYERS (and docs/architecture.md): {unknown}"
+    upward = []
+    for module, deps in _graph().items():
+        for dep in deps:
+            low, high = _part(dep), _part(module)
+            if dep == "flow2stereo_tf" or low == high or module == "flow2stereo_tf":
+                continue  # the root's own names (see the test below), a part's own modules
+            if layer_of[low] >= layer_of[high]:
+                upward.append(f"{module} imports {dep}")
+    assert not upward, "imports against the layer order:\n" + "\n".join(sorted(upward))
+
+
+def test_only_cli_imports_lazily():
+    found = {m: _function_local_imports(p) for m, p in _modules().items()
+             if not m.startswith("flow2stereo_tf.cli") and m != "flow2stereo_tf"}
+    counts = {m: len(v) for m, v in found.items() if v}
+    new = {m: found[m] for m in counts if counts[m] > PENDING_LOCAL_IMPORTS.get(m, 0)}
+    assert not new, ("function-local imports of the package outside cli/ (move them to the top, "
+                     f"or comment '{CYCLE_NOTE}: ...' where one forbids it): {new}")
+    fixed = {m: n for m, n in PENDING_LOCAL_IMPORTS.items() if counts.get(m, 0) < n}
+    assert not fixed, f"fewer function-local imports than PENDING_LOCAL_IMPORTS lists, update it: {fixed}"
+
+
+def test_nothing_reaches_through_the_lazy_package_root():
+    """The package's modules import what they use from the module that defines it."""
+    found = {m: _root_reaches(p) for m, p in _modules().items() if m != "flow2stereo_tf"}
+    counts = {m: len(v) for m, v in found.items() if v}
+    new = {m: found[m] for m in counts if counts[m] > PENDING_ROOT_REACHES.get(m, 0)}
+    assert not new, f"lazy names reached through the package root: {new}"
+    fixed = {m: n for m, n in PENDING_ROOT_REACHES.items() if counts.get(m, 0) < n}
+    assert not fixed, f"fewer root reaches than PENDING_ROOT_REACHES lists, update it: {fixed}"
 
 
 def test_no_import_cycles_counting_function_local_imports():

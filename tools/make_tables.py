@@ -66,10 +66,10 @@ def rows_for_input(spec: str, dataset: str = "", root: str = "", config: str = "
 
 
 def _evaluate(checkpoint: str, dataset: str, root: str, config: str, progress: bool) -> dict:
-    from flow2stereo_tf import load_model
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
+    from flow2stereo_tf.networks.model_io import load_model
     cfg = (Config.from_ini(config) if config else Config()).eval
     return evaluate_model(load_model(checkpoint), eval_samples(root, dataset), cfg,
                           progress=progress, dataset=dataset, predictor=checkpoint)

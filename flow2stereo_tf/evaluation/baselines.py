@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from flow2stereo_tf.errors import ConfigError, ShapeError
+from flow2stereo_tf.evaluation.loop import evaluate_predictor
 
 FlowFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -147,7 +148,6 @@ def baseline_results(samples, config_eval=None, dataset: str = "", progress: boo
 
     Returns {"zero_flow": result, "opencv": result} in the evaluation JSON schema.
     """
-    from flow2stereo_tf.evaluation.loop import evaluate_predictor
     samples = list(samples)
     zero = evaluate_predictor(zero_flow_predictor(), samples, config_eval, dataset=dataset,
                               progress=progress, predictor="zero flow")

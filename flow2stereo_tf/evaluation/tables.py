@@ -17,6 +17,7 @@ import os
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from flow2stereo_tf.errors import DataError
+from flow2stereo_tf.evaluation.metrics import FLOW_KEYS, STEREO_KEYS
 
 FLOW_COLUMNS = ("EPE-all", "EPE-noc", "EPE-occ", "Fl-all", "Fl-noc")
 FLOW_FG_BG = ("Fl-fg", "Fl-bg")
@@ -121,7 +122,6 @@ def _latex_escape(text: str) -> str:
 
 def csv_rows(rows: Sequence[Row]) -> List[Dict[str, object]]:
     """One flat dict per row: name, protocol fields, flow/<key>, stereo/<key> (all keys)."""
-    from flow2stereo_tf.evaluation.metrics import FLOW_KEYS, STEREO_KEYS
     out = []
     for name, result in rows:
         p = result.get("protocol", {})

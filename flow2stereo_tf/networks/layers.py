@@ -15,6 +15,7 @@ from typing import Dict, Optional
 import keras
 import tensorflow as tf
 
+from flow2stereo_tf.hardware import native_dilation_supported
 from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS, cost_volume
 from flow2stereo_tf.ops.recompute import checkpointed
 
@@ -80,7 +81,6 @@ class FusedConv2D(keras.layers.Conv2D):
             return False
         if self.dilation_form == "native":
             return True
-        from flow2stereo_tf.hardware import native_dilation_supported
         return native_dilation_supported()
 
     def call(self, inputs):

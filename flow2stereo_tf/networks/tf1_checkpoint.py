@@ -17,6 +17,7 @@ import tensorflow as tf
 
 from flow2stereo_tf.errors import CheckpointError
 from flow2stereo_tf.networks.layers import LEVELS
+from flow2stereo_tf.networks.pwc_net import PWCFlow, SelFlowNet
 
 _DETECT_KEY = "estimator_level_6/conv1/weights"
 _IN_CHANNELS = {275: "ddflow", 358: "selflow"}
@@ -107,8 +108,6 @@ def load_tf1_checkpoint(prefix: str, correlation: str = "auto"):
       CheckpointError: the file is missing or unreadable, or a variable is
         missing or has the wrong shape (the message names it).
     """
-    from flow2stereo_tf.networks.pwc_net import PWCFlow, SelFlowNet
-
     prefix, reader = _open(prefix)
     arch = detect_architecture(reader.get_variable_to_shape_map(), prefix)
     model = PWCFlow(correlation=correlation) if arch == "ddflow" else SelFlowNet(correlation=correlation)

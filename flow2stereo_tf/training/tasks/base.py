@@ -7,7 +7,11 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.kitti import find_multiview_samples
+from flow2stereo_tf.data.pipeline import find_unreadable_image
 from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.views import disparity_from_flow
+from flow2stereo_tf.visualize import disparity_to_color, flow_to_color
 
 Batch = Dict[str, tf.Tensor]
 Phase = Dict[str, bool]
@@ -83,7 +87,6 @@ class FourViewTask(TrainTask):
 
     def samples(self):
         if self._samples is None:
-            from flow2stereo_tf.data.kitti import find_multiview_samples
             if not self.config.data.root:
                 raise ConfigError("[data] root is empty: set it to the dataset folder "
                                   "(e.g. --set data.root=/data/kitti)")
@@ -94,7 +97,6 @@ class FourViewTask(TrainTask):
         self.samples()
 
     def find_unreadable_input(self):
-        from flow2stereo_tf.data.pipeline import find_unreadable_image
         return find_unreadable_image(self.samples())
 
     def summary_images(self, model, batch: Batch) -> Dict[str, np.ndarray]:
@@ -105,9 +107,8 @@ class FourViewTask(TrainTask):
         to_uint8 = lambda x: np.clip(np.asarray(x) * 255.0 + 0.5, 0, 255).astype(np.uint8)
         return {
             "image_1": to_uint8(im["image_1"][0]),
-            "flow_1_3": flow_image(flow_13),
-            # Left-to-right stereo map: disparity d = -u (docs/fidelity.md).
-            "disparity_1_2": disparity_image(-flow_12[..., 0]),
+            "flow_1_3": flow_to_color(flow_13),
+            "disparity_1_2": disparity_to_color(disparity_from_flow(flow_12).numpy()[..., 0]),
         }
 
 
@@ -139,15 +140,3 @@ def fixed_batch(batch: Batch, keys, batch_size: int) -> Batch:
     # Distributed datasets may leave the per-replica batch axis unknown; the
     # per-example unrolling needs it static.
     return {k: tf.ensure_shape(batch[k], [batch_size, None, None, 3]) for k in keys}
-
-
-def flow_image(flow: np.ndarray) -> np.ndarray:
-    """uint8 RGB colouring of one [H, W, 2] flow (Middlebury wheel)."""
-    from flow2stereo_tf.visualize import flow_to_color
-    return flow_to_color(flow)
-
-
-def disparity_image(disp: np.ndarray) -> np.ndarray:
-    """uint8 RGB colouring of one [H, W] disparity (KITTI devkit colours)."""
-    from flow2stereo_tf.visualize import disparity_to_color
-    return disparity_to_color(np.maximum(disp, 0.0))
