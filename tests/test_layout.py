@@ -223,3 +223,29 @@ def test_public_api_is_listed_and_importable(name):
 def test_ops_public_functions():
     from flow2stereo_tf import ops
     assert callable(ops.warp) and callable(ops.flow_resize)
+
+
+def _architecture_doc() -> str:
+    path = os.path.join(os.path.dirname(PACKAGE_DIR), "docs", "architecture.md")
+    return open(path, encoding="utf-8").read()
+
+
+def test_architecture_doc_states_the_checked_layers_and_parts():
+    """docs/architecture.md writes the same layer order as LAYERS, and its table names every
+    sub-package and its text every root module."""
+    doc = _architecture_doc()
+    block = doc.split("Dependencies point one way", 1)[1].split("```", 2)[1]
+    written = [set(line.replace(",", " ").split()) for line in block.strip().splitlines()]
+    assert written == list(LAYERS)
+    subpackages = sorted(n for n in os.listdir(PACKAGE_DIR)
+                         if os.path.isfile(os.path.join(PACKAGE_DIR, n, "__init__.py")))
+    in_table = sorted(line.split("`")[1].rstrip("/") for line in doc.splitlines()
+                      if line.startswith("| `") and line.split("`")[1].endswith("/"))
+    assert in_table == subpackages
+    root = sorted(n[:-3] for n in os.listdir(PACKAGE_DIR) if n.endswith(".py") and n != "__init__.py")
+    intro = doc.split("The rest lives in", 1)[0]
+    assert all(f"`{name}`" in intro for name in root), root
+    counts = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight",
+              9: "nine", 10: "ten"}
+    assert f"holds {counts[len(root)]} modules" in intro
+    assert f"in {counts[len(subpackages)]} sub-packages" in doc
