@@ -249,3 +249,15 @@ def test_architecture_doc_states_the_checked_layers_and_parts():
               9: "nine", 10: "ten"}
     assert f"holds {counts[len(root)]} modules" in intro
     assert f"in {counts[len(subpackages)]} sub-packages" in doc
+
+
+def test_building_the_command_line_imports_no_tensorflow():
+    """``flow2stereo --help`` stays fast: the parser (every command's options, the --dataset
+    choices of the registry included) is built without importing TensorFlow."""
+    import subprocess
+    import sys
+    code = ("import sys; from flow2stereo_tf.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('tensorflow', 'keras', 'cv2') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=os.path.dirname(PACKAGE_DIR))
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
