@@ -26,7 +26,8 @@ import time
 from typing import Dict
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+from flow2stereo_tf.data.datasets import eval_samples
+from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_world
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.evaluation.baselines import baseline_results
@@ -36,8 +37,8 @@ from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
 from flow2stereo_tf.serving.saved_model import export_saved_model
 from flow2stereo_tf.training.loop import train
-from flow2stereo_tf.training.proxies import generate_proxies
 from flow2stereo_tf.training.recipes import CpuScale, get_scale, student_config, teacher_config
+from flow2stereo_tf.training.teacher_targets import generate_proxies
 from flow2stereo_tf.visualize import (
     disparity_error_image,
     disparity_to_color,

@@ -15,7 +15,7 @@ from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.evaluation.fill import fill, inpaint_fill, nearest_fill
 from flow2stereo_tf.training.oracle_targets import world_scene, write_ground_truth_targets
-from flow2stereo_tf.training.proxies import read_proxies
+from flow2stereo_tf.training.teacher_targets import read_proxies
 
 
 def _coords(h, w):

@@ -27,7 +27,7 @@ from occlusion_breakdown import breakdown  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 from flow2stereo_tf.config import Config  # noqa: E402
-from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402

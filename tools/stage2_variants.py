@@ -101,12 +101,13 @@ def main(argv=None):
     from occlusion_breakdown import breakdown
     from provenance import provenance
 
-    from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
+    from flow2stereo_tf.data.datasets import eval_samples
+    from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model, model_flow_fn
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.loop import train
     from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets
-    from flow2stereo_tf.training.proxies import generate_proxies
+    from flow2stereo_tf.training.teacher_targets import generate_proxies
 
     world = os.path.abspath(args.world)
     out = os.path.abspath(args.out)

@@ -32,7 +32,6 @@ from flow2stereo_tf.data.kitti import EvalSample, FourViewSample
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.views import IMAGE_KEYS
 
-
 # --------------------------------------------------------------------------- checks before the graph
 # What check_training_images reads of each image, and why:
 # * always the PNG / JPEG header (size, bit depth) and the end of the file, which must hold the

@@ -5,7 +5,7 @@ except that its targets w~_i->j are the world's exact maps and its confidence ma
 the exact visibility (the surface point of a pixel of view i is seen in view j and lands inside
 it), for the 12 pairs of every training sample.  It bounds what the procedure can learn from
 perfect targets at a given scale.  The files use the teacher-target format of
-``training/proxies.py``, so ``[self_supervision] proxy_dir`` reads them unchanged.
+``training/teacher_targets.py``, so ``[self_supervision] proxy_dir`` reads them unchanged.
 
 The world is re-drawn from its ``world.json`` (seed, size, options) and each sample's four views
 are rendered again; they must equal the images on disk, or the world was written by other code.
@@ -22,7 +22,7 @@ from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.data.synthetic import read_world, sample_correspondences, scene_rng
 from flow2stereo_tf.data.synthetic_world import Scene, WorldOptions, make_scene
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.training.proxies import is_complete, proxy_path, write_proxy_file
+from flow2stereo_tf.training.teacher_targets import is_complete, proxy_path, write_proxy_file
 from flow2stereo_tf.views import PAIRS, flow_key
 
 ORACLE_TEACHER = "ground truth (non-occluded maps, visibility as confidence)"
