@@ -43,13 +43,12 @@ CYCLE_NOTE = "import cycle"
 # that the suite names it; the tests below fail for any other one, and for an entry whose
 # imports are gone (then delete it).
 PENDING_LOCAL_IMPORTS = {
-    "flow2stereo_tf.data.synthetic": 1,
     "flow2stereo_tf.networks.model_io": 5,
     "flow2stereo_tf.serving.saved_model": 2,
 }
 # Package modules that still import a lazy name through the package root, e.g.
 # ``from flow2stereo_tf import load_model`` (left to fix, as above).
-PENDING_ROOT_REACHES = {"flow2stereo_tf.cli.predict": 2}
+PENDING_ROOT_REACHES: dict = {}
 
 
 def _modules():

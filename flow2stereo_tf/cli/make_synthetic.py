@@ -19,8 +19,7 @@ import os
 from typing import Dict, Tuple
 
 from flow2stereo_tf.config import parse_size
-from flow2stereo_tf.data.synthetic import LAYOUTS
-from flow2stereo_tf.data.synthetic_world import PRESETS, WorldOptions
+from flow2stereo_tf.data.synthetic_world import LAYOUTS, PRESETS, WorldOptions
 from flow2stereo_tf.errors import ConfigError
 
 

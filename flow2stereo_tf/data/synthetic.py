@@ -40,6 +40,7 @@ from flow2stereo_tf.data.synthetic_render import (
 )
 from flow2stereo_tf.data.synthetic_stats import frame_statistics, merge_statistics
 from flow2stereo_tf.data.synthetic_world import (
+    LAYOUTS,
     NUM_FRAMES,
     PRESETS,
     REFERENCE_FRAME,
@@ -55,7 +56,6 @@ DEFAULT_SIZE = (128, 384)
 SAMPLE_FRAMES = tuple(t for t in range(NUM_FRAMES - 1) if t + 1 < 9 or t > 12)
 CORRESPONDENCE_MODES = ("all", "first", "none")
 # How the training frames are stored: KITTI's multi-view tree, or data/stereo_folders' layout.
-LAYOUTS = ("kitti", "folders")
 SEQUENCES_DIR = "sequences"
 KITTI_GT_DIRS = ("flow_occ", "flow_noc", "disp_occ_0", "disp_noc_0", "disp_occ_1", "disp_noc_1",
                  "obj_map")

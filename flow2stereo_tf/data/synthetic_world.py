@@ -26,6 +26,9 @@ import numpy as np
 
 from flow2stereo_tf.errors import ConfigError
 
+# How a rendered world is laid out on disk: KITTI's multi-view tree, or left/ right/ folders.
+LAYOUTS = ("kitti", "folders")
+
 NUM_FRAMES = 21
 REFERENCE_FRAME = 10  # the KITTI benchmark frame; objects are placed to be seen there
 
