@@ -1,0 +1,1 @@
+"""Experiment scripts and the documentation built from their records (docs/runs)."""

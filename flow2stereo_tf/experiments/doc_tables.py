@@ -1,0 +1,265 @@
+"""Tables and figures of the docs, written from the records in docs/runs.
+
+A marked block in README.md or docs/*.md is the text between ``<!-- name -->`` and
+``<!-- end name -->``.  Each block is registered as a :class:`Block`: the document, the
+marker, the records it reads and the function that renders them.  :func:`fill` rewrites
+every block from its records; :func:`stale_blocks` lists the blocks whose text differs
+(what ``tools/fill_experiment_tables.py --check`` and the tests report).
+
+A block whose opening marker ends its line holds lines (a table, a code block); one whose
+marker is followed by text on the same line is an inline cell (a number in a sentence).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+from flow2stereo_tf.errors import DataError
+
+NOT_MEASURED = "not measured"
+_MARKER = re.compile(r"<!-- (?!end )([a-z0-9][a-z0-9-]*) -->")
+
+
+@dataclass(frozen=True)
+class Block:
+    """A marked block: ``doc`` (relative to the repository root), ``marker``, the records
+    it is written from (relative to docs/runs) and ``render(records) -> text``."""
+    doc: str
+    marker: str
+    records: Tuple[str, ...]
+    render: Callable[[Sequence[dict]], str]
+
+
+# ---------------------------------------------------------------------------- markers
+
+def _pattern(marker: str) -> "re.Pattern":
+    return re.compile(rf"(<!-- {re.escape(marker)} -->)(.*?)(<!-- end {re.escape(marker)} -->)", re.S)
+
+
+def markers_in(text: str) -> List[str]:
+    """The block names opened in ``text``, in order; a marker without its end is an error."""
+    names = _MARKER.findall(text)
+    for name in names:
+        if f"<!-- end {name} -->" not in text:
+            raise DataError(f"<!-- {name} --> has no <!-- end {name} -->")
+    return names
+
+
+def block_text(text: str, marker: str) -> str:
+    """The text between the markers (without them)."""
+    m = _pattern(marker).search(text)
+    if not m:
+        raise DataError(f"no <!-- {marker} --> ... <!-- end {marker} --> block")
+    return m.group(2)
+
+
+def _framed(current: str, rendered: str) -> str:
+    # Line blocks keep the marker on its own line; inline cells stay inline.
+    return "\n" + rendered.rstrip("\n") + "\n" if current.startswith("\n") else rendered
+
+
+def replace_block(text: str, marker: str, rendered: str) -> str:
+    """``text`` with the block ``marker`` holding ``rendered``."""
+    current = block_text(text, marker)
+    body = _framed(current, rendered)
+    return _pattern(marker).sub(lambda m: m.group(1) + body + m.group(3), text, count=1)
+
+
+# ---------------------------------------------------------------------------- records
+
+def load_records(root: str, names: Sequence[str]) -> List[dict]:
+    out = []
+    for name in names:
+        path = os.path.join(root, "docs", "runs", name)
+        if not os.path.isfile(path):
+            raise DataError(f"record not found: {path}")
+        with open(path, encoding="utf-8") as f:
+            out.append(json.load(f))
+    return out
+
+
+def cpu_kind(record: dict) -> str:
+    """"AMX Xeon", "AVX-512 Xeon without AMX", "AVX2-only" or "unknown", from the record's
+    provenance (its flags, or else the CPU its docs state)."""
+    prov = record.get("provenance", {})
+    text = " ".join(str(prov.get(k, "")) for k in ("cpu", "cpu_stated_in_docs"))
+    if prov.get("cpu", "not recorded") != "not recorded":
+        flags = set(re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", prov["cpu"]) or [""])[-1]))
+        if "amx_tile" in flags or "amx_bf16" in flags:
+            return "AMX Xeon"
+        if "avx512f" in flags:
+            return "AVX-512 Xeon without AMX"
+        if "avx2" in flags:
+            return "AVX2-only"
+        return "unknown"
+    if "AMX" in text:
+        return "AMX Xeon"
+    return "unknown"
+
+
+def bench_row(record: dict, row_id: str) -> Optional[dict]:
+    for row in record.get("rows", []):
+        if row["id"] == row_id:
+            return row
+    return None
+
+
+# ---------------------------------------------------------------------------- renderers
+
+def demo_table(records: Sequence[dict]) -> str:
+    """The table ``flow2stereo demo`` prints, from its summary.json (a fenced code block)."""
+    from flow2stereo_tf.evaluation.tables import format_table
+    (summary,) = records
+    names = (("zero_flow", "Zero flow"), ("opencv", "OpenCV DIS / SGBM"),
+             ("teacher", "Teacher (stage 1, L_p)"), ("student", "Student (stage 2, v3)"))
+    rows = [(label, summary[key]) for key, label in names if key in summary]
+    title = "flow2stereo demo: synthetic world (KITTI 2015 layout)"
+    return "```\n" + format_table(rows, title=title) + "\n```"
+
+
+def minutes(seconds: float) -> str:
+    """668 -> "11.1 min (668 s)"."""
+    return f"{seconds / 60:.1f} min ({seconds:.0f} s)"
+
+
+def demo_time(records: Sequence[dict]) -> str:
+    """The demo's wall time from its summary.json (inline)."""
+    (summary,) = records
+    return minutes(summary["seconds"])
+
+
+def _ms_range(values: Sequence[float]) -> str:
+    lo, hi = min(values), max(values)
+    if round(lo) == round(hi):
+        return f"{lo:.0f} ms"
+    return f"{lo:.0f}-{hi:.0f} ms"
+
+
+def _cell(records: Sequence[Tuple[str, dict]], kind: str, row_id: str, link_prefix: str) -> str:
+    """Milliseconds of ``row_id`` over the records of one CPU kind, with the records named."""
+    hits = [(name, bench_row(rec, row_id)) for name, rec in records if cpu_kind(rec) == kind]
+    hits = [(name, row) for name, row in hits if row and row.get("ms")]
+    if not hits:
+        return NOT_MEASURED
+    links = ", ".join(f"[{n}]({link_prefix}{n})" for n, _ in hits)
+    return f"{_ms_range([row['ms'] for _, row in hits])} ({links})"
+
+
+CPU_KINDS = (("AMX Xeon", "Intel Xeon with AMX (and AVX-512)"),
+             ("AVX-512 Xeon without AMX", "Intel Xeon with AVX-512, without AMX"),
+             ("AVX2-only", "AVX2-only CPU, e.g. AMD EPYC (Zen 3)"))
+
+
+def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> Callable:
+    """A renderer of the per-CPU-kind table: the demo's wall time (demo_summary.json), the
+    float32 forward of one 384x1280 pair and the float32 stage-1 step at 64x192, each
+    from the bench records of that kind of CPU; a kind without a record says so."""
+    def render(records: Sequence[dict]) -> str:
+        named = list(zip(names, records))
+        lines = ["| CPU (2 cores) | `flow2stereo demo` | forward, 384x1280, float32 | "
+                 "stage-1 step, 64x192, float32 |", "|---|---|---|---|"]
+        for kind, label in CPU_KINDS:
+            demos = [(n, r) for n, r in named if "seconds" in r and "preset" in r and cpu_kind(r) == kind]
+            demo = ", ".join(f"{minutes(r['seconds'])} ([{n}]({link_prefix}{n}))" for n, r in demos) \
+                or NOT_MEASURED
+            forward = _cell(named, kind, "forward_fp32_384x1280", link_prefix)
+            step = _cell(named, kind, "stage1_step_fp32_64x192", link_prefix)
+            lines.append(f"| {label} | {demo} | {forward} | {step} |")
+        return "\n".join(lines)
+    return render
+
+
+def bench_table(records: Sequence[dict]) -> str:
+    """Every row of one ``tools/bench.py --json`` / ``tools/step_breakdown.py --json`` record:
+    time, GFLOP/s, share of the conv ceiling, peak memory, or a ratio."""
+    (record,) = records
+    lines = ["| row | ms | GFLOP/s | of the ceiling | peak MB | ratio | note |",
+             "|---|---|---|---|---|---|---|"]
+
+    def num(x, fmt):
+        return "" if x is None else format(x, fmt)
+
+    for row in record["rows"]:
+        ratio = "" if row.get("value") is None else f"{row['value']:.2f}{row.get('unit') or ''}"
+        share = "" if row.get("ceiling_ratio") is None else f"{row['ceiling_ratio']:.0%}"
+        lines.append(f"| {row['label'].strip()} | {num(row.get('ms'), '.0f')} | "
+                     f"{num(row.get('gflops'), '.0f')} | {share} | {num(row.get('peak_mb'), '.0f')} | "
+                     f"{ratio} | {row.get('note', '').replace('|', '/')} |")
+    prov = record.get("provenance", {})
+    lines.append("")
+    lines.append(f"{prov.get('cpu', record.get('device', '?'))}; {prov.get('date', record.get('date', '?'))}; "
+                 f"`{prov.get('command', '?')}`")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- the whole set
+
+def rendered_blocks(root: str, blocks: Sequence[Block]) -> Dict[Tuple[str, str], str]:
+    return {(b.doc, b.marker): b.render(load_records(root, b.records)) for b in blocks}
+
+
+def _docs_with_markers(root: str) -> List[str]:
+    docs = ["README.md"] + sorted(os.path.join("docs", n) for n in os.listdir(os.path.join(root, "docs"))
+                                  if n.endswith(".md"))
+    return [d for d in docs if os.path.isfile(os.path.join(root, d))]
+
+
+def unregistered_markers(root: str, blocks: Sequence[Block], generated: Sequence[str] = ()) -> List[str]:
+    """Markers in the docs that no block renders (``generated``: names owned by other tools)."""
+    known = {(b.doc, b.marker) for b in blocks}
+    out = []
+    for doc in _docs_with_markers(root):
+        with open(os.path.join(root, doc), encoding="utf-8") as f:
+            for name in markers_in(f.read()):
+                if (doc, name) not in known and name not in generated:
+                    out.append(f"{doc}: <!-- {name} --> is written by no record")
+    return out
+
+
+def filled_texts(root: str, blocks: Sequence[Block]) -> Dict[str, Tuple[str, str]]:
+    """{doc: (current text, text with every block rewritten from its records)}."""
+    rendered = rendered_blocks(root, blocks)
+    out = {}
+    for doc in sorted({b.doc for b in blocks}):
+        with open(os.path.join(root, doc), encoding="utf-8") as f:
+            text = f.read()
+        new = text
+        for (d, marker), body in rendered.items():
+            if d == doc:
+                new = replace_block(new, marker, body)
+        out[doc] = (text, new)
+    return out
+
+
+def stale_blocks(root: str, blocks: Sequence[Block]) -> List[str]:
+    """"doc: <!-- marker -->" for every block whose text differs from what its records give."""
+    rendered = rendered_blocks(root, blocks)
+    out = []
+    for (doc, marker), body in rendered.items():
+        with open(os.path.join(root, doc), encoding="utf-8") as f:
+            text = f.read()
+        if f"<!-- {marker} -->" not in text:
+            out.append(f"{doc}: <!-- {marker} --> is missing")
+            continue
+        current = block_text(text, marker)
+        if current != _framed(current, body):
+            out.append(f"{doc}: <!-- {marker} --> differs from {', '.join(_records_of(blocks, doc, marker))}")
+    return out
+
+
+def _records_of(blocks, doc, marker):
+    return next(b.records for b in blocks if (b.doc, b.marker) == (doc, marker))
+
+
+def fill(root: str, blocks: Sequence[Block]) -> List[str]:
+    """Rewrite every block from its records; returns the docs that changed."""
+    changed = []
+    for doc, (old, new) in filled_texts(root, blocks).items():
+        if new != old:
+            with open(os.path.join(root, doc), "w", encoding="utf-8") as f:
+                f.write(new)
+            changed.append(doc)
+    return changed
