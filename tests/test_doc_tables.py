@@ -1,0 +1,130 @@
+"""The marked blocks of README.md and docs/*.md are what their records give, and the block
+machinery and renderers do what they say (hand-written expectations)."""
+import json
+import os
+import shutil
+
+import pytest
+
+from flow2stereo_tf.errors import DataError
+from flow2stereo_tf.experiments import doc_tables as dt
+from tool_modules import load_tool
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def fill_tool():
+    return load_tool("fill_experiment_tables")
+
+
+def test_every_marked_block_matches_its_record(fill_tool):
+    assert dt.stale_blocks(ROOT, fill_tool.BLOCKS) == []
+
+
+def test_every_marker_in_the_docs_is_written_by_a_record(fill_tool):
+    assert dt.unregistered_markers(ROOT, fill_tool.BLOCKS, fill_tool.GENERATED_ELSEWHERE) == []
+
+
+def test_check_mode_fails_on_an_edited_number(fill_tool, tmp_path):
+    """Copy the docs, change one digit inside a marked table: --check's logic must name it."""
+    for sub in ("docs", "tools"):
+        shutil.copytree(os.path.join(ROOT, sub), tmp_path / sub)
+    shutil.copy(os.path.join(ROOT, "README.md"), tmp_path / "README.md")
+    readme = (tmp_path / "README.md").read_text()
+    block = dt.block_text(readme, "demo-table")
+    assert "3.74" in block  # the teacher's flow EPE-all in demo_summary.json, 3.7417
+    (tmp_path / "README.md").write_text(readme.replace(block, block.replace("3.74", "3.75", 1)))
+    stale = dt.stale_blocks(str(tmp_path), fill_tool.BLOCKS)
+    assert stale == ["README.md: <!-- demo-table --> differs from demo_summary.json"]
+    dt.fill(str(tmp_path), fill_tool.BLOCKS)
+    assert dt.stale_blocks(str(tmp_path), fill_tool.BLOCKS) == []
+    assert (tmp_path / "README.md").read_text() == readme
+
+
+def test_check_mode_fails_on_a_changed_record(fill_tool, tmp_path):
+    shutil.copytree(os.path.join(ROOT, "docs"), tmp_path / "docs")
+    shutil.copy(os.path.join(ROOT, "README.md"), tmp_path / "README.md")
+    path = tmp_path / "docs" / "runs" / "demo_summary.json"
+    record = json.loads(path.read_text())
+    record["seconds"] = 1200.0
+    path.write_text(json.dumps(record))
+    stale = dt.stale_blocks(str(tmp_path), fill_tool.BLOCKS)
+    assert "README.md: <!-- demo-time --> differs from demo_summary.json" in stale
+    assert any(s.startswith("README.md: <!-- measured-on -->") for s in stale)
+
+
+def test_replace_block_keeps_lines_and_inline_cells():
+    text = "a\n<!-- t -->\nold\n<!-- end t -->\nb <!-- c -->1 s<!-- end c --> c\n"
+    text = dt.replace_block(text, "t", "| x |\n")
+    text = dt.replace_block(text, "c", "2 s")
+    assert text == "a\n<!-- t -->\n| x |\n<!-- end t -->\nb <!-- c -->2 s<!-- end c --> c\n"
+
+
+def test_markers_need_their_end():
+    assert dt.markers_in("<!-- a -->x<!-- end a --> <!-- b -->\ny\n<!-- end b -->") == ["a", "b"]
+    with pytest.raises(DataError):
+        dt.markers_in("<!-- a -->\nx\n")
+    with pytest.raises(DataError):
+        dt.block_text("no markers here", "a")
+
+
+def test_minutes():
+    assert dt.minutes(668.0) == "11.1 min (668 s)"
+    assert dt.minutes(90) == "1.5 min (90 s)"
+
+
+@pytest.mark.parametrize("cpu, kind", [
+    ("Intel(R) Xeon(R) Processor [amx_bf16 amx_tile avx512f avx2 fma]", "AMX Xeon"),
+    ("Intel Xeon [avx512f avx512_vnni avx2 fma]", "AVX-512 Xeon without AMX"),
+    ("AMD EPYC, 2 cores [avx2 fma] (no AVX-512, no AMX)", "AVX2-only"),
+    ("Some CPU [sse4_2]", "unknown"),
+])
+def test_cpu_kind_from_flags(cpu, kind):
+    assert dt.cpu_kind({"provenance": {"cpu": cpu}}) == kind
+
+
+def test_cpu_kind_falls_back_to_what_the_docs_state():
+    rec = {"provenance": {"cpu": "not recorded", "cpu_stated_in_docs": "the 2-core AMX Xeon"}}
+    assert dt.cpu_kind(rec) == "AMX Xeon"
+    assert dt.cpu_kind({"provenance": {"cpu": "not recorded"}}) == "unknown"
+
+
+def _bench(cpu, rows):
+    return {"provenance": {"cpu": cpu}, "rows": [{"id": i, "ms": ms} for i, ms in rows]}
+
+
+def test_measured_on_table_by_hand():
+    names = ("demo.json", "x1.json", "x2.json", "epyc.json")
+    records = [{"seconds": 600.0, "preset": "default",
+                "provenance": {"cpu": "not recorded", "cpu_stated_in_docs": "AMX Xeon"}},
+               _bench("Xeon [amx_tile avx512f]", [("stage1_step_fp32_64x192", 440.4)]),
+               _bench("Xeon [amx_tile avx512f]", [("stage1_step_fp32_64x192", 450.6)]),
+               _bench("EPYC [avx2 fma]", [("forward_fp32_384x1280", 667.6),
+                                          ("stage1_step_fp32_64x192", 1040.5)])]
+    lines = dt.measured_on_table(names, "runs/")(records).splitlines()
+    assert len(lines) == 5
+    amx, avx512, avx2 = lines[2:]
+    assert amx == ("| Intel Xeon with AMX (and AVX-512) | 10.0 min (600 s) ([demo.json](runs/demo.json)) "
+                   "| not measured | 440-451 ms ([x1.json](runs/x1.json), [x2.json](runs/x2.json)) |")
+    assert avx512 == "| Intel Xeon with AVX-512, without AMX | not measured | not measured | not measured |"
+    assert avx2 == ("| AVX2-only CPU, e.g. AMD EPYC (Zen 3) | not measured | 668 ms ([epyc.json](runs/epyc.json)) "
+                    "| 1040 ms ([epyc.json](runs/epyc.json)) |")
+
+
+def test_bench_table_by_hand():
+    record = {"provenance": {"cpu": "C [avx2]", "date": "D", "command": "python tools/bench.py"},
+              "rows": [{"id": "a", "label": "  step", "ms": 1234.56, "gflops": 78.9, "ceiling_ratio": 0.513,
+                        "peak_mb": 900.4, "value": None, "unit": None, "note": "n"},
+                       {"id": "b", "label": "speed-up", "ms": None, "gflops": None, "ceiling_ratio": None,
+                        "peak_mb": None, "value": 1.0756, "unit": "x", "note": ""}]}
+    lines = dt.bench_table([record]).splitlines()
+    assert lines[2] == "| step | 1235 | 79 | 51% | 900 |  | n |"
+    assert lines[3] == "| speed-up |  |  |  |  | 1.08x |  |"
+    assert lines[-1] == "C [avx2]; D; `python tools/bench.py`"
+
+
+def test_missing_record_is_one_clear_error(tmp_path):
+    (tmp_path / "docs" / "runs").mkdir(parents=True)
+    with pytest.raises(DataError, match="record not found"):
+        dt.load_records(str(tmp_path), ["absent.json"])
