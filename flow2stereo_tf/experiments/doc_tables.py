@@ -263,3 +263,38 @@ def fill(root: str, blocks: Sequence[Block]) -> List[str]:
                 f.write(new)
             changed.append(doc)
     return changed
+
+
+# ---------------------------------------------------------------------------- stage-1 step rows
+
+_STEP_EXTRAS = (("stage1_bf16_speedup", "bf16 speed-up"), ("stage1_census_speedup", "census backward speed-up"),
+                ("stage1_dilation_speedup", "native dilated convs speed-up"))
+
+
+def stage1_step_table(records: Sequence[dict]) -> str:
+    """One line per crop size of a ``tools/bench.py --only stage1_...`` record: the fp32 step's
+    time, GFLOP/s, the conv ceiling timed with it and the share of it; then the bf16 step and
+    whichever speed-up rows the record has."""
+    (record,) = records
+    sizes = [r["id"][len("stage1_step_fp32_"):] for r in record["rows"] if r["id"].startswith("stage1_step_fp32_")]
+    extras = [(key, label) for key, label in _STEP_EXTRAS
+              if any(bench_row(record, f"{key}_{s}") for s in sizes)]
+    has_bf16 = any(bench_row(record, f"stage1_step_bf16_{s}") for s in sizes)
+    head = ["stage-1 step", "fp32 ms", "fp32 GFLOP/s", "conv ceiling GFLOP/s", "fp32 of the ceiling"]
+    head += ["bf16 ms"] if has_bf16 else []
+    head += [label for _, label in extras]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for s in sizes:
+        step = bench_row(record, f"stage1_step_fp32_{s}")
+        ceiling = bench_row(record, f"stage1_ceiling_fp32_{s}")
+        cells = [s, f"{step['ms']:.0f}", f"{step['gflops']:.0f}",
+                 f"{ceiling['gflops']:.0f}" if ceiling else "",
+                 f"{step['ceiling_ratio']:.0%}" if step.get("ceiling_ratio") is not None else ""]
+        if has_bf16:
+            bf16 = bench_row(record, f"stage1_step_bf16_{s}")
+            cells.append(f"{bf16['ms']:.0f}" if bf16 else "")
+        for key, _ in extras:
+            row = bench_row(record, f"{key}_{s}")
+            cells.append(f"{row['value']:.2f}x" if row else "")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
