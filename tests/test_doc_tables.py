@@ -23,7 +23,7 @@ def test_every_marked_block_matches_its_record(fill_tool):
 
 
 def test_every_marker_in_the_docs_is_written_by_a_record(fill_tool):
-    assert dt.unregistered_markers(ROOT, fill_tool.BLOCKS, fill_tool.GENERATED_ELSEWHERE) == []
+    assert dt.unregistered_markers(ROOT, fill_tool.BLOCKS, fill_tool.PROSE_BLOCKS) == []
 
 
 def test_check_mode_fails_on_an_edited_number(fill_tool, tmp_path):
@@ -121,10 +121,23 @@ def test_bench_table_by_hand():
     lines = dt.bench_table([record]).splitlines()
     assert lines[2] == "| step | 1235 | 79 | 51% | 900 |  | n |"
     assert lines[3] == "| speed-up |  |  |  |  | 1.08x |  |"
-    assert lines[-1] == "C [avx2]; D; `python tools/bench.py`"
+    assert lines[-1] == "C [avx2]; D; recorded command: `python tools/bench.py`"
 
 
 def test_missing_record_is_one_clear_error(tmp_path):
     (tmp_path / "docs" / "runs").mkdir(parents=True)
     with pytest.raises(DataError, match="record not found"):
         dt.load_records(str(tmp_path), ["absent.json"])
+
+
+def test_stage1_step_table_by_hand():
+    rows = [{"id": "stage1_ceiling_fp32_64x192", "ms": None, "gflops": 280.4},
+            {"id": "stage1_step_fp32_64x192", "ms": 477.9, "gflops": 146.5, "ceiling_ratio": 0.5223},
+            {"id": "stage1_step_bf16_64x192", "ms": 286.2, "gflops": 244.6},
+            {"id": "stage1_bf16_speedup_64x192", "value": 1.6696},
+            {"id": "stage1_step_fp32_128x384", "ms": 1566.0, "gflops": 178.8, "ceiling_ratio": 0.6198}]
+    lines = dt.stage1_step_table([{"rows": rows}]).splitlines()
+    assert lines[0] == ("| stage-1 step | fp32 ms | fp32 GFLOP/s | conv ceiling GFLOP/s | fp32 of the ceiling "
+                        "| bf16 ms | bf16 speed-up |")
+    assert lines[2] == "| 64x192 | 478 | 146 | 280 | 52% | 286 | 1.67x |"
+    assert lines[3] == "| 128x384 | 1566 | 179 |  | 62% |  |  |"

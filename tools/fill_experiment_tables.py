@@ -20,8 +20,9 @@ from experiment_tables import stage1_table, stage2_table  # noqa: E402
 
 from flow2stereo_tf.experiments import doc_tables as dt  # noqa: E402
 
-# Blocks of prose that other tools keep (the readings under the experiment tables).
-GENERATED_ELSEWHERE = ("stage1-constraints-reading", "stage2-reading")
+# Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
+# No record writes them; they are marked so that a new record's table is re-read with them.
+PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading")
 
 MEASURED_ON = ("demo_summary.json", "bench_idle_stage1_grey_fused_1.json",
                "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_avx2.json")
@@ -78,7 +79,7 @@ def _run(argv) -> int:
     parser.add_argument("--check", action="store_true",
                         help="write nothing; exit 1 if a block differs from its record")
     args = parser.parse_args(argv)
-    problems = dt.unregistered_markers(ROOT, BLOCKS, GENERATED_ELSEWHERE)
+    problems = dt.unregistered_markers(ROOT, BLOCKS, PROSE_BLOCKS)
     if args.check:
         problems += dt.stale_blocks(ROOT, BLOCKS)
         for line in problems:

@@ -191,7 +191,7 @@ def bench_table(records: Sequence[dict]) -> str:
     prov = record.get("provenance", {})
     lines.append("")
     lines.append(f"{prov.get('cpu', record.get('device', '?'))}; {prov.get('date', record.get('date', '?'))}; "
-                 f"`{prov.get('command', '?')}`")
+                 f"recorded command: `{prov.get('command', '?')}`")
     return "\n".join(lines)
 
 
