@@ -141,3 +141,12 @@ def test_stage1_step_table_by_hand():
                         "| bf16 ms | bf16 speed-up |")
     assert lines[2] == "| 64x192 | 478 | 146 | 280 | 52% | 286 | 1.67x |"
     assert lines[3] == "| 128x384 | 1566 | 179 |  | 62% |  |  |"
+
+
+def test_demo_time_names_the_kind_of_cpu():
+    amx = {"seconds": 668.0, "provenance": {"cpu": "X [amx_tile avx512f]"}}
+    epyc = {"seconds": 1397.0, "provenance": {"cpu": "AMD EPYC [avx2 fma]"}}
+    blank = {"seconds": 60.0, "provenance": {"cpu": "not recorded"}}
+    assert dt.demo_time([amx]) == "11.1 min (668 s) on an Intel Xeon with AMX"
+    assert dt.demo_time([epyc]) == "23.3 min (1397 s) on an AVX2-only CPU"
+    assert dt.demo_time([blank]) == "1.0 min (60 s) on a CPU its record does not name"

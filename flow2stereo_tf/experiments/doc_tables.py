@@ -125,10 +125,15 @@ def minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min ({seconds:.0f} s)"
 
 
+_KIND_PHRASE = {"AMX Xeon": "an Intel Xeon with AMX", "AVX-512 Xeon without AMX": "an Intel Xeon with AVX-512, without AMX",
+                "AVX2-only": "an AVX2-only CPU"}
+
+
 def demo_time(records: Sequence[dict]) -> str:
-    """The demo's wall time from its summary.json (inline)."""
+    """The demo's wall time and the kind of CPU, from its summary.json (inline)."""
     (summary,) = records
-    return minutes(summary["seconds"])
+    kind = _KIND_PHRASE.get(cpu_kind(summary), "a CPU its record does not name")
+    return f"{minutes(summary['seconds'])} on {kind}"
 
 
 def _ms_range(values: Sequence[float]) -> str:
