@@ -5,10 +5,10 @@ import os
 import shutil
 
 import pytest
+from tool_modules import load_tool
 
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.experiments import doc_tables as dt
-from tool_modules import load_tool
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -125,7 +125,8 @@ def minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min ({seconds:.0f} s)"
 
 
-_KIND_PHRASE = {"AMX Xeon": "an Intel Xeon with AMX", "AVX-512 Xeon without AMX": "an Intel Xeon with AVX-512, without AMX",
+_KIND_PHRASE = {"AMX Xeon": "an Intel Xeon with AMX",
+                "AVX-512 Xeon without AMX": "an Intel Xeon with AVX-512, without AMX",
                 "AVX2-only": "an AVX2-only CPU"}
 
 
@@ -195,7 +196,8 @@ def bench_table(records: Sequence[dict]) -> str:
                      f"{ratio} | {row.get('note', '').replace('|', '/')} |")
     prov = record.get("provenance", {})
     lines.append("")
-    lines.append(f"{prov.get('cpu', record.get('device', '?'))}; {prov.get('date', record.get('date', '?'))}; "
+    cpu, date = prov.get("cpu", record.get("device", "?")), prov.get("date", record.get("date", "?"))
+    lines.append(f"{cpu}; {date}; "
                  f"recorded command: `{prov.get('command', '?')}`")
     return "\n".join(lines)
 
@@ -272,7 +274,8 @@ def fill(root: str, blocks: Sequence[Block]) -> List[str]:
 
 # ---------------------------------------------------------------------------- stage-1 step rows
 
-_STEP_EXTRAS = (("stage1_bf16_speedup", "bf16 speed-up"), ("stage1_census_speedup", "census backward speed-up"),
+_STEP_EXTRAS = (("stage1_bf16_speedup", "bf16 speed-up"),
+                ("stage1_census_speedup", "census backward speed-up"),
                 ("stage1_dilation_speedup", "native dilated convs speed-up"))
 
 
@@ -281,7 +284,8 @@ def stage1_step_table(records: Sequence[dict]) -> str:
     time, GFLOP/s, the conv ceiling timed with it and the share of it; then the bf16 step and
     whichever speed-up rows the record has."""
     (record,) = records
-    sizes = [r["id"][len("stage1_step_fp32_"):] for r in record["rows"] if r["id"].startswith("stage1_step_fp32_")]
+    prefix = "stage1_step_fp32_"
+    sizes = [r["id"][len(prefix):] for r in record["rows"] if r["id"].startswith(prefix)]
     extras = [(key, label) for key, label in _STEP_EXTRAS
               if any(bench_row(record, f"{key}_{s}") for s in sizes)]
     has_bf16 = any(bench_row(record, f"stage1_step_bf16_{s}") for s in sizes)
