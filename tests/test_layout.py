@@ -30,6 +30,7 @@ LAYERS = (
     {"data"},
     {"training", "serving"},
     {"evaluation"},
+    {"experiments"},
     {"demo"},
     {"cli"},
 )

@@ -24,7 +24,10 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.errors import DataError, ShapeError
+from flow2stereo_tf.networks.model_io import load_model
+from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
 from flow2stereo_tf.visualize import (
     KITTI_LOG_COLORS,
     disparity_error_image,
@@ -254,9 +257,6 @@ def inputs_from_demo(demo_out: str) -> FigureInputs:
     for sub in ("world", *MODELS):
         if not os.path.isdir(os.path.join(demo_out, sub)):
             raise DataError(f"{demo_out} is not a finished demo folder: {sub}/ is missing")
-    from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
     sample = eval_samples(os.path.join(demo_out, "world"), "synthetic")[0].load()
     flows, disps = {}, {}
     for m in MODELS:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from flow2stereo_tf.errors import DataError
+from flow2stereo_tf.evaluation.tables import format_table
 
 NOT_MEASURED = "not measured"
 _MARKER = re.compile(r"<!-- (?!end )([a-z0-9][a-z0-9-]*) -->")
@@ -111,7 +112,6 @@ def bench_row(record: dict, row_id: str) -> Optional[dict]:
 
 def demo_table(records: Sequence[dict]) -> str:
     """The table ``flow2stereo demo`` prints, from its summary.json (a fenced code block)."""
-    from flow2stereo_tf.evaluation.tables import format_table
     (summary,) = records
     names = (("zero_flow", "Zero flow"), ("opencv", "OpenCV DIS / SGBM"),
              ("teacher", "Teacher (stage 1, L_p)"), ("student", "Student (stage 2, v3)"))
