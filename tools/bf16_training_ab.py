@@ -5,15 +5,13 @@
 The CPU recipe's "short" scale (300 steps of L_p at 64x192, lr 3e-4, no masks), the same seed and
 world for each precision; prints minutes, flow EPE-noc and D1-all and writes OUT/result_*.json.
 """
-import json
 import sys
 import time
 
 from flow2stereo_tf.data.kitti import eval_samples
-from flow2stereo_tf.evaluation.loop import evaluate_model
-from flow2stereo_tf.networks.model_io import load_model
+from flow2stereo_tf.experiments.records import write_record
+from flow2stereo_tf.experiments.runs import metrics, train_and_evaluate
 from flow2stereo_tf.training import recipes
-from flow2stereo_tf.training.loop import train
 
 world, out = sys.argv[1], sys.argv[2]
 precisions = sys.argv[3:]
@@ -21,8 +19,7 @@ res = {}
 for prec in precisions:
     cfg = recipes.teacher_config(recipes.get_scale("short"), world, seed=0).override({"train.precision": prec})
     t = time.time()
-    train(cfg, f"{out}/{prec}", progress=False)
-    m = evaluate_model(load_model(f"{out}/{prec}"), eval_samples(world, "synthetic"), cfg.eval, progress=False)
-    res[prec] = {"minutes": (time.time() - t) / 60, "flow": m["flow"], "stereo": m["stereo"]}
+    m = train_and_evaluate(cfg, f"{out}/{prec}", eval_samples(world, "synthetic"), predictor="model", dataset="")
+    res[prec] = {"minutes": (time.time() - t) / 60, **metrics(m)}
     print(prec, res[prec]["minutes"], m["flow"]["EPE-noc"], m["stereo"]["D1-all"], flush=True)
-    json.dump(res, open(f"{out}/result_{'_'.join(precisions)}.json", "w"), indent=1)
+    write_record(f"{out}/result_{'_'.join(precisions)}.json", res, allow_nan=True)

@@ -14,44 +14,18 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
-import re
-import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.config import CONFIG_FILENAME, Config  # noqa: E402
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.experiments.curves import run_curve  # noqa: E402
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.experiments.runs import evaluate as evaluate_model  # noqa: E402
 
-def log(msg):
-    print(f"[curves] {msg}", file=sys.stderr, flush=True)
-
-
-def checkpoint_steps(run: str):
-    """The steps of the checkpoints in ``run/checkpoints`` (from the ``ckpt-N.index`` names)."""
-    folder = os.path.join(run, "checkpoints")
-    names = os.listdir(folder) if os.path.isdir(folder) else []
-    return sorted(int(m.group(1)) for m in (re.fullmatch(r"ckpt-(\d+)\.index", n) for n in names)
-                  if m)
-
-
-def run_curve(run: str, evaluate) -> list:
-    """``[{"step", "flow", "stereo"}]`` for every checkpoint of ``run``, cached in curve.json."""
-    cache_path = os.path.join(run, "curve.json")
-    points = {}
-    if os.path.isfile(cache_path):
-        with open(cache_path, encoding="utf-8") as f:
-            points = {p["step"]: p for p in json.load(f)}
-    for step in checkpoint_steps(run):
-        if step in points:
-            continue
-        log(f"{os.path.basename(run)}: step {step}")
-        metrics = evaluate(run, os.path.join(run, "checkpoints", f"ckpt-{step}"))
-        points[step] = {"step": step, "flow": metrics["flow"], "stereo": metrics["stereo"]}
-        tmp = cache_path + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump([points[s] for s in sorted(points)], f, indent=1, allow_nan=False)
-        os.replace(tmp, cache_path)
-    return [points[s] for s in sorted(points)]
+log = logger("curves")
 
 
 def main(argv=None):
@@ -60,23 +34,16 @@ def main(argv=None):
     p.add_argument("--out", default="", help="also write all curves here")
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.config import Config
-    from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.evaluation.loop import evaluate_model
-    from flow2stereo_tf.networks.model_io import load_model
-
     samples_of = functools.lru_cache(maxsize=None)(lambda root: eval_samples(root, "synthetic"))
 
     def evaluate(run, prefix):
-        cfg = Config.from_ini(os.path.join(run, "config.ini"))
-        return evaluate_model(load_model(prefix), samples_of(cfg.data.root), cfg.eval,
-                              dataset="synthetic", predictor=os.path.basename(run), progress=False)
+        cfg = Config.from_ini(os.path.join(run, CONFIG_FILENAME))
+        return evaluate_model(prefix, samples_of(cfg.data.root), cfg.eval, os.path.basename(run))
 
     record = {"runs": [{"run": os.path.basename(os.path.normpath(r)),
-                        "points": run_curve(os.path.abspath(r), evaluate)} for r in args.runs]}
+                        "points": run_curve(os.path.abspath(r), evaluate, log)} for r in args.runs]}
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as f:
-            json.dump(record, f, indent=1, allow_nan=False)
+        write_record(args.out, record, argv)
     for r in record["runs"]:
         for pt in r["points"]:
             log(f"{r['run']} step {pt['step']}: flow EPE-noc {pt['flow']['EPE-noc']:.3f} "

@@ -15,23 +15,26 @@ done and resumes an interrupted branch.  The record (``--record``) has the schem
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import os
-import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # ablation_claims
 
-from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.config import CONFIG_FILENAME, Config  # noqa: E402
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
+from flow2stereo_tf.experiments.claims import SETTING_DEFAULTS, SETTING_FIELDS  # noqa: E402
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.experiments.runs import evaluate, train_run  # noqa: E402
+from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
 
 LOSSES = {"L_p": (0.0, 0.0), "L_p+L_q": (0.1, 0.0), "L_p+L_t": (0.0, 0.2),
           "L_p+L_q+L_t": (0.1, 0.2)}
 REPORTED = {"flow": ("EPE-noc", "EPE-occ", "Fl-noc"), "stereo": ("EPE-noc", "D1-all")}
 
-
-def log(msg):
-    print(f"[branches] {msg}", file=sys.stderr, flush=True)
+log = logger("branches")
 
 
 def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: int,
@@ -41,9 +44,9 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
     (the paper's, times ``scale``) on the pixels of ``loss.geometric_masks = masks``."""
     w_q, w_t = (scale * w for w in LOSSES[loss])
     return warm.override({
-        "train.init_checkpoint": warm_dir, "train.steps": steps, "train.seed": seed,
+        "train.init_checkpoint": warm_dir, **recipes.run_length(steps), "train.seed": seed,
         "train.no_occlusion_steps": 0, "train.geometric_start_step": 0,
-        "train.decay_steps": max(steps // 2, 1), "train.checkpoint_every": max(steps // 4, 1),
+        "train.checkpoint_every": max(steps // 4, 1),
         "train.precision": precision, "train.jit_compile": "auto",
         "loss.weight_quadrilateral": w_q, "loss.weight_triangle": w_t,
         "loss.geometric_reduction": reduction, "loss.geometric_masks": masks})
@@ -51,9 +54,20 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
 
 def summarise(branches):
     """Mean and spread (max - min over seeds) of the reported metrics per setting
-    (``ablation_claims.SETTING_FIELDS``)."""
-    from ablation_claims import SETTING_DEFAULTS, SETTING_FIELDS, seed_summary
+    (``experiments.claims.SETTING_FIELDS``)."""
     return seed_summary(branches, SETTING_FIELDS, REPORTED, defaults=SETTING_DEFAULTS)
+
+
+def branch_name(loss, reduction, seed, args) -> str:
+    """The branch's run folder: the setting, with every try beyond the paper's named."""
+    name = f"{loss.replace('+', '_')}_{reduction}_seed{seed}"
+    if args.lambda_scale != 1.0 and loss != "L_p":
+        name += f"_lambda_x{args.lambda_scale:g}"
+    if args.geometric_masks != "confident" and loss != "L_p":
+        name += f"_{args.geometric_masks}"
+    if args.precision != "float32":
+        name += "_bf16"
+    return name
 
 
 def main(argv=None):
@@ -73,15 +87,9 @@ def main(argv=None):
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.evaluation.loop import evaluate_model
-    from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.training.loop import train
-
     warm_dir = os.path.join(os.path.abspath(args.warm), "teacher")
-    with open(os.path.join(os.path.abspath(args.warm), "warm_teacher.json"), encoding="utf-8") as f:
-        warm_record = json.load(f)
-    warm = Config.from_ini(os.path.join(warm_dir, "config.ini"))
+    warm_record = read_json(os.path.join(os.path.abspath(args.warm), "warm_teacher.json"))
+    warm = Config.from_ini(os.path.join(warm_dir, CONFIG_FILENAME))
     samples = eval_samples(warm.data.root, "synthetic")
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
@@ -89,43 +97,30 @@ def main(argv=None):
     for reduction in args.reductions.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
             for loss in args.losses.split(","):
-                name = f"{loss.replace('+', '_')}_{reduction}_seed{seed}"
-                if args.lambda_scale != 1.0 and loss != "L_p":
-                    name += f"_lambda_x{args.lambda_scale:g}"
-                if args.geometric_masks != "confident" and loss != "L_p":
-                    name += f"_{args.geometric_masks}"
-                if args.precision != "float32":
-                    name += "_bf16"
+                name = branch_name(loss, reduction, seed, args)
                 run = os.path.join(out, name)
-                done = os.path.join(run, "branch_eval.json")
-                if not os.path.isfile(done):
+
+                def branch(loss=loss, reduction=reduction, seed=seed, name=name, run=run):
                     cfg = branch_config(warm, warm_dir, loss, reduction, seed, args.steps,
                                         args.lambda_scale, args.geometric_masks, args.precision)
                     log(f"{name}: {args.steps} steps")
-                    train(cfg, run, progress=False, log=log)
-                    metrics = evaluate_model(load_model(run), samples, cfg.eval, dataset="synthetic",
-                                             predictor=name, progress=False)
-                    with open(done, "w", encoding="utf-8") as f:
-                        json.dump({"loss": loss, "geometric_reduction": reduction, "seed": seed,
-                                   "lambda_scale": args.lambda_scale if loss != "L_p" else 1.0,
-                                   "geometric_masks": cfg.loss.geometric_masks,
-                                   "precision": cfg.train.precision,
-                                   "weight_quadrilateral": cfg.loss.weight_quadrilateral,
-                                   "weight_triangle": cfg.loss.weight_triangle,
-                                   "steps": args.steps, "flow": metrics["flow"],
-                                   "stereo": metrics["stereo"]}, f, indent=1, allow_nan=False)
+                    train_run(cfg, run, log=log)
+                    m = evaluate(run, samples, cfg.eval, name)
+                    return {"loss": loss, "geometric_reduction": reduction, "seed": seed,
+                            "lambda_scale": args.lambda_scale if loss != "L_p" else 1.0,
+                            "geometric_masks": cfg.loss.geometric_masks,
+                            "precision": cfg.train.precision,
+                            "weight_quadrilateral": cfg.loss.weight_quadrilateral,
+                            "weight_triangle": cfg.loss.weight_triangle,
+                            "steps": args.steps, "flow": m["flow"], "stereo": m["stereo"]}
+                cached(os.path.join(run, "branch_eval.json"), branch, allow_nan=False)
                 # Every branch under --out, this call's and earlier calls' (other settings).
-                branches = []
-                for path in sorted(glob.glob(os.path.join(out, "*", "branch_eval.json"))):
-                    with open(path, encoding="utf-8") as f:
-                        branches.append(json.load(f))
-                record = {"world": warm_record.get("world"),
-                          "warm_teacher": warm_record.get("warm_teacher"),
-                          "baselines": warm_record.get("baselines"),
-                          "branches": branches, "summary": summarise(branches)}
-                for path in filter(None, (os.path.join(out, "stage1_constraints.json"), args.record)):
-                    with open(path, "w", encoding="utf-8") as f:
-                        json.dump(record, f, indent=1, allow_nan=False)
+                branches = gather(os.path.join(out, "*", "branch_eval.json"))
+                write_record([os.path.join(out, "stage1_constraints.json"), args.record],
+                             {"world": warm_record.get("world"),
+                              "warm_teacher": warm_record.get("warm_teacher"),
+                              "baselines": warm_record.get("baselines"),
+                              "branches": branches, "summary": summarise(branches)}, argv)
     for row in summarise(branches):
         log(json.dumps(row))
 

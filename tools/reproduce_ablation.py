@@ -23,14 +23,26 @@ with the paper's claims, each reported as HOLDS or DOES NOT HOLD with the number
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
 import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.evaluation.tables import format_table, write_all  # noqa: E402
+from flow2stereo_tf.experiments.baselines import ROW_NAMES, cached_baselines  # noqa: E402
+from flow2stereo_tf.experiments.cache import cached  # noqa: E402
+from flow2stereo_tf.experiments.claims import (  # noqa: E402
+    format_claims,
+    stage1_claims,
+    stage2_claims,
+    table3_claims,
+)
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.experiments.runs import evaluate, teacher_targets, train_run  # noqa: E402
+from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -45,9 +57,7 @@ STUDENTS = [("v1", "stage2_v1"), ("v2", "stage2_v2"), ("v3", "stage2_v3"), ("v4"
 CPU_SCALES = ("tiny", "short", "cpu")
 SCALE_CHOICES = CPU_SCALES + ("paper",)
 
-
-def log(msg):
-    print(f"[ablation] {msg}", file=sys.stderr, flush=True)
+log = logger("ablation")
 
 
 def teacher_run_config(cfg_name, scale, root, seed):
@@ -68,65 +78,26 @@ def student_run_config(cfg_name, scale, root, teacher_dir, proxy_dir, seed):
     return recipes.student_config(scale, root, teacher_dir, proxy_dir, seed, base=base)
 
 
-def evaluate_once(name, model_dir, samples, config, cache):
-    from flow2stereo_tf.evaluation.loop import evaluate_model
-    from flow2stereo_tf.networks.model_io import load_model
-    path = os.path.join(model_dir, "ablation_eval.json")
-    if os.path.isfile(path):
-        with open(path) as f:
-            cache[name] = json.load(f)
-        return cache[name]
-    log(f"evaluating {name}")
-    res = evaluate_model(load_model(model_dir), samples, config.eval, dataset="ablation",
-                         predictor=name, progress=False)
-    with open(path, "w") as f:
-        json.dump(res, f, indent=1)
-    cache[name] = res
-    return res
+def train_rows(rows, run_config, out, samples, results, times):
+    """Train and evaluate each (row name, config name), a done file per row in its run folder."""
+    for name, cfg_name in rows:
+        run = os.path.join(out, cfg_name)
+        cfg = run_config(cfg_name)
+        t0 = time.perf_counter()
+        log(f"{'teacher' if cfg.train.stage == 1 else 'student'} {name}: {cfg.train.steps} steps")
+        train_run(cfg, run, log=log, progress=True)
+        times[name] = time.perf_counter() - t0
 
-
-def claims(results):
-    """The paper's claims about Table 3 (flow) / Table 2 (stereo), checked on our numbers."""
-    f = lambda row, k: results[row]["flow"][k]
-    s = lambda row, k: results[row]["stereo"][k]
-    out = []
-
-    def claim(text, holds, numbers):
-        out.append({"claim": text, "holds": bool(holds), "numbers": numbers})
-
-    base = f("L_p", "EPE-noc")
-    for row in ("L_p+L_q", "L_p+L_t", "L_p+L_q+L_t"):
-        claim(f"geometric constraints ({row}) lower flow EPE-noc vs L_p alone",
-              f(row, "EPE-noc") < base, f"{f(row, 'EPE-noc'):.3f} vs {base:.3f}")
-    teacher = results["best teacher"]
-    v3 = results["v3"]
-    drop_all = 1 - v3["flow"]["EPE-all"] / teacher["flow"]["EPE-all"]
-    drop_occ = 1 - v3["flow"]["EPE-occ"] / teacher["flow"]["EPE-occ"]
-    claim("self-supervision v3 lowers EPE-all and EPE-occ strongly (>= 10 %) vs its teacher",
-          drop_all >= 0.10 and drop_occ >= 0.10,
-          f"EPE-all {teacher['flow']['EPE-all']:.3f} -> {v3['flow']['EPE-all']:.3f} ({drop_all:+.1%} drop), "
-          f"EPE-occ {teacher['flow']['EPE-occ']:.3f} -> {v3['flow']['EPE-occ']:.3f} ({drop_occ:+.1%} drop)")
-    claim("v3 beats v1 and v2 (flow EPE-all)",
-          f("v3", "EPE-all") < min(f("v1", "EPE-all"), f("v2", "EPE-all")),
-          f"v1 {f('v1', 'EPE-all'):.3f}, v2 {f('v2', 'EPE-all'):.3f}, v3 {f('v3', 'EPE-all'):.3f}")
-    claim("v4 (geometric constraints in stage 2) is not better than v3 (flow EPE-all)",
-          f("v4", "EPE-all") >= f("v3", "EPE-all"),
-          f"v4 {f('v4', 'EPE-all'):.3f} vs v3 {f('v3', 'EPE-all'):.3f}")
-    claim("the L_p+L_q+L_t model gives better disparity than its L_p-only version (D1-all)",
-          s("L_p+L_q+L_t", "D1-all") < s("L_p", "D1-all"),
-          f"{s('L_p+L_q+L_t', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
-    claim("the final model (v3 student) gives better disparity than the L_p-only teacher (D1-all)",
-          s("v3", "D1-all") < s("L_p", "D1-all"),
-          f"{s('v3', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
-    return out
+        def evaluate_row(name=name, run=run, cfg=cfg):
+            log(f"evaluating {name}")
+            return evaluate(run, samples, cfg.eval, name, dataset="ablation")
+        results[name] = cached(os.path.join(run, "ablation_eval.json"), evaluate_row)
 
 
 def check_records(paths) -> int:
-    """Print the claims of tools/ablation_claims.py on each record (by its schema)."""
-    from ablation_claims import format_claims, stage1_claims, stage2_claims
+    """Print the claims of ``experiments.claims`` on each record (by its schema)."""
     for path in paths:
-        with open(path, encoding="utf-8") as f:
-            record = json.load(f)
+        record = read_json(path)
         if "branches" in record:
             checked = stage1_claims(record)
         elif "students" in record:
@@ -152,13 +123,6 @@ def main():
     if args.check:
         return check_records(args.check)
 
-    from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
-    from flow2stereo_tf.evaluation.baselines import baseline_results
-    from flow2stereo_tf.evaluation.tables import format_table, write_all
-    from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.training.loop import train
-    from flow2stereo_tf.training.proxies import generate_proxies
-
     start = time.perf_counter()
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
@@ -167,74 +131,43 @@ def main():
     if not root:
         if scale is None:
             raise SystemExit("--scale paper needs --root (a KITTI multi-view root)")
-        from flow2stereo_tf.data.synthetic import render_world
-        root = os.path.join(out, "world")
-        if not os.path.isfile(os.path.join(root, "world.json")):
-            h, w = scale.world_size
-            log(f"rendering {scale.scenes} scenes {h}x{w} ({scale.difficulty}) -> {root}")
-            render_world(root, scenes=scale.scenes, size=scale.world_size, seed=args.seed,
-                         difficulty=scale.difficulty, correspondences="none", workers=2,
-                         progress=True)
+        root = ensure_world(os.path.join(out, "world"), scale, args.seed, correspondences="none",
+                            workers=2, log=log)
     eval_dataset = args.eval_dataset or ("kitti2015" if scale is None else "synthetic")
     samples = eval_samples(args.eval_root or root, eval_dataset)
     results, times = {}, {}
 
-    for name, cfg_name in TEACHERS:
-        run = os.path.join(out, cfg_name)
-        cfg = teacher_run_config(cfg_name, scale, root, args.seed)
-        t0 = time.perf_counter()
-        log(f"teacher {name}: {cfg.train.steps} steps")
-        train(cfg, run, progress=True, log=log)
-        times[name] = time.perf_counter() - t0
-        evaluate_once(name, run, samples, cfg, results)
-
+    train_rows(TEACHERS, lambda c: teacher_run_config(c, scale, root, args.seed), out, samples,
+               results, times)
     best_name, best_cfg = min(TEACHERS, key=lambda t: results[t[0]]["flow"]["EPE-noc"])
     best_run = os.path.join(out, best_cfg)
     results["best teacher"] = results[best_name]
     log(f"best teacher (lowest EPE-noc): {best_name}")
     proxy_dir = os.path.join(out, "proxies_" + best_cfg)
-    proxy_samples = find_multiview_samples(root, ("training",) if scale else ("training", "testing"))
-    generate_proxies(load_model(best_run), proxy_samples, proxy_dir, progress=True,
-                     teacher_name=best_run, log=log)
-
-    for name, cfg_name in STUDENTS:
-        run = os.path.join(out, cfg_name)
-        cfg = student_run_config(cfg_name, scale, root, best_run, proxy_dir, args.seed)
-        t0 = time.perf_counter()
-        log(f"student {name}: {cfg.train.steps} steps")
-        train(cfg, run, progress=True, log=log)
-        times[name] = time.perf_counter() - t0
-        evaluate_once(name, run, samples, cfg, results)
+    teacher_targets(best_run, root, proxy_dir, ("training",) if scale else ("training", "testing"),
+                    log=log, progress=True)
+    train_rows(STUDENTS, lambda c: student_run_config(c, scale, root, best_run, proxy_dir, args.seed),
+               out, samples, results, times)
 
     cfg_eval = Config().override({"eval.height": 0, "eval.width": 0}).eval
-    base_path = os.path.join(out, "baselines.json")
-    if os.path.isfile(base_path):
-        with open(base_path) as f:
-            base = json.load(f)
-    else:
-        base = baseline_results(samples, cfg_eval, dataset=eval_dataset, progress=False,
-                                num_disparities=64 if scale else 128)
-        with open(base_path, "w") as f:
-            json.dump(base, f, indent=1)
-    results.update(base)
+    results.update(cached_baselines(os.path.join(out, "baselines.json"), samples, cfg_eval,
+                                    eval_dataset, 64 if scale else 128))
 
     order = ["zero_flow", "opencv"] + [n for n, _ in TEACHERS] + [n for n, _ in STUDENTS]
-    labels = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS / SGBM"}
+    labels = dict(ROW_NAMES)
     labels.update({n: f"stage 1: {n}" for n, _ in TEACHERS})
     labels.update({n: f"stage 2 {n} (teacher {best_name})" for n, _ in STUDENTS})
     rows = [(labels[k], results[k]) for k in order]
     title = f"Ablation (Table 3 flow / Table 2 stereo columns), scale {args.scale}, data {eval_dataset}"
     write_all(out, "ablation", rows, title=title)
-    checked = claims(results)
+    checked = table3_claims(results)
     seconds = time.perf_counter() - start
-    with open(os.path.join(out, "ablation.json"), "w") as f:
-        json.dump({"results": results, "claims": checked, "seconds": seconds, "scale": args.scale,
-                   "train_seconds": times, "best_teacher": best_name}, f, indent=1)
+    write_record(os.path.join(out, "ablation.json"),
+                 {"results": results, "claims": checked, "seconds": seconds, "scale": args.scale,
+                  "train_seconds": times, "best_teacher": best_name}, allow_nan=True)
     print(format_table(rows, title=title))
     print("\nThe paper's claims on these numbers:")
-    for c in checked:
-        tag = {True: "HOLDS", False: "DOES NOT HOLD"}.get(c["holds"], "NOT MEASURED")
-        print(f"  [{tag}] {c['claim']}: {c['numbers']}")
+    print(format_claims(checked))
     print(f"\ntotal {seconds / 60:.1f} min; outputs in {out}")
 
 

@@ -18,35 +18,35 @@ an interrupted student.  The record has the schema
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import os
-import sys
 import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # ablation_claims
 
 from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.experiments.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
+from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 VARIANTS = ("v1", "v2", "v3", "v4")
 REPORTED = {"flow": ("EPE-all", "EPE-noc", "EPE-occ", "Fl-noc"), "stereo": ("EPE-noc", "D1-all")}
 
-
-def log(msg):
-    print(f"[stage2] {msg}", file=sys.stderr, flush=True)
+log = logger("stage2")
 
 
 def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, seed: int,
                    steps: int, batch: int) -> Config:
     """``configs/stage2_<variant>.ini`` at the ``warm`` CPU scale, float32."""
-    from flow2stereo_tf.training import recipes
     base = Config.from_ini(os.path.join(CONFIGS, f"stage2_{variant}.ini"))
     cfg = recipes.student_config(recipes.get_scale("warm"), world, teacher_dir, proxy_dir, seed,
                                  base=base)
-    return cfg.override({"train.steps": steps, "train.batch_size": batch,
-                         "train.decay_steps": max(steps // 2, 1),
+    return cfg.override({**recipes.run_length(steps), "train.batch_size": batch,
                          "train.checkpoint_every": max(steps // 4, 1),
                          "train.log_every": max(steps // 10, 1),
                          "train.precision": "float32"})
@@ -54,7 +54,6 @@ def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, s
 
 def summarise(students):
     """Mean and spread (max - min over seeds) of the reported metrics per (teacher, variant, steps)."""
-    from ablation_claims import seed_summary
     return seed_summary(students, ("teacher", "variant", "steps"), REPORTED)
 
 
@@ -82,12 +81,6 @@ def main(argv=None):
     if unknown:
         p.error(f"--variants: unknown {unknown}; of {','.join(VARIANTS)}")
 
-    from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
-    from flow2stereo_tf.evaluation.loop import evaluate_model
-    from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.training.loop import train
-    from flow2stereo_tf.training.proxies import generate_proxies
-
     world = os.path.abspath(args.world)
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
@@ -95,57 +88,38 @@ def main(argv=None):
     eval_cfg = Config().override({"eval.height": 0, "eval.width": 0}).eval
     students = []  # this call's, for the closing log
 
-    def evaluate(run, name):
-        metrics = evaluate_model(load_model(run), samples, eval_cfg, dataset="synthetic",
-                                 predictor=name, progress=False)
-        return {"flow": metrics["flow"], "stereo": metrics["stereo"]}
-
-    def write_record():
+    def write_records():
         # Every teacher and student under --out, this call's and earlier calls'.
-        def gather(pattern):
-            rows = []
-            for path in sorted(glob.glob(os.path.join(out, pattern))):
-                with open(path, encoding="utf-8") as f:
-                    rows.append(json.load(f))
-            return rows
-        students_all = gather(os.path.join("*", "student_eval.json"))
-        record = {"world": world, "teachers": gather("teacher_*.json"), "students": students_all,
-                  "summary": summarise(students_all)}
-        for path in filter(None, (os.path.join(out, "stage2_variants.json"), args.record)):
-            with open(path, "w", encoding="utf-8") as f:
-                json.dump(record, f, indent=1, allow_nan=False)
+        students_all = gather(os.path.join(out, "*", "student_eval.json"))
+        write_record([os.path.join(out, "stage2_variants.json"), args.record],
+                     {"world": world, "teachers": gather(os.path.join(out, "teacher_*.json")),
+                      "students": students_all, "summary": summarise(students_all)}, argv)
 
     for name, teacher_dir in args.teacher:
         tag = name.replace("+", "_")
-        done = os.path.join(out, f"teacher_{tag}.json")
-        if not os.path.isfile(done):
-            row = {"loss": name, "checkpoint": teacher_dir, **evaluate(teacher_dir, name)}
-            with open(done, "w", encoding="utf-8") as f:
-                json.dump(row, f, indent=1, allow_nan=False)
+        cached(os.path.join(out, f"teacher_{tag}.json"), lambda: {
+            "loss": name, "checkpoint": teacher_dir,
+            **metrics(evaluate(teacher_dir, samples, eval_cfg, name))}, allow_nan=False)
         proxy_dir = os.path.join(out, f"proxies_{tag}")
-        # Resumable by itself: complete proxy files are skipped.
-        generate_proxies(load_model(teacher_dir), find_multiview_samples(world, ("training",)),
-                         proxy_dir, progress=False, teacher_name=teacher_dir, log=log)
+        teacher_targets(teacher_dir, world, proxy_dir, log=log)
         for seed in (int(s) for s in args.seeds.split(",")):
             for variant in variants:
                 run = os.path.join(out, f"{tag}_{variant}_seed{seed}_{args.steps}steps")
-                done = os.path.join(run, "student_eval.json")
-                if not os.path.isfile(done):
+
+                def student(variant=variant, seed=seed, run=run):
                     cfg = student_config(variant, world, teacher_dir, proxy_dir, seed, args.steps,
                                          args.batch)
                     log(f"{os.path.basename(run)}: {args.steps} steps, batch {args.batch}")
                     t0 = time.perf_counter()
-                    train(cfg, run, progress=False, log=log)
+                    train_run(cfg, run, log=log)
                     minutes = (time.perf_counter() - t0) / 60
-                    row = {"variant": variant, "teacher": name, "seed": seed, "steps": args.steps,
-                           "batch": args.batch, "minutes_this_call": round(minutes, 1),
-                           **evaluate(run, os.path.basename(run))}
-                    with open(done, "w", encoding="utf-8") as f:
-                        json.dump(row, f, indent=1, allow_nan=False)
-                with open(done, encoding="utf-8") as f:
-                    students.append(json.load(f))
-                write_record()
-    write_record()
+                    return {"variant": variant, "teacher": name, "seed": seed, "steps": args.steps,
+                            "batch": args.batch, "minutes_this_call": round(minutes, 1),
+                            **metrics(evaluate(run, samples, eval_cfg, os.path.basename(run)))}
+                students.append(cached(os.path.join(run, "student_eval.json"), student,
+                                       allow_nan=False))
+                write_records()
+    write_records()
     for row in summarise(students):
         log(json.dumps(row))
 

@@ -21,27 +21,17 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf import hardware  # noqa: E402
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.experiments.baselines import cached_baselines, metrics_of  # noqa: E402
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.experiments.runs import evaluate, train_run  # noqa: E402
+from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 
 GOAL_RATIO = 1.6
 
-
-def log(msg):
-    print(f"[warm] {msg}", file=sys.stderr, flush=True)
-
-
-def _load(path, default):
-    if os.path.isfile(path):
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    return default
-
-
-def _dump(path, value):
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(value, f, indent=1, allow_nan=False)
-    os.replace(tmp, path)
+log = logger("warm")
 
 
 def main(argv=None):
@@ -52,40 +42,24 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.data.synthetic import render_world
-    from flow2stereo_tf.evaluation.baselines import baseline_results
-    from flow2stereo_tf.evaluation.loop import evaluate_model
-    from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.training.loop import train
-
     scale = recipes.get_scale("warm")
     out = os.path.abspath(args.out)
     world, run = os.path.join(out, "world"), os.path.join(out, "teacher")
     os.makedirs(out, exist_ok=True)
-    if not os.path.isfile(os.path.join(world, "world.json")):
-        log(f"rendering {scale.scenes} scenes {scale.world_size[0]}x{scale.world_size[1]} -> {world}")
-        render_world(world, scenes=scale.scenes, size=scale.world_size, seed=args.seed,
-                     difficulty=scale.difficulty, correspondences="first", workers=2, progress=True)
+    ensure_world(world, scale, args.seed, correspondences="first", workers=2, log=log)
     samples = eval_samples(world, "synthetic")
     config = recipes.teacher_config(scale, world, args.seed).override({
-        "train.precision": "float32", "train.steps": args.steps,
-        "train.decay_steps": max(args.steps // 2, 1),
+        "train.precision": "float32", **recipes.run_length(args.steps),
         "train.no_occlusion_steps": min(scale.no_occlusion_steps, args.steps),
         "train.checkpoint_every": args.eval_every,
         # resolved once for the whole run (each block below is a shorter train() call)
         "train.jit_compile": hardware.resolve_jit("auto", "float32", steps=args.steps)})
-    base_path = os.path.join(out, "baselines.json")
-    baselines = _load(base_path, None)
-    if baselines is None:
-        log("evaluating the zero-flow and OpenCV baselines")
-        baselines = baseline_results(samples, config.eval, dataset="synthetic", progress=False,
-                                     num_disparities=64)
-        _dump(base_path, baselines)
+    baselines = cached_baselines(os.path.join(out, "baselines.json"), samples, config.eval, log=log)
     goal = {"flow_EPE-noc": GOAL_RATIO * baselines["opencv"]["flow"]["EPE-noc"],
             "stereo_D1-all": GOAL_RATIO * baselines["opencv"]["stereo"]["D1-all"]}
     record_path = os.path.join(out, "warm_teacher.json")
-    record = _load(record_path, {"curve": []})
+    # The curve is the cache: killed and re-run, the script keeps the rows it has.
+    record = read_json(record_path, {"curve": []})
     done = {row["steps"] for row in record["curve"]}
     log(f"goal: flow EPE-noc <= {goal['flow_EPE-noc']:.3f}, D1-all <= {goal['stereo_D1-all']:.2f}% "
         f"({GOAL_RATIO}x OpenCV DIS / SGBM); {hardware.describe()}")
@@ -93,10 +67,9 @@ def main(argv=None):
         if target in done:
             continue
         start = time.perf_counter()
-        result = train(config.override({"train.steps": target}), run, progress=False, log=log)
+        result = train_run(config.override({"train.steps": target}), run, log=log)
         seconds = time.perf_counter() - start
-        metrics = evaluate_model(load_model(run), samples, config.eval, dataset="synthetic",
-                                 predictor=f"warm teacher step {target}", progress=False)
+        metrics = evaluate(run, samples, config.eval, f"warm teacher step {target}")
         rate = [m["steps_per_sec"] for m in result.metrics if m.get("steps_per_sec")]
         record["curve"].append({
             "steps": target, "train_seconds": round(seconds, 1),
@@ -114,12 +87,11 @@ def main(argv=None):
                       "difficulty": scale.difficulty, "seed": args.seed},
             "warm_teacher": {"steps": target, "minutes": round(minutes, 1),
                              "checkpoint": run, "flow": last["flow"], "stereo": last["stereo"]},
-            "baselines": {k: {"flow": baselines[k]["flow"], "stereo": baselines[k]["stereo"]}
-                          for k in ("zero_flow", "opencv")},
+            "baselines": metrics_of(baselines),
             "goal": goal,
             "goal_reached": bool(last["flow"]["EPE-noc"] <= goal["flow_EPE-noc"]
                                  and last["stereo"]["D1-all"] <= goal["stereo_D1-all"])})
-        _dump(record_path, record)
+        record = write_record(record_path, record, argv)
     log(f"done: {json.dumps(record.get('warm_teacher', {}).get('steps'))} steps; "
         f"goal reached: {record.get('goal_reached')}")
 

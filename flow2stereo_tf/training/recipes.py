@@ -68,6 +68,16 @@ def get_scale(name: str) -> CpuScale:
     return SCALES[name]
 
 
+def decay_steps(steps: int) -> int:
+    """The recipe's learning-rate schedule: the rate halves at half the run."""
+    return max(steps // 2, 1)
+
+
+def run_length(steps: int) -> dict:
+    """Overrides that make a CPU-scale run ``steps`` long, its decay at half the run."""
+    return {"train.steps": steps, "train.decay_steps": decay_steps(steps)}
+
+
 def _cadence(steps: int) -> dict:
     """Checkpoint, log and image-summary intervals that scale with the run's length."""
     return {"train.checkpoint_every": max(steps // 4, 1), "train.log_every": max(steps // 20, 1),
@@ -93,8 +103,8 @@ def teacher_config(scale: CpuScale, world: str, seed: int = 0,
     no_occ = steps if scale.no_occlusion_steps is None else scale.no_occlusion_steps
     overrides = _common(scale, world, seed)
     overrides.update({
-        "train.stage": 1, "train.batch_size": scale.teacher_batch, "train.steps": steps,
-        "train.learning_rate": scale.teacher_lr, "train.decay_steps": max(steps // 2, 1),
+        "train.stage": 1, "train.batch_size": scale.teacher_batch, **run_length(steps),
+        "train.learning_rate": scale.teacher_lr,
         "train.no_occlusion_steps": no_occ,
         "train.geometric_start_step": scale.geometric_start_step,
     })
@@ -113,8 +123,8 @@ def student_config(scale: CpuScale, world: str, teacher_dir: str, proxy_dir: str
     steps = scale.student_steps
     overrides = _common(scale, world, seed + 1)
     overrides.update({
-        "train.stage": 2, "train.batch_size": scale.student_batch, "train.steps": steps,
-        "train.learning_rate": scale.student_lr, "train.decay_steps": max(steps // 2, 1),
+        "train.stage": 2, "train.batch_size": scale.student_batch, **run_length(steps),
+        "train.learning_rate": scale.student_lr,
         "train.init_checkpoint": teacher_dir,
         "self_supervision.teacher_checkpoint": teacher_dir,
         "self_supervision.proxy_mode": "offline", "self_supervision.proxy_dir": proxy_dir,

@@ -1,0 +1,104 @@
+"""Checkpoints of the experiments' run folders: their steps, their configs, loading old ones.
+
+The run-folder layout belongs to the model I/O (``networks.model_io``); the names used here
+that it does not export yet are marked ``# storage:``.
+"""
+from __future__ import annotations
+
+import configparser
+import glob
+import io
+import os
+import re
+from typing import Dict, List, Optional, Tuple
+
+from flow2stereo_tf.config import CONFIG_FILENAME, Config
+from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.networks import model_io
+
+CHECKPOINTS_FOLDER = "checkpoints"  # storage: a run folder's checkpoint folder (training loop)
+_STEP = re.compile(r"ckpt-(\d+)$")  # storage: CheckpointManager's "ckpt-<step>" prefixes
+
+
+def prefix_step(prefix: Optional[str]) -> Optional[int]:
+    """The training step of a checkpoint prefix ``.../ckpt-N`` (None for another name)."""
+    m = _STEP.search(prefix or "")
+    return int(m.group(1)) if m else None
+
+
+def checkpoint_steps(run: str) -> List[int]:
+    """The steps of every checkpoint saved in the run folder ``run``, ascending (none: [])."""
+    folder = os.path.join(run, CHECKPOINTS_FOLDER)
+    if not os.path.isdir(folder):
+        return []
+    return sorted(s for s in map(prefix_step, model_io.checkpoint_prefixes(folder)) if s is not None)
+
+
+def checkpoint_prefix(run: str, step: int) -> str:
+    """The prefix of ``run``'s checkpoint of ``step`` (as :func:`checkpoint_steps` lists it)."""
+    return os.path.join(run, CHECKPOINTS_FOLDER, f"ckpt-{step}")  # storage:
+
+
+def _known_keys() -> Dict[str, set]:
+    parser = configparser.ConfigParser(interpolation=None)
+    parser.optionxform = str
+    parser.read_string(Config().to_string())
+    return {section: set(parser[section]) for section in parser.sections()}
+
+
+def lenient_config(ini: str) -> Tuple[Config, List[str]]:
+    """Config.from_ini(ini), or, for a config written by a newer checkout, the config of the keys
+    this checkout knows (the unknown ``section.key`` names are returned)."""
+    try:
+        return Config.from_ini(ini), []
+    except ConfigError:
+        parser = configparser.ConfigParser(interpolation=None)
+        parser.optionxform = str
+        parser.read(ini, encoding="utf-8")
+        known, dropped = _known_keys(), []
+        for section in parser.sections():
+            for key in list(parser[section]):
+                if key not in known.get(section, ()):
+                    dropped.append(f"{section}.{key}")
+                    parser.remove_option(section, key)
+            if section not in known:
+                parser.remove_section(section)
+        buffer = io.StringIO()
+        parser.write(buffer)
+        return Config.from_string(buffer.getvalue(), source=ini), dropped
+
+
+def checkpoint_config(path: str) -> Tuple[Config, List[str]]:
+    """The checkpoint's config: DIR/config.ini if present, else the one load_model would use."""
+    for folder in (path, os.path.dirname(os.path.abspath(path)),
+                   os.path.dirname(os.path.dirname(os.path.abspath(path)))):
+        ini = os.path.join(folder, CONFIG_FILENAME)
+        if os.path.isfile(ini):
+            return lenient_config(ini)
+    return Config(), []
+
+
+def load_teacher(path: str, cfg: Config, dropped: List[str], scratch: str):
+    """model_io.load_model(path); a config with keys unknown here is replaced, for loading only,
+    by the filtered one in a scratch run folder that links the checkpoint's files."""
+    if not dropped:
+        return model_io.load_model(path)
+    prefix = path if os.path.isfile(path + ".index") else model_io.find_checkpoint_prefix(path)
+    if prefix is None:
+        return model_io.load_model(path)  # a model folder: load_model says what is wrong
+    folder = os.path.join(scratch, CHECKPOINTS_FOLDER)  # storage:
+    os.makedirs(folder)
+    for name in glob.glob(prefix + ".*"):
+        os.symlink(os.path.abspath(name), os.path.join(folder, os.path.basename(name)))
+    cfg.to_ini(os.path.join(scratch, CONFIG_FILENAME))
+    return model_io.load_model(scratch)
+
+
+def checkpoint_step(path: str) -> Optional[int]:
+    """The training step of the checkpoint load_model picks in ``path`` (None for a model folder)."""
+    prefix = path
+    if os.path.isdir(path):
+        if os.path.isfile(os.path.join(path, model_io.WEIGHTS_FILENAME)):  # storage:
+            return None
+        prefix = model_io.find_checkpoint_prefix(path)
+    return prefix_step(prefix)

@@ -1,0 +1,62 @@
+"""JSON files of the experiments: written atomically, records stamped with their provenance.
+
+A file is written to a temporary name in its folder and renamed over the target, so a crash
+leaves either the old file or the new one, never half of one; a reader (or a re-run) never
+sees a truncated cache or record.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from typing import Optional, Sequence
+
+from flow2stereo_tf.experiments.provenance import provenance
+
+_MISSING = object()
+
+
+def write_json(path: str, value, allow_nan: bool = False) -> str:
+    """Write ``value`` as JSON (indent 1) to ``path`` atomically; returns ``path``.
+
+    ``allow_nan=False`` refuses NaN / infinity (not JSON); caches that may hold a NaN metric
+    pass True, as they always did.
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(value, f, indent=1, allow_nan=allow_nan)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def read_json(path: str, default=_MISSING):
+    """The JSON value in ``path``; ``default`` when the file does not exist (if given)."""
+    if default is not _MISSING and not os.path.isfile(path):
+        return default
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def with_provenance(record: dict, argv: Optional[Sequence[str]] = None) -> dict:
+    """``record`` plus ``"provenance"`` (see ``experiments.provenance``) of this process."""
+    return {**record, "provenance": provenance(argv)}
+
+
+def write_record(paths, record: dict, argv: Optional[Sequence[str]] = None,
+                 allow_nan: bool = False) -> dict:
+    """Write ``record`` with its provenance to each of ``paths`` (a path or several; empty
+    ones are skipped); returns the record as written."""
+    stamped = with_provenance(record, argv)
+    for path in ([paths] if isinstance(paths, str) else paths):
+        if path:
+            write_json(path, stamped, allow_nan=allow_nan)
+    return stamped

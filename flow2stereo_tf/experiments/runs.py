@@ -1,0 +1,58 @@
+"""Train and evaluate: ``train(cfg, run)`` -> ``load_model(run)`` -> ``evaluate_model``.
+
+The one place the experiments train, build teacher targets and evaluate, so every tool and the
+demo do it the same way.  ``train`` resumes a run folder from its last checkpoint.
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence
+
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.kitti import find_multiview_samples
+from flow2stereo_tf.evaluation.loop import evaluate_model
+from flow2stereo_tf.experiments.logger import Log
+from flow2stereo_tf.networks.model_io import load_model
+from flow2stereo_tf.training.loop import TrainResult, train
+# The teacher's targets for stage 2 (the only import of that module in the experiments).
+from flow2stereo_tf.training.proxies import generate_proxies
+
+
+def train_run(config: Config, run: str, log: Optional[Log] = None,
+              progress: bool = False) -> TrainResult:
+    """Train ``run`` to ``[train] steps`` (continuing from its last checkpoint)."""
+    return train(config, run, progress=progress, log=log)
+
+
+def evaluate(model, samples: Sequence, eval_config, predictor: str, dataset: str = "synthetic",
+             progress: bool = False) -> dict:
+    """``evaluate_model`` of a model (or anything ``load_model`` reads) on ``samples``."""
+    if isinstance(model, str):
+        model = load_model(model)
+    return evaluate_model(model, samples, eval_config, dataset=dataset, predictor=predictor,
+                          progress=progress)
+
+
+def metrics(result: dict) -> Dict[str, dict]:
+    """The ``{"flow", "stereo"}`` metrics of an evaluation result (a record row's part)."""
+    return {"flow": result["flow"], "stereo": result["stereo"]}
+
+
+def train_and_evaluate(config: Config, run: str, samples: Sequence, predictor: str,
+                       log: Optional[Log] = None, eval_config=None, dataset: str = "synthetic",
+                       progress: bool = False) -> dict:
+    """Train ``run`` with ``config``, then evaluate it (``eval_config``: default the run's)."""
+    train_run(config, run, log=log, progress=progress)
+    return evaluate(run, samples, config.eval if eval_config is None else eval_config,
+                    predictor, dataset=dataset)
+
+
+def teacher_targets(teacher, root: str, out_dir: str, splits=("training",),
+                    log: Optional[Log] = None, progress: bool = False, **options) -> Dict[str, int]:
+    """The teacher's 12 flows and confidence maps for every multi-view sample of ``root``'s
+    ``splits``, one file each under ``out_dir`` (resumable: complete files are skipped).
+
+    ``teacher`` is a run or model folder; ``options`` go to the targets' writer
+    (``alpha1``, ``alpha2``: the confidence check's constants).
+    """
+    return generate_proxies(load_model(teacher), find_multiview_samples(root, tuple(splits)),
+                            out_dir, progress=progress, teacher_name=teacher, log=log, **options)
