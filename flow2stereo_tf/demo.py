@@ -19,25 +19,23 @@ continues from its last checkpoint.  On a 2-core CPU the default run takes about
 """
 from __future__ import annotations
 
-import json
 import os
-import sys
 import time
 from typing import Dict
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data.kitti import eval_samples, find_multiview_samples
-from flow2stereo_tf.data.synthetic import render_world
+from flow2stereo_tf.data.kitti import eval_samples
 from flow2stereo_tf.errors import ConfigError
-from flow2stereo_tf.evaluation.baselines import baseline_results
-from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.evaluation.tables import format_table, write_all
+from flow2stereo_tf.experiments.baselines import cached_baselines
+from flow2stereo_tf.experiments.logger import logger
+from flow2stereo_tf.experiments.records import write_record
+from flow2stereo_tf.experiments.runs import evaluate, teacher_targets, train_run
+from flow2stereo_tf.experiments.world import ensure_world
 from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
 from flow2stereo_tf.serving.saved_model import export_saved_model
-from flow2stereo_tf.training.loop import train
-from flow2stereo_tf.training.proxies import generate_proxies
-from flow2stereo_tf.training.recipes import CpuScale, get_scale, student_config, teacher_config
+from flow2stereo_tf.training.recipes import get_scale, student_config, teacher_config
 from flow2stereo_tf.visualize import (
     disparity_error_image,
     disparity_to_color,
@@ -51,42 +49,17 @@ DEFAULT_OUT = "flow2stereo_demo"  # also cli.demo.DEFAULT_OUT
 # The demo's two sizes, as CPU scales of the one recipe (training/recipes.py).
 PRESETS = {"default": "demo", "quick": "quick"}
 
-
-def _log(msg: str) -> None:
-    print(f"[demo] {msg}", file=sys.stderr, flush=True)
-
-
-def _render_world(world: str, scale: CpuScale, seed: int) -> None:
-    if os.path.isfile(os.path.join(world, "world.json")):
-        _log(f"world exists: {world}")
-        return
-    h, w = scale.world_size
-    _log(f"rendering {scale.scenes} scenes at {h}x{w} -> {world}")
-    render_world(world, scenes=scale.scenes, size=scale.world_size, seed=seed,
-                 difficulty=scale.difficulty, correspondences="first", progress=True)
-
-
-def _train(config: Config, out_dir: str) -> None:
-    train(config, out_dir, progress=True, log=_log)
-
-
-def _generate_proxies(config: Config, teacher_dir: str, proxy_dir: str) -> None:
-    samples = find_multiview_samples(config.data.root, config.data.splits)
-    generate_proxies(load_model(teacher_dir), samples, proxy_dir, config.loss.occ_alpha1,
-                     config.loss.occ_alpha2, progress=True, teacher_name=teacher_dir, log=_log)
+_log = logger("demo")
 
 
 def _evaluate(out: str, world: str, models: Dict[str, object], config: Config) -> Dict[str, dict]:
-
     samples = eval_samples(world, "synthetic")
     results = {}
     for name, model in models.items():
         _log(f"evaluating {name}")
-        results[name] = evaluate_model(model, samples, config.eval, dataset="synthetic",
-                                       predictor=name)
-    _log("evaluating the zero-flow and OpenCV baselines")
-    results.update(baseline_results(samples, config.eval, dataset="synthetic",
-                                    num_disparities=64))
+        results[name] = evaluate(model, samples, config.eval, name, progress=True)
+    results.update(cached_baselines(os.path.join(out, "baselines.json"), samples, config.eval,
+                                    log=_log))
     return results
 
 
@@ -139,15 +112,16 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     student_dir = os.path.join(out, "student")
     os.makedirs(out, exist_ok=True)
 
-    _render_world(world, scale, seed)
+    ensure_world(world, scale, seed, correspondences="first", log=_log)
     t_cfg = teacher_config(scale, world, seed)
     _log(f"stage 1: teacher, {scale.teacher_steps} steps at {scale.crop[0]}x{scale.crop[1]}")
-    _train(t_cfg, teacher_dir)
+    train_run(t_cfg, teacher_dir, log=_log, progress=True)
     s_cfg = student_config(scale, world, teacher_dir, proxy_dir, seed)
     _log("stage 2: teacher proxies")
-    _generate_proxies(s_cfg, teacher_dir, proxy_dir)
+    teacher_targets(teacher_dir, s_cfg.data.root, proxy_dir, s_cfg.data.splits, log=_log,
+                    progress=True, alpha1=s_cfg.loss.occ_alpha1, alpha2=s_cfg.loss.occ_alpha2)
     _log(f"stage 2: student, {scale.student_steps} steps")
-    _train(s_cfg, student_dir)
+    train_run(s_cfg, student_dir, log=_log, progress=True)
 
     models = {"teacher": load_model(teacher_dir), "student": load_model(student_dir)}  # load once
     results = _evaluate(out, world, models, s_cfg)
@@ -158,8 +132,7 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     summary["seconds"] = round(time.perf_counter() - start, 1)
     summary["saved_model"] = saved
     summary["preset"] = preset_name
-    with open(os.path.join(out, "summary.json"), "w", encoding="utf-8") as f:
-        json.dump(summary, f, indent=1)
+    write_record(os.path.join(out, "summary.json"), summary, allow_nan=True)
     print(table)
     print(f"\nall outputs in {out} ({summary['seconds']:.0f} s); SavedModel: {saved}")
     return summary

@@ -49,10 +49,11 @@ def train_and_evaluate(config: Config, run: str, samples: Sequence, predictor: s
 def teacher_targets(teacher, root: str, out_dir: str, splits=("training",),
                     log: Optional[Log] = None, progress: bool = False, **options) -> Dict[str, int]:
     """The teacher's 12 flows and confidence maps for every multi-view sample of ``root``'s
-    ``splits``, one file each under ``out_dir`` (resumable: complete files are skipped).
+    ``splits`` (names, or one comma-separated string), one file each under ``out_dir``
+    (resumable: complete files are skipped).
 
     ``teacher`` is a run or model folder; ``options`` go to the targets' writer
     (``alpha1``, ``alpha2``: the confidence check's constants).
     """
-    return generate_proxies(load_model(teacher), find_multiview_samples(root, tuple(splits)),
+    return generate_proxies(load_model(teacher), find_multiview_samples(root, splits),
                             out_dir, progress=progress, teacher_name=teacher, log=log, **options)
