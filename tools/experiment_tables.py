@@ -10,12 +10,10 @@ teacher, then its students' means and spreads, and the change against the teache
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ablation_claims import BASELINE_SETTING, branch_setting, setting_label  # noqa: E402
+from flow2stereo_tf.experiments.claims import BASELINE_SETTING, branch_setting, setting_label
 
 FLOW = ("EPE-noc", "EPE-occ", "EPE-all", "Fl-noc")
 STEREO = ("EPE-noc", "D1-all")
