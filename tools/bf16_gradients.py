@@ -3,7 +3,7 @@
 
     python tools/bf16_gradients.py --checkpoint RUN|random --world runs/x/world [--samples 2]
 
-For each of the first samples of a synthetic world (``diagnose_constraints.load_samples``) the
+For each of the first samples of a synthetic world (``experiments.constraints.samples.load_samples``) the
 12-pair stage-1 loss is differentiated with respect to the weights of the same network built
 under float32 and under mixed_bfloat16 (float32 variables, bf16 compute).  Printed: both losses,
 the cosine and norm ratio of the two gradient vectors, the mean |flow difference| of the 12 maps,
@@ -18,17 +18,18 @@ import os
 import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import keras  # noqa: E402
 import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
-import flow2stereo_tf as f2s  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.experiments.constraints.samples import load_samples  # noqa: E402
 from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
 from flow2stereo_tf.losses.teacher import teacher_loss  # noqa: E402
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs  # noqa: E402
+from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
+from flow2stereo_tf.networks.pwc_net import PWCFlow  # noqa: E402
 from flow2stereo_tf.views import PAIRS  # noqa: E402
 
 
@@ -54,25 +55,23 @@ def main(argv=None) -> int:
     p.add_argument("--samples", type=int, default=2)
     p.add_argument("--worst", type=int, default=5, help="layers to list")
     args = p.parse_args(argv)
-    import diagnose_constraints as dc
-
-    data = dc.load_samples(args.world, args.samples)
+    data = load_samples(args.world, args.samples)
     size = data[0]["images"][1].shape[1:3]
     if args.checkpoint == "random":
         keras.utils.set_random_seed(0)
-        source = f2s.PWCFlow()
+        source = PWCFlow()
         source([tf.zeros([1, *size, 3])] * 2)
         loss_config = Config().override({"loss.use_occlusion": False,
                                          "loss.weight_quadrilateral": 0.0,
                                          "loss.weight_triangle": 0.0}).loss
     else:
-        source = f2s.load_model(args.checkpoint)
+        source = load_model(args.checkpoint)
         loss_config = Config().loss
     models = {}
     for policy in ("float32", "mixed_bfloat16"):
         keras.mixed_precision.set_global_policy(policy)
         try:
-            models[policy] = f2s.PWCFlow()
+            models[policy] = PWCFlow()
             models[policy]([tf.zeros([1, *size, 3])] * 2)
             models[policy].set_weights(source.get_weights())
         finally:

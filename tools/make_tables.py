@@ -23,8 +23,11 @@ import os
 import sys
 from typing import List, Tuple
 
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.kitti import eval_samples
 from flow2stereo_tf.errors import DataError, Flow2StereoError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
+from flow2stereo_tf.experiments.runs import evaluate
 
 
 def _is_result(obj) -> bool:
@@ -66,13 +69,9 @@ def rows_for_input(spec: str, dataset: str = "", root: str = "", config: str = "
 
 
 def _evaluate(checkpoint: str, dataset: str, root: str, config: str, progress: bool) -> dict:
-    from flow2stereo_tf import load_model
-    from flow2stereo_tf.config import Config
-    from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.evaluation.loop import evaluate_model
     cfg = (Config.from_ini(config) if config else Config()).eval
-    return evaluate_model(load_model(checkpoint), eval_samples(root, dataset), cfg,
-                          progress=progress, dataset=dataset, predictor=checkpoint)
+    return evaluate(checkpoint, eval_samples(root, dataset), cfg, checkpoint, dataset=dataset,
+                    progress=progress)
 
 
 def main(argv=None) -> int:

@@ -19,13 +19,17 @@ each region, at the evaluation config of the MODEL's run (test-time resizing as
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
-import numpy as np
-
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+import numpy as np  # noqa: E402
+
+from flow2stereo_tf.data.kitti import eval_samples  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
+from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.networks.model_io import config_near, load_model  # noqa: E402
 
 REGIONS = ("noc", "occ-in-frame", "occ-out-of-frame")
 
@@ -70,10 +74,6 @@ def main(argv=None):
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
 
-    from flow2stereo_tf.data.kitti import eval_samples
-    from flow2stereo_tf.evaluation.loop import model_flow_fn
-    from flow2stereo_tf.networks.model_io import config_near, load_model
-
     scenes = [s.load() for s in eval_samples(args.world, "synthetic")]  # read once, for all models
     rows = []
     for path in args.models:
@@ -84,8 +84,8 @@ def main(argv=None):
             f"{r} {v['EPE']:.3f} ({100 * v['share']:.1f} %)" for r, v in row["regions"].items()),
             flush=True)
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as f:
-            json.dump({"world": os.path.abspath(args.world), "models": rows}, f, indent=1)
+        write_record(args.out, {"world": os.path.abspath(args.world), "models": rows}, argv,
+                     allow_nan=True)
 
 
 if __name__ == "__main__":
