@@ -1,11 +1,11 @@
-"""tools/ablation_claims.py: the paper's claims on hand-made multi-seed records with known answers."""
+"""flow2stereo_tf.experiments.claims: the paper's claims on hand-made multi-seed records with known answers."""
 import pytest
-from tool_modules import load_tool
+from flow2stereo_tf.experiments import claims as claims_module
 
 
 @pytest.fixture(scope="module")
 def claims():
-    return load_tool("ablation_claims")
+    return claims_module
 
 
 def result(epe_noc=1.0, epe_all=2.0, epe_occ=6.0, d1=5.0):

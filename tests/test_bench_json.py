@@ -100,17 +100,15 @@ def test_step_breakdown_json_schema(tmp_path):
 
 
 def test_bench_times_the_training_loss():
-    """bench.stage1_step assembles the stage-1 loss itself; it must be the loss the training
+    """The bench's stage1_step assembles the stage-1 loss itself; it must be the loss the training
     loop optimises (TeacherTask, default config: L_p + L_q + L_t with masks), or its timings
     describe another computation.  Same weights and images, one step's loss."""
-    from tool_modules import load_tool
-
     from flow2stereo_tf.config import Config
+    from flow2stereo_tf.experiments.bench import steps as bench
     from flow2stereo_tf.training.tasks.teacher import TeacherTask
     from flow2stereo_tf.views import IMAGE_KEYS
 
-    bench = load_tool("bench")
-    model, images = bench._stage1_setup(None, (64, 128))
+    model, images = bench.stage1_setup(None, (64, 128))
     task = TeacherTask(Config())
     phase = task.phase(10 ** 6)  # after every warm-up phase: masks and L_q / L_t on
     batch = dict(zip(IMAGE_KEYS, images))

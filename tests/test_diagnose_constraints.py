@@ -5,6 +5,8 @@ import shutil
 import pytest
 from tool_modules import load_tool
 
+from flow2stereo_tf.experiments.constraints.samples import load_samples
+
 
 def _tool():
     return load_tool("diagnose_constraints")
@@ -95,7 +97,7 @@ def test_world_without_correspondence_files_is_rerendered(report, tmp_path):
     tool, _, world = report
     copy = str(tmp_path / "world")
     shutil.copytree(world, copy, ignore=shutil.ignore_patterns("*.npz"))
-    (stored,), (rendered,) = tool.load_samples(world, 1), tool.load_samples(copy, 1)
+    (stored,), (rendered,) = load_samples(world, 1), load_samples(copy, 1)
     assert stored["source"] == "npz" and rendered["source"] == "rendered"
     assert rendered["name"] == stored["name"]
     for v in (1, 2, 3, 4):

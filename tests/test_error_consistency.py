@@ -1,7 +1,7 @@
-"""tools/error_consistency.py: rho on hand-built error fields with known answers."""
+"""experiments.constraints.consistency (tools/error_consistency.py): rho on hand-built error fields with known answers."""
 import numpy as np
 import pytest
-from tool_modules import load_tool
+from flow2stereo_tf.experiments.constraints import consistency
 
 from flow2stereo_tf.views import PAIRS
 
@@ -10,7 +10,7 @@ H, W = 24, 32
 
 @pytest.fixture(scope="module")
 def tool():
-    return load_tool("error_consistency")
+    return consistency
 
 
 def _ones():

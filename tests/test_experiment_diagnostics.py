@@ -1,4 +1,4 @@
-"""tools/occlusion_breakdown.py and tools/branch_curves.py on hand-made inputs with known answers."""
+"""tools/occlusion_breakdown.py and the learning curves of tools/branch_curves.py on hand-made inputs with known answers."""
 import json
 import os
 
@@ -14,7 +14,13 @@ def breakdown_tool():
 
 @pytest.fixture(scope="module")
 def curves_tool():
-    return load_tool("branch_curves")
+    """The learning curves of tools/branch_curves.py (the checkpoints' steps, the cached curve)."""
+    from flow2stereo_tf.experiments import checkpoints, curves
+
+    class Curves:
+        checkpoint_steps = staticmethod(checkpoints.checkpoint_steps)
+        run_curve = staticmethod(curves.run_curve)
+    return Curves
 
 
 def test_occlusion_regions_split_by_where_the_match_lands(breakdown_tool):

@@ -32,6 +32,15 @@ def test_default_teacher_is_lp_alone_and_student_follows_its_teacher():
     assert (s.self_supervision.patch_height, s.self_supervision.patch_width) == (48, 160)
 
 
+@pytest.mark.parametrize("steps, decay", [(300, 150), (7, 3), (1, 1)])
+def test_the_rate_halves_at_half_of_every_run_length(steps, decay):
+    assert recipes.run_length(steps) == {"train.steps": steps, "train.decay_steps": decay}
+    scale = recipes.CpuScale(teacher_steps=steps, student_steps=steps)
+    t = recipes.teacher_config(scale, "/w")
+    s = recipes.student_config(scale, "/w", "/teacher", "/proxies")
+    assert t.train.decay_steps == s.train.decay_steps == decay and t.train.steps == steps
+
+
 def test_unknown_scale_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown CPU scale"):
         recipes.get_scale("huge")

@@ -1,0 +1,199 @@
+"""flow2stereo_tf.experiments: cached runs, atomic JSON files, provenance of records, the world.
+
+Provenance is checked against facts obtained independently here: ``git`` run by the test,
+/proc/cpuinfo read by the test, the imported modules' versions, the clock.
+"""
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import pytest
+
+from flow2stereo_tf.experiments import cache, provenance, records, world
+from flow2stereo_tf.training import recipes
+
+TOOLS = os.path.join(provenance.REPO, "tools")
+
+
+def _git(repo, *args):
+    return subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True,
+                          text=True).stdout
+
+
+# --------------------------------------------------------------------------------------
+# cached runs
+# --------------------------------------------------------------------------------------
+
+def test_cached_computes_once_and_a_rerun_reads_the_done_file(tmp_path):
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"flow": {"EPE-noc": 1.25}, "steps": 10}
+
+    path = str(tmp_path / "run" / "done.json")
+    assert cache.cached(path, compute) == {"flow": {"EPE-noc": 1.25}, "steps": 10}
+    with open(path, encoding="utf-8") as f:
+        assert json.load(f) == {"flow": {"EPE-noc": 1.25}, "steps": 10}
+    assert cache.cached(path, compute) == {"flow": {"EPE-noc": 1.25}, "steps": 10}
+    assert len(calls) == 1  # the re-run skipped the work
+
+
+def test_interrupted_work_leaves_no_done_file_and_is_redone(tmp_path):
+    path = str(tmp_path / "done.json")
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        cache.cached(path, interrupted)
+    assert os.listdir(tmp_path) == []  # neither a done file nor a temporary one
+    assert cache.cached(path, lambda: [1, 2]) == [1, 2]
+    assert cache.cached(path, interrupted) == [1, 2]
+
+
+def test_gather_reads_every_done_file_in_path_order(tmp_path):
+    for name, value in (("b", 2), ("a", 1), ("c", 3)):
+        records.write_json(str(tmp_path / name / "done.json"), {"v": value})
+    (tmp_path / "d").mkdir()  # a run without a done file (interrupted): not a row
+    assert cache.gather(str(tmp_path / "*" / "done.json")) == [{"v": 1}, {"v": 2}, {"v": 3}]
+
+
+# --------------------------------------------------------------------------------------
+# atomic writes
+# --------------------------------------------------------------------------------------
+
+def test_a_failed_write_keeps_the_old_file_whole(tmp_path, monkeypatch):
+    path = str(tmp_path / "record.json")
+    records.write_json(path, {"old": True})
+    with pytest.raises(ValueError):  # NaN is not JSON: refused half-way through the dump
+        records.write_json(path, {"a": 1, "b": float("nan")})
+
+    def dump_half(value, f, **kwargs):
+        f.write('{"new": ')
+        raise OSError("disk full")
+
+    monkeypatch.setattr(records.json, "dump", dump_half)
+    with pytest.raises(OSError):
+        records.write_json(path, {"new": True})
+    monkeypatch.undo()
+    with open(path, encoding="utf-8") as f:
+        assert json.load(f) == {"old": True}
+    assert os.listdir(tmp_path) == ["record.json"]
+
+
+def test_read_json_default_only_for_a_missing_file(tmp_path):
+    assert records.read_json(str(tmp_path / "none.json"), {"curve": []}) == {"curve": []}
+    with pytest.raises(FileNotFoundError):
+        records.read_json(str(tmp_path / "none.json"))
+
+
+# --------------------------------------------------------------------------------------
+# provenance
+# --------------------------------------------------------------------------------------
+
+def _cpuinfo(field):
+    with open("/proc/cpuinfo", encoding="utf-8") as f:
+        for line in f:
+            if line.startswith(field):
+                return line.split(":", 1)[1].strip()
+    return None
+
+
+def test_provenance_names_this_checkout_cpu_clock_and_versions():
+    import cv2
+    import keras
+    import numpy
+    import tensorflow
+
+    before = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+    p = provenance.provenance(["tools/warm_teacher.py", "--steps", "10"])
+    after = datetime.datetime.now(datetime.timezone.utc)
+    assert set(p) == {"cpu", "date", "git", "command", "versions"}
+    assert p["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+    assert len(p["git"]["commit"]) == 40 and isinstance(p["git"]["dirty"], bool)
+    date = datetime.datetime.fromisoformat(p["date"])
+    assert date.utcoffset() == datetime.timedelta(0) and before <= date <= after
+    assert p["command"] == "python tools/warm_teacher.py --steps 10"
+    assert p["versions"] == {"python": platform.python_version(), "tensorflow": tensorflow.__version__,
+                             "keras": keras.__version__, "numpy": numpy.__version__,
+                             "opencv": cv2.__version__}
+    if os.path.isfile("/proc/cpuinfo"):
+        assert p["cpu"]["model"] == _cpuinfo("model name")
+        have = set(_cpuinfo("flags").split())
+        assert p["cpu"]["flags"] == [f for f in ("amx_bf16", "amx_tile", "amx_int8", "avx512f",
+                                                 "avx512_bf16", "avx512_vnni", "avx2", "fma")
+                                     if f in have]
+    assert p["cpu"]["cores"] == os.cpu_count()
+
+
+def test_git_state_sees_tracked_changes_not_untracked_outputs(tmp_path):
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    _git(repo, "init", "-q")
+    (repo / "code.py").write_text("x = 1\n")
+    _git(repo, "add", "code.py")
+    _git(repo, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    head = _git(repo, "rev-parse", "HEAD").strip()
+    assert provenance.git_state(str(repo)) == {"commit": head, "dirty": False}
+    (repo / "runs").mkdir()
+    (repo / "runs" / "out.json").write_text("{}")  # an experiment's output
+    assert provenance.git_state(str(repo)) == {"commit": head, "dirty": False}
+    (repo / "code.py").write_text("x = 2\n")
+    assert provenance.git_state(str(repo)) == {"commit": head, "dirty": True}
+    assert provenance.git_state(str(tmp_path)) == {"commit": None, "dirty": None}
+
+
+def test_command_line_quotes_and_names_scripts_relative_to_the_checkout():
+    script = os.path.join(provenance.REPO, "tools", "bench.py")
+    assert provenance.command_line([script, "--only", "a b"]) == "python tools/bench.py --only 'a b'"
+    assert provenance.command_line(["/elsewhere/x.py"]) == "python /elsewhere/x.py"
+
+
+def test_write_record_stamps_every_copy(tmp_path):
+    a, b = str(tmp_path / "a.json"), str(tmp_path / "docs" / "b.json")
+    records.write_record([a, "", b], {"rows": [1]}, ["tools/x.py"])
+    for path in (a, b):
+        with open(path, encoding="utf-8") as f:
+            r = json.load(f)
+        assert r["rows"] == [1] and r["provenance"]["command"] == "python tools/x.py"
+        assert r["provenance"]["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+
+
+def test_a_tool_record_carries_provenance(tmp_path):
+    """tools/branch_curves.py on a run without checkpoints: an empty curve, with provenance."""
+    run, out = tmp_path / "L_p_sum_seed0", tmp_path / "curves.json"
+    run.mkdir()
+    env = dict(os.environ, PYTHONPATH=provenance.REPO)
+    subprocess.run([sys.executable, os.path.join(TOOLS, "branch_curves.py"), str(run), "--out", str(out)],
+                   check=True, capture_output=True, env=env, cwd=str(tmp_path))
+    with open(out, encoding="utf-8") as f:
+        r = json.load(f)
+    assert r["runs"] == [{"run": "L_p_sum_seed0", "points": []}]
+    assert r["provenance"]["command"] == f"python tools/branch_curves.py {run} --out {out}"
+    assert r["provenance"]["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+    assert abs(datetime.datetime.fromisoformat(r["provenance"]["date"]).timestamp() - time.time()) < 600
+
+
+# --------------------------------------------------------------------------------------
+# the world
+# --------------------------------------------------------------------------------------
+
+def test_the_world_is_rendered_once(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(world, "render_world", lambda out, **kw: calls.append((out, kw)))
+    scale = recipes.get_scale("tiny")
+    target = str(tmp_path / "world")
+    assert world.ensure_world(target, scale, seed=7, correspondences="none", workers=2) == target
+    (out, kw), = calls
+    assert out == target and kw["scenes"] == 3 and kw["size"] == (64, 192) and kw["seed"] == 7
+    assert kw["correspondences"] == "none" and kw["workers"] == 2
+    os.makedirs(target)
+    with open(os.path.join(target, "world.json"), "w", encoding="utf-8") as f:
+        f.write("{}")
+    world.ensure_world(target, scale, seed=7)
+    assert len(calls) == 1
