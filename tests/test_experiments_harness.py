@@ -152,6 +152,9 @@ def test_command_line_quotes_and_names_scripts_relative_to_the_checkout():
     script = os.path.join(provenance.REPO, "tools", "bench.py")
     assert provenance.command_line([script, "--only", "a b"]) == "python tools/bench.py --only 'a b'"
     assert provenance.command_line(["/elsewhere/x.py"]) == "python /elsewhere/x.py"
+    main = os.path.join(provenance.REPO, "flow2stereo_tf", "cli", "__main__.py")
+    assert provenance.command_line([main, "demo", "--quick"]) == "python -m flow2stereo_tf.cli demo --quick"
+    assert provenance.command_line(["/usr/bin/flow2stereo", "demo"]) == "flow2stereo demo"
 
 
 def test_write_record_stamps_every_copy(tmp_path):

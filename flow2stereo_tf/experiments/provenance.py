@@ -57,14 +57,20 @@ def git_state(repo: str = REPO) -> Dict[str, object]:
 
 
 def command_line(argv: Optional[Sequence[str]] = None) -> str:
-    """The command that is running, as a user would type it: ``python tools/x.py --flag v``.
+    """The command that is running, as a user would type it: ``python tools/x.py --flag v``,
+    ``python -m flow2stereo_tf.cli demo`` or ``flow2stereo demo`` (the console script).
 
     ``argv`` defaults to ``sys.argv``; a script inside the checkout is named relative to it.
     """
-    argv = list(sys.argv if argv is None else argv)
-    if argv and os.path.isabs(argv[0]) and argv[0].startswith(REPO + os.sep):
-        argv[0] = os.path.relpath(argv[0], REPO)
-    return shlex.join(["python"] + argv)
+    argv = list(sys.argv if argv is None else argv) or [""]
+    head, args = argv[0], argv[1:]
+    inside = os.path.isabs(head) and head.startswith(REPO + os.sep)
+    if inside and os.path.basename(head) == "__main__.py":
+        module = os.path.relpath(os.path.dirname(head), REPO).replace(os.sep, ".")
+        return shlex.join(["python", "-m", module, *args])
+    if os.path.basename(head) == "flow2stereo":
+        return shlex.join(["flow2stereo", *args])
+    return shlex.join(["python", os.path.relpath(head, REPO) if inside else head, *args])
 
 
 def package_versions() -> Dict[str, str]:
