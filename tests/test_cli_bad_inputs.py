@@ -287,7 +287,7 @@ def _make_synthetic(into):
 def case_demo_out_is_a_file(env, tmp):
     out = write_bytes(os.path.join(tmp, "demo.txt"), b"my notes\n")
     return Case(["demo", "--quick", "--out", out], [out], kept=[out],
-                forbid=["flow2stereo_tf.demo:_render_world", "flow2stereo_tf.demo:_train"])
+                forbid=["flow2stereo_tf.demo:ensure_world", "flow2stereo_tf.demo:train_run"])
 
 
 def case_train_unknown_key_new_run(env, tmp):
