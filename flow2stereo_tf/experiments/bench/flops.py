@@ -13,8 +13,6 @@ from flow2stereo_tf.networks.layers import CONTEXT_CHANNELS, ESTIMATOR_CHANNELS,
 # 3x3 convs of PWCFlow at 384x1280 (batch 1): (N, H, W, C_in, C_out, dilation), so that
 # "% of the conv ceiling" compares like with like, plus the ceilings row's big conv.
 CEILING_ROW_CONV = (4, 96, 320, 64, 128, 1)
-
-
 CEILING_CONVS = {"[1,96,320,115]->128 (level-2 estimator conv1)": (1, 96, 320, 115, 128, 1),
                  "[1,96,320,128]->128 (level-2 estimator conv2)": (1, 96, 320, 128, 128, 1),
                  "[1,96,320,128]->128 d2 (context network)": (1, 96, 320, 128, 128, 2),

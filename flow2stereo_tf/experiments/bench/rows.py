@@ -15,8 +15,6 @@ from flow2stereo_tf.experiments.provenance import provenance
 
 
 GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv")
-
-
 ROW_KEYS = ("id", "label", "ms", "gflops", "ceiling_ratio", "peak_mb", "value", "unit", "note")
 
 

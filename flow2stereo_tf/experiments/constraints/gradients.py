@@ -13,17 +13,9 @@ from flow2stereo_tf.views import PAIRS, pair_kind
 
 
 KINDS = ("stereo", "flow", "cross")
-
-
 POINTS = ("teacher", "zero", "exact")
-
-
 MASK_SOURCES = ("teacher", "own", "exact")
-
-
 TERMS = ("photometric", "quadrilateral_sum", "quadrilateral_mean", "triangle_sum", "triangle_mean")
-
-
 PAPER_WEIGHTS = {"photometric": 1.0, "quadrilateral": 0.1, "triangle": 0.2}
 
 
