@@ -157,13 +157,18 @@ def test_command_line_quotes_and_names_scripts_relative_to_the_checkout():
     assert provenance.command_line(["/usr/bin/flow2stereo", "demo"]) == "flow2stereo demo"
 
 
-def test_write_record_stamps_every_copy(tmp_path):
+def test_write_record_stamps_every_copy(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", [os.path.join(TOOLS, "x.py"), "--from-the-shell"])
     a, b = str(tmp_path / "a.json"), str(tmp_path / "docs" / "b.json")
-    records.write_record([a, "", b], {"rows": [1]}, ["tools/x.py"])
+    records.write_record([a, "", b], {"rows": [1]})
+    with open(a, encoding="utf-8") as f:
+        assert json.load(f)["provenance"]["command"] == "python tools/x.py --from-the-shell"
+    # A tool's main(argv) called with its own arguments: the program stays sys.argv[0].
+    records.write_record([a, "", b], {"rows": [1]}, ["--steps", "8"])
     for path in (a, b):
         with open(path, encoding="utf-8") as f:
             r = json.load(f)
-        assert r["rows"] == [1] and r["provenance"]["command"] == "python tools/x.py"
+        assert r["rows"] == [1] and r["provenance"]["command"] == "python tools/x.py --steps 8"
         assert r["provenance"]["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
 
 

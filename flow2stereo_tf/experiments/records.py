@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
 from typing import Optional, Sequence
 
@@ -46,16 +47,20 @@ def read_json(path: str, default=_MISSING):
         return json.load(f)
 
 
-def with_provenance(record: dict, argv: Optional[Sequence[str]] = None) -> dict:
-    """``record`` plus ``"provenance"`` (see ``experiments.provenance``) of this process."""
-    return {**record, "provenance": provenance(argv)}
+def with_provenance(record: dict, args: Optional[Sequence[str]] = None) -> dict:
+    """``record`` plus ``"provenance"`` (see ``experiments.provenance``) of this process.
+
+    ``args``: the command's arguments when they are not ``sys.argv[1:]`` (a tool's
+    ``main(argv)`` called with its own list); the program is ``sys.argv[0]`` either way.
+    """
+    return {**record, "provenance": provenance(None if args is None else [sys.argv[0], *args])}
 
 
-def write_record(paths, record: dict, argv: Optional[Sequence[str]] = None,
+def write_record(paths, record: dict, args: Optional[Sequence[str]] = None,
                  allow_nan: bool = False) -> dict:
     """Write ``record`` with its provenance to each of ``paths`` (a path or several; empty
-    ones are skipped); returns the record as written."""
-    stamped = with_provenance(record, argv)
+    ones are skipped); returns the record as written.  ``args``: see :func:`with_provenance`."""
+    stamped = with_provenance(record, args)
     for path in ([paths] if isinstance(paths, str) else paths):
         if path:
             write_json(path, stamped, allow_nan=allow_nan)

@@ -11,7 +11,7 @@ from typing import List, Sequence
 import tensorflow as tf
 
 from flow2stereo_tf import hardware
-from flow2stereo_tf.experiments.provenance import provenance
+from flow2stereo_tf.experiments.records import with_provenance
 
 
 GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv")
@@ -95,10 +95,9 @@ def run_meta(argv=None) -> dict:
     """The facts a benchmark record starts with: device, CPU flags, TF version, local date and
     the arguments (the schema of older records), plus the run's provenance."""
     flags = [f for f in hardware.FLAGS_OF_INTEREST if f in hardware.cpu_flags()]
-    return {"device": device_description(), "cpu_flags": flags, "tf_version": tf.__version__,
-            "date": time.strftime("%Y-%m-%d %H:%M"),
-            "argv": sys.argv[1:] if argv is None else list(argv),
-            "provenance": provenance(None if argv is None else [sys.argv[0], *argv])}
+    return with_provenance({"device": device_description(), "cpu_flags": flags,
+                            "tf_version": tf.__version__, "date": time.strftime("%Y-%m-%d %H:%M"),
+                            "argv": sys.argv[1:] if argv is None else list(argv)}, argv)
 
 
 def print_meta(meta: dict) -> None:
