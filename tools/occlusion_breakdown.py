@@ -19,48 +19,16 @@ each region, at the evaluation config of the MODEL's run (test-time resizing as
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
-import numpy as np
-
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-REGIONS = ("noc", "occ-in-frame", "occ-out-of-frame")
-
-
-def occlusion_regions(flow_gt: np.ndarray, valid_occ: np.ndarray, valid_noc: np.ndarray):
-    """{"noc", "occ-in-frame", "occ-out-of-frame"} -> [H, W] bool masks.
-
-    flow_gt [H, W, 2] (u, v) in pixels; a pixel's match is (x + u, y + v); out of frame when
-    that lies outside [0, W - 1] x [0, H - 1].
-    """
-    h, w = valid_occ.shape
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-    tx, ty = xs + flow_gt[..., 0], ys + flow_gt[..., 1]
-    outside = (tx < 0) | (tx > w - 1) | (ty < 0) | (ty > h - 1)
-    occluded = valid_occ & ~valid_noc
-    return {"noc": valid_noc & valid_occ, "occ-in-frame": occluded & ~outside,
-            "occ-out-of-frame": occluded & outside}
-
-
-def breakdown(flow_fn, scenes) -> dict:
-    """Pixel-averaged EPE per region over all scenes (``EvalSample.load()`` dicts), and each
-    region's share of the valid pixels."""
-    err_sum = {r: 0.0 for r in REGIONS}
-    count = {r: 0 for r in REGIONS}
-    for d in scenes:
-        regions = occlusion_regions(d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"])
-        flow = np.asarray(flow_fn(d["image_1"], d["image_3"]), np.float64)
-        epe = np.linalg.norm(flow - d["flow_gt"], axis=-1)
-        for r, mask in regions.items():
-            err_sum[r] += float(epe[mask].sum())
-            count[r] += int(mask.sum())
-    total = sum(count.values())
-    return {r: {"EPE": err_sum[r] / count[r] if count[r] else None,
-                "share": count[r] / total if total else None, "pixels": count[r]}
-            for r in REGIONS}
+from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
+from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
+from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.networks.model_io import config_near, load_model  # noqa: E402
 
 
 def main(argv=None):
@@ -69,10 +37,6 @@ def main(argv=None):
     p.add_argument("--world", required=True, help="the synthetic world's root")
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
-
-    from flow2stereo_tf.data.datasets import eval_samples
-    from flow2stereo_tf.evaluation.loop import model_flow_fn
-    from flow2stereo_tf.networks.model_io import config_near, load_model
 
     scenes = [s.load() for s in eval_samples(args.world, "synthetic")]  # read once, for all models
     rows = []
@@ -84,8 +48,8 @@ def main(argv=None):
             f"{r} {v['EPE']:.3f} ({100 * v['share']:.1f} %)" for r, v in row["regions"].items()),
             flush=True)
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as f:
-            json.dump({"world": os.path.abspath(args.world), "models": rows}, f, indent=1)
+        write_record(args.out, {"world": os.path.abspath(args.world), "models": rows}, argv,
+                     allow_nan=True)
 
 
 if __name__ == "__main__":

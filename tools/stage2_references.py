@@ -14,27 +14,24 @@ record's ``"fills"`` list.  Done rows are kept on a re-run.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from occlusion_breakdown import breakdown  # noqa: E402
-from provenance import provenance  # noqa: E402
 
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_predictor  # noqa: E402
+from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
+from flow2stereo_tf.experiments.records import read_json, write_json  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 
-
-def log(msg):
-    print(f"[references] {msg}", file=sys.stderr, flush=True)
+log = logger("references")
 
 
 def ground_truth_fill_predictors(scenes, method):
@@ -65,7 +62,7 @@ def main(argv=None):
     jobs = [("ground truth", None)] + [tuple(t.split("=", 1)) for t in args.teacher]
     for name, run in jobs:
         path = os.path.join(args.out, f"fills_{name.replace('+', '_').replace(' ', '_')}.json")
-        rows = json.load(open(path, encoding="utf-8")) if os.path.isfile(path) else []
+        rows = read_json(path, [])
         done = {r["method"] for r in rows}
         model = load_model(run) if run else None
         for method in args.methods.split(","):
@@ -82,12 +79,10 @@ def main(argv=None):
             rows.append({"teacher": name, "checkpoint": os.path.abspath(run) if run else None,
                          "method": method, "flow": metrics["flow"], "stereo": metrics["stereo"],
                          "occlusion_split": breakdown(flow_fn, scenes),
-                         "provenance": provenance(sys.argv)})
+                         "provenance": provenance(argv)})
             log(f"{name} + {method}: flow EPE-all {metrics['flow']['EPE-all']:.3f}, EPE-occ "
                 f"{metrics['flow']['EPE-occ']:.3f}, D1-all {metrics['stereo']['D1-all']:.2f} %")
-            with open(path + ".tmp", "w", encoding="utf-8") as f:
-                json.dump(rows, f, indent=1, allow_nan=False)
-            os.replace(path + ".tmp", path)
+            write_json(path, rows)
 
 
 if __name__ == "__main__":

@@ -3,55 +3,64 @@
     python tools/stage2_variants.py --teacher L_p=runs/constraints/L_p_sum_seed0 \
         --teacher L_p+L_q+L_t=runs/constraints/L_p_L_q_L_t_sum_seed0 --world runs/warm/world \
         [--variants v1,v2,v3,v4] [--seeds 0,1,2] [--steps 1000] [--batch 4] \
-        [--out runs/stage2] [--record docs/runs/stage2_variants.json] [--oracle-init RUN_FOLDER]
+        [--out runs/stage2] [--record docs/runs/stage2_variants.json] [--oracle-init RUN_FOLDER] \
+        [--set KEY=VALUE --lever NAME]
 
 For each teacher: its 12 maps and confidence maps on the world's training samples
 (``generate-proxies``, once), then each variant (``configs/stage2_v*.ini`` at the CPU scale
 ``warm``: the teacher's 64x192 crops, 48x160 challenging patches, Adam 1e-4 halved at half
 the steps) for each seed (data order and challenging draws), initialised from the teacher,
-evaluated once on the world's KITTI-style pairs (with the occluded pixels split into in frame /
-out of frame, ``tools/occlusion_breakdown.py``).  ``--oracle-init RUN`` adds the oracle teacher
+evaluated once on the world's KITTI-style pairs, with the occluded pixels split into in frame
+and out of frame (``evaluation.occlusion_split``).  ``--oracle-init RUN`` adds the teacher
 "oracle": the world's exact non-occluded maps as targets and their visibility as confidence
-(``training.oracle_targets``), the students initialised from RUN (the warm teacher): the bound
-of what stage 2 learns from perfect targets.  Re-running skips what is done and resumes an
-interrupted student.  The record has the schema
-``{"world", "teachers": [{"loss", "checkpoint", "flow", "stereo"}], "students": [{"variant",
-"teacher", "seed", "steps", "batch", "flow", "stereo", "occlusion_split"}], "fills": [...],
-"summary": [...]}`` (``fills`` from ``tools/stage2_references.py``) (metric keys of
-``flow2stereo eval --json``), plus the mean and spread of each (teacher, variant).
+(``training.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
+what stage 2 learns from perfect targets.  ``--set KEY=VALUE --lever NAME`` trains the students
+with config overrides (a lever to try), named NAME in the run folders and the rows.  Re-running
+skips what is done and resumes an interrupted student.  The record has the schema
+``{"world", "teachers": [{"loss", "checkpoint", "flow", "stereo", "occlusion_split"}],
+"students": [{"variant", "teacher", "seed", "steps", "batch", "lever", "overrides", "init",
+"flow", "stereo", "occlusion_split", "provenance"}], "fills": [...], "summary": [...]}`` (metric
+keys of ``flow2stereo eval --json``; ``fills`` from ``tools/stage2_references.py``), plus the
+mean and spread of each (teacher, variant, steps, lever).
 """
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import os
-import sys
 import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # ablation_claims
 
 from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
+from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
+from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
+from flow2stereo_tf.experiments.logger import logger  # noqa: E402
+from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
+from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.experiments.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
+from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
+from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 VARIANTS = ("v1", "v2", "v3", "v4")
 REPORTED = {"flow": ("EPE-all", "EPE-noc", "EPE-occ", "Fl-noc"), "stereo": ("EPE-noc", "D1-all")}
 
-
-def log(msg):
-    print(f"[stage2] {msg}", file=sys.stderr, flush=True)
+log = logger("stage2")
 
 
 def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, seed: int,
                    steps: int, batch: int, overrides=None) -> Config:
     """``configs/stage2_<variant>.ini`` at the ``warm`` CPU scale, float32."""
-    from flow2stereo_tf.training import recipes
     base = Config.from_ini(os.path.join(CONFIGS, f"stage2_{variant}.ini"))
     cfg = recipes.student_config(recipes.get_scale("warm"), world, teacher_dir, proxy_dir, seed,
                                  base=base)
-    return cfg.override({"train.steps": steps, "train.batch_size": batch,
-                         "train.decay_steps": max(steps // 2, 1),
+    return cfg.override({**recipes.run_length(steps), "train.batch_size": batch,
                          "train.checkpoint_every": max(steps // 4, 1),
                          "train.log_every": max(steps // 10, 1),
                          "train.precision": "float32", **(overrides or {})})
@@ -59,9 +68,15 @@ def student_config(variant: str, world: str, teacher_dir: str, proxy_dir: str, s
 
 def summarise(students):
     """Mean and spread (max - min over seeds) of the reported metrics per (teacher, variant, steps)."""
-    from ablation_claims import seed_summary
     return seed_summary(students, ("teacher", "variant", "steps", "lever"), REPORTED,
                         defaults={"lever": ""})
+
+
+def evaluated(run, samples, scenes, eval_cfg, name):
+    """The metrics of a run folder and its occluded split (``evaluation.occlusion_split``)."""
+    model = load_model(run)
+    split = breakdown(model_flow_fn(model, eval_cfg), scenes)
+    return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}
 
 
 def teacher_pair(text: str):
@@ -82,110 +97,74 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch", type=int, default=4, help="student batch (paper: 4)")
     p.add_argument("--record", default="", help="also write the record here (e.g. docs/runs/...)")
+    p.add_argument("--oracle-init", default="",
+                   help="RUN_FOLDER: also train the oracle students (ground-truth targets), "
+                        "initialised from this run")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a config override of the students (a lever to try; repeatable)")
     p.add_argument("--lever", default="",
                    help="name of the --set overrides, part of the run names and the record's rows")
-    p.add_argument("--oracle-init", default="",
-                   help="RUN_FOLDER: also train the oracle students (ground-truth targets), "
-                        "initialised from this run")
     args = p.parse_args(argv)
     variants = args.variants.split(",")
-    overrides = dict(o.split("=", 1) for o in args.overrides)
-    if overrides and not args.lever:
-        p.error("--set needs --lever NAME (the run names and the record tell levers apart)")
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         p.error(f"--variants: unknown {unknown}; of {','.join(VARIANTS)}")
-
-    from occlusion_breakdown import breakdown
-    from provenance import provenance
-
-    from flow2stereo_tf.data.datasets import eval_samples
-    from flow2stereo_tf.data.kitti import find_multiview_samples
-    from flow2stereo_tf.evaluation.loop import evaluate_model, model_flow_fn
-    from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.training.loop import train
-    from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets
-    from flow2stereo_tf.training.teacher_targets import generate_proxies
+    overrides = dict(o.split("=", 1) for o in args.overrides)
+    if overrides and not args.lever:
+        p.error("--set needs --lever NAME (the run names and the record tell levers apart)")
 
     world = os.path.abspath(args.world)
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
     samples = eval_samples(world, "synthetic")
+    scenes = [s.load() for s in samples]
     eval_cfg = Config().override({"eval.height": 0, "eval.width": 0}).eval
     students = []  # this call's, for the closing log
 
-    scenes = None
-
-    def evaluate(run, name):
-        nonlocal scenes
-        model = load_model(run)
-        metrics = evaluate_model(model, samples, eval_cfg, dataset="synthetic",
-                                 predictor=name, progress=False)
-        scenes = scenes or [s.load() for s in samples]
-        split = breakdown(model_flow_fn(model, eval_cfg), scenes)
-        return {"flow": metrics["flow"], "stereo": metrics["stereo"], "occlusion_split": split}
-
-    def write_record():
+    def write_records():
         # Every teacher and student under --out, this call's and earlier calls'.
-        def gather(pattern):
-            rows = []
-            for path in sorted(glob.glob(os.path.join(out, pattern))):
-                with open(path, encoding="utf-8") as f:
-                    rows.append(json.load(f))
-            return rows
-        students_all = gather(os.path.join("*", "student_eval.json"))
-        fills = gather("fills_*.json")
-        record = {"world": world, "teachers": gather("teacher_*.json"), "students": students_all,
-                  "fills": [row for rows in fills for row in rows],
-                  "summary": summarise(students_all),
-                  "provenance": provenance(sys.argv)}
-        for path in filter(None, (os.path.join(out, "stage2_variants.json"), args.record)):
-            with open(path, "w", encoding="utf-8") as f:
-                json.dump(record, f, indent=1, allow_nan=False)
+        students_all = gather(os.path.join(out, "*", "student_eval.json"))
+        write_record([os.path.join(out, "stage2_variants.json"), args.record],
+                     {"world": world, "teachers": gather(os.path.join(out, "teacher_*.json")),
+                      "students": students_all,
+                      "fills": [r for rows in gather(os.path.join(out, "fills_*.json")) for r in rows],
+                      "summary": summarise(students_all)}, argv)
 
     teachers = list(args.teacher)
     if args.oracle_init:
         teachers.append(("oracle", os.path.abspath(args.oracle_init)))
     for name, teacher_dir in teachers:
         tag = name.replace("+", "_")
-        done = os.path.join(out, f"teacher_{tag}.json")
-        if not os.path.isfile(done) and name != "oracle":
-            row = {"loss": name, "checkpoint": teacher_dir, **evaluate(teacher_dir, name)}
-            with open(done, "w", encoding="utf-8") as f:
-                json.dump(row, f, indent=1, allow_nan=False)
         proxy_dir = os.path.join(out, f"proxies_{tag}")
-        # Resumable by itself: complete proxy files are skipped.
-        training_samples = find_multiview_samples(world, ("training",))
-        if name == "oracle":
-            write_ground_truth_targets(world, training_samples, proxy_dir, log=log)
+        if name == "oracle":  # the world's exact maps; the students start from --oracle-init
+            write_ground_truth_targets(world, find_multiview_samples(world, ("training",)),
+                                       proxy_dir, log=log)
         else:
-            generate_proxies(load_model(teacher_dir), training_samples, proxy_dir,
-                             progress=False, teacher_name=teacher_dir, log=log)
+            cached(os.path.join(out, f"teacher_{tag}.json"), lambda: {
+                "loss": name, "checkpoint": teacher_dir,
+                **evaluated(teacher_dir, samples, scenes, eval_cfg, name)}, allow_nan=False)
+            teacher_targets(teacher_dir, world, proxy_dir, log=log)
         for seed in (int(s) for s in args.seeds.split(",")):
             for variant in variants:
                 lever = f"_{args.lever}" if args.lever else ""
                 run = os.path.join(out, f"{tag}_{variant}{lever}_seed{seed}_{args.steps}steps")
-                done = os.path.join(run, "student_eval.json")
-                if not os.path.isfile(done):
+
+                def student(variant=variant, seed=seed, run=run):
                     cfg = student_config(variant, world, teacher_dir, proxy_dir, seed, args.steps,
                                          args.batch, overrides)
                     log(f"{os.path.basename(run)}: {args.steps} steps, batch {args.batch}")
                     t0 = time.perf_counter()
-                    train(cfg, run, progress=False, log=log)
+                    train_run(cfg, run, log=log)
                     minutes = (time.perf_counter() - t0) / 60
-                    row = {"variant": variant, "teacher": name, "seed": seed, "steps": args.steps,
-                           "init": teacher_dir, "provenance": provenance(sys.argv),
-                           "lever": args.lever, "overrides": overrides,
-                           "batch": args.batch, "minutes_this_call": round(minutes, 1),
-                           **evaluate(run, os.path.basename(run))}
-                    with open(done, "w", encoding="utf-8") as f:
-                        json.dump(row, f, indent=1, allow_nan=False)
-                with open(done, encoding="utf-8") as f:
-                    students.append(json.load(f))
-                write_record()
-    write_record()
+                    return {"variant": variant, "teacher": name, "seed": seed, "steps": args.steps,
+                            "batch": args.batch, "minutes_this_call": round(minutes, 1),
+                            "lever": args.lever, "overrides": overrides, "init": teacher_dir,
+                            "provenance": provenance(argv),
+                            **evaluated(run, samples, scenes, eval_cfg, os.path.basename(run))}
+                students.append(cached(os.path.join(run, "student_eval.json"), student,
+                                       allow_nan=False))
+                write_records()
+    write_records()
     for row in summarise(students):
         log(json.dumps(row))
 

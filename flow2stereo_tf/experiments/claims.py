@@ -1,58 +1,22 @@
-"""The paper's ablation claims checked on the recorded multi-seed experiments.
+"""The paper's ablation claims, checked on the experiments' records.
 
-    python tools/reproduce_ablation.py --check docs/runs/stage1_constraints.json \
-        docs/runs/stage2_variants.json
+* :func:`table3_claims`: one ablation run's rows (``tools/reproduce_ablation.py``);
+* :func:`stage1_claims`: L_p vs the constraint branches of one warm teacher
+  (``tools/constraint_branches.py``'s record);
+* :func:`stage2_claims`: the v1-v4 students of the teachers (``tools/stage2_variants.py``'s).
 
-Reads the records of ``tools/constraint_branches.py`` (stage 1: L_p vs the constraint branches
-from one warm teacher) and ``tools/stage2_variants.py`` (stage 2: v1-v4 students of the teachers)
-and states, per claim, whether it holds on the seed means, with the numbers.  A gain "beyond
-the seeds" is larger than the sum of the two groups' seed spreads (max - min); a claim whose rows
-are missing is reported as not measured.
+A claim is ``{"claim", "holds", "numbers"}``, ``holds`` True, False or None (not measured).  A
+gain "beyond the seeds" is larger than the sum of the two groups' seed spreads (max - min).
 """
 from __future__ import annotations
 
-import statistics
 from typing import Dict, List, Optional, Sequence
 
-
-def group_mean(rows: Sequence[dict], kind: str, key: str) -> Optional[dict]:
-    """{"mean", "spread", "n"} of ``row[kind][key]`` over ``rows`` (None when empty)."""
-    values = [r[kind][key] for r in rows]
-    if not values:
-        return None
-    return {"mean": statistics.fmean(values), "spread": max(values) - min(values), "n": len(values)}
-
-
-def seed_summary(rows: Sequence[dict], group_fields: Sequence[str], reported: Dict[str, Sequence[str]],
-                 defaults: Optional[dict] = None) -> List[dict]:
-    """Per group of ``rows`` (equal ``group_fields``): the fields, "seeds", and the mean and spread
-    (max - min over seeds) of each ``reported`` metric, as "<kind> <key> mean" / "... spread"."""
-    defaults = defaults or {}
-    groups: Dict[tuple, List[dict]] = {}
-    for r in rows:
-        groups.setdefault(tuple(r.get(f, defaults.get(f)) for f in group_fields), []).append(r)
-    out = []
-    for values, members in sorted(groups.items()):
-        entry = {**dict(zip(group_fields, values)), "seeds": len(members)}
-        for kind, keys in reported.items():
-            for key in keys:
-                g = group_mean(members, kind, key)
-                entry[f"{kind} {key} mean"], entry[f"{kind} {key} spread"] = g["mean"], g["spread"]
-        out.append(entry)
-    return out
+from flow2stereo_tf.experiments.seeds import common_steps, group_mean
 
 
 def _claim(out: List[dict], text: str, holds: Optional[bool], numbers: str) -> None:
     out.append({"claim": text, "holds": holds, "numbers": numbers})
-
-
-def common_steps(rows: List[dict]) -> Optional[int]:
-    """The step count most rows share (ties: the larger): runs of other lengths (a longer probe)
-    are not averaged with the experiment's seeds."""
-    counts: Dict[int, int] = {}
-    for r in rows:
-        counts[r["steps"]] = counts.get(r["steps"], 0) + 1
-    return max(counts, key=lambda k: (counts[k], k)) if counts else None
 
 
 # What tells one stage-1 branch setting from another, and the values older records leave out.
@@ -191,3 +155,40 @@ def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
 def format_claims(claims: Sequence[dict]) -> str:
     tag = {True: "HOLDS", False: "DOES NOT HOLD", None: "NOT MEASURED"}
     return "\n".join(f"  [{tag[c['holds']]}] {c['claim']}: {c['numbers']}" for c in claims)
+
+
+def table3_claims(results: dict) -> List[dict]:
+    """The paper's claims about Table 3 (flow) / Table 2 (stereo), checked on the rows of one
+    ablation run (``tools/reproduce_ablation.py``: results by row name)."""
+    f = lambda row, k: results[row]["flow"][k]
+    s = lambda row, k: results[row]["stereo"][k]
+    out = []
+
+    def claim(text, holds, numbers):
+        out.append({"claim": text, "holds": bool(holds), "numbers": numbers})
+
+    base = f("L_p", "EPE-noc")
+    for row in ("L_p+L_q", "L_p+L_t", "L_p+L_q+L_t"):
+        claim(f"geometric constraints ({row}) lower flow EPE-noc vs L_p alone",
+              f(row, "EPE-noc") < base, f"{f(row, 'EPE-noc'):.3f} vs {base:.3f}")
+    teacher = results["best teacher"]
+    v3 = results["v3"]
+    drop_all = 1 - v3["flow"]["EPE-all"] / teacher["flow"]["EPE-all"]
+    drop_occ = 1 - v3["flow"]["EPE-occ"] / teacher["flow"]["EPE-occ"]
+    claim("self-supervision v3 lowers EPE-all and EPE-occ strongly (>= 10 %) vs its teacher",
+          drop_all >= 0.10 and drop_occ >= 0.10,
+          f"EPE-all {teacher['flow']['EPE-all']:.3f} -> {v3['flow']['EPE-all']:.3f} ({drop_all:+.1%} drop), "
+          f"EPE-occ {teacher['flow']['EPE-occ']:.3f} -> {v3['flow']['EPE-occ']:.3f} ({drop_occ:+.1%} drop)")
+    claim("v3 beats v1 and v2 (flow EPE-all)",
+          f("v3", "EPE-all") < min(f("v1", "EPE-all"), f("v2", "EPE-all")),
+          f"v1 {f('v1', 'EPE-all'):.3f}, v2 {f('v2', 'EPE-all'):.3f}, v3 {f('v3', 'EPE-all'):.3f}")
+    claim("v4 (geometric constraints in stage 2) is not better than v3 (flow EPE-all)",
+          f("v4", "EPE-all") >= f("v3", "EPE-all"),
+          f"v4 {f('v4', 'EPE-all'):.3f} vs v3 {f('v3', 'EPE-all'):.3f}")
+    claim("the L_p+L_q+L_t model gives better disparity than its L_p-only version (D1-all)",
+          s("L_p+L_q+L_t", "D1-all") < s("L_p", "D1-all"),
+          f"{s('L_p+L_q+L_t', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
+    claim("the final model (v3 student) gives better disparity than the L_p-only teacher (D1-all)",
+          s("v3", "D1-all") < s("L_p", "D1-all"),
+          f"{s('v3', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
+    return out
