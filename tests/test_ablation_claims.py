@@ -1,5 +1,6 @@
 """flow2stereo_tf.experiments.claims: the paper's claims on hand-made multi-seed records with known answers."""
 import pytest
+
 from flow2stereo_tf.experiments import claims as claims_module
 
 

@@ -1,8 +1,8 @@
 """experiments.constraints.consistency (tools/error_consistency.py): rho on hand-built error fields with known answers."""
 import numpy as np
 import pytest
-from flow2stereo_tf.experiments.constraints import consistency
 
+from flow2stereo_tf.experiments.constraints import consistency
 from flow2stereo_tf.views import PAIRS
 
 H, W = 24, 32

@@ -9,7 +9,6 @@ from flow2stereo_tf.experiments.bench.timing import median_ms
 from flow2stereo_tf.hardware import native_dilation_supported
 from flow2stereo_tf.networks.layers import CONTEXT_CHANNELS, ESTIMATOR_CHANNELS, LEVELS, PYRAMID_CHANNELS
 
-
 # 3x3 convs of PWCFlow at 384x1280 (batch 1): (N, H, W, C_in, C_out, dilation), so that
 # "% of the conv ceiling" compares like with like, plus the ceilings row's big conv.
 CEILING_ROW_CONV = (4, 96, 320, 64, 128, 1)

@@ -7,7 +7,6 @@ from flow2stereo_tf.experiments.bench.rows import row, sid
 from flow2stereo_tf.experiments.bench.steps import stage2_setup, stage2_step, training_optimizer
 from flow2stereo_tf.experiments.bench.timing import interleaved_ms
 
-
 STAGE2_MICRO = {"stage2_step_fp32": 0, "stage2_step_micro1_fp32": 1}
 
 

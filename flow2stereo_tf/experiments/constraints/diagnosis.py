@@ -20,8 +20,8 @@ from flow2stereo_tf.experiments.constraints.gradients import (
     gradient_report,
 )
 from flow2stereo_tf.experiments.constraints.residuals import (
-    confident_shares,
     confident_counts,
+    confident_shares,
     residual_stats,
     residual_values,
 )

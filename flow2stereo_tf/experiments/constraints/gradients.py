@@ -11,7 +11,6 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.losses import geometric_losses, photometric_loss
 from flow2stereo_tf.views import PAIRS, pair_kind
 
-
 KINDS = ("stereo", "flow", "cross")
 POINTS = ("teacher", "zero", "exact")
 MASK_SOURCES = ("teacher", "own", "exact")

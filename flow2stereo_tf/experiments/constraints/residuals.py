@@ -12,7 +12,6 @@ from flow2stereo_tf.losses import geometric_terms
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import PAIRS, SQUARE_CORNERS, pair_kind
 
-
 PERCENTILES = (50, 90, 99)
 
 
