@@ -40,6 +40,7 @@ def _header(first):
 
 
 def _row(label, rows, reference=None):
+    """``reference``: the row the change in brackets is against (None: no change)."""
     cells = []
     for kind, key in _columns():
         values = [r[kind][key] for r in rows]
@@ -80,16 +81,78 @@ def stage1_table(record) -> str:
     return "\n".join(lines)
 
 
+def _student_label(variant, steps, batch, lever, teacher=""):
+    who = "oracle " if teacher == "oracle" else ""
+    return f"  {who}{variant}{' + ' + lever if lever else ''} ({steps} steps, batch {batch})"
+
+
 def stage2_table(record) -> str:
+    """Each teacher, its fill references (no learning), its students, and the oracle students
+    initialised from it (ground-truth targets); changes against the teacher."""
     lines = [_header("stage 2")]
+    fills = record.get("fills", [])
     for teacher in record["teachers"]:
         lines.append(_single(f"teacher {teacher['loss']}", teacher))
+        for f in fills:
+            if f.get("checkpoint") == teacher["checkpoint"]:
+                lines.append(_row(f"  teacher + {f['method']} fill (no learning)", [f], teacher))
         groups = {}
         for s in record["students"]:
-            if s["teacher"] == teacher["loss"]:
-                groups.setdefault((s["variant"], s["steps"], s.get("batch")), []).append(s)
-        for (variant, steps, batch), rows in sorted(groups.items()):
-            lines.append(_row(f"  {variant} ({steps} steps, batch {batch})", rows, teacher))
+            mine = s["teacher"] == teacher["loss"] or (
+                s["teacher"] == "oracle" and s.get("init") == teacher["checkpoint"])
+            if mine:
+                key = (s["teacher"] == "oracle", s["variant"], s["steps"], s.get("batch"),
+                       s.get("lever", ""))
+                groups.setdefault(key, []).append(s)
+        for (oracle, variant, steps, batch, lever), rows in sorted(groups.items()):
+            lines.append(_row(_student_label(variant, steps, batch, lever,
+                                             "oracle" if oracle else ""), rows, teacher))
+    for f in fills:
+        if f.get("checkpoint") is None:
+            lines.append(_row(f"ground truth's non-occluded flow + {f['method']} fill", [f]))
+    return "\n".join(lines)
+
+
+SPLIT = ("noc", "occ-in-frame", "occ-out-of-frame")
+
+
+def occlusion_split_table(record) -> str:
+    """Flow EPE on non-occluded, in-frame occluded and out-of-frame occluded pixels (seed means)
+    of every row of the stage-2 record that has the split, with each region's share."""
+    def cells(rows):
+        out = []
+        for r in SPLIT:
+            values = [row["occlusion_split"][r]["EPE"] for row in rows]
+            out.append(_cell(values, r))
+        return out
+    head = ("| stage 2, flow EPE by region | seeds | " + " | ".join(SPLIT) + " |\n|"
+            + "---|" * (len(SPLIT) + 2))
+    lines = [head]
+    shares = None
+    for t in record["teachers"]:
+        if "occlusion_split" not in t:
+            continue
+        shares = shares or t["occlusion_split"]
+        lines.append(f"| teacher {t['loss']} | - | " + " | ".join(cells([t])) + " |")
+        for f in record.get("fills", []):
+            if f.get("checkpoint") == t["checkpoint"]:
+                lines.append(f"|   teacher + {f['method']} fill | - | " + " | ".join(cells([f])) + " |")
+        groups = {}
+        for s in record["students"]:
+            if "occlusion_split" in s and (s["teacher"] == t["loss"] or (
+                    s["teacher"] == "oracle" and s.get("init") == t["checkpoint"])):
+                key = (s["teacher"] == "oracle", s["variant"], s["steps"], s.get("batch"),
+                       s.get("lever", ""))
+                groups.setdefault(key, []).append(s)
+        for (oracle, variant, steps, batch, lever), rows in sorted(groups.items()):
+            label = _student_label(variant, steps, batch, lever, "oracle" if oracle else "")
+            lines.append(f"| {label} | {len(rows)} | " + " | ".join(cells(rows)) + " |")
+    for f in record.get("fills", []):
+        if f.get("checkpoint") is None:
+            lines.append(f"| ground truth + {f['method']} fill | - | " + " | ".join(cells([f])) + " |")
+    if shares:
+        lines.append("| share of the valid pixels | | " + " | ".join(
+            f"{100 * shares[r]['share']:.1f} %" for r in SPLIT) + " |")
     return "\n".join(lines)
 
 

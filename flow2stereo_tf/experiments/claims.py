@@ -98,14 +98,15 @@ def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
     """The stage-2 claims of the ablation (rows 5-9) on the students' seed means, for students of
     ``steps`` steps (default: the most common length)."""
     steps = common_steps(record.get("students", [])) if steps is None else steps
-    students = [s for s in record.get("students", []) if s["steps"] == steps]
+    # A lever (``--lever``: config overrides tried on a variant) is not the variant itself.
+    students = [s for s in record.get("students", []) if s["steps"] == steps and not s.get("lever")]
     teachers: Dict[str, dict] = {t["loss"]: t for t in record.get("teachers", [])}
 
     def g(teacher, variant, kind, key):
         return group_mean([s for s in students if s["teacher"] == teacher
                            and s["variant"] == variant], kind, key)
 
-    out: List[dict] = []
+    out: List[dict] = oracle_claims(teachers, students, g)
     for name, t in teachers.items():
         v3_all, v3_occ = g(name, "v3", "flow", "EPE-all"), g(name, "v3", "flow", "EPE-occ")
         v3_d1 = g(name, "v3", "stereo", "D1-all")
@@ -149,6 +150,37 @@ def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
                None if not (full and plain) else full["mean"] < plain["mean"],
                "not measured" if not (full and plain) else
                f"{full['mean']:.3f} vs {plain['mean']:.3f}")
+    return out
+
+
+def oracle_claims(teachers: Dict[str, dict], students: Sequence[dict], g) -> List[dict]:
+    """The bound of the procedure: the oracle v3 student (the world's exact non-occluded maps as
+    targets, initialised from a teacher) against that teacher, and how much of the way from the
+    teacher to the oracle the teacher's own v3 student goes (EPE-occ)."""
+    out: List[dict] = []
+    oracle = [s for s in students if s["teacher"] == "oracle" and s["variant"] == "v3"]
+    by_checkpoint = {t["checkpoint"]: name for name, t in teachers.items()}
+    for init in sorted({s.get("init") for s in oracle}):
+        name = by_checkpoint.get(init)
+        if name is None:
+            continue
+        t = teachers[name]
+        o_occ, o_all = g("oracle", "v3", "flow", "EPE-occ"), g("oracle", "v3", "flow", "EPE-all")
+        drop_occ = 1 - o_occ["mean"] / t["flow"]["EPE-occ"]
+        drop_all = 1 - o_all["mean"] / t["flow"]["EPE-all"]
+        _claim(out, f"the oracle v3 student (perfect targets, from the {name} teacher) lowers flow "
+                    "EPE-occ >= 30 % and EPE-all >= 15 % (the procedure can reach the goal)",
+               drop_occ >= 0.30 and drop_all >= 0.15,
+               f"EPE-occ {t['flow']['EPE-occ']:.3f} -> {o_occ['mean']:.3f} ({drop_occ:+.1%} drop), "
+               f"EPE-all {t['flow']['EPE-all']:.3f} -> {o_all['mean']:.3f} ({drop_all:+.1%}); "
+               f"{o_occ['n']} seeds")
+        v3 = g(name, "v3", "flow", "EPE-occ")
+        if v3 is not None and t["flow"]["EPE-occ"] > o_occ["mean"]:
+            share = (t["flow"]["EPE-occ"] - v3["mean"]) / (t["flow"]["EPE-occ"] - o_occ["mean"])
+            _claim(out, f"the v3 student of the {name} teacher goes at least half of the way from "
+                        "its teacher to the oracle (EPE-occ)", share >= 0.5,
+                   f"teacher {t['flow']['EPE-occ']:.3f}, student {v3['mean']:.3f}, oracle "
+                   f"{o_occ['mean']:.3f}: {share:.0%} of the way")
     return out
 
 
