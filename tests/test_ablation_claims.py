@@ -153,3 +153,28 @@ def test_stage1_a_bf16_lp_branch_is_not_the_baseline(claims):
     checked = claims.stage1_claims({"branches": lp + bf16 + constrained})
     goal = [c for c in checked if c["claim"].startswith("the best")][0]
     assert goal["numbers"].startswith("L_p+L_q+L_t (sum): +5.6%")  # a 5.6 % gain on 1.42, not on 1.0
+
+
+def test_oracle_bound_and_the_share_of_the_way_to_it(claims):
+    teacher = {"loss": "L_p", "checkpoint": "/runs/t", **result(epe_all=2.0, epe_occ=10.0)}
+
+    def student(who, seed, epe_occ, epe_all, lever=""):
+        return {"teacher": who, "variant": "v3", "seed": seed, "steps": 300, "init": "/runs/t",
+                "lever": lever, **result(epe_all=epe_all, epe_occ=epe_occ)}
+    oracle = [student("oracle", s, 6.0, 1.6) for s in range(3)]        # -40 % EPE-occ, -20 % all
+    v3 = [student("L_p", s, 8.0, 1.9) for s in range(3)]              # 4 of the 4 px: half way
+    record = {"teachers": [teacher], "students": oracle + v3}
+    checked = claims.stage2_claims(record)
+    assert by_text(checked, "the oracle v3 student") is True
+    assert by_text(checked, "the v3 student of the L_p teacher goes at least half") is True
+    # a student at 8.5 goes 1.5 of 4 px (38 %); an oracle at -25 % does not reach the goal
+    weaker = [student("L_p", s, 8.5, 1.9) for s in range(3)]
+    assert by_text(claims.stage2_claims({"teachers": [teacher], "students": oracle + weaker}),
+                   "the v3 student of the L_p teacher goes") is False
+    shallow = [student("oracle", s, 7.5, 1.6) for s in range(3)]
+    assert by_text(claims.stage2_claims({"teachers": [teacher], "students": shallow + v3}),
+                   "the oracle v3 student") is False
+    # a lever's students are not the variant: a great lever does not make v3 hold
+    lever = [student("L_p", s, 6.0, 1.5, lever="oof4") for s in range(3)]
+    checked = claims.stage2_claims({"teachers": [teacher], "students": oracle + weaker + lever})
+    assert by_text(checked, "v3 from the L_p teacher lowers") is False

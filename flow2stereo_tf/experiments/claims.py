@@ -159,7 +159,7 @@ def oracle_claims(teachers: Dict[str, dict], students: Sequence[dict], g) -> Lis
     teacher to the oracle the teacher's own v3 student goes (EPE-occ)."""
     out: List[dict] = []
     oracle = [s for s in students if s["teacher"] == "oracle" and s["variant"] == "v3"]
-    by_checkpoint = {t["checkpoint"]: name for name, t in teachers.items()}
+    by_checkpoint = {t.get("checkpoint"): name for name, t in teachers.items()}
     for init in sorted({s.get("init") for s in oracle}):
         name = by_checkpoint.get(init)
         if name is None:
