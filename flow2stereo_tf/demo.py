@@ -8,14 +8,15 @@ Steps (each with a progress bar; everything under ``--out``, default ``flow2ster
 4. ``student/``    stage 2: self-supervision under crop / noise / scale proxy tasks;
 5. evaluation of teacher, student, zero flow and OpenCV (DIS / SGBM) on the world's
    KITTI-style training tree; ``results.{json,csv,md,tex,txt}`` and ``summary.json``;
-6. ``images/``     flow, disparity and error images of the student (and teacher);
+6. ``images/``     flow, disparity and error images of teacher and student, their arrays
+   (``figure_inputs.npz``) and ``demo.png`` (``experiments.demo_figure``: labelled panels on
+   shared colour scales, with keys);
 7. ``saved_model/`` the student as a SavedModel (``flow`` and ``disparity`` signatures).
 
 A re-run with the same ``--out`` resumes: finished steps are skipped, training
-continues from its last checkpoint.  On a 2-core CPU the default run takes about
-25-30 minutes without AMX (the teacher alone is about 18 minutes: 420 steps at
-2.4-2.7 s) and 10-15 minutes with AMX; ``--quick`` is a smoke version of about
-6 minutes.
+continues from its last checkpoint.  How long a run takes depends on the CPU (README,
+"Measured on", from docs/runs/demo_summary.json); ``--quick`` is a smoke version of the same
+steps.
 """
 from __future__ import annotations
 
@@ -23,10 +24,13 @@ import os
 import time
 from typing import Dict
 
+import numpy as np
+
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
+from flow2stereo_tf.experiments import demo_figure
 from flow2stereo_tf.experiments.baselines import cached_baselines
 from flow2stereo_tf.experiments.logger import logger
 from flow2stereo_tf.experiments.records import write_record
@@ -82,15 +86,22 @@ def _write_images(out: str, world: str, models: Dict[str, object], config: Confi
     write_png(os.path.join(images, "gt_flow.png"), flow_to_color(sample["flow_gt"], valid=sample["flow_valid_occ"]))
     write_png(os.path.join(images, "gt_disparity.png"),
               disparity_to_color(sample["disp_gt"], valid=sample["disp_valid_occ"]))
+    flows, disps = {}, {}
     for name, model in models.items():
         flow = predict_flow(model, sample["image_1"], sample["image_3"])
         disp = predict_disparity(model, sample["image_1"], sample["image_2"])
+        flows[name], disps[name] = flow, np.asarray(disp).squeeze()
         write_png(os.path.join(images, f"{name}_flow.png"), flow_to_color(flow))
         write_png(os.path.join(images, f"{name}_disparity.png"), disparity_to_color(disp))
         write_png(os.path.join(images, f"{name}_flow_error.png"),
                   flow_error_image(flow, sample["flow_gt"], sample["flow_valid_occ"], sample["flow_valid_noc"]))
         write_png(os.path.join(images, f"{name}_disparity_error.png"),
                   disparity_error_image(disp, sample["disp_gt"], sample["disp_valid_occ"], sample["disp_valid_noc"]))
+    inputs = demo_figure.FigureInputs(
+        sample["image_1"], sample["flow_gt"], sample["flow_valid_occ"], sample["flow_valid_noc"],
+        sample["disp_gt"], sample["disp_valid_occ"], sample["disp_valid_noc"], flows, disps)
+    demo_figure.save_inputs(os.path.join(out, demo_figure.INPUTS_FILE), inputs)
+    write_png(os.path.join(images, "demo.png"), demo_figure.build_figure(inputs)[0])
 
 
 def _export(out: str, student, config: Config) -> str:

@@ -1,6 +1,6 @@
 """``flow2stereo demo``: the whole pipeline on the embedded synthetic world, in one folder.
 
-About 25-30 minutes on a 2-core CPU without AMX, 10-15 with AMX; ``--quick`` about 6 minutes.
+How long it takes depends on the CPU (README, "Measured on"); --quick is a smoke run of the same steps.
 
 TensorFlow is imported only when the command runs, so that ``flow2stereo --help`` stays fast.
 """
@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 
 DEFAULT_OUT = "flow2stereo_demo"
-DURATION = ("It takes about 25-30 minutes on a 2-core CPU without AMX and 10-15 minutes with AMX; "
-            "--quick about 6 minutes.")
+DURATION = ("How long it takes depends on the CPU; the recorded runs are in README's 'Measured on' "
+            "table. --quick is a smoke run of the same steps (a tiny world, a few training steps).")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=DEFAULT_OUT,
                         help=f"output folder (default: ./{DEFAULT_OUT}); re-running resumes")
     parser.add_argument("--quick", action="store_true",
-                        help="a smoke run (tiny world, a few steps): about 6 minutes on 2 CPU cores")
+                        help="a smoke run of every step (tiny world, a few training steps)")
     parser.add_argument("--seed", type=int, default=0)
 
 
