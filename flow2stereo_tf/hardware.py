@@ -78,6 +78,12 @@ def has_amx() -> bool:
     return "amx_bf16" in cpu_flags()
 
 
+def has_native_bf16() -> bool:
+    """Whether bf16 arithmetic runs in hardware here (AMX or AVX512_BF16); elsewhere oneDNN
+    emulates it, slower than float32."""
+    return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
+
+
 def has_gpu() -> bool:
     import tensorflow as tf  # only when a setting is "auto"
     return bool(tf.config.list_physical_devices("GPU"))

@@ -116,3 +116,27 @@ def test_bench_times_the_training_loss():
     got = float(bench.stage1_step(model, images, True, bench.training_optimizer())())
     assert want > 0
     assert got == pytest.approx(want, rel=1e-5)
+
+
+def test_emulated_bf16_rows_are_left_out_unless_asked_for():
+    from flow2stereo_tf.experiments.bench.rows import Selection
+
+    ids = ["lone_conv_fp32", "lone_conv_bf16", "forward_bf16_384x1280", "forward_fp32_384x1280",
+           "stage1_bf16_speedup_64x192", "speedup_xla_384x1280"]
+    plain = Selection("", "", with_emulated=False)
+    assert [i for i in ids if plain(i)] == ["lone_conv_fp32", "forward_fp32_384x1280",
+                                            "speedup_xla_384x1280"]
+    assert [i for i in ids if Selection("", "", with_emulated=True)(i)] == ids
+    # --only still narrows, and cannot bring an emulated row back
+    only = Selection("forward", "", with_emulated=False)
+    assert [i for i in ids if only(i)] == ["forward_fp32_384x1280"]
+    assert not plain.group("bf16_epe", ["bf16_flow_change", "bf16_epe_change"])
+
+
+def test_native_bf16_is_amx_or_avx512_bf16(monkeypatch):
+    from flow2stereo_tf import hardware
+
+    for flags, native in (({"avx2", "fma"}, False), ({"avx512f", "avx512_bf16"}, True),
+                          ({"amx_bf16", "amx_tile"}, True), (set(), False)):
+        monkeypatch.setattr(hardware, "cpu_flags", lambda flags=flags: frozenset(flags))
+        assert hardware.has_native_bf16() is native, flags

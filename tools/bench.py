@@ -41,6 +41,9 @@ leaves out whole groups:
 * ``opencv``    ``opencv_dis_S``, ``opencv_sgbm_S``: OpenCV DIS-medium flow and StereoSGBM
                 at the first --size, as a reference point.
 
+Where bf16 is emulated (no AMX or AVX512_BF16 and no GPU) the bf16 rows are skipped, and the
+record says so; ``--with-emulated`` runs them.  Each row is printed as soon as it is measured.
+
 ``--json OUT`` writes every printed row ({id, label, ms, gflops, ceiling_ratio, peak_mb,
 value, unit, note}; null where a row has no such number) with the device, CPU flags and TF
 version.  It runs unchanged on a GPU and reports the device.  Speed is never asserted in
@@ -53,6 +56,9 @@ import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+import tensorflow as tf  # noqa: E402
+
+from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.experiments.bench.data import data_ids, data_rows  # noqa: E402
 from flow2stereo_tf.experiments.bench.forward import (  # noqa: E402
     bf16_epe_rows,
@@ -103,17 +109,25 @@ def main():
     p.add_argument("--skip", default="", help=f"comma-separated groups to skip, of {','.join(GROUPS)}")
     p.add_argument("--only", default="", help="comma-separated row-id prefixes to run (see the ids above)")
     p.add_argument("--json", default="", metavar="OUT", help="also write the rows as JSON to OUT")
+    p.add_argument("--with-emulated", action="store_true",
+                   help="also run the bf16 rows where bf16 is emulated (no AMX / AVX512_BF16, "
+                        "no GPU): skipped by default, each takes minutes there")
     p.add_argument("--peak-child", default="", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.peak_child:
         return peak_child(args.peak_child)
-    want = Selection(args.only, args.skip)
+    native = hardware.has_native_bf16() or bool(tf.config.list_physical_devices("GPU"))
+    want = Selection(args.only, args.skip, with_emulated=args.with_emulated or native)
     args.skip_set = want.skip
     unknown = want.skip - set(GROUPS)
     if unknown:
         p.error(f"--skip: unknown groups {sorted(unknown)}; of {','.join(GROUPS)}")
 
     meta = run_meta()
+    if not want.with_emulated:
+        meta["skipped"] = ("the bf16 rows: bf16 is emulated on this CPU (no amx_bf16 or "
+                           "avx512_bf16); --with-emulated runs them")
+        print(f"skipped: {meta['skipped']}", flush=True)
     print_meta(meta)
     rows = []
 

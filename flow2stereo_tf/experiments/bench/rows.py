@@ -36,14 +36,27 @@ def sid(size) -> str:
     return f"{size[0]}x{size[1]}"
 
 
-class Selection:
-    """Which row ids to run: all, or those starting with one of ``--only``'s prefixes."""
+EMULATED_MARK = "bf16"  # the rows whose kernels are emulated where bf16 is not native
 
-    def __init__(self, only: str, skip: str):
+
+def emulated_row(row_id: str) -> bool:
+    """Whether a row times bf16 kernels (emulated in software where the CPU has no bf16)."""
+    return EMULATED_MARK in row_id
+
+
+class Selection:
+    """Which row ids to run: all, or those starting with one of ``--only``'s prefixes; without
+    ``with_emulated``, no bf16 row on a machine without native bf16 (such a row takes minutes
+    and measures an emulation nobody would train or serve with)."""
+
+    def __init__(self, only: str, skip: str, with_emulated: bool = True):
         self.prefixes = [p for p in only.split(",") if p]
         self.skip = set(filter(None, skip.split(",")))
+        self.with_emulated = with_emulated
 
     def __call__(self, row_id: str) -> bool:
+        if not self.with_emulated and emulated_row(row_id):
+            return False
         return not self.prefixes or any(row_id.startswith(p) for p in self.prefixes)
 
     def group(self, name: str, ids) -> bool:
