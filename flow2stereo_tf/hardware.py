@@ -1,22 +1,13 @@
 """What this machine is, and the compute settings that are fastest on it (``auto`` in the config).
 
 ``[train] precision = auto`` and ``[train] jit_compile = auto`` (the defaults) resolve here, once
-per run, from CPU features; the rule is a table of measurements, not a guess (docs/performance.md):
-
-==========================  ==========================  ===================================
-machine                     precision                   jit_compile (XLA)
-==========================  ==========================  ===================================
-CPU with AMX (amx_bf16)     inference: mixed_bfloat16   off: the 64x192 fp32 stage-1 step
-                            (384x1280 forward 2.7x      is 1.22x slower with XLA than the
-                            faster, EPE unchanged);     plain graph since the cost volume's
-                            training: float32 (below)   gradient is written out (it was
-                                                        0.93x before); bf16: off (slower)
-CPU without AMX             float32 (bf16 was 0.93x:    off (training step not measured
-                            emulated, slower)           there since; forward 1.09x with XLA)
-GPU                         float32 (not measured       off (not measured here)
-                            here; set mixed_float16
-                            by hand)
-==========================  ==========================  ===================================
+per run, from the kind of machine (:func:`machine_kind`: GPU, AMX, AVX-512 without AMX, AVX2)
+and the purpose (training or inference).  The rule is the table :data:`AUTO`, one row per kind
+and purpose, each with the reason and the docs/runs record behind it; :func:`explain` prints
+the row (``flow2stereo predict --verbose``, the training log).  In short: training is float32
+with XLA off everywhere; inference is mixed_bfloat16 on AMX CPUs only (bf16 is emulated, and
+slower than float32, elsewhere), float32 with XLA off elsewhere (on AVX2 the forward is 1.07x
+faster with XLA, which its compile time does not pay back for a few hundred frames).
 
 Dilated convs (the context network) run natively where this TF build can differentiate them
 (oneDNN, cuDNN: :func:`native_dilation_supported`), else as SpaceToBatch + Conv2D.
@@ -27,23 +18,22 @@ export`` bakes float32 into a SavedModel unless told otherwise (``--precision``)
 server may be another machine; its ``assets/model.json`` lists the recommended precision per
 kind of server.
 
-XLA compiles for 17-30 s more than the plain graph, which short runs and tests never win back.
+XLA compiles for longer than short runs and tests ever win back.
 
-Training stays float32 under ``auto`` on every machine: a mixed_bfloat16 teacher did not learn.
-Same recipe, seed and 300 steps on the synthetic world (AMX Xeon): float32 reached flow EPE-noc
-2.75 and D1-all 27.9 %, mixed_bfloat16 stayed at the zero-flow solution (3.87 and 64.8 %),
-although its steps were 1.57x faster (docs/reproduction.md).  Continued from a float32 warm
-teacher, a mixed_bfloat16 L_p branch did learn (flow EPE-noc 1.418 against 1.403-1.433 for three
-float32 seeds), so bf16 training is available by setting ``precision = mixed_bfloat16``, best
-from a warm checkpoint.
+Training stays float32 under ``auto`` on every machine: trained from random weights with the same
+recipe, a mixed_bfloat16 teacher stayed at the zero-flow solution where a float32 one learned
+(docs/runs/bf16_training_ab.json).  Continued from a float32 warm teacher, a mixed_bfloat16 L_p
+branch did learn (docs/runs/stage1_constraints.json), so bf16 training is available by setting
+``precision = mixed_bfloat16``, best from a warm checkpoint.
 
 Nothing here reads global flags; :func:`cpu_flags` reads ``/proc/cpuinfo`` (empty elsewhere).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import platform
-from typing import FrozenSet, Tuple
+from typing import Dict, FrozenSet, Tuple
 
 PRECISIONS = ("float32", "mixed_bfloat16", "mixed_float16")
 FLAGS_OF_INTEREST = ("amx_bf16", "amx_tile", "amx_int8", "avx512f", "avx512_bf16",
@@ -126,6 +116,72 @@ def describe() -> str:
 
 
 PURPOSES = ("training", "inference")
+KINDS = ("gpu", "amx", "avx512", "avx2", "other")
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoChoice:
+    """What ``auto`` resolves to on one kind of machine for one purpose, and the measurement."""
+    precision: str
+    jit_compile: bool
+    why: str
+    record: str  # docs/runs/... that backs it, or "" where nothing was measured
+
+
+# The measured table behind ``auto`` (module docstring; each row names its record).
+AUTO: Dict[Tuple[str, str], AutoChoice] = {
+    ("amx", "training"): AutoChoice(
+        "float32", False, "a mixed_bfloat16 teacher trained from random weights stayed at zero "
+        "flow where float32 learned; XLA was slower for the fp32 step", "bf16_training_ab.json"),
+    ("amx", "inference"): AutoChoice(
+        "mixed_bfloat16", False, "AMX runs bf16 natively (the stage-1 step is 1.5-2.1x faster in "
+        "bf16); the forward's speed-up and EPE change were measured before records were kept",
+        "bench_idle_stage1_bf16.json"),
+    ("avx512", "training"): AutoChoice(
+        "float32", False, "no AMX: bf16 does not pay for training; not measured on this kind", ""),
+    ("avx512", "inference"): AutoChoice(
+        "float32", False, "no AMX: bf16 was slower than float32; not re-measured on this kind", ""),
+    ("avx2", "training"): AutoChoice(
+        "float32", False, "bf16 is emulated (0.10-0.13x of the fp32 step)",
+        "bench_amd_epyc_avx2.json"),
+    ("avx2", "inference"): AutoChoice(
+        "float32", False, "bf16 is emulated (forward 0.94x); XLA is 1.07x faster per frame but "
+        "compiles for longer than a few hundred frames save", "bench_amd_epyc_avx2.json"),
+    ("gpu", "training"): AutoChoice("float32", False, "not measured on a GPU; set "
+                                    "mixed_float16 by hand", ""),
+    ("gpu", "inference"): AutoChoice("float32", False, "not measured on a GPU", ""),
+    ("other", "training"): AutoChoice("float32", False, "no AVX2: nothing measured", ""),
+    ("other", "inference"): AutoChoice("float32", False, "no AVX2: nothing measured", ""),
+}
+
+
+def machine_kind(gpu: bool = None) -> str:
+    """One of KINDS: a GPU, else the CPU's widest measured instruction set."""
+    gpu = has_gpu() if gpu is None else gpu
+    flags = cpu_flags()
+    if gpu:
+        return "gpu"
+    if "amx_bf16" in flags:
+        return "amx"
+    if "avx512f" in flags:
+        return "avx512"
+    return "avx2" if "avx2" in flags else "other"
+
+
+def auto_choice(purpose: str = "training", gpu: bool = None) -> AutoChoice:
+    """The row of :data:`AUTO` for this machine."""
+    if purpose not in PURPOSES:
+        raise ValueError(f"purpose must be one of {PURPOSES}, got {purpose!r}")
+    return AUTO[(machine_kind(gpu), purpose)]
+
+
+def explain(purpose: str = "training", gpu: bool = None) -> str:
+    """One line: what ``auto`` picks here for ``purpose`` and why (with its record)."""
+    kind = machine_kind(gpu)
+    c = AUTO[(kind, purpose)]
+    source = f"docs/runs/{c.record}" if c.record else "no record"
+    return (f"auto for {purpose} on this {kind} machine ({describe()}): precision {c.precision}, "
+            f"XLA {'on' if c.jit_compile else 'off'} - {c.why} ({source})")
 
 
 def resolve_precision(precision: str, gpu: bool = None, purpose: str = "training") -> str:
@@ -134,12 +190,7 @@ def resolve_precision(precision: str, gpu: bool = None, purpose: str = "training
         raise ValueError(f"purpose must be one of {PURPOSES}, got {purpose!r}")
     if precision != "auto":
         return precision
-    if purpose == "training":
-        return "float32"
-    gpu = has_gpu() if gpu is None else gpu
-    if gpu:
-        return "float32"
-    return "mixed_bfloat16" if has_amx() else "float32"
+    return auto_choice(purpose, gpu).precision
 
 
 XLA_MIN_STEPS = 1000  # below this, XLA's extra compile time is not won back
@@ -155,9 +206,9 @@ def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_
         return True
     if text in ("0", "false", "no", "off"):
         return False
-    # Measured slower (AMX CPU, training step) or not measured (elsewhere): off.  Where a
-    # future measurement favours XLA, the rule goes here, by machine, precision and steps.
-    return False
+    # The table's training row (off everywhere at present: measured slower on AMX, not
+    # measured elsewhere); a short run never wins back XLA's compile time.
+    return auto_choice("training", gpu).jit_compile and steps >= XLA_MIN_STEPS
 
 
 def resolve(precision: str, jit_compile, steps: int = XLA_MIN_STEPS,

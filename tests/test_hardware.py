@@ -1,4 +1,6 @@
 """``auto`` precision and XLA resolve by the measured table in flow2stereo_tf/hardware.py."""
+import os
+
 import pytest
 
 from flow2stereo_tf import hardware
@@ -162,3 +164,24 @@ def test_dilation_probe_stays_out_of_the_graph_that_triggers_it():
     convs = [op.name for op in traced.graph.get_operations() if op.type == "Conv2D"]
     assert len(convs) == 7, convs
     assert hardware.native_dilation_supported.cache_info().currsize == 1
+
+
+@pytest.mark.parametrize("flags,kind", [({"amx_bf16", "avx512f", "avx2"}, "amx"),
+                                        ({"avx512f", "avx2"}, "avx512"), ({"avx2", "fma"}, "avx2"),
+                                        (set(), "other")])
+def test_every_kind_has_a_row_for_each_purpose_and_explains_it(flags, kind, monkeypatch):
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset(flags))
+    assert hardware.machine_kind(gpu=False) == kind
+    assert hardware.machine_kind(gpu=True) == "gpu"
+    for purpose in hardware.PURPOSES:
+        choice = hardware.auto_choice(purpose, gpu=False)
+        assert hardware.resolve_precision("auto", gpu=False, purpose=purpose) == choice.precision
+        line = hardware.explain(purpose, gpu=False)
+        assert f"on this {kind} machine" in line and choice.precision in line
+        # a row that cites a record cites one that exists
+        if choice.record:
+            assert os.path.isfile(os.path.join(os.path.dirname(os.path.dirname(
+                os.path.abspath(__file__))), "docs", "runs", choice.record)), choice.record
+    # bf16 only where it is native and only for inference
+    assert (hardware.auto_choice("inference", gpu=False).precision == "mixed_bfloat16") == (kind == "amx")
+    assert hardware.auto_choice("training", gpu=False).precision == "float32"

@@ -219,3 +219,23 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
                                             "flow_color.png"]
     np.testing.assert_allclose(read_flo(os.path.join(pair_out, "flow.flo")),
                                predict_flow(model, frames[("left", 0)], frames[("right", 0)]), atol=1e-3)
+
+
+def test_cli_predict_verbose_says_what_auto_resolved_to_and_why(model_dir, tmp_path, capsys,
+                                                               monkeypatch):
+    from flow2stereo_tf import hardware
+    from flow2stereo_tf.cli import main
+
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    cv2.imwrite(str(a), textured(1))
+    cv2.imwrite(str(b), textured(2))
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2", "fma"}))
+    monkeypatch.setattr(hardware, "has_gpu", lambda: False)
+    assert main(["predict", str(a), str(b), "--checkpoint", model_dir, "--out",
+                 str(tmp_path / "o"), "--verbose"]) == 0
+    err = capsys.readouterr().err
+    assert "precision auto -> float32" in err and "avx2 machine" in err
+    assert "bench_amd_epyc_avx2.json" in err  # the record behind the choice
+    assert main(["predict", str(a), str(b), "--checkpoint", model_dir, "--out",
+                 str(tmp_path / "p"), "--verbose", "--precision", "float32"]) == 0
+    assert "given by --precision" in capsys.readouterr().err

@@ -45,14 +45,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=None,
                         help="inference width, a multiple of 64, with --height (0 x 0 = round up)")
     parser.add_argument("--precision", choices=choices("train", "precision"), default="auto",
-                        help="compute precision (default auto: bfloat16 on CPUs with AMX, 2.7x faster "
-                             "at 384x1280 with the same EPE; float32 elsewhere)")
+                        help="compute precision (default auto: the measured choice of this kind of "
+                             "machine, flow2stereo_tf/hardware.py: bfloat16 on CPUs with AMX, float32 "
+                             "elsewhere; --verbose says which and why)")
     parser.add_argument("--resize-method", choices=choices("eval", "resize_method"), default=None,
                         help="override [eval] resize_method")
     parser.add_argument("--batch-size", type=int, default=4,
                         help="frames of a sequence per network call (default 4; each frame is up to "
                              "two pairs: flow and stereo)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar for sequences")
+    parser.add_argument("--verbose", action="store_true",
+                        help="say what the auto settings resolved to on this machine, and why")
 
 
 def _inference_args(args) -> dict:
@@ -107,6 +110,11 @@ def run(args) -> int:
         print(f"predict: all {frames} frame(s) already complete in {args.out}")
         return 0
     from flow2stereo_tf.networks.model_io import load_model
+    if args.verbose:
+        from flow2stereo_tf import hardware
+        resolved = hardware.resolve_precision(args.precision, purpose="inference")
+        why = hardware.explain("inference") if args.precision == "auto" else "given by --precision"
+        print(f"predict: precision {args.precision} -> {resolved}; {why}", file=sys.stderr)
     model = load_model(args.checkpoint, precision=args.precision)
     if folders:
         result = predict_files.predict_sequences(model, job, batch_size=args.batch_size,
