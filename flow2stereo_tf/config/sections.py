@@ -116,6 +116,11 @@ class TrainConfig:
     init_checkpoint: str = ""
     # "default", "mirrored" or "multi_worker".
     strategy: str = "default"
+    # multi_worker: seconds after which a collective (gradient all-reduce) that has not
+    # completed fails and stops the run with one line, so a hung worker stops the others
+    # (a dead one is also found by TensorFlow's health check); >= 0, 0 = no limit.  Leave
+    # room for the slowest worker's first step (tracing).
+    collective_timeout_s: float = 0.0
     # "auto" (the fastest measured on this machine: flow2stereo_tf/hardware.py), "float32",
     # "mixed_bfloat16" or "mixed_float16".
     precision: str = "auto"

@@ -8,20 +8,46 @@ Everything here takes values from the config (``[train] strategy``,
 * ``mirrored``: ``tf.distribute.MirroredStrategy`` over every local GPU (or the
   logical CPU devices a test configured).
 * ``multi_worker``: ``tf.distribute.MultiWorkerMirroredStrategy``; the cluster
-  comes from the ``TF_CONFIG`` environment variable, as TensorFlow defines it.
+  comes from the ``TF_CONFIG`` environment variable, as TensorFlow defines it
+  (:func:`tf_config` writes one).  Only the chief writes the run folder; the other
+  workers restore from the chief's checkpoints and save their (collective) copies
+  to a temporary folder (:func:`checkpoint_dirs`).  A collective that fails because
+  a worker died or hung becomes :class:`WorkerLost` (:func:`lost_worker_message`).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import tempfile
+from typing import Optional, Sequence
 
+import numpy as np
 import tensorflow as tf
 
-from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.errors import ConfigError, Flow2StereoError
+
+# What a collective raises when a peer is gone: UNAVAILABLE (connection refused, or the
+# strategy's health check aborting collectives), DEADLINE_EXCEEDED ([train]
+# collective_timeout_s ran out), CANCELLED/ABORTED (collectives aborted under a running op).
+LOST_WORKER_ERRORS = (tf.errors.UnavailableError, tf.errors.DeadlineExceededError,
+                      tf.errors.CancelledError, tf.errors.AbortedError)
 
 
-def make_strategy(name: str) -> tf.distribute.Strategy:
-    """The tf.distribute strategy named by ``[train] strategy``."""
+class WorkerLost(Flow2StereoError):
+    """A worker of a multi-worker run stopped or stopped answering; the run is stopped."""
+
+
+def make_strategy(name: str, collective_timeout_s: float = 0.0) -> tf.distribute.Strategy:
+    """The tf.distribute strategy named by ``[train] strategy``.
+
+    ``collective_timeout_s`` (``[train] collective_timeout_s``, multi_worker only): a
+    collective (gradient all-reduce, checkpoint sync) that has not completed after this
+    many seconds fails, so a hung worker stops the others; 0 = no limit.
+    """
+    if not (collective_timeout_s >= 0 and np.isfinite(collective_timeout_s)):
+        raise ConfigError(f"[train] collective_timeout_s = {collective_timeout_s!r}: use a "
+                          f"number of seconds >= 0 (0 = no limit)")
     if name == "default":
         return tf.distribute.get_strategy()
     if name == "mirrored":
@@ -31,7 +57,9 @@ def make_strategy(name: str) -> tf.distribute.Strategy:
             raise ConfigError(
                 "[train] strategy = multi_worker needs the TF_CONFIG environment variable "
                 "(cluster spec and this worker's task); see docs/training.md")
-        return tf.distribute.MultiWorkerMirroredStrategy()
+        options = tf.distribute.experimental.CommunicationOptions(
+            timeout_seconds=float(collective_timeout_s) if collective_timeout_s > 0 else None)
+        return tf.distribute.MultiWorkerMirroredStrategy(communication_options=options)
     raise ConfigError(f"[train] strategy = {name!r}: use default, mirrored or multi_worker")
 
 
@@ -66,3 +94,55 @@ def global_to_replica_batch(global_batch: int, strategy: tf.distribute.Strategy)
             f"[train] batch_size = {global_batch} (the global batch) must be a multiple of the "
             f"{replicas} replicas of the '{type(strategy).__name__}' strategy")
     return global_batch // replicas
+
+
+def tf_config(workers: Sequence[str], index: int) -> str:
+    """The ``TF_CONFIG`` value of worker ``index`` of a cluster of ``workers`` ("host:port").
+
+    Worker 0 is the chief (there is no separate ``chief`` task).
+    """
+    workers = list(workers)
+    if not workers or not 0 <= index < len(workers):
+        raise ConfigError(f"worker index {index} is not in a cluster of {len(workers)} workers")
+    return json.dumps({"cluster": {"worker": workers}, "task": {"type": "worker", "index": int(index)}})
+
+
+def checkpoint_dirs(run_checkpoints: str, strategy: tf.distribute.Strategy) -> tuple:
+    """(read_dir, write_dir) of this worker's checkpoints.
+
+    Every worker resumes from the chief's checkpoints (``run_checkpoints``, the run folder's
+    ``checkpoints/``; TensorFlow's convention is a folder all workers can read).  Saving is
+    collective, so every worker saves; a non-chief writes to a temporary folder of its own
+    (``<tmp>/flow2stereo_<type>_<id>_<pid>/checkpoints``, made by its first save) that the
+    loop deletes at the end.
+    """
+    if is_chief(strategy):
+        return run_checkpoints, run_checkpoints
+    task_type, task_id = worker_role(strategy)
+    temp = os.path.join(tempfile.gettempdir(), f"flow2stereo_{task_type}_{task_id}_{os.getpid()}")
+    return run_checkpoints, os.path.join(temp, os.path.basename(run_checkpoints))
+
+
+def lost_worker_message(error: Exception, collective_timeout_s: float,
+                        last_checkpoint: Optional[str]) -> str:
+    """The one line a worker prints when a collective failed because a peer is gone."""
+    if isinstance(error, tf.errors.DeadlineExceededError):
+        why = f"a collective did not complete within [train] collective_timeout_s = {collective_timeout_s:g} s"
+    else:
+        why = "a worker of the cluster is unreachable or stopped"
+    detail = " ".join(str(getattr(error, "message", error)).split())[:200]
+    resume = (f"the last checkpoint {last_checkpoint} is where a restart resumes"
+              if last_checkpoint else "no checkpoint had been written yet")
+    return (f"multi-worker training stopped: {why} ({type(error).__name__}: {detail}); "
+            f"{resume}: start every worker again with the same command")
+
+
+def weights_digest(variables) -> str:
+    """SHA-256 (hex) of the values of ``variables`` in order: equal on two workers (or two
+    runs) exactly when every weight is bitwise equal."""
+    sha = hashlib.sha256()
+    for v in variables:
+        value = np.ascontiguousarray(v.numpy())
+        sha.update(f"{value.dtype}{value.shape}".encode())
+        sha.update(value.tobytes())
+    return sha.hexdigest()

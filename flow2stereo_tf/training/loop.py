@@ -40,7 +40,6 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Dict, Iterator, List, Optional
@@ -54,7 +53,9 @@ from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.training.distribute import global_to_replica_batch, is_chief, make_strategy, worker_role
+from flow2stereo_tf.training.distribute import (LOST_WORKER_ERRORS, WorkerLost, checkpoint_dirs,
+                                                global_to_replica_batch, is_chief, lost_worker_message,
+                                                make_strategy, weights_digest, worker_role)
 from flow2stereo_tf.training.logs import (
     LOG_DIR,
     METRICS_FILENAME,
@@ -185,9 +186,8 @@ class _Stepper:
 
 
 # ------------------------------------------------------------ checkpoints
-def _restore_or_init(ckpt, manager, model, config: Config, log) -> int:
-    """Resume from the latest checkpoint, else load ``init_checkpoint``; return the start step."""
-    latest = manager.latest_checkpoint
+def _restore_or_init(ckpt, latest, model, config: Config, log) -> int:
+    """Resume from the ``latest`` checkpoint, else load ``init_checkpoint``; return the start step."""
     if latest:
         status = ckpt.restore(latest)
         try:
@@ -267,15 +267,12 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     config = _resolve_auto(config.validate(), log)  # before anything is written
     tc = config.train
     _prepare_determinism(tc)
-    strategy = make_strategy(tc.strategy)
+    strategy = make_strategy(tc.strategy, tc.collective_timeout_s)
     chief = is_chief(strategy)
     task = task or make_task(config)
     out_dir = os.path.abspath(out_dir)
-    ckpt_dir = os.path.join(out_dir, CHECKPOINT_DIR)
-    if not chief:
-        # Multi-worker saving is collective: every worker saves, only the chief's copy is kept.
-        task_type, task_id = worker_role(strategy)
-        ckpt_dir = os.path.join(tempfile.gettempdir(), f"flow2stereo_{task_type}_{task_id}", CHECKPOINT_DIR)
+    # Multi-worker saving is collective: every worker saves, only the chief's copy is kept.
+    run_ckpt_dir, ckpt_dir = checkpoint_dirs(os.path.join(out_dir, CHECKPOINT_DIR), strategy)
 
     task.check_inputs()  # a missing dataset is reported before anything is written
     with precision_policy(tc.precision):
@@ -286,10 +283,11 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
             optimizer.build(model.trainable_variables)
             step_var = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
         ckpt = tf.train.Checkpoint(model=model, optimizer=optimizer, step=step_var)
-        set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
+        if chief:
+            set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
         manager = tf.train.CheckpointManager(ckpt, ckpt_dir, max_to_keep=tc.keep_checkpoints,
                                              checkpoint_name=CHECKPOINT_NAME)
-        start = _restore_or_init(ckpt, manager, model, config, log)
+        start = _restore_or_init(ckpt, tf.train.latest_checkpoint(run_ckpt_dir), model, config, log)
         config_path = os.path.join(out_dir, CONFIG_FILENAME)
         if chief:
             os.makedirs(out_dir, exist_ok=True)
@@ -298,11 +296,17 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
             config.to_ini(config_path)
         stepper = _Stepper(task, model, optimizer, step_var, strategy, tc)
         try:
-            return _loop(config, task, model, strategy, stepper, step_var, manager, start,
-                         out_dir if chief else None, progress and chief, batch_hook, log)
+            result = _loop(config, task, model, strategy, stepper, step_var, manager, start,
+                           out_dir if chief else None, progress and chief, batch_hook, log)
+        except LOST_WORKER_ERRORS as e:
+            raise WorkerLost(lost_worker_message(e, tc.collective_timeout_s,
+                                                 tf.train.latest_checkpoint(run_ckpt_dir))) from None
         finally:
-            if not chief and os.path.isdir(ckpt_dir):
+            if not chief:
                 shutil.rmtree(os.path.dirname(ckpt_dir), ignore_errors=True)
+        log(f"final weights sha256 {weights_digest(model.weights + optimizer.variables)} at step "
+            f"{result.final_step} ({'%s %d' % worker_role(strategy)})")
+        return result
 
 
 def _resolve_auto(config: Config, log) -> Config:
