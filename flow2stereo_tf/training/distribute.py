@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tempfile
 from typing import Optional, Sequence
 
@@ -130,11 +131,22 @@ def lost_worker_message(error: Exception, collective_timeout_s: float,
         why = f"a collective did not complete within [train] collective_timeout_s = {collective_timeout_s:g} s"
     else:
         why = "a worker of the cluster is unreachable or stopped"
-    detail = " ".join(str(getattr(error, "message", error)).split())[:200]
+    detail = _cause(str(getattr(error, "message", error)))
     resume = (f"the last checkpoint {last_checkpoint} is where a restart resumes"
               if last_checkpoint else "no checkpoint had been written yet")
     return (f"multi-worker training stopped: {why} ({type(error).__name__}: {detail}); "
             f"{resume}: start every worker again with the same command")
+
+
+def _cause(text: str) -> str:
+    """TF's error text without the graph's Python stack, node names and gRPC details."""
+    # e.g. "Graph execution error:\n\nDetected at node X defined at ...:\n  File ...\n
+    # {{function_node ...}} Collective ops is aborted by: <cause>\n\t [[{{node X}}]]
+    # Additional GRPC error information ..."
+    lines = [ln for ln in text.split("Additional GRPC error")[0].splitlines()
+             if ln.strip() and not ln[:1].isspace()
+             and not ln.startswith(("Graph execution error", "Detected at node"))]
+    return " ".join(re.sub(r"\{\{.*?\}\}", " ", " ".join(lines)).split())[:300]
 
 
 def weights_digest(variables) -> str:
