@@ -23,8 +23,7 @@ from flow2stereo_tf.training.distribute import (WorkerLost, checkpoint_dirs, los
                                                 make_strategy, tf_config, weights_digest)
 from flow2stereo_tf.training.loop import train
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from test_train import ToyTask, toy_config  # noqa: E402
+from test_train import ToyTask, toy_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

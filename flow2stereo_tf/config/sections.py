@@ -118,7 +118,7 @@ class TrainConfig:
     strategy: str = "default"
     # multi_worker: seconds after which a collective (gradient all-reduce) that has not
     # completed fails and stops the run with one line, so a hung worker stops the others
-    # (a dead one is also found by TensorFlow's health check); >= 0, 0 = no limit.  Leave
+    # (a killed or frozen one is also found by TensorFlow's heartbeats); >= 0, 0 = no limit.  Leave
     # room for the slowest worker's first step (tracing).
     collective_timeout_s: float = 0.0
     # "auto" (the fastest measured on this machine: flow2stereo_tf/hardware.py), "float32",

@@ -43,7 +43,7 @@ def make_strategy(name: str, collective_timeout_s: float = 0.0) -> tf.distribute
     """The tf.distribute strategy named by ``[train] strategy``.
 
     ``collective_timeout_s`` (``[train] collective_timeout_s``, multi_worker only): a
-    collective (gradient all-reduce, checkpoint sync) that has not completed after this
+    collective (the gradient all-reduce) that has not completed after this
     many seconds fails, so a hung worker stops the others; 0 = no limit.
     """
     if not (collective_timeout_s >= 0 and np.isfinite(collective_timeout_s)):
