@@ -1,8 +1,8 @@
 """[train] strategy = multi_worker: the pure pieces (fast) and two real workers on loopback (slow).
 
 The slow test runs tools/multi_worker_check.py: a one-process run, a two-worker run, and a
-two-worker run whose worker 1 is killed and which is then restarted (about 10 minutes of
-2-core CPU).
+two-worker run whose worker 1 is killed and which is then restarted, and one whose worker 1 is
+frozen (several minutes of CPU).
 """
 import json
 import os
