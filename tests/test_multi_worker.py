@@ -15,15 +15,20 @@ import types
 import numpy as np
 import pytest
 import tensorflow as tf
+from test_train import ToyTask, toy_config
 
 from flow2stereo_tf.cli import main as cli_main
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError
-from flow2stereo_tf.training.distribute import (WorkerLost, checkpoint_dirs, lost_worker_message,
-                                                make_strategy, tf_config, weights_digest)
+from flow2stereo_tf.training.distribute import (
+    WorkerLost,
+    checkpoint_dirs,
+    lost_worker_message,
+    make_strategy,
+    tf_config,
+    weights_digest,
+)
 from flow2stereo_tf.training.loop import train
-
-from test_train import ToyTask, toy_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

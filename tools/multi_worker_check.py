@@ -37,9 +37,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 
+from provenance import provenance  # noqa: E402
+
 from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.training.distribute import tf_config  # noqa: E402
-from provenance import provenance  # noqa: E402
 
 DIGEST = re.compile(r"final weights sha256 ([0-9a-f]{64}) at step (\d+)")
 CHECKPOINT = re.compile(r"checkpoint (\S+); run folder")

@@ -53,9 +53,17 @@ from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.training.distribute import (LOST_WORKER_ERRORS, WorkerLost, checkpoint_dirs,
-                                                global_to_replica_batch, is_chief, lost_worker_message,
-                                                make_strategy, weights_digest, worker_role)
+from flow2stereo_tf.training.distribute import (
+    LOST_WORKER_ERRORS,
+    WorkerLost,
+    checkpoint_dirs,
+    global_to_replica_batch,
+    is_chief,
+    lost_worker_message,
+    make_strategy,
+    weights_digest,
+    worker_role,
+)
 from flow2stereo_tf.training.logs import (
     LOG_DIR,
     METRICS_FILENAME,
