@@ -16,9 +16,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 
-from experiment_tables import stage1_table, stage2_table  # noqa: E402
-
 from flow2stereo_tf.experiments import doc_tables as dt  # noqa: E402
+from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
+    stage1_table,
+    stage2_table,
+)
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.
