@@ -5,6 +5,7 @@ person can fix: a missing file, a corrupt PNG, a wrong shape, a bad config
 key.  The CLI prints the message without a traceback and exits with status 2.
 Programming errors stay ordinary Python exceptions.
 """
+import re
 
 
 class Flow2StereoError(Exception):
@@ -29,3 +30,26 @@ class ShapeError(Flow2StereoError):
 
 class TrainingDiverged(Flow2StereoError):
     """The loss became NaN or Inf; the last good checkpoint is kept."""
+
+
+class RunFolderInUse(Flow2StereoError):
+    """Another live process trains into the same run folder."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT / SIGTERM stopped training after the steps done were saved.
+
+    A KeyboardInterrupt, so code that stops on Ctrl-C still does; ``signal_number``,
+    ``step`` and ``checkpoint`` (None when no step was done) say what was kept.
+    """
+
+    def __init__(self, message: str, signal_number: int, step: int, checkpoint):
+        super().__init__(message)
+        self.signal_number, self.step, self.checkpoint = signal_number, step, checkpoint
+
+
+def tf_error_text(error: Exception) -> str:
+    """The first line of a TF error without its ``{{function_node ...}}`` and ``[Op:...]`` noise."""
+    text = getattr(error, "message", None) or str(error)
+    lines = [ln for ln in re.sub(r"\{\{[^}]*\}\}", "", text).splitlines() if ln.strip()]
+    return re.sub(r"\s*\[Op:.*$", "", lines[0]).strip() if lines else type(error).__name__

@@ -16,7 +16,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError, TrainingDiverged
 from flow2stereo_tf.training import loop as train_mod
 from flow2stereo_tf.training.loop import block_seed, data_stream, train
-from flow2stereo_tf.training.optimizer import learning_rate_at
+from flow2stereo_tf.training.optimizer import learning_rate_at, learning_rate_tensor
 from flow2stereo_tf.training.tasks.base import TrainTask, per_example_losses
 from flow2stereo_tf.training.tasks.teacher import TeacherTask
 
@@ -114,7 +114,7 @@ def test_staircase_schedule_halves_every_decay_steps():
     assert learning_rate_at(50000, tc) == 5e-5
     assert learning_rate_at(149999, tc) == pytest.approx(2.5e-5)
     assert learning_rate_at(150000, tc) == pytest.approx(1.25e-5)
-    graph = train_mod.learning_rate_tensor(tf.constant(150000, tf.int64), tc)
+    graph = learning_rate_tensor(tf.constant(150000, tf.int64), tc)
     assert float(graph) == pytest.approx(1.25e-5, rel=1e-6)
 
 

@@ -8,16 +8,19 @@ Examples::
     flow2stereo train --config configs/synthetic_tiny.ini --steps 20 --set train.seed=3
 
 Precedence: the config file < ``--set`` values < ``--steps``.  Restarting with
-the same ``--out`` resumes from its latest checkpoint.
+the same ``--out`` resumes from its latest checkpoint.  One process trains in a run
+folder at a time; Ctrl-C (or SIGTERM) saves the steps done first, a second Ctrl-C
+stops at once.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 from typing import Dict, List, Optional
 
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
-from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.errors import ConfigError, TrainingInterrupted
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -72,7 +75,11 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(out_dir)
     from flow2stereo_tf.training.loop import train
 
-    result = train(config, out_dir, progress=not args.no_progress)
+    try:
+        result = train(config, out_dir, progress=not args.no_progress)
+    except TrainingInterrupted as e:
+        print(f"flow2stereo train: {e}", file=sys.stderr)
+        return 128 + int(e.signal_number)  # the shell's status for a signal
     last = result.metrics[-1] if result.metrics else None
     summary = f"loss {last['loss']:.5g} at step {last['step']}; " if last else ""
     print(f"trained steps {result.start_step} -> {result.final_step}; {summary}"

@@ -20,7 +20,6 @@ a loader that also decodes teacher flows (:func:`decode_flow_png`) into the ``fl
 from __future__ import annotations
 
 import os
-import re
 import struct
 from typing import Callable, Dict, Iterator, Mapping, Optional, Sequence, Tuple
 
@@ -29,7 +28,7 @@ import tensorflow as tf
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import augment, io
 from flow2stereo_tf.data.kitti import EvalSample, FourViewSample
-from flow2stereo_tf.errors import DataError
+from flow2stereo_tf.errors import DataError, tf_error_text
 from flow2stereo_tf.views import IMAGE_KEYS
 
 
@@ -56,13 +55,6 @@ def png_header(path: str) -> Tuple[int, int, int, int]:
 #   error, saves a checkpoint of the steps done, and names the file (find_unreadable_image).
 FULL_DECODE_MAX_FILES = 500
 _DECODED = set()  # (path, size, mtime) of images already fully decoded by this process
-
-
-def tf_error_text(error: Exception) -> str:
-    """The first line of a TF error without its ``{{function_node ...}}`` and ``[Op:...]`` noise."""
-    text = getattr(error, "message", None) or str(error)
-    lines = [ln for ln in re.sub(r"\{\{[^}]*\}\}", "", text).splitlines() if ln.strip()]
-    return re.sub(r"\s*\[Op:.*$", "", lines[0]).strip() if lines else type(error).__name__
 
 
 def find_unreadable_image(samples: Sequence[FourViewSample]) -> Optional[str]:

@@ -1,36 +1,45 @@
-"""Our own model format, and one loader for every kind of checkpoint a user has.
+"""Building networks, saving them, and one loader for every kind of checkpoint a user has.
 
-A *model folder* (written by :func:`save_model`, ``flow2stereo convert-tf1`` and
-next to every SavedModel) holds::
-
-    config.ini          the full typed config (flow2stereo_tf.config)
-    model.json          {"architecture": "ddflow"|"selflow", "version": ...}
-    model.weights.h5    Keras weights
-
-A *training run folder* (written by ``flow2stereo train``) holds ``config.ini``
-and ``checkpoints/`` (tf.train.CheckpointManager with ``model``, ``optimizer``
-and ``step``).  :func:`load_model` reads both, a bare TF2 checkpoint prefix, and
-the authors' TF1 checkpoints.
+The folders themselves (run folder, model folder, SavedModel assets: names, writers, the
+newest intact checkpoint) belong to :mod:`flow2stereo_tf.storage`; this module builds the
+network a folder describes and loads its weights.  :func:`load_model` reads model folders,
+run folders, bare TF2 checkpoint prefixes, exported SavedModels and the authors' TF1
+checkpoints.
 """
 from __future__ import annotations
 
 import contextlib
 import gc
 import io
-import json
 import logging
 import os
 import re
-import shutil
-import tempfile
 import warnings
 from typing import Callable, Optional, Tuple
 
 import tensorflow as tf
 
-from flow2stereo_tf import __version__
-from flow2stereo_tf.config import CONFIG_FILENAME, Config
+from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError
+from flow2stereo_tf.hardware import PRECISIONS, resolve_precision
+from flow2stereo_tf.networks.precision import precision_policy
+from flow2stereo_tf.networks.pwc_net import PWCFlow, SelFlowNet
+from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
+from flow2stereo_tf.storage import (  # noqa: F401  (re-exported: the names callers knew here)
+    META_FILENAME,
+    SAVED_MODEL_FILENAME,
+    WEIGHTS_FILENAME,
+    DamagedCheckpointWarning,
+    checkpoint_damage,
+    checkpoint_prefixes,
+    config_near,
+    find_checkpoint_prefix,
+    locate_model,
+    model_folder,
+    newest_intact_checkpoint,
+    replace_folder,
+    write_model_folder,
+)
 
 
 def init_weights(model, path: str) -> None:
@@ -48,14 +57,9 @@ def init_weights(model, path: str) -> None:
     model.set_weights(source.get_weights())
 
 
-WEIGHTS_FILENAME = "model.weights.h5"
-META_FILENAME = "model.json"
-
 
 def build_model(config: Optional[Config] = None):
     """A freshly initialised PWCFlow (``model.architecture = ddflow``) or SelFlowNet."""
-    from flow2stereo_tf.networks.pwc_net import PWCFlow, SelFlowNet
-
     config = config or Config()
     cls = PWCFlow if config.model.architecture == "ddflow" else SelFlowNet
     return cls(correlation=config.model.correlation, normalize_images=config.model.normalize_images,
@@ -63,39 +67,13 @@ def build_model(config: Optional[Config] = None):
 
 
 def architecture_of(model) -> str:
-    from flow2stereo_tf.networks.pwc_net import SelFlowNet
     return "selflow" if isinstance(model, SelFlowNet) else "ddflow"
 
 
 def save_model(model, config: Optional[Config], out_dir: str) -> str:
-    """Write ``model`` with its config into ``out_dir`` (atomically replaced)."""
-    config = (config or Config()).override({"model.architecture": architecture_of(model)})
-    parent = os.path.dirname(os.path.abspath(out_dir))
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".tmp_model_", dir=parent)
-    try:
-        model.save_weights(os.path.join(tmp, WEIGHTS_FILENAME))
-        config.to_ini(os.path.join(tmp, CONFIG_FILENAME))
-        with open(os.path.join(tmp, META_FILENAME), "w", encoding="utf-8") as f:
-            json.dump({"architecture": architecture_of(model), "version": __version__,
-                       "format": "flow2stereo-tf model folder"}, f, indent=1)
-        if os.path.isdir(out_dir):
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
-    finally:
-        if os.path.isdir(tmp):
-            shutil.rmtree(tmp, ignore_errors=True)
-    return out_dir
-
-
-def config_near(path: str) -> Config:
-    """The config.ini in ``path``'s folder or its parent (run dir), else the defaults."""
-    here = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
-    for folder in (here, os.path.dirname(here)):
-        candidate = os.path.join(folder, CONFIG_FILENAME)
-        if os.path.isfile(candidate):
-            return Config.from_ini(candidate)
-    return Config()
+    """Write ``model`` with its config into the model folder ``out_dir`` (atomically replaced)."""
+    return replace_folder(out_dir, lambda tmp: write_model_folder(
+        tmp, config or Config(), architecture_of(model), model.save_weights), ".tmp_model_")
 
 
 def _is_tf1_prefix(prefix: str) -> bool:
@@ -212,96 +190,6 @@ def _restore_tf2(prefix: str, config: Config):
                          "[model] of the run's config.ini")
 
 
-class DamagedCheckpointWarning(UserWarning):
-    """The newest checkpoint of a folder cannot be read back; an older intact one is used."""
-
-
-def checkpoint_damage(prefix: str) -> Optional[str]:
-    """None when every tensor of checkpoint ``prefix`` reads back, else why not (one line).
-
-    TF checks each tensor's CRC as it reads it; a truncated ``.data-*`` file gives
-    "IndexError: Read less bytes than requested", a flipped bit a DataLossError.
-    """
-    try:
-        reader = tf.train.load_checkpoint(prefix)
-        for name in reader.get_variable_to_shape_map():
-            reader.get_tensor(name)
-    except Exception as e:  # IndexError, tf.errors.OpError, ValueError: all mean unreadable
-        lines = str(e).strip().splitlines()
-        return f"{type(e).__name__}: {lines[0][:200] if lines else ''}".rstrip(": ")
-    return None
-
-
-def checkpoint_prefixes(folder: str) -> list:
-    """The checkpoint prefixes (``<name>.index`` files) in a folder, newest first: by the
-    ``-<step>`` number CheckpointManager gives them, then by time.  Unlike
-    ``tf.train.latest_checkpoint`` this needs no intact ``checkpoint`` state file."""
-    def order(prefix):
-        m = re.search(r"-(\d+)$", prefix)
-        return (int(m.group(1)) if m else -1, os.path.getmtime(prefix + ".index"))
-
-    found = [os.path.join(folder, n[:-len(".index")]) for n in os.listdir(folder)
-             if n.endswith(".index") and os.path.isfile(os.path.join(folder, n))]
-    return sorted(found, key=order, reverse=True)
-
-
-def newest_intact_checkpoint(folder: str) -> Tuple[Optional[str], list]:
-    """(the newest intact prefix in ``folder`` or None, [(newer damaged prefix, why), ...])."""
-    damaged = []
-    for prefix in checkpoint_prefixes(folder):
-        why = checkpoint_damage(prefix)
-        if why is None:
-            return prefix, damaged
-        damaged.append((prefix, why))
-    return None, damaged
-
-
-def find_checkpoint_prefix(path: str) -> Optional[str]:
-    """The newest intact checkpoint prefix of a run folder or a CheckpointManager folder, if any.
-
-    A newer checkpoint that cannot be read back (a crash or a full disk during its write)
-    is skipped with a :class:`DamagedCheckpointWarning`; CheckpointError if all are damaged.
-    """
-    for folder in (os.path.join(path, "checkpoints"), path):
-        if not os.path.isdir(folder):
-            continue
-        prefix, damaged = newest_intact_checkpoint(folder)
-        for bad, why in damaged:
-            if prefix:
-                warnings.warn(f"checkpoint {bad} is damaged ({why}); using the newest intact "
-                              f"one, {prefix}", DamagedCheckpointWarning, stacklevel=2)
-        if prefix is None and damaged:
-            raise CheckpointError(f"every checkpoint in {folder} is damaged: " + "; ".join(
-                f"{os.path.basename(b)} ({why})" for b, why in damaged))
-        if prefix:
-            return prefix
-    return None
-
-
-SAVED_MODEL_FILENAME = "saved_model.pb"
-
-
-def model_folder(path: str) -> str:
-    """``path`` itself, or for an exported SavedModel folder its ``assets/`` model folder.
-
-    Raises:
-      CheckpointError: a SavedModel that holds no Keras weights (exported with
-        ``--no-keras-weights``, or not by flow2stereo).
-    """
-    if not (os.path.isdir(path) and os.path.isfile(os.path.join(path, SAVED_MODEL_FILENAME))) \
-            or os.path.isfile(os.path.join(path, WEIGHTS_FILENAME)):
-        return path
-    assets = os.path.join(path, "assets")
-    if os.path.isfile(os.path.join(assets, WEIGHTS_FILENAME)):
-        return assets
-    if os.path.isfile(os.path.join(assets, META_FILENAME)):
-        raise CheckpointError(f"{path} is a SavedModel exported without Keras weights "
-                              "(--no-keras-weights); re-export it without that flag, or load it "
-                              "with tf.saved_model.load")
-    raise CheckpointError(f"{path} is a SavedModel but not one exported by flow2stereo "
-                          f"(no assets/{WEIGHTS_FILENAME})")
-
-
 def load_model(path: str, precision: str = "float32"):
     """Load a model from any of our formats or a TF1 checkpoint.
 
@@ -320,9 +208,6 @@ def load_model(path: str, precision: str = "float32"):
       CheckpointError: nothing loadable at ``path``, or the weights do not fit.
       ValueError: an unknown ``precision``.
     """
-    from flow2stereo_tf.hardware import PRECISIONS, resolve_precision
-    from flow2stereo_tf.networks.precision import precision_policy
-
     if precision != "auto" and precision not in PRECISIONS:
         raise ValueError(f"precision must be auto or one of {PRECISIONS}, got {precision!r}")
     with precision_policy(resolve_precision(precision, purpose="inference")):
@@ -330,29 +215,11 @@ def load_model(path: str, precision: str = "float32"):
 
 
 def _load_any(path: str):
-    from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
-
-    path = model_folder(path)
-    if os.path.isdir(path) and os.path.isfile(os.path.join(path, WEIGHTS_FILENAME)):
-        config = config_near(path)
-        meta_path = os.path.join(path, META_FILENAME)
-        where = "[model] of its config.ini"
-        if os.path.isfile(meta_path):
-            with open(meta_path, encoding="utf-8") as f:
-                arch = json.load(f).get("architecture", config.model.architecture)
-            config = config.override({"model.architecture": arch})
-            where = f"its {META_FILENAME}"
-        weights = os.path.join(path, WEIGHTS_FILENAME)
-        return _load_checked(lambda c: _try_load_weights(weights, c),
-                             f"the weights in {path} do not fit", config, where)
-    if os.path.isdir(path):
-        prefix = find_checkpoint_prefix(path)
-        if prefix is None:
-            raise CheckpointError(f"{path}: no {WEIGHTS_FILENAME} and no checkpoint found")
-    elif os.path.isfile(path + ".index"):
-        prefix = path
-    else:
-        raise CheckpointError(f"no model or checkpoint at {path}")
-    if _is_tf1_prefix(prefix):
-        return load_tf1_checkpoint(prefix)
-    return _restore_tf2(prefix, config_near(prefix))
+    stored = locate_model(path)
+    if stored.weights is not None:
+        return _load_checked(lambda c: _try_load_weights(stored.weights, c),
+                             f"the weights in {os.path.dirname(stored.weights)} do not fit",
+                             stored.config, stored.where)
+    if _is_tf1_prefix(stored.prefix):
+        return load_tf1_checkpoint(stored.prefix)
+    return _restore_tf2(stored.prefix, config_near(stored.prefix))

@@ -14,11 +14,10 @@ as :func:`~flow2stereo_tf.serving.predict.predict_flow` - so the SavedModel's ou
 equal the Python API's (tested to 1e-5 px).  Disparity is
 ``max(-u, 0)`` of the left->right flow (never negative).
 
-Assets (under ``DIR/assets/``): ``config.ini`` (the full typed config),
-``model.json`` (architecture, package version, signatures, preprocessing) and,
-by default, ``model.weights.h5``, so that ``DIR/assets`` is also one of our
-model folders (``load_model(DIR + "/assets")`` gives back the Keras model for
-fine-tuning).  The loaded object has string variables ``version`` and
+Assets (under ``DIR/assets/``): the model folder of :mod:`flow2stereo_tf.storage`
+(``config.ini``, ``model.json`` and, by default, ``model.weights.h5``, so that
+``load_model(DIR + "/assets")`` gives back the Keras model for fine-tuning) and
+``serving.json`` (package version, signatures, preprocessing, precision).  The loaded object has string variables ``version`` and
 ``architecture``.
 
 See docs/serving.md for usage (tf.saved_model.load, saved_model_cli, TF Serving).
@@ -34,12 +33,20 @@ from typing import Optional, Sequence, Tuple
 import tensorflow as tf
 
 from flow2stereo_tf import __version__
-from flow2stereo_tf.config import CONFIG_FILENAME, Config
+from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
+from flow2stereo_tf.networks.precision import precision_policy
+from flow2stereo_tf.networks.pwc_net import PWCFlow
 from flow2stereo_tf.serving.predict import disparity_from_flow_tf, infer_flow, to_float_images
+from flow2stereo_tf.storage import (
+    META_FILENAME,
+    SAVED_MODEL_ASSETS,
+    SAVED_MODEL_FILENAME,
+    SERVING_FILENAME,
+    WEIGHTS_FILENAME,
+    write_model_folder,
+)
 
-META_FILENAME = "model.json"
-WEIGHTS_FILENAME = "model.weights.h5"
 SAVED_MODEL_FORMAT = "flow2stereo-tf SavedModel"
 
 # name -> (input names, input dtype, output key); "flow" is also serving_default.
@@ -65,7 +72,6 @@ def image_spec(name: str, dtype=tf.float32) -> tf.TensorSpec:
 
 def check_exportable(model) -> None:
     """Only the 2-frame network (PWCFlow, used for all Flow2Stereo pairs) has these signatures."""
-    from flow2stereo_tf.networks.pwc_net import PWCFlow
     if not isinstance(model, PWCFlow):
         raise ExportError(f"export supports the 2-frame DDFlow/Flow2Stereo network (PWCFlow); "
                           f"got {type(model).__name__}, whose 3-frame inputs do not fit "
@@ -86,7 +92,6 @@ def with_implementations(model, correlation: Optional[str], dilation_form: Optio
     forms = {conv.dilation_form for conv in model.context_network.convs}
     if same_correlation and (dilation_form is None or forms == {dilation_form}):
         return model
-    from flow2stereo_tf.networks.precision import precision_policy
     with precision_policy(model.dtype_policy.name):  # a bf16 model stays bf16
         clone = type(model)(correlation=correlation or model.correlation_implementation,
                             normalize_images=model.normalize_images, name=model.name)
@@ -261,21 +266,19 @@ RECOMMENDED_PRECISION = {
 
 
 def _write_assets(folder: str, model, config: Config, meta: dict, with_weights: bool):
-    """config.ini, model.json (and the Keras weights) into ``folder``; returns their paths."""
-    paths = [os.path.join(folder, CONFIG_FILENAME), os.path.join(folder, META_FILENAME)]
-    config.to_ini(paths[0])
-    with open(paths[1], "w", encoding="utf-8") as f:
+    """The model folder (config.ini, model.json, the Keras weights unless ``with_weights`` is
+    False) and serving.json into ``folder``; returns their paths."""
+    paths = write_model_folder(folder, config, "ddflow", model.save_weights if with_weights else None)
+    paths.append(os.path.join(folder, SERVING_FILENAME))
+    with open(paths[-1], "w", encoding="utf-8") as f:
         json.dump({k: v for k, v in meta.items() if k != "config"}, f, indent=1)
-    if with_weights:
-        paths.append(os.path.join(folder, WEIGHTS_FILENAME))
-        model.save_weights(paths[-1])
     return paths
 
 
 def _prepare_out_dir(out_dir: str) -> None:
     """Refuse to replace a non-empty folder that is not a SavedModel (it may be the user's data)."""
     if os.path.isdir(out_dir) and os.listdir(out_dir) and \
-            not os.path.isfile(os.path.join(out_dir, "saved_model.pb")):
+            not os.path.isfile(os.path.join(out_dir, SAVED_MODEL_FILENAME)):
         raise ExportError(f"{out_dir} exists and is not a SavedModel; choose an empty or new folder")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ExportError(f"{out_dir} exists and is not a folder")
@@ -336,9 +339,13 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
 
 
 def read_saved_model_metadata(saved_model_dir: str) -> dict:
-    """``assets/model.json`` of an exported SavedModel (version, signatures, preprocessing)."""
-    path = os.path.join(saved_model_dir, "assets", META_FILENAME)
-    if not os.path.isfile(path):
-        raise ExportError(f"{saved_model_dir} is not a flow2stereo SavedModel (no assets/{META_FILENAME})")
-    with open(path, encoding="utf-8") as f:
-        return json.load(f)
+    """``assets/serving.json`` of an exported SavedModel (version, signatures, preprocessing);
+    exports of versions before serving.json kept these keys in ``assets/model.json``."""
+    assets = os.path.join(saved_model_dir, SAVED_MODEL_ASSETS)
+    for name in (SERVING_FILENAME, META_FILENAME):
+        path = os.path.join(assets, name)
+        if os.path.isfile(path):
+            with open(path, encoding="utf-8") as f:
+                return json.load(f)
+    raise ExportError(f"{saved_model_dir} is not a flow2stereo SavedModel "
+                      f"(no {SAVED_MODEL_ASSETS}/{SERVING_FILENAME})")

@@ -1,8 +1,9 @@
 """The training loop of both stages: a tf.GradientTape step inside a tf.function, under tf.distribute.
 
-Run folder (``out_dir``)::
+Run folder (``out_dir``; its layout is :mod:`flow2stereo_tf.storage`'s)::
 
     config.ini            the full resolved config, written before the first step
+    train.lock            held while a process trains here (training/run_lock.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"
                           (tf.train.Checkpoint(model=, optimizer=, step=))
     logs/                 TensorBoard event files: every loss term, lr, steps/s; images
@@ -12,7 +13,7 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
 
 * **Resume.**  On start, the latest checkpoint in ``checkpoints/`` is restored
   (model, Adam slots, step); the learning rate is a function of that step
-  (``learning_rate_at``), and the data stream is a deterministic function of
+  (``optimizer.StaircaseSchedule``), and the data stream is a deterministic function of
   (seed, step) - see :func:`data_stream` - so a run killed at any point and
   restarted sees the same batches, learning rates and (in deterministic mode)
   losses as one that never stopped.  ``metrics.jsonl`` lines written after the
@@ -20,9 +21,14 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
 * **NaN guard.**  A non-finite loss or gradient stops training with
   :class:`TrainingDiverged` before anything is saved, so the last good checkpoint
   stays the latest one.
-* **Faults outside the model** (training/recovery.py): resume skips a damaged newest
-  checkpoint; a full disk while saving, or an input file that cannot be read, ends the
-  run with one-line CheckpointError / DataError (the latter after saving the steps done).
+* **One writer.**  A second process training into the same folder is refused with
+  RunFolderInUse; the lock of a process that died is taken over (training/run_lock.py).
+* **Faults outside the model** (training/recovery.py): resume removes the unfinished
+  saves of dead writers and skips a damaged newest checkpoint; a full disk while saving,
+  or an input file that cannot be read, ends the run with one-line CheckpointError /
+  DataError (the latter after saving the steps done).
+* **Ctrl-C / SIGTERM** (training/interrupt.py): the step under way finishes, the steps
+  done are saved, and :class:`TrainingInterrupted` says where; a second signal stops at once.
 * **Global-batch scaling.**  Tasks return per-example losses; the step sums them
   over the replica's examples and divides by the GLOBAL batch (``[train]
   batch_size``), and the strategy sums gradients over replicas.  Two replicas x
@@ -30,12 +36,13 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
   the loss is the TF1 batch loss itself.
 
 Step numbering: the ``step`` variable counts *completed* updates.  Update ``s``
-(0-based) uses learning rate ``learning_rate_at(s)`` and the ``s``-th batch of the
+(0-based) uses learning rate ``schedule.at(s)`` and the ``s``-th batch of the
 stream; after it the step is ``s + 1``, which is the number in ``ckpt-<n>`` and in
 ``metrics.jsonl``.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
@@ -43,35 +50,35 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Iterator, List, Optional
+from typing import Callable, Iterator, List, Optional
 
 import keras
 import numpy as np
 import tensorflow as tf
+from tqdm import tqdm
 
 from flow2stereo_tf import hardware
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
-from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged
+from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged, TrainingInterrupted
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.training.distribute import global_to_replica_batch, is_chief, make_strategy, worker_role
-from flow2stereo_tf.training.logs import (
-    LOG_DIR,
-    METRICS_FILENAME,
-    MetricsFile,
-    log_record,
-    should_log,
-    write_image,
-    write_scalar,
+from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
+from flow2stereo_tf.training.distribute import is_chief, make_strategy, worker_role
+from flow2stereo_tf.training.interrupt import StopRequests
+from flow2stereo_tf.training.logs import MetricsFile, log_record, should_log, write_image, write_scalar
+from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
+from flow2stereo_tf.training.recovery import (
+    INPUT_ERRORS,
+    input_failure,
+    remove_unfinished_saves,
+    save_checkpoint,
+    set_aside_damaged,
 )
-from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
-from flow2stereo_tf.training.optimizer import learning_rate_at, learning_rate_tensor, make_optimizer
-from flow2stereo_tf.training.recovery import INPUT_ERRORS, input_failure, save_checkpoint, set_aside_damaged
+from flow2stereo_tf.training.run_lock import lock_run_folder
+from flow2stereo_tf.training.step import TrainStep
 from flow2stereo_tf.training.tasks import make_task
 from flow2stereo_tf.training.tasks.base import TrainTask
 
-CHECKPOINT_DIR = "checkpoints"
-CHECKPOINT_NAME = "ckpt"
 # The data stream is rebuilt from a fresh seed every DATA_BLOCK_STEPS steps; a
 # resume at step s skips s mod DATA_BLOCK_STEPS batches of the current block.
 DATA_BLOCK_STEPS = 1000
@@ -118,70 +125,6 @@ def data_stream(task: TrainTask, strategy: tf.distribute.Strategy, seed: int,
         ds = ds.take(DATA_BLOCK_STEPS).skip(offset).with_options(options)
         yield from strategy.experimental_distribute_dataset(ds)
         block, offset = block + 1, 0
-
-
-# ------------------------------------------------------------ the step
-class _Stepper:
-    """Builds (once per task phase) and runs the distributed train step."""
-
-    def __init__(self, task, model, optimizer, step_var, strategy, train_config):
-        self.task, self.model, self.optimizer = task, model, optimizer
-        self.step_var, self.strategy, self.train_config = step_var, strategy, train_config
-        self.global_batch = int(train_config.batch_size)
-        self.replica_batch = global_to_replica_batch(self.global_batch, strategy)
-        self.micro_batch = micro_batch_size(train_config.micro_batch_size, self.replica_batch)
-        self.loss_scaled = isinstance(optimizer, keras.optimizers.LossScaleOptimizer)
-        self._fns: Dict[tuple, Callable] = {}
-
-    def __call__(self, batch, phase: dict):
-        key = tuple(sorted(phase.items()))
-        if key not in self._fns:
-            self._fns[key] = self._build(dict(phase))
-        return self._fns[key](batch)
-
-    def _build(self, phase: dict) -> Callable:
-        task, model, optimizer = self.task, self.model, self.optimizer
-        variables = model.trainable_variables
-
-        def loss_and_grads(batch):
-            with tf.GradientTape() as tape:
-                per_example = task.per_example_losses(model, batch, phase, self.micro_batch)
-                # Sum over this replica's examples / GLOBAL batch: replicas then add up.
-                terms = {k: tf.reduce_sum(v) / self.global_batch for k, v in per_example.items()}
-                loss = terms["total"]
-                if self.loss_scaled:
-                    loss = optimizer.scale_loss(loss)
-            return terms, tape.gradient(loss, variables)
-
-        if self.train_config.jit_compile == "true":
-            # XLA on the replica's forward/backward; the optimizer update stays outside.
-            loss_and_grads = tf.function(loss_and_grads, jit_compile=True, autograph=False)
-
-        def replica_step(batch):
-            terms, grads = accumulate_micro_batches(loss_and_grads, batch, self.replica_batch,
-                                                    self.micro_batch)
-            pairs = [(g, v) for g, v in zip(grads, variables) if g is not None]
-            # With dynamic loss scaling an overflow is expected and skipped by the
-            # optimizer; otherwise a non-finite gradient means divergence.
-            grads_ok = tf.constant(True) if self.loss_scaled else tf.math.is_finite(
-                tf.linalg.global_norm([g for g, _ in pairs]))
-            ok = tf.logical_and(grads_ok, tf.math.is_finite(terms["total"]))
-            optimizer.apply_gradients(pairs)
-            return terms, tf.cast(tf.logical_not(ok), tf.int32)
-
-        # autograph=False: the model and losses use Python control flow only on
-        # static values, and converting every call costs seconds of tracing.
-        @tf.function(autograph=False)
-        def train_step(batch):
-            lr = learning_rate_tensor(self.step_var, self.train_config)
-            optimizer.learning_rate.assign(lr)
-            terms, bad = self.strategy.run(replica_step, args=(batch,))
-            reduce = lambda v: self.strategy.reduce(tf.distribute.ReduceOp.SUM, v, axis=None)
-            terms = {k: reduce(v) for k, v in terms.items()}
-            self.step_var.assign_add(1)
-            return terms, lr, reduce(bad)
-
-        return train_step
 
 
 # ------------------------------------------------------------ checkpoints
@@ -278,6 +221,23 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         ckpt_dir = os.path.join(tempfile.gettempdir(), f"flow2stereo_{task_type}_{task_id}", CHECKPOINT_DIR)
 
     task.check_inputs()  # a missing dataset is reported before anything is written
+    lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
+    try:
+        if chief:
+            remove_unfinished_saves(ckpt_dir, log)
+        return _train_locked(config, task, strategy, chief, out_dir, ckpt_dir, progress,
+                             batch_hook, log)
+    finally:
+        if lock is not None:
+            lock.release()
+        if not chief and os.path.isdir(ckpt_dir):
+            shutil.rmtree(os.path.dirname(ckpt_dir), ignore_errors=True)
+
+
+def _train_locked(config, task, strategy, chief, out_dir, ckpt_dir, progress, batch_hook,
+                  log) -> TrainResult:
+    tc = config.train
+    schedule = StaircaseSchedule.from_config(tc)
     with precision_policy(tc.precision):
         with strategy.scope():
             model = task.build_model()
@@ -296,13 +256,12 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
             if start > 0:
                 _check_resumed_config(config_path, config, log)
             config.to_ini(config_path)
-        stepper = _Stepper(task, model, optimizer, step_var, strategy, tc)
-        try:
-            return _loop(config, task, model, strategy, stepper, step_var, manager, start,
-                         out_dir if chief else None, progress and chief, batch_hook, log)
-        finally:
-            if not chief and os.path.isdir(ckpt_dir):
-                shutil.rmtree(os.path.dirname(ckpt_dir), ignore_errors=True)
+        run = _Run(config=config, task=task, model=model, strategy=strategy,
+                   stepper=TrainStep(task, model, optimizer, step_var, strategy, tc, schedule),
+                   step_var=step_var, manager=manager, schedule=schedule, start=start,
+                   out_dir=out_dir if chief else None, progress=progress and chief,
+                   batch_hook=batch_hook, log=log)
+        return _loop(run)
 
 
 def _resolve_auto(config: Config, log) -> Config:
@@ -316,36 +275,68 @@ def _resolve_auto(config: Config, log) -> Config:
     return config.override({"train.precision": precision, "train.jit_compile": jit})
 
 
-def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_dir,
-          progress, batch_hook, log) -> TrainResult:
-    tc = config.train
+@dataclass
+class _Run:
+    """What :func:`_loop` runs: built by :func:`train`."""
+
+    config: Config
+    task: TrainTask
+    model: keras.Model
+    strategy: tf.distribute.Strategy
+    stepper: TrainStep
+    step_var: tf.Variable
+    manager: tf.train.CheckpointManager
+    schedule: StaircaseSchedule  # the one the step applies; logged from here too
+    start: int
+    out_dir: Optional[str]  # None on a non-chief worker, which writes no files
+    progress: bool
+    batch_hook: Optional[BatchHook]
+    log: Callable[[str], None]
+
+
+def _interrupted(run: _Run, stop: StopRequests, done: int, saved_at: Optional[int]) -> TrainingInterrupted:
+    """Save the ``done`` steps (unless saved already) and say where they are."""
+    run.log(f"{stop.name} received: saving the {done} steps done (press Ctrl-C again to stop at "
+            "once without saving)")
+    kept = run.manager.latest_checkpoint
+    if done > 0 and saved_at != done:
+        kept = save_checkpoint(run.manager, done, CHECKPOINT_NAME)
+    where = (f"the {done} steps done are saved in {kept}; rerun the same command to resume"
+             if done > 0 else "no step was done, nothing to save")
+    return TrainingInterrupted(f"interrupted by {stop.name} after step {done}: {where}",
+                               stop.signal_number, done, kept if done > 0 else None)
+
+
+def _loop(run: _Run) -> TrainResult:
+    tc, task, manager, out_dir, start = run.config.train, run.task, run.manager, run.out_dir, run.start
     total = int(tc.steps)
     result = TrainResult(out_dir or "", start, start, manager.latest_checkpoint)
     if start >= total:
-        log(f"nothing to do: the run is at step {start} >= [train] steps = {total}")
+        run.log(f"nothing to do: the run is at step {start} >= [train] steps = {total}")
         return result
     metrics = MetricsFile(os.path.join(out_dir, METRICS_FILENAME) if out_dir else None, start)
     writer = (tf.summary.create_file_writer(os.path.join(out_dir, LOG_DIR)) if out_dir
               else tf.summary.create_noop_writer())
-    from tqdm import tqdm
-    bar = tqdm(total=total, initial=start, disable=not progress, unit="step",
+    bar = tqdm(total=total, initial=start, disable=not run.progress, unit="step",
                desc=f"stage {tc.stage} ({task.name})", dynamic_ncols=True)
-    stream = data_stream(task, strategy, tc.seed, tc.batch_size, start)
-    timer_start, timed_steps = None, 0
+    stream = data_stream(task, run.strategy, tc.seed, tc.batch_size, start)
+    timer_start, timed_steps, rate = None, 0, float("nan")
     saved_at = start if manager.latest_checkpoint else None
+    # Collective saves cannot be started by one worker's signal alone.
+    stop = StopRequests() if tc.strategy != "multi_worker" else contextlib.nullcontext()
     try:
-        with writer.as_default():
+        with writer.as_default(), stop:
             for s in range(start, total):
                 try:
                     batch = next(stream)
                 except (DataError, *INPUT_ERRORS) as e:  # a damaged file: keep the work, name it
                     raise input_failure(e, task, manager, s, saved_at, CHECKPOINT_NAME) from None
-                if batch_hook is not None:
-                    batch = batch_hook(s, batch)
-                terms_t, _, bad_t = stepper(batch, task.phase(s))
+                if run.batch_hook is not None:
+                    batch = run.batch_hook(s, batch)
+                terms_t, _, bad_t = run.stepper(batch, task.phase(s))
                 terms = {k: float(v) for k, v in terms_t.items()}
                 # Logged as the exact schedule value; the optimizer applied its float32 rounding.
-                lr = learning_rate_at(s, tc)
+                lr = run.schedule.at(s)
                 done = s + 1
                 if int(bad_t) or not math.isfinite(terms["total"]):
                     raise TrainingDiverged(_divergence_message(done, terms, lr, manager.latest_checkpoint))
@@ -364,8 +355,8 @@ def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_
                             write_scalar(k if k in ("lr", "steps_per_sec") else f"loss/{k}", v, done)
                     writer.flush()
                 if out_dir and tc.image_summary_every > 0 and done % tc.image_summary_every == 0:
-                    local = strategy.experimental_local_results(batch)[0]
-                    for name, image in task.summary_images(model, local).items():
+                    local = run.strategy.experimental_local_results(batch)[0]
+                    for name, image in task.summary_images(run.model, local).items():
                         write_image(f"images/{name}", image, done)
                 if tc.checkpoint_every > 0 and done % tc.checkpoint_every == 0:
                     save_checkpoint(manager, done, CHECKPOINT_NAME)
@@ -373,6 +364,8 @@ def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_
                 bar.set_postfix(loss=f"{terms['total']:.4g}", lr=f"{lr:.2g}", refresh=False)
                 bar.update(1)
                 result.final_step = done
+                if getattr(stop, "signal_number", None) and done < total:
+                    raise _interrupted(run, stop, done, saved_at)
             if saved_at != total:
                 save_checkpoint(manager, total, CHECKPOINT_NAME)
     finally:
@@ -381,5 +374,5 @@ def _loop(config, task, model, strategy, stepper, step_var, manager, start, out_
         writer.flush()
     result.last_checkpoint = manager.latest_checkpoint
     result.steps_per_sec = rate
-    assert int(step_var.numpy()) == result.final_step, "step counter out of sync"
+    assert int(run.step_var.numpy()) == result.final_step, "step counter out of sync"
     return result

@@ -1,7 +1,8 @@
 """The optimizer and the learning-rate schedule of both stages (``[train]`` section)."""
 from __future__ import annotations
 
-from typing import Optional
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 import keras
 import tensorflow as tf
@@ -49,16 +50,42 @@ def _handle(variable):
 
 
 # ------------------------------------------------------------ schedule
+@dataclass(frozen=True)
+class StaircaseSchedule:
+    """lr0 * decay_rate ** floor(step / decay_steps): TF1's exponential_decay with staircase.
+
+    One object serves the optimizer (:meth:`tensor`, float32 inside the train step) and the
+    logs (:meth:`at`, the exact value in double precision); both evaluate :meth:`_value`.
+    """
+
+    initial: float
+    decay_rate: float
+    decay_steps: int
+
+    @classmethod
+    def from_config(cls, train_config) -> "StaircaseSchedule":
+        return cls(float(train_config.learning_rate), float(train_config.decay_rate),
+                   int(train_config.decay_steps))
+
+    def _value(self, step, number: Callable, power: Callable):
+        return number(self.initial) * power(number(self.decay_rate), step // self.decay_steps)
+
+    def at(self, step: int) -> float:
+        """The learning rate of update ``step`` (0-based), as logged."""
+        return float(self._value(int(step), float, pow))
+
+    def tensor(self, step: tf.Tensor) -> tf.Tensor:
+        """The same as a float32 tensor of an integer step tensor, as the optimizer applies it."""
+        return self._value(step, lambda x: tf.constant(x, tf.float32),
+                           lambda base, k: tf.pow(base, tf.cast(k, tf.float32)))
+
+
 def learning_rate_at(step: int, train_config) -> float:
-    """Staircase decay: lr0 * decay_rate ** floor(step / decay_steps) (TF1 exponential_decay, staircase)."""
-    return float(train_config.learning_rate
-                 * train_config.decay_rate ** (int(step) // int(train_config.decay_steps)))
+    return StaircaseSchedule.from_config(train_config).at(step)
 
 
 def learning_rate_tensor(step: tf.Tensor, train_config) -> tf.Tensor:
-    k = tf.cast(step // int(train_config.decay_steps), tf.float32)
-    return tf.constant(train_config.learning_rate, tf.float32) * tf.pow(
-        tf.constant(train_config.decay_rate, tf.float32), k)
+    return StaircaseSchedule.from_config(train_config).tensor(step)
 
 
 def make_optimizer(train_config, precision: Optional[str] = None) -> keras.optimizers.Optimizer:
@@ -66,7 +93,7 @@ def make_optimizer(train_config, precision: Optional[str] = None) -> keras.optim
     :class:`FusedAdam`); loss-scaled under mixed_float16.
 
     The learning rate starts at ``learning_rate``; the training loop assigns the
-    staircase value for the current step before every update.
+    :class:`StaircaseSchedule` value of the current step before every update.
     """
     opt = FusedAdam(learning_rate=train_config.learning_rate,
                     beta_1=train_config.beta1, beta_2=train_config.beta2,

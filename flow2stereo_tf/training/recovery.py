@@ -1,5 +1,9 @@
 """What the training loop does when something outside the model fails, so no work is lost.
 
+* **An unfinished save** (a kill -9 or a second Ctrl-C while TF wrote
+  ``ckpt-<n>_temp/``, as large as the model): :func:`remove_unfinished_saves` deletes
+  those folders when a run starts; it runs only under the run folder's lock
+  (training/run_lock.py), so no live writer owns them.
 * **A damaged newest checkpoint** (a crash or a full disk while it was written):
   :func:`set_aside_damaged` renames its files to ``*.damaged`` and points the
   ``checkpoint`` state file at the newest intact one, which the run resumes from.
@@ -22,9 +26,8 @@ from typing import Callable, Optional
 import tensorflow as tf
 from tensorflow.python.checkpoint import checkpoint_management
 
-from flow2stereo_tf.data.pipeline import tf_error_text
-from flow2stereo_tf.errors import CheckpointError, DataError
-from flow2stereo_tf.networks.model_io import newest_intact_checkpoint
+from flow2stereo_tf.errors import CheckpointError, DataError, tf_error_text
+from flow2stereo_tf.storage import TEMP_SUFFIX, newest_intact_checkpoint, temp_checkpoint_folders
 
 DAMAGED_SUFFIX = ".damaged"
 # What tf.data raises for a file it cannot read: decode_png's "Invalid PNG data" and a read
@@ -32,6 +35,21 @@ DAMAGED_SUFFIX = ".damaged"
 # an exception inside a numpy_function reader such as the proxies' (Unknown).
 INPUT_ERRORS = (tf.errors.InvalidArgumentError, tf.errors.DataLossError,
                 tf.errors.NotFoundError, tf.errors.UnknownError)
+
+
+def remove_unfinished_saves(ckpt_dir: str, log: Callable[[str], None]) -> list:
+    """Delete the ``ckpt-<n>_temp/`` folders of writers that died mid-save; returns them.
+
+    Only for the holder of the run folder's lock: a live writer's folder would go too.
+    """
+    removed = temp_checkpoint_folders(ckpt_dir)
+    for folder in removed:
+        size = sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(folder)
+                   for f in files)
+        shutil.rmtree(folder)
+        log(f"removed {folder} ({size / 2**20:.1f} MiB), the unfinished save of a run that "
+            "stopped while writing it")
+    return removed
 
 
 def set_aside_damaged(ckpt_dir: str, log: Callable[[str], None]) -> Optional[str]:
@@ -93,7 +111,7 @@ def save_checkpoint(manager: tf.train.CheckpointManager, step: int, name: str) -
     try:
         return manager.save(checkpoint_number=int(step))
     except (OSError, tf.errors.OpError) as e:
-        shutil.rmtree(prefix + "_temp", ignore_errors=True)
+        shutil.rmtree(prefix + TEMP_SUFFIX, ignore_errors=True)
         if prefix not in manager.checkpoints:  # never an older, complete checkpoint of this step
             for path in glob.glob(glob.escape(prefix) + ".*"):
                 os.remove(path)
