@@ -192,7 +192,7 @@ def test_signatures_version_and_assets(exported, fresh):
     assert meta["version"] == f2s.__version__ and meta["architecture"] == "ddflow"
     # asset paths resolve inside the loaded SavedModel's assets/ folder
     assert {os.path.basename(p) for p in meta["assets"].values()} == {
-        "config.ini", "model.json", "model.weights.h5"}
+        "config.ini", "model.json", "model.weights.h5", "serving.json"}
     assert all(os.path.dirname(p) == os.path.join(sm_dir, "assets") for p in meta["assets"].values())
     saved = Config.from_ini(os.path.join(sm_dir, "assets", "config.ini"))
     assert saved.train.steps == 123 and saved.model.architecture == "ddflow"

@@ -222,6 +222,47 @@ def test_resume_skips_a_truncated_newest_checkpoint_and_matches_a_run_that_never
                                           checkpoint_value(whole.last_checkpoint, name))
 
 
+def test_the_newest_checkpoint_is_the_highest_step_whatever_the_file_times(tmp_path):
+    """A checkpoint copied or touched later (a restore from backup) is not newer than a later step."""
+    run_toy(tmp_path, toy_config(steps=6, keep_checkpoints=5))  # ckpt-2, ckpt-4, ckpt-6
+    folder = str(tmp_path / "checkpoints")
+    hour_ago = os.path.getmtime(os.path.join(folder, "ckpt-6.index")) + 3600
+    for name in os.listdir(folder):
+        if name.startswith("ckpt-2."):
+            os.utime(os.path.join(folder, name), (hour_ago, hour_ago))
+    prefix, damaged = model_io.newest_intact_checkpoint(folder)
+    assert os.path.basename(prefix) == "ckpt-6" and damaged == []
+    assert checkpoint_value(prefix, STEP) == 6
+
+
+def test_a_failed_save_of_a_step_keeps_the_complete_checkpoint_of_that_step(tmp_path, monkeypatch):
+    """A second save of step 2 (a rerun's final save) fails mid-write: the first ckpt-2 stays whole."""
+    from flow2stereo_tf.training.recovery import save_checkpoint
+    cfg = toy_config(steps=2)
+    run_toy(tmp_path, cfg)
+    folder = str(tmp_path / "checkpoints")
+    before = {n: open(os.path.join(folder, n), "rb").read() for n in os.listdir(folder)
+              if n.startswith("ckpt-2.")}
+    task = ToyTask(cfg)
+    model = task.build_model()
+    ckpt = tf.train.Checkpoint(model=model, step=tf.Variable(2, dtype=tf.int64))
+    manager = tf.train.CheckpointManager(ckpt, folder, max_to_keep=5, checkpoint_name="ckpt")
+    assert manager.latest_checkpoint.endswith("ckpt-2")
+
+    def failing_save(self, checkpoint_number=None, **kw):
+        os.makedirs(os.path.join(self.directory, "ckpt-2_temp"))
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(tf.train.CheckpointManager, "save", failing_save)
+    with pytest.raises(CheckpointError, match="Input/output error"):
+        save_checkpoint(manager, 2, "ckpt")
+    after = {n: open(os.path.join(folder, n), "rb").read() for n in os.listdir(folder)
+             if n.startswith("ckpt-2.")}
+    assert after == before and len(before) == 2  # .index and .data-00000-of-00001, unchanged
+    assert not os.path.exists(os.path.join(folder, "ckpt-2_temp"))
+    assert checkpoint_value(os.path.join(folder, "ckpt-2"), STEP) == 2
+
+
 def test_load_model_falls_back_to_the_newest_intact_checkpoint_with_a_warning(tmp_path):
     model = model_io.build_model(Config())
     model([tf.zeros([1, 64, 128, 3]), tf.zeros([1, 64, 128, 3])])
@@ -278,6 +319,8 @@ def test_disk_full_while_saving_removes_the_partial_checkpoint_and_keeps_the_pre
     ("train.batch_size", "-1", "[1, inf)"), ("train.batch_size", "0", "[1, inf)"),
     ("train.steps", "-1", "[0, inf)"), ("train.decay_steps", "0", "[1, inf)"),
     ("train.beta1", "1", "[0, 1)"), ("data.flip_horizontal", "1.5", "[0, 1]"),
+    ("train.beta2", "1", "[0, 1)"), ("train.beta2", "-0.001", "[0, 1)"),
+    ("loss.occ_alpha1", "-0.01", "[0, inf)"), ("loss.occ_alpha2", "-0.5", "[0, inf)"),
     ("loss.weight_triangle", "-0.1", "[0, inf)"), ("loss.weight_photometric", "nan", "[0, inf)"),
     ("self_supervision.noise_probability", "-0.5", "[0, 1]"), ("train.seed", "-1", "[0, "),
     ("self_supervision.scale_min", "0", "(0, 1]"), ("eval.height", "-64", "[0, inf)"),

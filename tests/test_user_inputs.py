@@ -255,3 +255,29 @@ def test_an_exported_saved_model_folder_is_accepted_as_checkpoint(tmp_path):
     _fake_saved_model(bare, model, with_weights=False)
     with pytest.raises(CheckpointError, match="--no-keras-weights"):
         load_model(bare)
+
+
+# ------------------------------------------------------------------ config files
+@pytest.mark.parametrize("text, expected", [
+    ("[train]\nbatch_size = one\n", "[train] batch_size = 'one' is not a valid int"),
+    ("steps = 3\n[train]\n", "line 1: 'steps = 3' comes before any [section] header"),
+    ("[train]\nsteps = 3\njust words\n", "not a key = value line: line 3: 'just words'"),
+    ("[train]\nsteps = 3\nsteps = 4\n", "line 3: option 'steps' in section 'train' already exists"),
+])
+def test_a_bad_config_file_gives_one_line_naming_the_file(tmp_path, capsys, text, expected):
+    ini = tmp_path / "mine.ini"
+    ini.write_text(text)
+    assert main(["train", "--config", str(ini), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [err], err
+    assert str(ini) in err and expected in err, err
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_saved_config_names_the_module_that_documents_its_keys(tmp_path):
+    path = tmp_path / "config.ini"
+    Config().to_ini(str(path))
+    header = path.read_text().splitlines()[0]
+    documented = header.split("documented in ")[1].rstrip(")")
+    assert os.path.isfile(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                       documented)), header

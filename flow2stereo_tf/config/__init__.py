@@ -21,6 +21,7 @@ import dataclasses
 import io
 import math
 import os
+import re
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Mapping, Tuple
 
@@ -114,7 +115,21 @@ def _check_value(section: str, key: str, typ: type, value: Any, source: str) -> 
                               f"{'an integer' if typ is int else 'a finite number'} in {rng}")
 
 
-def _parse_value(section: str, key: str, typ: type, text: str) -> Any:
+def _parse_error(error: configparser.Error, source: str) -> str:
+    """configparser's message (several lines, with the line's repr) as one line."""
+    if isinstance(error, configparser.MissingSectionHeaderError):
+        return (f"{source}, line {error.lineno}: {error.line.strip()!r} comes before any "
+                "[section] header")
+    if isinstance(error, configparser.ParsingError):
+        bad = "; ".join(f"line {n}: {line.replace(chr(92) + 'n', '').strip()}"  # line: a repr
+                        for n, line in error.errors[:3])
+        more = f" (and {len(error.errors) - 3} more)" if len(error.errors) > 3 else ""
+        return f"{source}: not a key = value line: {bad}{more}"
+    text = " ".join(str(error).split())  # e.g. DuplicateOptionError: "While reading from ..."
+    return f"{source}, " + re.sub(r"^While reading from .*? \[line (\d+)\]: ", r"line \1: ", text)
+
+
+def _parse_value(section: str, key: str, typ: type, text: str, source: str) -> Any:
     text = text.strip()
     try:
         if typ is bool:
@@ -131,7 +146,7 @@ def _parse_value(section: str, key: str, typ: type, text: str) -> Any:
         return text
     except ValueError:
         raise ConfigError(
-            f"[{section}] {key} = {text!r} is not a valid {typ.__name__}") from None
+            f"{source}: [{section}] {key} = {text!r} is not a valid {typ.__name__}") from None
 
 
 def _field_types(cls) -> Dict[str, type]:
@@ -170,7 +185,7 @@ class Config:
         try:
             parser.read_string(text, source=source)
         except configparser.Error as e:
-            raise ConfigError(f"cannot parse config {source}: {e}") from None
+            raise ConfigError(f"cannot parse config {_parse_error(e, source)}") from None
         values: Dict[str, Any] = {}
         for section in parser.sections():
             if section not in _SECTIONS:
@@ -187,7 +202,7 @@ class Config:
             section = getattr(self, name)
             parser[name] = {k: _format(v) for k, v in dataclasses.asdict(section).items()}
         buf = io.StringIO()
-        buf.write("# flow2stereo-tf config (all keys; see flow2stereo_tf/config.py)\n")
+        buf.write("# flow2stereo-tf config (all keys; each is documented in flow2stereo_tf/config/sections.py)\n")
         parser.write(buf)
         return buf.getvalue()
 
@@ -219,7 +234,7 @@ class Config:
             if (section, key) in _TRISTATE:
                 value = _tristate(value)
             if isinstance(value, str):
-                value = _parse_value(section, key, typ, value)
+                value = _parse_value(section, key, typ, value, source)
             elif typ is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
             setattr(getattr(new, section), key, value)
