@@ -4,7 +4,9 @@ The conversion tests need the optional extra (``pip install -e .[onnx]``) and
 are skipped with that reason without it; the graph checks on the TF side and
 the missing-extra message run everywhere.
 """
+import contextlib
 import importlib.util
+import io
 import sys
 
 import numpy as np
@@ -21,6 +23,7 @@ from flow2stereo_tf.serving.onnx_export import (
     onnx_function,
     require_tf2onnx,
     tf_op_types,
+    unchecked_inputs,
 )
 from flow2stereo_tf.serving.saved_model import ExportError, with_implementations
 
@@ -98,10 +101,16 @@ def onnx_export(tmp_path_factory):
     config = Config().override({"model.correlation": "extract_patches"})
     model_dir = save_model(f2s.PWCFlow(correlation="extract_patches"), config, str(root / "model"))
     path = str(root / "flow2stereo.onnx")
-    assert cli.main(["export", "--checkpoint", model_dir, "--out", path, "--format", "onnx"]) == 0
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(["export", "--checkpoint", model_dir, "--out", path, "--format", "onnx"]) == 0
     model = load_model(model_dir)
     assert model.correlation_implementation == "extract_patches"  # the export swapped it itself
+    _EXPORT_STDOUT.append(printed.getvalue())
     return model, path
+
+
+_EXPORT_STDOUT = []  # what the module fixture's export printed
 
 
 @pytest.fixture(scope="module")
@@ -165,6 +174,30 @@ def test_onnxruntime_rejects_wrong_inputs_clearly(session, shape, dtype, expecte
     with pytest.raises(Exception, match=expected) as info:
         session.run(["flow"], {"image1": a, "image2": a})
     assert "INVALID_ARGUMENT" in str(info.value)
+
+
+def test_what_onnx_does_not_check_is_listed_per_input_dtype():
+    floats, uint8 = unchecked_inputs("float32"), unchecked_inputs("uint8")
+    assert any("different sizes" in n for n in floats) and any("different sizes" in n for n in uint8)
+    assert any("[0, 1]" in n and "0..255" in n for n in floats)
+    assert not any("[0, 1]" in n for n in uint8)  # uint8 cannot be out of range
+
+
+@needs_extra
+def test_export_prints_what_the_onnx_model_accepts_unchecked_and_it_does(onnx_export, session):
+    printed = _EXPORT_STDOUT[0].splitlines()
+    notes = [ln[len("not checked "):] for ln in printed if ln.startswith("not checked ")]
+    assert notes == unchecked_inputs("float32"), printed
+    # ... and what the notes say is so: both inputs are accepted and give a flow.
+    rng = np.random.default_rng(0)
+    a = rng.random((1, 50, 90, 3), dtype=np.float32)
+    b = rng.random((1, 70, 110, 3), dtype=np.float32)
+    flow = session.run(["flow"], {"image1": a, "image2": b})[0]
+    assert flow.shape == (1, 50, 90, 2) and np.all(np.isfinite(flow))
+    flow = session.run(["flow"], {"image1": a * 255, "image2": a * 255})[0]
+    assert flow.shape == (1, 50, 90, 2)
+    meta = {p.key: p.value for p in __import__("onnx").load(onnx_export[1]).metadata_props}
+    assert meta["unchecked_inputs"] == " | ".join(unchecked_inputs("float32"))
 
 
 @needs_extra

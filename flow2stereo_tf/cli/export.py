@@ -52,10 +52,15 @@ def _size(args):
 
 
 def _run_onnx(model, config, args, size) -> str:
-    from flow2stereo_tf.serving.onnx_export import DEFAULT_OPSET, export_onnx
-    return export_onnx(model, args.out, opset=args.opset or DEFAULT_OPSET, config=config,
+    from flow2stereo_tf.serving.onnx_export import DEFAULT_OPSET, export_onnx, unchecked_inputs
+    path = export_onnx(model, args.out, opset=args.opset or DEFAULT_OPSET, config=config,
                        input_dtype=args.onnx_input_dtype, size=size,
                        resize_method=args.resize_method)
+    print(f"onnx        {path}")
+    # The SavedModel refuses these inputs; the ONNX graph cannot (its Assert ops are dropped).
+    for note in unchecked_inputs(args.onnx_input_dtype):
+        print(f"not checked {note}")
+    return path
 
 
 def run(args) -> int:
@@ -78,8 +83,7 @@ def run(args) -> int:
                        precision="float32" if args.format == "onnx" else args.precision)
     config = config_near(model_folder(args.checkpoint))  # a SavedModel's is in its assets/
     if args.format == "onnx":
-        path = _run_onnx(model, config, args, size)
-        print(f"onnx        {path}")
+        _run_onnx(model, config, args, size)
         return 0
     out = export_saved_model(model, args.out, config=config, size=size,
                              resize_method=args.resize_method,

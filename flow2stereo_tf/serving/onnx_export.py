@@ -45,6 +45,23 @@ FORBIDDEN_TF_OPS = ("ExtractImagePatches",)
 INSTALL_HINT = "pip install -e .[onnx]  (installs tf2onnx and onnxruntime)"
 
 
+def unchecked_inputs(input_dtype: str = "float32") -> list:
+    """What the ONNX model accepts although the SavedModel refuses it, one line each.
+
+    tf2onnx drops Assert ops, so the SavedModel's runtime checks (serving/saved_model.
+    prepare_inputs) are not in the ONNX graph; onnxruntime itself checks only the declared
+    dtype, rank and channel count.  Printed by ``flow2stereo export --format onnx`` and
+    stored in the model's metadata ("unchecked_inputs").
+    """
+    notes = ["image1 and image2 of different sizes are not refused: image2 is resized to "
+             "image1's inference size and the flow comes back at image1's size, silently wrong"]
+    if input_dtype == "float32":
+        notes.append("float images outside [0, 1] (e.g. 0..255 floats) are not refused and give a "
+                     "meaningless flow: divide by 255 first, or export with --onnx-input-dtype uint8")
+    notes.append("an empty batch or a 0-pixel image fails inside onnxruntime, not with a clear message")
+    return notes
+
+
 def require_tf2onnx():
     """Import tf2onnx and onnx, or explain how to get them."""
     try:
@@ -149,7 +166,8 @@ def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[C
     _add_metadata(model_proto, config, {
         "input_dtype": input_dtype, "resize_method": resize_method,
         "inference_size": "x".join(map(str, size)) if size else "round up to a multiple of 64",
-        "disparity": "max(-u, 0) of the left->right flow"})
+        "disparity": "max(-u, 0) of the left->right flow",
+        "unchecked_inputs": " | ".join(unchecked_inputs(input_dtype))})
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     onnx.save(model_proto, path)
     return path
