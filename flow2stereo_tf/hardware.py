@@ -24,7 +24,7 @@ Dilated convs (the context network) run natively where this TF build can differe
 Where ``auto`` applies: training (``[train] precision`` / ``jit_compile``), ``flow2stereo predict``
 (``--precision auto``, the default) and ``load_model(path, precision="auto")``.  ``flow2stereo
 export`` bakes float32 into a SavedModel unless told otherwise (``--precision``), since the
-server may be another machine; its ``assets/model.json`` lists the recommended precision per
+server may be another machine; its ``assets/serving.json`` lists the recommended precision per
 kind of server.
 
 XLA compiles for 17-30 s more than the plain graph, which short runs and tests never win back.

@@ -69,7 +69,7 @@ def checkpoint_number(prefix: str) -> Optional[int]:
     """The step of a CheckpointManager prefix or file name: ``.../ckpt-12`` (or ``ckpt-12.index``,
     ``ckpt-12_temp``) -> 12; None for a name without ``-<digits>``."""
     name = os.path.basename(os.path.normpath(str(prefix)))
-    m = re.match(r"^(.*)-(\d+)(?:\.index|\.data-\d+-of-\d+|" + TEMP_SUFFIX + r")?$", name)
+    m = re.match(r"^(.+?)-(\d+)(?:\.index|\.data-\d+-of-\d+|" + TEMP_SUFFIX + r")?$", name)
     return int(m.group(2)) if m else None
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from flow2stereo_tf.errors import Flow2StereoError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True,
@@ -32,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="float32",
                         help="compute precision baked into the export (default float32, right for "
                              "any server; mixed_bfloat16 for CPUs with AMX; auto = this machine's "
-                             "fastest: see model.json's recommended_precision)")
+                             "fastest: see assets/serving.json's recommended_precision)")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default="bilinear",
                         help="resize to and from the inference size (default bilinear, as predict)")
     parser.add_argument("--no-keras-weights", action="store_true",
@@ -44,7 +46,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _size(args):
-    from flow2stereo_tf.errors import Flow2StereoError
     from flow2stereo_tf.serving.predict import check_inference_size
     if bool(args.height) != bool(args.width):
         raise Flow2StereoError("give both --height and --width, or neither")
@@ -64,9 +65,10 @@ def _run_onnx(model, config, args, size) -> str:
 
 
 def run(args) -> int:
-    from flow2stereo_tf.errors import Flow2StereoError
-    from flow2stereo_tf.networks.model_io import config_near, load_model, model_folder
+    # TensorFlow loads here, not for ``flow2stereo --help``.
+    from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.serving.saved_model import export_saved_model
+    from flow2stereo_tf.storage import config_near, model_folder
 
     size = _size(args)
     if args.format == "onnx":

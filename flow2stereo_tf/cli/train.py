@@ -19,6 +19,7 @@ import os
 import sys
 from typing import Dict, List, Optional
 
+from flow2stereo_tf.cli.paths import check_out_dir
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError, TrainingInterrupted
 
@@ -71,9 +72,8 @@ def default_out_dir(config_path: Optional[str]) -> str:
 def run(args: argparse.Namespace) -> int:
     config = resolve_config(args.config, args.out, args.overrides, args.steps)
     out_dir = args.out or default_out_dir(args.config)
-    from flow2stereo_tf.cli.paths import check_out_dir
     check_out_dir(out_dir)
-    from flow2stereo_tf.training.loop import train
+    from flow2stereo_tf.training.loop import train  # TensorFlow loads here, not for --help
 
     try:
         result = train(config, out_dir, progress=not args.no_progress)
