@@ -1,22 +1,40 @@
-"""``[train] micro_batch_size``: a batch split into passes trains exactly like the whole batch.
+"""``[train] micro_batch_size``: a batch split into passes gives the whole batch's loss and gradients.
 
-Reference: the same step with the whole batch in one pass (``micro_batch_size = 0``).  Adam
-with epsilon = 1 makes the first update linear in the gradient, so equal gradients show
-as equal weights (with the default 1e-8 the update is ~lr * sign(g)).
+Reference: the same batch, model and weights in one pass (``micro_batch_size = 0``), both through
+the training step's own gradient function (``TrainStep.gradients_fn``: all of a step but the
+optimizer update, so the loss, the division by the global batch and the accumulation are the
+loop's).
+
+Why gradients and not weights after a step: Adam's first update is about lr * sign(g), so a
+near-zero gradient's rounding becomes a weight difference of the order of lr, and rounding
+differs between summation orders (one pass of 4 vs 4 passes of 1) and between CPU kinds
+(oneDNN blocks its sums differently for AVX2 and AVX-512).
+
+The bound is float32 rounding (eps = 2^-23), in units of the largest gradient magnitude G of
+the step: a gradient element is a float32 sum over the batch's pixels (B H W = 2^15 at the
+finest level of the student's batch here) of products that were themselves rounded through
+~30 layers of backward pass.  Summed in another order, such a sum moves by about sqrt(n) eps
+(2^7.5 eps) of the magnitudes it adds, times the growth of rounding along the backward chain;
+2^11 eps G (2.4e-4 G) bounds that.  Measured on an AMX Xeon: 137 eps G for the teacher and 287 eps G
+for the student; with ``ONEDNN_MAX_CPU_ISA=AVX2`` (AVX2 kernels, as on an AVX2-only EPYC) 108 and
+240 eps G.  A pass left out or counted twice moves the sum by a whole example's share, tens
+of percent of G.
 """
+import keras
 import numpy as np
 import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError
-from flow2stereo_tf.networks.model_io import load_model
-from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
+from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
+from flow2stereo_tf.training.step import TrainStep
 
-STEP = {"train.steps": 1, "train.learning_rate": 0.1, "train.epsilon": 1.0, "train.seed": 5,
-        "train.deterministic": True, "train.checkpoint_every": 1, "train.log_every": 1,
-        "train.image_summary_every": 0, "train.precision": "float32", "train.jit_compile": "false"}
+STEP = {"train.seed": 5, "train.precision": "float32", "train.jit_compile": "false"}
+EPS32 = float(np.finfo(np.float32).eps)
+GRADIENT_BOUND = 2 ** 11 * EPS32  # of the step's largest |gradient|
+LOSS_RTOL = 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -28,28 +46,45 @@ def world(tmp_path_factory):
     return str(root)
 
 
-def weights_and_loss(config, out_dir, task=None):
-    result = train(config, str(out_dir), task=task, progress=False, log=lambda m: None)
-    return load_model(result.out_dir).get_weights(), result.metrics[0]
+def whole_and_split(task_class, config, micro):
+    """(terms, gradients) of one batch in one pass and in passes of ``micro``, same weights."""
+    keras.utils.set_random_seed(config.train.seed)
+    task = task_class(config)
+    task.check_inputs()
+    model = task.build_model()
+    batch = next(iter(task.dataset(config.train.seed, config.train.batch_size)))
+    phase = task.phase(0)
+    out = []
+    for tc in (config.train, config.override({"train.micro_batch_size": micro}).train):
+        step = TrainStep(task, model, make_optimizer(tc), tf.Variable(0, dtype=tf.int64),
+                         tf.distribute.get_strategy(), tc, StaircaseSchedule.from_config(tc))
+        terms, grads = tf.function(step.gradients_fn(phase), autograph=False)(batch)
+        out.append(({k: float(v) for k, v in terms.items()},
+                    [None if g is None else tf.convert_to_tensor(g).numpy() for g in grads]))
+    return out
 
 
-def assert_same_step(a, b, terms):
-    (wa, ma), (wb, mb) = a, b
-    assert len(wa) == len(wb) == 98
+def assert_same_step(whole, split, terms):
+    (tw, gw), (ts, gs) = whole, split
     for term in terms:
-        assert abs(ma[term] - mb[term]) <= 1e-5 * abs(ma[term]) + 1e-7, (term, ma[term], mb[term])
-    diff = max(float(np.abs(x - y).max()) for x, y in zip(wa, wb))
-    assert diff < 1e-6, diff
+        assert abs(tw[term] - ts[term]) <= LOSS_RTOL * abs(tw[term]) + 1e-7, (term, tw[term], ts[term])
+    assert len(gw) == len(gs) == 98
+    assert all(g is not None for g in gw)
+    scale = max(float(np.abs(a).max()) for a in gw)
+    worst = max(float(np.abs(a - b).max()) for a, b in zip(gw, gs)) / scale
+    assert worst <= GRADIENT_BOUND, (f"gradients differ by {worst / EPS32:.0f} eps of their largest "
+                                     f"magnitude (bound {GRADIENT_BOUND / EPS32:.0f} eps)")
+    assert any(float(np.abs(a).max()) > 0 for a in gw)
 
 
-def test_teacher_batch_in_two_passes_equals_one_pass(world, tmp_path):
+def test_teacher_batch_in_two_passes_equals_one_pass(world):
     """Stage 1 with masks and L_q + L_t (the terms that couple the 12 pairs of an example)."""
+    from flow2stereo_tf.training.tasks.teacher import TeacherTask
     base = Config().override({"data.root": world, "data.splits": "training", "data.crop_height": 64,
                               "data.crop_width": 128, "train.batch_size": 2, **STEP})
-    whole = weights_and_loss(base, tmp_path / "whole")
-    split = weights_and_loss(base.override({"train.micro_batch_size": 1}), tmp_path / "split")
-    assert_same_step(whole, split, ("loss", "photometric", "quadrilateral", "triangle"))
-    assert whole[1]["quadrilateral"] > 0 and whole[1]["triangle"] > 0
+    whole, split = whole_and_split(TeacherTask, base, 1)
+    assert_same_step(whole, split, ("total", "photometric", "quadrilateral", "triangle"))
+    assert whole[0]["quadrilateral"] > 0 and whole[0]["triangle"] > 0
 
 
 def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path):
@@ -72,10 +107,8 @@ def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path):
         "self_supervision.noise_probability": 1.0, "self_supervision.scale_probability": 1.0,
         "self_supervision.scale_min": 0.7, "self_supervision.scale_max": 0.9,
         "train.batch_size": 4, **STEP})
-    whole = weights_and_loss(base, tmp_path / "whole", StudentTask(base))
-    split_cfg = base.override({"train.micro_batch_size": 1})
-    split = weights_and_loss(split_cfg, tmp_path / "split", StudentTask(split_cfg))
-    assert_same_step(whole, split, ("loss", "self_supervision", "quadrilateral", "triangle"))
+    whole, split = whole_and_split(StudentTask, base, 1)
+    assert_same_step(whole, split, ("total", "self_supervision", "quadrilateral", "triangle"))
 
 
 def test_accumulation_sums_every_pass():

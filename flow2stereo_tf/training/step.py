@@ -36,7 +36,9 @@ class TrainStep:
             self._fns[key] = self._build(dict(phase))
         return self._fns[key](batch)
 
-    def _build(self, phase: dict) -> Callable:
+    def gradients_fn(self, phase: dict) -> Callable:
+        """``batch -> (terms, gradients)`` of one replica's batch, summed over its micro-batches:
+        the step without its update (the loss terms are already divided by the global batch)."""
         task, model, optimizer = self.task, self.model, self.optimizer
         variables = model.trainable_variables
 
@@ -53,10 +55,15 @@ class TrainStep:
         if self.train_config.jit_compile == "true":
             # XLA on the replica's forward/backward; the optimizer update stays outside.
             loss_and_grads = tf.function(loss_and_grads, jit_compile=True, autograph=False)
+        return lambda batch: accumulate_micro_batches(loss_and_grads, batch, self.replica_batch,
+                                                      self.micro_batch)
+
+    def _build(self, phase: dict) -> Callable:
+        optimizer, variables = self.optimizer, self.model.trainable_variables
+        terms_and_gradients = self.gradients_fn(phase)
 
         def replica_step(batch):
-            terms, grads = accumulate_micro_batches(loss_and_grads, batch, self.replica_batch,
-                                                    self.micro_batch)
+            terms, grads = terms_and_gradients(batch)
             pairs = [(g, v) for g, v in zip(grads, variables) if g is not None]
             # With dynamic loss scaling an overflow is expected and skipped by the
             # optimizer; otherwise a non-finite gradient means divergence.
