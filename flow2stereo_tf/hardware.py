@@ -15,7 +15,7 @@ Dilated convs (the context network) run natively where this TF build can differe
 Where ``auto`` applies: training (``[train] precision`` / ``jit_compile``), ``flow2stereo predict``
 (``--precision auto``, the default) and ``load_model(path, precision="auto")``.  ``flow2stereo
 export`` bakes float32 into a SavedModel unless told otherwise (``--precision``), since the
-server may be another machine; its ``assets/model.json`` lists the recommended precision per
+server may be another machine; its ``assets/serving.json`` lists the recommended precision per
 kind of server.
 
 XLA compiles for longer than short runs and tests ever win back.

@@ -25,6 +25,7 @@ PUBLIC_API = ("PWCFlow", "SelFlowNet", "load_tf1_checkpoint", "load_model", "pre
 LAYERS = (
     {"errors"},
     {"config", "views", "hardware", "visualize"},
+    {"storage"},
     {"ops"},
     {"networks", "losses"},
     {"data"},
@@ -43,10 +44,7 @@ CYCLE_NOTE = "import cycle"
 # {module: number of such imports}.  Each entry is a violation left to fix, listed here so
 # that the suite names it; the tests below fail for any other one, and for an entry whose
 # imports are gone (then delete it).
-PENDING_LOCAL_IMPORTS = {
-    "flow2stereo_tf.networks.model_io": 5,
-    "flow2stereo_tf.serving.saved_model": 2,
-}
+PENDING_LOCAL_IMPORTS: dict = {}
 # Package modules that still import a lazy name through the package root, e.g.
 # ``from flow2stereo_tf import load_model`` (left to fix, as above).
 PENDING_ROOT_REACHES: dict = {}

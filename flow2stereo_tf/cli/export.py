@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from flow2stereo_tf.errors import Flow2StereoError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True,
@@ -32,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="float32",
                         help="compute precision baked into the export (default float32, right for "
                              "any server; mixed_bfloat16 for CPUs with AMX; auto = this machine's "
-                             "fastest: see model.json's recommended_precision)")
+                             "fastest: see assets/serving.json's recommended_precision)")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default="bilinear",
                         help="resize to and from the inference size (default bilinear, as predict)")
     parser.add_argument("--no-keras-weights", action="store_true",
@@ -44,7 +46,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _size(args):
-    from flow2stereo_tf.errors import Flow2StereoError
     from flow2stereo_tf.serving.predict import check_inference_size
     if bool(args.height) != bool(args.width):
         raise Flow2StereoError("give both --height and --width, or neither")
@@ -52,16 +53,22 @@ def _size(args):
 
 
 def _run_onnx(model, config, args, size) -> str:
-    from flow2stereo_tf.serving.onnx_export import DEFAULT_OPSET, export_onnx
-    return export_onnx(model, args.out, opset=args.opset or DEFAULT_OPSET, config=config,
+    from flow2stereo_tf.serving.onnx_export import DEFAULT_OPSET, export_onnx, unchecked_inputs
+    path = export_onnx(model, args.out, opset=args.opset or DEFAULT_OPSET, config=config,
                        input_dtype=args.onnx_input_dtype, size=size,
                        resize_method=args.resize_method)
+    print(f"onnx        {path}")
+    # The SavedModel refuses these inputs; the ONNX graph cannot (its Assert ops are dropped).
+    for note in unchecked_inputs(args.onnx_input_dtype):
+        print(f"not checked {note}")
+    return path
 
 
 def run(args) -> int:
-    from flow2stereo_tf.errors import Flow2StereoError
-    from flow2stereo_tf.networks.model_io import config_near, load_model, model_folder
+    # TensorFlow loads here, not for ``flow2stereo --help``.
+    from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.serving.saved_model import export_saved_model
+    from flow2stereo_tf.storage import config_near, model_folder
 
     size = _size(args)
     if args.format == "onnx":
@@ -78,8 +85,7 @@ def run(args) -> int:
                        precision="float32" if args.format == "onnx" else args.precision)
     config = config_near(model_folder(args.checkpoint))  # a SavedModel's is in its assets/
     if args.format == "onnx":
-        path = _run_onnx(model, config, args, size)
-        print(f"onnx        {path}")
+        _run_onnx(model, config, args, size)
         return 0
     out = export_saved_model(model, args.out, config=config, size=size,
                              resize_method=args.resize_method,
