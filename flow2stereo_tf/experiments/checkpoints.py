@@ -1,7 +1,7 @@
 """Checkpoints of the experiments' run folders: their steps, their configs, loading old ones.
 
-The run-folder layout belongs to the model I/O (``networks.model_io``); the names used here
-that it does not export yet are marked ``# storage:``.
+The run-folder layout (folder and file names, checkpoint numbers) belongs to
+``flow2stereo_tf.storage``; this module only reads it.
 """
 from __future__ import annotations
 
@@ -9,34 +9,30 @@ import configparser
 import glob
 import io
 import os
-import re
 from typing import Dict, List, Optional, Tuple
 
+from flow2stereo_tf import storage
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.networks import model_io
 
-CHECKPOINTS_FOLDER = "checkpoints"  # storage: a run folder's checkpoint folder (training loop)
-_STEP = re.compile(r"ckpt-(\d+)$")  # storage: CheckpointManager's "ckpt-<step>" prefixes
-
 
 def prefix_step(prefix: Optional[str]) -> Optional[int]:
     """The training step of a checkpoint prefix ``.../ckpt-N`` (None for another name)."""
-    m = _STEP.search(prefix or "")
-    return int(m.group(1)) if m else None
+    return storage.checkpoint_number(prefix) if prefix else None
 
 
 def checkpoint_steps(run: str) -> List[int]:
     """The steps of every checkpoint saved in the run folder ``run``, ascending (none: [])."""
-    folder = os.path.join(run, CHECKPOINTS_FOLDER)
+    folder = storage.checkpoint_dir(run)
     if not os.path.isdir(folder):
         return []
-    return sorted(s for s in map(prefix_step, model_io.checkpoint_prefixes(folder)) if s is not None)
+    return sorted(s for s in map(prefix_step, storage.checkpoint_prefixes(folder)) if s is not None)
 
 
 def checkpoint_prefix(run: str, step: int) -> str:
     """The prefix of ``run``'s checkpoint of ``step`` (as :func:`checkpoint_steps` lists it)."""
-    return os.path.join(run, CHECKPOINTS_FOLDER, f"ckpt-{step}")  # storage:
+    return storage.checkpoint_prefix(storage.checkpoint_dir(run), step)
 
 
 def _known_keys() -> Dict[str, set]:
@@ -83,10 +79,10 @@ def load_teacher(path: str, cfg: Config, dropped: List[str], scratch: str):
     by the filtered one in a scratch run folder that links the checkpoint's files."""
     if not dropped:
         return model_io.load_model(path)
-    prefix = path if os.path.isfile(path + ".index") else model_io.find_checkpoint_prefix(path)
+    prefix = path if os.path.isfile(path + ".index") else storage.find_checkpoint_prefix(path)
     if prefix is None:
         return model_io.load_model(path)  # a model folder: load_model says what is wrong
-    folder = os.path.join(scratch, CHECKPOINTS_FOLDER)  # storage:
+    folder = storage.checkpoint_dir(scratch)
     os.makedirs(folder)
     for name in glob.glob(prefix + ".*"):
         os.symlink(os.path.abspath(name), os.path.join(folder, os.path.basename(name)))
@@ -98,7 +94,7 @@ def checkpoint_step(path: str) -> Optional[int]:
     """The training step of the checkpoint load_model picks in ``path`` (None for a model folder)."""
     prefix = path
     if os.path.isdir(path):
-        if os.path.isfile(os.path.join(path, model_io.WEIGHTS_FILENAME)):  # storage:
+        if os.path.isfile(os.path.join(path, storage.WEIGHTS_FILENAME)):
             return None
-        prefix = model_io.find_checkpoint_prefix(path)
+        prefix = storage.find_checkpoint_prefix(path)
     return prefix_step(prefix)

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from flow2stereo_tf import storage
 from flow2stereo_tf.training.distribute import tf_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -117,7 +118,7 @@ def metrics(out: str) -> list:
 
 def checkpoint(out: str, step: int) -> dict:
     import tensorflow as tf
-    reader = tf.train.load_checkpoint(os.path.join(out, "checkpoints", f"ckpt-{step}"))
+    reader = tf.train.load_checkpoint(storage.checkpoint_prefix(storage.checkpoint_dir(out), step))
     return {k: reader.get_tensor(k) for k in reader.get_variable_to_shape_map()
             if k.startswith("optimizer/_trainable_variables/")}  # the model's weights
 
@@ -135,7 +136,7 @@ def interrupt(world, out, args, sig, tag) -> dict:
     """The pair with worker 1 sent ``sig`` once the chief has saved ckpt-2: how the chief stops."""
     t0 = time.time()
     procs = start(world, out, args, 2, tag)
-    marker = os.path.join(out, "checkpoints", "ckpt-2.index")
+    marker = storage.checkpoint_prefix(storage.checkpoint_dir(out), 2) + ".index"
     while not os.path.exists(marker) and time.time() < t0 + args.process_timeout_s:
         if any(p.poll() is not None for p in procs):
             break
