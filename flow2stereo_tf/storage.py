@@ -46,6 +46,7 @@ CHECKPOINT_NAME = "ckpt"  # CheckpointManager's prefix: ckpt-<step>
 LOG_DIR = "logs"
 METRICS_FILENAME = "metrics.jsonl"
 LOCK_FILENAME = "train.lock"
+COMPUTE_FILENAME = "compute.json"  # what precision / XLA "auto" resolved to, and why
 WEIGHTS_FILENAME = "model.weights.h5"
 META_FILENAME = "model.json"
 MODEL_FOLDER_FORMAT = "flow2stereo-tf model folder"

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
+from flow2stereo_tf import hardware
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError, TrainingDiverged
 from flow2stereo_tf.training import loop as train_mod
@@ -146,6 +147,12 @@ def test_run_folder_layout_metrics_config_and_checkpoints(tmp_path):
     # the run folder records what ran: "auto" settings resolved for this machine
     assert saved.train.precision == "float32" and saved.train.jit_compile in ("true", "false")
     assert saved.override({"train.jit_compile": cfg.train.jit_compile}) == cfg
+    # ... and compute.json what it was asked, what it became and why (the machine's table row)
+    compute = json.load(open(tmp_path / "compute.json"))
+    assert compute["precision"] == {"asked": cfg.train.precision, "resolved": "float32"}
+    assert compute["jit_compile"]["resolved"] == saved.train.jit_compile
+    assert compute["why"] == hardware.explain("training")
+    assert f"on this {hardware.machine_kind()} machine" in compute["why"]
     # Logged steps: the first, every log_every, the last.
     rows = read_metrics(tmp_path)
     assert [r["step"] for r in rows] == [1, 2, 4, 5]

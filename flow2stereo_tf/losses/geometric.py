@@ -29,7 +29,7 @@ def require_pairs(mapping: Mapping[Pair, tf.Tensor], pairs: Iterable[Pair], what
 def _corner_fields(flows: Flows, masks: Masks, corner: Tuple[int, int, int, int]):
     """Maps, sampled maps and masks that the constraints of one square corner need.
 
-    For corner (a, b, c, d) (``geometry.square_corner``; (1, 2, 3, 4) is the paper's
+    For corner (a, b, c, d) (``views.square_corner``; (1, 2, 3, 4) is the paper's
     labelling): w_ab, w_ac, w_ad at p; w_bd sampled at p + w_ab (= w_2->4(p_t^r)) and
     w_cd sampled at p + w_ac (= w_3->4(p_t+1^l)) with ``ops.warp``; the masks
     M_ab, M_ac, M_ad with the gradient stopped.
@@ -97,7 +97,7 @@ def geometric_terms(flows: Flows, masks: Masks, quadrilateral: bool = True,
 
     Returns:
       ``{"quadrilateral": {reference a: term}, "triangle": {((a, d), via): term}}``
-      with a in 1..4 (corner (a, b, c, d) of ``geometry.SQUARE_CORNERS``) and
+      with a in 1..4 (corner (a, b, c, d) of ``views.square_corner``) and
       via = b (stereo first) or c (flow first).  A disabled family is an empty dict.
     """
     quad: Dict[tuple, tf.Tensor] = {}

@@ -93,7 +93,7 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
     2 sum(M) + 1e-6 per pair; the paper writes sum(M)).
 
     Args:
-      images: the 4 views (dict / list / [B,4,H,W,3], see ``geometry.as_views``); a
+      images: the 4 views (dict / list / [B,4,H,W,3], see ``views.as_views``); a
         dict may hold only the views that ``flows`` uses (e.g. {1: I1, 2: I2}).
       flows: ``{(i, j): w_i->j [B,H,W,2]}`` at the image resolution.
       masks: ``{(i, j): M_i->j [B,H,W,1]}``; None = all ones (TF1 "no_occlusion").

@@ -13,7 +13,7 @@ resolution) and ``full_res`` (``refined`` resized to the input size).
 
 The pyramid and the estimator are separate public methods (``pyramid`` and
 ``estimate``) so that stage 1 computes each image's pyramid once and runs the
-estimator on the 12 pairs as one batch (see ``geometry.forward_all_pairs``).
+estimator on the 12 pairs as one batch (see ``networks.all_pairs.forward_all_pairs``).
 """
 from __future__ import annotations
 

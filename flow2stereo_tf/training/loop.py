@@ -43,6 +43,7 @@ stream; after it the step is ``s + 1``, which is the number in ``ckpt-<n>`` and 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import shutil
@@ -61,7 +62,13 @@ from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged, TrainingInterrupted
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
+from flow2stereo_tf.storage import (
+    CHECKPOINT_DIR,
+    CHECKPOINT_NAME,
+    COMPUTE_FILENAME,
+    LOG_DIR,
+    METRICS_FILENAME,
+)
 from flow2stereo_tf.training.distribute import (
     LOST_WORKER_ERRORS,
     WorkerLost,
@@ -214,7 +221,8 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
       ConfigError, DataError, CheckpointError: bad settings, data or checkpoints.
     """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    config = _resolve_auto(config.validate(), log)  # before anything is written
+    asked = config.validate()
+    config = _resolve_auto(asked, log)  # before anything is written
     tc = config.train
     _prepare_determinism(tc)
     strategy = make_strategy(tc.strategy, tc.collective_timeout_s)
@@ -229,6 +237,8 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     try:
         if chief:
             remove_unfinished_saves(ckpt_dir, log)
+        if chief:
+            _write_compute_choice(out_dir, asked.train, config.train)
         return _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
                              progress, batch_hook, log)
     finally:
@@ -284,7 +294,22 @@ def _resolve_auto(config: Config, log) -> Config:
     if config.train.precision == "auto" or config.train.jit_compile == "auto":
         log(f"compute: precision {config.train.precision} -> {precision}, jit_compile "
             f"{config.train.jit_compile} -> {str(jit).lower()} on {hardware.describe()}")
+        log(f"compute: {hardware.explain('training')}")
     return config.override({"train.precision": precision, "train.jit_compile": jit})
+
+
+def _write_compute_choice(out_dir: str, asked, resolved) -> None:
+    """``OUT/compute.json``: the [train] precision / jit_compile asked for, what ran, and why
+    (``hardware.explain``), so a run folder says what ``auto`` became on its machine."""
+    os.makedirs(out_dir, exist_ok=True)
+    choice = {"precision": {"asked": asked.precision, "resolved": resolved.precision},
+              "jit_compile": {"asked": str(asked.jit_compile).lower(),
+                              "resolved": str(resolved.jit_compile).lower()},
+              "machine": hardware.describe(), "why": hardware.explain("training")}
+    path = os.path.join(out_dir, COMPUTE_FILENAME)
+    with open(path + ".tmp", "w", encoding="utf-8") as f:
+        json.dump(choice, f, indent=1)
+    os.replace(path + ".tmp", path)
 
 
 @dataclass

@@ -189,7 +189,7 @@ def teacher_proxies(model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
     """The teacher's 12 full-resolution flows and their confidence maps (no gradient).
 
     Args:
-      model: a PWCFlow (``pyramid``/``estimate``, see ``geometry.forward_all_pairs``).
+      model: a PWCFlow (``pyramid``/``estimate``, see ``networks.all_pairs.forward_all_pairs``).
       images: the 4 views, each float32 [B, H, W, 3] in [0, 1], any H, W.
       alpha1, alpha2: fb-check tolerances (``[loss] occ_alpha1/2``, the stage-1 values).
 
