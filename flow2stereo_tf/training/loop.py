@@ -3,6 +3,7 @@
 Run folder (``out_dir``; its layout is :mod:`flow2stereo_tf.storage`'s)::
 
     config.ini            the full resolved config, written before the first step
+    compute.json          what precision / XLA "auto" became here, and why (hardware.explain)
     train.lock            held while a process trains here (training/run_lock.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"
                           (tf.train.Checkpoint(model=, optimizer=, step=))
