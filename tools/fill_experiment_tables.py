@@ -18,13 +18,14 @@ sys.path.insert(0, os.path.join(ROOT, "tools"))
 
 from flow2stereo_tf.experiments import doc_tables as dt  # noqa: E402
 from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
+    occlusion_split_table,
     stage1_table,
     stage2_table,
 )
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.
-PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading")
+PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-reading")
 
 MEASURED_ON = ("demo_summary.json", "bench_idle_stage1_grey_fused_1.json",
                "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_avx2.json")
@@ -47,12 +48,18 @@ BLOCKS = (
     dt.Block("README.md", "measured-on", MEASURED_ON, dt.measured_on_table(MEASURED_ON, "docs/runs/")),
     dt.Block("README.md", "results-stage1", ("stage1_constraints.json", "stage1_constraints_2000.json"),
              _stage1_merged),
-    dt.Block("README.md", "results-stage2", ("stage2_variants.json",), _one(stage2_table)),
+    dt.Block("README.md", "results-stage2", ("stage2_warm_teacher.json",), _one(stage2_table)),
+    dt.Block("README.md", "results-stage2-split", ("stage2_warm_teacher.json",),
+             _one(occlusion_split_table)),
     dt.Block("docs/reproduction.md", "stage1-constraints-table", ("stage1_constraints.json",),
              _one(stage1_table)),
     dt.Block("docs/reproduction.md", "stage1-constraints-2000-table", ("stage1_constraints_2000.json",),
              _one(stage1_table)),
     dt.Block("docs/reproduction.md", "stage2-table", ("stage2_variants.json",), _one(stage2_table)),
+    dt.Block("docs/reproduction.md", "stage2-warm-table", ("stage2_warm_teacher.json",),
+             _one(stage2_table)),
+    dt.Block("docs/reproduction.md", "stage2-warm-split", ("stage2_warm_teacher.json",),
+             _one(occlusion_split_table)),
     dt.Block("docs/performance.md", "measured-on", MEASURED_ON, dt.measured_on_table(MEASURED_ON, "runs/")),
     dt.Block("docs/performance.md", "bench-amd-epyc", ("bench_amd_epyc_avx2.json",), dt.bench_table),
     dt.Block("docs/performance.md", "step-idle", ("bench_idle_stage1.json",), dt.stage1_step_table),

@@ -37,7 +37,7 @@ def _header(first):
     return head + "\n|" + "---|" * (len(cols) + 2)
 
 
-def _row(label, rows, reference=None):
+def _row(label, rows, reference=None, seeds=None):
     """``reference``: the row the change in brackets is against (None: no change)."""
     cells = []
     for kind, key in _columns():
@@ -47,7 +47,7 @@ def _row(label, rows, reference=None):
             change = statistics.fmean(values) / reference[kind][key] - 1
             cell += f" ({change:+.1%})"
         cells.append(cell)
-    return f"| {label} | {len(rows)} | " + " | ".join(cells) + " |"
+    return f"| {label} | {len(rows) if seeds is None else seeds} | " + " | ".join(cells) + " |"
 
 
 def _single(label, result):
@@ -93,7 +93,8 @@ def stage2_table(record) -> str:
         lines.append(_single(f"teacher {teacher['loss']}", teacher))
         for f in fills:
             if f.get("checkpoint") == teacher["checkpoint"]:
-                lines.append(_row(f"  teacher + {f['method']} fill (no learning)", [f], teacher))
+                lines.append(_row(f"  teacher + {f['method']} fill (no learning)", [f], teacher,
+                                  seeds="-"))
         groups = {}
         for s in record["students"]:
             mine = s["teacher"] == teacher["loss"] or (
@@ -107,7 +108,8 @@ def stage2_table(record) -> str:
                                              "oracle" if oracle else ""), rows, teacher))
     for f in fills:
         if f.get("checkpoint") is None:
-            lines.append(_row(f"ground truth's non-occluded flow + {f['method']} fill", [f]))
+            lines.append(_row(f"ground truth's non-occluded flow + {f['method']} fill", [f],
+                              seeds="-"))
     return "\n".join(lines)
 
 
