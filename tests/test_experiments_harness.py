@@ -113,9 +113,9 @@ def test_provenance_names_this_checkout_cpu_clock_and_versions():
     before = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
     p = provenance.provenance(["tools/warm_teacher.py", "--steps", "10"])
     after = datetime.datetime.now(datetime.timezone.utc)
-    assert set(p) == {"cpu", "date", "git", "command", "versions"}
-    assert p["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
-    assert len(p["git"]["commit"]) == 40 and isinstance(p["git"]["dirty"], bool)
+    assert set(p) == {"cpu", "date", "commit", "dirty", "command", "versions"}
+    assert p["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+    assert len(p["commit"]) == 40 and isinstance(p["dirty"], bool)
     date = datetime.datetime.fromisoformat(p["date"])
     assert date.utcoffset() == datetime.timedelta(0) and before <= date <= after
     assert p["command"] == "python tools/warm_teacher.py --steps 10"
@@ -169,7 +169,7 @@ def test_write_record_stamps_every_copy(tmp_path, monkeypatch):
         with open(path, encoding="utf-8") as f:
             r = json.load(f)
         assert r["rows"] == [1] and r["provenance"]["command"] == "python tools/x.py --steps 8"
-        assert r["provenance"]["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+        assert r["provenance"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
 
 
 def test_a_tool_record_carries_provenance(tmp_path):
@@ -183,7 +183,7 @@ def test_a_tool_record_carries_provenance(tmp_path):
         r = json.load(f)
     assert r["runs"] == [{"run": "L_p_sum_seed0", "points": []}]
     assert r["provenance"]["command"] == f"python tools/branch_curves.py {run} --out {out}"
-    assert r["provenance"]["git"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+    assert r["provenance"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
     assert abs(datetime.datetime.fromisoformat(r["provenance"]["date"]).timestamp() - time.time()) < 600
 
 

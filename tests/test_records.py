@@ -30,6 +30,8 @@ def provenance_problems(record: dict) -> list:
     cpu = prov.get("cpu")
     if isinstance(cpu, str) and cpu != NOT_RECORDED and not re.search(r"\[[a-z0-9_ ]+\]", cpu):
         problems.append(f"cpu {cpu!r} names no instruction-set flags ([...])")
+    if isinstance(cpu, dict) and not (cpu.get("model") and isinstance(cpu.get("flags"), list)):
+        problems.append(f"cpu {cpu!r} names no model and flags list")
     commit = prov.get("commit")
     if isinstance(commit, str) and commit != NOT_RECORDED and not re.fullmatch(r"[0-9a-f]{40}", commit):
         problems.append(f"commit {commit!r} is not a full git hash")

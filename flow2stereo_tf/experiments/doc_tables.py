@@ -87,8 +87,11 @@ def cpu_kind(record: dict) -> str:
     provenance (its flags, or else the CPU its docs state)."""
     prov = record.get("provenance", {})
     text = " ".join(str(prov.get(k, "")) for k in ("cpu", "cpu_stated_in_docs"))
-    if prov.get("cpu", "not recorded") != "not recorded":
-        flags = set(re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", prov["cpu"]) or [""])[-1]))
+    cpu = prov.get("cpu", "not recorded")
+    if isinstance(cpu, dict):  # the harness's provenance: {"model", "flags", ...}
+        cpu = f"{cpu.get('model', '')} [{' '.join(cpu.get('flags', []))}]"
+    if cpu != "not recorded":
+        flags = set(re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", cpu) or [""])[-1]))
         if "amx_tile" in flags or "amx_bf16" in flags:
             return "AMX Xeon"
         if "avx512f" in flags:
@@ -130,11 +133,17 @@ _KIND_PHRASE = {"AMX Xeon": "an Intel Xeon with AMX",
                 "AVX2-only": "an AVX2-only CPU"}
 
 
+def _shared(record: dict) -> str:
+    """", at most (shared CPU)" for a record whose run shared its cores with other jobs."""
+    return ", at most: the CPU was shared" if record.get("shared_cpu") else ""
+
+
 def demo_time(records: Sequence[dict]) -> str:
     """The demo's wall time and the kind of CPU, from its summary.json (inline)."""
     (summary,) = records
     kind = _KIND_PHRASE.get(cpu_kind(summary), "a CPU its record does not name")
-    return f"{minutes(summary['seconds'])} on {kind}"
+    shared = " (at most: its cores were shared with other jobs)" if summary.get("shared_cpu") else ""
+    return f"{minutes(summary['seconds'])} on {kind} with 2 cores{shared}"
 
 
 def _ms_range(values: Sequence[float]) -> str:
@@ -169,8 +178,8 @@ def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> 
                  "stage-1 step, 64x192, float32 |", "|---|---|---|---|"]
         for kind, label in CPU_KINDS:
             demos = [(n, r) for n, r in named if "seconds" in r and "preset" in r and cpu_kind(r) == kind]
-            demo = ", ".join(f"{minutes(r['seconds'])} ([{n}]({link_prefix}{n}))" for n, r in demos) \
-                or NOT_MEASURED
+            demo = ", ".join(f"{minutes(r['seconds'])}{_shared(r)} ([{n}]({link_prefix}{n}))"
+                             for n, r in demos) or NOT_MEASURED
             forward = _cell(named, kind, "forward_fp32_384x1280", link_prefix)
             step = _cell(named, kind, "stage1_step_fp32_64x192", link_prefix)
             lines.append(f"| {label} | {demo} | {forward} | {step} |")

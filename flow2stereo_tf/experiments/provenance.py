@@ -79,6 +79,7 @@ def package_versions() -> Dict[str, str]:
 
 
 def provenance(argv: Optional[Sequence[str]] = None, repo: str = REPO) -> Dict[str, object]:
-    """``{"cpu", "date", "git", "command", "versions"}`` of this process, now."""
-    return {"cpu": cpu(), "date": utc_now(), "git": git_state(repo),
+    """``{"cpu", "date", "commit", "dirty", "command", "versions"}`` of this process, now
+    (the fields every docs/runs record carries; tests/test_records.py checks them)."""
+    return {"cpu": cpu(), "date": utc_now(), **git_state(repo),
             "command": command_line(argv), "versions": package_versions()}
