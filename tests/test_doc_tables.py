@@ -150,3 +150,7 @@ def test_demo_time_names_the_kind_of_cpu():
     assert dt.demo_time([amx]) == "11.1 min (668 s) on an Intel Xeon with AMX"
     assert dt.demo_time([epyc]) == "23.3 min (1397 s) on an AVX2-only CPU"
     assert dt.demo_time([blank]) == "1.0 min (60 s) on a CPU its record does not name"
+    shared = {"seconds": 873.0, "shared_cpu": True,
+              "provenance": {"cpu": {"model": "X", "flags": ["amx_tile"], "cores": 2}}}
+    assert dt.demo_time([shared]) == ("14.6 min (873 s) on an Intel Xeon with AMX with 2 cores "
+                                      "(at most: its cores were shared with other jobs)")
