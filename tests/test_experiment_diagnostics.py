@@ -1,4 +1,4 @@
-"""tools/occlusion_breakdown.py and the learning curves of tools/branch_curves.py on hand-made inputs with known answers."""
+"""evaluation.occlusion_split (tools/occlusion_breakdown.py) and the learning curves of tools/branch_curves.py on hand-made inputs with known answers."""
 import json
 import os
 
@@ -9,7 +9,9 @@ from tool_modules import load_tool
 
 @pytest.fixture(scope="module")
 def breakdown_tool():
-    return load_tool("occlusion_breakdown")
+    from flow2stereo_tf.evaluation import occlusion_split
+    assert load_tool("occlusion_breakdown").breakdown is occlusion_split.breakdown  # the tool's
+    return occlusion_split
 
 
 @pytest.fixture(scope="module")

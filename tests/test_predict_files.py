@@ -206,7 +206,8 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
         np.testing.assert_allclose(read_flo(os.path.join(out, "flow", f"{t}.flo")), expected, atol=1e-3)
     stereo = predict_flow(model, frames[("left", 1)], frames[("right", 1)])
     disp, valid = read_disp_png(os.path.join(out, "disparity", "1.png"))
-    np.testing.assert_allclose(disp[valid], -stereo[..., 0][valid], atol=1 / 256 + 1e-3)
+    # d = max(-u, 0), KITTI's convention (a valid disparity is stored as at least 1/256)
+    np.testing.assert_allclose(disp[valid], np.maximum(-stereo[..., 0], 0)[valid], atol=1 / 256 + 1e-3)
     # a finished run needs no model: a missing checkpoint is not even looked at
     capsys.readouterr()
     assert main(["predict", str(seq), "--checkpoint", str(tmp_path / "nowhere"), "--out", out]) == 0

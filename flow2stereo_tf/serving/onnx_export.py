@@ -34,8 +34,9 @@ import tensorflow as tf
 
 from flow2stereo_tf import __version__
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.serving.predict import disparity_from_flow_tf, infer_flow
+from flow2stereo_tf.serving.predict import infer_flow
 from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_implementations
+from flow2stereo_tf.views import disparity_from_flow
 
 DEFAULT_OPSET = 17
 ONNX_INPUTS = ("image1", "image2")
@@ -86,7 +87,7 @@ def onnx_function(model, input_dtype: str = "float32", size: Optional[Tuple[int,
     def flow_and_disparity(image1, image2):
         flow = infer_flow(model, image1, image2, size, resize_method)
         return {"flow": tf.identity(flow, name="flow"),
-                "disparity": tf.identity(disparity_from_flow_tf(flow), name="disparity")}
+                "disparity": tf.identity(disparity_from_flow(flow), name="disparity")}
 
     return flow_and_disparity
 

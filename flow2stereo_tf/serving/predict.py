@@ -25,6 +25,7 @@ import tensorflow as tf
 
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
+from flow2stereo_tf.views import disparity_from_flow
 
 # The network halves the images 6 times, and the export accepts only multiples of 64.
 SIZE_MULTIPLE = 64
@@ -91,11 +92,6 @@ def infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
     im2 = resize_align_corners(image2, size, method)
     flow = model([im1, im2], training=False)["full_res"]
     return flow_resize(flow, tf.stack([height, width]), method)
-
-
-def disparity_from_flow_tf(flow: tf.Tensor) -> tf.Tensor:
-    """[B,H,W,2] left->right flow -> [B,H,W,1] disparity ``max(-u, 0)``."""
-    return tf.maximum(-flow[..., :1], 0.0)
 
 
 def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
@@ -182,5 +178,5 @@ def predict_disparity(model, left, right, size: Optional[Tuple[int, int]] = None
     size = _fixed_size(size, height, width)
     a, b, single = _pair(left, right, ("left", "right"))
     flow = infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method)
-    disp = disparity_from_flow_tf(flow).numpy()[..., 0]
+    disp = disparity_from_flow(flow).numpy()[..., 0]
     return disp[0] if single else disp

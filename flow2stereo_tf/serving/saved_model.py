@@ -37,7 +37,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow
-from flow2stereo_tf.serving.predict import disparity_from_flow_tf, infer_flow, to_float_images
+from flow2stereo_tf.serving.predict import infer_flow, to_float_images
 from flow2stereo_tf.storage import (
     META_FILENAME,
     SAVED_MODEL_ASSETS,
@@ -46,6 +46,7 @@ from flow2stereo_tf.storage import (
     WEIGHTS_FILENAME,
     write_model_folder,
 )
+from flow2stereo_tf.views import disparity_from_flow
 
 SAVED_MODEL_FORMAT = "flow2stereo-tf SavedModel"
 
@@ -204,7 +205,7 @@ class FlowServingModule(tf.Module):
     def _serve(self, x, y, names, key):
         a, b = prepare_inputs(x, y, names)
         flow = self._flow_core(a, b)
-        return {key: flow if key == "flow" else disparity_from_flow_tf(flow)}
+        return {key: flow if key == "flow" else disparity_from_flow(flow)}
 
     # The Python argument names are the signatures' input names.
     @tf.function(autograph=False, input_signature=[image_spec("image1"), image_spec("image2")])
