@@ -24,6 +24,15 @@ def _git(repo, *args):
                           text=True).stdout
 
 
+def _head():
+    """This checkout's commit by git itself, or None where the tree is not a git checkout (CI
+    runs a copy of the files), where provenance must say None too."""
+    try:
+        return _git(provenance.REPO, "rev-parse", "HEAD").strip()
+    except subprocess.CalledProcessError:
+        return None
+
+
 # --------------------------------------------------------------------------------------
 # cached runs
 # --------------------------------------------------------------------------------------
@@ -114,8 +123,9 @@ def test_provenance_names_this_checkout_cpu_clock_and_versions():
     p = provenance.provenance(["tools/warm_teacher.py", "--steps", "10"])
     after = datetime.datetime.now(datetime.timezone.utc)
     assert set(p) == {"cpu", "date", "commit", "dirty", "command", "versions"}
-    assert p["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
-    assert len(p["commit"]) == 40 and isinstance(p["dirty"], bool)
+    assert p["commit"] == _head()
+    if p["commit"] is not None:
+        assert len(p["commit"]) == 40 and isinstance(p["dirty"], bool)
     date = datetime.datetime.fromisoformat(p["date"])
     assert date.utcoffset() == datetime.timedelta(0) and before <= date <= after
     assert p["command"] == "python tools/warm_teacher.py --steps 10"
@@ -169,7 +179,7 @@ def test_write_record_stamps_every_copy(tmp_path, monkeypatch):
         with open(path, encoding="utf-8") as f:
             r = json.load(f)
         assert r["rows"] == [1] and r["provenance"]["command"] == "python tools/x.py --steps 8"
-        assert r["provenance"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+        assert r["provenance"]["commit"] == _head()
 
 
 def test_a_tool_record_carries_provenance(tmp_path):
@@ -183,7 +193,7 @@ def test_a_tool_record_carries_provenance(tmp_path):
         r = json.load(f)
     assert r["runs"] == [{"run": "L_p_sum_seed0", "points": []}]
     assert r["provenance"]["command"] == f"python tools/branch_curves.py {run} --out {out}"
-    assert r["provenance"]["commit"] == _git(provenance.REPO, "rev-parse", "HEAD").strip()
+    assert r["provenance"]["commit"] == _head()
     assert abs(datetime.datetime.fromisoformat(r["provenance"]["date"]).timestamp() - time.time()) < 600
 
 
