@@ -36,7 +36,7 @@ from typing import Callable, List, Optional, Tuple
 
 import tensorflow as tf
 
-from flow2stereo_tf import __version__
+from flow2stereo_tf import __version__, hardware
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError
 
@@ -284,3 +284,19 @@ def locate_model(path: str) -> StoredModel:
     else:
         raise CheckpointError(f"no model or checkpoint at {path}")
     return StoredModel(None, prefix, None, "[model] of the run's config.ini")
+
+
+def write_compute_choice(run_folder: str, asked, resolved) -> str:
+    """``RUN/compute.json``: the ``[train]`` precision / jit_compile asked for (``asked``, a
+    TrainConfig), what ran (``resolved``) and why (``hardware.explain``), so a run folder says
+    what ``auto`` became on its machine.  Written atomically; returns the path."""
+    os.makedirs(run_folder, exist_ok=True)
+    choice = {"precision": {"asked": asked.precision, "resolved": resolved.precision},
+              "jit_compile": {"asked": str(asked.jit_compile).lower(),
+                              "resolved": str(resolved.jit_compile).lower()},
+              "machine": hardware.describe(), "why": hardware.explain("training")}
+    path = os.path.join(run_folder, COMPUTE_FILENAME)
+    with open(path + ".tmp", "w", encoding="utf-8") as f:
+        json.dump(choice, f, indent=1)
+    os.replace(path + ".tmp", path)
+    return path

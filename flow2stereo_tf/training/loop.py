@@ -44,7 +44,6 @@ stream; after it the step is ``s + 1``, which is the number in ``ckpt-<n>`` and 
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import shutil
@@ -58,18 +57,12 @@ import numpy as np
 import tensorflow as tf
 from tqdm import tqdm
 
-from flow2stereo_tf import hardware
+from flow2stereo_tf import hardware, storage
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged, TrainingInterrupted
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.storage import (
-    CHECKPOINT_DIR,
-    CHECKPOINT_NAME,
-    COMPUTE_FILENAME,
-    LOG_DIR,
-    METRICS_FILENAME,
-)
+from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
 from flow2stereo_tf.training.distribute import (
     LOST_WORKER_ERRORS,
     WorkerLost,
@@ -239,7 +232,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         if chief:
             remove_unfinished_saves(ckpt_dir, log)
         if chief:
-            _write_compute_choice(out_dir, asked.train, config.train)
+            storage.write_compute_choice(out_dir, asked.train, config.train)
         return _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
                              progress, batch_hook, log)
     finally:
@@ -297,20 +290,6 @@ def _resolve_auto(config: Config, log) -> Config:
             f"{config.train.jit_compile} -> {str(jit).lower()} on {hardware.describe()}")
         log(f"compute: {hardware.explain('training')}")
     return config.override({"train.precision": precision, "train.jit_compile": jit})
-
-
-def _write_compute_choice(out_dir: str, asked, resolved) -> None:
-    """``OUT/compute.json``: the [train] precision / jit_compile asked for, what ran, and why
-    (``hardware.explain``), so a run folder says what ``auto`` became on its machine."""
-    os.makedirs(out_dir, exist_ok=True)
-    choice = {"precision": {"asked": asked.precision, "resolved": resolved.precision},
-              "jit_compile": {"asked": str(asked.jit_compile).lower(),
-                              "resolved": str(resolved.jit_compile).lower()},
-              "machine": hardware.describe(), "why": hardware.explain("training")}
-    path = os.path.join(out_dir, COMPUTE_FILENAME)
-    with open(path + ".tmp", "w", encoding="utf-8") as f:
-        json.dump(choice, f, indent=1)
-    os.replace(path + ".tmp", path)
 
 
 @dataclass
