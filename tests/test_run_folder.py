@@ -46,6 +46,9 @@ SIGNALLED_TRAINER = textwrap.dedent("""
     from flow2stereo_tf.training.loop import train
     out, marker, pause, mode, signame = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
     sig = getattr(signal, signame)
+    # As in a terminal: a shell running this suite in the background starts its children with
+    # SIGINT ignored, and the loop rightly never takes over an ignored signal.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def hook(step, batch):
         if step == pause:
