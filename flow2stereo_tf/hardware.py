@@ -134,7 +134,7 @@ AUTO: Dict[Tuple[str, str], AutoChoice] = {
         "float32", False, "a mixed_bfloat16 teacher trained from random weights stayed at zero "
         "flow where float32 learned; XLA was slower for the fp32 step", "bf16_training_ab.json"),
     ("amx", "inference"): AutoChoice(
-        "mixed_bfloat16", False, "AMX runs bf16 natively (the stage-1 step is 1.5-2.1x faster in "
+        "mixed_bfloat16", False, "AMX runs bf16 natively (the stage-1 step is 1.5-1.9x faster in "
         "bf16); the forward's speed-up and EPE change were measured before records were kept",
         "bench_idle_stage1_bf16.json"),
     ("avx512", "training"): AutoChoice(
