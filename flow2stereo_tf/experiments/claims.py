@@ -146,7 +146,7 @@ def stage2_claims(record: dict, steps: Optional[int] = None) -> List[dict]:
     for name in [n for n in teachers if n.startswith("L_p+L_q+L_t")] or ["L_p+L_q+L_t"]:
         full = g(name, "v3", "flow", "EPE-all")
         _claim(out, f"the v3 student of the {name} teacher beats the v3 student of the L_p teacher "
-                    "(rows 8 vs 7, EPE-all)",
+                    "(Table 3 row 8, the final model, vs row 7; EPE-all)",
                None if not (full and plain) else full["mean"] < plain["mean"],
                "not measured" if not (full and plain) else
                f"{full['mean']:.3f} vs {plain['mean']:.3f}")
