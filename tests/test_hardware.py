@@ -49,6 +49,21 @@ def test_bf16_is_never_picked_without_amx(flags):
         hardware.resolve_precision("auto", purpose="serving")
 
 
+@pytest.mark.parametrize("cpu, inference", [(("avx512f", "amx_bf16", "amx_tile"), "mixed_bfloat16"),
+                                          (("avx512f", "avx2", "fma"), "float32"), (("avx2", "fma"), "float32")])
+def test_resolve_gives_each_purpose_its_own_row(flags, monkeypatch, cpu, inference):
+    """On AMX the inference row (bf16) differs from the training row (float32): resolve() must
+    read the row of the purpose it is given."""
+    flags(*cpu)
+    monkeypatch.setattr(hardware, "has_gpu", lambda: False)
+    assert hardware.resolve("auto", "auto", purpose="inference") == (inference, False)
+    assert hardware.resolve("auto", "auto", purpose="training") == ("float32", False)
+    assert hardware.resolve("auto", "auto") == ("float32", False)  # training by default
+    assert hardware.resolve("float32", "true", purpose="inference") == ("float32", True)
+    with pytest.raises(ValueError, match="purpose"):
+        hardware.resolve("auto", "auto", purpose="serving")
+
+
 def test_config_defaults_are_auto_and_jit_accepts_booleans():
     assert Config().train.precision == "auto" and Config().train.jit_compile == "auto"
     assert Config().override({"train.jit_compile": True}).train.jit_compile == "true"

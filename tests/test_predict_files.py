@@ -91,6 +91,37 @@ def test_a_rectified_input_gets_no_warning_and_left_right_folders_work_as_well(t
     assert sorted(os.listdir(os.path.join(out, "disparity"))) == ["000000.png", "000001.png", "000002.png"]
 
 
+class VerticalFlow:
+    """A stand-in for PWCFlow: u = -3 and |v| = ``v`` everywhere, its sign alternating by column."""
+
+    def __init__(self, v):
+        self.v = v
+
+    def __call__(self, inputs, training=False):
+        first, _ = inputs
+        signs = tf.where(tf.range(tf.shape(first)[2]) % 2 == 0, 1.0, -1.0)[None, None, :, None]
+        v = self.v * signs * tf.ones_like(first[..., :1])
+        return {"full_res": tf.concat([-3.0 * tf.ones_like(v), v], axis=-1)}
+
+
+def test_the_rectification_warning_starts_just_above_the_tolerance(tmp_path):
+    tolerance = predict_files.RECTIFICATION_TOLERANCE
+    above = tolerance + 2.0 ** -10  # exact in float32 as the tolerance is
+    assert np.float32(tolerance) == tolerance and np.float32(above) == above
+    seq = write_sequence(str(tmp_path / "video"), frames=2)
+    for v, warned in ((tolerance, False), (above, True)):
+        result = run_sequences([seq], str(tmp_path / f"seq_{v}"), model=VerticalFlow(v))
+        assert result["mean_abs_v"] == v  # exact: every |v| is v
+        assert (result["warning"] is not None) == warned, (v, result["warning"])
+        job = predict_files.prepare_pair(os.path.join(seq, "left", "000000.png"),
+                                         os.path.join(seq, "right", "000000.png"),
+                                         str(tmp_path / f"pair_{v}"), stereo=True)
+        result = predict_files.predict_pair_files(VerticalFlow(v), job)
+        assert result["mean_abs_v"] == v
+        assert (result["warning"] is not None) == warned, (v, result["warning"])
+    assert "unrectified" in result["warning"] and f"{above:.2f} px" in result["warning"]
+
+
 def test_several_sequences_go_to_their_own_folders(tmp_path):
     write_sequence(str(tmp_path / "in" / "a"), frames=2)
     write_sequence(str(tmp_path / "in" / "b"), frames=3)

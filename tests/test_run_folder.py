@@ -232,3 +232,35 @@ def test_a_second_ctrl_c_stops_at_once_without_saving(tmp_path):
     assert "INTERRUPTED" not in stdout
     assert not os.path.isdir(out / "checkpoints") or not tf.train.get_checkpoint_state(
         str(out / "checkpoints"))
+
+
+def test_a_program_embedding_train_gets_its_own_signal_handlers_back(tmp_path):
+    """After a run that finished and after one stopped by SIGINT, the handlers the caller had
+    installed are back (not the default action), and they are the ones a later signal reaches."""
+    seen = []
+
+    def custom(signum, frame):
+        seen.append(signum)
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for sig in before:
+            signal.signal(sig, custom)
+        run_toy(tmp_path / "finished", toy_config(steps=2, checkpoint_every=0))
+        assert signal.getsignal(signal.SIGINT) is custom and signal.getsignal(signal.SIGTERM) is custom
+
+        def ctrl_c_at_step_1(step, batch):
+            if step == 1:
+                signal.raise_signal(signal.SIGINT)  # the loop's handler takes it, not ours
+            return batch
+
+        with pytest.raises(KeyboardInterrupt) as info:
+            run_toy(tmp_path / "stopped", toy_config(steps=6, checkpoint_every=0), batch_hook=ctrl_c_at_step_1)
+        assert info.value.step == 2 and seen == []
+        assert signal.getsignal(signal.SIGINT) is custom and signal.getsignal(signal.SIGTERM) is custom
+        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGTERM)
+        assert seen == [signal.SIGINT, signal.SIGTERM]
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)

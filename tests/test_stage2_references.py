@@ -38,6 +38,25 @@ def test_nearest_fill_takes_the_value_of_the_nearest_known_pixel():
     np.testing.assert_array_equal(out[known], _coords(h, w)[known])
 
 
+def test_inpaint_fill_puts_the_known_pixels_back_whatever_opencv_returns(monkeypatch):
+    """Another OpenCV may change known pixels a little: the fill restores them itself."""
+    from flow2stereo_tf.evaluation import fill as fill_module
+    values = np.random.default_rng(1).normal(size=(7, 10, 2)).astype(np.float32)
+    known = np.zeros((7, 10), bool)
+    known[1:4, 2:9] = True
+    calls = []
+
+    def inpaint_moving_every_pixel(src, mask, radius, flags):
+        calls.append(mask.copy())
+        return src + np.float32(100.0)
+
+    monkeypatch.setattr(fill_module.cv2, "inpaint", inpaint_moving_every_pixel)
+    out = inpaint_fill(values, known)
+    assert len(calls) == 2 and all(np.array_equal(m, (~known).astype(np.uint8)) for m in calls)
+    np.testing.assert_array_equal(out[known], values[known])
+    np.testing.assert_array_equal(out[~known], values[~known] + np.float32(100.0))  # OpenCV's fill
+
+
 def test_fills_keep_known_values_and_handle_the_edge_cases():
     values = np.random.default_rng(0).normal(size=(9, 11, 2)).astype(np.float32)
     known = np.zeros((9, 11), bool)

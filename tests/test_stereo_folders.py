@@ -15,6 +15,7 @@ import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import pipeline
+from flow2stereo_tf.data.image_files import image_header
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.stereo_folders import FolderFrameWarning, find_folder_samples, natural_key
 from flow2stereo_tf.data.synthetic import render_world
@@ -88,6 +89,31 @@ def test_missing_unreadable_and_resized_frames_are_reported_once_by_name_with_co
         find_folder_samples(str(tmp_path), strict=True)
 
 
+def test_a_right_frame_that_differs_in_width_alone_is_reported(tmp_path):
+    make_sequence(str(tmp_path), ["0.png", "1.png", "2.png", "3.png"])
+    write_frame(str(tmp_path / "right" / "1.png"), width=80, seed=5)  # the height is the same, 40
+    with pytest.warns(FolderFrameWarning) as caught:
+        samples = find_folder_samples(str(tmp_path))
+    assert [s.name.split("_")[-1] for s in samples] == ["2"]  # pairs (0, 1) and (1, 2) need frame 1
+    assert len(caught) == 1
+    assert "left and right differ in size: 1: " in str(caught[0].message)
+    assert "1.png: left 72x40, right 80x40" in str(caught[0].message)
+
+
+def test_hidden_files_are_not_frames_and_raise_no_warning(tmp_path):
+    make_sequence(str(tmp_path), ["0.png", "1.png"])
+    # what macOS leaves beside copied files, on one side and on both; and a hidden real image
+    (tmp_path / "left" / "._0.png").write_bytes(b"macOS metadata, not a frame")
+    for side in ("left", "right"):
+        (tmp_path / side / "._1.png").write_bytes(b"macOS metadata, not a frame")
+        write_frame(str(tmp_path / side / ".2.png"), seed=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing to report
+        samples = find_folder_samples(str(tmp_path))
+    assert [s.name for s in samples] == [f"{tmp_path.name}_0"]
+    assert samples.report.num_frames == 2 and samples.report.problems == {}
+
+
 def test_a_size_change_inside_a_sequence_skips_only_the_pair_across_it(tmp_path):
     make_sequence(str(tmp_path), ["0.png", "1.png", "2.png"])
     make_sequence(str(tmp_path), ["3.png", "4.png"], height=64, width=96)
@@ -105,6 +131,25 @@ def test_damage_inside_a_complete_file_is_skipped_when_the_set_is_small(tmp_path
     with pytest.warns(FolderFrameWarning, match="unreadable frame: 1: cannot be decoded"):
         samples = find_folder_samples(str(tmp_path))
     assert [s.name.split("_")[-1] for s in samples] == ["2"]
+
+
+def test_a_jpeg_padded_after_its_end_marker_is_a_complete_frame(tmp_path):
+    make_sequence(str(tmp_path), ["0.jpg", "1.jpg"], quality=90)
+    for side in ("left", "right"):  # some cameras and encoders pad after EOI (FF D9)
+        with open(tmp_path / side / "1.jpg", "ab") as f:
+            f.write(bytes(16))
+    padded = str(tmp_path / "left" / "1.jpg")
+    assert open(padded, "rb").read()[-18:-16] == b"\xff\xd9"
+    assert tuple(image_header(padded)) == (40, 72, 8, 3, "jpeg")  # as written by write_frame
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing to report
+        samples = find_folder_samples(str(tmp_path))
+    assert [s.name.split("_")[-1] for s in samples] == ["0"]
+    # a copy cut before its end marker is still refused
+    cut = tmp_path / "cut.jpg"
+    cut.write_bytes(open(padded, "rb").read()[:-40])
+    with pytest.raises(DataError, match="no JPEG end marker"):
+        image_header(str(cut))
 
 
 def test_no_frames_and_bad_roots_are_one_clear_error(tmp_path):
