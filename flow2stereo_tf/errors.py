@@ -28,6 +28,10 @@ class ShapeError(Flow2StereoError):
     """An array or tensor has the wrong rank, size, channel count or dtype."""
 
 
+class OutputError(Flow2StereoError):
+    """An output file or folder could not be written (a full disk, no permission)."""
+
+
 class TrainingDiverged(Flow2StereoError):
     """The loss became NaN or Inf; the last good checkpoint is kept."""
 
@@ -53,3 +57,4 @@ def tf_error_text(error: Exception) -> str:
     text = getattr(error, "message", None) or str(error)
     lines = [ln for ln in re.sub(r"\{\{[^}]*\}\}", "", text).splitlines() if ln.strip()]
     return re.sub(r"\s*\[Op:.*$", "", lines[0]).strip() if lines else type(error).__name__
+

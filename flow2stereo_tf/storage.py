@@ -37,6 +37,7 @@ from typing import Callable, List, Optional, Tuple
 import tensorflow as tf
 
 from flow2stereo_tf import __version__, hardware
+from flow2stereo_tf.atomic import pid_alive, write_bytes, write_json, write_text  # noqa: F401  (the one writer)
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError
 
@@ -171,8 +172,7 @@ def write_model_folder(folder: str, config: Config, architecture: str,
     config = config.override({"model.architecture": architecture})
     paths = [os.path.join(folder, CONFIG_FILENAME), os.path.join(folder, META_FILENAME)]
     config.to_ini(paths[0])
-    with open(paths[1], "w", encoding="utf-8") as f:
-        json.dump(model_metadata(architecture), f, indent=1)
+    write_json(paths[1], model_metadata(architecture))
     if save_weights is not None:
         paths.append(os.path.join(folder, WEIGHTS_FILENAME))
         save_weights(paths[-1])
@@ -290,13 +290,8 @@ def write_compute_choice(run_folder: str, asked, resolved) -> str:
     """``RUN/compute.json``: the ``[train]`` precision / jit_compile asked for (``asked``, a
     TrainConfig), what ran (``resolved``) and why (``hardware.explain``), so a run folder says
     what ``auto`` became on its machine.  Written atomically; returns the path."""
-    os.makedirs(run_folder, exist_ok=True)
     choice = {"precision": {"asked": asked.precision, "resolved": resolved.precision},
               "jit_compile": {"asked": str(asked.jit_compile).lower(),
                               "resolved": str(resolved.jit_compile).lower()},
               "machine": hardware.describe(), "why": hardware.explain("training")}
-    path = os.path.join(run_folder, COMPUTE_FILENAME)
-    with open(path + ".tmp", "w", encoding="utf-8") as f:
-        json.dump(choice, f, indent=1)
-    os.replace(path + ".tmp", path)
-    return path
+    return write_json(os.path.join(run_folder, COMPUTE_FILENAME), choice)

@@ -21,6 +21,7 @@ from typing import Optional
 
 import numpy as np
 
+from flow2stereo_tf.atomic import make_folder, write_bytes
 from flow2stereo_tf.errors import DataError, ShapeError
 
 # Baker et al. wheel: (number of colours, start RGB, end RGB) per segment.
@@ -225,7 +226,8 @@ def disparity_error_image(pred, gt, valid_occ, valid_noc,
 
 
 def write_png(path: str, rgb) -> str:
-    """Write uint8 RGB [H,W,3] (or gray [H,W]) as PNG with cv2; returns path."""
+    """Write uint8 RGB [H,W,3] (or gray [H,W]) as PNG, encoded by cv2 and written whole or not
+    at all (``atomic.write_bytes``); returns path."""
     import cv2
     img = np.asarray(rgb)
     if img.dtype != np.uint8:
@@ -234,7 +236,8 @@ def write_png(path: str, rgb) -> str:
         img = img[..., ::-1]
     elif img.ndim != 2:
         raise ShapeError(f"write_png expects [H,W,3] or [H,W], got {img.shape}")
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    if not cv2.imwrite(path, np.ascontiguousarray(img)):
-        raise DataError(f"cannot write PNG {path}")
-    return path
+    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(img))
+    if not ok:
+        raise DataError(f"cannot encode PNG {path}")
+    make_folder(os.path.dirname(os.path.abspath(path)))
+    return write_bytes(path, encoded.tobytes(), "PNG")

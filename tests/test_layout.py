@@ -24,6 +24,7 @@ PUBLIC_API = ("PWCFlow", "SelFlowNet", "load_tf1_checkpoint", "load_model", "pre
 # or a sub-package) imports only parts of lower layers.  Parts on one layer are independent.
 LAYERS = (
     {"errors"},
+    {"atomic"},
     {"config", "views", "hardware", "visualize"},
     {"storage"},
     {"ops"},

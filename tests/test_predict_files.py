@@ -118,12 +118,13 @@ def test_a_killed_write_leaves_no_file_and_its_temporary_is_removed_by_the_next_
     seq = write_sequence(str(tmp_path / "video"), frames=3)
     out = str(tmp_path / "out")
 
-    def dies_half_way(path, flow):
-        with open(path, "wb") as f:
-            f.write(b"PIEH")  # a few bytes, then the process "dies"
+    real_write = os.write
+
+    def dies_half_way(fd, data):
+        real_write(fd, bytes(data[:4]))  # a few bytes of the first file, then the process "dies"
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(predict_files, "write_flo", dies_half_way)
+    monkeypatch.setattr(os, "write", dies_half_way)
     with pytest.raises(KeyboardInterrupt):
         run_sequences([seq], out)
     assert os.listdir(os.path.join(out, "flow")) == []  # neither a half file nor its temporary

@@ -25,6 +25,7 @@ import re
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Mapping, Tuple
 
+from flow2stereo_tf.atomic import make_folder, write_text
 from flow2stereo_tf.config.sections import (  # noqa: E402  (the sections are part of this API)
     DataConfig,
     EvalConfig,
@@ -208,12 +209,9 @@ class Config:
         return buf.getvalue()
 
     def to_ini(self, path: str) -> None:
-        """Write the full config atomically (a crash never leaves half a file)."""
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        tmp = path + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(self.to_string())
-        os.replace(tmp, path)
+        """Write the full config atomically (a crash or a full disk never leaves half a file)."""
+        make_folder(os.path.dirname(os.path.abspath(path)))
+        write_text(path, self.to_string(), "config")
 
     # ------------------------------------------------------------ overrides
     def override(self, values: Mapping[str, Any], source: str = "override") -> "Config":

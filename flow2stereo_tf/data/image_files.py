@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import struct
-from typing import NamedTuple
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 from flow2stereo_tf.errors import DataError
 
@@ -39,6 +39,24 @@ class ImageHeader(NamedTuple):
 def is_image_file(name: str) -> bool:
     """A file name a training folder may hold: .png, .jpg, .jpeg (any case)."""
     return name.lower().endswith(IMAGE_EXTENSIONS)
+
+
+def named_format(path: str) -> Optional[str]:
+    """The format a file's extension names: "png", "jpeg", or None (another extension)."""
+    ext = os.path.splitext(path)[1].lower()
+    return "png" if ext in PNG_EXTENSIONS else "jpeg" if ext in JPEG_EXTENSIONS else None
+
+
+def misnamed_note(files: Sequence[Tuple[str, str]], shown: int = 5) -> str:
+    """One line about [(file, the format it holds)] whose extension names another format.
+
+    Every reader (training's ``pipeline.decode_image``, ``data.io.read_image``) reads such a
+    file by its content; the note says so once for a whole folder instead of once a file.
+    """
+    items = ", ".join(f"{path} (a {fmt.upper()})" for path, fmt in files[:shown])
+    more = f" ... and {len(files) - shown} more" if len(files) > shown else ""
+    return (f"{len(files)} image(s) hold another format than their extension says; they are read "
+            f"by their content: {items}{more}")
 
 
 def _png_header(head: bytes, tail: bytes, path: str) -> ImageHeader:

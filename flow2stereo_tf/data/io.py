@@ -25,6 +25,8 @@ from typing import Optional, Tuple
 import cv2
 import numpy as np
 
+from flow2stereo_tf.atomic import write_bytes
+from flow2stereo_tf.data.image_files import image_header, named_format
 from flow2stereo_tf.errors import DataError, ShapeError
 
 FLO_MAGIC = 202021.25
@@ -39,6 +41,7 @@ DISP_MAX = 65535.0 / DISP_SCALE
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_IEND = b"IEND\xaeB`\x82"
+_JPEG_SOI = b"\xff\xd8"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -68,12 +71,23 @@ def _imread_png(path: str, what: str) -> np.ndarray:
     return img
 
 
-def _imwrite(path: str, img: np.ndarray, what: str) -> None:
+def _check_folder(path: str, what: str) -> None:
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
         raise DataError(f"cannot write {what}: folder does not exist: {parent}")
-    if not cv2.imwrite(path, img):
+
+
+def _imwrite(path: str, img: np.ndarray, what: str) -> None:
+    """Encode in memory (format from the extension), then write whole or not at all
+    (``atomic.write_bytes``: ``cv2.imwrite`` reports success when a full disk cut the file)."""
+    _check_folder(path, what)
+    try:
+        ok, encoded = cv2.imencode(os.path.splitext(path)[1], img)
+    except cv2.error:
+        ok = False
+    if not ok:
         raise DataError(f"cannot write {what} (OpenCV refused the file name or format): {path}")
+    write_bytes(path, encoded.tobytes(), what)
 
 
 def _as_flow(flow, name: str = "flow") -> np.ndarray:
@@ -213,13 +227,10 @@ def read_flo(path: str) -> np.ndarray:
 def write_flo(path: str, flow) -> None:
     """Write a Middlebury .flo file from [H, W, 2] (u, v)."""
     flow = _as_flow(flow)
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise DataError(f"cannot write .flo: folder does not exist: {parent}")
+    _check_folder(path, ".flo")
     height, width = flow.shape[:2]
-    with open(path, "wb") as f:
-        f.write(struct.pack("<fii", FLO_MAGIC, width, height))
-        f.write(np.ascontiguousarray(flow, dtype="<f4").tobytes())
+    write_bytes(path, struct.pack("<fii", FLO_MAGIC, width, height)
+                + np.ascontiguousarray(flow, dtype="<f4").tobytes(), ".flo")
 
 
 # --------------------------------------------------------------------------- PFM
@@ -265,14 +276,11 @@ def write_pfm(path: str, array) -> None:
         arr = arr[..., 0]
     if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[-1] == 3)):
         raise ShapeError(f"PFM array must be [H, W], [H, W, 1] or [H, W, 3], got {arr.shape}")
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise DataError(f"cannot write PFM: folder does not exist: {parent}")
+    _check_folder(path, "PFM")
     height, width = arr.shape[:2]
     header = b"PF\n" if arr.ndim == 3 else b"Pf\n"
-    with open(path, "wb") as f:
-        f.write(header + f"{width} {height}\n-1.0\n".encode("ascii"))
-        f.write(np.ascontiguousarray(arr[::-1], dtype="<f4").tobytes())
+    write_bytes(path, header + f"{width} {height}\n-1.0\n".encode("ascii")
+                + np.ascontiguousarray(arr[::-1], dtype="<f4").tobytes(), "PFM")
 
 
 # --------------------------------------------------------------------------- 8-bit images
@@ -281,12 +289,19 @@ def read_image(path: str) -> np.ndarray:
 
     Like TF1's ``decode_png(channels=3)``: grey is replicated to 3 channels and an
     alpha channel is dropped.  16-bit images are refused (they are not camera frames).
+    The format is the content's, not the name's: a JPEG named .png reads as the JPEG it is,
+    as training's decoder (``pipeline.decode_image``) reads it.  A PNG or JPEG must be complete
+    (PNG IEND chunk, JPEG end marker); other formats go to OpenCV as they are.
     """
-    if path.lower().endswith(".png"):
-        img = _imread_png(path, "image")
+    if not os.path.isfile(path):
+        raise DataError(f"image not found: {path}")
+    with open(path, "rb") as f:
+        head = f.read(len(_PNG_SIGNATURE))
+    if head == _PNG_SIGNATURE or (named_format(path) == "png" and not head.startswith(_JPEG_SOI)):
+        img = _imread_png(path, "image")  # a .png that is neither: "not a PNG file"
     else:
-        if not os.path.isfile(path):
-            raise DataError(f"image not found: {path}")
+        if head.startswith(_JPEG_SOI):
+            image_header(path)  # a truncated JPEG: no end marker
         img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
         if img is None:
             raise DataError(f"image could not be decoded: {path}")

@@ -101,6 +101,17 @@ def _as_list(value, name: str) -> List[str]:
     return out
 
 
+def root_folders(root: RootArg) -> List[str]:
+    """The folders of a ``[data] root``: a list, or a comma-separated string of several.
+
+    A string that names an existing folder is that one folder, commas and all
+    (``/data/drive 1,2``); only otherwise are its commas separators.
+    """
+    if isinstance(root, (str, os.PathLike)) and os.path.isdir(str(root).strip()):
+        return [str(root).strip()]
+    return _as_list(root, "[data] root")
+
+
 def multiview_trees(root: str) -> List[Tuple[str, str]]:
     """Return [(dataset, tree_folder)] for the multi-view trees under ``root``."""
     if not os.path.isdir(root):
@@ -173,7 +184,7 @@ def find_multiview_samples(root: RootArg, splits: Union[str, Sequence[str]] = ("
     the same frames as separate left/right temporal pairs).
 
     Args:
-      root: a folder (or several, as a list or comma-separated string) holding
+      root: a folder (or several, as a list or comma-separated string: :func:`root_folders`) holding
         ``data_scene_flow_multiview/`` and/or ``data_stereo_flow_multiview/``, or a tree
         folder with ``training/``/``testing/`` directly inside.
       splits: which split folders to use.  A split absent from a tree is reported (and
@@ -190,7 +201,7 @@ def find_multiview_samples(root: RootArg, splits: Union[str, Sequence[str]] = ("
             raise DataError(f"unknown split {s!r}: use 'training' and/or 'testing'")
     report = DiscoveryReport()
     samples: List[FourViewSample] = []
-    for r in _as_list(root, "root"):
+    for r in root_folders(root):
         for dataset, tree in multiview_trees(r):
             for split in splits:
                 split_dir = os.path.join(tree, split)

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from flow2stereo_tf.data import pipeline
-from flow2stereo_tf.data.image_files import check_frame, is_image_file
-from flow2stereo_tf.data.kitti import FourViewSample, RootArg, SampleList
+from flow2stereo_tf.data.image_files import check_frame, is_image_file, misnamed_note, named_format
+from flow2stereo_tf.data.kitti import FourViewSample, RootArg, SampleList, root_folders
 from flow2stereo_tf.errors import DataError
 
 DATASET = "folders"
@@ -90,14 +90,35 @@ class StereoFrame:
 
 
 def sequence_frames(left_dir: str, right_dir: str) -> List[StereoFrame]:
-    """Every image name in ``left_dir`` or ``right_dir``, in natural order, with its two files."""
-    names = {}
+    """Every image name in ``left_dir`` or ``right_dir``, in natural order, with its two files.
+
+    A frame is known by its name without the extension (its samples and its predict outputs
+    are named so): two files of one folder that share it (``00.jpg`` and ``00.png``) are a
+    DataError naming them.
+    """
+    names: Dict[str, Dict[str, str]] = {}
     for side, folder in ((LEFT, left_dir), (RIGHT, right_dir)):
         for name in os.listdir(folder):
             # hidden files (macOS "._*" companions, temporaries) are not frames
             if is_image_file(name) and not name.startswith(".") and os.path.isfile(os.path.join(folder, name)):
                 names.setdefault(name, {})[side] = os.path.join(folder, name)
-    return [StereoFrame(n, names[n].get(LEFT), names[n].get(RIGHT)) for n in sorted(names, key=natural_key)]
+    frames = [StereoFrame(n, names[n].get(LEFT), names[n].get(RIGHT)) for n in sorted(names, key=natural_key)]
+    _check_stems(frames)
+    return frames
+
+
+def _check_stems(frames: Sequence[StereoFrame]) -> None:
+    by_stem: Dict[Tuple[str, str], List[str]] = {}
+    for frame in frames:
+        for path in (frame.left, frame.right):
+            if path is not None:
+                by_stem.setdefault((os.path.dirname(path), frame.stem), []).append(path)
+    clashes = [paths for paths in by_stem.values() if len(paths) > 1]
+    if clashes:
+        shown = "; ".join(" and ".join(paths) for paths in clashes[:3])
+        more = f" (and {len(clashes) - 3} more)" if len(clashes) > 3 else ""
+        raise DataError(f"frames that differ only in their extension: {shown}{more}; a frame is "
+                        "known by its name without the extension, so rename or remove one of each")
 
 
 @dataclass
@@ -108,6 +129,7 @@ class FolderReport:
     num_frames: int = 0
     problems: Dict[str, List[str]] = field(default_factory=dict)  # kind -> "file: detail"
     skipped_samples: List[str] = field(default_factory=list)
+    misnamed: List[Tuple[str, str]] = field(default_factory=list)  # (file, format it holds)
 
     def add(self, kind: str, text: str) -> None:
         self.problems.setdefault(kind, []).append(text)
@@ -135,6 +157,8 @@ def _frame_size(frame: StereoFrame, seq: str, report: FolderReport,
         except DataError as e:
             report.add("unreadable frame", str(e))
             return None
+        if header.format != named_format(path):
+            report.misnamed.append((path, header.format))
         error = pipeline.decode_error(path) if decode else None
         if error:
             report.add("unreadable frame", f"cannot be decoded ({error}): {path}")
@@ -177,7 +201,7 @@ def find_folder_samples(root: RootArg, strict: bool = False) -> SampleList:
     """The 4-view samples of every sequence of stereo frames under ``root`` (see the module docstring).
 
     Args:
-      root: a folder, or several (a list or a comma-separated string).
+      root: a folder, or several (a list or a comma-separated string: ``kitti.root_folders``).
       strict: raise DataError instead of warning when frames had to be skipped.
 
     Every file's header and end are checked (PNG IHDR / IEND, JPEG SOF / EOI); a set of at
@@ -188,10 +212,7 @@ def find_folder_samples(root: RootArg, strict: bool = False) -> SampleList:
       a SampleList (sequences in natural order, frames in natural order) whose ``.report`` is
       a :class:`FolderReport`.
     """
-    roots = [str(r).strip() for r in (str(root).split(",") if isinstance(root, (str, os.PathLike)) else root)]
-    roots = [r for r in roots if r]
-    if not roots:
-        raise DataError("[data] root is empty: set it to the folder of stereo frames")
+    roots = root_folders(root)
     sequences = [(seq if len(roots) == 1 else os.path.join(os.path.basename(os.path.abspath(r)), seq),
                   folder) for r in roots for seq, folder in find_sequences(r)]
     files = sum(len(os.listdir(os.path.join(folder, side))) for _, folder in sequences for side in (LEFT, RIGHT))
@@ -201,6 +222,8 @@ def find_folder_samples(root: RootArg, strict: bool = False) -> SampleList:
     for seq, folder in sequences:
         samples.extend(_scan_sequence(seq, folder, report, decode))
     _check_unique(samples)
+    if report.misnamed:
+        warnings.warn(misnamed_note(report.misnamed), FolderFrameWarning, stacklevel=2)
     if report.problems:
         if strict:
             raise DataError(report.summary("; "))
@@ -213,10 +236,11 @@ def find_folder_samples(root: RootArg, strict: bool = False) -> SampleList:
 
 
 def _check_unique(samples: Sequence[FourViewSample]) -> None:
-    """Sample names name the stage-2 target files, so two sequences must not give the same one."""
+    """Sample names (<sequence path with "_" for "/">_<frame>) name the stage-2 target files, so two
+    frames must not give the same one (``a/b`` + ``c`` and ``a`` + ``b_c``)."""
     seen: Dict[str, FourViewSample] = {}
     for s in samples:
         if s.name in seen:
-            raise DataError(f"two samples are both named {s.name}: {s.paths[0]} and {seen[s.name].paths[0]}; "
-                            "rename one of the sequence folders")
+            raise DataError(f"frames {seen[s.name].paths[0]} and {s.paths[0]} both give the sample name "
+                            f"{s.name} (sequence folder and frame name joined by '_'); rename one of them")
         seen[s.name] = s

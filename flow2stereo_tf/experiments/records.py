@@ -1,17 +1,17 @@
 """JSON files of the experiments: written atomically, records stamped with their provenance.
 
-A file is written to a temporary name in its folder and renamed over the target, so a crash
-leaves either the old file or the new one, never half of one; a reader (or a re-run) never
-sees a truncated cache or record.
+A file is written by ``atomic.write_json`` (a temporary in its folder, checked, fsynced and
+renamed over the target), so a crash or a full disk leaves either the old file or the new one,
+never half of one; a reader (or a re-run) never sees a truncated cache or record.
 """
 from __future__ import annotations
 
 import json
 import os
 import sys
-import tempfile
 from typing import Optional, Sequence
 
+from flow2stereo_tf import atomic
 from flow2stereo_tf.experiments.provenance import provenance
 
 _MISSING = object()
@@ -23,20 +23,7 @@ def write_json(path: str, value, allow_nan: bool = False) -> str:
     ``allow_nan=False`` refuses NaN / infinity (not JSON); caches that may hold a NaN metric
     pass True, as they always did.
     """
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(value, f, indent=1, allow_nan=allow_nan)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
+    return atomic.write_json(path, value, allow_nan=allow_nan)
 
 
 def read_json(path: str, default=_MISSING):

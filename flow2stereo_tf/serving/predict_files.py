@@ -22,14 +22,14 @@ reported (:data:`RECTIFICATION_TOLERANCE`): much above zero, the pair is not rec
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import tensorflow as tf
 from tqdm import tqdm
 
+from flow2stereo_tf.atomic import remove_stale_temporaries
 from flow2stereo_tf.data.image_files import check_frame
 from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png
 from flow2stereo_tf.data.stereo_folders import (
@@ -51,7 +51,6 @@ FLOW_KINDS = ("flo", "flow_png", "flow_color")
 DISPARITY_KINDS = ("disp_png", "disp_color")
 _SEQUENCE_FILES = {"flo": ("flow", ".flo"), "flow_png": ("flow", ".png"), "flow_color": ("flow_color", ".png"),
                    "disp_png": ("disparity", ".png"), "disp_color": ("disparity_color", ".png")}
-_TEMPORARY = re.compile(r"^\..+\.tmp-(\d+)\.[a-z]+$")
 _PAIR_FILES = {"flo": "flow.flo", "flow_png": "flow.png", "flow_color": "flow_color.png",
                "disp_png": "disparity.png", "disp_color": "disparity_color.png"}
 
@@ -64,32 +63,22 @@ def _make_dirs(path: str) -> None:
         raise DataError(f"cannot create the output folder {path}: {e.strerror or e}") from None
 
 
-def _atomic(path: str, write: Callable[[str], object]) -> None:
-    """``write(tmp)`` then rename onto ``path``: a killed run never leaves a half-written file."""
-    folder, name = os.path.split(path)
-    tmp = os.path.join(folder, f".{name}.tmp-{os.getpid()}{os.path.splitext(name)[1]}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise DataError(f"cannot write {path}: {e.strerror or e}") from None
-    finally:
-        if os.path.lexists(tmp):
-            os.remove(tmp)
-
-
 def write_flow_files(paths: Dict[str, str], flow: np.ndarray) -> None:
-    """flow [H, W, 2] as .flo, KITTI PNG and colour image at ``paths["flo" | "flow_png" | "flow_color"]``."""
-    _atomic(paths["flo"], lambda p: write_flo(p, flow))
-    _atomic(paths["flow_png"], lambda p: write_flow_png(p, flow))
-    _atomic(paths["flow_color"], lambda p: write_png(p, flow_to_color(flow)))
+    """flow [H, W, 2] as .flo, KITTI PNG and colour image at ``paths["flo" | "flow_png" | "flow_color"]``.
+
+    Each file is encoded in memory and written whole or not at all (``atomic.write_bytes``):
+    a killed run or a full disk never leaves a half-written file under its name.
+    """
+    write_flo(paths["flo"], flow)
+    write_flow_png(paths["flow_png"], flow)
+    write_png(paths["flow_color"], flow_to_color(flow))
 
 
 def write_disparity_files(paths: Dict[str, str], disparity: np.ndarray) -> None:
     """disparity [H, W] as KITTI PNG (negative or non-finite: invalid) and colour image."""
     d = np.asarray(disparity, np.float32)
-    _atomic(paths["disp_png"], lambda p: write_disp_png(p, d, valid=np.isfinite(d) & (d >= 0)))
-    _atomic(paths["disp_color"], lambda p: write_png(p, disparity_to_color(d)))
+    write_disp_png(paths["disp_png"], d, valid=np.isfinite(d) & (d >= 0))
+    write_png(paths["disp_color"], disparity_to_color(d))
 
 
 def pair_output_paths(out_dir: str, stereo: bool) -> Dict[str, str]:
@@ -261,28 +250,7 @@ def frames_to_do(jobs: Sequence[SequenceJob]) -> int:
 def _open_outputs(job: SequenceJob) -> None:
     for kind in sorted({_SEQUENCE_FILES[k][0] for t in job.frames for k in t.paths}):
         _make_dirs(os.path.join(job.out_dir, kind))
-        _remove_stale_temporaries(os.path.join(job.out_dir, kind))
-
-
-def _remove_stale_temporaries(folder: str) -> None:
-    """The temporary files of a killed earlier run (its pid no longer alive) in ``folder``."""
-    for name in os.listdir(folder):
-        match = _TEMPORARY.match(name)
-        if match and not _alive(int(match.group(1))):
-            try:
-                os.remove(os.path.join(folder, name))
-            except OSError:
-                pass  # gone already, or not ours to remove: harmless either way
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
+        remove_stale_temporaries(os.path.join(job.out_dir, kind))  # of a killed earlier run
 
 
 def _run_batch(runner: FlowRunner, batch: List[FrameTask], totals: Dict[str, float],

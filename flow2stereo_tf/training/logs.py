@@ -9,6 +9,8 @@ from typing import Optional
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf.atomic import why_not_written, write_text
+from flow2stereo_tf.errors import OutputError
 from flow2stereo_tf.training.tasks.base import TrainTask
 
 LOG_DIR = "logs"
@@ -59,18 +61,18 @@ class MetricsFile:
                         keep.append(line if line.endswith("\n") else line + "\n")
                 except (ValueError, KeyError, TypeError):
                     pass  # a line cut by a kill
-        tmp = path + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.writelines(keep)
-        os.replace(tmp, path)
+        write_text(path, "".join(keep), "the metrics")
 
     def write(self, record: dict) -> None:
         if self._f is not None:
             # Strict JSON has no NaN/Infinity: a non-finite value is written as null.
             clean = {k: None if isinstance(v, float) and not math.isfinite(v) else v
                      for k, v in record.items()}
-            self._f.write(json.dumps(clean, allow_nan=False) + "\n")
-            self._f.flush()
+            try:
+                self._f.write(json.dumps(clean, allow_nan=False) + "\n")
+                self._f.flush()
+            except OSError as e:  # a full disk: one line, not a traceback
+                raise OutputError(f"cannot write {self.path}: {why_not_written(e)}") from None
 
     def close(self) -> None:
         if self._f is not None:

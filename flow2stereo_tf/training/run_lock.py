@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 from flow2stereo_tf.errors import RunFolderInUse
-from flow2stereo_tf.storage import LOCK_FILENAME
+from flow2stereo_tf.storage import LOCK_FILENAME, pid_alive
 
 _NO_FLOCK = (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL)
 _HELD = (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES)
@@ -69,16 +69,6 @@ def read_holder(fd: int) -> Optional[dict]:
         return holder if isinstance(holder, dict) and isinstance(holder.get("pid"), int) else None
     except ValueError:
         return None
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's live process
-        return True
-    return True
 
 
 def _describe(holder: dict) -> str:

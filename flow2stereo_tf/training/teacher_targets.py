@@ -19,12 +19,13 @@ A teacher value outside that range cannot be stored: it is clipped and its
 confidence set to 0, so it never becomes a target.  Note the confidence map,
 not DDFlow's occlusion map (DDFlow's 3rd PNG channel is 1 = occluded).
 
-Crash safety: a file is written as ``<name>.npz.tmp-<pid>`` and renamed into place
-(``os.replace`` is atomic on one file system), so a sample is either complete or
-absent; leftover ``*.tmp-*`` files are ignored and overwritten.
+Crash safety: a file is encoded in memory and written by ``atomic.write_bytes`` (a hidden
+temporary, checked, fsynced and renamed into place), so a sample is either complete or absent,
+also on a full disk; leftover temporaries are ignored and overwritten.
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import threading
@@ -35,6 +36,7 @@ from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf.atomic import make_folder, write_bytes
 from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
@@ -103,18 +105,10 @@ def write_proxy_file(path: str, flows: Mapping[Pair, np.ndarray], masks: Mapping
             "pairs": [list(p) for p in PAIRS]}
     info.update(meta or {})
     arrays["meta"] = np.array(json.dumps(info, sort_keys=True))
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a name
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    encoded = io.BytesIO()  # a file object: np.savez would append ".npz" to a name
+    np.savez_compressed(encoded, **arrays)
+    make_folder(os.path.dirname(os.path.abspath(path)))
+    return write_bytes(path, encoded.getvalue(), "teacher targets")
 
 
 # ----------------------------------------------------------------------------- reading
