@@ -13,6 +13,7 @@ No TensorFlow here: the config, the records and the provenance write through thi
 from __future__ import annotations
 
 import errno
+import io
 import json
 import os
 import re
@@ -124,6 +125,15 @@ def write_json(path: str, value, indent: int = 1, allow_nan: bool = False, **dum
     text = json.dumps(value, indent=indent, allow_nan=allow_nan, **dump_options)
     make_folder(os.path.dirname(os.path.abspath(path)))
     return write_text(path, text)
+
+
+def write_npz(path: str, arrays: dict, what: Optional[str] = None) -> str:
+    """``np.savez_compressed`` of ``arrays`` encoded in memory, then :func:`write_bytes`."""
+    import numpy as np  # only the array writers need it
+    encoded = io.BytesIO()  # a file object: np.savez would append ".npz" to a name
+    np.savez_compressed(encoded, **arrays)
+    make_folder(os.path.dirname(os.path.abspath(path)))
+    return write_bytes(path, encoded.getvalue(), what)
 
 
 def make_folder(folder: str) -> str:

@@ -20,11 +20,16 @@ Exported SavedModel folder: ``saved_model.pb``, ``variables/`` and ``assets/``, 
 folder (without the weights when exported with ``--no-keras-weights``) plus
 ``serving.json`` (signatures, preprocessing, precision: serving/saved_model.py).
 
+Every file is written through :mod:`flow2stereo_tf.atomic` (whole or not at all).  What made a
+result is recorded as a :func:`model_identity` (path, checkpoint, step, sha256 of the weights).
+
 This module knows names and layouts only; building networks from what it finds is
 networks/model_io.py's job.
 """
 from __future__ import annotations
 
+import glob
+import hashlib
 import json
 import os
 import re
@@ -54,6 +59,7 @@ MODEL_FOLDER_FORMAT = "flow2stereo-tf model folder"
 SAVED_MODEL_FILENAME = "saved_model.pb"
 SAVED_MODEL_ASSETS = "assets"
 SERVING_FILENAME = "serving.json"
+PREDICT_MAKER_FILENAME = "predict.json"  # what made the frames of a predict --out folder
 # TF writes a sharded checkpoint into <prefix>_temp/ and renames it when complete.
 TEMP_SUFFIX = "_temp"
 
@@ -63,7 +69,9 @@ __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_NAME", "LOG_DIR", "METRICS_FILENAME", "
            "checkpoint_dir", "checkpoint_prefix", "checkpoint_prefixes", "checkpoint_damage",
            "newest_intact_checkpoint", "find_checkpoint_prefix", "DamagedCheckpointWarning",
            "temp_checkpoint_folders", "model_metadata", "write_model_folder", "read_model_metadata",
-           "model_folder", "config_near", "StoredModel", "locate_model"]
+           "model_folder", "config_near", "StoredModel", "locate_model", "model_identity",
+           "describe_identity", "PREDICT_MAKER_FILENAME", "write_bytes", "write_json", "write_text",
+           "pid_alive"]
 
 
 # ------------------------------------------------------------ checkpoints
@@ -284,6 +292,49 @@ def locate_model(path: str) -> StoredModel:
     else:
         raise CheckpointError(f"no model or checkpoint at {path}")
     return StoredModel(None, prefix, None, "[model] of the run's config.ini")
+
+
+def _digest(paths: List[str]) -> str:
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(os.path.basename(path).encode("utf-8") + b"\0")
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def model_identity(path: str) -> dict:
+    """What names the weights at ``path`` (anything :func:`locate_model` reads): its own
+    ``path``, the ``checkpoint`` file or prefix they come from, its ``step`` (None for a model
+    folder) and the ``sha256`` of those files.  Outputs record it to say what made them; two
+    identities name the same weights when their digests are equal, wherever the files lie.
+
+    Raises:
+      CheckpointError: nothing loadable at ``path``.
+    """
+    stored = locate_model(path)
+    files = [stored.weights] if stored.weights else sorted(
+        glob.glob(glob.escape(stored.prefix) + ".index") + glob.glob(glob.escape(stored.prefix) + ".data-*"))
+    try:
+        sha256 = _digest(files)
+    except OSError as e:
+        raise CheckpointError(f"cannot read {files[0] if files else path}: {e.strerror or e}") from None
+    return {"path": os.path.abspath(path), "checkpoint": os.path.abspath(stored.weights or stored.prefix),
+            "step": None if stored.weights else checkpoint_number(stored.prefix), "sha256": sha256}
+
+
+def same_model(a: Optional[dict], b: Optional[dict]) -> bool:
+    """Whether two :func:`model_identity` name the same weights (their digests; paths may differ)."""
+    return bool(a and b and a.get("sha256") and a.get("sha256") == b.get("sha256"))
+
+
+def describe_identity(identity: Optional[dict]) -> str:
+    """``runs/a (ckpt-8, sha256 1a2b3c4d5e6f)``: a :func:`model_identity` in a few words."""
+    if not identity:
+        return "an unrecorded model"
+    where = os.path.basename(identity.get("checkpoint") or "") or "?"
+    return f"{identity.get('path')} ({where}, sha256 {str(identity.get('sha256'))[:12]})"
 
 
 def write_compute_choice(run_folder: str, asked, resolved) -> str:

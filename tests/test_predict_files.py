@@ -209,9 +209,9 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
     disp, valid = read_disp_png(os.path.join(out, "disparity", "1.png"))
     # d = max(-u, 0), KITTI's convention (a valid disparity is stored as at least 1/256)
     np.testing.assert_allclose(disp[valid], np.maximum(-stereo[..., 0], 0)[valid], atol=1 / 256 + 1e-3)
-    # a finished run needs no model: a missing checkpoint is not even looked at
+    # a finished run of the same model and settings is kept as it is
     capsys.readouterr()
-    assert main(["predict", str(seq), "--checkpoint", str(tmp_path / "nowhere"), "--out", out]) == 0
+    assert main(["predict", str(seq), "--checkpoint", model_dir, "--out", out, "--precision", "float32"]) == 0
     assert "all 3 frame(s) already complete" in capsys.readouterr().out
     # the pair form writes today's file names
     pair_out = str(tmp_path / "pair")

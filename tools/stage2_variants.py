@@ -16,9 +16,11 @@ and out of frame (``evaluation.occlusion_split``).  ``--oracle-init RUN`` adds t
 (``training.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
 what stage 2 learns from perfect targets.  ``--set KEY=VALUE --lever NAME`` trains the students
 with config overrides (a lever to try), named NAME in the run folders and the rows.  Re-running
-skips what is done and resumes an interrupted student.  The record has the schema
-``{"world", "teachers": [{"loss", "checkpoint", "flow", "stereo", "occlusion_split"}],
-"students": [{"variant", "teacher", "seed", "steps", "batch", "lever", "overrides", "init",
+skips what is done and resumes an interrupted student; each teacher evaluation, target folder and
+student records its teacher (``maker``: checkpoint, step, sha256), and a re-run with another
+teacher under the same name is refused, naming both.  The record has the schema
+``{"world", "teachers": [{"loss", "checkpoint", "maker", "flow", "stereo", "occlusion_split"}],
+"students": [{"variant", "teacher", "seed", "steps", "batch", "lever", "overrides", "init", "maker",
 "flow", "stereo", "occlusion_split", "provenance"}], "fills": [...], "summary": [...]}`` (metric
 keys of ``flow2stereo eval --json``; ``fills`` from ``tools/stage2_references.py``), plus the
 mean and spread of each (teacher, variant, steps, lever).
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -35,6 +38,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
+from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
 from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
 from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
@@ -44,6 +48,7 @@ from flow2stereo_tf.experiments.records import write_record  # noqa: E402
 from flow2stereo_tf.experiments.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
 from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
+from flow2stereo_tf.storage import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets  # noqa: E402
 
@@ -134,15 +139,16 @@ def main(argv=None):
     if args.oracle_init:
         teachers.append(("oracle", os.path.abspath(args.oracle_init)))
     for name, teacher_dir in teachers:
-        tag = name.replace("+", "_")
+        tag, maker = name.replace("+", "_"), None
         proxy_dir = os.path.join(out, f"proxies_{tag}")
         if name == "oracle":  # the world's exact maps; the students start from --oracle-init
             write_ground_truth_targets(world, find_multiview_samples(world, ("training",)),
                                        proxy_dir, log=log)
-        else:
+        else:  # each cached piece records the teacher it came from, and refuses another one
+            maker = model_identity(teacher_dir)
             cached(os.path.join(out, f"teacher_{tag}.json"), lambda: {
                 "loss": name, "checkpoint": teacher_dir,
-                **evaluated(teacher_dir, samples, scenes, eval_cfg, name)}, allow_nan=False)
+                **evaluated(teacher_dir, samples, scenes, eval_cfg, name)}, allow_nan=False, maker=maker)
             teacher_targets(teacher_dir, world, proxy_dir, log=log)
         for seed in (int(s) for s in args.seeds.split(",")):
             for variant in variants:
@@ -162,7 +168,7 @@ def main(argv=None):
                             "provenance": provenance(argv),
                             **evaluated(run, samples, scenes, eval_cfg, os.path.basename(run))}
                 students.append(cached(os.path.join(run, "student_eval.json"), student,
-                                       allow_nan=False))
+                                       allow_nan=False, maker=maker))
                 write_records()
     write_records()
     for row in summarise(students):
@@ -170,4 +176,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except Flow2StereoError as e:  # e.g. a cached piece made by another teacher: one line
+        sys.exit(f"stage2_variants: error: {e}")

@@ -12,6 +12,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 from typing import List, Optional
 
 from flow2stereo_tf.errors import Flow2StereoError
@@ -59,6 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warning_line(message, category, filename, lineno, line=None) -> str:
+    # A user reads what to fix, not the library's file, line number and source line.
+    return f"warning: {message}\n"
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     parser = build_parser()
@@ -70,6 +76,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"flow2stereo {args.command}: not yet available in this version", file=sys.stderr)
         return 3
     module = importlib.import_module(args._module)
+    shown_as, warnings.formatwarning = warnings.formatwarning, _warning_line
     try:
         return int(module.run(args) or 0)
     except Flow2StereoError as e:
@@ -78,6 +85,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print(f"flow2stereo {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        warnings.formatwarning = shown_as  # for callers of main() in-process
 
 
 if __name__ == "__main__":  # pragma: no cover

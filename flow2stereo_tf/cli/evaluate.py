@@ -89,7 +89,7 @@ def run(args) -> int:
     from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.evaluation.tables import format_table, write_all, write_json
-    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.networks.model_io import load_two_frame_model
 
     # Output paths are checked first: a bad one must not cost a whole evaluation.
     check_out_dir(output_dir(args.checkpoint, args.out))
@@ -101,7 +101,7 @@ def run(args) -> int:
         raise DataError(f"--limit must be >= 0, got {args.limit}")
     if args.limit:
         samples = samples[:args.limit]
-    model = load_model(args.checkpoint)
+    model = load_two_frame_model(args.checkpoint, "eval")
     print(f"flow2stereo eval: {len(samples)} {args.dataset} images at {size_text(cfg, samples)}")
     result = evaluate_model(model, samples, cfg, progress=not args.no_progress,
                             dataset=args.dataset, predictor=args.checkpoint)

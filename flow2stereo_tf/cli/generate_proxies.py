@@ -7,7 +7,9 @@ Example::
         --set data.root=/data/kitti2012,/data/kitti2015 --out proxies/teacher
 
 The samples are those of ``[data] root`` / ``splits``; the output folder defaults to
-``[self_supervision] proxy_dir``.  Re-running resumes: complete files are skipped.
+``[self_supervision] proxy_dir``.  Re-running resumes: complete files are skipped.  Each file
+records its teacher (checkpoint, step, sha256 of the weights); a folder another teacher filled
+is refused unless ``--overwrite`` recomputes it.
 Format: :mod:`flow2stereo_tf.training.teacher_targets` and docs/stage2.md.
 """
 from __future__ import annotations
@@ -33,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="proxy folder (default: [self_supervision] proxy_dir)")
     add_overrides(parser)
     parser.add_argument("--overwrite", action="store_true",
-                        help="recompute every sample (default: skip complete files)")
+                        help="recompute every sample (default: skip complete files; refuse files "
+                             "another teacher made)")
     parser.add_argument("--limit", type=int, metavar="N", help="only the first N samples (for a quick look)")
     add_no_progress(parser)
 
@@ -53,16 +56,17 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(out_dir)
 
     from flow2stereo_tf.data.training_samples import find_training_samples
-    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.networks.model_io import load_two_frame_model
+    from flow2stereo_tf.storage import model_identity
     from flow2stereo_tf.training.teacher_targets import generate_proxies
 
     samples = list(find_training_samples(config.data))
     if args.limit is not None:
         samples = samples[:args.limit]
-    model = load_model(args.checkpoint)
+    model = load_two_frame_model(args.checkpoint, "generate-proxies")
     result = generate_proxies(model, samples, out_dir, config.loss.occ_alpha1, config.loss.occ_alpha2,
                               overwrite=args.overwrite, progress=not args.no_progress,
-                              teacher_name=args.checkpoint)
+                              teacher=model_identity(args.checkpoint))
     print(f"generate-proxies: wrote {result['written']}, skipped {result['skipped']} already complete, "
           f"{result['total']} samples in {out_dir}", file=sys.stdout)
     return 0

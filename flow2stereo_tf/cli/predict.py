@@ -11,7 +11,9 @@ A pair writes ``flow.flo`` (Middlebury), ``flow.png`` (KITTI 16-bit) and ``flow_
 (Baker et al. colour wheel); with ``--stereo`` the pair is read as (left, right) and
 ``disparity.png`` (KITTI 16-bit) and ``disparity_color.png`` (KITTI devkit colours) as well.
 A sequence writes the same formats per frame into ``flow/``, ``flow_color/``, ``disparity/``
-and ``disparity_color/``, and resumes where a killed run stopped.  Both are
+and ``disparity_color/``, and resumes where a killed run stopped; its ``predict.json`` says
+which model and settings made the frames, and a rerun with others is refused unless
+``--overwrite``.  Both are
 :mod:`flow2stereo_tf.serving.predict_files`; this module only parses the arguments.
 """
 from __future__ import annotations
@@ -53,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=4,
                         help="frames of a sequence per network call (default 4; each frame is up to "
                              "two pairs: flow and stereo)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="recompute every frame of a sequence folder (default: keep the complete "
+                             "frames, if the same model and settings made them, else refuse)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar for sequences")
     parser.add_argument("--verbose", action="store_true",
                         help="say what the auto settings resolved to on this machine, and why")
@@ -79,8 +84,10 @@ def _inference_args(args) -> dict:
 
 
 def _print_sequence_result(result: dict, out: str) -> None:
-    print(f"predict: wrote {result['written']} frame(s), skipped {result['skipped']} already complete, "
-          f"of {result['frames']}, in {out}")
+    undone = "".join(f", {result[k]} {what}" for k, what in (("partial", "in part"), ("failed", "not at all"))
+                     if result[k])
+    print(f"predict: wrote {result['written']} frame(s){undone}, skipped {result['skipped']} already "
+          f"complete, of {result['frames']}, in {out}")
     problems = result["problems"]
     if problems:
         shown = "; ".join(problems[:3]) + (f"; ... and {len(problems) - 3} more" if len(problems) > 3 else "")
@@ -105,20 +112,26 @@ def run(args) -> int:
         if args.image2 is None:
             raise ConfigError(f"{args.image1} is not a folder: give two images, or a folder of stereo frames")
         job = predict_files.prepare_pair(args.image1, args.image2, args.out, args.stereo)
-    if folders and not predict_files.frames_to_do(job):
-        frames = sum(len(j.frames) for j in job)
-        print(f"predict: all {frames} frame(s) already complete in {args.out}")
-        return 0
-    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf import hardware
+    resolved = hardware.resolve_precision(args.precision, purpose="inference")
+    if folders:  # what made the frames a folder holds must be what would make them now
+        from flow2stereo_tf.serving.predict_record import predict_maker
+        from flow2stereo_tf.storage import model_identity
+        maker = predict_maker(model_identity(args.checkpoint), kw["size"], kw["resize_method"], resolved)
+        predict_files.check_makers(job, maker, args.overwrite)
+        if not predict_files.frames_to_do(job, args.overwrite):
+            frames = sum(len(j.frames) for j in job)
+            print(f"predict: all {frames} frame(s) already complete in {args.out}")
+            return 0
+    from flow2stereo_tf.networks.model_io import load_two_frame_model
     if args.verbose:
-        from flow2stereo_tf import hardware
-        resolved = hardware.resolve_precision(args.precision, purpose="inference")
         why = hardware.explain("inference") if args.precision == "auto" else "given by --precision"
         print(f"predict: precision {args.precision} -> {resolved}; {why}", file=sys.stderr)
-    model = load_model(args.checkpoint, precision=args.precision)
+    model = load_two_frame_model(args.checkpoint, "predict", precision=args.precision)
     if folders:
         result = predict_files.predict_sequences(model, job, batch_size=args.batch_size,
-                                                 progress=not args.no_progress, **kw)
+                                                 progress=not args.no_progress, maker=maker,
+                                                 overwrite=args.overwrite, **kw)
         _print_sequence_result(result, args.out)
     else:
         result = predict_files.predict_pair_files(model, job, **kw)
@@ -126,6 +139,7 @@ def run(args) -> int:
             print(f"{kind:11s} {path}")
     if result["mean_abs_v"] is not None:
         print(f"rectification check: mean |v| of the left -> right flow {result['mean_abs_v']:.3f} px")
-    if result["warning"]:
-        print(f"predict: {result['warning']}", file=sys.stderr)
+    for warning in (result["warning"], result["swap_warning"]):
+        if warning:
+            print(f"predict: {warning}", file=sys.stderr)
     return 0

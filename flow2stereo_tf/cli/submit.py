@@ -37,13 +37,13 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data.datasets import test_samples
     from flow2stereo_tf.evaluation.submission import submit_model
-    from flow2stereo_tf.networks.model_io import load_model
+    from flow2stereo_tf.networks.model_io import load_two_frame_model
 
     config = (Config.from_ini(args.config) if args.config else Config()).override(
         parse_overrides(args.overrides), source="--set")
     check_out_dir(args.out)
     samples = test_samples(args.root, args.dataset)
-    paths = submit_model(load_model(args.checkpoint), samples, args.out, args.dataset,
+    paths = submit_model(load_two_frame_model(args.checkpoint, "submit"), samples, args.out, args.dataset,
                          config.eval, progress=not args.no_progress)
     for key, path in paths.items():
         print(f"{key:10s} {path}")

@@ -29,6 +29,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from flow2stereo_tf.atomic import write_json, write_npz, write_text
 from flow2stereo_tf.data.io import write_disp_png, write_flow_png, write_image
 from flow2stereo_tf.data.synthetic_render import (
     Correspondence,
@@ -191,8 +192,7 @@ def _write_scene(root: str, index: int, seed: int, size: Tuple[int, int], option
     write_disp_png(os.path.join(p["disp_noc_1"], f10), gt["disp1"], gt["disp1_noc"])
     write_image(os.path.join(p["obj_map"], f10), gt["obj_map"])
     for t in sample_frames(corr_mode):
-        np.savez_compressed(os.path.join(p["corr"], f"{name}_{t:02d}.npz"),
-                            **sample_correspondences(scene, t, views))
+        write_npz(os.path.join(p["corr"], f"{name}_{t:02d}.npz"), sample_correspondences(scene, t, views))
     ref = views[(0, REFERENCE_FRAME)]
     stats = frame_statistics(gt["flow"], gt["flow_occ"], gt["flow_noc"], gt["disp0"], gt["disp0_occ"],
                              gt["disp0_noc"], gt["obj_map"], ref.image, ref.textureless)
@@ -328,8 +328,7 @@ def _render(out_dir: str, scenes: int, size: Tuple[int, int], seed: int, difficu
     for path in _paths(out_dir, layout).values():
         os.makedirs(path, exist_ok=True)
     marker = os.path.join(out_dir, PARTIAL_MARKER)
-    with open(marker, "w", encoding="utf-8") as f:
-        f.write("flow2stereo make-synthetic is writing (or was interrupted writing) this world\n")
+    write_text(marker, "flow2stereo make-synthetic is writing (or was interrupted writing) this world\n")
 
     start = time.perf_counter()
     jobs = [(out_dir, i, seed, (h, w), opts, correspondences, layout) for i in range(scenes)]
@@ -363,8 +362,7 @@ def _render(out_dir: str, scenes: int, size: Tuple[int, int], seed: int, difficu
         scene_seconds_mean=round(float(np.mean([r["seconds"] for r in results])), 3),
         statistics=summary)
     world["disk_bytes"] = _disk_bytes(out_dir)
-    with open(os.path.join(out_dir, WORLD_FILE), "w", encoding="utf-8") as f:
-        json.dump(world, f, indent=2)
+    write_json(os.path.join(out_dir, WORLD_FILE), world, indent=2, allow_nan=True)
     os.remove(marker)
     return world
 

@@ -12,10 +12,12 @@ dataset, the aggregation and the outlier rule.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from flow2stereo_tf.atomic import make_folder, write_text
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.evaluation.metrics import FLOW_KEYS, STEREO_KEYS
 
@@ -138,17 +140,9 @@ def csv_rows(rows: Sequence[Row]) -> List[Dict[str, object]]:
     return out
 
 
-def _ensure_dir(path: str) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-
-
 def write_json(path: str, result: dict) -> str:
     """Write one evaluation result (the public schema) as indented JSON; None -> null."""
-    _ensure_dir(path)
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump(result, f, indent=2, sort_keys=False)
-        f.write("\n")
-    return path
+    return _write_text(path, json.dumps(result, indent=2, sort_keys=False) + "\n")
 
 
 def read_json(path: str) -> dict:
@@ -165,19 +159,16 @@ def read_json(path: str) -> dict:
 
 def write_csv(path: str, rows: Sequence[Row]) -> str:
     data = csv_rows(rows)
-    _ensure_dir(path)
-    with open(path, "w", encoding="utf-8", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(data[0].keys()))
-        writer.writeheader()
-        writer.writerows(data)
-    return path
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(data[0].keys()))
+    writer.writeheader()
+    writer.writerows(data)
+    return _write_text(path, text.getvalue())
 
 
 def _write_text(path: str, text: str) -> str:
-    _ensure_dir(path)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
-    return path
+    make_folder(os.path.dirname(os.path.abspath(path)))
+    return write_text(path, text)
 
 
 def write_markdown(path: str, rows: Sequence[Row], title: str = "") -> str:

@@ -24,6 +24,7 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from flow2stereo_tf.atomic import write_npz
 from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.networks.model_io import load_model
@@ -233,9 +234,7 @@ def save_inputs(path: str, inputs: FigureInputs) -> str:
     for m in MODELS:
         arrays[f"{m}_flow"] = inputs.flows[m]
         arrays[f"{m}_disparity"] = inputs.disps[m]
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    np.savez_compressed(path, **arrays)
-    return path
+    return write_npz(path, arrays)
 
 
 def load_inputs(path: str) -> FigureInputs:

@@ -17,6 +17,7 @@ import re
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
+from flow2stereo_tf.atomic import write_text
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.evaluation.tables import format_table
 
@@ -277,8 +278,7 @@ def fill(root: str, blocks: Sequence[Block]) -> List[str]:
     changed = []
     for doc, (old, new) in filled_texts(root, blocks).items():
         if new != old:
-            with open(os.path.join(root, doc), "w", encoding="utf-8") as f:
-                f.write(new)
+            write_text(os.path.join(root, doc), new)
             changed.append(doc)
     return changed
 

@@ -12,6 +12,7 @@ from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.experiments.logger import Log
 from flow2stereo_tf.networks.model_io import load_model
+from flow2stereo_tf.storage import model_identity
 from flow2stereo_tf.training.loop import TrainResult, train
 
 # The teacher's targets for stage 2 (the only import of that module in the experiments).
@@ -56,5 +57,5 @@ def teacher_targets(teacher, root: str, out_dir: str, splits=("training",),
     ``teacher`` is a run or model folder; ``options`` go to the targets' writer
     (``alpha1``, ``alpha2``: the confidence check's constants).
     """
-    return generate_proxies(load_model(teacher), find_multiview_samples(root, splits),
-                            out_dir, progress=progress, teacher_name=teacher, log=log, **options)
+    return generate_proxies(load_model(teacher), find_multiview_samples(root, splits), out_dir,
+                            progress=progress, teacher=model_identity(teacher), log=log, **options)

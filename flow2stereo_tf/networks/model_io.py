@@ -214,6 +214,23 @@ def load_model(path: str, precision: str = "float32"):
         return _load_any(path)
 
 
+def load_two_frame_model(path: str, command: str, precision: str = "float32") -> PWCFlow:
+    """:func:`load_model` for the commands that run the 2-frame network on image pairs
+    (``command``: predict, eval, generate-proxies, submit).
+
+    Raises:
+      CheckpointError: ``path`` holds a SelFlow model: a 3-frame network (t-1, t, t+1) that
+        this project only imports, and that no pair-based command can run.
+    """
+    model = load_model(path, precision=precision)
+    if isinstance(model, SelFlowNet):
+        raise CheckpointError(f"{path} holds a SelFlow model, a 3-frame network (frames t-1, t, t+1); "
+                              f"{command} runs the 2-frame DDFlow/Flow2Stereo network on image pairs: "
+                              "give a ddflow model (a flow2stereo train run, or convert-tf1 of a "
+                              "DDFlow checkpoint)")
+    return model
+
+
 def _load_any(path: str):
     stored = locate_model(path)
     if stored.weights is not None:

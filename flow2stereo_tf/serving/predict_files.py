@@ -22,6 +22,7 @@ reported (:data:`RECTIFICATION_TOLERANCE`): much above zero, the pair is not rec
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -30,11 +31,12 @@ import tensorflow as tf
 from tqdm import tqdm
 
 from flow2stereo_tf.atomic import remove_stale_temporaries
-from flow2stereo_tf.data.image_files import check_frame
+from flow2stereo_tf.data.image_files import check_frame, misnamed_note, named_format
 from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png
 from flow2stereo_tf.data.stereo_folders import (
     LEFT,
     RIGHT,
+    FolderFrameWarning,
     StereoFrame,
     find_sequences,
     is_sequence,
@@ -42,11 +44,15 @@ from flow2stereo_tf.data.stereo_folders import (
 )
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.serving.predict import predict_flow
+from flow2stereo_tf.serving.predict_record import check_folder, claim_folder
 from flow2stereo_tf.views import disparity_from_flow
 from flow2stereo_tf.visualize import disparity_to_color, flow_to_color, write_png
 
 # Mean |v| (pixels) of the left -> right flow above which the pair is reported as not rectified.
 RECTIFICATION_TOLERANCE = 1.0
+# Mean u (pixels) of the left -> right flow above which the views are reported as swapped: seen
+# from the left camera a point of the right image lies to the left (u = -d <= 0).
+SWAP_TOLERANCE = 0.5
 FLOW_KINDS = ("flo", "flow_png", "flow_color")
 DISPARITY_KINDS = ("disp_png", "disp_color")
 _SEQUENCE_FILES = {"flo": ("flow", ".flo"), "flow_png": ("flow", ".png"), "flow_color": ("flow_color", ".png"),
@@ -105,6 +111,20 @@ def rectification_warning(mean_abs_v: float) -> Optional[str]:
             "so the disparity (horizontal only) is not reliable; rectify the pair first")
 
 
+def mean_horizontal(flow_l2r) -> float:
+    """Mean u in pixels of left -> right flow(s) [..., 2]: minus the mean disparity, <= 0."""
+    return float(np.mean(np.asarray(flow_l2r)[..., 0]))
+
+
+def swap_warning(mean_u: float) -> Optional[str]:
+    """A warning line when the left -> right flow points right on average, else None."""
+    if mean_u <= SWAP_TOLERANCE:
+        return None
+    return (f"warning: the left -> right flow points right on average (mean u {mean_u:+.2f} px, a "
+            "negative disparity): the left and right views look swapped; give the left camera's "
+            "frames as left (the folder left/, or the first of the two)")
+
+
 class FlowRunner:
     """``predict_flow`` of one model at one inference size.
 
@@ -151,11 +171,12 @@ def predict_pair_files(model, job: PairJob, size=None, resize_method: str = "bil
     flow = FlowRunner(model, size, resize_method)(job.image1[None], job.image2[None])
     paths = pair_output_paths(job.out_dir, job.stereo)
     write_flow_files(paths, flow[0])
-    result: Dict[str, object] = {"paths": paths, "mean_abs_v": None, "warning": None}
+    result: Dict[str, object] = {"paths": paths, "mean_abs_v": None, "warning": None, "swap_warning": None}
     if job.stereo:
         write_disparity_files(paths, disparity_of(flow)[0])
         result["mean_abs_v"] = mean_abs_vertical(flow)
         result["warning"] = rectification_warning(result["mean_abs_v"])
+        result["swap_warning"] = swap_warning(mean_horizontal(flow))
     return result
 
 
@@ -181,21 +202,21 @@ class SequenceJob:
     problems: List[str] = field(default_factory=list)
 
 
-def _usable(path: Optional[str], problems: List[str], seen: Dict[str, bool]) -> bool:
+def _usable(path: Optional[str], problems: List[str], seen: Dict[str, Optional[str]]) -> bool:
+    """Whether a frame's header and end check out; ``seen``: path -> the format it holds (None: unusable)."""
     if path is None:
         return False
     if path not in seen:
         try:
-            check_frame(path)
-            seen[path] = True
+            seen[path] = check_frame(path).format
         except DataError as e:
             problems.append(str(e))
-            seen[path] = False
-    return seen[path]
+            seen[path] = None
+    return seen[path] is not None
 
 
-def _frame_tasks(frames: Sequence[StereoFrame], out_dir: str, problems: List[str]) -> List[FrameTask]:
-    seen: Dict[str, bool] = {}
+def _frame_tasks(frames: Sequence[StereoFrame], out_dir: str, problems: List[str],
+                 seen: Dict[str, Optional[str]]) -> List[FrameTask]:
     tasks = []
     for t, frame in enumerate(frames):
         if frame.left is None:
@@ -231,20 +252,34 @@ def prepare_sequences(inputs: Sequence[str], out_dir: str) -> List[SequenceJob]:
         (root,) = inputs
         pairs = [(name, out_dir if is_sequence(root) else os.path.join(out_dir, name),
                   os.path.join(folder, LEFT), os.path.join(folder, RIGHT)) for name, folder in find_sequences(root)]
-    jobs = []
+    jobs, seen = [], {}
     for name, seq_out, left, right in pairs:
         problems: List[str] = []
-        jobs.append(SequenceJob(name, seq_out, _frame_tasks(sequence_frames(left, right), seq_out, problems),
+        jobs.append(SequenceJob(name, seq_out, _frame_tasks(sequence_frames(left, right), seq_out, problems, seen),
                                 problems))
+    misnamed = [(p, fmt) for p, fmt in seen.items() if fmt is not None and fmt != named_format(p)]
+    if misnamed:  # read by their content, as training reads them
+        warnings.warn(misnamed_note(misnamed), FolderFrameWarning, stacklevel=2)
     if not any(job.frames for job in jobs):
         raise DataError(f"no stereo frames to predict in {', '.join(inputs)}"
                         + (f" ({jobs[0].problems[0]})" if jobs and jobs[0].problems else ""))
     return jobs
 
 
-def frames_to_do(jobs: Sequence[SequenceJob]) -> int:
+def frames_to_do(jobs: Sequence[SequenceJob], overwrite: bool = False) -> int:
     """How many frames of ``jobs`` still lack a file (0: a finished run; no model needed)."""
-    return sum(not t.done() for job in jobs for t in job.frames)
+    return sum(overwrite or not t.done() for job in jobs for t in job.frames)
+
+
+def _outputs(job: SequenceJob) -> List[str]:
+    return [p for t in job.frames for p in t.paths.values()]
+
+
+def check_makers(jobs: Sequence[SequenceJob], maker: dict, overwrite: bool = False) -> None:
+    """DataError when a sequence folder holds frames another model or other settings made
+    (``predict_record``); before any model is loaded or anything is written."""
+    for job in jobs:
+        check_folder(job.out_dir, _outputs(job), maker, overwrite)
 
 
 def _open_outputs(job: SequenceJob) -> None:
@@ -254,18 +289,24 @@ def _open_outputs(job: SequenceJob) -> None:
 
 
 def _run_batch(runner: FlowRunner, batch: List[FrameTask], totals: Dict[str, float],
-               problems: List[str]) -> None:
-    """Infer every pair of a few frames in as few calls as their sizes allow, then write them."""
+               problems: List[str], unreadable: Dict[str, str]) -> set:
+    """Infer every pair of a few frames in as few calls as their sizes allow, then write them.
+
+    ``unreadable``: path -> why, of the images that failed to decode (each reported once).
+    Returns the ``id`` of every task that got files.
+    """
     images: Dict[str, np.ndarray] = {}
     work = []  # (task, kind, pair)
     for task in batch:
         for kind, pair in (("flow", task.flow_pair), ("stereo", task.stereo_pair)):
-            if pair is None:
+            if pair is None or any(p in unreadable for p in pair):
                 continue
             try:
                 for p in pair:
-                    images.setdefault(p, read_image(p))
+                    if p not in images:
+                        images[p] = read_image(p)
             except DataError as e:
+                unreadable[p] = str(e)
                 problems.append(str(e))
                 continue
             if images[pair[0]].shape != images[pair[1]].shape:
@@ -275,6 +316,7 @@ def _run_batch(runner: FlowRunner, batch: List[FrameTask], totals: Dict[str, flo
     by_size: Dict[tuple, list] = {}
     for item in work:
         by_size.setdefault(images[item[2][0]].shape, []).append(item)
+    wrote = set()
     for items in by_size.values():
         flows = runner(np.stack([images[p[0]] for _, _, p in items]), np.stack([images[p[1]] for _, _, p in items]))
         stereo = [k for k, (_, kind, _) in enumerate(items) if kind == "stereo"]
@@ -285,32 +327,49 @@ def _run_batch(runner: FlowRunner, batch: List[FrameTask], totals: Dict[str, flo
             else:
                 write_disparity_files(task.paths, disparities[k])
                 totals["abs_v"] += float(np.abs(flows[k][..., 1]).sum())
+                totals["u"] += float(flows[k][..., 0].sum())
                 totals["pixels"] += flows[k][..., 1].size
+            wrote.add(id(task))
+    return wrote
 
 
 def predict_sequences(model, jobs: Sequence[SequenceJob], size=None, resize_method: str = "bilinear",
-                      batch_size: int = 4, progress: bool = True) -> Dict[str, object]:
+                      batch_size: int = 4, progress: bool = True, maker: Optional[dict] = None,
+                      overwrite: bool = False) -> Dict[str, object]:
     """Flow and disparity files for every frame of ``jobs`` (see the module docstring).
 
-    Returns {"written", "skipped" (frames already complete), "frames", "problems" (one line
-    each), "mean_abs_v" (over the stereo pairs computed now, None if none), "warning"}.
+    ``maker`` (``predict_record.predict_maker``) is recorded in every sequence folder before
+    its first frame; ``overwrite`` recomputes every frame (after removing the old ones).
+
+    Returns {"written" (frames complete now), "partial" (some of their files written now),
+    "failed" (none written: see the problems), "skipped" (complete before), "frames",
+    "problems" (one line each, each once), "mean_abs_v" (over the stereo pairs computed now,
+    None if none), "warning" (rectification), "swap_warning" (left and right swapped)}.
     """
     if batch_size < 1:
         raise ShapeError(f"batch size must be at least 1, got {batch_size}")
     for job in jobs:
         _open_outputs(job)
+        if maker is not None:
+            claim_folder(job.out_dir, _outputs(job), maker, overwrite)
     runner = FlowRunner(model, size, resize_method)
-    totals = {"abs_v": 0.0, "pixels": 0}
+    totals = {"abs_v": 0.0, "u": 0.0, "pixels": 0}
     problems = [p for job in jobs for p in job.problems]
+    unreadable: Dict[str, str] = {}
     tasks = [t for job in jobs for t in job.frames]
-    todo = [t for t in tasks if not t.done()]
+    todo = [t for t in tasks if overwrite or not t.done()]
+    wrote = set()
     with tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="frame", desc="predict",
               disable=not progress) as bar:
         for start in range(0, len(todo), batch_size):
             batch = todo[start:start + batch_size]
-            _run_batch(runner, batch, totals, problems)
+            wrote |= _run_batch(runner, batch, totals, problems, unreadable)
             bar.update(len(batch))
-    mean_v = totals["abs_v"] / totals["pixels"] if totals["pixels"] else None
-    return {"written": sum(t.done() for t in todo), "skipped": len(tasks) - len(todo), "frames": len(tasks),
-            "problems": problems, "mean_abs_v": mean_v,
-            "warning": rectification_warning(mean_v) if mean_v is not None else None}
+    written = sum(t.done() for t in todo)
+    partial = sum(id(t) in wrote and not t.done() for t in todo)
+    pixels = totals["pixels"]
+    mean_v = totals["abs_v"] / pixels if pixels else None
+    return {"written": written, "partial": partial, "failed": len(todo) - written - partial,
+            "skipped": len(tasks) - len(todo), "frames": len(tasks), "problems": list(dict.fromkeys(problems)),
+            "mean_abs_v": mean_v, "warning": rectification_warning(mean_v) if pixels else None,
+            "swap_warning": swap_warning(totals["u"] / pixels) if pixels else None}

@@ -33,6 +33,7 @@ from typing import Optional, Sequence, Tuple
 import tensorflow as tf
 
 from flow2stereo_tf import __version__
+from flow2stereo_tf.atomic import write_json
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.networks.precision import precision_policy
@@ -271,8 +272,7 @@ def _write_assets(folder: str, model, config: Config, meta: dict, with_weights: 
     False) and serving.json into ``folder``; returns their paths."""
     paths = write_model_folder(folder, config, "ddflow", model.save_weights if with_weights else None)
     paths.append(os.path.join(folder, SERVING_FILENAME))
-    with open(paths[-1], "w", encoding="utf-8") as f:
-        json.dump({k: v for k, v in meta.items() if k != "config"}, f, indent=1)
+    write_json(paths[-1], {k: v for k, v in meta.items() if k != "config"}, allow_nan=True)
     return paths
 
 

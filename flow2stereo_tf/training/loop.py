@@ -28,6 +28,9 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
   saves of dead writers and skips a damaged newest checkpoint; a full disk while saving,
   or an input file that cannot be read, ends the run with one-line CheckpointError /
   DataError (the latter after saving the steps done).
+* **What cannot continue a run is refused** before the model is built (training/resume.py):
+  a config of the other stage, or ``[train] steps`` below the run's step; so are inputs
+  smaller than the crop (the task's ``check_inputs``), before the run folder is touched.
 * **Ctrl-C / SIGTERM** (training/interrupt.py): the step under way finishes, the steps
   done are saved, and :class:`TrainingInterrupted` says where; a second signal stops at once.
 * **Global-batch scaling.**  Tasks return per-example losses; the step sums them
@@ -83,6 +86,7 @@ from flow2stereo_tf.training.recovery import (
     save_checkpoint,
     set_aside_damaged,
 )
+from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
 from flow2stereo_tf.training.run_lock import lock_run_folder
 from flow2stereo_tf.training.step import TrainStep
 from flow2stereo_tf.training.tasks import make_task
@@ -155,21 +159,6 @@ def _restore_or_init(ckpt, latest, model, config: Config, log) -> int:
     return 0
 
 
-def _check_resumed_config(path: str, config: Config, log) -> None:
-    """Warn when a resumed run's config differs (other than the step count)."""
-    if not os.path.isfile(path):
-        return
-    try:
-        old = Config.from_ini(path).as_dict()
-    except Exception:  # an unreadable old file is simply replaced
-        return
-    new = config.as_dict()
-    diffs = [f"{s}.{k}: {old[s][k]!r} -> {v!r}" for s in new for k, v in new[s].items()
-             if s in old and old[s].get(k) != v and (s, k) != ("train", "steps")]
-    if diffs:
-        log("warning: the config differs from the one saved in this run folder: " + "; ".join(diffs))
-
-
 # ------------------------------------------------------------ the loop
 def _prepare_determinism(train_config) -> None:
     if train_config.deterministic:
@@ -226,11 +215,13 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     # Multi-worker saving is collective: every worker saves, only the chief's copy is kept.
     run_ckpt_dir, ckpt_dir = checkpoint_dirs(os.path.join(out_dir, CHECKPOINT_DIR), strategy)
 
-    task.check_inputs()  # a missing dataset is reported before anything is written
+    task.check_inputs()  # missing or too small inputs are reported before anything is written
     lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
     try:
         if chief:
             remove_unfinished_saves(ckpt_dir, log)
+            set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
+        check_run_folder(out_dir, run_ckpt_dir, config)  # its stage and step, before any change
         if chief:
             storage.write_compute_choice(out_dir, asked.train, config.train)
         return _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
@@ -254,8 +245,6 @@ def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir
             optimizer.build(model.trainable_variables)
             step_var = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
         ckpt = tf.train.Checkpoint(model=model, optimizer=optimizer, step=step_var)
-        if chief:
-            set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
         manager = tf.train.CheckpointManager(ckpt, ckpt_dir, max_to_keep=tc.keep_checkpoints,
                                              checkpoint_name=CHECKPOINT_NAME)
         start = _restore_or_init(ckpt, tf.train.latest_checkpoint(run_ckpt_dir), model, config, log)
@@ -263,7 +252,7 @@ def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir
         if chief:
             os.makedirs(out_dir, exist_ok=True)
             if start > 0:
-                _check_resumed_config(config_path, config, log)
+                warn_if_config_changed(out_dir, config, log)
             config.to_ini(config_path)
         run = _Run(config=config, task=task, model=model, strategy=strategy,
                    stepper=TrainStep(task, model, optimizer, step_var, strategy, tc, schedule),

@@ -22,7 +22,7 @@ from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.data.synthetic import read_world, sample_correspondences, scene_rng
 from flow2stereo_tf.data.synthetic_world import Scene, WorldOptions, make_scene
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.training.teacher_targets import is_complete, proxy_path, write_proxy_file
+from flow2stereo_tf.training.teacher_targets import is_complete, proxy_path, sample_size, write_proxy_file
 from flow2stereo_tf.views import PAIRS, flow_key
 
 ORACLE_TEACHER = "ground truth (non-occluded maps, visibility as confidence)"
@@ -67,7 +67,7 @@ def write_ground_truth_targets(world_root: str, samples: Iterable, out_dir: str,
     confident = total = 0
     for sample in samples:
         path = proxy_path(out_dir, sample.name)
-        if is_complete(path):
+        if is_complete(path, *sample_size(sample)):
             skipped += 1
             continue
         if sample.scene not in scenes:

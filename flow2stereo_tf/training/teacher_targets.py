@@ -25,7 +25,6 @@ also on a full disk; leftover temporaries are ignored and overwritten.
 """
 from __future__ import annotations
 
-import io
 import json
 import os
 import threading
@@ -36,11 +35,13 @@ from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import tensorflow as tf
 
-from flow2stereo_tf.atomic import make_folder, write_bytes
+from flow2stereo_tf.atomic import make_folder, write_npz
+from flow2stereo_tf.data.image_files import image_header
 from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.storage import describe_identity, same_model
 from flow2stereo_tf.views import PAIRS, Pair, conf_key, flow_key
 
 FORMAT = "flow2stereo-teacher-proxies-1"
@@ -105,10 +106,7 @@ def write_proxy_file(path: str, flows: Mapping[Pair, np.ndarray], masks: Mapping
             "pairs": [list(p) for p in PAIRS]}
     info.update(meta or {})
     arrays["meta"] = np.array(json.dumps(info, sort_keys=True))
-    encoded = io.BytesIO()  # a file object: np.savez would append ".npz" to a name
-    np.savez_compressed(encoded, **arrays)
-    make_folder(os.path.dirname(os.path.abspath(path)))
-    return write_bytes(path, encoded.getvalue(), "teacher targets")
+    return write_npz(path, arrays, "teacher targets")
 
 
 # ----------------------------------------------------------------------------- reading
@@ -160,21 +158,37 @@ def tf_read_proxies(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
             tf.ensure_shape(masks, [len(PAIRS), None, None, 1]))
 
 
-def is_complete(path: str, height: Optional[int] = None, width: Optional[int] = None) -> bool:
-    """True when ``path`` is a readable proxy file (of the given size, if given) with all 24 arrays."""
+def complete_meta(path: str) -> Optional[dict]:
+    """The meta of ``path`` if it is a readable proxy file with all 24 arrays, else None."""
     if not os.path.isfile(path):
-        return False
+        return None
     try:
         with np.load(path, allow_pickle=False) as z:
             names = set(z.files)
             meta = json.loads(str(z["meta"]))
     except Exception:  # a truncated or foreign file is simply redone
-        return False
+        return None
     need = {flow_key(p) for p in PAIRS} | {conf_key(p) for p in PAIRS} | {"meta"}
-    if not need <= names or meta.get("format") != FORMAT:
-        return False
-    return (height is None or meta.get("height") == height) and \
-           (width is None or meta.get("width") == width)
+    return meta if need <= names and meta.get("format") == FORMAT else None
+
+
+def is_complete(path: str, height: Optional[int] = None, width: Optional[int] = None) -> bool:
+    """True when ``path`` is a readable proxy file (of the given size, if given) with all 24 arrays."""
+    meta = complete_meta(path)
+    return meta is not None and (height is None or meta.get("height") == height) and \
+        (width is None or meta.get("width") == width)
+
+
+def sample_size(sample) -> Tuple[int, int]:
+    """(H, W) of a sample's images, from the first one's header: the size its targets must have."""
+    header = image_header(sample.paths[0])
+    return header.height, header.width
+
+
+def maker_of(meta: dict) -> str:
+    """The teacher a proxy file's meta names, in a few words."""
+    recorded = meta.get("teacher_identity")
+    return describe_identity(recorded) if recorded else (meta.get("teacher") or "an unrecorded teacher")
 
 
 # ----------------------------------------------------------------------------- the teacher
@@ -206,18 +220,22 @@ def _load_sample_images(sample) -> np.ndarray:
 
 def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.01,
                      alpha2: float = 0.5, overwrite: bool = False, progress: bool = True,
-                     teacher_name: str = "", log: Optional[Callable[[str], None]] = None,
+                     teacher: Optional[dict] = None, log: Optional[Callable[[str], None]] = None,
                      compiled: Optional[bool] = None) -> Dict[str, int]:
     """Run the teacher on every sample's full images and write one proxy file per sample.
 
-    Resumable: a sample whose file is complete and of the right size is skipped
-    (unless ``overwrite``); temp files of an interrupted run are ignored.
+    Resumable: a sample whose file is complete and of its images' size is skipped (unless
+    ``overwrite``); temp files of an interrupted run are ignored.  With ``teacher`` (a
+    ``storage.model_identity``, recorded in every file), a complete file that another teacher
+    made, or that names none, is a DataError naming both before anything is computed
+    (``overwrite`` recomputes it instead).
 
     Args:
       model: the teacher (PWCFlow).
       samples: FourViewSample-like objects (``name``, ``paths`` = 4 image files).
       out_dir: the proxy folder (``[self_supervision] proxy_dir``).
       alpha1, alpha2: fb-check tolerances of the confidence maps.
+      teacher: what the teacher is (``storage.model_identity`` of its checkpoint), or None.
       compiled: run the teacher in a tf.function; None = only for more than
         COMPILE_THRESHOLD samples (tracing the 12-pair forward costs tens of seconds on a
         CPU, more than eager execution saves on a handful of samples).
@@ -232,7 +250,8 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     names = [s.name for s in samples]
     if len(set(names)) != len(names):
         raise DataError("generate-proxies: sample names are not unique")
-    os.makedirs(out_dir, exist_ok=True)
+    todo = [s for s in samples if overwrite or not _reusable(proxy_path(out_dir, s.name), s, teacher, out_dir)]
+    make_folder(out_dir)
 
     def run(views):
         return teacher_proxies(model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2)
@@ -242,18 +261,16 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     if compiled:
         run = tf.function(run, reduce_retracing=True)
 
-    written = skipped = 0
-    bar = tqdm(samples, disable=not progress, unit="sample", desc="generate-proxies",
+    written, skipped = 0, len(samples) - len(todo)
+    bar = tqdm(todo, disable=not progress, unit="sample", desc="generate-proxies",
                dynamic_ncols=True)
     for sample in bar:
         path = proxy_path(out_dir, sample.name)
-        if not overwrite and is_complete(path):
-            skipped += 1
-            continue
         views = _load_sample_images(sample)
         flows, masks = run(tf.constant(views))
         meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
-                "teacher": teacher_name, "images": [os.path.abspath(p) for p in sample.paths]}
+                "teacher": teacher["path"] if teacher else "", "teacher_identity": teacher,
+                "images": [os.path.abspath(p) for p in sample.paths]}
         write_proxy_file(path, {p: f[0].numpy() for p, f in flows.items()},
                          {p: m[0].numpy() for p, m in masks.items()}, meta)
         written += 1
@@ -261,6 +278,19 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     if log:
         log(f"generate-proxies: wrote {written}, skipped {skipped} complete, of {len(samples)}")
     return {"written": written, "skipped": skipped, "total": len(samples)}
+
+
+def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str) -> bool:
+    """Whether the complete file of ``sample`` can be kept; DataError when another teacher made it."""
+    meta = complete_meta(path)
+    if meta is None or (meta.get("height"), meta.get("width")) != sample_size(sample):
+        return False  # missing, cut, or made from frames of another size: redone
+    recorded = meta.get("teacher_identity")
+    if teacher and not same_model(recorded, teacher):
+        raise DataError(f"{out_dir} holds teacher targets made by {maker_of(meta)}, not by "
+                        f"{describe_identity(teacher)} (e.g. {os.path.basename(path)}): give "
+                        "--overwrite to recompute them, or another --out")
+    return True
 
 
 # check_proxies reads the zip directory and meta of every file (a truncated file has no zip
@@ -281,17 +311,32 @@ def find_unreadable_proxy(samples: Iterable, proxy_dir: str) -> Optional[str]:
     return None
 
 
-def check_proxies(samples: Iterable, proxy_dir: str) -> None:
-    """DataError naming the first few samples whose proxy file is missing or incomplete."""
+def check_proxies(samples: Iterable, proxy_dir: str, teacher: Optional[dict] = None) -> None:
+    """DataError naming the first few samples whose proxy file is missing, incomplete or of
+    another size than its images; with ``teacher`` (``storage.model_identity`` of
+    ``[self_supervision] teacher_checkpoint``) also when a file records another teacher."""
     if not proxy_dir:
         raise DataError("[self_supervision] proxy_dir is empty: set it to the generate-proxies "
                         "output, or use proxy_mode = online")
     samples = list(samples)
-    missing = [s.name for s in samples if not is_complete(proxy_path(proxy_dir, s.name))]
+    metas = [(s, complete_meta(proxy_path(proxy_dir, s.name))) for s in samples]
+    missing = [s.name for s, meta in metas if meta is None]
     if missing:
         shown = ", ".join(missing[:5]) + (f" ... ({len(missing)} in all)" if len(missing) > 5 else "")
         raise DataError(f"teacher proxies missing or incomplete in {proxy_dir}: {shown}; "
                         f"run flow2stereo generate-proxies (it resumes)")
+    for s, meta in metas:
+        size = sample_size(s)
+        if (meta.get("height"), meta.get("width")) != size:
+            raise DataError(f"the teacher proxies of sample {s.name} in {proxy_dir} are {meta.get('width')}x"
+                            f"{meta.get('height')} but its images are {size[1]}x{size[0]}; rerun "
+                            "flow2stereo generate-proxies (it redoes them)")
+        recorded = meta.get("teacher_identity")
+        if teacher and recorded and not same_model(recorded, teacher):
+            raise DataError(f"the teacher proxies in {proxy_dir} were made by {maker_of(meta)}, but "
+                            f"[self_supervision] teacher_checkpoint is {describe_identity(teacher)}; "
+                            "regenerate them (flow2stereo generate-proxies --overwrite) or set "
+                            "teacher_checkpoint to the teacher that made them")
     bad = find_unreadable_proxy(samples, proxy_dir) if len(samples) <= FULL_READ_MAX_SAMPLES else None
     if bad:
         raise DataError(f"{bad}; delete it and rerun flow2stereo generate-proxies (it resumes)")

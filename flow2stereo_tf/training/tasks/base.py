@@ -7,7 +7,7 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data.pipeline import find_unreadable_image
+from flow2stereo_tf.data.pipeline import check_training_images, find_unreadable_image
 from flow2stereo_tf.data.training_samples import find_training_samples
 from flow2stereo_tf.views import disparity_from_flow
 from flow2stereo_tf.visualize import disparity_to_color, flow_to_color
@@ -90,7 +90,10 @@ class FourViewTask(TrainTask):
         return self._samples
 
     def check_inputs(self) -> None:
-        self.samples()
+        """The samples exist and every image is complete and at least the crop's size: found
+        before the model is built or the run folder is touched."""
+        d = self.config.data
+        check_training_images(self.samples(), d.crop_height, d.crop_width)
 
     def find_unreadable_input(self):
         return find_unreadable_image(self.samples())

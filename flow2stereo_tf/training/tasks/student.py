@@ -39,6 +39,7 @@ from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.losses.student import student_loss
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.networks.model_io import build_model, init_weights, load_model
+from flow2stereo_tf.storage import model_identity
 from flow2stereo_tf.training.challenging import challenging_transform
 from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.training.teacher_targets import (
@@ -123,6 +124,15 @@ class StudentTask(FourViewTask):
         return model
 
     # ------------------------------------------------------------------- data
+    def check_inputs(self) -> None:
+        """Also, offline: the teacher's targets exist, fit the images, and were made by
+        ``teacher_checkpoint`` (the identity every generate-proxies file records)."""
+        super().check_inputs()
+        ss = self.config.self_supervision
+        if ss.proxy_mode == "offline":
+            teacher = model_identity(ss.teacher_checkpoint) if ss.teacher_checkpoint else None
+            check_proxies(self.samples(), ss.proxy_dir, teacher)
+
     def find_unreadable_input(self):
         ss = self.config.self_supervision
         return super().find_unreadable_input() or (
