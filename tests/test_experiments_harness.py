@@ -4,6 +4,7 @@ Provenance is checked against facts obtained independently here: ``git`` run by 
 /proc/cpuinfo read by the test, the imported modules' versions, the clock.
 """
 import datetime
+import errno
 import json
 import os
 import platform
@@ -13,6 +14,7 @@ import time
 
 import pytest
 
+from flow2stereo_tf.errors import OutputError
 from flow2stereo_tf.experiments import cache, provenance, records, world
 from flow2stereo_tf.training import recipes
 
@@ -82,12 +84,14 @@ def test_a_failed_write_keeps_the_old_file_whole(tmp_path, monkeypatch):
     with pytest.raises(ValueError):  # NaN is not JSON: refused half-way through the dump
         records.write_json(path, {"a": 1, "b": float("nan")})
 
-    def dump_half(value, f, **kwargs):
-        f.write('{"new": ')
-        raise OSError("disk full")
+    real_write = os.write
 
-    monkeypatch.setattr(records.json, "dump", dump_half)
-    with pytest.raises(OSError):
+    def disk_fills(fd, data):  # the first bytes go out, then the disk is full
+        real_write(fd, bytes(data[:8]))
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "write", disk_fills)
+    with pytest.raises(OutputError, match="disk full"):
         records.write_json(path, {"new": True})
     monkeypatch.undo()
     with open(path, encoding="utf-8") as f:

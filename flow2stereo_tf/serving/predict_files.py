@@ -12,12 +12,15 @@ right folder; frames as in ``data/stereo_folders``) writes, for every frame t of
 
 into OUT (one sequence) or OUT/<sequence>/ (several).  Every file is written under a temporary
 name and renamed into place, so a file that exists is complete; a frame whose files all exist
-is skipped, so a killed run resumes where it stopped.  The flow format is data.io's
-(.flo: Middlebury, .png: KITTI 16-bit); disparity comes from ``views.disparity_from_flow``.
+is skipped, so a killed run resumes where it stopped, if its ``predict.json``
+(:mod:`~flow2stereo_tf.serving.predict_record`) names the same model and settings.  The flow
+format is data.io's (.flo: Middlebury, .png: KITTI 16-bit); disparity comes from
+``views.disparity_from_flow``.
 
 The stereo model assumes rectified cameras: rows aligned, disparity purely horizontal.  The
 net's left -> right flow still has a vertical component, and its mean |v| is the check
-reported (:data:`RECTIFICATION_TOLERANCE`): much above zero, the pair is not rectified.
+reported (:data:`RECTIFICATION_TOLERANCE`): much above zero, the pair is not rectified.  Its
+mean u is minus the mean disparity: above :data:`SWAP_TOLERANCE`, left and right look swapped.
 """
 from __future__ import annotations
 
