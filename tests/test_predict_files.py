@@ -149,12 +149,13 @@ def test_a_killed_write_leaves_no_file_and_its_temporary_is_removed_by_the_next_
     seq = write_sequence(str(tmp_path / "video"), frames=3)
     out = str(tmp_path / "out")
 
-    def dies_half_way(path, flow):
-        with open(path, "wb") as f:
-            f.write(b"PIEH")  # a few bytes, then the process "dies"
+    real_write = os.write
+
+    def dies_half_way(fd, data):
+        real_write(fd, bytes(data[:4]))  # a few bytes of the first file, then the process "dies"
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(predict_files, "write_flo", dies_half_way)
+    monkeypatch.setattr(os, "write", dies_half_way)
     with pytest.raises(KeyboardInterrupt):
         run_sequences([seq], out)
     assert os.listdir(os.path.join(out, "flow")) == []  # neither a half file nor its temporary
@@ -239,9 +240,9 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
     disp, valid = read_disp_png(os.path.join(out, "disparity", "1.png"))
     # d = max(-u, 0), KITTI's convention (a valid disparity is stored as at least 1/256)
     np.testing.assert_allclose(disp[valid], np.maximum(-stereo[..., 0], 0)[valid], atol=1 / 256 + 1e-3)
-    # a finished run needs no model: a missing checkpoint is not even looked at
+    # a finished run of the same model and settings is kept as it is
     capsys.readouterr()
-    assert main(["predict", str(seq), "--checkpoint", str(tmp_path / "nowhere"), "--out", out]) == 0
+    assert main(["predict", str(seq), "--checkpoint", model_dir, "--out", out, "--precision", "float32"]) == 0
     assert "all 3 frame(s) already complete" in capsys.readouterr().out
     # the pair form writes today's file names
     pair_out = str(tmp_path / "pair")
