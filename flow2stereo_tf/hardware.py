@@ -9,6 +9,11 @@ with XLA off everywhere; inference is mixed_bfloat16 on AMX CPUs only (bf16 is e
 slower than float32, elsewhere), float32 with XLA off elsewhere (on AVX2 the forward is 1.07x
 faster with XLA, which its compile time does not pay back for a few hundred frames).
 
+``[loss] census_kernel = auto`` resolves here too (:func:`resolve_census_kernel`, the table's
+training row): the XLA-fused census distance on the CPU kinds, where L_p's census chain is
+memory-bound TensorFlow passes over [12, H, W, 49] tensors; TensorFlow ops on a GPU (not
+measured there) and on CPUs without AVX2.
+
 Dilated convs (the context network) run natively where this TF build can differentiate them
 (oneDNN, cuDNN: :func:`native_dilation_supported`), else as SpaceToBatch + Conv2D.
 
@@ -126,24 +131,34 @@ class AutoChoice:
     jit_compile: bool
     why: str
     record: str  # docs/runs/... that backs it, or "" where nothing was measured
+    # [loss] census_kernel for training (ops.census_fused); the inference rows keep "tf".
+    census_kernel: str = "tf"
+    census_why: str = ""
 
 
 # The measured table behind ``auto`` (module docstring; each row names its record).
 AUTO: Dict[Tuple[str, str], AutoChoice] = {
     ("amx", "training"): AutoChoice(
         "float32", False, "a mixed_bfloat16 teacher trained from random weights stayed at zero "
-        "flow where float32 learned; XLA was slower for the fp32 step", "bf16_training_ab.json"),
+        "flow where float32 learned; XLA was slower for the fp32 step", "bf16_training_ab.json",
+        "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
+        "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
+        "tools/step_breakdown.py's census_tf rows measure it"),
     ("amx", "inference"): AutoChoice(
         "mixed_bfloat16", False, "AMX runs bf16 natively (the stage-1 step is 1.5-1.9x faster in "
         "bf16); the forward's speed-up and EPE change were measured before records were kept",
         "bench_idle_stage1_bf16.json"),
     ("avx512", "training"): AutoChoice(
-        "float32", False, "no AMX: bf16 does not pay for training; not measured on this kind", ""),
+        "float32", False, "no AMX: bf16 does not pay for training; not measured on this kind", "",
+        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
     ("avx512", "inference"): AutoChoice(
         "float32", False, "no AMX: bf16 was slower than float32; not re-measured on this kind", ""),
     ("avx2", "training"): AutoChoice(
         "float32", False, "bf16 is emulated (0.10-0.13x of the fp32 step)",
-        "bench_amd_epyc_avx2.json"),
+        "bench_amd_epyc_avx2.json",
+        "xla", "L_p under the masks was 16-25 % of the step (the AVX2 step breakdown), most of it "
+        "memory-bound census passes over [12, H, W, 49] tensors, which XLA fuses into one pass "
+        "each way; tools/step_breakdown.py's census_tf rows measure it"),
     ("avx2", "inference"): AutoChoice(
         "float32", False, "bf16 is emulated (forward 0.94x); XLA is 1.07x faster per frame but "
         "compiles for longer than a few hundred frames save", "bench_amd_epyc_avx2.json"),
@@ -180,8 +195,15 @@ def explain(purpose: str = "training", gpu: bool = None) -> str:
     kind = machine_kind(gpu)
     c = AUTO[(kind, purpose)]
     source = f"docs/runs/{c.record}" if c.record else "no record"
+    census = (f"; census kernel {c.census_kernel}" + (f" - {c.census_why}" if c.census_why else "")
+              if purpose == "training" else "")
     return (f"auto for {purpose} on this {kind} machine ({describe()}): precision {c.precision}, "
-            f"XLA {'on' if c.jit_compile else 'off'} - {c.why} ({source})")
+            f"XLA {'on' if c.jit_compile else 'off'} - {c.why} ({source}){census}")
+
+
+def resolve_census_kernel(kernel: str, gpu: bool = None) -> str:
+    """``[loss] census_kernel``: ``auto`` -> the table's training row for this machine."""
+    return auto_choice("training", gpu).census_kernel if kernel == "auto" else kernel
 
 
 def resolve_precision(precision: str, gpu: bool = None, purpose: str = "training") -> str:

@@ -21,6 +21,7 @@ from flow2stereo_tf.ops.census import (
     census_transform_grey,
     soft_hamming,
 )
+from flow2stereo_tf.ops.census_fused import census_distance_fused
 from flow2stereo_tf.ops.occlusion import occlusion, occlusion_margin
 from flow2stereo_tf.ops.warp import warp
 
@@ -153,6 +154,57 @@ def test_census_distance_to_gradient_matches_finite_differences(rng, max_distanc
         assert g_t[idx] == pytest.approx(numeric, rel=2e-3, abs=1e-3), idx
 
 
+@pytest.mark.parametrize("max_distance", [3, 2])
+def test_fused_census_distance_matches_numpy_and_finite_differences(rng, max_distance):
+    # The XLA-fused distance of two grey images ([loss] census_kernel = xla) against the float64
+    # numpy census, and its gradients for both inputs against central differences.
+    h, w = 7, 8
+    ref = rng.uniform(0.3, 0.7, (1, h, w, 3))
+    img = rng.uniform(0.3, 0.7, (1, h, w, 3))
+    weights = rng.uniform(0.5, 1.5, (1, h, w, 1))
+
+    def grey_np(x):
+        return (x[..., 0] * 0.2989 + x[..., 1] * 0.5870 + x[..., 2] * 0.1140)[..., None] * 255.0
+
+    def objective(a, b):
+        return float((hamming_np(census_np(a, max_distance), census_np(b, max_distance)) * weights).sum())
+
+    g_ref = tf.Variable(grey_np(ref).astype(np.float32))
+    g_img = tf.Variable(grey_np(img).astype(np.float32))
+    with tf.GradientTape() as tape:
+        out = census_distance_fused(g_ref, g_img, max_distance)
+        loss = tf.reduce_sum(out * weights.astype(np.float32))
+    d_ref, d_img = (g.numpy() for g in tape.gradient(loss, [g_ref, g_img]))
+    want = hamming_np(census_np(ref, max_distance), census_np(img, max_distance))
+    np.testing.assert_allclose(out.numpy(), want, rtol=1e-4, atol=1e-4)
+
+    # A grey-level step of 1e-3 moves RGB by 1e-3 / 255 in every channel (grey weights sum to 1).
+    eps = 1e-3 / 255.0
+    for idx in [(0, 0, 0, 0), (0, 3, 4, 0), (0, 6, 7, 0), (0, 2, 5, 0)]:
+        for grad, args, k in ((d_img, (ref, img), 1), (d_ref, (ref, img), 0)):
+            up, down = [a.copy() for a in args], [a.copy() for a in args]
+            up[k][idx[:3]] += eps
+            down[k][idx[:3]] -= eps
+            numeric = (objective(*up) - objective(*down)) / (2 * eps) / 255.0
+            assert grad[idx] == pytest.approx(numeric, rel=2e-3, abs=1e-3), (k, idx)
+
+
+def test_fused_census_distance_equals_the_tf_ops_one(rng):
+    ref = rng.uniform(0, 255, (3, 12, 17, 1)).astype(np.float32)
+    img = tf.Variable(rng.uniform(0, 255, (3, 12, 17, 1)).astype(np.float32))
+    weights = rng.uniform(0.5, 1.5, (3, 12, 17, 1)).astype(np.float32)
+    outs, grads = [], []
+    for fn in (lambda: census_distance_to_grey(census_transform_grey(ref), img),
+               lambda: census_distance_fused(ref, img)):
+        with tf.GradientTape() as tape:
+            out = fn()
+            loss = tf.reduce_sum(out * weights)
+        outs.append(out.numpy())
+        grads.append(tape.gradient(loss, img).numpy())
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-4, atol=1e-5 * np.abs(grads[0]).max())
+
+
 def test_border_mask_shape_values_and_no_gradient():
     m = border_mask((2, 10, 12, 1)).numpy()
     assert m.shape == (2, 10, 12, 1)
@@ -175,6 +227,8 @@ def test_census_rejects_wrong_channels():
         census_transform_grey(tf.zeros((1, 8, 8, 3)))
     with pytest.raises(ShapeError):
         census_distance_to_grey(tf.zeros((1, 8, 8, 49)), tf.zeros((1, 8, 8, 3)))
+    with pytest.raises(ShapeError):
+        census_distance_fused(tf.zeros((1, 8, 8, 1)), tf.zeros((1, 8, 8, 3)))
 
 
 def test_occlusion_matches_numpy_strict_and_no_gradient(rng):

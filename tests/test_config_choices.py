@@ -6,6 +6,7 @@ from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.hardware import PRECISIONS
 from flow2stereo_tf.losses.confidence import GEOMETRIC_MASKS
 from flow2stereo_tf.losses.geometric import REDUCTIONS
+from flow2stereo_tf.losses.photometric import CENSUS_KERNELS
 from flow2stereo_tf.networks.pwc_net import RECOMPUTE
 from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS
 from flow2stereo_tf.training.challenging import NOISE_TYPES
@@ -17,6 +18,7 @@ LIBRARY = [
     ("train", "precision", PRECISIONS, {"auto"}),
     ("loss", "geometric_masks", GEOMETRIC_MASKS, set()),
     ("loss", "geometric_reduction", REDUCTIONS, set()),
+    ("loss", "census_kernel", CENSUS_KERNELS, {"auto"}),
     ("self_supervision", "noise_type", NOISE_TYPES, set()),
 ]
 

@@ -185,3 +185,14 @@ def test_every_kind_has_a_row_for_each_purpose_and_explains_it(flags, kind, monk
     # bf16 only where it is native and only for inference
     assert (hardware.auto_choice("inference", gpu=False).precision == "mixed_bfloat16") == (kind == "amx")
     assert hardware.auto_choice("training", gpu=False).precision == "float32"
+
+
+@pytest.mark.parametrize("flags,gpu,kernel", [({"avx2", "fma"}, False, "xla"),
+                                              ({"amx_bf16", "avx512f", "avx2"}, False, "xla"),
+                                              ({"avx2"}, True, "tf"), (set(), False, "tf")])
+def test_census_kernel_auto_is_the_tables_training_row(flags, gpu, kernel, monkeypatch):
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset(flags))
+    assert hardware.resolve_census_kernel("auto", gpu=gpu) == kernel
+    assert hardware.resolve_census_kernel("tf", gpu=gpu) == "tf"
+    assert f"census kernel {kernel}" in hardware.explain("training", gpu=gpu)
+    assert "census kernel" not in hardware.explain("inference", gpu=gpu)

@@ -124,15 +124,17 @@ def test_single_direction_terms_match_golden(golden_dir, golden_spread, scalars,
         assert rel <= _scalar_tol(golden_spread, f"{case}/{key}"), (key, float(value), golden, rel)
 
 
+@pytest.mark.parametrize("census_kernel", ["tf", "xla"])
 @pytest.mark.parametrize("case", CASES)
 def test_photometric_loss_sums_directions_like_compute_losses(golden_dir, golden_spread, scalars,
-                                                              case):
+                                                              case, census_kernel):
     img1, img2, fw, bw, _ = _golden_pair(case)
     images, flows = {1: img1, 2: img2}, {(1, 2): fw, (2, 1): bw}
     masks = L.confidence_masks(flows)
+    census = lambda m: L.photometric_loss(images, flows, m, census_kernel=census_kernel)  # noqa: E731
     ours = {
-        "losses/census/occlusion": L.photometric_loss(images, flows, masks),
-        "losses/census/no_occlusion": L.photometric_loss(images, flows, None),
+        "losses/census/occlusion": census(masks),
+        "losses/census/no_occlusion": census(None),
         "losses/abs_robust_mean/occlusion": L.photometric_loss(images, flows, masks, "abs_robust"),
         "losses/abs_robust_mean/no_occlusion": L.photometric_loss(images, flows, None, "abs_robust"),
     }
@@ -292,18 +294,21 @@ def test_photometric_loss_is_lowest_at_the_exact_maps(rng):
     np.testing.assert_allclose(float(L.photometric_loss(stacked, flows, masks)), exact, rtol=1e-6)
 
 
-def test_photometric_terms_warp_the_grey_levels_with_the_rgb_warps_gradient(rng):
+@pytest.mark.parametrize("census_kernel,recompute", [("tf", False), ("xla", False), ("xla", True)])
+def test_photometric_terms_warp_the_grey_levels_with_the_rgb_warps_gradient(rng, census_kernel, recompute):
     """L_p warps the grey levels (the census reads nothing else); the TF1 way warps RGB and
     then takes the grey levels.  The warp is linear in the image, so value and flow gradient
     agree up to rounding, at sub-pixel flows and with matches out of the frame.  (The census
     sums 49 neighbour terms that nearly cancel, so a few small entries of the gradient differ
-    by up to 0.5 % relative: compared in L2 and against the largest entry.)"""
+    by up to 0.5 % relative: compared in L2 and against the largest entry.)  The XLA-fused
+    census (``[loss] census_kernel = xla``), recomputed or not, is held to the same bar."""
     images = {v: tf.constant(rng.random((2, 20, 28, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
     pairs = ((1, 2), (3, 1), (4, 2))
     flows = {p: tf.Variable(rng.normal(0, 3, (2, 20, 28, 2)).astype(np.float32)) for p in pairs}
     masks = {p: tf.constant((rng.random((2, 20, 28, 1)) > 0.2).astype(np.float32)) for p in pairs}
     with tf.GradientTape(persistent=True) as tape:
-        got = tf.add_n(list(L.photometric_terms(images, flows, masks).values()))
+        got = tf.add_n(list(L.photometric_terms(images, flows, masks, recompute=recompute,
+                                                census_kernel=census_kernel).values()))
         want = tf.add_n([L.census_loss(images[i], warp(images[j], flows[(i, j)]), masks[(i, j)])
                          for i, j in pairs])
     np.testing.assert_allclose(float(got), float(want), rtol=1e-5)

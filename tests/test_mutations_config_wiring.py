@@ -249,3 +249,20 @@ def test_student_task_loss_uses_the_batch_teacher_masks(variant):
         mask = m_t
     want = _ls_np(student, teacher, mask)
     assert float(out["self_supervision"][0]) == pytest.approx(want, rel=1e-4)
+
+
+@pytest.mark.parametrize("kernel,fused_calls", [("tf", 0), ("xla", 1)])
+def test_census_kernel_reaches_the_photometric_loss(kernel, fused_calls, monkeypatch):
+    import flow2stereo_tf.losses.photometric as photometric
+    from flow2stereo_tf.losses.stage_terms import configured_photometric_loss
+    calls = []
+    fused = photometric.census_distance_fused
+    monkeypatch.setattr(photometric, "census_distance_fused",
+                        lambda *a, **k: calls.append(1) or fused(*a, **k))
+    rng = np.random.default_rng(0)
+    images = {v: tf.constant(rng.random((1, H + 4, W + 4, 3), dtype=np.float32)) for v in VIEWS}
+    flows = {p: tf.zeros((1, H + 4, W + 4, 2)) for p in PAIRS}
+    cfg = Config().override({"loss.census_kernel": kernel}).loss
+    value = float(configured_photometric_loss(images, flows, None, cfg))
+    assert len(calls) == fused_calls
+    assert np.isfinite(value) and value > 0

@@ -14,6 +14,7 @@ measures by subtraction instead, every variant of a size timed in the same inter
 * ``breakdown_step_tf1_order_S``  the same step with L_p in the TF1 order (RGB warped) and
                             ``keras.optimizers.Adam``, as before the library's grey-level warp
                             and fused Adam; ``value`` = its time over the step's;
+                            ``breakdown_step_census_tf_S`` with ``[loss] census_kernel = tf``;
 * ``breakdown_forward_S``   the 12-pair forward alone (no tape);
 * ``breakdown_backward_S``  forward + backward of a trivial loss (mean of the flows), minus
                             the forward: the network's backward (GFLOP/s at 2x the forward's);
@@ -24,7 +25,8 @@ measures by subtraction instead, every variant of a size timed in the same inter
                             backward (confidence masks, census L_p, L_q, L_t, the warps);
 * ``breakdown_loss_{photometric,geometric,masks}_S``  the loss alone on fixed random flows
                             (its own interleaved rounds): L_p with the masks, L_q + L_t with
-                            the masks, the forward-backward check; and
+                            the masks, the forward-backward check; ``..._census_tf_S`` that L_p
+                            with ``[loss] census_kernel = tf``; and
                             ``breakdown_loss_photometric_rgb_warp_S``, L_p computed in the TF1
                             order (RGB images warped, then their grey levels), which the
                             library's grey-level warp replaced;

@@ -58,6 +58,7 @@ _CHOICES = {
     ("data", "dataset"): ("synthetic", "kitti", "folders"),
     ("loss", "photometric"): ("census", "abs_robust"),
     ("loss", "recompute"): ("none", "photometric"),
+    ("loss", "census_kernel"): ("auto", "tf", "xla"),
     ("loss", "geometric_reduction"): ("sum", "mean"),
     ("loss", "geometric_masks"): ("confident", "in_frame"),
     ("train", "stage"): (1, 2),

@@ -78,6 +78,11 @@ class LossConfig:
     robust_epsilon: float = 0.01
     robust_q: float = 0.4
     census_max_distance: int = 3
+    # How L_p computes the census distance: "tf" (TensorFlow ops, a hand-written backward),
+    # "xla" (one XLA-fused pass each way from the grey images: the same numbers up to the
+    # order of a 49-term sum, compiled once per crop size) or "auto" (per machine kind,
+    # hardware.AUTO's training row).
+    census_kernel: str = "auto"
     # What the loss recomputes in the backward pass instead of keeping (like [model]
     # recompute): "none", or "photometric" (the warps and census maps of L_p, one group of
     # 3 pairs per reference view): the same loss and gradients, less memory, more time

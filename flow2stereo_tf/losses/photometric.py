@@ -21,9 +21,13 @@ from flow2stereo_tf.ops.census import (
     census_transform_grey,
     grey_levels,
 )
+from flow2stereo_tf.ops.census_fused import census_distance_fused
 from flow2stereo_tf.ops.recompute import checkpointed
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import Flows, Masks, Pair, as_views
+
+# How L_p computes the census distance (``[loss] census_kernel``, "auto" resolved per kind).
+CENSUS_KERNELS = ("tf", "xla")
 
 # --------------------------------------------------------------------------------------
 # census loss and confidence maps
@@ -83,7 +87,7 @@ def _views_for(images, pairs: Sequence[Pair]) -> Dict[int, tf.Tensor]:
 def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
                       kind: str = "census", max_distance: int = 3,
                       epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q,
-                      recompute: bool = False) -> Dict[Pair, tf.Tensor]:
+                      recompute: bool = False, census_kernel: str = "tf") -> Dict[Pair, tf.Tensor]:
     """Per-pair photometric terms of L_p (Eq. 12), one scalar per pair in ``flows``.
 
     Term (i, j) compares I_i with I^w_{j->i} = warp(I_j, w_i->j) under M_i->j:
@@ -101,9 +105,14 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
       recompute: keep only the inputs of each reference view's pairs and recompute their
         warps, census maps and distances in the backward pass (``[loss] recompute``): the
         same numbers, a fraction of the memory (docs/performance.md).
+      census_kernel: "tf" (TensorFlow ops, ``census_distance_to_grey``) or "xla" (one fused
+        pass each way from the grey images, ``ops.census_fused``): the same numbers up to
+        the order of the 49-term sum (``[loss] census_kernel``).
     """
     if kind not in ("census", "abs_robust"):
         raise ValueError(f"unknown photometric loss {kind!r} (census or abs_robust)")
+    if census_kernel not in CENSUS_KERNELS:
+        raise ValueError(f"unknown census kernel {census_kernel!r} (one of {', '.join(CENSUS_KERNELS)})")
     pairs = tuple(flows)
     if not pairs:
         return {}
@@ -113,7 +122,7 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
         if missing:
             raise KeyError(f"no confidence map for pairs {missing}")
     if recompute:
-        return _recomputed_terms(views, flows, masks, kind, max_distance, epsilon, q)
+        return _recomputed_terms(views, flows, masks, kind, max_distance, epsilon, q, census_kernel)
     flow = _stack([tf.cast(flows[p], tf.float32) for p in pairs], "flows")
     if masks is None:
         mask = tf.ones_like(flow[..., :1])
@@ -125,10 +134,14 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
         # reference).  The census reads only the grey levels of I^w_{j->i}; the warp is linear
         # in the image, so warping the grey levels gives them with a third of the warp's work.
         grey = {v: grey_levels(img) for v, img in views.items()}
-        t_views = {v: census_transform_grey(g, max_distance) for v, g in grey.items()}
-        t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
         warped = warp(tf.concat([grey[j] for (_, j) in pairs], axis=0), flow)  # [P*B,H,W,1]
-        diff = census_distance_to_grey(t_reference, warped, max_distance)
+        if census_kernel == "xla":
+            reference = tf.concat([grey[i] for (i, _) in pairs], axis=0)
+            diff = census_distance_fused(reference, warped, max_distance)
+        else:
+            t_views = {v: census_transform_grey(g, max_distance) for v, g in grey.items()}
+            t_reference = tf.concat([t_views[i] for (i, _) in pairs], axis=0)
+            diff = census_distance_to_grey(t_reference, warped, max_distance)
         mask = mask * border_mask(diff, max_distance)
     else:
         target = tf.concat([views[j] for (_, j) in pairs], axis=0)
@@ -139,7 +152,7 @@ def photometric_terms(images, flows: Flows, masks: Optional[Masks] = None,
 
 
 def _recomputed_terms(views, flows: Flows, masks: Optional[Masks], kind: str, max_distance: int,
-                      epsilon: float, q: float) -> Dict[Pair, tf.Tensor]:
+                      epsilon: float, q: float, census_kernel: str) -> Dict[Pair, tf.Tensor]:
     """``photometric_terms`` in groups of the pairs that share a reference view, each group
     under ``tf.recompute_grad`` (its inputs are the only tensors kept for the backward pass)."""
     out = {}
@@ -152,7 +165,7 @@ def _recomputed_terms(views, flows: Flows, masks: Optional[Masks], kind: str, ma
             group_masks = dict(zip(group, tensors[n + k:])) if masks is not None else None
             values = photometric_terms(dict(zip(needed, tensors[:n])),
                                        dict(zip(group, tensors[n:n + k])), group_masks, kind,
-                                       max_distance, epsilon, q)
+                                       max_distance, epsilon, q, census_kernel=census_kernel)
             return tf.stack([values[p] for p in group])
 
         inputs = [views[v] for v in needed] + [tf.cast(flows[p], tf.float32) for p in group]
@@ -166,7 +179,7 @@ def _recomputed_terms(views, flows: Flows, masks: Optional[Masks], kind: str, ma
 def photometric_loss(images, flows: Flows, masks: Optional[Masks] = None,
                      kind: str = "census", max_distance: int = 3,
                      epsilon: float = ROBUST_EPSILON, q: float = ROBUST_Q,
-                     recompute: bool = False) -> tf.Tensor:
+                     recompute: bool = False, census_kernel: str = "tf") -> tf.Tensor:
     """L_p (Eq. 12): sum over the pairs of psi(I_i - I^w_{j->i}) under M_i->j.
 
     Each pair's term is normalised on its own with the TF1 denominator
@@ -175,7 +188,8 @@ def photometric_loss(images, flows: Flows, masks: Optional[Masks] = None,
     over the pairs as in Eq. 12, like DDFlow's fw + bw sum.  Arguments as
     :func:`photometric_terms`; returns a scalar.
     """
-    terms = photometric_terms(images, flows, masks, kind, max_distance, epsilon, q, recompute)
+    terms = photometric_terms(images, flows, masks, kind, max_distance, epsilon, q, recompute,
+                              census_kernel)
     if not terms:
         return tf.constant(0.0)
     return tf.add_n(list(terms.values()))

@@ -12,6 +12,7 @@ from typing import Dict, Optional
 import tensorflow as tf
 
 from flow2stereo_tf.config import LossConfig
+from flow2stereo_tf.hardware import resolve_census_kernel
 from flow2stereo_tf.losses.confidence import geometric_masks
 from flow2stereo_tf.losses.geometric import geometric_losses
 from flow2stereo_tf.losses.photometric import photometric_loss
@@ -23,12 +24,14 @@ def configured_photometric_loss(images, flows: Flows, masks: Optional[Masks],
     """L_p (Eq. 12) of ``flows`` on ``images``; the masks only when ``use_occlusion``.
 
     ``[loss] recompute = photometric`` puts its warps and census maps under
-    ``tf.recompute_grad`` (the same value and gradients).  Returns a scalar.
+    ``tf.recompute_grad`` (the same value and gradients); ``[loss] census_kernel = auto`` is
+    this machine's training choice (``hardware.AUTO``).  Returns a scalar.
     """
     return photometric_loss(images, flows, masks if config.use_occlusion else None,
                             config.photometric, config.census_max_distance,
                             config.robust_epsilon, config.robust_q,
-                            config.recompute == "photometric")
+                            config.recompute == "photometric",
+                            resolve_census_kernel(config.census_kernel))
 
 
 def configured_geometric_losses(flows: Flows, masks: Optional[Masks], config: LossConfig

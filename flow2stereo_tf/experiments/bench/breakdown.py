@@ -74,7 +74,9 @@ def loss_fns(size):
     def masks():
         return confidence_masks({p: tf.identity(v) for p, v in flows.items()})
 
-    return {"photometric": terms({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}),
+    photometric_only = {"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}
+    return {"photometric": terms(photometric_only),
+            "photometric_census_tf": terms({**photometric_only, "loss.census_kernel": "tf"}),
             "photometric_rgb_warp": differentiated(lambda f, m: census_l_p_rgb_warp(images, f, m)),
             "geometric": terms({"loss.weight_photometric": 0.0}), "masks": masks}
 
@@ -123,6 +125,9 @@ def size_rows(size, repeats, freeze):
     # Keras's own Adam on the same gradients: what the fused kernel saves.
     fns["trivial_step_keras_adam"] = network_fns(model, images, keras.optimizers.Adam(1e-4))["trivial_step"]
     fns["tf1_order_step"] = tf1_order_step(model, images)
+    tf_census = Config().override({"loss.census_kernel": "tf"}).loss
+    fns["step_census_tf"] = stage1_step(model, images, True, opt,
+                                        loss_fn=lambda im, f, m: teacher_loss(im, f, m, tf_census)["total"])
     for name in freeze:
         fns[("frozen", name)] = frozen_step(size, name, images)
     convs = ceiling_conv_fns(tf.float32)
@@ -145,7 +150,10 @@ def size_rows(size, repeats, freeze):
                 note="GFLOP/s: fwd+bwd = 3x fwd FLOPs"),
             row(f"breakdown_step_tf1_order_{s}", "  the step with the TF1-order L_p and Keras's Adam",
                 t["tf1_order_step"], *rate(3 * fwd_gflop, t["tf1_order_step"]),
-                value=t["tf1_order_step"] / step, unit="x", note="value: its time / the step's")]
+                value=t["tf1_order_step"] / step, unit="x", note="value: its time / the step's"),
+            row(f"breakdown_step_census_tf_{s}", "  the step with [loss] census_kernel = tf",
+                t["step_census_tf"], *rate(3 * fwd_gflop, t["step_census_tf"]),
+                value=t["step_census_tf"] / step, unit="x", note="value: its time / the step's")]
     for name, (ms, gflop) in parts.items():
         g, c = rate(gflop, ms) if gflop else (None, None)
         label = ("  adam with keras.optimizers.Adam instead (not in the step)"
@@ -157,6 +165,7 @@ def size_rows(size, repeats, freeze):
                         value=saved / step, unit="of step saved",
                         note="no filter/bias gradient for the layer"))
     what = {"photometric": "L_p under the masks, fwd+bwd",
+            "photometric_census_tf": "the same L_p, census_kernel = tf",
             "photometric_rgb_warp": "the same L_p, RGB warped (TF1 order; not in the step)",
             "geometric": "L_q + L_t, fwd+bwd", "masks": "the fb check, forward"}
     for name, ms in interleaved_ms(loss_fns(size), repeats, warmup=1).items():

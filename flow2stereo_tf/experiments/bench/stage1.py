@@ -15,7 +15,7 @@ from flow2stereo_tf.experiments.bench.steps import (
     training_optimizer,
 )
 from flow2stereo_tf.experiments.bench.timing import interleaved_ms
-from flow2stereo_tf.hardware import cpu_flags, native_dilation_supported
+from flow2stereo_tf.hardware import cpu_flags, native_dilation_supported, resolve_census_kernel
 
 
 def stage1_ids(args):
@@ -126,8 +126,9 @@ def stage1_rows(args, want, sizes, meta):
                             "SpaceToBatch both (no native dilated gradient in this TF build)"))
         if times.get("census_autodiff") is not None:
             rows.append(row(f"stage1_census_speedup_{s}",
-                            f"  census hand-written backward speed-up {s} (vs autodiff)",
-                            value=times["census_autodiff"] / shared, unit="x"))
+                            f"  census speed-up {s}: the step's census kernel vs autodiff of TF ops",
+                            value=times["census_autodiff"] / shared, unit="x",
+                            note=f"census_kernel auto -> {resolve_census_kernel('auto')}"))
         if times.get("bf16") is not None:
             bf = times["bf16"]
             rows.append(row(f"stage1_step_bf16_{s}", f"stage-1 step {s}: mixed_bfloat16",

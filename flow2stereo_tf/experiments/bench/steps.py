@@ -65,13 +65,16 @@ def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False, 
 
 def autodiff_census_step(model, images):
     """``stage1_step`` traced with autodiff through the census chain: the photometric loss's
-    ``census_distance_to_grey`` is swapped for ``soft_hamming(t_ref, census_transform_grey(grey))``
-    while the step is traced (same numbers, TF's own gradients)."""
+    ``census_distance_to_grey`` (``[loss] census_kernel = tf``) is swapped for
+    ``soft_hamming(t_ref, census_transform_grey(grey))`` while the step is traced (same numbers,
+    TF's own gradients)."""
     fused = photometric.census_distance_to_grey
     photometric.census_distance_to_grey = lambda t_ref, grey, r=3: soft_hamming(
         t_ref, census_transform_grey(grey, r))
+    cfg = Config().override({"loss.census_kernel": "tf"}).loss
     try:
-        step = stage1_step(model, images, True, training_optimizer())
+        step = stage1_step(model, images, True, training_optimizer(),
+                           loss_fn=lambda im, f, m: teacher_loss(im, f, m, cfg)["total"])
         step.get_concrete_function()  # trace now, with the autodiff census
     finally:
         photometric.census_distance_to_grey = fused
