@@ -140,3 +140,62 @@ def test_native_bf16_is_amx_or_avx512_bf16(monkeypatch):
                           ({"amx_bf16", "amx_tile"}, True), (set(), False)):
         monkeypatch.setattr(hardware, "cpu_flags", lambda flags=flags: frozenset(flags))
         assert hardware.has_native_bf16() is native, flags
+
+
+def _bench_args(**overrides):
+    import types
+    args = dict(repeats=5, size=[(384, 1280)], train_size=(320, 896), train_rounds=2, peak_sizes="all",
+                small_train_size=[(128, 384), (64, 192)], stage2_size=[(128, 384), (320, 896)],
+                correlations=["shifted", "extract_patches"], data_batches=[1], data_parallel=[-1])
+    args.update(overrides)
+    return types.SimpleNamespace(**args)
+
+
+def test_duration_estimate_reproduces_the_recorded_avx2_run():
+    """The model prices the recorded command (as its code ran then: 5 repeats, 2 rounds at
+    every size, every peak in a subprocess after the timing) at the recorded duration."""
+    from flow2stereo_tf.experiments.bench.estimate import estimate_s, reference_rows
+    from flow2stereo_tf.experiments.bench.rows import Selection
+    with open(os.path.join(ROOT, "docs", "runs", "bench_amd_epyc_avx2_idle.json"), encoding="utf-8") as f:
+        record = json.load(f)
+    assert record["argv"][-1] == "bf16_epe,stage2,data,opencv"
+    want = Selection("", record["argv"][-1], with_emulated=False)
+    args = _bench_args(skip_set=want.skip)
+    got = estimate_s(args, want, rows=reference_rows(), sequential_children=True)
+    assert got["unpriced"] == []
+    assert got["total"] == pytest.approx(record["duration_s"], rel=0.01)
+    # 1 round at 320x896 and the peak subprocesses beside the warm-ups cost less
+    fewer = estimate_s(_bench_args(skip_set=want.skip, train_rounds=1, repeats=3, peak_sizes=None),
+                       want, rows=reference_rows())
+    assert fewer["total"] < got["total"] - 8 * 60
+    assert set(fewer["groups"]) == {"start", "ceilings", "forward", "stage1 320x896",
+                                    "stage1 128x384", "stage1 64x192"}
+
+
+def test_peak_children_run_in_order_and_never_while_paused(monkeypatch):
+    import threading
+    import time as clock
+
+    from flow2stereo_tf.experiments.bench import memory
+    log, lock = [], threading.Lock()
+
+    def fake_child(spec):
+        with lock:
+            log.append(("start", spec, paused[0]))
+        clock.sleep(0.05)
+        return float(len(spec))
+
+    paused = [False]
+    monkeypatch.setattr(memory, "run_peak_child", fake_child)
+    children = memory.PeakChildren(["a:1", "bb:1", "ccc:2"])
+    assert children.result("bb:1") == 4.0
+    children.pause()
+    paused[0] = True
+    clock.sleep(0.2)  # the queue holds while paused
+    started = len(log)
+    paused[0] = False
+    assert children.result("ccc:2") == 5.0  # result() resumes the queue
+    assert [s for _, s, _ in log] == ["a:1", "bb:1", "ccc:2"] and started <= 3
+    assert not any(was_paused for _, _, was_paused in log)
+    with pytest.raises(KeyError):
+        children.result("no:1")

@@ -1,7 +1,7 @@
 """The benchmark suite: one table, every figure measured in this one run.
 
-    python tools/bench.py [--repeats 5] [--size 384x1280[,HxW...]] [--train-size 320x896]
-                          [--small-train-size 128x384,64x192]
+    python tools/bench.py [--quick] [--repeats 5] [--size 384x1280[,HxW...]] [--train-size 320x896]
+                          [--train-rounds 1] [--small-train-size 128x384,64x192]
                           [--correlations shifted,extract_patches]
                           [--checkpoint RUN_OR_MODEL] [--world SYNTHETIC_ROOT]
                           [--data-scenes 2] [--data-batches 1] [--data-parallel -1]
@@ -44,6 +44,20 @@ leaves out whole groups:
 Where bf16 is emulated (no AMX or AVX512_BF16 and no GPU) the bf16 rows are skipped, and the
 record says so; ``--with-emulated`` runs them.  Each row is printed as soon as it is measured.
 
+Rounds: the forward rows ``--repeats`` (default 3) interleaved rounds after 2 warm-up rounds;
+the stage-1 steps at --train-size ``--train-rounds`` (default 1: each variant timed once after
+its warm-up call; a 320x896 step takes 23 s on a 2-core AVX2 CPU), at the other sizes half of
+--repeats, at least 2.  Peak memory (a subprocess per step on a CPU, run beside the untimed
+warm-up calls, paused while rounds are timed) at --train-size only unless ``--peak-sizes``.
+The run starts by printing its estimated duration on the 2-core AVX2 EPYC
+(``experiments.bench.estimate``, from that machine's record); the JSON keeps the plan, the
+estimate and ``duration_s``.  Traces and first calls, not repeats, are most of a run there
+(about 32 s per 12-pair step variant and size, 15 of them): the default run with ``--skip
+bf16_epe,stage2,data,opencv`` is estimated at 15.7 min (the 2026-12-23 run of that command with
+5 repeats, 2 rounds everywhere and every peak took 25.3 min); ``--quick`` (2.2 min there) runs
+the fp32, XLA and auto forwards at 384x1280 with 2 rounds and the plain stage-1 step and its
+ceiling at 128x384 and 64x192 (2 rounds, no peak memory).
+
 ``--json OUT`` writes every printed row ({id, label, ms, gflops, ceiling_ratio, peak_mb,
 value, unit, note}; null where a row has no such number) with the device, CPU flags and TF
 version.  It runs unchanged on a GPU and reports the device.  Speed is never asserted in
@@ -53,13 +67,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 
+START = time.perf_counter()  # the record's duration_s counts from here, imports included
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.experiments.bench.data import data_ids, data_rows  # noqa: E402
+from flow2stereo_tf.experiments.bench.estimate import describe, estimate_s  # noqa: E402
 from flow2stereo_tf.experiments.bench.forward import (  # noqa: E402
     bf16_epe_rows,
     forward_ids,
@@ -78,20 +95,37 @@ from flow2stereo_tf.experiments.bench.rows import (  # noqa: E402
     sid,
     table_cells,
 )
-from flow2stereo_tf.experiments.bench.stage1 import stage1_ids, stage1_rows, stage1_sizes  # noqa: E402
+from flow2stereo_tf.experiments.bench.stage1 import (  # noqa: E402
+    stage1_ids,
+    stage1_rounds,
+    stage1_rows,
+    stage1_sizes,
+)
 from flow2stereo_tf.experiments.bench.stage2 import stage2_ids, stage2_rows  # noqa: E402
 from flow2stereo_tf.experiments.records import write_json  # noqa: E402
 
 CORRELATIONS = ("auto", "matmul", "shifted", "extract_patches")
+# --quick: these values replace the options' (the headline rows, in about 3 min on AVX2).
+QUICK = {"repeats": 2, "correlations": [], "train_size": (128, 384), "train_rounds": 2,
+         "small_train_size": [(64, 192)], "only": "conv_ceiling,forward_fp32,forward_xla,forward_auto,"
+         "speedup,stage1_step_fp32,stage1_ceiling", "skip": "peak_mb,bf16_epe,stage2,data,opencv"}
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--quick", action="store_true", help="the headline rows only, fewer rounds "
+                   f"(about 3 min on a 2-core AVX2 CPU): {QUICK}")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="interleaved rounds of the forward rows (and the medians of the lone rows)")
     p.add_argument("--size", "--sizes", type=sizes_arg("--size"), default=[(384, 1280)],
                    help="forward sizes HxW[,HxW...] (the first also for the OpenCV rows)")
     p.add_argument("--train-size", type=sizes_arg("--train-size", single=True), default=(320, 896),
                    help="stage-1/2 step size and tf.data crop")
+    p.add_argument("--peak-sizes", type=lambda t: "all" if t == "all" else sizes_arg("--peak-sizes")(t),
+                   default=None, help="stage-1 sizes whose step rows carry peak MB (default "
+                   "--train-size; all: every size); one subprocess per step each")
+    p.add_argument("--train-rounds", type=int, default=1,
+                   help="timed rounds of the stage-1 steps at --train-size (after a warm-up call)")
     p.add_argument("--small-train-size", type=sizes_arg("--small-train-size"),
                    default=[(128, 384), (64, 192)], help="more stage-1 step sizes, comma-separated")
     p.add_argument("--stage2-size", type=sizes_arg("--stage2-size"), default=[(128, 384), (320, 896)],
@@ -116,6 +150,10 @@ def main():
     args = p.parse_args()
     if args.peak_child:
         return peak_child(args.peak_child)
+    if args.quick:
+        vars(args).update(QUICK)
+    if args.repeats < 1 or args.train_rounds < 1:
+        p.error("--repeats and --train-rounds must be at least 1")
     native = hardware.has_native_bf16() or bool(tf.config.list_physical_devices("GPU"))
     want = Selection(args.only, args.skip, with_emulated=args.with_emulated or native)
     args.skip_set = want.skip
@@ -129,6 +167,14 @@ def main():
                            "avx512_bf16); --with-emulated runs them")
         print(f"skipped: {meta['skipped']}", flush=True)
     print_meta(meta)
+    gpu = bool(tf.config.list_physical_devices("GPU"))
+    estimate = estimate_s(args, want, on_cpu=not gpu)
+    meta["plan"] = {"forward_rounds": args.repeats, "stage1_rounds": {
+        sid(s): stage1_rounds(args, s) for s in stage1_sizes(args)}, "estimate_s": round(estimate["total"]),
+        "estimate_basis": describe(estimate)}
+    print(f"plan: forward {args.repeats} rounds; stage-1 rounds "
+          + ", ".join(f"{k} {v}" for k, v in meta["plan"]["stage1_rounds"].items())
+          + f"; {describe(estimate)}", flush=True)
     rows = []
 
     def add(new):
@@ -141,6 +187,7 @@ def main():
             return
         out = dict(meta)
         out["peak_mb_method"] = PEAK_METHOD.get(meta.get("peak_mb_method"))
+        out["duration_s"] = round(time.perf_counter() - START)
         out["rows"] = rows
         write_json(args.json, out)
 

@@ -58,6 +58,18 @@ def forward_ids(args):
                for kind in ("forward", "speedup") if (kind, v) != ("speedup", "fp32")])
 
 
+def forward_plan(args, want) -> "dict[tuple, bool]":
+    """{(variant, size): True} for each forward the selected rows need."""
+    needed = {}
+    for size in args.size:
+        for v in forward_variants(args.correlations):
+            if want(f"forward_{v}_{sid(size)}"):
+                needed[(v, size)] = True
+            if v != "fp32" and want(f"speedup_{v}_{sid(size)}"):
+                needed[(v, size)] = needed[("fp32", size)] = True
+    return needed
+
+
 def forward_rows(args, want):
     """Forward variants and the fp32 conv ceiling, timed in interleaved rounds.
 
@@ -66,13 +78,7 @@ def forward_rows(args, want):
     from the same seconds.  Sizes are interleaved too.
     """
     variants = forward_variants(args.correlations)
-    needed = {}  # (variant, size)
-    for size in args.size:
-        for v in variants:
-            if want(f"forward_{v}_{sid(size)}"):
-                needed[(v, size)] = True
-            if v != "fp32" and want(f"speedup_{v}_{sid(size)}"):
-                needed[(v, size)] = needed[("fp32", size)] = True
+    needed = forward_plan(args, want)
     fns = {}
     models = {}
     for size in args.size:

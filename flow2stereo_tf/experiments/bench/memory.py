@@ -7,6 +7,7 @@ import os
 import resource
 import subprocess
 import sys
+import threading
 
 import tensorflow as tf
 
@@ -59,6 +60,56 @@ def run_peak_child(spec: str) -> "float | None":
             return float(line.split()[1])
     print(f"  peak-memory subprocess failed ({res.returncode}): {res.stderr[-500:]}", file=sys.stderr)
     return None
+
+
+class PeakChildren:
+    """:func:`run_peak_child` of each spec, one at a time in a background thread, in order.
+
+    A child's peak is its own high-water mark, so it can run while the bench makes its own
+    untimed first calls (traces: one core each); :meth:`pause` waits for the running child
+    and holds the next until :meth:`resume`, so no child shares the cores with timed rounds.
+    """
+
+    def __init__(self, specs):
+        self._specs = list(specs)
+        self._results, self._paused, self._running = {}, False, False
+        self._cond = threading.Condition()
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self):
+        for spec in self._specs:
+            with self._cond:
+                while self._paused:
+                    self._cond.wait()
+                self._running = True
+            result = None
+            try:
+                result = run_peak_child(spec)
+            finally:  # recorded even if it raised, so result() never waits forever
+                with self._cond:
+                    self._results[spec], self._running = result, False
+                    self._cond.notify_all()
+
+    def pause(self):
+        with self._cond:
+            self._paused = True
+            while self._running:
+                self._cond.wait()
+
+    def resume(self):
+        with self._cond:
+            self._paused = False
+            self._cond.notify_all()
+
+    def result(self, spec: str) -> "float | None":
+        """The child's peak MB (None if it failed); waits for it (resumes the queue first)."""
+        if spec not in self._specs:
+            raise KeyError(spec)
+        self.resume()
+        with self._cond:
+            while spec not in self._results:
+                self._cond.wait()
+            return self._results[spec]
 
 
 def proc_status_kib(field: str) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import tensorflow as tf
 
 from flow2stereo_tf.experiments.bench.flops import ceiling_conv_fns, pwc_flops, shared_pyramid_flop_bound
-from flow2stereo_tf.experiments.bench.memory import run_peak_child, tf_peak_mb
+from flow2stereo_tf.experiments.bench.memory import PeakChildren, memory_device, tf_peak_mb
 from flow2stereo_tf.experiments.bench.rows import row, sid
 from flow2stereo_tf.experiments.bench.steps import (
     LOWMEM,
@@ -14,7 +14,7 @@ from flow2stereo_tf.experiments.bench.steps import (
     stage1_step,
     training_optimizer,
 )
-from flow2stereo_tf.experiments.bench.timing import interleaved_ms
+from flow2stereo_tf.experiments.bench.timing import force, interleaved_ms
 from flow2stereo_tf.hardware import cpu_flags, native_dilation_supported, resolve_census_kernel
 
 
@@ -30,19 +30,66 @@ def stage1_sizes(args):
     return list(dict.fromkeys([tuple(args.train_size)] + [tuple(s) for s in args.small_train_size]))
 
 
+def stage1_plan(want, size) -> "dict[str, bool]":
+    """Which step variants a size runs: shared, separate, lowmem, s2b, census, bf16."""
+    s = sid(size)
+    lowmem = want(f"stage1_lowmem_fp32_{s}") or want(f"stage1_lowmem_cost_{s}")
+    s2b = want(f"stage1_dilation_speedup_{s}")
+    census = want(f"stage1_census_speedup_{s}")
+    bf16 = want(f"stage1_step_bf16_{s}") or want(f"stage1_bf16_speedup_{s}")
+    return {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem
+            or s2b or census or bf16,
+            "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}"),
+            "lowmem": lowmem, "s2b": s2b, "census": census, "bf16": bf16}
+
+
+def stage1_rounds(args, size) -> int:
+    """Timed rounds of a size's steps (after one warm-up call each): ``--train-rounds`` at
+    --train-size (default 1: each variant once), else half of --repeats, at least 2."""
+    if tuple(size) == tuple(args.train_size):
+        return args.train_rounds
+    return max(2, args.repeats // 2)
+
+
+PEAK_VARIANTS = ("shared", "separate", "lowmem")  # not the SpaceToBatch copy: timing only
+
+
+def peak_sizes(args):
+    """The sizes whose step rows carry peak_mb: ``--peak-sizes`` (default --train-size;
+    "all": every stage-1 size), none with ``--skip peak_mb``."""
+    if "peak_mb" in args.skip_set:
+        return []
+    chosen = getattr(args, "peak_sizes", None)
+    return stage1_sizes(args) if chosen == "all" else [tuple(s) for s in (chosen or [args.train_size])]
+
+
+def warm_up(fns):
+    """The functions of ``fns`` whose first call (trace, first run: untimed) succeeds."""
+    live = {}
+    for name, fn in fns.items():
+        try:
+            force(fn())
+            live[name] = fn
+        except Exception:  # e.g. XLA unsupported on this device; its row is left out
+            pass
+    return live
+
+
 def stage1_rows(args, want, sizes, meta):
     rows, rate = [], None
+    children = None
+    measured = set(peak_sizes(args))
+    if measured:
+        meta["peak_mb_method"] = "tf" if memory_device().startswith("GPU") else "rss"
+    if meta.get("peak_mb_method") == "rss":
+        # TF's CPU allocator keeps no peak: one fresh subprocess per step, run beside this
+        # process's untimed warm-up calls and paused while it times.
+        children = PeakChildren([f"{k}:{sid(size)}" for size in sizes if size in measured
+                                 for k in PEAK_VARIANTS if stage1_plan(want, size)[k]])
     for size in sizes:
         h, w = size
         s = sid(size)
-        lowmem = want(f"stage1_lowmem_fp32_{s}") or want(f"stage1_lowmem_cost_{s}")
-        s2b = want(f"stage1_dilation_speedup_{s}")
-        census = want(f"stage1_census_speedup_{s}")
-        bf16 = want(f"stage1_step_bf16_{s}") or want(f"stage1_bf16_speedup_{s}")
-        run = {"shared": want(f"stage1_step_fp32_{s}") or want(f"stage1_speedup_{s}") or lowmem
-               or s2b or census or bf16,
-               "separate": want(f"stage1_separate_fp32_{s}") or want(f"stage1_speedup_{s}"),
-               "lowmem": lowmem, "s2b": s2b, "census": census, "bf16": bf16}
+        run = stage1_plan(want, size)
         if not any(run.values()):
             continue
         model, images = stage1_setup(args.checkpoint, size)
@@ -75,22 +122,23 @@ def stage1_rows(args, want, sizes, meta):
         # "of the conv ceiling" compares like with like on a shared machine.
         convs = ceiling_conv_fns(tf.float32)
         timed = {**steps, **{("ceiling", k): fn for k, (fn, _) in convs.items()}}
-        times = interleaved_ms(timed, max(2, args.repeats // 2), warmup=1,
-                               rewarm={("ceiling", k) for k in convs})
-        rates = [flops / (times.pop(("ceiling", k)) * 1e-3) / 1e9 for k, (_, flops) in convs.items()]
-        ceiling = max((r for r in rates if r == r), default=None)
+        live = warm_up(timed)
         peaks = {}
-        if "peak_mb" not in args.skip_set:
-            for k in ("shared", "separate", "lowmem"):  # not the SpaceToBatch copy: timing only
-                if k not in steps:
-                    continue
-                step = steps[k]
-                peaks[k] = None if meta.get("peak_mb_method") == "rss" else tf_peak_mb(step)
-                if peaks[k] is None:
-                    meta["peak_mb_method"] = "rss"
-                    peaks[k] = run_peak_child(f"{k}:{sid(size)}")
-                else:
-                    meta["peak_mb_method"] = "tf"
+        if children is not None:
+            if size in measured:
+                peaks = {k: children.result(f"{k}:{s}") for k in PEAK_VARIANTS if k in steps}
+            children.pause()
+        try:
+            times = interleaved_ms(live, stage1_rounds(args, size), warmup=0,
+                                   rewarm={("ceiling", k) for k in convs})
+        finally:
+            if children is not None:
+                children.resume()
+        rates = [flops / (times.pop(("ceiling", k), float("nan")) * 1e-3) / 1e9
+                 for k, (_, flops) in convs.items()]
+        ceiling = max((r for r in rates if r == r), default=None)
+        if meta.get("peak_mb_method") == "tf" and size in measured:
+            peaks = {k: tf_peak_mb(steps[k]) for k in PEAK_VARIANTS if k in steps}
         gflop = 3 * pwc_flops(h, w, pairs=12) / 1e9  # fwd + bwd counted as 3x the forward
 
         def of_ceiling(ms):
