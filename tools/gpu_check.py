@@ -19,8 +19,9 @@ short keeps the rows it finished):
   and evaluated through ``experiments.runs``, with its flow and stereo EPEs and minutes (does
   float16 stall where bf16 did on a CPU, docs/runs/bf16_training_ab.json?).
 
-About 10 minutes on one H100.  Without a GPU it prints one line and exits 2.  The row builders
-take a device string and sizes / step counts, so tests run them on "/CPU:0" at tiny sizes.
+Sized to take about 10 minutes on one H100 (not yet run on one).  Without a GPU it prints one
+line and exits 2.  The row builders take a device string and sizes / step counts, so tests
+run them on "/CPU:0" at tiny sizes.
 """
 from __future__ import annotations
 
