@@ -73,10 +73,11 @@ def test_step_breakdown_json_schema(tmp_path):
     _check_meta(data)
     rows = {r["id"]: r for r in data["rows"]}
     parts = ("forward", "backward", "adam", "loss")
-    losses = ("loss_photometric", "loss_photometric_rgb_warp", "loss_geometric", "loss_masks")
+    losses = ("loss_photometric", "loss_photometric_census_tf", "loss_photometric_rgb_warp",
+              "loss_geometric", "loss_masks")
     assert set(rows) == {f"breakdown_{k}_64x128" for k in
-                         ("ceiling_fp32", "step", "step_tf1_order", "frozen_context_network",
-                          "adam_keras", *parts, *losses)}
+                         ("ceiling_fp32", "step", "step_tf1_order", "step_census_tf",
+                          "frozen_context_network", "adam_keras", *parts, *losses)}
     # Parts by subtraction may come out negative on a noisy machine; the whole may not.
     _check_rows(data["rows"], res.stdout, ("gflops", "ceiling_ratio", "peak_mb"))
     step = rows["breakdown_step_64x128"]
@@ -89,7 +90,7 @@ def test_step_breakdown_json_schema(tmp_path):
     for k in (*parts, *losses):
         r = rows[f"breakdown_{k}_64x128"]
         assert r["value"] == pytest.approx(r["ms"] / step["ms"], abs=1e-3)
-    for k in ("forward", "step_tf1_order", *losses):  # timed directly, not by subtraction
+    for k in ("forward", "step_tf1_order", "step_census_tf", *losses):  # timed, not by subtraction
         assert _positive(rows[f"breakdown_{k}_64x128"]["ms"])
     assert _positive(rows["breakdown_frozen_context_network_64x128"]["ms"])
     # The model's layer names are checked before anything is timed.
