@@ -3,11 +3,12 @@
     python tools/reproduce_ablation.py --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
     python tools/reproduce_ablation.py --scale paper --root /data/kitti --eval-root /data/kitti_eval
 
-Rows: the four stage-1 teachers (L_p; L_p+L_q; L_p+L_t; L_p+L_q+L_t, from configs/stage1_*.ini),
-then the four stage-2 students v1..v4 (configs/stage2_v*.ini) initialised from and supervised by
-the best teacher (lowest flow EPE-noc: the paper judges stage 1 on confident, mostly
-non-occluded pixels), plus the zero-flow and OpenCV baselines.  Every model is evaluated with
-``flow2stereo_tf.evaluation.metrics`` (flow: left t -> t+1; stereo: d = max(-u, 0) of left -> right).
+The rows are Table 3's nine, as PLAN lists them: the four stage-1 teachers (configs/stage1_*.ini),
+then the five stage-2 students (configs/stage2_v*.ini), each initialised from and supervised by
+the teacher its row names: rows 5-7 (v1, v2, v3) by row 1 (L_p), row 8 (v3, the final model) and
+row 9 (v4) by row 4 (L_p+L_q+L_t); plus the zero-flow and OpenCV baselines.  Every model is
+evaluated with ``flow2stereo_tf.evaluation.metrics`` (flow: left t -> t+1; stereo: d = max(-u, 0)
+of left -> right).  Every scale follows the plan; it is printed first and kept in the record.
 
 Scales:
   tiny   a smoke test of the script (minutes);
@@ -48,9 +49,14 @@ from flow2stereo_tf.training import recipes  # noqa: E402
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
 
-TEACHERS = [("L_p", "stage1_lp"), ("L_p+L_q", "stage1_lp_lq"), ("L_p+L_t", "stage1_lp_lt"),
-            ("L_p+L_q+L_t", "stage1_lp_lq_lt")]
-STUDENTS = [("v1", "stage2_v1"), ("v2", "stage2_v2"), ("v3", "stage2_v3"), ("v4", "stage2_v4")]
+# Table 3 row by row: (row, name, stage, config, teacher row).  A student's teacher is the stage-1
+# row with the student row's L_q / L_t checkmarks (rows 5-7 have L_p alone, rows 8-9 all three).
+PLAN = ((1, "L_p", 1, "stage1_lp", None), (2, "L_p+L_q", 1, "stage1_lp_lq", None),
+        (3, "L_p+L_t", 1, "stage1_lp_lt", None), (4, "L_p+L_q+L_t", 1, "stage1_lp_lq_lt", None),
+        (5, "v1 from L_p", 2, "stage2_v1", 1), (6, "v2 from L_p", 2, "stage2_v2", 1),
+        (7, "v3 from L_p", 2, "stage2_v3", 1), (8, "v3 from L_p+L_q+L_t", 2, "stage2_v3", 4),
+        (9, "v4 from L_p+L_q+L_t", 2, "stage2_v4", 4))
+ROW = {p[0]: p for p in PLAN}
 
 # The CPU scales are those of the one recipe (flow2stereo_tf/training/recipes.py); "paper" runs
 # configs/ as they are on the KITTI root given by --root.
@@ -60,38 +66,35 @@ SCALE_CHOICES = CPU_SCALES + ("paper",)
 log = logger("ablation")
 
 
-def teacher_run_config(cfg_name, scale, root, seed):
-    """A stage-1 row: the repo config's loss at the CPU scale's size (or the paper's as is)."""
+def run_dir(out, row):
+    """A teacher's run folder is its config's name; a student's names its teacher's too."""
+    _, _, _, cfg_name, teacher = ROW[row]
+    return os.path.join(out, cfg_name if teacher is None else f"{cfg_name}_from_{ROW[teacher][3]}")
+
+
+def proxy_dir(out, teacher_row):
+    return os.path.join(out, "proxies_" + ROW[teacher_row][3])
+
+
+def row_config(row, scale, root, out, seed):
+    """Row ``row``'s repo config at the CPU scale's size (scale None: the paper's as is); a
+    student is initialised from and supervised by the run of its teacher row."""
+    _, _, stage, cfg_name, teacher = ROW[row]
     base = Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini"))
-    if scale is None:
-        return base.override({"data.root": root, "train.seed": seed})
-    return recipes.teacher_config(scale, root, seed, base=base)
+    if stage == 1:
+        return (recipes.teacher_config(scale, root, seed, base=base) if scale else
+                base.override({"data.root": root, "train.seed": seed}))
+    t_dir, p_dir = run_dir(out, teacher), proxy_dir(out, teacher)
+    if scale:
+        return recipes.student_config(scale, root, t_dir, p_dir, seed, base=base)
+    return base.override({"data.root": root, "train.seed": seed, "self_supervision.proxy_dir": p_dir,
+                          "self_supervision.teacher_checkpoint": t_dir})
 
 
-def student_run_config(cfg_name, scale, root, teacher_dir, proxy_dir, seed):
-    """A stage-2 row: the repo config's variant at the CPU scale's size (or the paper's as is)."""
-    base = Config.from_ini(os.path.join(CONFIGS, cfg_name + ".ini"))
-    if scale is None:
-        return base.override({"data.root": root, "train.seed": seed,
-                              "self_supervision.teacher_checkpoint": teacher_dir,
-                              "self_supervision.proxy_dir": proxy_dir})
-    return recipes.student_config(scale, root, teacher_dir, proxy_dir, seed, base=base)
-
-
-def train_rows(rows, run_config, out, samples, results, times):
-    """Train and evaluate each (row name, config name), a done file per row in its run folder."""
-    for name, cfg_name in rows:
-        run = os.path.join(out, cfg_name)
-        cfg = run_config(cfg_name)
-        t0 = time.perf_counter()
-        log(f"{'teacher' if cfg.train.stage == 1 else 'student'} {name}: {cfg.train.steps} steps")
-        train_run(cfg, run, log=log, progress=True)
-        times[name] = time.perf_counter() - t0
-
-        def evaluate_row(name=name, run=run, cfg=cfg):
-            log(f"evaluating {name}")
-            return evaluate(run, samples, cfg.eval, name, dataset="ablation")
-        results[name] = cached(os.path.join(run, "ablation_eval.json"), evaluate_row)
+def row_label(row):
+    """"row 5: stage 2 v1 from L_p (teacher row 1)", "row 1: stage 1 L_p"."""
+    r, name, stage, _, teacher = ROW[row]
+    return f"row {r}: stage {stage} {name}" + (f" (teacher row {teacher})" if teacher else "")
 
 
 def check_records(paths) -> int:
@@ -136,35 +139,33 @@ def main():
     eval_dataset = args.eval_dataset or ("kitti2015" if scale is None else "synthetic")
     samples = eval_samples(args.eval_root or root, eval_dataset)
     results, times = {}, {}
-
-    train_rows(TEACHERS, lambda c: teacher_run_config(c, scale, root, args.seed), out, samples,
-               results, times)
-    best_name, best_cfg = min(TEACHERS, key=lambda t: results[t[0]]["flow"]["EPE-noc"])
-    best_run = os.path.join(out, best_cfg)
-    results["best teacher"] = results[best_name]
-    log(f"best teacher (lowest EPE-noc): {best_name}")
-    proxy_dir = os.path.join(out, "proxies_" + best_cfg)
-    teacher_targets(best_run, root, proxy_dir, ("training",) if scale else ("training", "testing"),
-                    log=log, progress=True)
-    train_rows(STUDENTS, lambda c: student_run_config(c, scale, root, best_run, proxy_dir, args.seed),
-               out, samples, results, times)
+    log("plan (Table 3): " + "; ".join(f"{row_label(r)}, {ROW[r][3]}" for r in ROW))
+    for r, name, stage, _, teacher in PLAN:
+        run, cfg = run_dir(out, r), row_config(r, scale, root, out, args.seed)
+        log(f"{row_label(r)}: {cfg.train.steps} steps -> {run}")
+        t0 = time.perf_counter()
+        train_run(cfg, run, log=log, progress=True)
+        times[name] = time.perf_counter() - t0
+        results[name] = cached(os.path.join(run, "ablation_eval.json"),
+                               lambda name=name, run=run, cfg=cfg: evaluate(
+                                   run, samples, cfg.eval, name, dataset="ablation"))
+        if r in {p[4] for p in PLAN}:  # a teacher of students: its targets (resumable)
+            teacher_targets(run, root, proxy_dir(out, r), ("training",) if scale else
+                            ("training", "testing"), log=log, progress=True)
 
     cfg_eval = Config().override({"eval.height": 0, "eval.width": 0}).eval
     results.update(cached_baselines(os.path.join(out, "baselines.json"), samples, cfg_eval,
                                     eval_dataset, 64 if scale else 128))
-
-    order = ["zero_flow", "opencv"] + [n for n, _ in TEACHERS] + [n for n, _ in STUDENTS]
-    labels = dict(ROW_NAMES)
-    labels.update({n: f"stage 1: {n}" for n, _ in TEACHERS})
-    labels.update({n: f"stage 2 {n} (teacher {best_name})" for n, _ in STUDENTS})
-    rows = [(labels[k], results[k]) for k in order]
+    labels = {**dict(ROW_NAMES), **{ROW[r][1]: row_label(r) for r in ROW}}
+    rows = [(labels[k], results[k]) for k in ["zero_flow", "opencv"] + [p[1] for p in PLAN]]
     title = f"Ablation (Table 3 flow / Table 2 stereo columns), scale {args.scale}, data {eval_dataset}"
     write_all(out, "ablation", rows, title=title)
     checked = table3_claims(results)
     seconds = time.perf_counter() - start
     write_record(os.path.join(out, "ablation.json"),
                  {"results": results, "claims": checked, "seconds": seconds, "scale": args.scale,
-                  "train_seconds": times, "best_teacher": best_name}, allow_nan=True)
+                  "train_seconds": times, "plan": [{"row": r, "name": n, "stage": s, "config": c,
+                  "teacher_row": t, "teacher": t and ROW[t][1]} for r, n, s, c, t in PLAN]}, allow_nan=True)
     print(format_table(rows, title=title))
     print("\nThe paper's claims on these numbers:")
     print(format_claims(checked))

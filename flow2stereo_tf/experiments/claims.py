@@ -191,7 +191,8 @@ def format_claims(claims: Sequence[dict]) -> str:
 
 def table3_claims(results: dict) -> List[dict]:
     """The paper's claims about Table 3 (flow) / Table 2 (stereo), checked on the rows of one
-    ablation run (``tools/reproduce_ablation.py``: results by row name)."""
+    ablation run (``tools/reproduce_ablation.py``: results by row name, its PLAN's names).
+    Each compares the rows the paper compares: students of one teacher with each other."""
     f = lambda row, k: results[row]["flow"][k]
     s = lambda row, k: results[row]["stereo"][k]
     out = []
@@ -203,24 +204,26 @@ def table3_claims(results: dict) -> List[dict]:
     for row in ("L_p+L_q", "L_p+L_t", "L_p+L_q+L_t"):
         claim(f"geometric constraints ({row}) lower flow EPE-noc vs L_p alone",
               f(row, "EPE-noc") < base, f"{f(row, 'EPE-noc'):.3f} vs {base:.3f}")
-    teacher = results["best teacher"]
-    v3 = results["v3"]
-    drop_all = 1 - v3["flow"]["EPE-all"] / teacher["flow"]["EPE-all"]
-    drop_occ = 1 - v3["flow"]["EPE-occ"] / teacher["flow"]["EPE-occ"]
-    claim("self-supervision v3 lowers EPE-all and EPE-occ strongly (>= 10 %) vs its teacher",
-          drop_all >= 0.10 and drop_occ >= 0.10,
-          f"EPE-all {teacher['flow']['EPE-all']:.3f} -> {v3['flow']['EPE-all']:.3f} ({drop_all:+.1%} drop), "
-          f"EPE-occ {teacher['flow']['EPE-occ']:.3f} -> {v3['flow']['EPE-occ']:.3f} ({drop_occ:+.1%} drop)")
-    claim("v3 beats v1 and v2 (flow EPE-all)",
-          f("v3", "EPE-all") < min(f("v1", "EPE-all"), f("v2", "EPE-all")),
-          f"v1 {f('v1', 'EPE-all'):.3f}, v2 {f('v2', 'EPE-all'):.3f}, v3 {f('v3', 'EPE-all'):.3f}")
-    claim("v4 (geometric constraints in stage 2) is not better than v3 (flow EPE-all)",
-          f("v4", "EPE-all") >= f("v3", "EPE-all"),
-          f"v4 {f('v4', 'EPE-all'):.3f} vs v3 {f('v3', 'EPE-all'):.3f}")
+    final, teacher = "v3 from L_p+L_q+L_t", "L_p+L_q+L_t"
+    drop_all = 1 - f(final, "EPE-all") / f(teacher, "EPE-all")
+    drop_occ = 1 - f(final, "EPE-occ") / f(teacher, "EPE-occ")
+    claim("self-supervision v3 (row 8) lowers EPE-all and EPE-occ strongly (>= 10 %) vs its "
+          "teacher (row 4)", drop_all >= 0.10 and drop_occ >= 0.10,
+          f"EPE-all {f(teacher, 'EPE-all'):.3f} -> {f(final, 'EPE-all'):.3f} ({drop_all:+.1%} drop), "
+          f"EPE-occ {f(teacher, 'EPE-occ'):.3f} -> {f(final, 'EPE-occ'):.3f} ({drop_occ:+.1%} drop)")
+    v1, v2, v3 = (f(f"{v} from L_p", "EPE-all") for v in ("v1", "v2", "v3"))
+    claim("v3 beats v1 and v2, all from the L_p teacher (rows 7 vs 5, 6; flow EPE-all)",
+          v3 < min(v1, v2), f"v1 {v1:.3f}, v2 {v2:.3f}, v3 {v3:.3f}")
+    v4 = f("v4 from L_p+L_q+L_t", "EPE-all")
+    claim("v4 (geometric constraints in stage 2) is not better than v3, both from the "
+          "L_p+L_q+L_t teacher (rows 9 vs 8; flow EPE-all)", v4 >= f(final, "EPE-all"),
+          f"v4 {v4:.3f} vs v3 {f(final, 'EPE-all'):.3f}")
+    claim("the final model (row 8) beats v3 from the L_p teacher (row 7; flow EPE-all)",
+          f(final, "EPE-all") < v3, f"{f(final, 'EPE-all'):.3f} vs {v3:.3f}")
     claim("the L_p+L_q+L_t model gives better disparity than its L_p-only version (D1-all)",
           s("L_p+L_q+L_t", "D1-all") < s("L_p", "D1-all"),
           f"{s('L_p+L_q+L_t', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
-    claim("the final model (v3 student) gives better disparity than the L_p-only teacher (D1-all)",
-          s("v3", "D1-all") < s("L_p", "D1-all"),
-          f"{s('v3', 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
+    claim("the final model (row 8) gives better disparity than the L_p-only teacher (D1-all)",
+          s(final, "D1-all") < s("L_p", "D1-all"),
+          f"{s(final, 'D1-all'):.2f}% vs {s('L_p', 'D1-all'):.2f}%")
     return out
