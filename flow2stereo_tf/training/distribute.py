@@ -89,12 +89,39 @@ def is_chief(strategy: tf.distribute.Strategy) -> bool:
 
 def global_to_replica_batch(global_batch: int, strategy: tf.distribute.Strategy) -> int:
     """Per-replica batch; the config's batch_size is the global batch over all replicas."""
+    return split_batch(global_batch, strategy.num_replicas_in_sync, type(strategy).__name__)
+
+
+def split_batch(global_batch: int, replicas: int, strategy_name: str) -> int:
+    """``global_batch`` examples per step over ``replicas``: the per-replica batch, or a one-line
+    ConfigError saying how to run that batch (on fewer GPUs) or which batch this many GPUs need."""
+    if global_batch >= replicas and global_batch % replicas == 0:
+        return global_batch // replicas
+    bigger = -(-global_batch // replicas) * replicas  # the next multiple of the replicas
+    if global_batch == 1:
+        how = "The paper's teacher batch is 1: train it on one GPU ([train] strategy = default)"
+        recipe = "the paper's recipe"
+    else:
+        fits = [str(n) for n in range(1, global_batch + 1) if global_batch % n == 0]
+        how = (f"Train batch {global_batch} on {', '.join(fits[:-1])} or {fits[-1]} GPUs "
+               "(CUDA_VISIBLE_DEVICES picks them; [train] strategy = default for one)")
+        recipe = "this config's recipe"
+    raise ConfigError(
+        f"[train] batch_size = {global_batch} (the global batch) cannot be split over the {replicas} "
+        f"replicas of the {strategy_name}. {how}, or set [train] batch_size = {bigger} for "
+        f"{replicas} GPUs (not {recipe}: {bigger / global_batch:g} times its batch; "
+        "docs/training.md, several GPUs)")
+
+
+def log_batch_split(global_batch: int, strategy: tf.distribute.Strategy, log) -> None:
+    """Refuse a global batch the strategy cannot split, before anything is written; with more
+    than one replica, say how it is split ("global batch 4 = 2 replicas x 2")."""
+    per_replica = global_to_replica_batch(global_batch, strategy)
     replicas = strategy.num_replicas_in_sync
-    if global_batch < replicas or global_batch % replicas:
-        raise ConfigError(
-            f"[train] batch_size = {global_batch} (the global batch) must be a multiple of the "
-            f"{replicas} replicas of the '{type(strategy).__name__}' strategy")
-    return global_batch // replicas
+    if replicas > 1:
+        log(f"global batch {global_batch} = {replicas} replicas x {per_replica} "
+            f"({type(strategy).__name__}): losses are per example over the global batch, so a step "
+            f"updates as batch {global_batch} on one device does (up to float rounding)")
 
 
 def tf_config(workers: Sequence[str], index: int) -> str:

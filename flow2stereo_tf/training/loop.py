@@ -68,6 +68,7 @@ from flow2stereo_tf.training.distribute import (
     WorkerLost,
     checkpoint_dirs,
     is_chief,
+    log_batch_split,
     lost_worker_message,
     make_strategy,
     weights_digest,
@@ -220,6 +221,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     tc = config.train
     _prepare_determinism(tc)
     strategy = make_strategy(tc.strategy, tc.collective_timeout_s)
+    log_batch_split(tc.batch_size, strategy, log)  # before anything is written
     chief = is_chief(strategy)
     task = task or make_task(config)
     out_dir = os.path.abspath(out_dir)
