@@ -1,76 +1,59 @@
-"""What this machine is, and the compute settings that are fastest on it (``auto`` in the config).
+"""What kind of machine this is, and what ``auto`` picks on it.
 
-``[train] precision = auto`` and ``[train] jit_compile = auto`` (the defaults) resolve here, once
-per run, from the kind of machine (:func:`machine_kind`: GPU, AMX, AVX-512 without AMX, AVX2)
-and the purpose (training or inference).  The rule is the table :data:`AUTO`, one row per kind
-and purpose, each with the reason and the docs/runs record behind it; :func:`explain` prints
-the row (``flow2stereo predict --verbose``, the training log).  In short: training is float32
-with XLA off everywhere; inference is mixed_bfloat16 on AMX CPUs only (bf16 is emulated, and
-slower than float32, elsewhere), float32 with XLA off elsewhere (on AVX2 the forward is 1.07x
-faster with XLA, which its compile time does not pay back for a few hundred frames).
+``auto`` is the default of ``[train] precision`` / ``jit_compile`` and ``[loss] census_kernel``
+(training), and of ``flow2stereo predict --precision`` / ``load_model(path, precision="auto")``
+(inference).  It takes the row of :data:`AUTO` for the purpose and the kind of machine
+(:func:`machine_kind`: a GPU, else :func:`cpu_kind`); each row says why, with its docs/runs
+record, and :func:`explain` prints it (``predict --verbose``, the run folder's compute.json).
 
-``[loss] census_kernel = auto`` resolves here too (:func:`resolve_census_kernel`, the table's
-training row): the XLA-fused census distance on the CPU kinds, where L_p's census chain is
-memory-bound TensorFlow passes over [12, H, W, 49] tensors; TensorFlow ops on a GPU (not
-measured there) and on CPUs without AVX2.
+Every row is float32 without XLA.  Training: a mixed_bfloat16 teacher trained from random weights
+stayed at zero flow where a float32 one learned (docs/runs/bf16_training_ab.json); from a float32
+warm teacher a mixed_bfloat16 L_p branch did learn (docs/runs/stage1_constraints.json), so bf16 is
+there by hand (``precision = mixed_bfloat16``), best from a warm checkpoint.  Inference: no record
+holds bf16's forward speed or EPE change on a CPU with AMX (on an AVX2-only CPU it is emulated and
+slower: docs/runs/bench_amd_epyc_avx2.json), so bf16 is there by hand (``--precision
+mixed_bfloat16``).  ``flow2stereo export`` bakes
+float32 unless told otherwise; its ``assets/serving.json`` carries the inference rows.
+``census_kernel`` is a training choice only: inference computes no loss.
 
-Dilated convs (the context network) run natively where this TF build can differentiate them
-(oneDNN, cuDNN: :func:`native_dilation_supported`), else as SpaceToBatch + Conv2D.
-
-Where ``auto`` applies: training (``[train] precision`` / ``jit_compile``), ``flow2stereo predict``
-(``--precision auto``, the default) and ``load_model(path, precision="auto")``.  ``flow2stereo
-export`` bakes float32 into a SavedModel unless told otherwise (``--precision``), since the
-server may be another machine; its ``assets/serving.json`` lists the recommended precision per
-kind of server.
-
-XLA compiles for longer than short runs and tests ever win back.
-
-Training stays float32 under ``auto`` on every machine: trained from random weights with the same
-recipe, a mixed_bfloat16 teacher stayed at the zero-flow solution where a float32 one learned
-(docs/runs/bf16_training_ab.json).  Continued from a float32 warm teacher, a mixed_bfloat16 L_p
-branch did learn (docs/runs/stage1_constraints.json), so bf16 training is available by setting
-``precision = mixed_bfloat16``, best from a warm checkpoint.
-
-Nothing here reads global flags; :func:`cpu_flags` reads ``/proc/cpuinfo`` (empty elsewhere).
+Dilated convs run natively where this TF build can differentiate them
+(:func:`native_dilation_supported`), else as SpaceToBatch + Conv2D.  Nothing here reads global
+flags; :func:`cpu_flags` reads ``/proc/cpuinfo`` (empty elsewhere).
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
 import platform
-from typing import Dict, FrozenSet, Tuple
+from typing import Dict, FrozenSet, Iterable, Optional, Tuple
 
 PRECISIONS = ("float32", "mixed_bfloat16", "mixed_float16")
 FLAGS_OF_INTEREST = ("amx_bf16", "amx_tile", "amx_int8", "avx512f", "avx512_bf16",
                      "avx512_vnni", "avx2", "fma")
+PURPOSES = ("training", "inference")
+KINDS = ("gpu", "amx", "avx512", "avx2", "other")
+
+
+def _cpuinfo(field: str) -> Optional[str]:
+    """The first ``field`` of Linux ``/proc/cpuinfo``; None if there is none or it is unreadable."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith(field):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
 
 
 @functools.lru_cache(maxsize=1)
 def cpu_flags() -> FrozenSet[str]:
-    """The CPU feature flags of this machine (Linux ``/proc/cpuinfo``; empty if unreadable)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return frozenset(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return frozenset()
+    """The CPU feature flags of this machine (empty where ``/proc/cpuinfo`` has none)."""
+    return frozenset((_cpuinfo("flags") or "").split())
 
 
 def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def has_amx() -> bool:
-    return "amx_bf16" in cpu_flags()
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 def has_native_bf16() -> bool:
@@ -120,62 +103,10 @@ def describe() -> str:
     return f"{cpu_name()} [{' '.join(flags) or 'no AVX-512/AMX flags'}]"
 
 
-PURPOSES = ("training", "inference")
-KINDS = ("gpu", "amx", "avx512", "avx2", "other")
-
-
-@dataclasses.dataclass(frozen=True)
-class AutoChoice:
-    """What ``auto`` resolves to on one kind of machine for one purpose, and the measurement."""
-    precision: str
-    jit_compile: bool
-    why: str
-    record: str  # docs/runs/... that backs it, or "" where nothing was measured
-    # [loss] census_kernel for training (ops.census_fused); the inference rows keep "tf".
-    census_kernel: str = "tf"
-    census_why: str = ""
-
-
-# The measured table behind ``auto`` (module docstring; each row names its record).
-AUTO: Dict[Tuple[str, str], AutoChoice] = {
-    ("amx", "training"): AutoChoice(
-        "float32", False, "a mixed_bfloat16 teacher trained from random weights stayed at zero "
-        "flow where float32 learned; XLA was slower for the fp32 step", "bf16_training_ab.json",
-        "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
-        "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
-        "tools/step_breakdown.py's census_tf rows measure it"),
-    ("amx", "inference"): AutoChoice(
-        "mixed_bfloat16", False, "AMX runs bf16 natively (the stage-1 step is 1.5-1.9x faster in "
-        "bf16); the forward's speed-up and EPE change were measured before records were kept",
-        "bench_idle_stage1_bf16.json"),
-    ("avx512", "training"): AutoChoice(
-        "float32", False, "no AMX: bf16 does not pay for training; not measured on this kind", "",
-        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
-    ("avx512", "inference"): AutoChoice(
-        "float32", False, "no AMX: bf16 was slower than float32; not re-measured on this kind", ""),
-    ("avx2", "training"): AutoChoice(
-        "float32", False, "bf16 is emulated (0.10-0.13x of the fp32 step)",
-        "bench_amd_epyc_avx2.json",
-        "xla", "L_p under the masks was 16-25 % of the step (the AVX2 step breakdown), most of it "
-        "memory-bound census passes over [12, H, W, 49] tensors, which XLA fuses into one pass "
-        "each way; tools/step_breakdown.py's census_tf rows measure it"),
-    ("avx2", "inference"): AutoChoice(
-        "float32", False, "bf16 is emulated (forward 0.94x); XLA is 1.07x faster per frame but "
-        "compiles for longer than a few hundred frames save", "bench_amd_epyc_avx2.json"),
-    ("gpu", "training"): AutoChoice("float32", False, "not measured on a GPU; set "
-                                    "mixed_float16 by hand", ""),
-    ("gpu", "inference"): AutoChoice("float32", False, "not measured on a GPU", ""),
-    ("other", "training"): AutoChoice("float32", False, "no AVX2: nothing measured", ""),
-    ("other", "inference"): AutoChoice("float32", False, "no AVX2: nothing measured", ""),
-}
-
-
-def machine_kind(gpu: bool = None) -> str:
-    """One of KINDS: a GPU, else the CPU's widest measured instruction set."""
-    gpu = has_gpu() if gpu is None else gpu
-    flags = cpu_flags()
-    if gpu:
-        return "gpu"
+def cpu_kind(flags: Iterable[str]) -> str:
+    """The kind of a CPU with these feature flags: "amx", "avx512" (without AMX), "avx2" or
+    "other" (its widest instruction set that a row of :data:`AUTO` is about)."""
+    flags = set(flags)
     if "amx_bf16" in flags:
         return "amx"
     if "avx512f" in flags:
@@ -183,58 +114,94 @@ def machine_kind(gpu: bool = None) -> str:
     return "avx2" if "avx2" in flags else "other"
 
 
-def auto_choice(purpose: str = "training", gpu: bool = None) -> AutoChoice:
-    """The row of :data:`AUTO` for this machine."""
+def machine_kind(gpu: Optional[bool] = None) -> str:
+    """One of KINDS: "gpu" where TensorFlow sees one (or ``gpu`` says so), else :func:`cpu_kind`."""
+    return "gpu" if (has_gpu() if gpu is None else gpu) else cpu_kind(cpu_flags())
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoChoice:
+    """What ``auto`` resolves to on one kind of machine for one purpose, and why."""
+    why: str
+    record: str = ""  # the docs/runs record behind it; "" where nothing was measured
+    census_kernel: Optional[str] = None  # [loss] census_kernel; None: no loss (inference)
+    census_why: str = ""
+    precision: str = "float32"  # every row at present
+    jit_compile: bool = False   # every row at present
+
+
+# The table behind ``auto`` (module docstring): (kind, purpose) -> row.
+AUTO: Dict[Tuple[str, str], AutoChoice] = {
+    ("amx", "training"): AutoChoice(
+        "a mixed_bfloat16 teacher trained from random weights stayed at zero flow where float32 "
+        "learned; XLA was slower for the fp32 step", "bf16_training_ab.json",
+        "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
+        "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
+        "tools/step_breakdown.py's census_tf rows measure it"),
+    ("amx", "inference"): AutoChoice(
+        "AMX runs bf16 natively, but no record holds bf16's forward speed or EPE change here; "
+        "--precision mixed_bfloat16 by hand"),
+    ("avx512", "training"): AutoChoice(
+        "no AMX: bf16 does not pay for training; not measured on this kind", "",
+        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
+    ("avx512", "inference"): AutoChoice(
+        "no AMX: bf16 was slower than float32; not re-measured on this kind"),
+    ("avx2", "training"): AutoChoice(
+        "bf16 is emulated (0.10-0.13x of the fp32 step)", "bench_amd_epyc_avx2.json",
+        "xla", "L_p under the masks was 16-25 % of the step (step_breakdown_amd_epyc_avx2.json), "
+        "most of it memory-bound census passes over [12, H, W, 49] tensors, which XLA fuses into "
+        "one pass each way; tools/step_breakdown.py's census_tf rows measure it"),
+    ("avx2", "inference"): AutoChoice(
+        "bf16 is emulated (forward 0.94x); XLA is 1.07x faster per frame but compiles for longer "
+        "than a few hundred frames save", "bench_amd_epyc_avx2.json"),
+    ("gpu", "training"): AutoChoice("not measured on a GPU; set mixed_float16 by hand",
+                                    census_kernel="tf"),
+    ("gpu", "inference"): AutoChoice("not measured on a GPU"),
+    ("other", "training"): AutoChoice("no AVX2: nothing measured", census_kernel="tf"),
+    ("other", "inference"): AutoChoice("no AVX2: nothing measured"),
+}
+
+
+def auto_choice(purpose: str = "training", gpu: Optional[bool] = None) -> AutoChoice:
+    """The row of :data:`AUTO` for this machine and ``purpose``."""
     if purpose not in PURPOSES:
         raise ValueError(f"purpose must be one of {PURPOSES}, got {purpose!r}")
     return AUTO[(machine_kind(gpu), purpose)]
 
 
-def explain(purpose: str = "training", gpu: bool = None) -> str:
+def in_words(choice: AutoChoice) -> str:
+    """A row as "precision P, XLA off - why (its record)"."""
+    source = f"docs/runs/{choice.record}" if choice.record else "no record"
+    return (f"precision {choice.precision}, XLA {'on' if choice.jit_compile else 'off'} - "
+            f"{choice.why} ({source})")
+
+
+def explain(purpose: str = "training", gpu: Optional[bool] = None) -> str:
     """One line: what ``auto`` picks here for ``purpose`` and why (with its record)."""
     kind = machine_kind(gpu)
-    c = AUTO[(kind, purpose)]
-    source = f"docs/runs/{c.record}" if c.record else "no record"
-    census = (f"; census kernel {c.census_kernel}" + (f" - {c.census_why}" if c.census_why else "")
-              if purpose == "training" else "")
-    return (f"auto for {purpose} on this {kind} machine ({describe()}): precision {c.precision}, "
-            f"XLA {'on' if c.jit_compile else 'off'} - {c.why} ({source}){census}")
+    c = auto_choice(purpose, kind == "gpu")
+    census = "" if c.census_kernel is None else (
+        f"; census kernel {c.census_kernel}" + (f" - {c.census_why}" if c.census_why else ""))
+    return f"auto for {purpose} on this {kind} machine ({describe()}): {in_words(c)}{census}"
 
 
-def resolve_census_kernel(kernel: str, gpu: bool = None) -> str:
+def resolve_census_kernel(kernel: str, gpu: Optional[bool] = None) -> str:
     """``[loss] census_kernel``: ``auto`` -> the table's training row for this machine."""
     return auto_choice("training", gpu).census_kernel if kernel == "auto" else kernel
 
 
-def resolve_precision(precision: str, gpu: bool = None, purpose: str = "training") -> str:
-    """``auto`` -> the fastest policy measured to give the same results here (module table)."""
-    if purpose not in PURPOSES:
-        raise ValueError(f"purpose must be one of {PURPOSES}, got {purpose!r}")
-    if precision != "auto":
-        return precision
-    return auto_choice(purpose, gpu).precision
+def resolve_precision(precision: str, purpose: str = "training", gpu: Optional[bool] = None) -> str:
+    """``auto`` -> the table's row for this machine and ``purpose``; anything else as given."""
+    return auto_choice(purpose, gpu).precision if precision == "auto" else precision
 
 
-XLA_MIN_STEPS = 1000  # below this, XLA's extra compile time is not won back
-
-
-def resolve_jit(jit_compile, precision: str, gpu: bool = None, steps: int = XLA_MIN_STEPS) -> bool:
-    """``auto`` -> XLA only where it measured faster for training: nowhere at present (table
-    above); ``steps`` is kept for the rule's compile-time threshold (XLA_MIN_STEPS)."""
-    if isinstance(jit_compile, bool):
-        return jit_compile
-    text = str(jit_compile).strip().lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off"):
-        return False
-    # The table's training row (off everywhere at present: measured slower on AMX, not
-    # measured elsewhere); a short run never wins back XLA's compile time.
-    return auto_choice("training", gpu).jit_compile and steps >= XLA_MIN_STEPS
-
-
-def resolve(precision: str, jit_compile, steps: int = XLA_MIN_STEPS,
-            purpose: str = "training") -> Tuple[str, bool]:
-    """(precision, jit_compile) with every ``auto`` replaced by this machine's choice."""
-    p = resolve_precision(precision, purpose=purpose)
-    return p, resolve_jit(jit_compile, p, steps=steps)
+def resolve(precision: str, jit_compile, purpose: str = "training",
+            gpu: Optional[bool] = None) -> AutoChoice:
+    """This machine's row for ``purpose`` with the settings given in place of its ``auto``
+    (``jit_compile``: "auto", "true" or "false" as in the config, or a bool)."""
+    jit = str(jit_compile).lower()
+    if jit not in ("auto", "true", "false"):
+        raise ValueError(f"jit_compile must be auto, true or false, got {jit_compile!r}")
+    row = auto_choice(purpose, gpu)
+    return dataclasses.replace(row, precision=row.precision if precision == "auto" else precision,
+                               jit_compile=row.jit_compile if jit == "auto" else jit == "true")

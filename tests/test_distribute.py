@@ -41,7 +41,7 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path):
                 "data.crop_width": 128, "train.batch_size": 2, "train.steps": 1,
                 "train.learning_rate": 0.1, "train.epsilon": 1.0, "train.strategy": strategy, "train.seed": 5,
                 "train.deterministic": True, "train.checkpoint_every": 1, "train.log_every": 1,
-                "train.precision": "float32"}})  # compared at 1e-6: not "auto" (bf16 on AMX)
+                "train.precision": "float32"}})  # compared at 1e-6: explicit, whatever auto picks
             r = train(cfg, {str(tmp_path)!r} + "/" + strategy, progress=False, log=lambda m: None)
             weights[strategy] = load_model(r.out_dir).get_weights()
             losses[strategy] = r.metrics[0]["loss"]

@@ -379,7 +379,7 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     out = str(tmp_path / "pred")
     assert main(["predict", os.path.join(img, "000000_10.png"), os.path.join(img, "000000_11.png"),
                  "--checkpoint", model_dir, "--out", out, "--stereo",
-                 "--precision", "float32"]) == 0  # the default auto is bf16 on AMX CPUs
+                 "--precision", "float32"]) == 0  # explicit, whatever auto picks
     for f in ("flow.flo", "flow.png", "flow_color.png", "disparity.png", "disparity_color.png"):
         assert os.path.isfile(os.path.join(out, f)), f
     flo = io.read_flo(os.path.join(out, "flow.flo"))

@@ -201,11 +201,14 @@ def test_signatures_version_and_assets(exported, fresh):
     assert info["serving_default"] == "flow"
     assert info["signatures"]["disparity_uint8"] == {"inputs": ["left", "right"], "dtype": "uint8",
                                                      "output": "disparity"}
-    # A float32 export, and what to export for which server (bf16 only where AMX exists).
+    # A float32 export, and what to export for which kind of server, each with its reason:
+    # float32 on every kind, bf16's forward on AMX being in no record.
     assert info["precision"] == "float32"
-    assert set(info["recommended_precision"]) == {"cpu_with_amx", "cpu_without_amx", "gpu"}
-    assert info["recommended_precision"]["cpu_with_amx"].startswith("mixed_bfloat16")
-    assert info["recommended_precision"]["cpu_without_amx"].startswith("float32")
+    recommended = info["recommended_precision"]
+    assert set(recommended) == {"gpu", "amx", "avx512", "avx2", "other"}
+    assert all(v.startswith("precision float32, XLA off - ") for v in recommended.values())
+    assert recommended["amx"].endswith("(no record)")
+    assert recommended["avx2"].endswith("(docs/runs/bench_amd_epyc_avx2.json)")
 
 
 def test_assets_folder_is_a_loadable_model_folder(exported, inputs):

@@ -15,51 +15,48 @@ def flags(monkeypatch):
     return set_flags
 
 
-@pytest.mark.parametrize("cpu, gpu, inference", [
-    (("avx512f", "amx_bf16", "amx_tile"), False, "mixed_bfloat16"),  # AMX Xeon
-    (("avx512f", "avx2", "fma"), False, "float32"),                   # AVX-512, no AMX
-    (("avx2",), False, "float32"),
-    (("avx512f", "amx_bf16"), True, "float32"),                       # a GPU machine
+@pytest.mark.parametrize("cpu, gpu", [
+    (("avx512f", "amx_bf16", "amx_tile"), False),     # AMX Xeon
+    (("avx512f", "avx512_bf16", "avx512_vnni"), False),  # bf16 instructions, no AMX tiles
+    (("avx512f", "avx2", "fma"), False),              # AVX-512, no AMX
+    (("avx2",), False),
+    (("avx512f", "amx_bf16"), True),                  # a GPU machine
 ])
-def test_auto_follows_the_measured_table(flags, cpu, gpu, inference):
+def test_auto_is_float32_without_xla_for_both_purposes(flags, cpu, gpu):
+    """Training: a bf16 teacher was measured not to learn; inference: no record holds bf16's
+    speed or EPE change.  XLA: measured slower for the AMX training step, not measured elsewhere."""
     flags(*cpu)
-    assert hardware.resolve_precision("auto", gpu=gpu, purpose="inference") == inference
-    # training is float32 everywhere: a bf16 teacher was measured not to learn
-    assert hardware.resolve_precision("auto", gpu=gpu, purpose="training") == "float32"
+    for purpose in ("training", "inference"):
+        assert hardware.resolve_precision("auto", purpose, gpu) == "float32"
+        assert hardware.resolve("auto", "auto", purpose, gpu).jit_compile is False
     assert hardware.resolve_precision("auto", gpu=gpu) == "float32"
-    # XLA: off under auto everywhere (the plain graph's training step measured faster on the
-    # AMX CPU once the cost volume's gradient was written out; not measured elsewhere)
-    for precision in ("float32", "mixed_bfloat16"):
-        for steps in (50, 5000):
-            assert hardware.resolve_jit("auto", precision, gpu=gpu, steps=steps) is False
 
 
 def test_explicit_settings_are_never_changed(flags):
     flags("amx_bf16")
-    assert hardware.resolve_precision("float32", gpu=False) == "float32"
     assert hardware.resolve_precision("mixed_float16", gpu=False) == "mixed_float16"
-    assert hardware.resolve_jit("false", "float32", gpu=False) is False
-    assert hardware.resolve_jit("true", "mixed_bfloat16", gpu=False) is True
-
-
-def test_bf16_is_never_picked_without_amx(flags):
-    flags("avx512f", "avx512_bf16", "avx512_vnni")  # bf16 instructions, but no AMX tiles
-    assert hardware.resolve_precision("auto", gpu=False, purpose="inference") == "float32"
+    for jit, expected in (("false", False), ("true", True), (True, True), (False, False)):
+        choice = hardware.resolve("mixed_bfloat16", jit, "inference", gpu=False)
+        assert (choice.precision, choice.jit_compile) == ("mixed_bfloat16", expected)
+    with pytest.raises(ValueError, match="jit_compile"):
+        hardware.resolve("auto", "sometimes", gpu=False)
     with pytest.raises(ValueError, match="purpose"):
         hardware.resolve_precision("auto", purpose="serving")
 
 
-@pytest.mark.parametrize("cpu, inference", [(("avx512f", "amx_bf16", "amx_tile"), "mixed_bfloat16"),
-                                          (("avx512f", "avx2", "fma"), "float32"), (("avx2", "fma"), "float32")])
-def test_resolve_gives_each_purpose_its_own_row(flags, monkeypatch, cpu, inference):
-    """On AMX the inference row (bf16) differs from the training row (float32): resolve() must
-    read the row of the purpose it is given."""
+@pytest.mark.parametrize("cpu", [("avx512f", "amx_bf16", "amx_tile"), ("avx512f", "avx2", "fma"),
+                                 ("avx2", "fma")])
+def test_resolve_gives_each_purpose_its_own_row(flags, monkeypatch, cpu):
+    """On the CPU kinds the training row fuses L_p's census with XLA and the inference row has
+    no loss at all: resolve() must read the row of the purpose it is given."""
     flags(*cpu)
     monkeypatch.setattr(hardware, "has_gpu", lambda: False)
-    assert hardware.resolve("auto", "auto", purpose="inference") == (inference, False)
-    assert hardware.resolve("auto", "auto", purpose="training") == ("float32", False)
-    assert hardware.resolve("auto", "auto") == ("float32", False)  # training by default
-    assert hardware.resolve("float32", "true", purpose="inference") == ("float32", True)
+    training = hardware.resolve("auto", "auto", purpose="training")
+    inference = hardware.resolve("auto", "auto", purpose="inference")
+    assert (training.census_kernel, inference.census_kernel) == ("xla", None)
+    assert hardware.resolve("auto", "auto").census_kernel == "xla"  # training by default
+    given = hardware.resolve("float32", "true", purpose="inference")
+    assert (given.precision, given.jit_compile, given.census_kernel) == ("float32", True, None)
     with pytest.raises(ValueError, match="purpose"):
         hardware.resolve("auto", "auto", purpose="serving")
 
@@ -87,17 +84,20 @@ def model_folder(tmp_path_factory):
     return str(folder)
 
 
-@pytest.mark.parametrize("cpu, expected", [(("avx512f", "amx_bf16"), "bfloat16"),
-                                           (("avx512f", "avx2"), "float32")])
-def test_load_model_auto_picks_the_inference_precision_of_the_machine(flags, monkeypatch,
-                                                                      model_folder, cpu, expected):
+def test_load_model_auto_takes_the_inference_row_of_the_machine(flags, monkeypatch, model_folder):
+    import dataclasses
+
     import keras
 
     from flow2stereo_tf.networks.model_io import load_model
-    flags(*cpu)
+    flags("avx512f", "amx_bf16")
     monkeypatch.setattr(hardware, "has_gpu", lambda: False)
+    assert load_model(model_folder, precision="auto").feature_extractor.conv1_1.compute_dtype == "float32"
+    row = hardware.AUTO[("amx", "inference")]  # a row that said bf16 would be followed
+    monkeypatch.setitem(hardware.AUTO, ("amx", "inference"),
+                        dataclasses.replace(row, precision="mixed_bfloat16"))
     model = load_model(model_folder, precision="auto")
-    assert model.feature_extractor.conv1_1.compute_dtype == expected
+    assert model.feature_extractor.conv1_1.compute_dtype == "bfloat16"
     assert all(w.dtype == "float32" for w in model.weights)
     assert keras.mixed_precision.global_policy().name == "float32"  # restored after loading
 
@@ -197,9 +197,10 @@ def test_every_kind_has_a_row_for_each_purpose_and_explains_it(flags, kind, monk
         if choice.record:
             assert os.path.isfile(os.path.join(os.path.dirname(os.path.dirname(
                 os.path.abspath(__file__))), "docs", "runs", choice.record)), choice.record
-    # bf16 only where it is native and only for inference
-    assert (hardware.auto_choice("inference", gpu=False).precision == "mixed_bfloat16") == (kind == "amx")
-    assert hardware.auto_choice("training", gpu=False).precision == "float32"
+    # a reason on every row; the loss's census kernel on the training row only
+    assert all(hardware.auto_choice(p, gpu=False).why for p in hardware.PURPOSES)
+    assert hardware.auto_choice("training", gpu=False).census_kernel in ("tf", "xla")
+    assert hardware.auto_choice("inference", gpu=False).census_kernel is None
 
 
 @pytest.mark.parametrize("flags,gpu,kernel", [({"avx2", "fma"}, False, "xla"),

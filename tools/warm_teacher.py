@@ -53,7 +53,7 @@ def main(argv=None):
         "train.no_occlusion_steps": min(scale.no_occlusion_steps, args.steps),
         "train.checkpoint_every": args.eval_every,
         # resolved once for the whole run (each block below is a shorter train() call)
-        "train.jit_compile": hardware.resolve_jit("auto", "float32", steps=args.steps)})
+        "train.jit_compile": hardware.resolve("float32", "auto").jit_compile})
     baselines = cached_baselines(os.path.join(out, "baselines.json"), samples, config.eval, log=log)
     goal = {"flow_EPE-noc": GOAL_RATIO * baselines["opencv"]["flow"]["EPE-noc"],
             "stereo_D1-all": GOAL_RATIO * baselines["opencv"]["stereo"]["D1-all"]}

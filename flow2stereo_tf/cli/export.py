@@ -33,8 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=("float32", "mixed_bfloat16", "mixed_float16", "auto"),
                         default="float32",
                         help="compute precision baked into the export (default float32, right for "
-                             "any server; mixed_bfloat16 for CPUs with AMX; auto = this machine's "
-                             "fastest: see assets/serving.json's recommended_precision)")
+                             "any server; auto = this machine's inference choice; "
+                             "assets/serving.json's recommended_precision gives it per kind of server)")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default="bilinear",
                         help="resize to and from the inference size (default bilinear, as predict)")
     parser.add_argument("--no-keras-weights", action="store_true",

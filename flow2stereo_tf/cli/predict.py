@@ -47,9 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=None,
                         help="inference width, a multiple of 64, with --height (0 x 0 = round up)")
     parser.add_argument("--precision", choices=choices("train", "precision"), default="auto",
-                        help="compute precision (default auto: the measured choice of this kind of "
-                             "machine, flow2stereo_tf/hardware.py: bfloat16 on CPUs with AMX, float32 "
-                             "elsewhere; --verbose says which and why)")
+                        help="compute precision (default auto: the choice of this kind of machine in "
+                             "flow2stereo_tf/hardware.py's table, float32 on every kind; --verbose says "
+                             "which and why)")
     parser.add_argument("--resize-method", choices=choices("eval", "resize_method"), default=None,
                         help="override [eval] resize_method")
     parser.add_argument("--batch-size", type=int, default=4,

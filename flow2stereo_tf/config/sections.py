@@ -129,7 +129,7 @@ class TrainConfig:
     # (a killed or frozen one is also found by TensorFlow's heartbeats); >= 0, 0 = no limit.  Leave
     # room for the slowest worker's first step (tracing).
     collective_timeout_s: float = 0.0
-    # "auto" (the fastest measured on this machine: flow2stereo_tf/hardware.py), "float32",
+    # "auto" (the row of this kind of machine in flow2stereo_tf/hardware.py's table), "float32",
     # "mixed_bfloat16" or "mixed_float16".
     precision: str = "auto"
     # XLA for the replica's forward/backward: "auto" (where measured faster), "true" or "false".

@@ -17,6 +17,7 @@ import re
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
+from flow2stereo_tf import hardware
 from flow2stereo_tf.atomic import write_text
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.evaluation.tables import format_table
@@ -84,25 +85,17 @@ def load_records(root: str, names: Sequence[str]) -> List[dict]:
 
 
 def cpu_kind(record: dict) -> str:
-    """"AMX Xeon", "AVX-512 Xeon without AMX", "AVX2-only" or "unknown", from the record's
-    provenance (its flags, or else the CPU its docs state)."""
+    """``hardware.cpu_kind`` of the record's CPU flags ("amx", "avx512", "avx2", "other"), else
+    "amx" where the CPU its docs state has AMX, else "unknown"."""
     prov = record.get("provenance", {})
     text = " ".join(str(prov.get(k, "")) for k in ("cpu", "cpu_stated_in_docs"))
     cpu = prov.get("cpu", "not recorded")
     if isinstance(cpu, dict):  # the harness's provenance: {"model", "flags", ...}
         cpu = f"{cpu.get('model', '')} [{' '.join(cpu.get('flags', []))}]"
     if cpu != "not recorded":
-        flags = set(re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", cpu) or [""])[-1]))
-        if "amx_tile" in flags or "amx_bf16" in flags:
-            return "AMX Xeon"
-        if "avx512f" in flags:
-            return "AVX-512 Xeon without AMX"
-        if "avx2" in flags:
-            return "AVX2-only"
-        return "unknown"
-    if "AMX" in text:
-        return "AMX Xeon"
-    return "unknown"
+        flags = re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", cpu) or [""])[-1])
+        return hardware.cpu_kind(flags)
+    return "amx" if "AMX" in text else "unknown"
 
 
 def bench_row(record: dict, row_id: str) -> Optional[dict]:
@@ -129,9 +122,9 @@ def minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min ({seconds:.0f} s)"
 
 
-_KIND_PHRASE = {"AMX Xeon": "an Intel Xeon with AMX",
-                "AVX-512 Xeon without AMX": "an Intel Xeon with AVX-512, without AMX",
-                "AVX2-only": "an AVX2-only CPU"}
+_KIND_PHRASE = {"amx": "an Intel Xeon with AMX",
+                "avx512": "an Intel Xeon with AVX-512, without AMX",
+                "avx2": "an AVX2-only CPU"}
 
 
 def _shared(record: dict) -> str:
@@ -166,9 +159,9 @@ def _cell(records: Sequence[Tuple[str, dict]], kind: str, row_id: str, link_pref
     return f"{_ms_range([row['ms'] for _, row in hits])} ({links})"
 
 
-CPU_KINDS = (("AMX Xeon", "Intel Xeon with AMX (and AVX-512)"),
-             ("AVX-512 Xeon without AMX", "Intel Xeon with AVX-512, without AMX"),
-             ("AVX2-only", "AVX2-only CPU, e.g. AMD EPYC (Zen 3)"))
+CPU_KINDS = (("amx", "Intel Xeon with AMX (and AVX-512)"),
+             ("avx512", "Intel Xeon with AVX-512, without AMX"),
+             ("avx2", "AVX2-only CPU, e.g. AMD EPYC (Zen 3)"))
 
 
 def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> Callable:

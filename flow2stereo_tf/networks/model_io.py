@@ -194,9 +194,9 @@ def load_model(path: str, precision: str = "float32"):
     """Load a model from any of our formats or a TF1 checkpoint.
 
     ``precision``: the Keras policy the model computes in: ``float32`` (default, the
-    reference numbers), ``mixed_bfloat16``, ``mixed_float16``, or ``auto`` = the fastest
-    measured for inference on this machine (``hardware.resolve_precision``: bf16 on CPUs
-    with AMX, float32 elsewhere).  Variables stay float32 and flows come back float32.
+    reference numbers), ``mixed_bfloat16``, ``mixed_float16``, or ``auto`` = the inference
+    row of this kind of machine (``hardware.resolve_precision``: float32 on every kind).
+    Variables stay float32 and flows come back float32.
 
     ``path`` may be a model folder (``model.weights.h5``), a training run folder
     (latest checkpoint in ``checkpoints/``), a CheckpointManager folder, a TF2

@@ -32,7 +32,7 @@ from typing import Optional, Sequence, Tuple
 
 import tensorflow as tf
 
-from flow2stereo_tf import __version__
+from flow2stereo_tf import __version__, hardware
 from flow2stereo_tf.atomic import write_json
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
@@ -257,14 +257,10 @@ def export_metadata(model, config: Config, size, resize_method: str, with_weight
     }
 
 
-# What to export for which server (docs/performance.md; hardware.py's table).  A SavedModel
+# What to export for which kind of server: the inference rows of hardware.AUTO.  A SavedModel
 # keeps the compute dtype it was exported with, so it is a choice for the serving machine.
-RECOMMENDED_PRECISION = {
-    "cpu_with_amx": "mixed_bfloat16 (export --precision mixed_bfloat16: 384x1280 forward 2.7x "
-                    "faster than float32 on an AMX Xeon, EPE change documented in docs/performance.md)",
-    "cpu_without_amx": "float32 (bfloat16 is emulated there: 0.93x)",
-    "gpu": "float32 (mixed_float16 not measured by this project)",
-}
+RECOMMENDED_PRECISION = {kind: hardware.in_words(hardware.AUTO[(kind, "inference")])
+                         for kind in hardware.KINDS}
 
 
 def _write_assets(folder: str, model, config: Config, meta: dict, with_weights: bool):

@@ -274,8 +274,8 @@ def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir
 def _resolve_auto(config: Config, log) -> Config:
     """Replace ``auto`` precision / XLA by this machine's measured choice (hardware.py), so the
     run folder's config.ini records what actually ran."""
-    precision, jit = hardware.resolve(config.train.precision, config.train.jit_compile,
-                                     steps=config.train.steps)
+    resolved = hardware.resolve(config.train.precision, config.train.jit_compile)
+    precision, jit = resolved.precision, resolved.jit_compile
     if config.train.precision == "auto" or config.train.jit_compile == "auto":
         log(f"compute: precision {config.train.precision} -> {precision}, jit_compile "
             f"{config.train.jit_compile} -> {str(jit).lower()} on {hardware.describe()}")
