@@ -9,7 +9,7 @@ Steps (each with a progress bar; everything under ``--out``, default ``flow2ster
 5. evaluation of teacher, student, zero flow and OpenCV (DIS / SGBM) on the world's
    KITTI-style training tree; ``results.{json,csv,md,tex,txt}`` and ``summary.json``;
 6. ``images/``     flow, disparity and error images of teacher and student, their arrays
-   (``figure_inputs.npz``) and ``demo.png`` (``experiments.demo_figure``: labelled panels on
+   (``figure_inputs.npz``) and ``demo.png`` (``workflow.demo_figure``: labelled panels on
    shared colour scales, with keys);
 7. ``saved_model/`` the student as a SavedModel (``flow`` and ``disparity`` signatures).
 
@@ -30,12 +30,6 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
-from flow2stereo_tf.experiments import demo_figure
-from flow2stereo_tf.experiments.baselines import cached_baselines
-from flow2stereo_tf.experiments.logger import logger
-from flow2stereo_tf.experiments.records import write_record
-from flow2stereo_tf.experiments.runs import evaluate, teacher_targets, train_run
-from flow2stereo_tf.experiments.world import ensure_world
 from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
 from flow2stereo_tf.serving.saved_model import export_saved_model
@@ -47,6 +41,12 @@ from flow2stereo_tf.visualize import (
     flow_to_color,
     write_png,
 )
+from flow2stereo_tf.workflow import demo_figure
+from flow2stereo_tf.workflow.baselines import cached_baselines
+from flow2stereo_tf.workflow.logger import logger
+from flow2stereo_tf.workflow.records import write_record
+from flow2stereo_tf.workflow.runs import evaluate, teacher_targets, train_run
+from flow2stereo_tf.workflow.world import ensure_world
 
 DEFAULT_OUT = "flow2stereo_demo"  # also cli.demo.DEFAULT_OUT
 

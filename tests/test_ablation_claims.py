@@ -1,7 +1,7 @@
-"""flow2stereo_tf.experiments.claims: the paper's claims on hand-made multi-seed records with known answers."""
+"""tools.lab.claims: the paper's claims on hand-made multi-seed records with known answers."""
 import pytest
 
-from flow2stereo_tf.experiments import claims as claims_module
+from tools.lab import claims as claims_module
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import pytest
 
 from flow2stereo_tf.evaluation import baselines as B
 from flow2stereo_tf.evaluation import loop as evaluation_loop
-from flow2stereo_tf.evaluation.samples import motorcycle_sample
+from tools.lab.motorcycle import motorcycle_sample
 
 
 def test_interpolate_background_devkit_rule():

@@ -1,4 +1,4 @@
-"""tools/bench.py --json and tools/step_breakdown.py --json: the schema of tiny smoke runs
+"""python -m tools.bench --json and python -m tools.step_breakdown --json: the schema of tiny smoke runs
 (no timing assertions)."""
 import json
 import math
@@ -23,7 +23,7 @@ def _positive(x):
 
 def test_bench_json_schema(tmp_path):
     out = tmp_path / "bench.json"
-    res = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "bench.py"),
+    res = subprocess.run([sys.executable, "-m", "tools.bench",
                           "--only", "conv_ceiling,forward_fp32", "--size", "64x128",
                           "--repeats", "1", "--json", str(out)],
                          capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT)
@@ -64,7 +64,7 @@ def _check_rows(rows, stdout, positive):
 
 def test_step_breakdown_json_schema(tmp_path):
     out = tmp_path / "breakdown.json"
-    res = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "step_breakdown.py"),
+    res = subprocess.run([sys.executable, "-m", "tools.step_breakdown",
                           "--sizes", "64x128", "--repeats", "1", "--freeze", "context_network",
                           "--json", str(out)],
                          capture_output=True, text=True, timeout=600, env=_env(), cwd=ROOT)
@@ -93,7 +93,7 @@ def test_step_breakdown_json_schema(tmp_path):
         assert _positive(rows[f"breakdown_{k}_64x128"]["ms"])
     assert _positive(rows["breakdown_frozen_context_network_64x128"]["ms"])
     # The model's layer names are checked before anything is timed.
-    bad = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "step_breakdown.py"),
+    bad = subprocess.run([sys.executable, "-m", "tools.step_breakdown",
                           "--sizes", "64x128", "--freeze", "no_such_layer"],
                          capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT)
     assert bad.returncode != 0 and "no layer 'no_such_layer'" in bad.stderr
@@ -104,9 +104,9 @@ def test_bench_times_the_training_loss():
     loop optimises (TeacherTask, default config: L_p + L_q + L_t with masks), or its timings
     describe another computation.  Same weights and images, one step's loss."""
     from flow2stereo_tf.config import Config
-    from flow2stereo_tf.experiments.bench import steps as bench
     from flow2stereo_tf.training.tasks.teacher import TeacherTask
     from flow2stereo_tf.views import IMAGE_KEYS
+    from tools.lab.bench import steps as bench
 
     model, images = bench.stage1_setup(None, (64, 128))
     task = TeacherTask(Config())
@@ -119,7 +119,7 @@ def test_bench_times_the_training_loss():
 
 
 def test_emulated_bf16_rows_are_left_out_unless_asked_for():
-    from flow2stereo_tf.experiments.bench.rows import Selection
+    from tools.lab.bench.rows import Selection
 
     ids = ["lone_conv_fp32", "lone_conv_bf16", "forward_bf16_384x1280", "forward_fp32_384x1280",
            "stage1_bf16_speedup_64x192", "speedup_xla_384x1280"]

@@ -1,13 +1,13 @@
 """tools/constraint_branches.py: the branch configs and the per-setting summary, by hand."""
 import pytest
-from tool_modules import load_tool
 
 from flow2stereo_tf.config import Config
 
 
 @pytest.fixture(scope="module")
 def tool():
-    return load_tool("constraint_branches")
+    from tools import constraint_branches
+    return constraint_branches
 
 
 def test_branch_config_continues_the_warm_teacher_with_the_branch_setting(tool):

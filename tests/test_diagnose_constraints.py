@@ -3,13 +3,13 @@ import json
 import shutil
 
 import pytest
-from tool_modules import load_tool
 
-from flow2stereo_tf.experiments.constraints.samples import load_samples
+from tools.lab.constraints.samples import load_samples
 
 
 def _tool():
-    return load_tool("diagnose_constraints")
+    from tools import diagnose_constraints
+    return diagnose_constraints
 
 
 @pytest.fixture(scope="module")

@@ -5,17 +5,17 @@ import os
 import shutil
 
 import pytest
-from tool_modules import load_tool
 
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.experiments import doc_tables as dt
+from tools.lab import doc_tables as dt
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
 def fill_tool():
-    return load_tool("fill_experiment_tables")
+    from tools import fill_experiment_tables
+    return fill_experiment_tables
 
 
 def test_every_marked_block_matches_its_record(fill_tool):

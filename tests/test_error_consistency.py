@@ -1,9 +1,9 @@
-"""experiments.constraints.consistency (tools/error_consistency.py): rho on hand-built error fields with known answers."""
+"""tools.lab.constraints.consistency (tools/error_consistency.py): rho on hand-built error fields with known answers."""
 import numpy as np
 import pytest
 
-from flow2stereo_tf.experiments.constraints import consistency
 from flow2stereo_tf.views import PAIRS
+from tools.lab.constraints import consistency
 
 H, W = 24, 32
 

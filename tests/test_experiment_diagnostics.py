@@ -1,23 +1,23 @@
-"""evaluation.occlusion_split (tools/occlusion_breakdown.py) and the learning curves of tools/branch_curves.py on hand-made inputs with known answers."""
+"""tools.lab.occlusion_split (tools/occlusion_breakdown.py) and the learning curves of tools/branch_curves.py on hand-made inputs with known answers."""
 import json
 import os
 
 import numpy as np
 import pytest
-from tool_modules import load_tool
 
 
 @pytest.fixture(scope="module")
 def breakdown_tool():
-    from flow2stereo_tf.evaluation import occlusion_split
-    assert load_tool("occlusion_breakdown").breakdown is occlusion_split.breakdown  # the tool's
+    from tools import occlusion_breakdown
+    from tools.lab import occlusion_split
+    assert occlusion_breakdown.breakdown is occlusion_split.breakdown  # the tool's
     return occlusion_split
 
 
 @pytest.fixture(scope="module")
 def curves_tool():
     """The learning curves of tools/branch_curves.py (the checkpoints' steps, the cached curve)."""
-    from flow2stereo_tf.experiments import checkpoints, curves
+    from tools.lab import checkpoints, curves
 
     class Curves:
         checkpoint_steps = staticmethod(checkpoints.checkpoint_steps)

@@ -1,4 +1,4 @@
-"""flow2stereo_tf.experiments: cached runs, atomic JSON files, provenance of records, the world.
+"""flow2stereo_tf.workflow: cached runs, atomic JSON files, provenance of records, the world.
 
 Provenance is checked against facts obtained independently here: ``git`` run by the test,
 /proc/cpuinfo read by the test, the imported modules' versions, the clock.
@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from flow2stereo_tf.experiments import cache, provenance, records, world
 from flow2stereo_tf.training import recipes
+from flow2stereo_tf.workflow import cache, provenance, records, world
 
 TOOLS = os.path.join(provenance.REPO, "tools")
 

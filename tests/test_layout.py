@@ -1,6 +1,7 @@
 """The package layout stays what docs/architecture.md says: the layer order, no import cycles,
 only ``cli/`` importing lazily, nothing reaching through the lazy package root, short modules,
-a small root and a public API.
+a small root and a public API; every module is reached from the package root or ``cli/`` (what
+only tools/ or tests use belongs in tools/), and nothing imports ``tools``.
 
 The imports are read from the AST of every module, including those inside functions, because
 a function-local import hides a cycle rather than removing it.  Only ``cli/`` may import
@@ -31,7 +32,7 @@ LAYERS = (
     {"data"},
     {"training", "serving"},
     {"evaluation"},
-    {"experiments"},
+    {"workflow"},
     {"demo"},
     {"cli"},
 )
@@ -195,6 +196,42 @@ def test_no_import_cycles_counting_function_local_imports():
         if module not in state:
             visit(module, [module])
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def _named_modules(path: str, modules) -> set:
+    """Package modules named by a string constant (``importlib.import_module`` targets: the
+    root's lazy table, the CLI's command table)."""
+    tree = ast.parse(open(path, encoding="utf-8").read())
+    return {n.value for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value in modules}
+
+
+def test_every_module_is_reached_from_the_root_or_the_cli():
+    """What a user runs starts at ``flow2stereo_tf/__init__.py`` (the public API) or at the
+    ``flow2stereo`` command; a module reached from neither is used only by tools/ or tests."""
+    modules, graph = _modules(), _graph()
+    todo = ["flow2stereo_tf"] + [m for m in modules if m.startswith("flow2stereo_tf.cli")]
+    seen = set()
+    while todo:
+        module = todo.pop()
+        if module in seen:
+            continue
+        seen.add(module)
+        parts = module.split(".")
+        todo += [".".join(parts[:k]) for k in range(1, len(parts))]  # importing runs the parents
+        todo += sorted(graph[module] | _named_modules(modules[module], modules))
+    assert sorted(set(modules) - seen) == []
+
+
+def test_the_package_never_imports_tools():
+    """tools/ sits beside the package and is not installed: the imports point from it only."""
+    offenders = []
+    for module, path in _modules().items():
+        for node in ast.walk(ast.parse(open(path, encoding="utf-8").read())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            offenders += [f"{module}: {n}" for n in names if n.split(".")[0] == "tools"]
+    assert not offenders
 
 
 def test_nothing_outside_cli_imports_cli():

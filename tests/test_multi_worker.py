@@ -172,7 +172,7 @@ def test_each_run_logs_its_final_weights_digest(tmp_path):
 def test_two_workers_on_loopback(tmp_path):
     record_path = tmp_path / "record.json"
     proc = subprocess.run(
-        [sys.executable, os.path.join(REPO, "tools", "multi_worker_check.py"), "--work", str(tmp_path / "w"),
+        [sys.executable, "-m", "tools.multi_worker_check", "--work", str(tmp_path / "w"),
          "--steps", "4", "--json", str(record_path), "--collective-timeout-s", "60"],
         cwd=REPO, env={**os.environ, "PYTHONPATH": REPO}, capture_output=True, text=True, timeout=3000)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

@@ -13,9 +13,9 @@ import pytest
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.evaluation.fill import fill, inpaint_fill, nearest_fill
-from flow2stereo_tf.training.oracle_targets import world_scene, write_ground_truth_targets
 from flow2stereo_tf.training.teacher_targets import read_proxies
+from tools.lab.fill import fill, inpaint_fill, nearest_fill
+from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
 
 
 def _coords(h, w):

@@ -363,7 +363,7 @@ def test_statistics_tool(world):
     st = info["statistics"]
     assert sum(st["flow_hist"]) == 2 * 32 * 64 * st["flow_gt_density"]
     assert 0 < st["flow_occluded_fraction"] < 1
-    res = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "synthetic_stats.py"), root],
+    res = subprocess.run([sys.executable, "-m", "tools.synthetic_stats", root],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     for word in ("flow_occluded_fraction", "disp_occluded_fraction", "textureless", "render"):

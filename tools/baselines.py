@@ -16,8 +16,8 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import dataset_names, eval_samples
 from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.evaluation.baselines import baseline_results
-from flow2stereo_tf.evaluation.samples import motorcycle_sample
 from flow2stereo_tf.evaluation.tables import format_table, write_all
+from tools.lab.motorcycle import motorcycle_sample
 
 ROW_NAMES = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS-medium / SGBM"}
 

@@ -59,17 +59,18 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf import hardware  # noqa: E402
-from flow2stereo_tf.experiments.bench.data import data_ids, data_rows  # noqa: E402
-from flow2stereo_tf.experiments.bench.forward import (  # noqa: E402
+from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from tools.lab.bench.data import data_ids, data_rows  # noqa: E402
+from tools.lab.bench.forward import (  # noqa: E402
     bf16_epe_rows,
     forward_ids,
     forward_rows,
     lone_rows,
 )
-from flow2stereo_tf.experiments.bench.memory import PEAK_METHOD, peak_child  # noqa: E402
-from flow2stereo_tf.experiments.bench.opencv import opencv_rows  # noqa: E402
-from flow2stereo_tf.experiments.bench.options import list_arg, sizes_arg  # noqa: E402
-from flow2stereo_tf.experiments.bench.rows import (  # noqa: E402
+from tools.lab.bench.memory import PEAK_METHOD, peak_child  # noqa: E402
+from tools.lab.bench.opencv import opencv_rows  # noqa: E402
+from tools.lab.bench.options import list_arg, sizes_arg  # noqa: E402
+from tools.lab.bench.rows import (  # noqa: E402
     GROUPS,
     Selection,
     print_meta,
@@ -78,9 +79,8 @@ from flow2stereo_tf.experiments.bench.rows import (  # noqa: E402
     sid,
     table_cells,
 )
-from flow2stereo_tf.experiments.bench.stage1 import stage1_ids, stage1_rows, stage1_sizes  # noqa: E402
-from flow2stereo_tf.experiments.bench.stage2 import stage2_ids, stage2_rows  # noqa: E402
-from flow2stereo_tf.experiments.records import write_json  # noqa: E402
+from tools.lab.bench.stage1 import stage1_ids, stage1_rows, stage1_sizes  # noqa: E402
+from tools.lab.bench.stage2 import stage2_ids, stage2_rows  # noqa: E402
 
 CORRELATIONS = ("auto", "matmul", "shifted", "extract_patches")
 

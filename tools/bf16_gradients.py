@@ -3,7 +3,7 @@
 
     python tools/bf16_gradients.py --checkpoint RUN|random --world runs/x/world [--samples 2]
 
-For each of the first samples of a synthetic world (``experiments.constraints.samples.load_samples``) the
+For each of the first samples of a synthetic world (``tools.lab.constraints.samples.load_samples``) the
 12-pair stage-1 loss is differentiated with respect to the weights of the same network built
 under float32 and under mixed_bfloat16 (float32 variables, bf16 compute).  Printed: both losses,
 the cosine and norm ratio of the two gradient vectors, the mean |flow difference| of the 12 maps,
@@ -24,13 +24,13 @@ import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf.config import Config  # noqa: E402
-from flow2stereo_tf.experiments.constraints.samples import load_samples  # noqa: E402
 from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
 from flow2stereo_tf.losses.teacher import teacher_loss  # noqa: E402
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.networks.pwc_net import PWCFlow  # noqa: E402
 from flow2stereo_tf.views import PAIRS  # noqa: E402
+from tools.lab.constraints.samples import load_samples  # noqa: E402
 
 
 def loss_and_gradients(model, images, loss_config):

@@ -22,13 +22,13 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.config import CONFIG_FILENAME, Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
-from flow2stereo_tf.experiments.claims import SETTING_DEFAULTS, SETTING_FIELDS  # noqa: E402
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, train_run  # noqa: E402
-from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, train_run  # noqa: E402
+from tools.lab.claims import SETTING_DEFAULTS, SETTING_FIELDS  # noqa: E402
+from tools.lab.seeds import seed_summary  # noqa: E402
 
 LOSSES = {"L_p": (0.0, 0.0), "L_p+L_q": (0.1, 0.0), "L_p+L_t": (0.0, 0.2),
           "L_p+L_q+L_t": (0.1, 0.2)}
@@ -54,7 +54,7 @@ def branch_config(warm: Config, warm_dir: str, loss: str, reduction: str, seed: 
 
 def summarise(branches):
     """Mean and spread (max - min over seeds) of the reported metrics per setting
-    (``experiments.claims.SETTING_FIELDS``)."""
+    (``tools.lab.claims.SETTING_FIELDS``)."""
     return seed_summary(branches, SETTING_FIELDS, REPORTED, defaults=SETTING_DEFAULTS)
 
 

@@ -2,7 +2,7 @@
 
     python tools/demo_figure.py DEMO_OUT docs/images/demo.png [--min-width 384] [--save-inputs]
 
-Layout and colour scales: ``flow2stereo_tf.experiments.demo_figure``.  ``--save-inputs`` also
+Layout and colour scales: ``flow2stereo_tf.workflow.demo_figure``.  ``--save-inputs`` also
 writes the arrays it used to DEMO_OUT/images/figure_inputs.npz (read first on the next call).
 """
 from __future__ import annotations
@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
 
@@ -24,8 +22,8 @@ def main(argv=None) -> int:
     parser.add_argument("--save-inputs", action="store_true",
                         help="write the arrays used to DEMO_OUT/images/figure_inputs.npz")
     args = parser.parse_args(argv)
-    from flow2stereo_tf.experiments import demo_figure as df
     from flow2stereo_tf.visualize import write_png
+    from flow2stereo_tf.workflow import demo_figure as df
     try:
         inputs = df.inputs_from_demo(args.demo_out)
         if args.save_inputs:

@@ -1,16 +1,13 @@
-"""Print the Markdown tables of recorded experiments (``flow2stereo_tf.experiments.result_tables``).
+"""Print the Markdown tables of recorded experiments (``tools.lab.result_tables``).
 
     python tools/experiment_tables.py docs/runs/stage1_constraints.json docs/runs/stage2_variants.json
 """
 from __future__ import annotations
 
 import json
-import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
+from tools.lab.result_tables import (  # noqa: E402
     occlusion_split_table,
     stage1_table,
     stage2_table,

@@ -4,7 +4,7 @@
     python tools/fill_experiment_tables.py --check   # exit 1, naming each block that differs
 
 A block is the text between ``<!-- name -->`` and ``<!-- end name -->``; BLOCKS below says
-which record writes which block (the machinery: ``flow2stereo_tf.experiments.doc_tables``).
+which record writes which block (the machinery: ``tools.lab.doc_tables``).
 """
 from __future__ import annotations
 
@@ -13,11 +13,9 @@ import os
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "tools"))
 
-from flow2stereo_tf.experiments import doc_tables as dt  # noqa: E402
-from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
+from tools.lab import doc_tables as dt  # noqa: E402
+from tools.lab.result_tables import (  # noqa: E402
     occlusion_split_table,
     stage1_table,
     stage2_table,

@@ -25,12 +25,11 @@ import shutil
 import signal
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
 from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.data.synthetic import render_world  # noqa: E402
-from flow2stereo_tf.experiments.multi_worker import (  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from tools.lab.multi_worker import (  # noqa: E402
     checkpoint,
     folder_listing,
     interrupt,
@@ -38,8 +37,6 @@ from flow2stereo_tf.experiments.multi_worker import (  # noqa: E402
     step_seconds,
     weight_difference,
 )
-from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
-from flow2stereo_tf.experiments.records import write_json  # noqa: E402
 
 
 def main(argv=None) -> int:

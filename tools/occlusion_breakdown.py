@@ -26,9 +26,9 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
-from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
 from flow2stereo_tf.networks.model_io import config_near, load_model  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from tools.lab.occlusion_split import breakdown  # noqa: E402
 
 
 def main(argv=None):

@@ -31,19 +31,19 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.tables import format_table, write_all  # noqa: E402
-from flow2stereo_tf.experiments.baselines import ROW_NAMES, cached_baselines  # noqa: E402
-from flow2stereo_tf.experiments.cache import cached  # noqa: E402
-from flow2stereo_tf.experiments.claims import (  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.workflow.baselines import ROW_NAMES, cached_baselines  # noqa: E402
+from flow2stereo_tf.workflow.cache import cached  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, teacher_targets, train_run  # noqa: E402
+from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
+from tools.lab.claims import (  # noqa: E402
     format_claims,
     stage1_claims,
     stage2_claims,
     table3_claims,
 )
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, teacher_targets, train_run  # noqa: E402
-from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
-from flow2stereo_tf.training import recipes  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
@@ -95,7 +95,7 @@ def train_rows(rows, run_config, out, samples, results, times):
 
 
 def check_records(paths) -> int:
-    """Print the claims of ``experiments.claims`` on each record (by its schema)."""
+    """Print the claims of ``tools.lab.claims`` on each record (by its schema)."""
     for path in paths:
         record = read_json(path)
         if "branches" in record:

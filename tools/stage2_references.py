@@ -23,13 +23,13 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.evaluation.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_predictor  # noqa: E402
-from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
-from flow2stereo_tf.experiments.records import read_json, write_json  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import read_json, write_json  # noqa: E402
+from tools.lab.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
+from tools.lab.occlusion_split import breakdown  # noqa: E402
 
 log = logger("references")
 

@@ -36,16 +36,16 @@ from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
-from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
-from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
-from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets  # noqa: E402
+from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
+from tools.lab.occlusion_split import breakdown  # noqa: E402
+from tools.lab.oracle_targets import write_ground_truth_targets  # noqa: E402
+from tools.lab.seeds import seed_summary  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 VARIANTS = ("v1", "v2", "v3", "v4")

@@ -7,9 +7,9 @@
 A profiler's op times overlap (two inter-op threads, oneDNN's own pool) and once blamed 3 % of
 the 128x384 step on one dilated conv's filter gradient whose removal saved 1 %.  This tool
 measures by subtraction instead, every variant of a size timed in the same interleaved rounds
-(``experiments.bench.timing.interleaved_ms``) with the fp32 conv ceiling:
+(``tools.lab.bench.timing.interleaved_ms``) with the fp32 conv ceiling:
 
-* ``breakdown_step_S``      the real stage-1 step (``experiments.bench.steps.stage1_step``: 12 pairs with the
+* ``breakdown_step_S``      the real stage-1 step (``tools.lab.bench.steps.stage1_step``: 12 pairs with the
                             shared pyramid, L_p + L_q + L_t with masks, Adam);
 * ``breakdown_step_tf1_order_S``  the same step with L_p in the TF1 order (RGB warped) and
                             ``keras.optimizers.Adam``, as before the library's grey-level warp
@@ -44,10 +44,10 @@ import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-from flow2stereo_tf.experiments.bench.breakdown import cells, size_rows  # noqa: E402
-from flow2stereo_tf.experiments.bench.options import sizes_arg  # noqa: E402
-from flow2stereo_tf.experiments.bench.rows import print_meta, print_table, run_meta  # noqa: E402
-from flow2stereo_tf.experiments.records import write_json  # noqa: E402
+from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from tools.lab.bench.breakdown import cells, size_rows  # noqa: E402
+from tools.lab.bench.options import sizes_arg  # noqa: E402
+from tools.lab.bench.rows import print_meta, print_table, run_meta  # noqa: E402
 
 
 def main(argv=None):

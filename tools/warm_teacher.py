@@ -22,12 +22,12 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.experiments.baselines import cached_baselines, metrics_of  # noqa: E402
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, train_run  # noqa: E402
-from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.workflow.baselines import cached_baselines, metrics_of  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, train_run  # noqa: E402
+from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
 
 GOAL_RATIO = 1.6
 

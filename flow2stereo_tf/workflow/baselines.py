@@ -4,8 +4,8 @@ from __future__ import annotations
 from typing import Dict, Optional, Sequence
 
 from flow2stereo_tf.evaluation.baselines import baseline_results
-from flow2stereo_tf.experiments.cache import cached
-from flow2stereo_tf.experiments.logger import Log
+from flow2stereo_tf.workflow.cache import cached
+from flow2stereo_tf.workflow.logger import Log
 
 ROW_NAMES = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS / SGBM"}
 

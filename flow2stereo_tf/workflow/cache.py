@@ -10,7 +10,7 @@ import glob
 import os
 from typing import Callable, List
 
-from flow2stereo_tf.experiments.records import read_json, write_json
+from flow2stereo_tf.workflow.records import read_json, write_json
 
 
 def is_done(path: str) -> bool:

@@ -12,7 +12,7 @@ import sys
 import tempfile
 from typing import Optional, Sequence
 
-from flow2stereo_tf.experiments.provenance import provenance
+from flow2stereo_tf.workflow.provenance import provenance
 
 _MISSING = object()
 
@@ -48,7 +48,7 @@ def read_json(path: str, default=_MISSING):
 
 
 def with_provenance(record: dict, args: Optional[Sequence[str]] = None) -> dict:
-    """``record`` plus ``"provenance"`` (see ``experiments.provenance``) of this process.
+    """``record`` plus ``"provenance"`` (see ``workflow.provenance``) of this process.
 
     ``args``: the command's arguments when they are not ``sys.argv[1:]`` (a tool's
     ``main(argv)`` called with its own list); the program is ``sys.argv[0]`` either way.

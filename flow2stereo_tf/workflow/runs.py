@@ -10,12 +10,12 @@ from typing import Dict, Optional, Sequence
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.evaluation.loop import evaluate_model
-from flow2stereo_tf.experiments.logger import Log
 from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.training.loop import TrainResult, train
 
 # The teacher's targets for stage 2 (the only import of that module in the experiments).
 from flow2stereo_tf.training.teacher_targets import generate_proxies
+from flow2stereo_tf.workflow.logger import Log
 
 
 def train_run(config: Config, run: str, log: Optional[Log] = None,

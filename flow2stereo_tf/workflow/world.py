@@ -5,8 +5,8 @@ import os
 from typing import Optional
 
 from flow2stereo_tf.data.synthetic import render_world
-from flow2stereo_tf.experiments.logger import Log
 from flow2stereo_tf.training.recipes import CpuScale
+from flow2stereo_tf.workflow.logger import Log
 
 
 def world_exists(world: str) -> bool:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence
 
-from flow2stereo_tf.experiments.seeds import common_steps, group_mean
+from tools.lab.seeds import common_steps, group_mean
 
 
 def _claim(out: List[dict], text: str, holds: Optional[bool], numbers: str) -> None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 import os
 from typing import Callable, List, Optional
 
-from flow2stereo_tf.experiments.checkpoints import checkpoint_prefix, checkpoint_steps
-from flow2stereo_tf.experiments.logger import Log
-from flow2stereo_tf.experiments.records import read_json, write_json
+from flow2stereo_tf.workflow.logger import Log
+from flow2stereo_tf.workflow.records import read_json, write_json
+from tools.lab.checkpoints import checkpoint_prefix, checkpoint_steps
 
 CURVE_FILENAME = "curve.json"
 

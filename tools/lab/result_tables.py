@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import statistics
 
-from flow2stereo_tf.experiments.claims import BASELINE_SETTING, branch_setting, setting_label
+from tools.lab.claims import BASELINE_SETTING, branch_setting, setting_label
 
 FLOW = ("EPE-noc", "EPE-occ", "EPE-all", "Fl-noc")
 STEREO = ("EPE-noc", "D1-all")

@@ -10,10 +10,6 @@ import keras
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.experiments.bench.flops import ceiling_conv_fns, pwc_flops
-from flow2stereo_tf.experiments.bench.rows import row, sid, table_cells
-from flow2stereo_tf.experiments.bench.steps import stage1_setup, stage1_step, training_optimizer
-from flow2stereo_tf.experiments.bench.timing import interleaved_ms
 from flow2stereo_tf.losses.confidence import confidence_masks
 from flow2stereo_tf.losses.robust import ROBUST_EPSILON, ROBUST_Q, robust_loss_per_group
 from flow2stereo_tf.losses.teacher import teacher_loss
@@ -21,6 +17,10 @@ from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.ops.census import border_mask, census_distance_to, census_transform
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import PAIRS
+from tools.lab.bench.flops import ceiling_conv_fns, pwc_flops
+from tools.lab.bench.rows import row, sid, table_cells
+from tools.lab.bench.steps import stage1_setup, stage1_step, training_optimizer
+from tools.lab.bench.timing import interleaved_ms
 
 
 def _trivial_loss(outs):

@@ -12,7 +12,7 @@ import numpy as np
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.pipeline import train_dataset
-from flow2stereo_tf.experiments.bench.rows import row, sid
+from tools.lab.bench.rows import row, sid
 
 
 def texture(rng, h: int, w: int):

@@ -5,9 +5,9 @@ import math
 
 import tensorflow as tf
 
-from flow2stereo_tf.experiments.bench.timing import median_ms
 from flow2stereo_tf.hardware import native_dilation_supported
 from flow2stereo_tf.networks.layers import CONTEXT_CHANNELS, ESTIMATOR_CHANNELS, LEVELS, PYRAMID_CHANNELS
+from tools.lab.bench.timing import median_ms
 
 # 3x3 convs of PWCFlow at 384x1280 (batch 1): (N, H, W, C_in, C_out, dilation), so that
 # "% of the conv ceiling" compares like with like, plus the ceilings row's big conv.

@@ -10,18 +10,18 @@ import tensorflow as tf
 from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.data.synthetic import render_world
 from flow2stereo_tf.evaluation.metrics import flow_metrics
-from flow2stereo_tf.experiments.bench.flops import (
+from flow2stereo_tf.hardware import resolve_precision
+from flow2stereo_tf.networks.layers import resolve_correlation
+from flow2stereo_tf.serving.predict import predict_flow
+from tools.lab.bench.flops import (
     ceiling_conv_fns,
     conv_ceiling_gflops,
     matmul_ceiling_gflops,
     pwc_flops,
 )
-from flow2stereo_tf.experiments.bench.rows import row, sid
-from flow2stereo_tf.experiments.bench.steps import bench_model
-from flow2stereo_tf.experiments.bench.timing import interleaved_ms
-from flow2stereo_tf.hardware import resolve_precision
-from flow2stereo_tf.networks.layers import resolve_correlation
-from flow2stereo_tf.serving.predict import predict_flow
+from tools.lab.bench.rows import row, sid
+from tools.lab.bench.steps import bench_model
+from tools.lab.bench.timing import interleaved_ms
 
 
 def lone_rows(args, want):

@@ -1,5 +1,5 @@
 """Peak memory of one training step: TF's allocator where it counts, else the process's
-high-water mark in a fresh subprocess (``python -m flow2stereo_tf.experiments.bench.memory SPEC``,
+high-water mark in a fresh subprocess (``python -m tools.lab.bench.memory SPEC``,
 or ``tools/bench.py --peak-child SPEC``)."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import sys
 import tensorflow as tf
 
 from flow2stereo_tf.config import parse_size
-from flow2stereo_tf.experiments.bench.steps import (
+from tools.lab.bench.steps import (
     LOWMEM,
     stage1_setup,
     stage1_step,
@@ -20,7 +20,8 @@ from flow2stereo_tf.experiments.bench.steps import (
     training_optimizer,
 )
 
-# The checkout holding the package, put first on the subprocess's path so it runs this code.
+# The checkout holding tools/ and the package, first on the subprocess's path so that
+# `python -m tools.lab.bench.memory` runs this code from any working folder.
 _PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))))
 
@@ -52,7 +53,7 @@ def run_peak_child(spec: str) -> "float | None":
     """PEAK_MB printed by :func:`peak_child` of ``spec`` in a fresh subprocess."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [_PACKAGE_PARENT, env.get("PYTHONPATH")]))
-    cmd = [sys.executable, "-m", "flow2stereo_tf.experiments.bench.memory", spec]
+    cmd = [sys.executable, "-m", "tools.lab.bench.memory", spec]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     for line in reversed(res.stdout.splitlines()):
         if line.startswith("PEAK_MB "):

@@ -4,8 +4,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from flow2stereo_tf.experiments.bench.rows import row, sid
-from flow2stereo_tf.experiments.bench.timing import median_ms
+from tools.lab.bench.rows import row, sid
+from tools.lab.bench.timing import median_ms
 
 
 def opencv_rows(args, want):

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import tensorflow as tf
 
-from flow2stereo_tf.experiments.bench.flops import ceiling_conv_fns, pwc_flops, shared_pyramid_flop_bound
-from flow2stereo_tf.experiments.bench.memory import run_peak_child, tf_peak_mb
-from flow2stereo_tf.experiments.bench.rows import row, sid
-from flow2stereo_tf.experiments.bench.steps import (
+from flow2stereo_tf.hardware import cpu_flags, native_dilation_supported
+from tools.lab.bench.flops import ceiling_conv_fns, pwc_flops, shared_pyramid_flop_bound
+from tools.lab.bench.memory import run_peak_child, tf_peak_mb
+from tools.lab.bench.rows import row, sid
+from tools.lab.bench.steps import (
     LOWMEM,
     autodiff_census_step,
     bench_model,
@@ -14,8 +15,7 @@ from flow2stereo_tf.experiments.bench.steps import (
     stage1_step,
     training_optimizer,
 )
-from flow2stereo_tf.experiments.bench.timing import interleaved_ms
-from flow2stereo_tf.hardware import cpu_flags, native_dilation_supported
+from tools.lab.bench.timing import interleaved_ms
 
 
 def stage1_ids(args):

@@ -1,11 +1,11 @@
 """The benchmark's stage-2 group: the student step at batch 4, whole and in micro-batches."""
 from __future__ import annotations
 
-from flow2stereo_tf.experiments.bench.flops import pwc_flops
-from flow2stereo_tf.experiments.bench.memory import run_peak_child
-from flow2stereo_tf.experiments.bench.rows import row, sid
-from flow2stereo_tf.experiments.bench.steps import stage2_setup, stage2_step, training_optimizer
-from flow2stereo_tf.experiments.bench.timing import interleaved_ms
+from tools.lab.bench.flops import pwc_flops
+from tools.lab.bench.memory import run_peak_child
+from tools.lab.bench.rows import row, sid
+from tools.lab.bench.steps import stage2_setup, stage2_step, training_optimizer
+from tools.lab.bench.timing import interleaved_ms
 
 STAGE2_MICRO = {"stage2_step_fp32": 0, "stage2_step_micro1_fp32": 1}
 

@@ -11,24 +11,24 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.experiments.checkpoints import checkpoint_config, checkpoint_step, load_teacher
-from flow2stereo_tf.experiments.constraints.gradients import (
+from flow2stereo_tf.losses import confidence_masks
+from flow2stereo_tf.views import PAIRS, VIEWS, pair_kind
+from flow2stereo_tf.workflow.logger import logger
+from tools.lab.checkpoints import checkpoint_config, checkpoint_step, load_teacher
+from tools.lab.constraints.gradients import (
     MASK_SOURCES,
     PAPER_WEIGHTS,
     POINTS,
     constraint_losses,
     gradient_report,
 )
-from flow2stereo_tf.experiments.constraints.residuals import (
+from tools.lab.constraints.residuals import (
     confident_counts,
     confident_shares,
     residual_stats,
     residual_values,
 )
-from flow2stereo_tf.experiments.constraints.samples import load_samples, one_surface, teacher_flows
-from flow2stereo_tf.experiments.logger import logger
-from flow2stereo_tf.losses import confidence_masks
-from flow2stereo_tf.views import PAIRS, VIEWS, pair_kind
+from tools.lab.constraints.samples import load_samples, one_surface, teacher_flows
 
 log = logger("diagnose")
 

@@ -7,10 +7,10 @@ from typing import Dict, List, Optional
 import numpy as np
 import tensorflow as tf
 
-from flow2stereo_tf.experiments.constraints.gradients import KINDS
 from flow2stereo_tf.losses import geometric_terms
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import PAIRS, SQUARE_CORNERS, pair_kind
+from tools.lab.constraints.gradients import KINDS
 
 PERCENTILES = (50, 90, 99)
 
