@@ -159,9 +159,14 @@ def test_git_state_sees_tracked_changes_not_untracked_outputs(tmp_path):
 
 
 def test_command_line_quotes_and_names_scripts_relative_to_the_checkout():
-    script = os.path.join(provenance.REPO, "tools", "bench.py")
-    assert provenance.command_line([script, "--only", "a b"]) == "python tools/bench.py --only 'a b'"
+    script = os.path.join(provenance.REPO, "tools", "bench.py")  # python -m tools.bench
+    assert provenance.command_line([script, "--only", "a b"]) == "python -m tools.bench --only 'a b'"
+    lab = os.path.join(provenance.REPO, "tools", "lab", "bench", "memory.py")
+    assert provenance.command_line([lab, "x"]) == "python -m tools.lab.bench.memory x"
+    loose = os.path.join(provenance.REPO, "setup.py")  # not in a package: a path
+    assert provenance.command_line([loose, "sdist"]) == "python setup.py sdist"
     assert provenance.command_line(["/elsewhere/x.py"]) == "python /elsewhere/x.py"
+    assert provenance.command_line([script], repo=None) == f"python {script}"
     main = os.path.join(provenance.REPO, "flow2stereo_tf", "cli", "__main__.py")
     assert provenance.command_line([main, "demo", "--quick"]) == "python -m flow2stereo_tf.cli demo --quick"
     assert provenance.command_line(["/usr/bin/flow2stereo", "demo"]) == "flow2stereo demo"
@@ -172,13 +177,13 @@ def test_write_record_stamps_every_copy(tmp_path, monkeypatch):
     a, b = str(tmp_path / "a.json"), str(tmp_path / "docs" / "b.json")
     records.write_record([a, "", b], {"rows": [1]})
     with open(a, encoding="utf-8") as f:
-        assert json.load(f)["provenance"]["command"] == "python tools/x.py --from-the-shell"
+        assert json.load(f)["provenance"]["command"] == "python -m tools.x --from-the-shell"
     # A tool's main(argv) called with its own arguments: the program stays sys.argv[0].
     records.write_record([a, "", b], {"rows": [1]}, ["--steps", "8"])
     for path in (a, b):
         with open(path, encoding="utf-8") as f:
             r = json.load(f)
-        assert r["rows"] == [1] and r["provenance"]["command"] == "python tools/x.py --steps 8"
+        assert r["rows"] == [1] and r["provenance"]["command"] == "python -m tools.x --steps 8"
         assert r["provenance"]["commit"] == _head()
 
 
@@ -187,14 +192,41 @@ def test_a_tool_record_carries_provenance(tmp_path):
     run, out = tmp_path / "L_p_sum_seed0", tmp_path / "curves.json"
     run.mkdir()
     env = dict(os.environ, PYTHONPATH=provenance.REPO)
-    subprocess.run([sys.executable, os.path.join(TOOLS, "branch_curves.py"), str(run), "--out", str(out)],
+    subprocess.run([sys.executable, "-m", "tools.branch_curves", str(run), "--out", str(out)],
                    check=True, capture_output=True, env=env, cwd=str(tmp_path))
     with open(out, encoding="utf-8") as f:
         r = json.load(f)
     assert r["runs"] == [{"run": "L_p_sum_seed0", "points": []}]
-    assert r["provenance"]["command"] == f"python tools/branch_curves.py {run} --out {out}"
+    assert r["provenance"]["command"] == f"python -m tools.branch_curves {run} --out {out}"
     assert r["provenance"]["commit"] == _head()
     assert abs(datetime.datetime.fromisoformat(r["provenance"]["date"]).timestamp() - time.time()) < 600
+
+
+def test_an_installed_copy_runs_no_git_and_records_without_tensorflow(tmp_path):
+    """A copy of the package outside any source tree (as pip installs it) names no commit and
+    never runs git (a ``git`` first on PATH would leave a mark), and a record is written
+    without importing TensorFlow or Keras."""
+    import shutil
+    site, bin_dir = tmp_path / "site", tmp_path / "bin"
+    shutil.copytree(os.path.dirname(provenance.__file__).rsplit(os.sep, 1)[0],
+                    site / "flow2stereo_tf", ignore=shutil.ignore_patterns("__pycache__"))
+    bin_dir.mkdir()
+    (bin_dir / "git").write_text(f"#!/bin/sh\ntouch {tmp_path / 'git_ran'}\nexit 1\n")
+    (bin_dir / "git").chmod(0o755)
+    code = ("import json, sys; from flow2stereo_tf.workflow import provenance, records; "
+            "r = records.write_record(sys.argv[1], {'x': 1}); "
+            "print(json.dumps([provenance.REPO, r['provenance']['commit'], "
+            "sorted(m for m in ('tensorflow', 'keras') if m in sys.modules)]))")
+    env = dict(os.environ, PYTHONPATH=str(site), PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "r.json")], check=True,
+                         capture_output=True, text=True, env=env, cwd=str(tmp_path)).stdout
+    assert json.loads(out) == [None, None, []]
+    assert not (tmp_path / "git_ran").exists()
+    with open(tmp_path / "r.json", encoding="utf-8") as f:
+        versions = json.load(f)["provenance"]["versions"]
+    import keras
+    import tensorflow
+    assert versions["tensorflow"] == tensorflow.__version__ and versions["keras"] == keras.__version__
 
 
 # --------------------------------------------------------------------------------------

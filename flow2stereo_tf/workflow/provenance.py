@@ -6,6 +6,7 @@ Every record the experiments write carries :func:`provenance` under the key ``"p
 from __future__ import annotations
 
 import datetime
+import importlib.metadata
 import os
 import platform
 import shlex
@@ -14,14 +15,21 @@ import sys
 from typing import Dict, Optional, Sequence
 
 import cv2
-import keras
 import numpy
-import tensorflow
 
 from flow2stereo_tf import hardware
 
-# The checkout that holds the package (its git state is the code's).
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+def source_root() -> Optional[str]:
+    """The source tree (a checkout, or a copy of one: setup.py beside the package) the package
+    is imported from, or None for an installed copy, whose folder (site-packages) git is then
+    never asked about."""
+    parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return parent if os.path.isfile(os.path.join(parent, "setup.py")) else None
+
+
+# The source tree that holds the package (its git state is the code's); None when installed.
+REPO = source_root()
 
 
 def cpu() -> Dict[str, object]:
@@ -44,42 +52,66 @@ def _git(repo: str, *args: str) -> Optional[str]:
     return res.stdout if res.returncode == 0 else None
 
 
-def git_state(repo: str = REPO) -> Dict[str, object]:
-    """``{"commit", "dirty"}`` of the checkout ``repo``; both None outside a git checkout.
+def git_state(repo: Optional[str] = REPO) -> Dict[str, object]:
+    """``{"commit", "dirty"}`` of the checkout ``repo``; both None outside a git checkout
+    (and for ``repo=None``: an installed package).
 
     Dirty means a tracked file differs from the commit (untracked run outputs do not count).
     """
-    commit = _git(repo, "rev-parse", "HEAD")
+    commit = None if repo is None else _git(repo, "rev-parse", "HEAD")
     if commit is None:
         return {"commit": None, "dirty": None}
     status = _git(repo, "status", "--porcelain", "--untracked-files=no")
     return {"commit": commit.strip(), "dirty": None if status is None else bool(status.strip())}
 
 
-def command_line(argv: Optional[Sequence[str]] = None) -> str:
-    """The command that is running, as a user would type it: ``python tools/x.py --flag v``,
+def command_line(argv: Optional[Sequence[str]] = None, repo: Optional[str] = REPO) -> str:
+    """The command that is running, as a user would type it: ``python -m tools.x --flag v``,
     ``python -m flow2stereo_tf.cli demo`` or ``flow2stereo demo`` (the console script).
 
-    ``argv`` defaults to ``sys.argv``; a script inside the checkout is named relative to it.
+    ``argv`` defaults to ``sys.argv``; a module of a package inside the checkout ``repo`` (what
+    ``python -m`` runs) is named by its dotted name, another script inside it by its path
+    relative to it.
     """
     argv = list(sys.argv if argv is None else argv) or [""]
     head, args = argv[0], argv[1:]
-    inside = os.path.isabs(head) and head.startswith(REPO + os.sep)
-    if inside and os.path.basename(head) == "__main__.py":
-        module = os.path.relpath(os.path.dirname(head), REPO).replace(os.sep, ".")
-        return shlex.join(["python", "-m", module, *args])
+    inside = repo is not None and os.path.isabs(head) and head.startswith(repo + os.sep)
+    if inside and os.path.isfile(os.path.join(os.path.dirname(head), "__init__.py")):
+        module = os.path.relpath(os.path.splitext(head)[0], repo).split(os.sep)
+        module = module[:-1] if module[-1] == "__main__" else module
+        return shlex.join(["python", "-m", ".".join(module), *args])
     if os.path.basename(head) == "flow2stereo":
         return shlex.join(["flow2stereo", *args])
-    return shlex.join(["python", os.path.relpath(head, REPO) if inside else head, *args])
+    return shlex.join(["python", os.path.relpath(head, repo) if inside else head, *args])
+
+
+def _version(module: str, *distributions: str) -> Optional[str]:
+    """The version of ``module``: its ``__version__`` when this process imported it, else
+    that of the first installed distribution named (TensorFlow and Keras: a record written
+    without them, as the tables' are, does not load them to name them)."""
+    if module in sys.modules:
+        return sys.modules[module].__version__
+    for name in distributions:
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return None
 
 
 def package_versions() -> Dict[str, str]:
-    return {"python": platform.python_version(), "tensorflow": tensorflow.__version__,
-            "keras": keras.__version__, "numpy": numpy.__version__, "opencv": cv2.__version__}
+    return {"python": platform.python_version(),
+            "tensorflow": _version("tensorflow", "tensorflow", "tensorflow-cpu"),
+            "keras": _version("keras", "keras"), "numpy": numpy.__version__,
+            "opencv": cv2.__version__}
 
 
-def provenance(argv: Optional[Sequence[str]] = None, repo: str = REPO) -> Dict[str, object]:
+def provenance(argv: Optional[Sequence[str]] = None, repo: Optional[str] = REPO) -> Dict[str, object]:
     """``{"cpu", "date", "commit", "dirty", "command", "versions"}`` of this process, now
-    (the fields every docs/runs record carries; tests/test_records.py checks them)."""
+    (the fields every docs/runs record carries; tests/test_records.py checks them).
+
+    ``repo``: the checkout whose commit the record names (default: the one the package is
+    imported from; None for an installed package, whose commit is then None).
+    """
     return {"cpu": cpu(), "date": utc_now(), **git_state(repo),
-            "command": command_line(argv), "versions": package_versions()}
+            "command": command_line(argv, repo), "versions": package_versions()}
