@@ -4,6 +4,7 @@ Run folder (``flow2stereo train --out DIR``, written by training/loop.py)::
 
     config.ini            the full resolved config
     train.lock            who trains here (training/run_lock.py)
+    train_result.json     what the last train() did: steps, last checkpoint (training/loop.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"
                           (tf.train.Checkpoint(model=, optimizer=, step=))
     logs/                 TensorBoard event files
@@ -34,8 +35,6 @@ import warnings
 from dataclasses import dataclass
 from typing import Callable, List, Optional, Tuple
 
-import tensorflow as tf
-
 from flow2stereo_tf import __version__, hardware
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import CheckpointError
@@ -55,10 +54,28 @@ SAVED_MODEL_ASSETS = "assets"
 SERVING_FILENAME = "serving.json"
 # TF writes a sharded checkpoint into <prefix>_temp/ and renames it when complete.
 TEMP_SUFFIX = "_temp"
+DAMAGED_SUFFIX = ".damaged"  # a damaged checkpoint's files, set aside (training/recovery.py)
+RESULT_FILENAME = "train_result.json"  # what the last train() did (training/loop.py)
+WORLD_FILENAME = "world.json"  # a synthetic world's parameters, written last (data/synthetic.py)
+PROXY_SUFFIX = ".npz"  # the teacher's targets of one sample (training/teacher_targets.py)
+
+
+def proxy_path(proxy_dir: str, sample_name: str) -> str:
+    """``<proxy_dir>/<sample_name>.npz``: the teacher's targets of one sample."""
+    return os.path.join(proxy_dir, sample_name + PROXY_SUFFIX)
+
+
+def worker_temp_dir(task_type: str, task_id: int, pid: Optional[int] = None) -> str:
+    """``<tmp>/flow2stereo_<type>_<id>_<pid>``: where a non-chief worker saves its share of a
+    collective checkpoint (process ``pid``, default this one)."""
+    pid = os.getpid() if pid is None else pid
+    return os.path.join(tempfile.gettempdir(), f"flow2stereo_{task_type}_{task_id}_{pid}")
 
 __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_NAME", "LOG_DIR", "METRICS_FILENAME", "LOCK_FILENAME",
            "WEIGHTS_FILENAME", "META_FILENAME", "MODEL_FOLDER_FORMAT", "SAVED_MODEL_FILENAME",
-           "SAVED_MODEL_ASSETS", "SERVING_FILENAME", "CONFIG_FILENAME", "checkpoint_number",
+           "SAVED_MODEL_ASSETS", "SERVING_FILENAME", "CONFIG_FILENAME", "DAMAGED_SUFFIX",
+           "RESULT_FILENAME", "WORLD_FILENAME", "PROXY_SUFFIX", "proxy_path", "worker_temp_dir",
+           "checkpoint_number",
            "checkpoint_dir", "checkpoint_prefix", "checkpoint_prefixes", "checkpoint_damage",
            "newest_intact_checkpoint", "find_checkpoint_prefix", "DamagedCheckpointWarning",
            "temp_checkpoint_folders", "model_metadata", "write_model_folder", "read_model_metadata",
@@ -102,6 +119,7 @@ def checkpoint_damage(prefix: str) -> Optional[str]:
     TF checks each tensor's CRC as it reads it; a truncated ``.data-*`` file gives
     "IndexError: Read less bytes than requested", a flipped bit a DataLossError.
     """
+    import tensorflow as tf  # here only: the renderer and the tools import the names above
     try:
         reader = tf.train.load_checkpoint(prefix)
         for name in reader.get_variable_to_shape_map():

@@ -15,6 +15,7 @@ import pytest
 import tensorflow as tf
 from test_train import ToyTask, checkpoint_steps, checkpoint_value, read_metrics, run_toy, toy_config
 
+from flow2stereo_tf import storage
 from flow2stereo_tf.cli import main
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import datasets, kitti, pipeline
@@ -184,7 +185,7 @@ class ProxyToyTask(ToyTask):
         return ds.batch(global_batch_size, drop_remainder=True)
 
     def find_unreadable_input(self):
-        names = [SimpleNamespace(name=os.path.basename(p)[:-len(teacher_targets.SUFFIX)]) for p in self.paths]
+        names = [SimpleNamespace(name=os.path.basename(p)[:-len(storage.PROXY_SUFFIX)]) for p in self.paths]
         return teacher_targets.find_unreadable_proxy(names, os.path.dirname(self.paths[0]))
 
 

@@ -87,3 +87,25 @@ def test_locate_model_finds_each_layout(tmp_path, model):
     (tmp_path / "empty").mkdir()
     with pytest.raises(CheckpointError, match="no checkpoint found"):
         storage.locate_model(str(tmp_path / "empty"))
+
+
+def test_saved_file_names_are_spelt_only_in_storage():
+    """world.json, the damaged-checkpoint suffix, the result file, the teacher's targets and the
+    worker's temporary folder: one spelling each, storage.py's (a string equal to one of them
+    anywhere else in the package is a second owner)."""
+    import ast
+    names = {"world.json", ".damaged", "train_result.json", "flow2stereo_"}
+    package = os.path.dirname(f2s.__file__)
+    found = []
+    for folder, _, files in os.walk(package):
+        for name in files:
+            path = os.path.join(folder, name)
+            if not name.endswith(".py") or path == storage.__file__:
+                continue
+            tree = ast.parse(open(path, encoding="utf-8").read())
+            found += [f"{os.path.relpath(path, package)}: {n.value!r}" for n in ast.walk(tree)
+                      if isinstance(n, ast.Constant) and isinstance(n.value, str)
+                      and n.value in names]  # f"flow2stereo_{...}" holds "flow2stereo_"
+    assert not found
+    assert storage.proxy_path("/p", "s_1") == "/p/s_1.npz"
+    assert os.path.basename(storage.worker_temp_dir("worker", 1, 42)) == "flow2stereo_worker_1_42"

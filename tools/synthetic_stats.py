@@ -18,6 +18,7 @@ import numpy as np
 from flow2stereo_tf.data.io import read_disp_png, read_flow_png, read_image
 from flow2stereo_tf.data.synthetic_stats import format_statistics, frame_statistics, merge_statistics
 from flow2stereo_tf.errors import Flow2StereoError
+from flow2stereo_tf.storage import WORLD_FILENAME
 
 
 def root_statistics(root: str) -> dict:
@@ -49,7 +50,7 @@ def main(argv=None) -> int:
         print(f"synthetic_stats: error: {e}", file=sys.stderr)
         return 2
     print(format_statistics(summary))
-    meta_path = os.path.join(args.root, "world.json")
+    meta_path = os.path.join(args.root, WORLD_FILENAME)
     if os.path.exists(meta_path):
         with open(meta_path, encoding="utf-8") as f:
             meta = json.load(f)

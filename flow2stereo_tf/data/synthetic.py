@@ -50,6 +50,7 @@ from flow2stereo_tf.data.synthetic_world import (
     world_options,
 )
 from flow2stereo_tf.errors import ConfigError, DataError
+from flow2stereo_tf.storage import WORLD_FILENAME
 
 DEFAULT_SIZE = (128, 384)
 # First frames of the 4-view training samples (t, t+1) that do not touch frames 9-12.
@@ -235,12 +236,11 @@ def _check_args(scenes, size, seed, workers) -> Tuple[int, int]:
     return h, w
 
 
-WORLD_FILE = "world.json"
 # Written first and removed last: a folder holding it is an interrupted render of ours.
 PARTIAL_MARKER = ".rendering"
 # Everything render_world writes at the top of its folder (and all --overwrite deletes).
 WORLD_ENTRIES = ("data_scene_flow_multiview", SEQUENCES_DIR, "data_scene_flow", "correspondences",
-                 WORLD_FILE, PARTIAL_MARKER)
+                 WORLD_FILENAME, PARTIAL_MARKER)
 
 
 def prepare_world_dir(out_dir: str, overwrite: bool = False) -> None:
@@ -259,15 +259,15 @@ def prepare_world_dir(out_dir: str, overwrite: bool = False) -> None:
     others = [e for e in entries if e not in WORLD_ENTRIES]
     if not entries:
         return
-    finished = WORLD_FILE in entries
+    finished = WORLD_FILENAME in entries
     if not finished and (others or PARTIAL_MARKER not in entries):
         shown = ", ".join((others or ours)[:3]) + (", ..." if len(entries) > 3 else "")
-        raise ConfigError(f"{out_dir} is not empty and is not a synthetic world (no {WORLD_FILE}; "
+        raise ConfigError(f"{out_dir} is not empty and is not a synthetic world (no {WORLD_FILENAME}; "
                           f"it holds {shown}); choose a new or empty folder"
                           + ("; --overwrite deletes only a previous world" if overwrite else ""))
     if finished and not overwrite:
         try:
-            with open(os.path.join(out_dir, WORLD_FILE), encoding="utf-8") as f:
+            with open(os.path.join(out_dir, WORLD_FILENAME), encoding="utf-8") as f:
                 old = json.load(f)
             size = "x".join(map(str, old.get("size", [])))
             what = f"a synthetic world of {old.get('scenes')} scenes ({size})"
@@ -363,7 +363,7 @@ def _render(out_dir: str, scenes: int, size: Tuple[int, int], seed: int, difficu
         scene_seconds_mean=round(float(np.mean([r["seconds"] for r in results])), 3),
         statistics=summary)
     world["disk_bytes"] = _disk_bytes(out_dir)
-    with open(os.path.join(out_dir, WORLD_FILE), "w", encoding="utf-8") as f:
+    with open(os.path.join(out_dir, WORLD_FILENAME), "w", encoding="utf-8") as f:
         json.dump(world, f, indent=2)
     os.remove(marker)
     return world
@@ -371,7 +371,7 @@ def _render(out_dir: str, scenes: int, size: Tuple[int, int], seed: int, difficu
 
 def read_world(root: str) -> Dict[str, object]:
     """The world.json of a rendered world (DataError if missing)."""
-    path = os.path.join(root, "world.json")
+    path = os.path.join(root, WORLD_FILENAME)
     if not os.path.isfile(path):
         raise DataError(f"not a synthetic world (no world.json): {root}")
     with open(path, encoding="utf-8") as f:

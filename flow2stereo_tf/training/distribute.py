@@ -20,13 +20,13 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 from typing import Optional, Sequence
 
 import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.errors import ConfigError, Flow2StereoError
+from flow2stereo_tf.storage import worker_temp_dir
 
 # What a collective raises when a peer is gone: UNAVAILABLE (connection refused, or the
 # strategy's health check aborting collectives), DEADLINE_EXCEEDED ([train]
@@ -114,13 +114,12 @@ def checkpoint_dirs(run_checkpoints: str, strategy: tf.distribute.Strategy) -> t
     Every worker resumes from the chief's checkpoints (``run_checkpoints``, the run folder's
     ``checkpoints/``; TensorFlow's convention is a folder all workers can read).  Saving is
     collective, so every worker saves; a non-chief writes to a temporary folder of its own
-    (``<tmp>/flow2stereo_<type>_<id>_<pid>/checkpoints``, made by its first save) that the
+    (``storage.worker_temp_dir``/checkpoints, made by its first save) that the
     loop deletes at the end.
     """
     if is_chief(strategy):
         return run_checkpoints, run_checkpoints
-    task_type, task_id = worker_role(strategy)
-    temp = os.path.join(tempfile.gettempdir(), f"flow2stereo_{task_type}_{task_id}_{os.getpid()}")
+    temp = worker_temp_dir(*worker_role(strategy))
     return run_checkpoints, os.path.join(temp, os.path.basename(run_checkpoints))
 
 

@@ -39,19 +39,14 @@ from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.storage import proxy_path
 from flow2stereo_tf.views import PAIRS, Pair, conf_key, flow_key
 
 FORMAT = "flow2stereo-teacher-proxies-1"
 FLOW_SCALE = 64.0  # fixed-point steps per pixel, the KITTI 16-bit PNG scale
 INT16_MAX = 32767
 MAX_FLOW = INT16_MAX / FLOW_SCALE  # 511.98 px
-SUFFIX = ".npz"
 COMPILE_THRESHOLD = 50
-
-
-def proxy_path(proxy_dir: str, sample_name: str) -> str:
-    """``<proxy_dir>/<sample_name>.npz``."""
-    return os.path.join(proxy_dir, sample_name + SUFFIX)
 
 
 # ----------------------------------------------------------------------------- encoding

@@ -5,13 +5,14 @@ import os
 from typing import Optional
 
 from flow2stereo_tf.data.synthetic import render_world
+from flow2stereo_tf.storage import WORLD_FILENAME
 from flow2stereo_tf.training.recipes import CpuScale
 from flow2stereo_tf.workflow.logger import Log
 
 
 def world_exists(world: str) -> bool:
     """A world is complete once its world.json is written (the renderer writes it last)."""
-    return os.path.isfile(os.path.join(world, "world.json"))
+    return os.path.isfile(os.path.join(world, WORLD_FILENAME))
 
 
 def ensure_world(world: str, scale: CpuScale, seed: int, correspondences: str = "first",

@@ -15,7 +15,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -149,7 +148,7 @@ def interrupt(world, out, args, sig, tag) -> dict:
     os.killpg(procs[1].pid, signal.SIGKILL)
     procs[1].wait()
     # A killed worker cannot delete its temporary folder (named by its pid); this script does.
-    shutil.rmtree(os.path.join(tempfile.gettempdir(), f"flow2stereo_worker_1_{procs[1].pid}"), ignore_errors=True)
+    shutil.rmtree(storage.worker_temp_dir("worker", 1, procs[1].pid), ignore_errors=True)
     message = [ln for ln in log_text(procs[0]).splitlines() if "multi-worker training stopped" in ln]
     chief["message"] = message[-1] if message else None
     chief["checkpoints_left"] = sorted(f for f in os.listdir(os.path.dirname(marker)) if f.endswith(".index"))
