@@ -75,6 +75,7 @@ __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_NAME", "LOG_DIR", "METRICS_FILENAME", "
            "WEIGHTS_FILENAME", "META_FILENAME", "MODEL_FOLDER_FORMAT", "SAVED_MODEL_FILENAME",
            "SAVED_MODEL_ASSETS", "SERVING_FILENAME", "CONFIG_FILENAME", "DAMAGED_SUFFIX",
            "RESULT_FILENAME", "WORLD_FILENAME", "PROXY_SUFFIX", "proxy_path", "worker_temp_dir",
+           "write_train_result",
            "checkpoint_number",
            "checkpoint_dir", "checkpoint_prefix", "checkpoint_prefixes", "checkpoint_damage",
            "newest_intact_checkpoint", "find_checkpoint_prefix", "DamagedCheckpointWarning",
@@ -313,8 +314,18 @@ def write_compute_choice(run_folder: str, asked, resolved) -> str:
               "jit_compile": {"asked": str(asked.jit_compile).lower(),
                               "resolved": str(resolved.jit_compile).lower()},
               "machine": hardware.describe(), "why": hardware.explain("training")}
-    path = os.path.join(run_folder, COMPUTE_FILENAME)
+    return _write_json(os.path.join(run_folder, COMPUTE_FILENAME), choice)
+
+
+def write_train_result(path: str, result: dict) -> str:
+    """``result`` (what one ``train()`` did: see training/loop.py) as JSON at ``path``,
+    atomically; returns the path."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    return _write_json(path, result)
+
+
+def _write_json(path: str, value) -> str:
     with open(path + ".tmp", "w", encoding="utf-8") as f:
-        json.dump(choice, f, indent=1)
+        json.dump(value, f, indent=1)
     os.replace(path + ".tmp", path)
     return path

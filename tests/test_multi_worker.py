@@ -153,18 +153,50 @@ def test_weights_digest_sees_one_ulp_and_the_shape():
     assert weights_digest(reshaped) != weights_digest(a)
 
 
-def test_each_run_logs_its_final_weights_digest(tmp_path):
-    def digest(out, cfg):
-        logs = []
-        train(cfg, str(out), task=ToyTask(cfg), progress=False, log=logs.append)
-        lines = [ln for ln in logs if ln.startswith("final weights sha256 ")]
-        assert len(lines) == 1 and lines[0].endswith(f"at step {cfg.train.steps} (chief 0)"), logs
-        return lines[0].split()[3]
+def test_each_run_writes_its_result_file_with_the_digest_only_when_asked(tmp_path, monkeypatch):
+    """train() writes what it did (steps, checkpoints, where it resumed) to a JSON file that
+    another process reads; the weights are hashed only when asked."""
+    from flow2stereo_tf.training import loop
 
-    whole = digest(tmp_path / "a", toy_config(steps=4))
-    digest(tmp_path / "b", toy_config(steps=2))
-    assert digest(tmp_path / "b", toy_config(steps=4)) == whole  # resumed = uninterrupted
-    assert digest(tmp_path / "c", toy_config(steps=4, seed=1)) != whole
+    def result_of(out, cfg, **kw):
+        train(cfg, str(out), task=ToyTask(cfg), progress=False, log=lambda m: None, **kw)
+        with open(kw.get("result_file") or out / "train_result.json", encoding="utf-8") as f:
+            return json.load(f)
+
+    whole = result_of(tmp_path / "a", toy_config(steps=4), weights_digest=True)
+    ckpt = str(tmp_path / "a" / "checkpoints" / "ckpt-4")
+    assert {k: v for k, v in whole.items() if k != "weights_sha256"} == {
+        "start_step": 0, "resumed_from": None, "final_step": 4, "last_checkpoint": ckpt,
+        "worker": ["chief", 0]}
+    assert len(whole["weights_sha256"]) == 64
+    half = result_of(tmp_path / "b", toy_config(steps=2), weights_digest=True)
+    assert half["final_step"] == 2 and half["weights_sha256"] != whole["weights_sha256"]
+    other = str(tmp_path / "elsewhere" / "b.json")
+    resumed = result_of(tmp_path / "b", toy_config(steps=4), weights_digest=True, result_file=other)
+    assert resumed["start_step"] == 2 and resumed["final_step"] == 4
+    assert resumed["resumed_from"] == str(tmp_path / "b" / "checkpoints" / "ckpt-2")
+    assert resumed["weights_sha256"] == whole["weights_sha256"]  # resumed = uninterrupted
+    seed1 = result_of(tmp_path / "c", toy_config(steps=4, seed=1), weights_digest=True)
+    assert seed1["weights_sha256"] != whole["weights_sha256"]
+
+    def no_hashing(variables):
+        raise AssertionError("the weights were hashed without being asked")
+    monkeypatch.setattr(loop, "weights_digest", no_hashing)
+    plain = result_of(tmp_path / "d", toy_config(steps=2))
+    assert "weights_sha256" not in plain and plain["final_step"] == 2
+
+
+def test_an_unfinished_run_leaves_no_stale_result(tmp_path):
+    cfg = toy_config(steps=2)
+    train(cfg, str(tmp_path), task=ToyTask(cfg), progress=False, log=lambda m: None)
+    assert (tmp_path / "train_result.json").is_file()
+
+    def stop(step, batch):
+        raise KeyError("stopped by the test")
+    with pytest.raises(KeyError):
+        train(toy_config(steps=4), str(tmp_path), task=ToyTask(cfg), progress=False,
+              log=lambda m: None, batch_hook=stop)
+    assert not (tmp_path / "train_result.json").exists()
 
 
 # ------------------------------------------------------------------ two real workers

@@ -19,23 +19,27 @@ import os
 import sys
 from typing import List, Optional
 
-from flow2stereo_tf.cli.options import parse_overrides
+from flow2stereo_tf.cli.options import add_config, add_no_progress, add_overrides, parse_overrides
 from flow2stereo_tf.cli.paths import check_out_dir
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError, TrainingInterrupted
+from flow2stereo_tf.storage import RESULT_FILENAME
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="CONFIG.ini",
-                        help="INI config (default: OUT/config.ini of the run being resumed)")
+    add_config(parser, "INI config (default: OUT/config.ini of the run being resumed)")
     parser.add_argument("--out", metavar="DIR",
                         help="run folder: checkpoints/, logs/, config.ini, metrics.jsonl "
                              "(default: runs/<config name>)")
     parser.add_argument("--steps", type=int, metavar="N", help="override [train] steps")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="SECTION.KEY=VALUE",
-                        help="override one config value (repeatable), e.g. --set data.root=/data/kitti")
-    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    add_overrides(parser)
+    add_no_progress(parser)
+    parser.add_argument("--result", metavar="FILE.json",
+                        help=f"where this process writes what it did (default: OUT/{RESULT_FILENAME}; "
+                             "a worker other than the chief writes one only when given this)")
+    parser.add_argument("--weights-digest", action="store_true",
+                        help="also put the sha256 of the final weights and optimizer state in the "
+                             "result file (to compare workers or runs bit for bit)")
 
 
 def resolve_config(config_path: Optional[str], out_dir: Optional[str], overrides: List[str],
@@ -66,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.training.loop import train  # TensorFlow loads here, not for --help
 
     try:
-        result = train(config, out_dir, progress=not args.no_progress)
+        result = train(config, out_dir, progress=not args.no_progress, result_file=args.result,
+                       weights_digest=args.weights_digest)
     except TrainingInterrupted as e:
         print(f"flow2stereo train: {e}", file=sys.stderr)
         return 128 + int(e.signal_number)  # the shell's status for a signal

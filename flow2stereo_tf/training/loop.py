@@ -9,6 +9,7 @@ Run folder (``out_dir``; its layout is :mod:`flow2stereo_tf.storage`'s)::
                           (tf.train.Checkpoint(model=, optimizer=, step=))
     logs/                 TensorBoard event files: every loss term, lr, steps/s; images
     metrics.jsonl         one JSON object per logged step: step, lr, loss, each term, steps_per_sec
+    train_result.json     what the last train() did (:func:`result_record`), written at its end
 
 What the loop guarantees (tests/test_train_reliability.py checks each):
 
@@ -97,7 +98,12 @@ BatchHook = Callable[[int, object], object]
 
 @dataclass
 class TrainResult:
-    """What :func:`train` did: steps, the last checkpoint, the metrics it logged."""
+    """What :func:`train` did: steps, the last checkpoint, the metrics it logged.
+
+    ``resumed_from``: the checkpoint the run continued from (None: it started at step 0);
+    ``worker``: this process's (task type, index); ``weights_sha256``: the digest of the final
+    weights and optimizer state, only when ``train(weights_digest=True)``.
+    """
 
     out_dir: str
     start_step: int
@@ -105,6 +111,20 @@ class TrainResult:
     last_checkpoint: Optional[str]
     metrics: List[dict] = field(default_factory=list)
     steps_per_sec: float = float("nan")
+    resumed_from: Optional[str] = None
+    worker: tuple = ("chief", 0)
+    weights_sha256: Optional[str] = None
+
+
+def result_record(result: TrainResult) -> dict:
+    """The result file's content: a small JSON object another process (a check, a script)
+    reads instead of parsing the log."""
+    record = {"start_step": result.start_step, "resumed_from": result.resumed_from,
+              "final_step": result.final_step, "last_checkpoint": result.last_checkpoint,
+              "worker": list(result.worker)}
+    if result.weights_sha256 is not None:
+        record["weights_sha256"] = result.weights_sha256
+    return record
 
 
 # ------------------------------------------------------------ data stream
@@ -194,7 +214,8 @@ def _divergence_message(step: int, terms: dict, lr: float, last_ckpt: Optional[s
 
 def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
           progress: bool = True, batch_hook: Optional[BatchHook] = None,
-          log: Optional[Callable[[str], None]] = None) -> TrainResult:
+          log: Optional[Callable[[str], None]] = None, result_file: Optional[str] = None,
+          weights_digest: bool = False) -> TrainResult:
     """Train ``task`` (default: the one of ``[train] stage``) for ``[train] steps`` steps.
 
     Args:
@@ -205,6 +226,11 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
       batch_hook: test hook ``f(step, batch) -> batch`` called before each step
         (e.g. to poison a batch or to pause a run that a test then kills).
       log: where status lines go (default: stderr).
+      result_file: where this process writes :func:`result_record` when it ends (default:
+        the chief's ``out_dir/train_result.json``; a non-chief worker writes none unless given
+        one).  A stale file is removed first, so an unfinished run leaves none.
+      weights_digest: hash the final weights and optimizer state into the result (a sha256
+        over every variable, for comparing workers or runs bit for bit).
 
     Returns:
       a :class:`TrainResult`.
@@ -226,15 +252,22 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     # Multi-worker saving is collective: every worker saves, only the chief's copy is kept.
     run_ckpt_dir, ckpt_dir = checkpoint_dirs(os.path.join(out_dir, CHECKPOINT_DIR), strategy)
 
+    if result_file is None and chief:
+        result_file = os.path.join(out_dir, storage.RESULT_FILENAME)
     task.check_inputs()  # a missing dataset is reported before anything is written
     lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
     try:
         if chief:
             remove_unfinished_saves(ckpt_dir, log)
+        if result_file is not None and os.path.isfile(result_file):
+            os.remove(result_file)  # it told what an earlier train() did
         if chief:
             storage.write_compute_choice(out_dir, asked.train, config.train)
-        return _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
-                             progress, batch_hook, log)
+        result = _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
+                               progress, batch_hook, log, weights_digest)
+        if result_file is not None:
+            storage.write_train_result(result_file, result_record(result))
+        return result
     finally:
         if lock is not None:
             lock.release()
@@ -243,7 +276,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
 
 
 def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir, progress,
-                  batch_hook, log) -> TrainResult:
+                  batch_hook, log, digest: bool) -> TrainResult:
     tc = config.train
     schedule = StaircaseSchedule.from_config(tc)
     with precision_policy(tc.precision):
@@ -258,7 +291,8 @@ def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir
             set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
         manager = tf.train.CheckpointManager(ckpt, ckpt_dir, max_to_keep=tc.keep_checkpoints,
                                              checkpoint_name=CHECKPOINT_NAME)
-        start = _restore_or_init(ckpt, tf.train.latest_checkpoint(run_ckpt_dir), model, config, log)
+        latest = tf.train.latest_checkpoint(run_ckpt_dir)
+        start = _restore_or_init(ckpt, latest, model, config, log)
         config_path = os.path.join(out_dir, CONFIG_FILENAME)
         if chief:
             os.makedirs(out_dir, exist_ok=True)
@@ -275,8 +309,9 @@ def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir
         except LOST_WORKER_ERRORS as e:
             raise WorkerLost(lost_worker_message(e, tc.collective_timeout_s,
                                                  tf.train.latest_checkpoint(run_ckpt_dir))) from None
-        log(f"final weights sha256 {weights_digest(model.weights + optimizer.variables)} at step "
-            f"{result.final_step} ({'%s %d' % worker_role(strategy)})")
+        result.resumed_from, result.worker = latest, worker_role(strategy)
+        if digest:
+            result.weights_sha256 = weights_digest(model.weights + optimizer.variables)
         return result
 
 

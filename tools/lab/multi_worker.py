@@ -2,14 +2,14 @@
 
 The pieces of ``tools/multi_worker_check.py`` (its docstring says what it proves): start
 ``python -m flow2stereo_tf.cli train`` as one process or as two workers on 127.0.0.1 with
-``TF_CONFIG`` from ``training.distribute.tf_config``, each bounded in time, and read back the
-final weight digests, checkpoints, metrics and the chief's message after a lost worker.
+``TF_CONFIG`` from ``training.distribute.tf_config``, each bounded in time, and read back each
+worker's result file (``train --result``: final step, weight digest, last checkpoint, the step
+it resumed from), the checkpoints, the metrics and the chief's message after a lost worker.
 """
 from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import signal
 import socket
@@ -24,10 +24,6 @@ from flow2stereo_tf.training.distribute import tf_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-DIGEST = re.compile(r"final weights sha256 ([0-9a-f]{64}) at step (\d+)")
-CHECKPOINT = re.compile(r"checkpoint (\S+); run folder")
-
-
 def free_ports(n: int) -> list:
     """n distinct free TCP ports on 127.0.0.1 (held together, so they differ)."""
     socks = [socket.socket() for _ in range(n)]
@@ -39,7 +35,7 @@ def free_ports(n: int) -> list:
     return ports
 
 
-def train_command(world: str, out: str, args, strategy: str) -> list:
+def train_command(world: str, out: str, args, strategy: str, result: str) -> list:
     sets = {"data.root": world, "train.strategy": strategy, "train.batch_size": 2,
             "train.steps": args.steps, "train.checkpoint_every": 2, "train.keep_checkpoints": 10,
             "train.log_every": 1, "train.image_summary_every": 0, "train.precision": "float32",
@@ -47,12 +43,14 @@ def train_command(world: str, out: str, args, strategy: str) -> list:
             "train.no_occlusion_steps": 1000,  # L_p on every pixel: no all-occluded steps
             "train.collective_timeout_s": args.collective_timeout_s}
     cmd = [sys.executable, "-m", "flow2stereo_tf.cli", "train", "--config",
-           os.path.join(ROOT, "configs", "synthetic_tiny.ini"), "--out", out, "--no-progress"]
+           os.path.join(ROOT, "configs", "synthetic_tiny.ini"), "--out", out, "--no-progress",
+           "--result", result, "--weights-digest"]
     return cmd + [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
 
 
 def start(world: str, out: str, args, workers: int, tag: str) -> list:
-    """Popen the ``train`` processes of one run (1 = default strategy); logs in <out>.<tag>.<i>.log."""
+    """Popen the ``train`` processes of one run (1 = default strategy); logs in <out>.<tag>.<i>.log,
+    results in <out>.<tag>.<i>.result.json."""
     hosts = [f"127.0.0.1:{p}" for p in free_ports(workers)]
     procs = []
     for i in range(workers):
@@ -60,11 +58,13 @@ def start(world: str, out: str, args, workers: int, tag: str) -> list:
         env.pop("TF_CONFIG", None)
         if workers > 1:
             env["TF_CONFIG"] = tf_config(hosts, i)
-        log = open(f"{out}.{tag}.{i}.log", "w")
-        cmd = train_command(world, out, args, "multi_worker" if workers > 1 else "default")
+        log, result = open(f"{out}.{tag}.{i}.log", "w"), f"{out}.{tag}.{i}.result.json"
+        if os.path.exists(result):
+            os.remove(result)
+        cmd = train_command(world, out, args, "multi_worker" if workers > 1 else "default", result)
         procs.append(subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
                                       start_new_session=True))
-        procs[-1].log_path = log.name
+        procs[-1].log_path, procs[-1].result_path = log.name, result
     return procs
 
 
@@ -87,17 +87,21 @@ def log_text(proc) -> str:
 
 
 def finished(procs: list, codes: list) -> list:
-    """Per process: exit code, final digest, its last checkpoint, the resume line, the last lines."""
+    """Per process: exit code, final digest and step, its last checkpoint, the step it resumed
+    from (None: it started afresh) - from its result file, absent when it did not finish - and
+    the last lines of its log."""
     out = []
     for p, code in zip(procs, codes):
-        text = log_text(p)
-        digest, ckpt = DIGEST.search(text), CHECKPOINT.search(text)
-        resumed = re.search(r"resuming from (\S+) at step (\d+)", text)
-        out.append({"exit": code, "digest": digest.group(1) if digest else None,
-                    "final_step": int(digest.group(2)) if digest else None,
-                    "checkpoint": ckpt.group(1) if ckpt else None,
-                    "resumed_at": int(resumed.group(2)) if resumed else None,
-                    "tail": [ln for ln in text.splitlines() if "flow2stereo train" in ln][-2:]})
+        result = {}
+        if os.path.isfile(p.result_path):
+            with open(p.result_path, encoding="utf-8") as f:
+                result = json.load(f)
+        resumed = result.get("resumed_from") is not None
+        out.append({"exit": code, "digest": result.get("weights_sha256"),
+                    "final_step": result.get("final_step"),
+                    "checkpoint": result.get("last_checkpoint"),
+                    "resumed_at": result.get("start_step") if resumed else None,
+                    "tail": [ln for ln in log_text(p).splitlines() if "flow2stereo train" in ln][-2:]})
     return out
 
 
