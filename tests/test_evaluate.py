@@ -225,6 +225,33 @@ def test_evaluate_predictor_schema_and_sign_convention():
         evaluation_loop.evaluate_predictor(fn, [], progress=False)
 
 
+def test_a_per_sample_predictor_sees_the_sample_not_just_its_images():
+    """Two samples with the same images but different ground truth: a predictor of the sample
+    (here: its own ground truth, the stereo map as the flow (-d, 0)) scores 0 on both, which no
+    predictor of the images alone could; None skips a map."""
+    samples = _toy_samples()
+    loaded = dict(samples[0].load())  # sample 0's images
+    loaded["flow_gt"] = loaded["flow_gt"] + 3.0
+    loaded["disp_gt"] = loaded["disp_gt"] * 2.0
+    samples[1] = _Sample("000001", loaded)
+    seen = []
+
+    def predict(d, kind):
+        seen.append(kind)
+        if kind == "flow":
+            return d["flow_gt"]
+        return np.stack([-d["disp_gt"], np.zeros_like(d["disp_gt"])], axis=-1)
+
+    r = evaluation_loop.evaluate_samples(predict, samples, progress=False, predictor="gt")
+    assert r["flow"]["EPE-all"] == 0.0 and r["stereo"]["EPE-all"] == 0.0
+    assert r["protocol"]["num_flow_images"] == 2 and r["protocol"]["num_stereo_images"] == 2
+    assert sorted(seen) == ["flow", "flow", "stereo", "stereo"]
+    only_stereo = evaluation_loop.evaluate_samples(
+        lambda d, kind: None if kind == "flow" else predict(d, kind), samples, progress=False)
+    assert only_stereo["flow"]["EPE-all"] is None and only_stereo["protocol"]["num_flow_images"] == 0
+    assert only_stereo["stereo"]["EPE-all"] == 0.0
+
+
 def test_synthetic_world_perfect_and_perturbed(tmp_path):
     """Exact synthetic ground truth -> 0; gt + 4 px -> EPE 4 and Fl = share of |gt| < 80."""
     try:

@@ -66,7 +66,7 @@ def test_breakdown_averages_over_pixels_of_all_samples(breakdown_tool):
     pred = np.zeros((2, 3, 2), np.float32)
     pred[0, 0] = (3.0, 4.0)            # EPE 5 at one noc pixel of the first sample
     scenes = [_scene(gt, noc), _scene(gt, noc)]
-    out = breakdown_tool.breakdown(lambda a, b: pred, scenes)
+    out = breakdown_tool.breakdown(lambda d, kind: pred, scenes)
     assert out["noc"]["pixels"] == 8 and out["noc"]["EPE"] == pytest.approx(10.0 / 8)
     assert out["occ-out-of-frame"]["EPE"] == pytest.approx(5.0)
     assert out["occ-in-frame"]["EPE"] is None and out["occ-in-frame"]["pixels"] == 0

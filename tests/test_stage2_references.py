@@ -106,3 +106,11 @@ def test_oracle_targets_refuse_a_world_that_does_not_reproduce(tiny_world, tmp_p
     finally:
         with open(path, "w") as f:
             f.write(original)
+
+
+def test_a_filled_teacher_refuses_an_unknown_method_before_predicting():
+    from flow2stereo_tf.config import EvalConfig
+    from tools.lab.fill import filled_teacher_predictor
+    with pytest.raises(ValueError, match="bilinear"):
+        filled_teacher_predictor(None, EvalConfig(), "bilinear")  # no model is run
+    assert callable(filled_teacher_predictor(None, EvalConfig(), "inpaint"))

@@ -25,7 +25,7 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import config_near, load_model  # noqa: E402
 from flow2stereo_tf.workflow.records import write_record  # noqa: E402
 from tools.lab.occlusion_split import breakdown  # noqa: E402
@@ -42,7 +42,7 @@ def main(argv=None):
     rows = []
     for path in args.models:
         flow_fn = model_flow_fn(load_model(path), config_near(path).eval)
-        row = {"model": os.path.abspath(path), "regions": breakdown(flow_fn, scenes)}
+        row = {"model": os.path.abspath(path), "regions": breakdown(pair_predictor(flow_fn), scenes)}
         rows.append(row)
         print(os.path.basename(os.path.normpath(path)) + "  " + "  ".join(
             f"{r} {v['EPE']:.3f} ({100 * v['share']:.1f} %)" for r, v in row["regions"].items()),

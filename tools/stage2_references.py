@@ -23,7 +23,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.evaluation.loop import evaluate_predictor  # noqa: E402
+from flow2stereo_tf.evaluation.loop import evaluate_samples, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.workflow.logger import logger  # noqa: E402
 from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
@@ -34,18 +34,15 @@ from tools.lab.occlusion_split import breakdown  # noqa: E402
 log = logger("references")
 
 
-def ground_truth_fill_predictors(scenes, method):
-    """(flow_fn, stereo_fn) returning each pair's ground truth, non-occluded pixels kept and the
-    rest filled by ``method`` (looked up by the images, which identify the pair)."""
-    flows, stereo = {}, {}
-    for d in scenes:
-        flows[d["image_1"].tobytes() + d["image_3"].tobytes()] = fill(
-            d["flow_gt"], d["flow_valid_noc"] & d["flow_valid_occ"], method)
+def ground_truth_fill_predictor(method):
+    """The per-sample predictor of each pair's ground truth, its non-occluded pixels kept and
+    the rest filled by ``method`` (stereo: the flow (-d, 0) of the filled disparity)."""
+    def predict(d, kind):
+        if kind == "flow":
+            return fill(d["flow_gt"], d["flow_valid_noc"] & d["flow_valid_occ"], method)
         disp = fill(d["disp_gt"][..., None], d["disp_valid_noc"] & d["disp_valid_occ"], method)
-        stereo[d["image_1"].tobytes() + d["image_2"].tobytes()] = np.concatenate(
-            [-disp, np.zeros_like(disp)], axis=-1)
-    return (lambda a, b: flows[a.tobytes() + b.tobytes()],
-            lambda a, b: stereo[a.tobytes() + b.tobytes()])
+        return np.concatenate([-disp, np.zeros_like(disp)], axis=-1)
+    return predict
 
 
 def main(argv=None):
@@ -69,16 +66,15 @@ def main(argv=None):
             if method in done:
                 continue
             if model is None:
-                flow_fn, stereo_fn = ground_truth_fill_predictors(scenes, method)
+                predict = ground_truth_fill_predictor(method)
             else:
-                flow_fn = stereo_fn = filled_teacher_predictor(
-                    model, cfg.eval, method, cfg.loss.occ_alpha1, cfg.loss.occ_alpha2)
-            metrics = evaluate_predictor(flow_fn, samples, cfg.eval, stereo_fn=stereo_fn,
-                                         dataset="synthetic", progress=False,
-                                         predictor=f"{name} + {method} fill")
+                predict = pair_predictor(filled_teacher_predictor(
+                    model, cfg.eval, method, cfg.loss.occ_alpha1, cfg.loss.occ_alpha2))
+            metrics = evaluate_samples(predict, samples, cfg.eval, dataset="synthetic",
+                                       progress=False, predictor=f"{name} + {method} fill")
             rows.append({"teacher": name, "checkpoint": os.path.abspath(run) if run else None,
                          "method": method, "flow": metrics["flow"], "stereo": metrics["stereo"],
-                         "occlusion_split": breakdown(flow_fn, scenes),
+                         "occlusion_split": breakdown(predict, scenes),
                          "provenance": provenance(argv)})
             log(f"{name} + {method}: flow EPE-all {metrics['flow']['EPE-all']:.3f}, EPE-occ "
                 f"{metrics['flow']['EPE-occ']:.3f}, D1-all {metrics['stereo']['D1-all']:.2f} %")

@@ -35,7 +35,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
-from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
@@ -75,7 +75,7 @@ def summarise(students):
 def evaluated(run, samples, scenes, eval_cfg, name):
     """The metrics of a run folder and its occluded split (``evaluation.occlusion_split``)."""
     model = load_model(run)
-    split = breakdown(model_flow_fn(model, eval_cfg), scenes)
+    split = breakdown(pair_predictor(model_flow_fn(model, eval_cfg)), scenes)
     return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}
 
 

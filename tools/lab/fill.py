@@ -71,10 +71,16 @@ def inpaint_fill(values: np.ndarray, known: np.ndarray, radius: float = 5.0) -> 
     return out
 
 
-def fill(values: np.ndarray, known: np.ndarray, method: str = "nearest") -> np.ndarray:
-    """:func:`nearest_fill` or :func:`inpaint_fill` by name."""
+def check_method(method: str) -> str:
+    """``method`` if it is one of FILL_METHODS, else ValueError."""
     if method not in FILL_METHODS:
         raise ValueError(f"fill method must be one of {FILL_METHODS}, got {method!r}")
+    return method
+
+
+def fill(values: np.ndarray, known: np.ndarray, method: str = "nearest") -> np.ndarray:
+    """:func:`nearest_fill` or :func:`inpaint_fill` by name."""
+    check_method(method)
     return nearest_fill(values, known) if method == "nearest" else inpaint_fill(values, known)
 
 
@@ -98,7 +104,7 @@ def filled_teacher_predictor(model, config_eval, method: str = "nearest", alpha1
     For ``evaluation.loop.evaluate_predictor`` (flow and stereo alike: a stereo pair is the
     flow left -> right).
     """
-    fill(np.zeros((1, 1, 2), np.float32), np.ones((1, 1), bool), method)  # validates the name
+    check_method(method)  # a wrong name fails here, not at the first pair
 
     def predict(image1, image2):
         flow, confident = confident_flow(model, image1, image2, config_eval, alpha1, alpha2)

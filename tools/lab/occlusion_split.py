@@ -29,14 +29,15 @@ def occlusion_regions(flow_gt: np.ndarray, valid_occ: np.ndarray, valid_noc: np.
             "occ-out-of-frame": occluded & outside}
 
 
-def breakdown(flow_fn, scenes) -> dict:
+def breakdown(predict, scenes) -> dict:
     """Pixel-averaged EPE per region over all scenes (``EvalSample.load()`` dicts), and each
-    region's share of the valid pixels."""
+    region's share of the valid pixels; ``predict(scene, "flow")`` is the flow left t -> left
+    t+1 (an ``evaluation.loop.SamplePredictor``, e.g. ``pair_predictor(flow_fn)``)."""
     err_sum = {r: 0.0 for r in REGIONS}
     count = {r: 0 for r in REGIONS}
     for d in scenes:
         regions = occlusion_regions(d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"])
-        flow = np.asarray(flow_fn(d["image_1"], d["image_3"]), np.float64)
+        flow = np.asarray(predict(d, "flow"), np.float64)
         epe = np.linalg.norm(flow - d["flow_gt"], axis=-1)
         for r, mask in regions.items():
             err_sum[r] += float(epe[mask].sum())
