@@ -130,7 +130,8 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     s_cfg = student_config(scale, world, teacher_dir, proxy_dir, seed)
     _log("stage 2: teacher proxies")
     teacher_targets(teacher_dir, s_cfg.data.root, proxy_dir, s_cfg.data.splits, log=_log,
-                    progress=True, alpha1=s_cfg.loss.occ_alpha1, alpha2=s_cfg.loss.occ_alpha2)
+                    progress=True, dataset=s_cfg.data.dataset, alpha1=s_cfg.loss.occ_alpha1,
+                    alpha2=s_cfg.loss.occ_alpha2)
     _log(f"stage 2: student, {scale.student_steps} steps")
     train_run(s_cfg, student_dir, log=_log, progress=True)
 

@@ -2,6 +2,7 @@
 import pytest
 
 from flow2stereo_tf.config import Config, choices
+from flow2stereo_tf.data.datasets import dataset_names
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.hardware import PRECISIONS
 from flow2stereo_tf.losses.confidence import GEOMETRIC_MASKS
@@ -18,6 +19,7 @@ LIBRARY = [
     ("loss", "geometric_masks", GEOMETRIC_MASKS, set()),
     ("loss", "geometric_reduction", REDUCTIONS, set()),
     ("self_supervision", "noise_type", NOISE_TYPES, set()),
+    ("data", "dataset", dataset_names(training=True), set()),  # the registry's trained-on names
 ]
 
 

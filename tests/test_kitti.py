@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
+from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import datasets, kitti
-from flow2stereo_tf.errors import DataError
+from flow2stereo_tf.errors import ConfigError, DataError
 
 H, W = 4, 6
 
@@ -191,7 +192,7 @@ def test_eval_errors_and_test_split(tmp_path):
         datasets.eval_samples(str(tmp_path), "kitti2015")
     with pytest.raises(DataError, match="no kitti2012 training folder"):
         datasets.eval_samples(str(tmp_path / "data_scene_flow" / "training"), "kitti2012")
-    with pytest.raises(DataError, match=r"unknown dataset 'sintel' \(known: kitti2015, kitti2012, synthetic\)"):
+    with pytest.raises(DataError, match=r"unknown dataset 'sintel' \(known: kitti2015, kitti2012, synthetic, kitti, folders\)"):
         datasets.eval_samples(str(tmp_path), "sintel")
     with pytest.raises(DataError, match="testing"):
         datasets.test_samples(str(tmp_path), "synthetic")
@@ -212,10 +213,30 @@ def test_load_size_mismatch(tmp_path):
 
 
 # --------------------------------------------------------------------------- the registry
+def test_synthetic_means_one_world_for_training_and_for_evaluation(tmp_path):
+    """make-synthetic's world is trained on (its multi-view tree) and scored (its KITTI 2015
+    tree) under the one name; a training-only name is refused by the evaluation, and back."""
+    from flow2stereo_tf.data.synthetic import render_world
+    render_world(str(tmp_path), scenes=2, size=(32, 64), seed=0, correspondences="none")
+    config = Config().override({"data.dataset": "synthetic", "data.root": str(tmp_path),
+                                "data.splits": "training"})
+    train = datasets.find_training_samples(config.data)
+    scored = datasets.eval_samples(str(tmp_path), "synthetic")
+    assert len(train) >= 2 and len(scored) == 2
+    assert all(os.sep + "data_scene_flow_multiview" + os.sep in s.paths[0] for s in train)
+    with pytest.raises(DataError, match="trained on, not evaluated"):
+        datasets.eval_samples(str(tmp_path), "kitti")
+    with pytest.raises(ConfigError, match="has no training samples"):
+        datasets.training_samples("kitti2015", str(tmp_path))
+
+
 def test_registry_lists_each_dataset_once_with_what_it_has():
-    assert datasets.dataset_names() == ("kitti2015", "kitti2012", "synthetic")
-    assert datasets.dataset_names(ground_truth=True) == datasets.dataset_names()
+    assert datasets.dataset_names() == ("kitti2015", "kitti2012", "synthetic", "kitti", "folders")
+    assert datasets.dataset_names(evaluation=True) == ("kitti2015", "kitti2012", "synthetic")
+    assert datasets.dataset_names(ground_truth=True) == datasets.dataset_names(evaluation=True)
     assert datasets.dataset_names(ground_truth=False) == ()
+    # training ([data] dataset) and evaluation read the one registry; "synthetic" is both
+    assert datasets.dataset_names(training=True) == ("synthetic", "kitti", "folders")
     layouts = {n: datasets.get_dataset(n).submission for n in datasets.dataset_names(submission=True)}
     assert {n: (s.flow_folder, s.disparity_folder, s.zip_keeps_folder) for n, s in layouts.items()} == {
         "kitti2015": ("flow", "disp_0", True), "kitti2012": ("flow", "disp", False),

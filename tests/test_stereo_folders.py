@@ -15,10 +15,10 @@ import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import pipeline
+from flow2stereo_tf.data.datasets import find_training_samples
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.stereo_folders import FolderFrameWarning, find_folder_samples, natural_key
 from flow2stereo_tf.data.synthetic import render_world
-from flow2stereo_tf.data.training_samples import find_training_samples
 from flow2stereo_tf.errors import ConfigError, DataError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

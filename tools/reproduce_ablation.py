@@ -145,7 +145,7 @@ def main():
     log(f"best teacher (lowest EPE-noc): {best_name}")
     proxy_dir = os.path.join(out, "proxies_" + best_cfg)
     teacher_targets(best_run, root, proxy_dir, ("training",) if scale else ("training", "testing"),
-                    log=log, progress=True)
+                    log=log, progress=True, dataset="synthetic" if scale else "kitti")
     train_rows(STUDENTS, lambda c: student_run_config(c, scale, root, best_run, proxy_dir, args.seed),
                out, samples, results, times)
 

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.cli.paths import check_out_dir
     check_out_dir(out_dir)
 
-    from flow2stereo_tf.data.training_samples import find_training_samples
+    from flow2stereo_tf.data.datasets import find_training_samples
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.training.teacher_targets import generate_proxies
 

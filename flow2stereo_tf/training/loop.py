@@ -9,7 +9,7 @@ Run folder (``out_dir``; its layout is :mod:`flow2stereo_tf.storage`'s)::
                           (tf.train.Checkpoint(model=, optimizer=, step=))
     logs/                 TensorBoard event files: every loss term, lr, steps/s; images
     metrics.jsonl         one JSON object per logged step: step, lr, loss, each term, steps_per_sec
-    train_result.json     what the last train() did (:func:`result_record`), written at its end
+    train_result.json     what the last train() did (training/result.py), written at its end
 
 What the loop guarantees (tests/test_train_reliability.py checks each):
 
@@ -50,8 +50,8 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
-from typing import Callable, Iterator, List, Optional
+from dataclasses import dataclass
+from typing import Callable, Iterator, Optional
 
 import keras
 import numpy as np
@@ -84,6 +84,7 @@ from flow2stereo_tf.training.recovery import (
     save_checkpoint,
     set_aside_damaged,
 )
+from flow2stereo_tf.training.result import TrainResult, result_record
 from flow2stereo_tf.training.run_lock import lock_run_folder
 from flow2stereo_tf.training.step import TrainStep
 from flow2stereo_tf.training.tasks import make_task
@@ -94,37 +95,6 @@ from flow2stereo_tf.training.tasks.base import TrainTask
 DATA_BLOCK_STEPS = 1000
 
 BatchHook = Callable[[int, object], object]
-
-
-@dataclass
-class TrainResult:
-    """What :func:`train` did: steps, the last checkpoint, the metrics it logged.
-
-    ``resumed_from``: the checkpoint the run continued from (None: it started at step 0);
-    ``worker``: this process's (task type, index); ``weights_sha256``: the digest of the final
-    weights and optimizer state, only when ``train(weights_digest=True)``.
-    """
-
-    out_dir: str
-    start_step: int
-    final_step: int
-    last_checkpoint: Optional[str]
-    metrics: List[dict] = field(default_factory=list)
-    steps_per_sec: float = float("nan")
-    resumed_from: Optional[str] = None
-    worker: tuple = ("chief", 0)
-    weights_sha256: Optional[str] = None
-
-
-def result_record(result: TrainResult) -> dict:
-    """The result file's content: a small JSON object another process (a check, a script)
-    reads instead of parsing the log."""
-    record = {"start_step": result.start_step, "resumed_from": result.resumed_from,
-              "final_step": result.final_step, "last_checkpoint": result.last_checkpoint,
-              "worker": list(result.worker)}
-    if result.weights_sha256 is not None:
-        record["weights_sha256"] = result.weights_sha256
-    return record
 
 
 # ------------------------------------------------------------ data stream

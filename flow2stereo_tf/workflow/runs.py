@@ -8,10 +8,11 @@ from __future__ import annotations
 from typing import Dict, Optional, Sequence
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.data.kitti import find_multiview_samples
+from flow2stereo_tf.data.datasets import training_samples
 from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.networks.model_io import load_model
-from flow2stereo_tf.training.loop import TrainResult, train
+from flow2stereo_tf.training.loop import train
+from flow2stereo_tf.training.result import TrainResult
 
 # The teacher's targets for stage 2 (the only import of that module in the experiments).
 from flow2stereo_tf.training.teacher_targets import generate_proxies
@@ -48,13 +49,14 @@ def train_and_evaluate(config: Config, run: str, samples: Sequence, predictor: s
 
 
 def teacher_targets(teacher, root: str, out_dir: str, splits=("training",),
-                    log: Optional[Log] = None, progress: bool = False, **options) -> Dict[str, int]:
-    """The teacher's 12 flows and confidence maps for every multi-view sample of ``root``'s
-    ``splits`` (names, or one comma-separated string), one file each under ``out_dir``
-    (resumable: complete files are skipped).
+                    log: Optional[Log] = None, progress: bool = False,
+                    dataset: str = "synthetic", **options) -> Dict[str, int]:
+    """The teacher's 12 flows and confidence maps for every training sample of ``root``'s
+    ``splits`` (names, or one comma-separated string) in the layout of ``dataset`` (a name of
+    ``data.datasets``), one file each under ``out_dir`` (resumable: complete files are skipped).
 
     ``teacher`` is a run or model folder; ``options`` go to the targets' writer
     (``alpha1``, ``alpha2``: the confidence check's constants).
     """
-    return generate_proxies(load_model(teacher), find_multiview_samples(root, splits),
+    return generate_proxies(load_model(teacher), training_samples(dataset, root, splits),
                             out_dir, progress=progress, teacher_name=teacher, log=log, **options)

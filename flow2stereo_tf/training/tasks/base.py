@@ -7,8 +7,8 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.datasets import find_training_samples
 from flow2stereo_tf.data.pipeline import find_unreadable_image
-from flow2stereo_tf.data.training_samples import find_training_samples
 from flow2stereo_tf.views import disparity_from_flow
 from flow2stereo_tf.visualize import disparity_to_color, flow_to_color
 

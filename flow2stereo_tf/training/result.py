@@ -1,0 +1,38 @@
+"""What one ``train()`` did, as the caller gets it (:class:`TrainResult`) and as its result
+file holds it (:func:`result_record`, written by training/loop.py to ``train_result.json`` or
+``--result``), so that another process reads a file instead of parsing the log."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+
+@dataclass
+class TrainResult:
+    """What ``training.loop.train`` did: steps, the last checkpoint, the metrics it logged.
+
+    ``resumed_from``: the checkpoint the run continued from (None: it started at step 0);
+    ``worker``: this process's (task type, index); ``weights_sha256``: the digest of the final
+    weights and optimizer state, only when ``train(weights_digest=True)``.
+    """
+
+    out_dir: str
+    start_step: int
+    final_step: int
+    last_checkpoint: Optional[str]
+    metrics: List[dict] = field(default_factory=list)
+    steps_per_sec: float = float("nan")
+    resumed_from: Optional[str] = None
+    worker: tuple = ("chief", 0)
+    weights_sha256: Optional[str] = None
+
+
+def result_record(result: TrainResult) -> dict:
+    """The result file's content: a small JSON object another process (a check, a script)
+    reads instead of parsing the log."""
+    record = {"start_step": result.start_step, "resumed_from": result.resumed_from,
+              "final_step": result.final_step, "last_checkpoint": result.last_checkpoint,
+              "worker": list(result.worker)}
+    if result.weights_sha256 is not None:
+        record["weights_sha256"] = result.weights_sha256
+    return record
