@@ -17,6 +17,10 @@ setup(
     packages=find_packages(include=["flow2stereo_tf", "flow2stereo_tf.*"]),
     python_requires=">=3.10",
     install_requires=[
+        # TensorFlow 2.21 needs keras>=3.12; tested with 3.16 (what it installs).
+        # training/optimizer.py's FusedAdam reads private attributes of Keras's Adam and falls
+        # back to Keras's update, with a warning, where a Keras lacks them.
+        "keras>=3.12,<3.17",
         "numpy>=1.24",
         "opencv-python-headless>=4.8",
         "tqdm>=4.60",

@@ -6,7 +6,7 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.training.optimizer import FusedAdam, make_optimizer
+from flow2stereo_tf.training.optimizer import FusedAdam, KerasInternalsWarning, make_optimizer
 
 
 def adam_np(x, grads, lr, b1, b2, eps):
@@ -42,6 +42,34 @@ def test_fused_adam_is_tf1_adam(rng):
         [tf.constant(g) for g in grads[0]]).graph.get_operations()]
     assert ops.count("ResourceApplyAdam") == len(shapes)
     assert "AssignSubVariableOp" not in ops
+
+
+def test_a_keras_without_the_internals_gets_keras_adam_after_one_line(rng, monkeypatch):
+    """When Keras's Adam no longer has what the fused update reads (simulated: one more name
+    that this Keras lacks), build warns once, naming the Keras version, and the updates are
+    Keras's own: still TF1's Adam, without the fused kernel."""
+    monkeypatch.setattr(FusedAdam, "KERAS_INTERNALS",
+                        FusedAdam.KERAS_INTERNALS + ("_renamed_by_a_later_keras",))
+    shapes = [(4, 3), (3,)]
+    x0 = [rng.normal(0, 1, s).astype(np.float32) for s in shapes]
+    grads = _grads(rng, shapes, 3)
+    variables = [keras.Variable(x) for x in x0]
+    opt = FusedAdam(learning_rate=0.05, beta_1=0.6, beta_2=0.8, epsilon=0.1)
+    with pytest.warns(KerasInternalsWarning) as caught:
+        opt.build(variables)
+    (message,) = [str(w.message) for w in caught]
+    assert f"Keras {keras.__version__}" in message and "_renamed_by_a_later_keras" in message
+    assert "\n" not in message
+    step = tf.function(lambda gs: opt.apply_gradients(zip(gs, variables)))
+    for gs in grads:
+        step([tf.constant(g) for g in gs])
+    for k, x in enumerate(x0):
+        want = adam_np(x.astype(np.float64), [gs[k].astype(np.float64) for gs in grads],
+                       0.05, 0.6, 0.8, 0.1)
+        np.testing.assert_allclose(variables[k].numpy(), want, rtol=1e-5, atol=1e-6)
+    ops = [op.type for op in step.get_concrete_function(
+        [tf.constant(g) for g in grads[0]]).graph.get_operations()]
+    assert "ResourceApplyAdam" not in ops
 
 
 def test_checkpoints_move_between_keras_adam_and_fused_adam(rng, tmp_path):

@@ -1,6 +1,7 @@
 """The optimizer and the learning-rate schedule of both stages (``[train]`` section)."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -22,11 +23,25 @@ class FusedAdam(keras.optimizers.Adam):
         w <- w - lr_t m / (sqrt(v) + epsilon)
 
     Same slots (momentums, velocities) as Keras's Adam, so checkpoints of either restore
-    into the other.  ``amsgrad`` falls back to Keras's update.
+    into the other.  ``amsgrad`` falls back to Keras's update, and so does a Keras whose Adam
+    lacks the private attributes read here (:data:`KERAS_INTERNALS`, as in Keras 3.12-3.16):
+    :meth:`build` then warns once, in one line naming the Keras version.
     """
 
+    # What the fused update reads of Keras's Adam: its slot lists and their index.
+    KERAS_INTERNALS = ("_get_variable_index", "_momentums", "_velocities")
+
+    def build(self, var_list):
+        super().build(var_list)
+        missing = [name for name in self.KERAS_INTERNALS if not hasattr(self, name)]
+        self._fused = not missing
+        if missing:
+            warnings.warn(f"FusedAdam: Keras {keras.__version__}'s Adam has no "
+                          f"{', '.join(missing)}; using Keras's Adam update (the same update, "
+                          "slower)", KerasInternalsWarning, stacklevel=2)
+
     def update_step(self, gradient, variable, learning_rate):
-        if self.amsgrad:
+        if self.amsgrad or not self._fused:
             return super().update_step(gradient, variable, learning_rate)
         index = self._get_variable_index(variable)
         dtype = variable.dtype
@@ -39,6 +54,10 @@ class FusedAdam(keras.optimizers.Adam):
             lr=tf.cast(learning_rate, dtype), beta1=tf.cast(self.beta_1, dtype),
             beta2=tf.cast(self.beta_2, dtype), epsilon=tf.cast(self.epsilon, dtype),
             grad=tf.cast(gradient, dtype))
+
+
+class KerasInternalsWarning(UserWarning):
+    """FusedAdam cannot read this Keras's Adam internals and uses Keras's own update."""
 
 
 def _handle(variable):
