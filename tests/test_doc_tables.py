@@ -75,19 +75,25 @@ def test_minutes():
 
 
 @pytest.mark.parametrize("cpu, kind", [
-    ("Intel(R) Xeon(R) Processor [amx_bf16 amx_tile avx512f avx2 fma]", "AMX Xeon"),
-    ("Intel Xeon [avx512f avx512_vnni avx2 fma]", "AVX-512 Xeon without AMX"),
-    ("AMD EPYC, 2 cores [avx2 fma] (no AVX-512, no AMX)", "AVX2-only"),
-    ("Some CPU [sse4_2]", "unknown"),
+    ("Intel(R) Xeon(R) Processor [amx_bf16 amx_tile avx512f avx2 fma]", "amx"),
+    ("Intel Xeon [avx512f avx512_vnni avx2 fma]", "avx512"),
+    ("AMD EPYC, 2 cores [avx2 fma] (no AVX-512, no AMX)", "avx2"),
+    ("Some CPU [sse4_2]", "other"),
+    ({"model": "AMD EPYC", "flags": ["avx2", "fma"]}, "avx2"),
+    ("not recorded", None),
 ])
 def test_cpu_kind_from_flags(cpu, kind):
     assert dt.cpu_kind({"provenance": {"cpu": cpu}}) == kind
 
 
-def test_cpu_kind_falls_back_to_what_the_docs_state():
-    rec = {"provenance": {"cpu": "not recorded", "cpu_stated_in_docs": "the 2-core AMX Xeon"}}
-    assert dt.cpu_kind(rec) == "AMX Xeon"
-    assert dt.cpu_kind({"provenance": {"cpu": "not recorded"}}) == "unknown"
+@pytest.mark.parametrize("flags", [("amx_bf16", "amx_tile", "avx512f", "avx2"), ("amx_tile", "avx512f"),
+                                   ("avx512f", "avx2"), ("avx2", "fma"), ()])
+def test_a_records_kind_is_the_one_hardware_gives_those_flags(flags, monkeypatch):
+    from flow2stereo_tf import hardware
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset(flags))
+    record = {"provenance": {"cpu": {"model": "x", "flags": list(flags)}}}
+    assert dt.cpu_kind(record) == hardware.machine_kind(gpu=False)
+    assert {k for k, _ in dt.CPU_KINDS} <= set(hardware.KINDS)
 
 
 def _bench(cpu, rows):
@@ -97,9 +103,9 @@ def _bench(cpu, rows):
 def test_measured_on_table_by_hand():
     names = ("demo.json", "x1.json", "x2.json", "epyc.json")
     records = [{"seconds": 600.0, "preset": "default",
-                "provenance": {"cpu": "not recorded", "cpu_stated_in_docs": "AMX Xeon"}},
-               _bench("Xeon [amx_tile avx512f]", [("stage1_step_fp32_64x192", 440.4)]),
-               _bench("Xeon [amx_tile avx512f]", [("stage1_step_fp32_64x192", 450.6)]),
+                "provenance": {"cpu": {"model": "Xeon", "flags": ["amx_bf16", "avx512f"]}}},
+               _bench("Xeon [amx_bf16 amx_tile avx512f]", [("stage1_step_fp32_64x192", 440.4)]),
+               _bench("Xeon [amx_bf16 amx_tile avx512f]", [("stage1_step_fp32_64x192", 450.6)]),
                _bench("EPYC [avx2 fma]", [("forward_fp32_384x1280", 667.6),
                                           ("stage1_step_fp32_64x192", 1040.5)])]
     lines = dt.measured_on_table(names, "runs/")(records).splitlines()
@@ -144,13 +150,13 @@ def test_stage1_step_table_by_hand():
 
 
 def test_demo_time_names_the_kind_of_cpu():
-    amx = {"seconds": 668.0, "provenance": {"cpu": "X [amx_tile avx512f]"}}
+    amx = {"seconds": 668.0, "provenance": {"cpu": "X [amx_bf16 amx_tile avx512f]"}}
     epyc = {"seconds": 1397.0, "provenance": {"cpu": "AMD EPYC [avx2 fma]"}}
     blank = {"seconds": 60.0, "provenance": {"cpu": "not recorded"}}
     assert dt.demo_time([amx]) == "11.1 min (668 s) on an Intel Xeon with AMX"
     assert dt.demo_time([epyc]) == "23.3 min (1397 s) on an AVX2-only CPU"
     assert dt.demo_time([blank]) == "1.0 min (60 s) on a CPU its record does not name"
     shared = {"seconds": 873.0, "shared_cpu": True,
-              "provenance": {"cpu": {"model": "X", "flags": ["amx_tile"], "cores": 2}}}
+              "provenance": {"cpu": {"model": "X", "flags": ["amx_bf16", "amx_tile"], "cores": 2}}}
     assert dt.demo_time([shared]) == ("14.6 min (873 s) on an Intel Xeon with AMX with 2 cores "
                                       "(at most: its cores were shared with other jobs)")

@@ -48,14 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, module_name, help_text in _COMMANDS:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module_name)
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as e:
-            if e.name != module_name:
-                raise
-            p.set_defaults(_missing=True)
-            continue
-        module.add_arguments(p)
+        importlib.import_module(module_name).add_arguments(p)
     return parser
 
 
@@ -66,9 +59,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not args.command:
         parser.print_help()
         return 2
-    if getattr(args, "_missing", False):
-        print(f"flow2stereo {args.command}: not yet available in this version", file=sys.stderr)
-        return 3
     module = importlib.import_module(args._module)
     try:
         return int(module.run(args) or 0)

@@ -82,26 +82,25 @@ def load_records(root: str, names: Sequence[str]) -> List[dict]:
     return out
 
 
-def cpu_kind(record: dict) -> str:
-    """"AMX Xeon", "AVX-512 Xeon without AMX", "AVX2-only" or "unknown", from the record's
-    provenance (its flags, or else the CPU its docs state)."""
-    prov = record.get("provenance", {})
-    text = " ".join(str(prov.get(k, "")) for k in ("cpu", "cpu_stated_in_docs"))
-    cpu = prov.get("cpu", "not recorded")
-    if isinstance(cpu, dict):  # the harness's provenance: {"model", "flags", ...}
-        cpu = f"{cpu.get('model', '')} [{' '.join(cpu.get('flags', []))}]"
-    if cpu != "not recorded":
-        flags = set(re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", cpu) or [""])[-1]))
-        if "amx_tile" in flags or "amx_bf16" in flags:
-            return "AMX Xeon"
-        if "avx512f" in flags:
-            return "AVX-512 Xeon without AMX"
-        if "avx2" in flags:
-            return "AVX2-only"
-        return "unknown"
-    if "AMX" in text:
-        return "AMX Xeon"
-    return "unknown"
+def record_flags(record: dict) -> Optional[frozenset]:
+    """The CPU flags a record's provenance names (a dict's ``flags``, or the ``[...]`` of a
+    string), or None when it names no CPU."""
+    cpu = record.get("provenance", {}).get("cpu", "not recorded")
+    if isinstance(cpu, dict):  # the workflow's provenance: {"model", "flags", ...}
+        return frozenset(cpu.get("flags", []))
+    if cpu == "not recorded":
+        return None
+    return frozenset(re.findall(r"[a-z0-9_]+", (re.findall(r"\[([^\]]*)\]", cpu) or [""])[-1]))
+
+
+def cpu_kind(record: dict) -> Optional[str]:
+    """The ``hardware.KINDS`` kind of the CPU a record ran on (None: it names none), by
+    ``hardware.machine_kind``'s rule on the record's flags."""
+    flags = record_flags(record)
+    if flags is None:
+        return None
+    return ("amx" if "amx_bf16" in flags else "avx512" if "avx512f" in flags
+            else "avx2" if "avx2" in flags else "other")
 
 
 def bench_row(record: dict, row_id: str) -> Optional[dict]:
@@ -128,9 +127,9 @@ def minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min ({seconds:.0f} s)"
 
 
-_KIND_PHRASE = {"AMX Xeon": "an Intel Xeon with AMX",
-                "AVX-512 Xeon without AMX": "an Intel Xeon with AVX-512, without AMX",
-                "AVX2-only": "an AVX2-only CPU"}
+_KIND_PHRASE = {"amx": "an Intel Xeon with AMX",
+                "avx512": "an Intel Xeon with AVX-512, without AMX",
+                "avx2": "an AVX2-only CPU"}
 
 
 def _shared(record: dict) -> str:
@@ -165,9 +164,9 @@ def _cell(records: Sequence[Tuple[str, dict]], kind: str, row_id: str, link_pref
     return f"{_ms_range([row['ms'] for _, row in hits])} ({links})"
 
 
-CPU_KINDS = (("AMX Xeon", "Intel Xeon with AMX (and AVX-512)"),
-             ("AVX-512 Xeon without AMX", "Intel Xeon with AVX-512, without AMX"),
-             ("AVX2-only", "AVX2-only CPU, e.g. AMD EPYC (Zen 3)"))
+CPU_KINDS = (("amx", "Intel Xeon with AMX (and AVX-512)"),
+             ("avx512", "Intel Xeon with AVX-512, without AMX"),
+             ("avx2", "AVX2-only CPU, e.g. AMD EPYC (Zen 3)"))
 
 
 def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> Callable:
