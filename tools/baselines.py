@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Print the paper-style table for the classical baselines on one dataset.
 
-    python tools/baselines.py --dataset kitti2015 --root /data/kitti
-    python tools/baselines.py --dataset motorcycle          # skimage's Middlebury pair
+    python -m tools.baselines --dataset kitti2015 --root /data/kitti
+    python -m tools.baselines --dataset motorcycle          # skimage's Middlebury pair
 
 Rows: zero flow, and OpenCV DIS optical flow (preset medium) with StereoSGBM
 (3-way) for the stereo columns, all scored by flow2stereo_tf.evaluation.metrics.

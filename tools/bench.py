@@ -1,6 +1,6 @@
 """The benchmark suite: one table, every figure measured in this one run.
 
-    python tools/bench.py [--repeats 5] [--size 384x1280[,HxW...]] [--train-size 320x896]
+    python -m tools.bench [--repeats 5] [--size 384x1280[,HxW...]] [--train-size 320x896]
                           [--small-train-size 128x384,64x192]
                           [--correlations shifted,extract_patches]
                           [--checkpoint RUN_OR_MODEL] [--world SYNTHETIC_ROOT]

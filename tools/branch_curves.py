@@ -1,6 +1,6 @@
 """Does a branch's gain grow with steps?  Evaluate every saved checkpoint of finished runs.
 
-    python tools/branch_curves.py RUN [RUN ...] [--out runs/constraints/curves.json]
+    python -m tools.branch_curves RUN [RUN ...] [--out runs/constraints/curves.json]
 
 Each RUN is a training-run folder (``tools/constraint_branches.py`` or
 ``tools/stage2_variants.py`` output) whose ``checkpoints/`` keeps its intermediate

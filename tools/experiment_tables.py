@@ -1,6 +1,6 @@
 """Print the Markdown tables of recorded experiments (``tools.lab.result_tables``).
 
-    python tools/experiment_tables.py docs/runs/stage1_constraints.json docs/runs/stage2_variants.json
+    python -m tools.experiment_tables docs/runs/stage1_constraints.json docs/runs/stage2_variants.json
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Write every marked table of README.md and docs/*.md from its record in docs/runs.
 
-    python tools/fill_experiment_tables.py           # rewrite the blocks
-    python tools/fill_experiment_tables.py --check   # exit 1, naming each block that differs
+    python -m tools.fill_experiment_tables           # rewrite the blocks
+    python -m tools.fill_experiment_tables --check   # exit 1, naming each block that differs
 
 A block is the text between ``<!-- name -->`` and ``<!-- end name -->``; BLOCKS below says
 which record writes which block (the machinery: ``tools.lab.doc_tables``).

@@ -12,7 +12,7 @@ Each input is ``[NAME=]PATH`` where PATH is
 
 Example (the ablation rows of Table 3)::
 
-    python tools/make_tables.py --dataset kitti2015 \\
+    python -m tools.make_tables --dataset kitti2015 \\
         "Lp=runs/lp" "Lp+Lq+Lt=runs/lp_lq_lt" "final=runs/student" --out tables/ablation
 """
 from __future__ import annotations

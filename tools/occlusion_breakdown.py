@@ -1,6 +1,6 @@
 """Where the student gains: flow EPE on non-occluded, in-frame occluded and out-of-frame pixels.
 
-    python tools/occlusion_breakdown.py --world runs/warm_fp32/world MODEL [MODEL ...]
+    python -m tools.occlusion_breakdown --world runs/warm_fp32/world MODEL [MODEL ...]
         [--out runs/stage2/occlusion_breakdown.json]
 
 The paper's stage-2 proxy that makes the largest difference, the random crop, hallucinates

@@ -2,7 +2,7 @@
 """Copy the subset of the TF1 golden files that the tests read into tests/data/tf1_golden/.
 
 Usage (from anywhere):
-    python tools/refresh_test_goldens.py [SOURCE_GOLDEN_DIR]
+    python -m tools.refresh_test_goldens [SOURCE_GOLDEN_DIR]
 
 SOURCE_GOLDEN_DIR is a full golden folder as written by the TF1 runner
 (default: ../shared/reference/tf1_golden next to the repository).  The script

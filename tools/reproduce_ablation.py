@@ -1,7 +1,7 @@
 """Reproduce the paper's ablation (Table 3, and Table 2's stereo columns) end to end.
 
-    python tools/reproduce_ablation.py --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
-    python tools/reproduce_ablation.py --scale paper --root /data/kitti --eval-root /data/kitti_eval
+    python -m tools.reproduce_ablation --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
+    python -m tools.reproduce_ablation --scale paper --root /data/kitti --eval-root /data/kitti_eval
 
 Rows: the four stage-1 teachers (L_p; L_p+L_q; L_p+L_t; L_p+L_q+L_t, from configs/stage1_*.ini),
 then the four stage-2 students v1..v4 (configs/stage2_v*.ini) initialised from and supervised by

@@ -1,6 +1,6 @@
 """Stage 2's fill references: a teacher's confident flow, filled without learning anything.
 
-    python tools/stage2_references.py --world runs/warm_teacher/world \
+    python -m tools.stage2_references --world runs/warm_teacher/world \
         --teacher L_p=runs/warm_teacher/teacher [--teacher ...] --out runs/stage2
 
 For each teacher, each fill method (``evaluation.fill``: the nearest confident pixel, OpenCV

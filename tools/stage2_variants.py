@@ -1,6 +1,6 @@
 """Stage 2 in the paper's setting: the students v1-v4 of one or more stage-1 teachers.
 
-    python tools/stage2_variants.py --teacher L_p=runs/constraints/L_p_sum_seed0 \
+    python -m tools.stage2_variants --teacher L_p=runs/constraints/L_p_sum_seed0 \
         --teacher L_p+L_q+L_t=runs/constraints/L_p_L_q_L_t_sum_seed0 --world runs/warm/world \
         [--variants v1,v2,v3,v4] [--seeds 0,1,2] [--steps 1000] [--batch 4] \
         [--out runs/stage2] [--record docs/runs/stage2_variants.json] [--oracle-init RUN_FOLDER] \
@@ -13,7 +13,7 @@ the steps) for each seed (data order and challenging draws), initialised from th
 evaluated once on the world's KITTI-style pairs, with the occluded pixels split into in frame
 and out of frame (``evaluation.occlusion_split``).  ``--oracle-init RUN`` adds the teacher
 "oracle": the world's exact non-occluded maps as targets and their visibility as confidence
-(``training.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
+(``tools.lab.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
 what stage 2 learns from perfect targets.  ``--set KEY=VALUE --lever NAME`` trains the students
 with config overrides (a lever to try), named NAME in the run folders and the rows.  Re-running
 skips what is done and resumes an interrupted student.  The record has the schema

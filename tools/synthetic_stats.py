@@ -1,6 +1,6 @@
 """Print how hard a synthetic world (or any KITTI 2015 training tree) is.
 
-    python tools/synthetic_stats.py ROOT
+    python -m tools.synthetic_stats ROOT
 
 Re-computes from the PNG files under ROOT/data_scene_flow/training: the displacement
 histograms (flow 10->11 and disparity of frame 10), occluded / out-of-image fractions,

@@ -1,6 +1,6 @@
 """Train a warm L_p teacher on the synthetic world at the CPU scale, and record its learning curve.
 
-    python tools/warm_teacher.py [--out runs/warm_teacher] [--steps 3000] [--eval-every 500]
+    python -m tools.warm_teacher [--out runs/warm_teacher] [--steps 3000] [--eval-every 500]
 
 The recipe is ``flow2stereo_tf.training.recipes`` scale "warm": 16 scenes at 64x192 (medium),
 L_p alone, 64x192 crops, batch 1, lr 3e-4 halved at half the run, no occlusion masks for the first
@@ -82,7 +82,7 @@ def main(argv=None):
         minutes = sum(r["train_seconds"] for r in record["curve"]) / 60
         record.update({
             "cpu": hardware.describe(), "recipe": "flow2stereo_tf.training.recipes scale warm",
-            "command": "python tools/warm_teacher.py " + " ".join(argv or sys.argv[1:]),
+            "command": "python -m tools.warm_teacher " + " ".join(argv or sys.argv[1:]),
             "world": {"root": world, "scenes": scale.scenes, "size": list(scale.world_size),
                       "difficulty": scale.difficulty, "seed": args.seed},
             "warm_teacher": {"steps": target, "minutes": round(minutes, 1),
