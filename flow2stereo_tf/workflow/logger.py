@@ -1,4 +1,4 @@
-"""The experiments' one logger: ``[tag] message`` lines on stderr, flushed at once.
+"""The one logger of the demo and the tools: ``[tag] message`` lines on stderr, flushed at once.
 
 Progress goes to stderr so that a tool's stdout holds only its table or report.
 """

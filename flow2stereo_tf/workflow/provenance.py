@@ -1,6 +1,6 @@
 """Where a record came from: the CPU, the date, the code's commit, the command and the versions.
 
-Every record the experiments write carries :func:`provenance` under the key ``"provenance"``
+Every record the demo and the tools write carries :func:`provenance` under the key ``"provenance"``
 (``records.write_record``), so a figure can be traced to the machine and code that made it.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""JSON files of the experiments: written atomically, records stamped with their provenance.
+"""JSON files of the demo and the tools: written atomically, records stamped with their provenance.
 
 A file is written to a temporary name in its folder and renamed over the target, so a crash
 leaves either the old file or the new one, never half of one; a reader (or a re-run) never

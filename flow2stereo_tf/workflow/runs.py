@@ -1,7 +1,7 @@
 """Train and evaluate: ``train(cfg, run)`` -> ``load_model(run)`` -> ``evaluate_model``.
 
-The one place the experiments train, build teacher targets and evaluate, so every tool and the
-demo do it the same way.  ``train`` resumes a run folder from its last checkpoint.
+The one place the demo and the tools train, build teacher targets and evaluate, so that they
+all do it the same way.  ``train`` resumes a run folder from its last checkpoint.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.result import TrainResult
 
-# The teacher's targets for stage 2 (the only import of that module in the experiments).
+# The teacher's targets for stage 2 (the only import of that module in the workflow).
 from flow2stereo_tf.training.teacher_targets import generate_proxies
 from flow2stereo_tf.workflow.logger import Log
 
