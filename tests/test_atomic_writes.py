@@ -89,7 +89,7 @@ def write_one(name, path):
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data import io
     from flow2stereo_tf.evaluation import tables
-    from flow2stereo_tf.experiments.records import write_json
+    from flow2stereo_tf.workflow.records import write_json
     from flow2stereo_tf.storage import write_compute_choice
     from flow2stereo_tf.training.logs import MetricsFile
     from flow2stereo_tf.training.teacher_targets import write_proxy_file

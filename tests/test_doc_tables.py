@@ -5,17 +5,17 @@ import os
 import shutil
 
 import pytest
-from tool_modules import load_tool
 
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.experiments import doc_tables as dt
+from tools.lab import doc_tables as dt
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
 def fill_tool():
-    return load_tool("fill_experiment_tables")
+    from tools import fill_experiment_tables
+    return fill_experiment_tables
 
 
 def test_every_marked_block_matches_its_record(fill_tool):
@@ -79,6 +79,8 @@ def test_minutes():
     ("Intel Xeon [avx512f avx512_vnni avx2 fma]", "avx512"),
     ("AMD EPYC, 2 cores [avx2 fma] (no AVX-512, no AMX)", "avx2"),
     ("Some CPU [sse4_2]", "other"),
+    ({"model": "AMD EPYC", "flags": ["avx2", "fma"]}, "avx2"),
+    ("not recorded", "unknown"),
 ])
 def test_cpu_kind_from_flags(cpu, kind):
     assert dt.cpu_kind({"provenance": {"cpu": cpu}}) == kind
@@ -88,6 +90,14 @@ def test_cpu_kind_falls_back_to_what_the_docs_state():
     rec = {"provenance": {"cpu": "not recorded", "cpu_stated_in_docs": "the 2-core AMX Xeon"}}
     assert dt.cpu_kind(rec) == "amx"
     assert dt.cpu_kind({"provenance": {"cpu": "not recorded"}}) == "unknown"
+@pytest.mark.parametrize("flags", [("amx_bf16", "amx_tile", "avx512f", "avx2"), ("amx_tile", "avx512f"),
+                                   ("avx512f", "avx2"), ("avx2", "fma"), ()])
+def test_a_records_kind_is_the_one_hardware_gives_those_flags(flags, monkeypatch):
+    from flow2stereo_tf import hardware
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset(flags))
+    record = {"provenance": {"cpu": {"model": "x", "flags": list(flags)}}}
+    assert dt.cpu_kind(record) == hardware.machine_kind(gpu=False)
+    assert {k for k, _ in dt.CPU_KINDS} <= set(hardware.KINDS)
 
 
 def _bench(cpu, rows):
@@ -97,7 +107,7 @@ def _bench(cpu, rows):
 def test_measured_on_table_by_hand():
     names = ("demo.json", "x1.json", "x2.json", "epyc.json")
     records = [{"seconds": 600.0, "preset": "default",
-                "provenance": {"cpu": "not recorded", "cpu_stated_in_docs": "AMX Xeon"}},
+                "provenance": {"cpu": {"model": "Xeon", "flags": ["amx_bf16", "avx512f"]}}},
                _bench("Xeon [amx_bf16 amx_tile avx512f]", [("stage1_step_fp32_64x192", 440.4)]),
                _bench("Xeon [amx_bf16 amx_tile avx512f]", [("stage1_step_fp32_64x192", 450.6)]),
                _bench("EPYC [avx2 fma]", [("forward_fp32_384x1280", 667.6),

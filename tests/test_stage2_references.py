@@ -13,9 +13,9 @@ import pytest
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.evaluation.fill import fill, inpaint_fill, nearest_fill
-from flow2stereo_tf.training.oracle_targets import world_scene, write_ground_truth_targets
 from flow2stereo_tf.training.teacher_targets import read_proxies
+from tools.lab.fill import fill, inpaint_fill, nearest_fill
+from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
 
 
 def _coords(h, w):
@@ -125,3 +125,11 @@ def test_oracle_targets_refuse_a_world_that_does_not_reproduce(tiny_world, tmp_p
     finally:
         with open(path, "w") as f:
             f.write(original)
+
+
+def test_a_filled_teacher_refuses_an_unknown_method_before_predicting():
+    from flow2stereo_tf.config import EvalConfig
+    from tools.lab.fill import filled_teacher_predictor
+    with pytest.raises(ValueError, match="bilinear"):
+        filled_teacher_predictor(None, EvalConfig(), "bilinear")  # no model is run
+    assert callable(filled_teacher_predictor(None, EvalConfig(), "inpaint"))

@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Print the paper-style table for the classical baselines on one dataset.
 
-    python tools/baselines.py --dataset kitti2015 --root /data/kitti
-    python tools/baselines.py --dataset motorcycle          # skimage's Middlebury pair
+    python -m tools.baselines --dataset kitti2015 --root /data/kitti
+    python -m tools.baselines --dataset motorcycle          # skimage's Middlebury pair
 
 Rows: zero flow, and OpenCV DIS optical flow (preset medium) with StereoSGBM
 (3-way) for the stereo columns, all scored by flow2stereo_tf.evaluation.metrics.
@@ -16,8 +16,8 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import dataset_names, eval_samples
 from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.evaluation.baselines import baseline_results
-from flow2stereo_tf.evaluation.samples import motorcycle_sample
 from flow2stereo_tf.evaluation.tables import format_table, write_all
+from tools.lab.motorcycle import motorcycle_sample
 
 ROW_NAMES = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS-medium / SGBM"}
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Where the geometric constraints pull a stage-1 teacher: gradients, masks, residuals, losses.
 
-    python tools/diagnose_constraints.py --checkpoint runs/x/teacher --world runs/x/world \
+    python -m tools.diagnose_constraints --checkpoint runs/x/teacher --world runs/x/world \
         [--samples 4] [--json OUT]
 
 For the first few 4-view samples of a synthetic world (``correspondences/*.npz``: image_1..4,
@@ -36,10 +36,10 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
-from flow2stereo_tf.experiments.constraints.diagnosis import diagnose  # noqa: E402
-from flow2stereo_tf.experiments.constraints.gradients import MASK_SOURCES, POINTS, TERMS  # noqa: E402
-from flow2stereo_tf.experiments.constraints.residuals import KINDS  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from tools.lab.constraints.diagnosis import diagnose  # noqa: E402
+from tools.lab.constraints.gradients import MASK_SOURCES, POINTS, TERMS  # noqa: E402
+from tools.lab.constraints.residuals import KINDS  # noqa: E402
 
 
 def _f(x, fmt="{:8.3f}"):

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """How much of a teacher's error the geometric constraints can see.
 
-    python tools/error_consistency.py --checkpoint runs/x/teacher [--checkpoint ...] \
+    python -m tools.error_consistency --checkpoint runs/x/teacher [--checkpoint ...] \
         --world runs/x/world [--samples 8] [--json OUT]
 
 L_q and L_t (Eq. 10-11, 13-16) penalise a signed sum of maps, r = sum_k s_k w_k (the sampled legs
@@ -31,8 +31,8 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
-from flow2stereo_tf.experiments.constraints.consistency import run  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from tools.lab.constraints.consistency import run  # noqa: E402
 
 
 def format_report(r) -> str:

@@ -16,7 +16,7 @@ short keeps the rows it finished):
   first two GPUs, batch 1 each), where there are 2 GPUs;
 * ``teacher_{float32,mixed_float16}``: the CPU recipe's 300-step synthetic teacher
   (``recipes.teacher_config`` at the "short" scale: L_p at 64x192 on a 12-scene world), trained
-  and evaluated through ``experiments.runs``, with its flow and stereo EPEs and minutes (does
+  and evaluated through ``flow2stereo_tf.workflow.runs``, with its flow and stereo EPEs and minutes (does
   float16 stall where bf16 did on a CPU, docs/runs/bf16_training_ab.json?).
 
 Sized to take about 10 minutes on one H100 (not yet run on one).  Without a GPU it prints one
@@ -38,15 +38,15 @@ import keras  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.experiments.bench.flops import pwc_flops  # noqa: E402
-from flow2stereo_tf.experiments.bench.options import sizes_arg  # noqa: E402
-from flow2stereo_tf.experiments.bench.rows import sid  # noqa: E402
-from flow2stereo_tf.experiments.bench.steps import bench_model, stage1_setup, stage1_step, training_optimizer  # noqa: E402
-from flow2stereo_tf.experiments.bench.timing import median_ms  # noqa: E402
-from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import metrics, train_and_evaluate  # noqa: E402
-from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
+from tools.lab.bench.flops import pwc_flops  # noqa: E402
+from tools.lab.bench.options import sizes_arg  # noqa: E402
+from tools.lab.bench.rows import sid  # noqa: E402
+from tools.lab.bench.steps import bench_model, stage1_setup, stage1_step, training_optimizer  # noqa: E402
+from tools.lab.bench.timing import median_ms  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import metrics, train_and_evaluate  # noqa: E402
+from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
 from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 

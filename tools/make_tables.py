@@ -12,7 +12,7 @@ Each input is ``[NAME=]PATH`` where PATH is
 
 Example (the ablation rows of Table 3)::
 
-    python tools/make_tables.py --dataset kitti2015 \\
+    python -m tools.make_tables --dataset kitti2015 \\
         "Lp=runs/lp" "Lp+Lq+Lt=runs/lp_lq_lt" "final=runs/student" --out tables/ablation
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.errors import DataError, Flow2StereoError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
-from flow2stereo_tf.experiments.runs import evaluate
+from flow2stereo_tf.workflow.runs import evaluate
 
 
 def _is_result(obj) -> bool:

@@ -1,6 +1,6 @@
 """Two-worker stage-1 training on loopback: [train] strategy = multi_worker, proven.
 
-    PYTHONPATH=. python tools/multi_worker_check.py --json docs/runs/multi_worker_loopback.json
+    python -m tools.multi_worker_check --json docs/runs/multi_worker_loopback.json
 
 Renders a tiny synthetic world, then runs ``python -m flow2stereo_tf.cli train`` as
   single  one process, strategy default, global batch 2;
@@ -25,12 +25,11 @@ import shutil
 import signal
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
 from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.data.synthetic import render_world  # noqa: E402
-from flow2stereo_tf.experiments.multi_worker import (  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from tools.lab.multi_worker import (  # noqa: E402
     checkpoint,
     folder_listing,
     interrupt,
@@ -38,8 +37,6 @@ from flow2stereo_tf.experiments.multi_worker import (  # noqa: E402
     step_seconds,
     weight_difference,
 )
-from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
-from flow2stereo_tf.experiments.records import write_json  # noqa: E402
 
 
 def main(argv=None) -> int:

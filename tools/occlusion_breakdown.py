@@ -1,6 +1,6 @@
 """Where the student gains: flow EPE on non-occluded, in-frame occluded and out-of-frame pixels.
 
-    python tools/occlusion_breakdown.py --world runs/warm_fp32/world MODEL [MODEL ...]
+    python -m tools.occlusion_breakdown --world runs/warm_fp32/world MODEL [MODEL ...]
         [--out runs/stage2/occlusion_breakdown.json]
 
 The paper's stage-2 proxy that makes the largest difference, the random crop, hallucinates
@@ -25,10 +25,10 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
-from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import config_near, load_model  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from tools.lab.occlusion_split import breakdown  # noqa: E402
 
 
 def main(argv=None):
@@ -42,7 +42,7 @@ def main(argv=None):
     rows = []
     for path in args.models:
         flow_fn = model_flow_fn(load_model(path), config_near(path).eval)
-        row = {"model": os.path.abspath(path), "regions": breakdown(flow_fn, scenes)}
+        row = {"model": os.path.abspath(path), "regions": breakdown(pair_predictor(flow_fn), scenes)}
         rows.append(row)
         print(os.path.basename(os.path.normpath(path)) + "  " + "  ".join(
             f"{r} {v['EPE']:.3f} ({100 * v['share']:.1f} %)" for r, v in row["regions"].items()),

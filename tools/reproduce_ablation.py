@@ -1,7 +1,7 @@
 """Reproduce the paper's ablation (Table 3, and Table 2's stereo columns) end to end.
 
-    python tools/reproduce_ablation.py --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
-    python tools/reproduce_ablation.py --scale paper --root /data/kitti --eval-root /data/kitti_eval
+    python -m tools.reproduce_ablation --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
+    python -m tools.reproduce_ablation --scale paper --root /data/kitti --eval-root /data/kitti_eval
 
 The rows are Table 3's nine, as PLAN lists them: the four stage-1 teachers (configs/stage1_*.ini),
 then the five stage-2 students (configs/stage2_v*.ini), each initialised from and supervised by
@@ -32,19 +32,19 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.tables import format_table, write_all  # noqa: E402
-from flow2stereo_tf.experiments.baselines import ROW_NAMES, cached_baselines  # noqa: E402
-from flow2stereo_tf.experiments.cache import cached  # noqa: E402
-from flow2stereo_tf.experiments.claims import (  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.workflow.baselines import ROW_NAMES, cached_baselines  # noqa: E402
+from flow2stereo_tf.workflow.cache import cached  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, teacher_targets, train_run  # noqa: E402
+from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
+from tools.lab.claims import (  # noqa: E402
     format_claims,
     stage1_claims,
     stage2_claims,
     table3_claims,
 )
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, teacher_targets, train_run  # noqa: E402
-from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
-from flow2stereo_tf.training import recipes  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
@@ -98,7 +98,7 @@ def row_label(row):
 
 
 def check_records(paths) -> int:
-    """Print the claims of ``experiments.claims`` on each record (by its schema)."""
+    """Print the claims of ``tools.lab.claims`` on each record (by its schema)."""
     for path in paths:
         record = read_json(path)
         if "branches" in record:
@@ -151,7 +151,8 @@ def main():
                                    run, samples, cfg.eval, name, dataset="ablation"))
         if r in {p[4] for p in PLAN}:  # a teacher of students: its targets (resumable)
             teacher_targets(run, root, proxy_dir(out, r), ("training",) if scale else
-                            ("training", "testing"), log=log, progress=True)
+                            ("training", "testing"), log=log, progress=True,
+                            dataset="synthetic" if scale else "kitti")
 
     cfg_eval = Config().override({"eval.height": 0, "eval.width": 0}).eval
     results.update(cached_baselines(os.path.join(out, "baselines.json"), samples, cfg_eval,

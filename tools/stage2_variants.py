@@ -1,6 +1,6 @@
 """Stage 2 in the paper's setting: the students v1-v4 of one or more stage-1 teachers.
 
-    python tools/stage2_variants.py --teacher L_p=runs/constraints/L_p_sum_seed0 \
+    python -m tools.stage2_variants --teacher L_p=runs/constraints/L_p_sum_seed0 \
         --teacher L_p+L_q+L_t=runs/constraints/L_p_L_q_L_t_sum_seed0 --world runs/warm/world \
         [--variants v1,v2,v3,v4] [--seeds 0,1,2] [--steps 1000] [--batch 4] \
         [--out runs/stage2] [--record docs/runs/stage2_variants.json] [--oracle-init RUN_FOLDER] \
@@ -13,7 +13,7 @@ the steps) for each seed (data order and challenging draws), initialised from th
 evaluated once on the world's KITTI-style pairs, with the occluded pixels split into in frame
 and out of frame (``evaluation.occlusion_split``).  ``--oracle-init RUN`` adds the teacher
 "oracle": the world's exact non-occluded maps as targets and their visibility as confidence
-(``training.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
+(``tools.lab.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
 what stage 2 learns from perfect targets.  ``--set KEY=VALUE --lever NAME`` trains the students
 with config overrides (a lever to try), named NAME in the run folders and the rows.  Re-running
 skips what is done and resumes an interrupted student; each teacher evaluation, target folder and
@@ -39,18 +39,18 @@ from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
-from flow2stereo_tf.evaluation.loop import model_flow_fn  # noqa: E402
-from flow2stereo_tf.evaluation.occlusion_split import breakdown  # noqa: E402
-from flow2stereo_tf.experiments.cache import cached, gather  # noqa: E402
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
-from flow2stereo_tf.experiments.records import write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
-from flow2stereo_tf.experiments.seeds import seed_summary  # noqa: E402
+from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.storage import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.training.oracle_targets import write_ground_truth_targets  # noqa: E402
+from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
+from tools.lab.occlusion_split import breakdown  # noqa: E402
+from tools.lab.oracle_targets import write_ground_truth_targets  # noqa: E402
+from tools.lab.seeds import seed_summary  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 VARIANTS = ("v1", "v2", "v3", "v4")
@@ -80,7 +80,7 @@ def summarise(students):
 def evaluated(run, samples, scenes, eval_cfg, name):
     """The metrics of a run folder and its occluded split (``evaluation.occlusion_split``)."""
     model = load_model(run)
-    split = breakdown(model_flow_fn(model, eval_cfg), scenes)
+    split = breakdown(pair_predictor(model_flow_fn(model, eval_cfg)), scenes)
     return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}
 
 

@@ -1,6 +1,6 @@
 """Train a warm L_p teacher on the synthetic world at the CPU scale, and record its learning curve.
 
-    python tools/warm_teacher.py [--out runs/warm_teacher] [--steps 3000] [--eval-every 500]
+    python -m tools.warm_teacher [--out runs/warm_teacher] [--steps 3000] [--eval-every 500]
 
 The recipe is ``flow2stereo_tf.training.recipes`` scale "warm": 16 scenes at 64x192 (medium),
 L_p alone, 64x192 crops, batch 1, lr 3e-4 halved at half the run, no occlusion masks for the first
@@ -22,12 +22,12 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.experiments.baselines import cached_baselines, metrics_of  # noqa: E402
-from flow2stereo_tf.experiments.logger import logger  # noqa: E402
-from flow2stereo_tf.experiments.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.experiments.runs import evaluate, train_run  # noqa: E402
-from flow2stereo_tf.experiments.world import ensure_world  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.workflow.baselines import cached_baselines, metrics_of  # noqa: E402
+from flow2stereo_tf.workflow.logger import logger  # noqa: E402
+from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import evaluate, train_run  # noqa: E402
+from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
 
 GOAL_RATIO = 1.6
 
@@ -82,7 +82,7 @@ def main(argv=None):
         minutes = sum(r["train_seconds"] for r in record["curve"]) / 60
         record.update({
             "cpu": hardware.describe(), "recipe": "flow2stereo_tf.training.recipes scale warm",
-            "command": "python tools/warm_teacher.py " + " ".join(argv or sys.argv[1:]),
+            "command": "python -m tools.warm_teacher " + " ".join(argv or sys.argv[1:]),
             "world": {"root": world, "scenes": scale.scenes, "size": list(scale.world_size),
                       "difficulty": scale.difficulty, "seed": args.seed},
             "warm_teacher": {"steps": target, "minutes": round(minutes, 1),
