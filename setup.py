@@ -27,7 +27,8 @@ setup(
     ],
     extras_require={
         "cpu": ["tensorflow-cpu>=2.21,<2.22"],
-        "gpu": ["tensorflow>=2.21,<2.22"],
+        # TensorFlow's own GPU extra: the CUDA and cuDNN libraries come as pip wheels.
+        "gpu": ["tensorflow[and-cuda]>=2.21,<2.22"],
         "onnx": ONNX,
         # The test extra includes the ONNX extra so that a fresh clone runs every test.
         "test": ["pytest>=7", "pypng>=0.20220715", "scikit-image>=0.22"] + ONNX,

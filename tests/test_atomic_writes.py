@@ -89,12 +89,12 @@ def write_one(name, path):
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data import io
     from flow2stereo_tf.evaluation import tables
-    from flow2stereo_tf.workflow.records import write_json
     from flow2stereo_tf.storage import write_compute_choice
     from flow2stereo_tf.training.logs import MetricsFile
     from flow2stereo_tf.training.teacher_targets import write_proxy_file
     from flow2stereo_tf.views import PAIRS
     from flow2stereo_tf.visualize import write_png
+    from flow2stereo_tf.workflow.records import write_json
 
     rng = np.random.default_rng(0)
     flow = rng.normal(0, 5, (H, W, 2)).astype(np.float32)

@@ -38,17 +38,17 @@ import keras  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
+from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
+from flow2stereo_tf.workflow.records import write_record  # noqa: E402
+from flow2stereo_tf.workflow.runs import metrics, train_and_evaluate  # noqa: E402
+from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
 from tools.lab.bench.flops import pwc_flops  # noqa: E402
 from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.rows import sid  # noqa: E402
 from tools.lab.bench.steps import bench_model, stage1_setup, stage1_step, training_optimizer  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
-from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import metrics, train_and_evaluate  # noqa: E402
-from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
-from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
-from flow2stereo_tf.training import recipes  # noqa: E402
 
 NO_GPU = "gpu_check: no GPU visible to TensorFlow here (CPU only); nothing measured"
 FORWARDS = {"fp32_tf32": ("float32", True, False), "fp32_no_tf32": ("float32", False, False),

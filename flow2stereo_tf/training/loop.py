@@ -88,8 +88,8 @@ from flow2stereo_tf.training.recovery import (
     save_checkpoint,
     set_aside_damaged,
 )
-from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
 from flow2stereo_tf.training.result import TrainResult, result_record
+from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
 from flow2stereo_tf.training.run_lock import lock_run_folder
 from flow2stereo_tf.training.step import TrainStep
 from flow2stereo_tf.training.tasks import make_task
