@@ -3,11 +3,11 @@
 The reference is Table 3 itself, its checkmarks copied here row by row; the script's configs
 are inspected as it builds them (training, targets and evaluation replaced by recorders).
 """
+import importlib
 import os
 import sys
 
 import pytest
-from tool_modules import load_tool
 
 from tools.lab.claims import table3_claims
 
@@ -20,7 +20,7 @@ PAPER_TABLE3 = {1: (False, False, None), 2: (True, False, None), 3: (False, True
 
 @pytest.fixture(scope="module")
 def tool():
-    return load_tool("reproduce_ablation")
+    return importlib.import_module("tools.reproduce_ablation")
 
 
 def _losses(cfg):

@@ -1,16 +1,17 @@
 """tools/compare_ddflow.py's TF-slim shim builds the conv that TF-slim builds (the authors'
 repository itself is not part of the project, so the tool's run is not tested here)."""
+import importlib
+
 import numpy as np
 import pytest
 import tensorflow as tf
-from tool_modules import load_tool
 
 from numpy_reference import conv2d_same_np, lrelu_np
 
 
 @pytest.mark.parametrize("stride,rate", [(2, 1), (1, 2)])
 def test_slim_shim_conv2d_is_slims_conv(stride, rate):
-    tool = load_tool("compare_ddflow")
+    tool = importlib.import_module("tools.compare_ddflow")
     slim = tool.slim_shim()
     tf1 = tf.compat.v1
     rng = np.random.default_rng(0)

@@ -1,17 +1,17 @@
 """tools/gpu_check.py: the one-line refusal without a GPU, and its row builders run on the CPU
 at tiny sizes (what they measure there means nothing; that they run and say what they ran does)."""
+import importlib
 import math
 
 import pytest
 import tensorflow as tf
-from tool_modules import load_tool
 
 PROVENANCE_KEYS = {"cpu", "date", "commit", "dirty", "command", "versions"}
 
 
 @pytest.fixture(scope="module")
 def tool():
-    return load_tool("gpu_check")
+    return importlib.import_module("tools.gpu_check")
 
 
 def _check(r, row_id):

@@ -7,6 +7,7 @@ import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
+import importlib  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import warnings  # noqa: E402
@@ -17,7 +18,6 @@ import pytest  # noqa: E402
 import tensorflow as tf  # noqa: E402
 from test_predict_files import KnownFlow, run_sequences, write_sequence  # noqa: E402
 from test_train import run_toy, toy_config  # noqa: E402
-from tool_modules import load_tool  # noqa: E402
 
 from flow2stereo_tf.cli import main  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
@@ -143,7 +143,7 @@ def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another
 
 def test_the_stage_2_tool_refuses_a_cached_result_of_another_teacher_under_the_same_name(models, tmp_path,
                                                                                          monkeypatch):
-    tool = load_tool("stage2_variants")
+    tool = importlib.import_module("tools.stage2_variants")
     metrics = {"flow": {k: 1.0 for k in tool.REPORTED["flow"]},
                "stereo": {k: 1.0 for k in tool.REPORTED["stereo"]}, "occlusion_split": {}}
     trained = []

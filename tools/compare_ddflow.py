@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import json
 import os
 import statistics
@@ -48,7 +49,8 @@ from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
 
 tf1 = tf.compat.v1
-DDFLOW_MODULES = ("network", "warp", "utils", "data_augmentation")
+# in import order: each imports only the ones before it (and the shimmed tensorflow)
+DDFLOW_MODULES = ("warp", "utils", "data_augmentation", "network")
 SPREAD = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                       "tests", "data", "tf1_golden", "numerical_spread.json")
 
@@ -93,8 +95,8 @@ def slim_shim() -> types.ModuleType:
 
 
 def import_ddflow(path: str) -> types.ModuleType:
-    """DDFlow's ``network`` module, imported from ``path`` under the shims; sys.modules and
-    sys.path are restored afterwards."""
+    """DDFlow's ``network`` module, imported from ``path`` under the shims; sys.modules is
+    restored afterwards."""
     if not os.path.isfile(os.path.join(path, "network.py")):
         raise SystemExit(f"--ddflow {path}: no network.py there (a checkout of ppliuboy/DDFlow?)")
     contrib = types.ModuleType("tensorflow.contrib")
@@ -104,12 +106,16 @@ def import_ddflow(path: str) -> types.ModuleType:
              "matplotlib.pyplot": types.ModuleType("matplotlib.pyplot")}
     saved = {name: sys.modules.get(name) for name in (*shims, *DDFLOW_MODULES)}
     sys.modules.update(shims)
-    sys.path.insert(0, path)
     try:
-        import network
-        return network
+        # each file loaded by path (nothing added to the import path), registered under its own
+        # name so that the next one's ``from warp import tf_warp`` finds it
+        for name in DDFLOW_MODULES:
+            spec = importlib.util.spec_from_file_location(name, os.path.join(path, f"{name}.py"))
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            spec.loader.exec_module(module)
+        return sys.modules["network"]
     finally:
-        sys.path.remove(path)
         for name, module in saved.items():
             if module is None:
                 sys.modules.pop(name, None)
