@@ -154,3 +154,15 @@ def test_demo_time_names_the_kind_of_cpu():
               "provenance": {"cpu": {"model": "X", "flags": ["amx_tile"], "cores": 2}}}
     assert dt.demo_time([shared]) == ("14.6 min (873 s) on an Intel Xeon with AMX with 2 cores "
                                       "(at most: its cores were shared with other jobs)")
+
+
+def test_docs_quote_a_recorded_command_without_the_scratch_path():
+    """The record keeps its command as run; the table under it names the folder under runs/."""
+    record = {"provenance": {"cpu": "C [avx2]", "date": "D",
+                             "command": "python tools/bench.py --json /work/runs/s3/idle.json --out /tmp/x"},
+              "rows": [{"id": "a", "label": "forward of the step", "ms": 109.0, "value": 0.2412,
+                        "unit": "of step"}]}
+    lines = dt.bench_table([record]).splitlines()
+    assert lines[2] == "| forward of the step | 109 |  |  |  | 0.24 of step |  |"
+    assert lines[-1] == "C [avx2]; D; recorded command: `python tools/bench.py --json runs/s3/idle.json --out runs/x`"
+    assert dt.doc_command("x --record docs/runs/a.json --warm runs/w") == "x --record docs/runs/a.json --warm runs/w"

@@ -201,11 +201,11 @@ def test_signatures_version_and_assets(exported, fresh):
     assert info["serving_default"] == "flow"
     assert info["signatures"]["disparity_uint8"] == {"inputs": ["left", "right"], "dtype": "uint8",
                                                      "output": "disparity"}
-    # A float32 export, and what to export for which server (bf16 only where AMX exists).
+    # A float32 export, and what to export for which server: float32 everywhere, since no
+    # record measures bf16 inference where it could pay off (an AMX CPU).
     assert info["precision"] == "float32"
     assert set(info["recommended_precision"]) == {"cpu_with_amx", "cpu_without_amx", "gpu"}
-    assert info["recommended_precision"]["cpu_with_amx"].startswith("mixed_bfloat16")
-    assert info["recommended_precision"]["cpu_without_amx"].startswith("float32")
+    assert all(v.startswith("float32") for v in info["recommended_precision"].values())
 
 
 def test_assets_folder_is_a_loadable_model_folder(exported, inputs):

@@ -189,6 +189,26 @@ def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> 
     return render
 
 
+_DEVELOPER_PATH = re.compile(r"(?<![\w.])/(?:work|tmp)/(?:runs/)?")
+
+
+def doc_command(command: str) -> str:
+    """A recorded command as the docs quote it: an absolute scratch path of the run that made
+    the record (``/work/...``, ``/tmp/...``) becomes the same path under ``runs/``.
+
+    ``"... --json /work/runs/s3/a.json"`` -> ``"... --json runs/s3/a.json"``; the record keeps
+    the command as run."""
+    return _DEVELOPER_PATH.sub("runs/", command)
+
+
+def _ratio(row: dict) -> str:
+    """"1.08x", "0.24 of step": a unit that is a word gets a space."""
+    if row.get("value") is None:
+        return ""
+    unit = row.get("unit") or ""
+    return f"{row['value']:.2f}{'' if unit in ('', 'x', '%') else ' '}{unit}"
+
+
 def bench_table(records: Sequence[dict]) -> str:
     """Every row of one ``tools/bench.py --json`` / ``tools/step_breakdown.py --json`` record:
     time, GFLOP/s, share of the conv ceiling, peak memory, or a ratio."""
@@ -200,7 +220,7 @@ def bench_table(records: Sequence[dict]) -> str:
         return "" if x is None else format(x, fmt)
 
     for row in record["rows"]:
-        ratio = "" if row.get("value") is None else f"{row['value']:.2f}{row.get('unit') or ''}"
+        ratio = _ratio(row)
         share = "" if row.get("ceiling_ratio") is None else f"{row['ceiling_ratio']:.0%}"
         lines.append(f"| {row['label'].strip()} | {num(row.get('ms'), '.0f')} | "
                      f"{num(row.get('gflops'), '.0f')} | {share} | {num(row.get('peak_mb'), '.0f')} | "
@@ -209,7 +229,7 @@ def bench_table(records: Sequence[dict]) -> str:
     lines.append("")
     cpu, date = prov.get("cpu", record.get("device", "?")), prov.get("date", record.get("date", "?"))
     lines.append(f"{cpu}; {date}; "
-                 f"recorded command: `{prov.get('command', '?')}`")
+                 f"recorded command: `{doc_command(prov.get('command', '?'))}`")
     return "\n".join(lines)
 
 

@@ -256,12 +256,13 @@ def export_metadata(model, config: Config, size, resize_method: str, with_weight
     }
 
 
-# What to export for which server (docs/performance.md; hardware.py's table).  A SavedModel
+# What to export for which server, as far as the records in docs/runs say.  A SavedModel
 # keeps the compute dtype it was exported with, so it is a choice for the serving machine.
 RECOMMENDED_PRECISION = {
-    "cpu_with_amx": "mixed_bfloat16 (export --precision mixed_bfloat16: 384x1280 forward 2.7x "
-                    "faster than float32 on an AMX Xeon, EPE change documented in docs/performance.md)",
-    "cpu_without_amx": "float32 (bfloat16 is emulated there: 0.93x)",
+    "cpu_with_amx": "float32 (mixed_bfloat16 inference is not measured on an AMX CPU: "
+                    "neither its speed nor its EPE change)",
+    "cpu_without_amx": "float32 (bfloat16 is emulated there: the 384x1280 forward ran at 0.94x of "
+                       "float32 on an AVX2 AMD EPYC, docs/runs/bench_amd_epyc_avx2.json)",
     "gpu": "float32 (mixed_float16 not measured by this project)",
 }
 
