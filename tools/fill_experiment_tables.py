@@ -72,6 +72,21 @@ BLOCKS = (
     dt.Block("docs/performance.md", "bench-peak-320x896", ("bench_peak_stage1_320x896.json",),
              dt.bench_table),
     dt.Block("docs/performance.md", "step-breakdown", ("step_breakdown_stage1.json",), dt.bench_table),
+    dt.Block("docs/reproduction.md", "warm-teacher-table", ("warm_teacher.json",), dt.warm_teacher_table),
+    dt.Block("docs/reproduction.md", "occlusion-breakdown-table", ("stage2_occlusion_breakdown.json",),
+             dt.occlusion_breakdown_table),
+    dt.Block("docs/notebook.md", "bf16-training-table", ("bf16_training_ab.json", "warm_teacher.json"),
+             dt.bf16_training_table),
+    dt.Block("docs/notebook.md", "constraints-probe-table", ("stage1_constraints_probe.json",),
+             _one(stage1_table)),
+    dt.Block("docs/notebook.md", "later-start-table", ("stage1_later_start.json",), _one(stage1_table)),
+    dt.Block("docs/notebook.md", "branch-curves-table", ("stage1_branch_curves.json", "warm_teacher.json"),
+             dt.branch_curves_table(("L_p_sum_seed0", "L_p_L_q_L_t_sum_seed0", "L_p_L_t_sum_seed0",
+                                     "L_p_sum_seed1", "L_p_L_q_L_t_sum_seed1"))),
+    dt.Block("docs/notebook.md", "error-consistency-table", ("stage1_error_consistency.json",),
+             dt.error_consistency_table),
+    dt.Block("docs/notebook.md", "constraint-pull-table", ("diagnose_warm_teacher.json",),
+             dt.constraint_pull_table),
 )
 
 

@@ -338,3 +338,162 @@ def stage1_step_table(records: Sequence[dict]) -> str:
             cells.append(f"{row['value']:.2f}x" if row else "")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- experiment records
+
+def _pct(x: float, digits: int = 1) -> str:
+    return f"{x:.{digits}f} %"
+
+
+def _change(value: float, reference: float, digits: int = 1) -> str:
+    """"(-5.2 %)": the relative change of ``value`` against ``reference``."""
+    return f"({100.0 * (value / reference - 1.0):+.{digits}f} %)"
+
+
+def warm_teacher_table(records: Sequence[dict]) -> str:
+    """The warm teacher's curve (``tools/warm_teacher.py``'s record): the baselines, then one row
+    per evaluation with the masks' state and the cumulative training minutes."""
+    (record,) = records
+    lines = ["| | masks | minutes | flow EPE-all | EPE-noc | EPE-occ | Fl-noc | stereo EPE-noc | D1-all |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def cells(r):
+        f, s = r["flow"], r["stereo"]
+        return (f"{f['EPE-all']:.2f} | {f['EPE-noc']:.2f} | {f['EPE-occ']:.2f} | {_pct(f['Fl-noc'])} | "
+                f"{s['EPE-noc']:.2f} | {_pct(s['D1-all'])}")
+
+    for key, label in (("zero_flow", "zero flow"), ("opencv", "OpenCV DIS / SGBM")):
+        lines.append(f"| {label} | | | {cells(record['baselines'][key])} |")
+    seconds = 0.0
+    for point in record["curve"]:
+        seconds += point["train_seconds"]
+        lines.append(f"| step {point['steps']} | {'on' if point['masks'] else 'off'} | {seconds / 60:.0f} | "
+                     f"{cells(point)} |")
+    return "\n".join(lines)
+
+
+def _run_name(path: str) -> str:
+    return path.rstrip("/").split("/")[-1]
+
+
+def _loss_label(name: str) -> str:
+    """"L_p_L_q_L_t" -> "L_p+L_q+L_t"."""
+    return name.replace("_L_", "+L_")
+
+
+def occlusion_breakdown_table(records: Sequence[dict]) -> str:
+    """``tools/occlusion_breakdown.py``'s record: flow EPE on the visible pixels and on the
+    occluded ones split by where their match lands, each teacher followed by its students
+    (the change against that teacher); the header gives each region's share of the pixels."""
+    (record,) = records
+    teachers, students = [], {}
+    for m in record["models"]:
+        name = _run_name(m["model"])
+        match = re.fullmatch(r"(L_p(?:_L_[qt])*)_(v\d)_seed(\d+)_(\d+)steps", name)
+        if match:
+            students.setdefault(match.group(1), []).append((int(match.group(4)), match.group(2), m))
+        else:
+            teacher = re.fullmatch(r"(L_p(?:_L_[qt])*)_sum_seed(\d+)", name)
+            if not teacher:
+                raise DataError(f"occlusion breakdown: cannot read the run name {name!r}")
+            teachers.append((teacher.group(1), teacher.group(2), m))
+    regions = ("noc", "occ-in-frame", "occ-out-of-frame")
+    share = {k: record["models"][0]["regions"][k]["share"] for k in regions}
+    lines = [f"| model | noc ({_pct(100 * share['noc'])}) | occluded in frame ({_pct(100 * share['occ-in-frame'])}) "
+             f"| occluded out of frame ({_pct(100 * share['occ-out-of-frame'])}) |", "|---|---|---|---|"]
+    common_steps = min(s for runs in students.values() for s, _, _ in runs) if students else 0
+    for loss, seed, m in teachers:
+        ref = {k: m["regions"][k]["EPE"] for k in regions}
+        lines.append(f"| teacher {_loss_label(loss)} (branch seed {seed}) | {ref['noc']:.3f} | "
+                     f"{ref['occ-in-frame']:.3f} | {ref['occ-out-of-frame']:.3f} |")
+        for steps, variant, s in sorted(students.get(loss, []), key=lambda t: (t[0], t[1])):
+            e = {k: s["regions"][k]["EPE"] for k in regions}
+            label = variant if steps == common_steps else f"{variant}, {steps} steps"
+            lines.append(f"| {label} | {e['noc']:.3f} | {e['occ-in-frame']:.3f} "
+                         f"{_change(e['occ-in-frame'], ref['occ-in-frame'], 0)} | "
+                         f"{e['occ-out-of-frame']:.3f} {_change(e['occ-out-of-frame'], ref['occ-out-of-frame'])} |")
+    return "\n".join(lines)
+
+
+def bf16_training_table(records: Sequence[dict]) -> str:
+    """``tools/bf16_training_ab.py``'s record (float32 against mixed_bfloat16 from random weights)
+    under the zero-flow row of the same evaluation pairs (the warm teacher's record)."""
+    ab, warm = records
+    lines = ["| precision | minutes | flow EPE-noc | flow EPE-occ | stereo EPE-noc | D1-all |",
+             "|---|---|---|---|---|---|"]
+
+    def cells(r):
+        return (f"{r['flow']['EPE-noc']:.2f} | {r['flow']['EPE-occ']:.2f} | {r['stereo']['EPE-noc']:.2f} | "
+                f"{_pct(r['stereo']['D1-all'])}")
+
+    lines.append(f"| zero flow | | {cells(warm['baselines']['zero_flow'])} |")
+    for precision in ("float32", "mixed_bfloat16"):
+        lines.append(f"| {precision} | {ab[precision]['minutes']:.1f} | {cells(ab[precision])} |")
+    return "\n".join(lines)
+
+
+def branch_curves_table(runs: Sequence[str]) -> Callable:
+    """A renderer of ``tools/branch_curves.py``'s record: flow EPE-noc / stereo D1-all of the
+    named runs at each checkpoint, the warm teacher (step 0, from the warm teacher's record)
+    first; a constrained run also gets its EPE-noc change against the L_p run of its seed."""
+    def render(records: Sequence[dict]) -> str:
+        curves, warm = records
+        by_run = {r["run"]: {p["step"]: p for p in r["points"]} for r in curves["runs"]}
+        missing = [r for r in runs if r not in by_run]
+        if missing:
+            raise DataError(f"branch curves: no run {', '.join(missing)} in the record")
+        label = {r: re.sub(r"_sum_seed(\d+)", r" seed \1", _loss_label(r)) for r in runs}
+        lines = ["| step | " + " | ".join(label[r] for r in runs) + " |", "|---|" + "---|" * len(runs)]
+        w = warm["warm_teacher"]
+        lines.append(f"| 0 (warm teacher) | {w['flow']['EPE-noc']:.3f} / {_pct(w['stereo']['D1-all'], 2)} | "
+                     + " | ".join("=" for _ in runs[1:]) + " |")
+        for step in sorted(by_run[runs[0]]):
+            cells = []
+            for r in runs:
+                p = by_run[r][step]
+                cell = f"{p['flow']['EPE-noc']:.3f} / {_pct(p['stereo']['D1-all'], 2)}"
+                base = re.sub(r"^L_p(?:_L_[qt])+_sum_", "L_p_sum_", r)
+                if base != r:
+                    cell += " " + _change(p["flow"]["EPE-noc"], by_run[base][step]["flow"]["EPE-noc"])
+                cells.append(cell)
+            lines.append(f"| {step} | " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+    return render
+
+
+def error_consistency_table(records: Sequence[dict]) -> str:
+    """``tools/error_consistency.py``'s record: rho of each constraint family and where the
+    flow error lies, one row per checkpoint."""
+    (record,) = records
+    lines = ["| checkpoint | rho L_q | rho L_t via stereo | rho L_t via flow | flow EPE on the L_q pixels | "
+             "flow EPE, all visible | flow error on the L_q pixels |", "|---|---|---|---|---|---|---|"]
+    for report in record["reports"]:
+        f = report["families"]
+        q = f["quadrilateral"]
+        name = _run_name(report["checkpoint"])
+        label = (f"warm L_p teacher ({report['checkpoint_step']})" if name == "teacher"
+                 else re.sub(r"_sum_seed(\d+)", r" branch seed \1", _loss_label(name)))
+        lines.append(f"| {label} | {q['rho']:.3f} | {f['triangle_via_stereo']['rho']:.3f} | "
+                     f"{f['triangle_via_flow']['rho']:.3f} | {q['flow_leg_epe']:.3f} | "
+                     f"{q['flow_leg_epe_visible']:.3f} | {100 * q['flow_error_share_in_mask']:.0f} % |")
+    return "\n".join(lines)
+
+
+def constraint_pull_table(records: Sequence[dict]) -> str:
+    """``tools/diagnose_constraints.py``'s record at the warm teacher: the gradient norm of each
+    weighted term w.r.t. the 12 flows relative to L_p's, and the cosine of its descent direction
+    with the direction to the exact maps."""
+    (record,) = records
+    g = record["gradients"]["teacher"]["teacher"]
+    ratio, terms = g["ratio_to_photometric"], g["terms"]
+    lines = ["| at the warm teacher | L_p | 0.1 L_q | 0.2 L_t |", "|---|---|---|---|"]
+    for reduction in ("sum", "mean"):
+        label = ("gradient norm w.r.t. the 12 flows, relative to L_p's (sum reduction)" if reduction == "sum"
+                 else "the same, mean reduction")
+        lines.append(f"| {label} | 1 | {ratio[f'quadrilateral_{reduction}']['overall']:.3f} | "
+                     f"{ratio[f'triangle_{reduction}']['overall']:.3f} |")
+    cos = [terms[k]["cos_to_exact"]["overall"] for k in ("photometric", "quadrilateral_sum", "triangle_sum")]
+    lines.append("| cos(descent direction, direction to the exact maps) on valid pixels | "
+                 + " | ".join(f"{c:.3f}" for c in cos) + " |")
+    return "\n".join(lines)
