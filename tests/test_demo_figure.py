@@ -1,11 +1,14 @@
 """The demo figure: panels where the layout says, upscaled to the minimum width, ground truth and
-predictions on one colour scale per row, teacher error beside student error."""
+predictions on one colour scale per row, teacher error beside student error, a labelled error key,
+and a title and notes that say what the figure shows."""
+import json
+
 import numpy as np
 import pytest
 
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.experiments import demo_figure as df
-from flow2stereo_tf.visualize import disparity_to_color, flow_error_image, flow_to_color
+from flow2stereo_tf.visualize import KITTI_LOG_COLORS, disparity_to_color, flow_error_image, flow_to_color
 
 H, W = 16, 48
 
@@ -24,7 +27,10 @@ def _inputs():
         disp_valid_noc=noc,
         # the teacher halves every motion, the student doubles it: a shared scale tells them apart
         flows={"teacher": 0.5 * flow_gt, "student": 2.0 * flow_gt},
-        disps={"teacher": 0.5 * disp_gt, "student": 2.0 * disp_gt})
+        disps={"teacher": 0.5 * disp_gt, "student": 2.0 * disp_gt},
+        right_image=rng.integers(0, 256, (H, W, 3), dtype=np.uint8), sample="000007",
+        steps={"teacher": 420, "student": 200}, pairs=12,
+        pooled_epe={"teacher": {"flow": 3.67, "disparity": 2.21}, "student": {"flow": 3.50, "disparity": 1.91}})
 
 
 def _crop(fig, panel):
@@ -48,7 +54,7 @@ def test_every_panel_is_at_least_the_minimum_width(figure):
     fig, layout = figure
     k = 8  # ceil(384 / 48)
     for p in layout:
-        if not p.name.startswith("legend"):
+        if not p.name.startswith(("legend", "error_key")):
             assert (p.w, p.h) == (k * W, k * H), p.name
         assert p.y + p.h <= fig.shape[0] and p.x + p.w <= fig.shape[1]
 
@@ -59,10 +65,74 @@ def test_rows_and_titles(figure):
     for p in layout:
         rows.setdefault(p.row, []).append(p.name)
     assert rows[0] == ["image", "gt_flow", "teacher_flow", "student_flow", "legend_wheel"]
-    assert rows[1] == ["gt_disparity", "teacher_disparity", "student_disparity", "legend_disparity"]
+    assert rows[1] == ["right_image", "gt_disparity", "teacher_disparity", "student_disparity",
+                       "legend_disparity"]
     assert rows[2] == ["teacher_flow_error", "student_flow_error", "teacher_disparity_error",
                        "student_disparity_error", "legend_error"]
+    assert rows[3] == ["error_key"]
     assert all(p.title for p in layout)
+
+
+def test_no_panel_is_empty(figure):
+    """Every slot of the grid holds a panel (no gap in a row), and none is a white box."""
+    fig, layout = figure
+    grid = [p for p in layout if p.name != "error_key"]
+    n_cols = max(p.col for p in grid)
+    for row in range(3):
+        assert sorted(p.col for p in grid if p.row == row) == list(range(n_cols + 1)), row
+    for p in layout:
+        crop = _crop(fig, p)
+        assert (crop != 255).any(axis=-1).mean() > 0.01, p.name
+
+
+def test_the_right_image_is_in_the_disparity_row(figure):
+    fig, layout = figure
+    panel = _by_name(layout)["right_image"]
+    assert panel.title == "right image (t)"
+    np.testing.assert_array_equal(_crop(fig, panel), _blocks(_inputs().right_image, 8))
+
+
+def test_title_names_the_world_the_pair_the_steps_and_the_upscaling():
+    h, w, k = 64, 192, 2
+    first, second = df.title_lines(_inputs(), h, w, k)
+    assert "synthetic world" in first and "scene 000007 (frames 10, 11)" in first
+    assert "teacher (stage 1, L_p) trained 420 steps" in second
+    assert "student (stage 2, v3) trained 200 steps" in second
+    assert "64x192 frame upscaled 2x, nearest neighbour" in second
+
+
+def test_error_key_labels_every_colour_with_its_range():
+    assert df.error_key_labels() == ["< 1/16", "1/16-1/8", "1/8-1/4", "1/4-1/2", "1/2-1", "1-2", "2-4",
+                                     "4-8", "8-16", ">= 16"]
+    assert "max(3 px, 5 %" in df.KEY_TITLE
+
+
+def test_error_key_shows_the_ten_colours_in_order(figure):
+    fig, layout = figure
+    key = _by_name(layout)["error_key"]
+    strip = _crop(fig, key)[key.h // 2]
+    for i, colour in enumerate(KITTI_LOG_COLORS[:, 2:5].astype(np.uint8)):
+        x = int((i + 0.4) * key.w / len(KITTI_LOG_COLORS))
+        np.testing.assert_array_equal(strip[x], colour)
+
+
+def test_notes_say_what_darkened_means_and_why_one_pair_can_disagree_with_the_table():
+    notes = " ".join(df.note_lines(_inputs()))
+    assert "darkened (half brightness): occluded" in notes and "black: no ground truth" in notes
+    assert "this pair alone" in notes and "pools all 12 pairs" in notes
+    assert "teacher flow 3.67 / disparity 2.21 px, student flow 3.50 / disparity 1.91 px" in notes
+
+
+def test_the_error_panel_legend_shows_visible_occluded_and_missing_pixels(figure):
+    """The legend's example colour is drawn as the error maps draw it: full, half, black."""
+    fig, layout = figure
+    legend = _crop(fig, _by_name(layout)["legend_error"])
+    swatch = legend[:, 15]
+    colours = {tuple(c) for c in swatch}
+    example = KITTI_LOG_COLORS[4, 2:5]
+    assert tuple(example.astype(np.uint8)) in colours
+    assert tuple(np.floor(example * 0.5).astype(np.uint8)) in colours
+    assert (0, 0, 0) in colours
 
 
 def test_flow_row_shares_the_ground_truth_scale(figure):
@@ -137,6 +207,29 @@ def test_inputs_round_trip(tmp_path):
     assert path.endswith(df.INPUTS_FILE)
     np.testing.assert_array_equal(back.flows["student"], inputs.flows["student"])
     np.testing.assert_array_equal(back.disp_valid_noc, inputs.disp_valid_noc)
+    np.testing.assert_array_equal(back.right_image, inputs.right_image)
+    assert (back.sample, back.steps, back.pairs) == ("000007", {"teacher": 420, "student": 200}, 12)
+    assert back.pooled_epe == inputs.pooled_epe
+
+
+def test_demo_folder_gives_the_steps_and_the_pooled_epes(tmp_path):
+    """Steps from each run folder's newest checkpoint name, EPE-all and pair count from summary.json."""
+    for model, steps in (("teacher", (100, 420)), ("student", (200,))):
+        ckpts = tmp_path / model / "checkpoints"
+        ckpts.mkdir(parents=True)
+        for n in steps:
+            (ckpts / f"ckpt-{n}.index").write_bytes(b"")
+    summary = {m: {"flow": {"EPE-all": f}, "stereo": {"EPE-all": d}, "protocol": {"num_images": 12}}
+               for m, f, d in (("teacher", 3.7, 2.2), ("student", 3.5, 1.9))}
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    bare = df.FigureInputs(*(getattr(_inputs(), k) for k in ("image", "flow_gt", "flow_valid_occ",
+                                                           "flow_valid_noc", "disp_gt", "disp_valid_occ",
+                                                           "disp_valid_noc", "flows", "disps")))
+    info = df.with_demo_info(bare, str(tmp_path))
+    assert info.steps == {"teacher": 420, "student": 200}
+    assert info.pairs == 12
+    assert info.pooled_epe == {"teacher": {"flow": 3.7, "disparity": 2.2},
+                               "student": {"flow": 3.5, "disparity": 1.9}}
 
 
 def test_not_a_demo_folder(tmp_path):
