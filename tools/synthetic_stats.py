@@ -1,11 +1,12 @@
 """Print how hard a synthetic world (or any KITTI 2015 training tree) is.
 
-    python tools/synthetic_stats.py ROOT
+    python tools/synthetic_stats.py ROOT [ROOT ...] [--json docs/runs/synthetic_worlds.json]
 
 Re-computes from the PNG files under ROOT/data_scene_flow/training: the displacement
 histograms (flow 10->11 and disparity of frame 10), occluded / out-of-image fractions,
 moving-object and textureless fractions; then the render time and disk use from
-ROOT/world.json when it is there.
+ROOT/world.json when it is there.  ``--json`` writes one record (with provenance) of every
+ROOT's statistics and world parameters, without the render time (a timing of its host).
 """
 import argparse
 import glob
@@ -39,20 +40,47 @@ def root_statistics(root: str) -> dict:
     return merge_statistics(frames)
 
 
+# The parameters of world.json that a record keeps (not the render time: a timing of its host).
+WORLD_KEYS = ("layout", "seed", "scenes", "size", "focal", "baseline", "difficulty", "options",
+              "correspondences", "disk_bytes")
+
+
+def _world_meta(root: str):
+    meta_path = os.path.join(root, "world.json")
+    if not os.path.exists(meta_path):
+        return None
+    with open(meta_path, encoding="utf-8") as f:
+        return json.load(f)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("root", help="world root (the make-synthetic OUT folder)")
+    parser.add_argument("roots", nargs="+", metavar="root", help="world root (the make-synthetic OUT folder)")
+    parser.add_argument("--json", default=None, help="write the statistics of every root as one record")
     args = parser.parse_args(argv)
-    try:
-        summary = root_statistics(args.root)
-    except Flow2StereoError as e:
-        print(f"synthetic_stats: error: {e}", file=sys.stderr)
-        return 2
+    worlds = []
+    for root in args.roots:
+        try:
+            summary = root_statistics(root)
+        except Flow2StereoError as e:
+            print(f"synthetic_stats: error: {e}", file=sys.stderr)
+            return 2
+        meta = _world_meta(root)
+        _report(summary, meta)
+        world = {k: meta[k] for k in WORLD_KEYS if k in meta} if meta else {}
+        if meta and "textureless_fraction_surface" in meta.get("statistics", {}):
+            summary = {**summary, "textureless_fraction_surface": meta["statistics"]["textureless_fraction_surface"]}
+        worlds.append({"root": os.path.basename(os.path.normpath(root)), "world": world, "statistics": summary})
+    if args.json:
+        from flow2stereo_tf.experiments.records import write_record
+        write_record(args.json, {"worlds": worlds}, args=argv)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _report(summary: dict, meta) -> None:
     print(format_statistics(summary))
-    meta_path = os.path.join(args.root, "world.json")
-    if os.path.exists(meta_path):
-        with open(meta_path, encoding="utf-8") as f:
-            meta = json.load(f)
+    if meta:
         disk = meta.get("disk_bytes", {})
         print(f"world: {meta['scenes']} scenes {meta['size'][0]}x{meta['size'][1]}, "
               f"difficulty {meta['difficulty']}, seed {meta['seed']}, "
@@ -64,7 +92,6 @@ def main(argv=None) -> int:
         surf = meta["statistics"].get("textureless_fraction_surface")
         if surf is not None:
             print(f"textureless_fraction_surface (renderer's flag): {surf}")
-    return 0
 
 
 if __name__ == "__main__":
