@@ -2,6 +2,7 @@
 machinery and renderers do what they say (hand-written expectations)."""
 import json
 import os
+import re
 import shutil
 
 import pytest
@@ -33,8 +34,9 @@ def test_check_mode_fails_on_an_edited_number(fill_tool, tmp_path):
     shutil.copy(os.path.join(ROOT, "README.md"), tmp_path / "README.md")
     readme = (tmp_path / "README.md").read_text()
     block = dt.block_text(readme, "demo-table")
-    assert "3.74" in block  # the teacher's flow EPE-all in demo_summary.json, 3.7417
-    (tmp_path / "README.md").write_text(readme.replace(block, block.replace("3.74", "3.75", 1)))
+    number = re.search(r"\b\d+\.\d\d\b", block).group(0)  # the first metric of the table
+    edited = f"{float(number) + 0.01:.2f}"
+    (tmp_path / "README.md").write_text(readme.replace(block, block.replace(number, edited, 1)))
     stale = dt.stale_blocks(str(tmp_path), fill_tool.BLOCKS)
     assert stale == ["README.md: <!-- demo-table --> differs from demo_summary.json"]
     dt.fill(str(tmp_path), fill_tool.BLOCKS)
@@ -166,3 +168,45 @@ def test_docs_quote_a_recorded_command_without_the_scratch_path():
     assert lines[2] == "| forward of the step | 109 |  |  |  | 0.24 of step |  |"
     assert lines[-1] == "C [avx2]; D; recorded command: `python tools/bench.py --json runs/s3/idle.json --out runs/x`"
     assert dt.doc_command("x --record docs/runs/a.json --warm runs/w") == "x --record docs/runs/a.json --warm runs/w"
+
+
+def _metrics(epe_all, epe_noc, epe_occ, fl_noc, s_noc, d1):
+    return {"flow": {"EPE-all": epe_all, "EPE-noc": epe_noc, "EPE-occ": epe_occ, "Fl-noc": fl_noc},
+            "stereo": {"EPE-noc": s_noc, "D1-all": d1}}
+
+
+def test_warm_teacher_table_sums_the_training_minutes():
+    record = {"baselines": {"zero_flow": _metrics(5.0, 4.0, 10.0, 40.0, 5.0, 60.0),
+                            "opencv": _metrics(2.5, 1.25, 7.0, 9.0, 1.1, 13.0)},
+              "curve": [{"steps": 500, "train_seconds": 570.0, "masks": False, **_metrics(3.8, 2.4, 9.3, 20.3, 1.5, 16.5)},
+                        {"steps": 1000, "train_seconds": 960.0, "masks": True, **_metrics(3.0, 1.8, 7.6, 13.1, 1.2, 11.6)}]}
+    lines = dt.warm_teacher_table([record]).splitlines()
+    assert lines[2] == "| zero flow | | | 5.00 | 4.00 | 10.00 | 40.0 % | 5.00 | 60.0 % |"
+    assert lines[4] == "| step 500 | off | 10 | 3.80 | 2.40 | 9.30 | 20.3 % | 1.50 | 16.5 % |"
+    assert lines[5].startswith("| step 1000 | on | 26 |")  # (570 + 960) / 60 = 25.5 min
+
+
+def test_occlusion_breakdown_groups_students_under_their_teacher():
+    def model(path, noc, inside, outside):
+        return {"model": path, "regions": {"noc": {"EPE": noc, "share": 0.8}, "occ-in-frame": {"EPE": inside, "share": 0.05},
+                                           "occ-out-of-frame": {"EPE": outside, "share": 0.15}}}
+    record = {"models": [model("runs/constraints/L_p_sum_seed0", 1.0, 5.0, 8.0),
+                         model("runs/stage2/L_p_v3_seed0_1000steps", 1.0, 4.0, 6.0),
+                         model("runs/stage2/L_p_v1_seed0_300steps", 1.1, 5.5, 7.2)]}
+    lines = dt.occlusion_breakdown_table([record]).splitlines()
+    assert lines[0] == ("| model | noc (80.0 %) | occluded in frame (5.0 %) | occluded out of frame (15.0 %) |")
+    assert lines[2:] == ["| teacher L_p (branch seed 0) | 1.000 | 5.000 | 8.000 |",
+                         "| v1 | 1.100 | 5.500 (+10 %) | 7.200 (-10.0 %) |",
+                         "| v3, 1000 steps | 1.000 | 4.000 (-20 %) | 6.000 (-25.0 %) |"]
+
+
+def test_synthetic_presets_table_in_preset_order():
+    def world(difficulty, mean):
+        return {"root": difficulty, "world": {"difficulty": difficulty, "scenes": 10},
+                "statistics": {"flow_magnitude": {"mean": mean, "p90": 2 * mean, "p99": 3 * mean, "max": 4 * mean},
+                               "disparity": {"mean": 8.0, "max": 30.25}, "flow_occluded_fraction": 0.192,
+                               "flow_outside_fraction": 0.159, "disp_occluded_fraction": 0.065,
+                               "moving_object_fraction": 0.193, "textureless_fraction_image": 0.384}}
+    lines = dt.synthetic_presets_table([{"worlds": [world("hard", 30.0), world("easy", 4.0)]}]).splitlines()
+    assert lines[2] == "| easy | 10 | 4.0 / 8.0 / 12.0 / 16 | 8.0 / 30.2 | 19.2 % | 15.9 % | 6.5 % | 19.3 % | - / 38.4 % |"
+    assert lines[3].startswith("| hard | 10 | 30.0 / 60.0 / 90.0 / 120 |")

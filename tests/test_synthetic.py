@@ -371,3 +371,25 @@ def test_statistics_tool(world):
     # The tool recomputes from the PNGs: same histogram as the in-memory statistics.
     line = [ln for ln in res.stdout.splitlines() if ln.startswith("flow_occluded_fraction")][0]
     assert float(line.split()[-1]) == pytest.approx(st["flow_occluded_fraction"], abs=1e-4)
+
+
+def test_statistics_tool_record(world, tmp_path):
+    """--json: the statistics recomputed from the PNGs equal the renderer's, the world's parameters
+    come along, its render time does not (a timing of the host), and the provenance is stamped."""
+    from tool_modules import load_tool
+    root, info = world
+    out = str(tmp_path / "worlds.json")
+    assert load_tool("synthetic_stats").main([root, root, "--json", out]) == 0
+    with open(out, encoding="utf-8") as f:
+        record = json.load(f)
+    assert len(record["worlds"]) == 2
+    w = record["worlds"][0]
+    assert w["world"]["difficulty"] == "easy" and w["world"]["scenes"] == 2 and w["world"]["size"] == [32, 64]
+    assert "render_seconds" not in w["world"] and "render_seconds" not in w["statistics"]
+    # Recomputed from the PNGs: the 1/64 px flow quantisation moves a few pixels across bin edges.
+    for key in ("flow_hist", "disp_hist"):
+        got, want = np.asarray(w["statistics"][key]), np.asarray(info["statistics"][key])
+        assert got.sum() == want.sum() and np.abs(got - want).max() <= 0.01 * want.sum(), key
+    for key in ("flow_occluded_fraction", "disp_occluded_fraction", "textureless_fraction_surface"):
+        assert w["statistics"][key] == pytest.approx(info["statistics"][key], abs=1e-4), key
+    assert set(record["provenance"]) >= {"cpu", "date", "commit", "command", "versions"}

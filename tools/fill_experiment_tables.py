@@ -87,6 +87,10 @@ BLOCKS = (
              dt.error_consistency_table),
     dt.Block("docs/notebook.md", "constraint-pull-table", ("diagnose_warm_teacher.json",),
              dt.constraint_pull_table),
+    dt.Block("docs/synthetic.md", "synthetic-histograms", ("synthetic_worlds.json",), dt.synthetic_histograms),
+    dt.Block("docs/synthetic.md", "synthetic-default-world", ("synthetic_worlds.json",),
+             dt.synthetic_world_summary),
+    dt.Block("docs/synthetic.md", "synthetic-presets", ("synthetic_worlds.json",), dt.synthetic_presets_table),
 )
 
 

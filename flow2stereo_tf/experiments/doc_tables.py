@@ -497,3 +497,78 @@ def constraint_pull_table(records: Sequence[dict]) -> str:
     lines.append("| cos(descent direction, direction to the exact maps) on valid pixels | "
                  + " | ".join(f"{c:.3f}" for c in cos) + " |")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- the synthetic worlds
+
+def _world(record: dict, difficulty: str) -> dict:
+    for w in record["worlds"]:
+        if w["world"].get("difficulty") == difficulty:
+            return w
+    raise DataError(f"no {difficulty} world in the record")
+
+
+def _hist_row(label: str, hist: Sequence[int], bins: Sequence) -> List[str]:
+    edges = [b for b in bins]
+    heads = [f"{edges[i]:g}-{edges[i + 1]:g}" if edges[i + 1] != "inf" else f">={edges[i]:g}"
+             for i in range(len(edges) - 1)]
+    total = max(sum(hist), 1)
+    cells = [f"{100 * n / total:.1f} %" if n else "0" for n in hist]
+    return [f"| {label} | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads),
+            "| share | " + " | ".join(cells) + " |"]
+
+
+def synthetic_histograms(records: Sequence[dict]) -> str:
+    """The default (medium) world's flow and disparity histograms, ``tools/synthetic_stats.py --json``.
+    The disparity histogram stops at 64 px (no bin beyond is reached by the KITTI-like rig)."""
+    (record,) = records
+    st = _world(record, "medium")["statistics"]
+    bins = st["bins"]
+    flow = _hist_row("flow \\|w\\| px", st["flow_hist"], bins)
+    disp = _hist_row("disparity px", st["disp_hist"][:-2] + [sum(st["disp_hist"][-2:])], bins[:-2] + ["inf"])
+    return "\n".join(flow + [""] + disp)
+
+
+def synthetic_world_summary(records: Sequence[dict]) -> str:
+    """The default world's statistics as bullets (magnitudes, occlusion, moving, textureless, disk)."""
+    (record,) = records
+    w = _world(record, "medium")
+    st, disk = w["statistics"], w["world"].get("disk_bytes", {})
+
+    def dist(d):
+        return f"mean {d['mean']:.1f}, median {d['median']:.1f}, p90 {d['p90']:.1f}, p99 {d['p99']:.1f}, max {d['max']:.1f} px"
+
+    lines = [f"* flow magnitude: {dist(st['flow_magnitude'])};",
+             f"  disparity: {dist(st['disparity'])}.",
+             f"* occluded fraction of the flow (occ but not noc): **{_pct(100 * st['flow_occluded_fraction'])}**, "
+             f"and {_pct(100 * st['flow_outside_fraction'])} of the pixels leave the image; stereo occluded fraction: "
+             f"{_pct(100 * st['disp_occluded_fraction'])}; flow GT density (occ) {100 * st['flow_gt_density']:.0f} %.",
+             f"* moving-object pixels: {_pct(100 * st['moving_object_fraction'])}."]
+    if "textureless_fraction_surface" in st:
+        lines.append(f"* textureless: {_pct(100 * st['textureless_fraction_surface'])} of the pixels lie on "
+                     "textureless surfaces (sky, uniform objects); by an image measure (local grey std < 3/255 in a "
+                     f"5x5 window after a 3x3 blur) {_pct(100 * st['textureless_fraction_image'])}, which also counts "
+                     "the smooth far ground and grazing facades.")
+    if disk:
+        parts = ", ".join(f"{k} {v / 1e6:.1f} MB" for k, v in disk.items())
+        lines.append(f"* disk: {sum(disk.values()) / 1e6:.1f} MB ({parts}).")
+    return "\n".join(lines)
+
+
+def synthetic_presets_table(records: Sequence[dict]) -> str:
+    """One row per world of the record: the presets side by side."""
+    (record,) = records
+    lines = ["| preset | scenes | flow mean / p90 / p99 / max px | disp mean / max px | flow occluded | "
+             "leave the image | stereo occluded | moving pixels | textureless (surface / image) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    order = {"easy": 0, "medium": 1, "hard": 2}
+    for w in sorted(record["worlds"], key=lambda w: order.get(w["world"].get("difficulty"), 3)):
+        st, f, d = w["statistics"], w["statistics"]["flow_magnitude"], w["statistics"]["disparity"]
+        surface = st.get("textureless_fraction_surface")
+        tex = (_pct(100 * surface) if surface is not None else "-") + " / " + _pct(100 * st["textureless_fraction_image"])
+        lines.append(f"| {w['world'].get('difficulty', w['root'])} | {w['world'].get('scenes', '')} | "
+                     f"{f['mean']:.1f} / {f['p90']:.1f} / {f['p99']:.1f} / {f['max']:.0f} | "
+                     f"{d['mean']:.1f} / {d['max']:.1f} | {_pct(100 * st['flow_occluded_fraction'])} | "
+                     f"{_pct(100 * st['flow_outside_fraction'])} | {_pct(100 * st['disp_occluded_fraction'])} | "
+                     f"{_pct(100 * st['moving_object_fraction'])} | {tex} |")
+    return "\n".join(lines)
