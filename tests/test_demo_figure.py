@@ -119,7 +119,7 @@ def test_error_key_shows_the_ten_colours_in_order(figure):
 def test_notes_say_what_darkened_means_and_why_one_pair_can_disagree_with_the_table():
     notes = " ".join(df.note_lines(_inputs()))
     assert "darkened (half brightness): occluded" in notes and "black: no ground truth" in notes
-    assert "this pair alone" in notes and "pools all 12 pairs" in notes
+    assert "this scene alone" in notes and "pools all 12 scenes" in notes
     assert "teacher flow 3.67 / disparity 2.21 px, student flow 3.50 / disparity 1.91 px" in notes
 
 

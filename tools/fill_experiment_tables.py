@@ -27,7 +27,7 @@ from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
 # No record writes them; they are marked so that a new record's table is re-read with them.
 PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-reading")
 
-MEASURED_ON = ("demo_summary.json", "bench_idle_stage1_grey_fused_1.json",
+MEASURED_ON = ("demo_summary.json", "demo_summary_amx_xeon.json", "bench_idle_stage1_grey_fused_1.json",
                "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_avx2.json")
 
 

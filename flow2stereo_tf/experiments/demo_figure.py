@@ -1,6 +1,6 @@
 """The demo figure: ground truth, teacher and student on shared colour scales, with keys.
 
-A title band names the world, the evaluation pair and the training steps; then three rows
+A title band names the world, the evaluation scene and the training steps; then three rows
 (each panel upscaled by a whole factor to at least ``min_width`` px, nearest neighbour, so every
 source pixel stays a block of one colour - the title says so):
 
@@ -15,7 +15,7 @@ source pixel stays a block of one colour - the title says so):
 
 Under the rows, the error key: the devkit's ten colours, each labelled with its range of the
 normalised error, and notes on the darkened pixels and on the EPEs in the panel titles (one
-pair, where the table pools every pair, so the two can order teacher and student differently).
+scene, where the table pools every scene, so the two can order teacher and student differently).
 
 Inputs are arrays (:class:`FigureInputs`); :func:`inputs_from_demo` reads them from a demo's
 output folder (``images/figure_inputs.npz`` when the demo saved it, else by running the saved
@@ -76,7 +76,7 @@ class FigureInputs:
     sample: str = ""                           # the evaluation scene's name, e.g. 000000
     steps: Dict[str, int] = field(default_factory=dict)        # training steps per model
     pooled_epe: Dict[str, Dict[str, float]] = field(default_factory=dict)  # {model: {flow, disparity}}
-    pairs: int = 0                             # how many pairs the pooled EPEs cover
+    pairs: int = 0                             # how many scenes (pairs) the pooled EPEs cover
 
 
 @dataclass
@@ -256,13 +256,13 @@ def note_lines(inputs: FigureInputs) -> List[str]:
     lines = ["darkened (half brightness): occluded pixels - ground truth exists, but the match is "
              "hidden or outside the other image (not in noc); black: no ground truth. "
              "The devkit paints each pixel 3x3.",
-             "EPE in a title: this pair alone, over every pixel with ground truth. The table pools "
-             + (f"all {inputs.pairs} pairs" if inputs.pairs else "every evaluation pair")
-             + ", so one pair can order teacher and student differently."]
+             "EPE in a title: this scene alone, over every pixel with ground truth. The table pools "
+             + (f"all {inputs.pairs} scenes" if inputs.pairs else "every evaluation scene")
+             + ", so one scene can order teacher and student differently."]
     if all(m in inputs.pooled_epe for m in MODELS):
         pooled = ", ".join(f"{m} flow {inputs.pooled_epe[m]['flow']:.2f} / disparity "
                            f"{inputs.pooled_epe[m]['disparity']:.2f} px" for m in MODELS)
-        lines.append(f"The table's EPE-all over those pairs: {pooled}.")
+        lines.append(f"The table's EPE-all over those scenes: {pooled}.")
     return lines
 
 
