@@ -100,7 +100,7 @@ def _write_images(out: str, world: str, models: Dict[str, object], config: Confi
     inputs = demo_figure.with_demo_info(demo_figure.FigureInputs(
         sample["image_1"], sample["flow_gt"], sample["flow_valid_occ"], sample["flow_valid_noc"],
         sample["disp_gt"], sample["disp_valid_occ"], sample["disp_valid_noc"], flows, disps,
-        right_image=sample["image_2"]), out)
+        right_image=sample["image_2"]), out, summary=False)
     demo_figure.save_inputs(os.path.join(out, demo_figure.INPUTS_FILE), inputs)
     write_png(os.path.join(images, "demo.png"), demo_figure.build_figure(inputs)[0])
 

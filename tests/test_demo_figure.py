@@ -230,6 +230,9 @@ def test_demo_folder_gives_the_steps_and_the_pooled_epes(tmp_path):
     assert info.pairs == 12
     assert info.pooled_epe == {"teacher": {"flow": 3.7, "disparity": 2.2},
                                "student": {"flow": 3.5, "disparity": 1.9}}
+    # The demo draws before it writes its summary: an older summary.json is not read then.
+    drawn = df.with_demo_info(bare, str(tmp_path), summary=False)
+    assert drawn.pooled_epe == {} and drawn.pairs == 0 and drawn.steps == info.steps
 
 
 def test_not_a_demo_folder(tmp_path):

@@ -369,11 +369,13 @@ def _trained_steps(run_folder: str) -> Optional[int]:
     return checkpoint_number(prefixes[0]) if prefixes else None
 
 
-def with_demo_info(inputs: FigureInputs, demo_out: str) -> FigureInputs:
+def with_demo_info(inputs: FigureInputs, demo_out: str, summary: bool = True) -> FigureInputs:
     """``inputs`` with what the demo folder tells about them: the evaluation scene's name and
     right image (the world's first evaluation sample, which the demo draws), each model's
-    trained steps (its newest checkpoint) and, once ``summary.json`` exists, the pooled
-    EPE-all of teacher and student and how many pairs they cover."""
+    trained steps (its newest checkpoint) and, with ``summary`` and once ``summary.json``
+    exists, the pooled EPE-all of teacher and student and how many pairs they cover (the
+    demo itself draws before it writes its summary, so it passes False: an older summary in
+    the folder may be of another run)."""
     info = {}
     world = os.path.join(demo_out, "world")
     if os.path.isdir(world):
@@ -384,7 +386,7 @@ def with_demo_info(inputs: FigureInputs, demo_out: str) -> FigureInputs:
     steps = {m: _trained_steps(os.path.join(demo_out, m)) for m in MODELS}
     info["steps"] = {m: n for m, n in steps.items() if n is not None} or inputs.steps
     summary_path = os.path.join(demo_out, "summary.json")
-    if os.path.isfile(summary_path):
+    if summary and os.path.isfile(summary_path):
         with open(summary_path, encoding="utf-8") as f:
             summary = json.load(f)
         if all(m in summary for m in MODELS):
