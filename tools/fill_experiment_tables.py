@@ -25,7 +25,7 @@ from tools.lab.result_tables import (  # noqa: E402
 # No record writes them; they are marked so that a new record's table is re-read with them.
 PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-reading")
 
-MEASURED_ON = ("demo_summary.json", "bench_idle_stage1_grey_fused_1.json",
+MEASURED_ON = ("demo_summary.json", "demo_summary_amx_xeon.json", "bench_idle_stage1_grey_fused_1.json",
                "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_avx2.json")
 
 
@@ -70,6 +70,25 @@ BLOCKS = (
     dt.Block("docs/performance.md", "bench-peak-320x896", ("bench_peak_stage1_320x896.json",),
              dt.bench_table),
     dt.Block("docs/performance.md", "step-breakdown", ("step_breakdown_stage1.json",), dt.bench_table),
+    dt.Block("docs/reproduction.md", "warm-teacher-table", ("warm_teacher.json",), dt.warm_teacher_table),
+    dt.Block("docs/reproduction.md", "occlusion-breakdown-table", ("stage2_occlusion_breakdown.json",),
+             dt.occlusion_breakdown_table),
+    dt.Block("docs/notebook.md", "bf16-training-table", ("bf16_training_ab.json", "warm_teacher.json"),
+             dt.bf16_training_table),
+    dt.Block("docs/notebook.md", "constraints-probe-table", ("stage1_constraints_probe.json",),
+             _one(stage1_table)),
+    dt.Block("docs/notebook.md", "later-start-table", ("stage1_later_start.json",), _one(stage1_table)),
+    dt.Block("docs/notebook.md", "branch-curves-table", ("stage1_branch_curves.json", "warm_teacher.json"),
+             dt.branch_curves_table(("L_p_sum_seed0", "L_p_L_q_L_t_sum_seed0", "L_p_L_t_sum_seed0",
+                                     "L_p_sum_seed1", "L_p_L_q_L_t_sum_seed1"))),
+    dt.Block("docs/notebook.md", "error-consistency-table", ("stage1_error_consistency.json",),
+             dt.error_consistency_table),
+    dt.Block("docs/notebook.md", "constraint-pull-table", ("diagnose_warm_teacher.json",),
+             dt.constraint_pull_table),
+    dt.Block("docs/synthetic.md", "synthetic-histograms", ("synthetic_worlds.json",), dt.synthetic_histograms),
+    dt.Block("docs/synthetic.md", "synthetic-default-world", ("synthetic_worlds.json",),
+             dt.synthetic_world_summary),
+    dt.Block("docs/synthetic.md", "synthetic-presets", ("synthetic_worlds.json",), dt.synthetic_presets_table),
 )
 
 

@@ -189,6 +189,26 @@ def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> 
     return render
 
 
+_DEVELOPER_PATH = re.compile(r"(?<![\w.])/(?:work|tmp)/(?:runs/)?")
+
+
+def doc_command(command: str) -> str:
+    """A recorded command as the docs quote it: an absolute scratch path of the run that made
+    the record (``/work/...``, ``/tmp/...``) becomes the same path under ``runs/``.
+
+    ``"... --json /work/runs/s3/a.json"`` -> ``"... --json runs/s3/a.json"``; the record keeps
+    the command as run."""
+    return _DEVELOPER_PATH.sub("runs/", command)
+
+
+def _ratio(row: dict) -> str:
+    """"1.08x", "0.24 of step": a unit that is a word gets a space."""
+    if row.get("value") is None:
+        return ""
+    unit = row.get("unit") or ""
+    return f"{row['value']:.2f}{'' if unit in ('', 'x', '%') else ' '}{unit}"
+
+
 def bench_table(records: Sequence[dict]) -> str:
     """Every row of one ``tools/bench.py --json`` / ``tools/step_breakdown.py --json`` record:
     time, GFLOP/s, share of the conv ceiling, peak memory, or a ratio."""
@@ -200,7 +220,7 @@ def bench_table(records: Sequence[dict]) -> str:
         return "" if x is None else format(x, fmt)
 
     for row in record["rows"]:
-        ratio = "" if row.get("value") is None else f"{row['value']:.2f}{row.get('unit') or ''}"
+        ratio = _ratio(row)
         share = "" if row.get("ceiling_ratio") is None else f"{row['ceiling_ratio']:.0%}"
         lines.append(f"| {row['label'].strip()} | {num(row.get('ms'), '.0f')} | "
                      f"{num(row.get('gflops'), '.0f')} | {share} | {num(row.get('peak_mb'), '.0f')} | "
@@ -209,7 +229,7 @@ def bench_table(records: Sequence[dict]) -> str:
     lines.append("")
     cpu, date = prov.get("cpu", record.get("device", "?")), prov.get("date", record.get("date", "?"))
     lines.append(f"{cpu}; {date}; "
-                 f"recorded command: `{prov.get('command', '?')}`")
+                 f"recorded command: `{doc_command(prov.get('command', '?'))}`")
     return "\n".join(lines)
 
 
@@ -316,4 +336,238 @@ def stage1_step_table(records: Sequence[dict]) -> str:
             row = bench_row(record, f"{key}_{s}")
             cells.append(f"{row['value']:.2f}x" if row else "")
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- experiment records
+
+def _pct(x: float, digits: int = 1) -> str:
+    return f"{x:.{digits}f} %"
+
+
+def _change(value: float, reference: float, digits: int = 1) -> str:
+    """"(-5.2 %)": the relative change of ``value`` against ``reference``."""
+    return f"({100.0 * (value / reference - 1.0):+.{digits}f} %)"
+
+
+def warm_teacher_table(records: Sequence[dict]) -> str:
+    """The warm teacher's curve (``tools/warm_teacher.py``'s record): the baselines, then one row
+    per evaluation with the masks' state and the cumulative training minutes."""
+    (record,) = records
+    lines = ["| | masks | minutes | flow EPE-all | EPE-noc | EPE-occ | Fl-noc | stereo EPE-noc | D1-all |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def cells(r):
+        f, s = r["flow"], r["stereo"]
+        return (f"{f['EPE-all']:.2f} | {f['EPE-noc']:.2f} | {f['EPE-occ']:.2f} | {_pct(f['Fl-noc'])} | "
+                f"{s['EPE-noc']:.2f} | {_pct(s['D1-all'])}")
+
+    for key, label in (("zero_flow", "zero flow"), ("opencv", "OpenCV DIS / SGBM")):
+        lines.append(f"| {label} | | | {cells(record['baselines'][key])} |")
+    seconds = 0.0
+    for point in record["curve"]:
+        seconds += point["train_seconds"]
+        lines.append(f"| step {point['steps']} | {'on' if point['masks'] else 'off'} | {seconds / 60:.0f} | "
+                     f"{cells(point)} |")
+    return "\n".join(lines)
+
+
+def _run_name(path: str) -> str:
+    return path.rstrip("/").split("/")[-1]
+
+
+def _loss_label(name: str) -> str:
+    """"L_p_L_q_L_t" -> "L_p+L_q+L_t"."""
+    return name.replace("_L_", "+L_")
+
+
+def occlusion_breakdown_table(records: Sequence[dict]) -> str:
+    """``tools/occlusion_breakdown.py``'s record: flow EPE on the visible pixels and on the
+    occluded ones split by where their match lands, each teacher followed by its students
+    (the change against that teacher); the header gives each region's share of the pixels."""
+    (record,) = records
+    teachers, students = [], {}
+    for m in record["models"]:
+        name = _run_name(m["model"])
+        match = re.fullmatch(r"(L_p(?:_L_[qt])*)_(v\d)_seed(\d+)_(\d+)steps", name)
+        if match:
+            students.setdefault(match.group(1), []).append((int(match.group(4)), match.group(2), m))
+        else:
+            teacher = re.fullmatch(r"(L_p(?:_L_[qt])*)_sum_seed(\d+)", name)
+            if not teacher:
+                raise DataError(f"occlusion breakdown: cannot read the run name {name!r}")
+            teachers.append((teacher.group(1), teacher.group(2), m))
+    regions = ("noc", "occ-in-frame", "occ-out-of-frame")
+    share = {k: record["models"][0]["regions"][k]["share"] for k in regions}
+    lines = [f"| model | noc ({_pct(100 * share['noc'])}) | occluded in frame ({_pct(100 * share['occ-in-frame'])}) "
+             f"| occluded out of frame ({_pct(100 * share['occ-out-of-frame'])}) |", "|---|---|---|---|"]
+    common_steps = min(s for runs in students.values() for s, _, _ in runs) if students else 0
+    for loss, seed, m in teachers:
+        ref = {k: m["regions"][k]["EPE"] for k in regions}
+        lines.append(f"| teacher {_loss_label(loss)} (branch seed {seed}) | {ref['noc']:.3f} | "
+                     f"{ref['occ-in-frame']:.3f} | {ref['occ-out-of-frame']:.3f} |")
+        for steps, variant, s in sorted(students.get(loss, []), key=lambda t: (t[0], t[1])):
+            e = {k: s["regions"][k]["EPE"] for k in regions}
+            label = variant if steps == common_steps else f"{variant}, {steps} steps"
+            lines.append(f"| {label} | {e['noc']:.3f} | {e['occ-in-frame']:.3f} "
+                         f"{_change(e['occ-in-frame'], ref['occ-in-frame'], 0)} | "
+                         f"{e['occ-out-of-frame']:.3f} {_change(e['occ-out-of-frame'], ref['occ-out-of-frame'])} |")
+    return "\n".join(lines)
+
+
+def bf16_training_table(records: Sequence[dict]) -> str:
+    """``tools/bf16_training_ab.py``'s record (float32 against mixed_bfloat16 from random weights)
+    under the zero-flow row of the same evaluation pairs (the warm teacher's record)."""
+    ab, warm = records
+    lines = ["| precision | minutes | flow EPE-noc | flow EPE-occ | stereo EPE-noc | D1-all |",
+             "|---|---|---|---|---|---|"]
+
+    def cells(r):
+        return (f"{r['flow']['EPE-noc']:.2f} | {r['flow']['EPE-occ']:.2f} | {r['stereo']['EPE-noc']:.2f} | "
+                f"{_pct(r['stereo']['D1-all'])}")
+
+    lines.append(f"| zero flow | | {cells(warm['baselines']['zero_flow'])} |")
+    for precision in ("float32", "mixed_bfloat16"):
+        lines.append(f"| {precision} | {ab[precision]['minutes']:.1f} | {cells(ab[precision])} |")
+    return "\n".join(lines)
+
+
+def branch_curves_table(runs: Sequence[str]) -> Callable:
+    """A renderer of ``tools/branch_curves.py``'s record: flow EPE-noc / stereo D1-all of the
+    named runs at each checkpoint, the warm teacher (step 0, from the warm teacher's record)
+    first; a constrained run also gets its EPE-noc change against the L_p run of its seed."""
+    def render(records: Sequence[dict]) -> str:
+        curves, warm = records
+        by_run = {r["run"]: {p["step"]: p for p in r["points"]} for r in curves["runs"]}
+        missing = [r for r in runs if r not in by_run]
+        if missing:
+            raise DataError(f"branch curves: no run {', '.join(missing)} in the record")
+        label = {r: re.sub(r"_sum_seed(\d+)", r" seed \1", _loss_label(r)) for r in runs}
+        lines = ["| step | " + " | ".join(label[r] for r in runs) + " |", "|---|" + "---|" * len(runs)]
+        w = warm["warm_teacher"]
+        lines.append(f"| 0 (warm teacher) | {w['flow']['EPE-noc']:.3f} / {_pct(w['stereo']['D1-all'], 2)} | "
+                     + " | ".join("=" for _ in runs[1:]) + " |")
+        for step in sorted(by_run[runs[0]]):
+            cells = []
+            for r in runs:
+                p = by_run[r][step]
+                cell = f"{p['flow']['EPE-noc']:.3f} / {_pct(p['stereo']['D1-all'], 2)}"
+                base = re.sub(r"^L_p(?:_L_[qt])+_sum_", "L_p_sum_", r)
+                if base != r:
+                    cell += " " + _change(p["flow"]["EPE-noc"], by_run[base][step]["flow"]["EPE-noc"])
+                cells.append(cell)
+            lines.append(f"| {step} | " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+    return render
+
+
+def error_consistency_table(records: Sequence[dict]) -> str:
+    """``tools/error_consistency.py``'s record: rho of each constraint family and where the
+    flow error lies, one row per checkpoint."""
+    (record,) = records
+    lines = ["| checkpoint | rho L_q | rho L_t via stereo | rho L_t via flow | flow EPE on the L_q pixels | "
+             "flow EPE, all visible | flow error on the L_q pixels |", "|---|---|---|---|---|---|---|"]
+    for report in record["reports"]:
+        f = report["families"]
+        q = f["quadrilateral"]
+        name = _run_name(report["checkpoint"])
+        label = (f"warm L_p teacher ({report['checkpoint_step']})" if name == "teacher"
+                 else re.sub(r"_sum_seed(\d+)", r" branch seed \1", _loss_label(name)))
+        lines.append(f"| {label} | {q['rho']:.3f} | {f['triangle_via_stereo']['rho']:.3f} | "
+                     f"{f['triangle_via_flow']['rho']:.3f} | {q['flow_leg_epe']:.3f} | "
+                     f"{q['flow_leg_epe_visible']:.3f} | {100 * q['flow_error_share_in_mask']:.0f} % |")
+    return "\n".join(lines)
+
+
+def constraint_pull_table(records: Sequence[dict]) -> str:
+    """``tools/diagnose_constraints.py``'s record at the warm teacher: the gradient norm of each
+    weighted term w.r.t. the 12 flows relative to L_p's, and the cosine of its descent direction
+    with the direction to the exact maps."""
+    (record,) = records
+    g = record["gradients"]["teacher"]["teacher"]
+    ratio, terms = g["ratio_to_photometric"], g["terms"]
+    lines = ["| at the warm teacher | L_p | 0.1 L_q | 0.2 L_t |", "|---|---|---|---|"]
+    for reduction in ("sum", "mean"):
+        label = ("gradient norm w.r.t. the 12 flows, relative to L_p's (sum reduction)" if reduction == "sum"
+                 else "the same, mean reduction")
+        lines.append(f"| {label} | 1 | {ratio[f'quadrilateral_{reduction}']['overall']:.3f} | "
+                     f"{ratio[f'triangle_{reduction}']['overall']:.3f} |")
+    cos = [terms[k]["cos_to_exact"]["overall"] for k in ("photometric", "quadrilateral_sum", "triangle_sum")]
+    lines.append("| cos(descent direction, direction to the exact maps) on valid pixels | "
+                 + " | ".join(f"{c:.3f}" for c in cos) + " |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- the synthetic worlds
+
+def _world(record: dict, difficulty: str) -> dict:
+    for w in record["worlds"]:
+        if w["world"].get("difficulty") == difficulty:
+            return w
+    raise DataError(f"no {difficulty} world in the record")
+
+
+def _hist_row(label: str, hist: Sequence[int], bins: Sequence) -> List[str]:
+    edges = [b for b in bins]
+    heads = [f"{edges[i]:g}-{edges[i + 1]:g}" if edges[i + 1] != "inf" else f">={edges[i]:g}"
+             for i in range(len(edges) - 1)]
+    total = max(sum(hist), 1)
+    cells = [f"{100 * n / total:.1f} %" if n else "0" for n in hist]
+    return [f"| {label} | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads),
+            "| share | " + " | ".join(cells) + " |"]
+
+
+def synthetic_histograms(records: Sequence[dict]) -> str:
+    """The default (medium) world's flow and disparity histograms, ``tools/synthetic_stats.py --json``.
+    The disparity histogram stops at 64 px (no bin beyond is reached by the KITTI-like rig)."""
+    (record,) = records
+    st = _world(record, "medium")["statistics"]
+    bins = st["bins"]
+    flow = _hist_row("flow \\|w\\| px", st["flow_hist"], bins)
+    disp = _hist_row("disparity px", st["disp_hist"][:-2] + [sum(st["disp_hist"][-2:])], bins[:-2] + ["inf"])
+    return "\n".join(flow + [""] + disp)
+
+
+def synthetic_world_summary(records: Sequence[dict]) -> str:
+    """The default world's statistics as bullets (magnitudes, occlusion, moving, textureless, disk)."""
+    (record,) = records
+    w = _world(record, "medium")
+    st, disk = w["statistics"], w["world"].get("disk_bytes", {})
+
+    def dist(d):
+        return f"mean {d['mean']:.1f}, median {d['median']:.1f}, p90 {d['p90']:.1f}, p99 {d['p99']:.1f}, max {d['max']:.1f} px"
+
+    lines = [f"* flow magnitude: {dist(st['flow_magnitude'])};",
+             f"  disparity: {dist(st['disparity'])}.",
+             f"* occluded fraction of the flow (occ but not noc): **{_pct(100 * st['flow_occluded_fraction'])}**, "
+             f"and {_pct(100 * st['flow_outside_fraction'])} of the pixels leave the image; stereo occluded fraction: "
+             f"{_pct(100 * st['disp_occluded_fraction'])}; flow GT density (occ) {100 * st['flow_gt_density']:.0f} %.",
+             f"* moving-object pixels: {_pct(100 * st['moving_object_fraction'])}."]
+    if "textureless_fraction_surface" in st:
+        lines.append(f"* textureless: {_pct(100 * st['textureless_fraction_surface'])} of the pixels lie on "
+                     "textureless surfaces (sky, uniform objects); by an image measure (local grey std < 3/255 in a "
+                     f"5x5 window after a 3x3 blur) {_pct(100 * st['textureless_fraction_image'])}, which also counts "
+                     "the smooth far ground and grazing facades.")
+    if disk:
+        parts = ", ".join(f"{k} {v / 1e6:.1f} MB" for k, v in disk.items())
+        lines.append(f"* disk: {sum(disk.values()) / 1e6:.1f} MB ({parts}).")
+    return "\n".join(lines)
+
+
+def synthetic_presets_table(records: Sequence[dict]) -> str:
+    """One row per world of the record: the presets side by side."""
+    (record,) = records
+    lines = ["| preset | scenes | flow mean / p90 / p99 / max px | disp mean / max px | flow occluded | "
+             "leave the image | stereo occluded | moving pixels | textureless (surface / image) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    order = {"easy": 0, "medium": 1, "hard": 2}
+    for w in sorted(record["worlds"], key=lambda w: order.get(w["world"].get("difficulty"), 3)):
+        st, f, d = w["statistics"], w["statistics"]["flow_magnitude"], w["statistics"]["disparity"]
+        surface = st.get("textureless_fraction_surface")
+        tex = (_pct(100 * surface) if surface is not None else "-") + " / " + _pct(100 * st["textureless_fraction_image"])
+        lines.append(f"| {w['world'].get('difficulty', w['root'])} | {w['world'].get('scenes', '')} | "
+                     f"{f['mean']:.1f} / {f['p90']:.1f} / {f['p99']:.1f} / {f['max']:.0f} | "
+                     f"{d['mean']:.1f} / {d['max']:.1f} | {_pct(100 * st['flow_occluded_fraction'])} | "
+                     f"{_pct(100 * st['flow_outside_fraction'])} | {_pct(100 * st['disp_occluded_fraction'])} | "
+                     f"{_pct(100 * st['moving_object_fraction'])} | {tex} |")
     return "\n".join(lines)
