@@ -36,19 +36,27 @@ def _stage1_merged(records):
     return stage1_table(merged)
 
 
+# The README's rows of the stage-2 record: the teacher, its v3 student and the oracle v3.
+SUMMARY_ROWS = ("| stage 2 |", "|---|", "| teacher L_p |", "|   v3 (", "|   oracle v3 (")
+
+
+def _summary(record) -> str:
+    """The few rows of ``stage2_table`` that the README shows (SUMMARY_ROWS, in that order)."""
+    lines = stage2_table(record).splitlines()
+    return "\n".join(ln for start in SUMMARY_ROWS for ln in lines if ln.startswith(start))
+
+
 def _one(make):
     return lambda records: make(records[0])
 
 
 BLOCKS = (
     dt.Block("README.md", "demo-time", ("demo_summary.json",), dt.demo_time),
+    dt.Block("README.md", "demo-time-amx", ("demo_summary_amx_xeon.json",), dt.demo_time),
     dt.Block("README.md", "demo-table", ("demo_summary.json",), dt.demo_table),
-    dt.Block("README.md", "measured-on", MEASURED_ON, dt.measured_on_table(MEASURED_ON, "docs/runs/")),
-    dt.Block("README.md", "results-stage1", ("stage1_constraints.json", "stage1_constraints_2000.json"),
-             _stage1_merged),
-    dt.Block("README.md", "results-stage2", ("stage2_warm_teacher.json",), _one(stage2_table)),
-    dt.Block("README.md", "results-stage2-split", ("stage2_warm_teacher.json",),
-             _one(occlusion_split_table)),
+    dt.Block("README.md", "results-summary", ("stage2_warm_teacher.json",), _one(_summary)),
+    dt.Block("docs/reproduction.md", "results-stage1", ("stage1_constraints.json",
+                                                       "stage1_constraints_2000.json"), _stage1_merged),
     dt.Block("docs/reproduction.md", "stage1-constraints-table", ("stage1_constraints.json",),
              _one(stage1_table)),
     dt.Block("docs/reproduction.md", "stage1-constraints-2000-table", ("stage1_constraints_2000.json",),
