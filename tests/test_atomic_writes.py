@@ -80,7 +80,7 @@ def test_a_temporary_of_a_dead_writer_is_removed_and_a_live_ones_is_kept(tmp_pat
     assert os.listdir(tmp_path) == [live.name]
 
 
-WRITERS = ("config.ini", "record.json", "compute.json", "metrics.jsonl", "targets.npz", "flow.flo",
+WRITERS = ("config.ini", "record.json", "compute.json", "metrics.jsonl", "targets.zip", "flow.flo",
            "flow.png", "disp.png", "image.jpg", "disp.pfm", "colour.png", "eval.json")
 
 
@@ -104,7 +104,7 @@ def write_one(name, path):
         "record.json": lambda: write_json(path, {"x": list(range(500))}),
         "compute.json": lambda: write_compute_choice(os.path.dirname(path), Config().train, Config().train),
         "metrics.jsonl": lambda: MetricsFile(path, resume_step=20).close(),  # trims the lines after 20
-        "targets.npz": lambda: write_proxy_file(path, {q: flow for q in PAIRS},
+        "targets.zip": lambda: write_proxy_file(path, {q: flow for q in PAIRS},
                                                 {q: np.ones((H, W, 1)) for q in PAIRS}),
         "flow.flo": lambda: io.write_flo(path, flow),
         "flow.png": lambda: io.write_flow_png(path, flow),

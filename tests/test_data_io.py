@@ -53,13 +53,16 @@ def test_flow_png_round_trip_exact_on_grid(tmp_path):
 
 
 def test_flow_png_rounds_and_clips(tmp_path):
-    flow = np.array([[[0.01, -0.01], [0.0078, 0.0079], [600.0, -600.0], [511.99, -512.5]]], np.float32)
+    near_half = (1.5 - 2 ** -11) / 64  # 64 x + 2^15 = 32769.4995: 32769.5 in float32, 32770 by rint
+    flow = np.array([[[0.01, -0.01], [0.0078, 0.0079], [600.0, -600.0], [511.99, -512.5],
+                      [near_half, -near_half]]], np.float32)
     p = str(tmp_path / "f.png")
     io.write_flow_png(p, flow)
     got, valid = io.read_flow_png(p)
     # hand-computed: round(x*64)/64, clipped to [-512, (65535-32768)/64]; TF1's truncation
     # would give 0 and -1/64 for the first pixel
-    expected = np.array([[[1 / 64, -1 / 64], [0.0, 1 / 64], [32767 / 64, -512.0], [32767 / 64, -512.0]]])
+    expected = np.array([[[1 / 64, -1 / 64], [0.0, 1 / 64], [32767 / 64, -512.0], [32767 / 64, -512.0],
+                          [1 / 64, -1 / 64]]])
     np.testing.assert_array_equal(got, expected)
     assert valid.all()
 

@@ -43,28 +43,51 @@ def setup(tmp_path_factory):
     return {"root": root, "samples": samples, "model": model, "out": out, "result": result}
 
 
-def test_quantisation_round_trip_and_range():
+def kitti_codes_np(flow):
+    """Reference KITTI flow PNG codes (u, v) of a float flow, written from the KITTI devkit's
+    rule (code = x * 64 + 2^15, rounded to the nearest, 16 bits), not from data.io."""
+    flow = np.where(np.isfinite(flow), flow, 0.0)
+    return np.clip(np.floor(flow * 64.0 + 32768.0 + 0.5), 0, 65535).astype(np.int64)
+
+
+def test_targets_are_kitti_flow_pngs_in_a_zip_read_back_within_1_128_px(tmp_path):
+    import zipfile
+
+    import png  # pypng: an independent 16-bit PNG decoder
     rng = np.random.default_rng(0)
-    flow = rng.uniform(-500, 500, (8, 9, 2))
-    flow[0, 0] = [600.0, 0.0]
-    flow[0, 1] = [np.nan, 1.0]
-    q, ok = teacher_targets.quantize_flow(flow)
-    back = teacher_targets.dequantize_flow(q)
-    assert q.dtype == np.int16
-    good = np.ones((8, 9), bool)
-    good[0, :2] = False
-    np.testing.assert_array_equal(ok, good)
-    assert np.abs(back - flow)[good].max() <= 1 / 128 + 1e-6
-    masks = {p: np.ones((8, 9, 1)) for p in PAIRS}
-    enc = teacher_targets.encode_proxies({p: flow for p in PAIRS}, masks)
-    # A value the format cannot hold is never a target.
-    assert enc["conf_1_2"][0, 0] == 0 and enc["conf_1_2"][0, 1] == 0 and enc["conf_1_2"][1, 1] == 1
+    h, w = 6, 9
+    flows = {p: rng.uniform(-500, 500, (h, w, 2)) for p in PAIRS}
+    masks = {p: rng.uniform(size=(h, w, 1)) for p in PAIRS}
+    bad = [(0, 0, 600.0), (0, 1, -512.5), (0, 2, np.nan)]  # outside [-512, 511.984] or not finite
+    for f in flows.values():
+        for y, x, value in bad:
+            f[y, x, 1] = value
+    path = str(tmp_path / "s.zip")
+    assert teacher_targets.write_proxy_file(path, flows, masks, {"sample": "s"}) == 12 * len(bad)
+    good = np.ones((h, w), bool)
+    good[0, :3] = False
+    with zipfile.ZipFile(path) as z:
+        assert sorted(z.namelist()) == sorted(["meta.json"] + [f"flow_{i}_{j}.png" for i, j in PAIRS])
+        for p in PAIRS:
+            width, height, rows, info = png.Reader(bytes=z.read(f"flow_{p[0]}_{p[1]}.png")).read()
+            rgb = np.array(list(rows), np.int64).reshape(height, width, 3)
+            assert info["bitdepth"] == 16 and (height, width) == (h, w)
+            codes = kitti_codes_np(flows[p])
+            np.testing.assert_array_equal(rgb[..., :2][good], codes[good])
+            np.testing.assert_array_equal(rgb[..., 2], (masks[p][..., 0] > 0.5) & good)
+            assert list(rgb[0, :2, 1]) == [65535, 0]  # clipped, never wrapped around
+    read_flows, read_masks = teacher_targets.read_proxies(path)
+    for p in PAIRS:
+        assert np.abs(read_flows[p] - flows[p])[good].max() <= 1 / 128 + 1e-6
+        np.testing.assert_array_equal(read_masks[p][..., 0], (masks[p][..., 0] > 0.5) & good)
+    meta = teacher_targets.read_meta(path)
+    assert (meta["height"], meta["width"], meta["clipped"], meta["sample"]) == (h, w, 12 * len(bad), "s")
 
 
 def test_written_proxies_equal_the_teachers_outputs(setup):
     from flow2stereo_tf.data.io import read_image
 
-    assert setup["result"] == {"written": 3, "skipped": 0, "total": 3}
+    assert setup["result"] == {"written": 3, "skipped": 0, "total": 3, "clipped": 0}
     sample = setup["samples"][1]
     path = teacher_targets.proxy_path(str(setup["out"]), sample.name)
     flows, masks = teacher_targets.read_proxies(path)
@@ -87,7 +110,7 @@ def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
     paths = [teacher_targets.proxy_path(out, s.name) for s in setup["samples"]]
     mtimes = [os.stat(p).st_mtime_ns for p in paths]
     r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False)
-    assert r == {"written": 0, "skipped": 3, "total": 3}
+    assert r == {"written": 0, "skipped": 3, "total": 3, "clipped": 0}
     assert [os.stat(p).st_mtime_ns for p in paths] == mtimes
     # A crash mid-write leaves at most a temp file (ignored) - simulate one, plus a
     # truncated final file from some other tool and a missing sample.
@@ -100,24 +123,30 @@ def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
     os.remove(paths[2])
     assert not teacher_targets.is_complete(paths[1]) and teacher_targets.is_complete(paths[0])
     r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False)
-    assert r == {"written": 2, "skipped": 1, "total": 3}
+    assert r == {"written": 2, "skipped": 1, "total": 3, "clipped": 0}
     assert all(teacher_targets.is_complete(p) for p in paths)
     assert os.stat(paths[0]).st_mtime_ns == mtimes[0]
 
 
-def test_a_crash_while_writing_leaves_no_file(tmp_path, monkeypatch):
-    path = str(tmp_path / "s.npz")
-    flows = {p: np.zeros((4, 5, 2), np.float32) for p in PAIRS}
-    masks = {p: np.ones((4, 5, 1), np.float32) for p in PAIRS}
-
-    def boom(f, **arrays):
-        f.write(b"PK partial")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(np, "savez_compressed", boom)
-    with pytest.raises(OSError):
-        teacher_targets.write_proxy_file(path, flows, masks)
-    assert os.listdir(tmp_path) == []
+def test_targets_of_the_older_npz_format_are_refused_until_overwritten(setup, tmp_path):
+    from flow2stereo_tf.errors import DataError
+    out = str(tmp_path / "older")
+    os.makedirs(out)
+    for s in setup["samples"]:  # what the format before the PNGs wrote: int16 arrays in an .npz
+        arrays = {f"flow_{i}_{j}": np.zeros(SIZE + (2,), np.int16) for i, j in PAIRS}
+        arrays.update({f"conf_{i}_{j}": np.ones(SIZE, np.uint8) for i, j in PAIRS})
+        np.savez_compressed(os.path.join(out, s.name + ".npz"), meta=np.array(
+            '{"format": "flow2stereo-teacher-proxies-1"}'), **arrays)
+    for refused in (lambda: teacher_targets.check_proxies(setup["samples"], out),
+                    lambda: teacher_targets.generate_proxies(setup["model"], setup["samples"], out,
+                                                             progress=False)):
+        with pytest.raises(DataError, match=r"older \.npz format.*generate-proxies with --overwrite") as info:
+            refused()
+        assert "\n" not in str(info.value)
+    r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False,
+                                         overwrite=True)
+    assert r["written"] == 3 and sorted(os.listdir(out)) == sorted(s.name + ".zip" for s in setup["samples"])
+    teacher_targets.check_proxies(setup["samples"], out)
 
 
 def test_check_proxies_names_missing_samples(setup, tmp_path):
@@ -149,5 +178,5 @@ def test_cli_generate_proxies(setup, tmp_path):
     out = tmp_path / "px"
     assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg), "--out", str(out),
                  "--limit", "1", "--no-progress"]) == 0
-    assert len([n for n in os.listdir(out) if n.endswith(".npz")]) == 1
+    assert len([n for n in os.listdir(out) if n.endswith(teacher_targets.SUFFIX)]) == 1
     assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg)]) == 2  # no --out

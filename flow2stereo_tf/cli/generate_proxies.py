@@ -9,7 +9,8 @@ Example::
 The samples are those of ``[data] root`` / ``splits``; the output folder defaults to
 ``[self_supervision] proxy_dir``.  Re-running resumes: complete files are skipped.  Each file
 records its teacher (checkpoint, step, sha256 of the weights); a folder another teacher filled
-is refused unless ``--overwrite`` recomputes it.
+is refused unless ``--overwrite`` recomputes it (as it does a folder of the older .npz
+format).
 Format: :mod:`flow2stereo_tf.training.teacher_targets` and docs/stage2.md.
 """
 from __future__ import annotations
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.data.training_samples import find_training_samples
     from flow2stereo_tf.networks.model_io import load_two_frame_model
     from flow2stereo_tf.storage import model_identity
-    from flow2stereo_tf.training.teacher_targets import generate_proxies
+    from flow2stereo_tf.training.teacher_targets import clipped_note, generate_proxies
 
     samples = list(find_training_samples(config.data))
     if args.limit is not None:
@@ -69,4 +70,6 @@ def run(args: argparse.Namespace) -> int:
                               teacher=model_identity(args.checkpoint))
     print(f"generate-proxies: wrote {result['written']}, skipped {result['skipped']} already complete, "
           f"{result['total']} samples in {out_dir}", file=sys.stdout)
+    if result["clipped"]:
+        print(clipped_note(result["clipped"]), file=sys.stdout)
     return 0

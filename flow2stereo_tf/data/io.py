@@ -71,6 +71,18 @@ def _imread_png(path: str, what: str) -> np.ndarray:
     return img
 
 
+def _imdecode_png(data: bytes, source: str, what: str) -> np.ndarray:
+    """:func:`_imread_png` of a PNG held in memory (``source`` names it in errors)."""
+    if not data.startswith(_PNG_SIGNATURE):
+        raise DataError(f"{what} is not a PNG file (bad signature): {source}")
+    if not data.endswith(_PNG_IEND):
+        raise DataError(f"{what} is truncated or corrupt (no IEND chunk at the end): {source}")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"{what} could not be decoded: {source}")
+    return img
+
+
 def _check_folder(path: str, what: str) -> None:
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
@@ -90,11 +102,11 @@ def _imwrite(path: str, img: np.ndarray, what: str) -> None:
     write_bytes(path, encoded.tobytes(), what)
 
 
-def _as_flow(flow, name: str = "flow") -> np.ndarray:
+def _as_flow(flow, name: str = "flow", dtype=np.float32) -> np.ndarray:
     flow = np.asarray(flow)
     if flow.ndim != 3 or flow.shape[-1] != 2:
         raise ShapeError(f"{name} must have shape [H, W, 2], got {flow.shape}")
-    return flow.astype(np.float32, copy=False)
+    return flow.astype(dtype, copy=False)
 
 
 def _as_valid(valid, shape: Tuple[int, int], name: str = "valid") -> Optional[np.ndarray]:
@@ -119,14 +131,22 @@ def read_flow_png(path: str) -> Tuple[np.ndarray, np.ndarray]:
       valid: [H, W] bool (the 3rd channel > 0; in DDFlow teacher files that channel is
         the occlusion flag instead, so there it means "occluded").
     """
-    img = _imread_png(path, "flow PNG")
+    return _flow_of_png(_imread_png(path, "flow PNG"), path)
+
+
+def flow_from_png_bytes(data: bytes, source: str) -> Tuple[np.ndarray, np.ndarray]:
+    """:func:`read_flow_png` of a PNG held in memory; ``source`` names it in errors."""
+    return _flow_of_png(_imdecode_png(data, source, "flow PNG"), source)
+
+
+def _flow_of_png(img: np.ndarray, source: str) -> Tuple[np.ndarray, np.ndarray]:
     if img.dtype != np.uint16:
         raise DataError(
             f"flow PNG must be 16-bit (KITTI format), got {img.dtype} "
-            f"(was it saved by PIL/imageio, which drop to 8 bits?): {path}")
+            f"(was it saved by PIL/imageio, which drop to 8 bits?): {source}")
     if img.ndim != 3 or img.shape[2] != 3:
         channels = 1 if img.ndim == 2 else img.shape[2]
-        raise DataError(f"flow PNG must have 3 channels (u, v, valid), got {channels}: {path}")
+        raise DataError(f"flow PNG must have 3 channels (u, v, valid), got {channels}: {source}")
     img = img.astype(np.float32)
     # OpenCV gives BGR: B = valid, G = v, R = u.
     flow = (img[..., [2, 1]] - FLOW_OFFSET) / FLOW_SCALE
@@ -145,15 +165,32 @@ def write_flow_png(path: str, flow, valid=None) -> None:
       flow: [H, W, 2] (u, v) in pixels.
       valid: [H, W] bool (or [H, W, 1]); None = every finite pixel is valid.
     """
-    flow = _as_flow(flow)
+    _imwrite(path, _flow_bgr(flow, valid), "flow PNG")
+
+
+def flow_png_bytes(flow, valid=None, compression: Optional[int] = None) -> bytes:
+    """The bytes :func:`write_flow_png` would write; ``compression``: zlib level 0-9
+    (None = OpenCV's default, its fastest)."""
+    params = [] if compression is None else [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
+    ok, encoded = cv2.imencode(".png", _flow_bgr(flow, valid), params)
+    if not ok:
+        raise DataError("OpenCV could not encode a flow PNG")
+    return encoded.tobytes()
+
+
+def _flow_bgr(flow, valid) -> np.ndarray:
+    """[H, W, 3] uint16 (valid, v code, u code): what OpenCV writes as a KITTI flow PNG.
+
+    The codes are computed in float64: in float32, x * 64 + 2^15 is itself rounded to 1/256
+    of a code, which moves a value next to a half code to the wrong side now and then."""
+    flow = _as_flow(flow, dtype=np.float64)
     finite = np.all(np.isfinite(flow), axis=-1)
     valid = _as_valid(valid, flow.shape[:2])
     valid = finite if valid is None else (valid & finite)
     clean = np.where(finite[..., None], flow, 0.0)
     codes = np.rint(np.clip(clean, FLOW_MIN, FLOW_MAX) * FLOW_SCALE + FLOW_OFFSET)
     codes = np.clip(codes, 0, 65535).astype(np.uint16)
-    bgr = np.dstack([valid.astype(np.uint16), codes[..., 1], codes[..., 0]])
-    _imwrite(path, bgr, "flow PNG")
+    return np.dstack([valid.astype(np.uint16), codes[..., 1], codes[..., 0]])
 
 
 # --------------------------------------------------------------------------- KITTI disparity

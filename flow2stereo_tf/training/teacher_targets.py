@@ -6,18 +6,21 @@ DDFlow's ``generate_fake_flow_occlusion`` the teacher runs on the **full**
 training images (not on the training crop), so a pixel whose match leaves a
 crop is still supervised: that is what makes the crop a challenge.
 
-On-disk format (one file per sample, ``<proxy_dir>/<sample.name>.npz``, zip deflate,
-see docs/stage2.md for the choice)::
+On-disk format (one file per sample, ``<proxy_dir>/<sample.name>.zip``, see docs/stage2.md)::
 
-    flow_I_J   int16 [H, W, 2]   round(64 * w~_I->J), u then v, for the 12 pairs I != J
-    conf_I_J   uint8 [H, W]      M~_I->J: 1 = confident (passes the fb check), 0 = not
-    meta       0-d str           JSON: format, scale (64), sample, height, width, pairs,
-                                 alpha1, alpha2, teacher checkpoint, image paths
+    flow_I_J.png   12 KITTI 16-bit flow PNGs (data.io), one per pair I != J:
+                   R, G = round(64 u) + 2^15, round(64 v) + 2^15; B = M~_I->J (1 = confident)
+    meta.json      format, sample, height, width, pairs, alpha1, alpha2, teacher (identity),
+                   image paths, clipped (pixels outside the range, see below)
 
-Decoding: flow = int16 / 64 (1/64 px steps, |error| <= 1/128 px, range +-511.98 px).
-A teacher value outside that range cannot be stored: it is clipped and its
-confidence set to 0, so it never becomes a target.  Note the confidence map,
-not DDFlow's occlusion map (DDFlow's 3rd PNG channel is 1 = occluded).
+The archive stores the PNGs as they are (no second compression); ``unzip`` gives KITTI flow
+files any KITTI tool reads, with the confidence map where KITTI has its valid bit (DDFlow wrote
+its teacher's flows in the same PNG format, with 1 = occluded in the third channel instead).
+Decoding: flow = (code - 2^15) / 64, steps of 1/64 px, |error| <= 1/128 px, inside the PNG's
+range [-512, 511.984] px.  A teacher value outside that range (or not finite) cannot be stored:
+it is clipped, its confidence set to 0 so it never becomes a target, and counted (the file's
+``clipped``, the generate-proxies log line).  Files of the older ``.npz`` format are refused
+with one line asking for ``generate-proxies --overwrite``.
 
 Crash safety: a file is encoded in memory and written by ``atomic.write_bytes`` (a hidden
 temporary, checked, fsynced and renamed into place), so a sample is either complete or absent,
@@ -27,105 +30,123 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 import zipfile
 import zlib
+from io import BytesIO
 from typing import Callable, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import tensorflow as tf
 
-from flow2stereo_tf.atomic import make_folder, write_npz
+from flow2stereo_tf.atomic import make_folder, write_bytes
 from flow2stereo_tf.data.image_files import image_header
-from flow2stereo_tf.data.io import read_image
+from flow2stereo_tf.data.io import FLOW_MAX, FLOW_MIN, flow_from_png_bytes, flow_png_bytes, read_image
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.storage import describe_identity, same_model
-from flow2stereo_tf.views import PAIRS, Pair, conf_key, flow_key
+from flow2stereo_tf.views import PAIRS, Pair, flow_key
 
-FORMAT = "flow2stereo-teacher-proxies-1"
-FLOW_SCALE = 64.0  # fixed-point steps per pixel, the KITTI 16-bit PNG scale
-INT16_MAX = 32767
-MAX_FLOW = INT16_MAX / FLOW_SCALE  # 511.98 px
-SUFFIX = ".npz"
+FORMAT = "flow2stereo-teacher-proxies-2"  # -1 was the .npz of int16 arrays
+SUFFIX = ".zip"
+OLDER_SUFFIX = ".npz"
+META_NAME = "meta.json"
+# zlib level of the PNGs: zlib's own default (OpenCV's default is 1, its fastest; the sizes of
+# levels 1, 6 and 9 are in docs/runs/targets_size.json).
+PNG_COMPRESSION = 6
 COMPILE_THRESHOLD = 50
 
 
 def proxy_path(proxy_dir: str, sample_name: str) -> str:
-    """``<proxy_dir>/<sample_name>.npz``."""
+    """``<proxy_dir>/<sample_name>.zip``."""
     return os.path.join(proxy_dir, sample_name + SUFFIX)
 
 
-# ----------------------------------------------------------------------------- encoding
-def quantize_flow(flow: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """[H, W, 2] float flow -> (int16 [H, W, 2] = round(64 flow), bool [H, W] representable).
+def png_name(pair: Pair) -> str:
+    """The archive member of a pair's flow and confidence: ``flow_1_2.png``."""
+    return flow_key(pair) + ".png"
 
-    Rounding (not TF1's truncation, which biases every value by up to -1/64 px).
-    A pixel with a non-finite or out-of-range component is clipped and flagged False.
-    """
-    flow = np.asarray(flow, np.float64)
+
+def older_format_refusal(proxy_dir: str, sample_names: Iterable[str]) -> Optional[str]:
+    """One line asking for ``--overwrite`` if a sample of ``sample_names`` has only a file of
+    the older .npz format in ``proxy_dir``; else None."""
+    older = [n for n in sample_names if os.path.isfile(os.path.join(proxy_dir, n + OLDER_SUFFIX))
+             and not os.path.isfile(proxy_path(proxy_dir, n))]
+    if not older:
+        return None
+    return (f"{proxy_dir} holds teacher targets in the older .npz format (e.g. {older[0]}{OLDER_SUFFIX}, "
+            f"{len(older)} in all): re-run flow2stereo generate-proxies with --overwrite (it rewrites "
+            "them as KITTI flow PNGs and deletes the .npz files)")
+
+
+# ----------------------------------------------------------------------------- encoding
+def representable(flow: np.ndarray) -> np.ndarray:
+    """[H, W, 2] flow -> bool [H, W]: both components finite and inside the PNG's
+    [-512, 511.984] px, where a stored value is within 1/128 px of the flow."""
+    flow = np.asarray(flow)
     if flow.ndim != 3 or flow.shape[-1] != 2:
         raise ShapeError(f"flow must be [H,W,2], got shape {flow.shape}")
-    finite = np.isfinite(flow).all(-1)
-    scaled = np.where(np.isfinite(flow), flow, 0.0) * FLOW_SCALE
-    ok = finite & (np.abs(scaled) <= INT16_MAX).all(-1)
-    q = np.clip(np.rint(scaled), -INT16_MAX, INT16_MAX).astype(np.int16)
-    return q, ok
-
-
-def dequantize_flow(q: np.ndarray) -> np.ndarray:
-    """int16 [H, W, 2] -> float32 flow in pixels."""
-    return np.asarray(q, np.float32) / np.float32(FLOW_SCALE)
+    return (np.isfinite(flow) & (flow >= FLOW_MIN) & (flow <= FLOW_MAX)).all(-1)
 
 
 def encode_proxies(flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray]
-                   ) -> Dict[str, np.ndarray]:
-    """The arrays of one proxy file (without ``meta``) from 12 flows [H,W,2] and masks [H,W(,1)]."""
-    out: Dict[str, np.ndarray] = {}
+                   ) -> Tuple[Dict[str, bytes], int]:
+    """({member name: KITTI flow PNG}, pixels clipped) from 12 flows [H,W,2] and masks [H,W(,1)].
+
+    A pixel whose flow is not representable is stored clipped with confidence 0 and counted.
+    """
+    out: Dict[str, bytes] = {}
+    clipped = 0
     for pair in PAIRS:
         if pair not in flows or pair not in masks:
             raise ShapeError(f"proxies need all 12 pairs; {pair} is missing")
-        q, ok = quantize_flow(flows[pair])
+        ok = representable(flows[pair])
         m = np.asarray(masks[pair])
         if m.ndim == 3:
             m = m[..., 0]
-        if m.shape != q.shape[:2]:
-            raise ShapeError(f"mask {pair} has shape {m.shape}, flow has {q.shape[:2]}")
-        out[flow_key(pair)] = q
-        out[conf_key(pair)] = ((m > 0.5) & ok).astype(np.uint8)
-    return out
+        if m.shape != ok.shape:
+            raise ShapeError(f"mask {pair} has shape {m.shape}, flow has {ok.shape}")
+        out[png_name(pair)] = flow_png_bytes(flows[pair], (m > 0.5) & ok, PNG_COMPRESSION)
+        clipped += int(ok.size - ok.sum())
+    return out, clipped
 
 
 def write_proxy_file(path: str, flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray],
-                     meta: Optional[dict] = None) -> str:
-    """Write one sample's proxies atomically (temp file + rename). Returns ``path``."""
-    arrays = encode_proxies(flows, masks)
-    h, w = arrays[flow_key(PAIRS[0])].shape[:2]
-    info = {"format": FORMAT, "scale": FLOW_SCALE, "height": int(h), "width": int(w),
-            "pairs": [list(p) for p in PAIRS]}
+                     meta: Optional[dict] = None) -> int:
+    """Write one sample's proxies atomically (temp file + rename); returns the pixels clipped."""
+    members, clipped = encode_proxies(flows, masks)
+    h, w = np.asarray(flows[PAIRS[0]]).shape[:2]
+    info = {"format": FORMAT, "height": int(h), "width": int(w),
+            "pairs": [list(p) for p in PAIRS], "clipped": clipped}
     info.update(meta or {})
-    arrays["meta"] = np.array(json.dumps(info, sort_keys=True))
-    return write_npz(path, arrays, "teacher targets")
+    archive = BytesIO()
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_STORED) as z:  # PNGs are compressed already
+        z.writestr(META_NAME, json.dumps(info, sort_keys=True))
+        for name, data in members.items():
+            z.writestr(name, data)
+    make_folder(os.path.dirname(os.path.abspath(path)))
+    write_bytes(path, archive.getvalue(), "teacher targets")
+    return clipped
 
 
 # ----------------------------------------------------------------------------- reading
-def read_meta(path: str) -> dict:
-    """The JSON ``meta`` of a proxy file (DataError if it is not one)."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
-        raise DataError(f"not a readable teacher proxy file: {path} ({e})") from None
+_READ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error)
+
+
+def _checked_meta(z: zipfile.ZipFile, path: str) -> dict:
+    meta = json.loads(z.read(META_NAME))
     if meta.get("format") != FORMAT:
         raise DataError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     return meta
 
 
-# np.load parses .npy headers with ast.literal_eval, which is not thread-safe on
-# CPython 3.11 ("AST constructor recursion depth mismatch" when tf.data's parallel
-# map threads read proxies at once); reads are serialised.
-_NPZ_LOCK = threading.Lock()
+def read_meta(path: str) -> dict:
+    """The JSON ``meta`` of a proxy file (DataError if it is not one)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return _checked_meta(z, path)
+    except _READ_ERRORS as e:
+        raise DataError(f"not a readable teacher proxy file: {path} ({e})") from None
 
 
 def read_proxy_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -133,11 +154,17 @@ def read_proxy_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
     if not os.path.isfile(path):
         raise DataError(f"teacher proxy file not found: {path} (run flow2stereo generate-proxies)")
     try:
-        with _NPZ_LOCK, np.load(path, allow_pickle=False) as z:
-            flows = np.stack([dequantize_flow(z[flow_key(p)]) for p in PAIRS])
-            masks = np.stack([z[conf_key(p)] for p in PAIRS]).astype(np.float32)[..., None]
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        with zipfile.ZipFile(path) as z:  # reading a member checks its CRC-32
+            meta = _checked_meta(z, path)
+            decoded = [flow_from_png_bytes(z.read(png_name(p)), f"{path}:{png_name(p)}") for p in PAIRS]
+    except _READ_ERRORS as e:
         raise DataError(f"corrupt teacher proxy file {path}: {e}") from None
+    size = (meta.get("height"), meta.get("width"))
+    if any(flow.shape[:2] != size for flow, _ in decoded):
+        raise DataError(f"corrupt teacher proxy file {path}: a flow is not of the size its meta "
+                        f"records ({size[1]}x{size[0]})")
+    flows = np.stack([flow for flow, _ in decoded])
+    masks = np.stack([valid for _, valid in decoded]).astype(np.float32)[..., None]
     return flows, masks
 
 
@@ -159,21 +186,22 @@ def tf_read_proxies(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
 
 
 def complete_meta(path: str) -> Optional[dict]:
-    """The meta of ``path`` if it is a readable proxy file with all 24 arrays, else None."""
+    """The meta of ``path`` if it is a readable proxy file with all 12 PNGs, else None
+    (the zip directory is at the end: a cut file has none)."""
     if not os.path.isfile(path):
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            names = set(z.files)
-            meta = json.loads(str(z["meta"]))
+        with zipfile.ZipFile(path) as z:
+            names = set(z.namelist())
+            meta = json.loads(z.read(META_NAME))
     except Exception:  # a truncated or foreign file is simply redone
         return None
-    need = {flow_key(p) for p in PAIRS} | {conf_key(p) for p in PAIRS} | {"meta"}
+    need = {png_name(p) for p in PAIRS} | {META_NAME}
     return meta if need <= names and meta.get("format") == FORMAT else None
 
 
 def is_complete(path: str, height: Optional[int] = None, width: Optional[int] = None) -> bool:
-    """True when ``path`` is a readable proxy file (of the given size, if given) with all 24 arrays."""
+    """True when ``path`` is a readable proxy file (of the given size, if given) with all 12 PNGs."""
     meta = complete_meta(path)
     return meta is not None and (height is None or meta.get("height") == height) and \
         (width is None or meta.get("width") == width)
@@ -228,7 +256,9 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     ``overwrite``); temp files of an interrupted run are ignored.  With ``teacher`` (a
     ``storage.model_identity``, recorded in every file), a complete file that another teacher
     made, or that names none, is a DataError naming both before anything is computed
-    (``overwrite`` recomputes it instead).
+    (``overwrite`` recomputes it instead).  A sample with only a file of the older .npz
+    format is a DataError asking for ``overwrite``, which deletes the .npz once its
+    replacement is written.
 
     Args:
       model: the teacher (PWCFlow).
@@ -240,7 +270,7 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
         COMPILE_THRESHOLD samples (tracing the 12-pair forward costs tens of seconds on a
         CPU, more than eager execution saves on a handful of samples).
     Returns:
-      {"written": n, "skipped": n, "total": n}.
+      {"written": n, "skipped": n, "total": n, "clipped": pixels outside the PNG's range}.
     """
     from tqdm import tqdm
 
@@ -250,6 +280,9 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     names = [s.name for s in samples]
     if len(set(names)) != len(names):
         raise DataError("generate-proxies: sample names are not unique")
+    refusal = None if overwrite else older_format_refusal(out_dir, names)
+    if refusal:
+        raise DataError(refusal)
     todo = [s for s in samples if overwrite or not _reusable(proxy_path(out_dir, s.name), s, teacher, out_dir)]
     make_folder(out_dir)
 
@@ -261,7 +294,7 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     if compiled:
         run = tf.function(run, reduce_retracing=True)
 
-    written, skipped = 0, len(samples) - len(todo)
+    written, skipped, clipped = 0, len(samples) - len(todo), 0
     bar = tqdm(todo, disable=not progress, unit="sample", desc="generate-proxies",
                dynamic_ncols=True)
     for sample in bar:
@@ -271,13 +304,29 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
         meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
                 "teacher": teacher["path"] if teacher else "", "teacher_identity": teacher,
                 "images": [os.path.abspath(p) for p in sample.paths]}
-        write_proxy_file(path, {p: f[0].numpy() for p, f in flows.items()},
-                         {p: m[0].numpy() for p, m in masks.items()}, meta)
+        clipped += write_proxy_file(path, {p: f[0].numpy() for p, f in flows.items()},
+                                    {p: m[0].numpy() for p, m in masks.items()}, meta)
+        _remove_older_file(out_dir, sample.name)
         written += 1
     bar.close()
     if log:
         log(f"generate-proxies: wrote {written}, skipped {skipped} complete, of {len(samples)}")
-    return {"written": written, "skipped": skipped, "total": len(samples)}
+        if clipped:
+            log(clipped_note(clipped))
+    return {"written": written, "skipped": skipped, "total": len(samples), "clipped": clipped}
+
+
+def clipped_note(clipped: int) -> str:
+    """The line that says how many target pixels the format could not hold."""
+    return (f"generate-proxies: {clipped} target pixels had a flow outside [{FLOW_MIN:g}, {FLOW_MAX:g}] px "
+            "or not finite: stored clipped and marked not confident (never a target)")
+
+
+def _remove_older_file(out_dir: str, name: str) -> None:
+    try:
+        os.remove(os.path.join(out_dir, name + OLDER_SUFFIX))
+    except FileNotFoundError:
+        pass
 
 
 def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str) -> bool:
@@ -294,8 +343,8 @@ def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str) -> bool:
 
 
 # check_proxies reads the zip directory and meta of every file (a truncated file has no zip
-# directory, so this catches it), and decompresses every array only for a set of at most
-# FULL_READ_MAX_SAMPLES samples: a KITTI proxy is ~20 MB decompressed, and damage inside a
+# directory, so this catches it), and decodes every PNG only for a set of at most
+# FULL_READ_MAX_SAMPLES samples: a KITTI sample is 12 PNGs of 375x1242, and damage inside a
 # complete file is rare.  For a larger set the training loop catches the read error, saves a
 # checkpoint and names the file with find_unreadable_proxy.
 FULL_READ_MAX_SAMPLES = 64
@@ -321,6 +370,9 @@ def check_proxies(samples: Iterable, proxy_dir: str, teacher: Optional[dict] = N
     samples = list(samples)
     metas = [(s, complete_meta(proxy_path(proxy_dir, s.name))) for s in samples]
     missing = [s.name for s, meta in metas if meta is None]
+    refusal = older_format_refusal(proxy_dir, missing)
+    if refusal:
+        raise DataError(refusal)
     if missing:
         shown = ", ".join(missing[:5]) + (f" ... ({len(missing)} in all)" if len(missing) > 5 else "")
         raise DataError(f"teacher proxies missing or incomplete in {proxy_dir}: {shown}; "
