@@ -16,6 +16,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 
+from targets_size import size_table  # noqa: E402
+
 from flow2stereo_tf.experiments import doc_tables as dt  # noqa: E402
 from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
     occlusion_split_table,
@@ -60,6 +62,7 @@ BLOCKS = (
              _one(stage2_table)),
     dt.Block("docs/reproduction.md", "stage2-warm-split", ("stage2_warm_teacher.json",),
              _one(occlusion_split_table)),
+    dt.Block("docs/stage2.md", "targets-size", ("targets_size.json",), size_table),
     dt.Block("docs/performance.md", "measured-on", MEASURED_ON, dt.measured_on_table(MEASURED_ON, "runs/")),
     dt.Block("docs/performance.md", "bench-amd-epyc", ("bench_amd_epyc_avx2.json",), dt.bench_table),
     dt.Block("docs/performance.md", "step-idle", ("bench_idle_stage1.json",), dt.stage1_step_table),
