@@ -20,6 +20,7 @@ from tools.lab.result_tables import (  # noqa: E402
     stage1_table,
     stage2_table,
 )
+from tools.targets_size import size_table  # noqa: E402
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.
@@ -66,6 +67,7 @@ BLOCKS = (
              _one(stage2_table)),
     dt.Block("docs/reproduction.md", "stage2-warm-split", ("stage2_warm_teacher.json",),
              _one(occlusion_split_table)),
+    dt.Block("docs/stage2.md", "targets-size", ("targets_size.json",), size_table),
     dt.Block("docs/performance.md", "measured-on", MEASURED_ON, dt.measured_on_table(MEASURED_ON, "runs/")),
     dt.Block("docs/performance.md", "bench-amd-epyc", ("bench_amd_epyc_avx2.json",), dt.bench_table),
     dt.Block("docs/performance.md", "step-idle", ("bench_idle_stage1.json",), dt.stage1_step_table),

@@ -11,7 +11,7 @@ For each teacher: its 12 maps and confidence maps on the world's training sample
 ``warm``: the teacher's 64x192 crops, 48x160 challenging patches, Adam 1e-4 halved at half
 the steps) for each seed (data order and challenging draws), initialised from the teacher,
 evaluated once on the world's KITTI-style pairs, with the occluded pixels split into in frame
-and out of frame (``evaluation.occlusion_split``).  ``--oracle-init RUN`` adds the teacher
+and out of frame (``tools.lab.occlusion_split``).  ``--oracle-init RUN`` adds the teacher
 "oracle": the world's exact non-occluded maps as targets and their visibility as confidence
 (``tools.lab.oracle_targets``), the students initialised from RUN (the warm teacher): the bound of
 what stage 2 learns from perfect targets.  ``--set KEY=VALUE --lever NAME`` trains the students
@@ -78,7 +78,7 @@ def summarise(students):
 
 
 def evaluated(run, samples, scenes, eval_cfg, name):
-    """The metrics of a run folder and its occluded split (``evaluation.occlusion_split``)."""
+    """The metrics of a run folder and its occluded split (``tools.lab.occlusion_split``)."""
     model = load_model(run)
     split = breakdown(pair_predictor(model_flow_fn(model, eval_cfg)), scenes)
     return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}
