@@ -53,7 +53,7 @@ def test_check_mode_fails_on_a_changed_record(fill_tool, tmp_path):
     path.write_text(json.dumps(record))
     stale = dt.stale_blocks(str(tmp_path), fill_tool.BLOCKS)
     assert "README.md: <!-- demo-time --> differs from demo_summary.json" in stale
-    assert any(s.startswith("README.md: <!-- measured-on -->") for s in stale)
+    assert any(s.startswith("docs/performance.md: <!-- measured-on -->") for s in stale)
 
 
 def test_replace_block_keeps_lines_and_inline_cells():
