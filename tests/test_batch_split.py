@@ -63,11 +63,12 @@ def test_two_logical_cpus_log_the_split_and_the_cli_refuses_batch_1(tmp_path):
         out = {str(tmp_path)!r}
         cfg = toy_config(steps=1, batch_size=4, strategy="mirrored", checkpoint_every=1)
         logs = []
-        train(cfg, os.path.join(out, "mirrored"), task=ToyTask(cfg), progress=False, log=logs.append)
+        result = train(cfg, os.path.join(out, "mirrored"), task=ToyTask(cfg), progress=False,
+                       log=logs.append)
         split = [i for i, line in enumerate(logs) if line.startswith("global batch")]
         assert len(split) == 1, logs
         assert logs[split[0]].startswith("global batch 4 = 2 replicas x 2 (MirroredStrategy)"), logs
-        assert logs[-1].startswith("final weights") and split[0] < len(logs) - 1, logs
+        assert result.final_step == 1 and result.last_checkpoint, result  # the run did train
         err = io.StringIO()
         with contextlib.redirect_stderr(err):
             rc = main(["train", "--config", os.path.join({REPO!r}, "configs", "stage1_lp.ini"),
