@@ -47,12 +47,15 @@ def _pooled(spread, pattern_parts):
     return out
 
 
-def _assert_within_spread(ours, golden, spread_stats, what):
+MARGIN_FLIPS = "fb-check thresholds: only pixels within 1e-4 of the threshold may flip"
+
+def _assert_within_spread(gap, ours, golden, spread_stats, what, flips="none (the golden inputs)"):
+    """|ours - golden| within 3x TF1's own spread (floor FLOOR): max, 99.9th percentile, median."""
     diff = np.abs(np.asarray(ours, np.float64) - np.asarray(golden, np.float64)).ravel()
     measured = np.array([diff.max(), np.percentile(diff, 99.9), np.median(diff)])
     allowed = np.maximum(3.0 * spread_stats, FLOOR)
-    assert np.all(measured <= allowed), (
-        f"{what}: |diff| max/p99.9/median {measured} exceed 3x spread {allowed}")
+    for stat, m, a in zip(("max", "99.9th percentile", "median"), measured, allowed):
+        gap.check(f"{what} vs TF1, {stat}", m, a, flips)
     return measured
 
 
@@ -208,24 +211,24 @@ def test_occlusion_margin_sign_agrees_with_maps(rng):
 # ------------------------------------------------------------------ TF1 goldens
 
 @pytest.mark.parametrize("case", CASES)
-def test_warped_images_match_golden(golden_dir, golden_spread, case):
+def test_warped_images_match_golden(golden_dir, golden_spread, case, gap):
     spread = _pooled(golden_spread, ["_warp_by_"])
     img1, img2 = _load(case, "img1")[None], _load(case, "img2")[None]
     fw, bw = _load(case, "flow_fw_full_res"), _load(case, "flow_bw_full_res")
-    _assert_within_spread(warp(img2, fw), _load(case, "img2_warp_by_fw"), spread, "img2_warp_by_fw")
-    _assert_within_spread(warp(img1, bw), _load(case, "img1_warp_by_bw"), spread, "img1_warp_by_bw")
+    _assert_within_spread(gap, warp(img2, fw), _load(case, "img2_warp_by_fw"), spread, "warped image")
+    _assert_within_spread(gap, warp(img1, bw), _load(case, "img1_warp_by_bw"), spread, "warped image")
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_census_distance_maps_match_golden(golden_dir, golden_spread, case):
+def test_census_distance_maps_match_golden(golden_dir, golden_spread, case, gap):
     spread = _pooled(golden_spread, ["census_dist_"])
     img1, img2 = _load(case, "img1")[None], _load(case, "img2")[None]
     fw, bw = _load(case, "flow_fw_full_res"), _load(case, "flow_bw_full_res")
     # The whole chain: our warp, our census, our Hamming distance.
     d_fw = census_distance(img1, warp(img2, fw)).numpy()
     d_bw = census_distance(img2, warp(img1, bw)).numpy()
-    _assert_within_spread(d_fw, _load(case, "census_dist_fw"), spread, "census_dist_fw")
-    _assert_within_spread(d_bw, _load(case, "census_dist_bw"), spread, "census_dist_bw")
+    _assert_within_spread(gap, d_fw, _load(case, "census_dist_fw"), spread, "census distance")
+    _assert_within_spread(gap, d_bw, _load(case, "census_dist_bw"), spread, "census distance")
     # And the float64 spec reference agrees on the golden warped image (independent check).
     ref = hamming_np(census_np(img1), census_np(_load(case, "img2_warp_by_fw")))
     assert np.median(np.abs(d_fw - ref)) < 1e-4
@@ -238,7 +241,7 @@ def test_border_mask_matches_golden(golden_dir, case):
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_census_masks_match_golden(golden_dir, case):
+def test_census_masks_match_golden(golden_dir, case, gap):
     fw, bw = _load(case, "flow_fw_full_res"), _load(case, "flow_bw_full_res")
     occ_fw, occ_bw = occlusion(fw, bw)
     bm = border_mask(fw).numpy()
@@ -246,7 +249,8 @@ def test_census_masks_match_golden(golden_dir, case):
         golden = _load(case, f"census_mask_{name}_occlusion")
         ours = (1.0 - occ.numpy()) * bm
         flips = ours != golden
-        assert np.all(np.abs(_load(case, margin)[flips]) < 1e-4), f"{name}: {flips.sum()} flips"
+        gap.check("census masks vs TF1: the largest |fb margin| of a flipped pixel",
+                  float(np.max(np.abs(_load(case, margin)[flips]), initial=0.0)), 1e-4, MARGIN_FLIPS)
         np.testing.assert_array_equal(bm, _load(case, f"census_mask_{name}_no_occlusion"))
 
 
@@ -262,7 +266,7 @@ def _occlusion_cases():
 
 
 @pytest.mark.parametrize("folder,ffw,fbw,ofw,obw,mfw,mbw", _occlusion_cases())
-def test_occlusion_maps_match_golden(golden_dir, golden_spread, folder, ffw, fbw, ofw, obw, mfw, mbw):
+def test_occlusion_maps_match_golden(golden_dir, golden_spread, folder, ffw, fbw, ofw, obw, mfw, mbw, gap):
     fw, bw = _load(folder, ffw), _load(folder, fbw)
     occ = occlusion(fw, bw)
     margins = occlusion_margin(fw, bw)
@@ -270,10 +274,10 @@ def test_occlusion_maps_match_golden(golden_dir, golden_spread, folder, ffw, fbw
     for ours, golden_occ, golden_margin, our_margin in zip(occ, (ofw, obw), (mfw, mbw), margins):
         g_occ, g_margin = _load(folder, golden_occ), _load(folder, golden_margin)
         flips = ours.numpy() != g_occ
-        assert np.all(np.abs(g_margin[flips]) < 1e-4), (
-            f"{folder}/{golden_occ}: {flips.sum()} flips, some with |margin| >= 1e-4")
-        assert flips.sum() <= max(2, 1e-3 * flips.size)
-        _assert_within_spread(our_margin, g_margin, spread, golden_margin)
+        gap.check("occlusion vs TF1: the largest |fb margin| of a flipped pixel",
+                  float(np.max(np.abs(g_margin[flips]), initial=0.0)), 1e-4, MARGIN_FLIPS)
+        gap.check("occlusion vs TF1: flipped pixels", flips.sum(), max(2, 1e-3 * flips.size), MARGIN_FLIPS)
+        _assert_within_spread(gap, our_margin, g_margin, spread, "fb margin", MARGIN_FLIPS)
     # The mixed cases really are mixed (the test would be weak on all-0 / all-1 maps).
     if folder == "occlusion_cases" and "consistent" not in ffw:
         frac = _load(folder, ofw).mean()

@@ -13,6 +13,7 @@ from flow2stereo_tf.evaluation import tables as T
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "tf1_golden")
 GOLDEN = os.environ.get("FLOW2STEREO_GOLDEN_DIR") or GOLDEN
+FLIPS = "the warp's border rule, where the commands' batching moves the flows by rounding"
 
 
 # A 2x3 flow case worked out by hand (u, v errors chosen so |e| is exact):
@@ -341,8 +342,10 @@ def _write_tree(root, dataset="kitti2015", split="training", scenes=2, h=64, w=1
     return root
 
 
-def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
+def test_eval_and_predict_cli_end_to_end(tmp_path, capsys, draw, gap):
     pytest.importorskip("tensorflow")
+    import tensorflow as tf
+
     from flow2stereo_tf import load_model, predict_flow
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.config import Config
@@ -353,6 +356,7 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     cfg = Config().override({"eval.height": 0, "eval.width": 0, "eval.aggregation": "per_image"})
     ini = str(tmp_path / "eval.ini")
     cfg.to_ini(ini)
+    tf.keras.utils.set_random_seed(draw)
     model_dir = save_model(build_model(cfg), cfg, str(tmp_path / "model"))
     out_json = str(tmp_path / "r.json")
     rc = main(["eval", "--dataset", "kitti2015", "--root", root, "--checkpoint", model_dir,
@@ -373,7 +377,8 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
         d = s.load()
         acc.add(predict_flow(model, d["image_1"], d["image_3"], height=0, width=0),
                 d["flow_gt"], d["flow_valid_occ"], d["flow_valid_noc"], d["fg_mask"])
-    assert r["flow"]["EPE-all"] == pytest.approx(acc.result()["EPE-all"], rel=1e-5)
+    gap.allclose("EPE-all, eval CLI vs predict_flow's metrics", r["flow"]["EPE-all"], acc.result()["EPE-all"],
+                 1e-5, 0.0, FLIPS)
     # predict: .flo, KITTI PNG and colour images; --stereo adds the disparity.
     img = os.path.join(root, "data_scene_flow", "training", "image_2")
     out = str(tmp_path / "pred")
@@ -385,9 +390,10 @@ def test_eval_and_predict_cli_end_to_end(tmp_path, capsys):
     flo = io.read_flo(os.path.join(out, "flow.flo"))
     ref = predict_flow(model, io.read_image(os.path.join(img, "000000_10.png")),
                        io.read_image(os.path.join(img, "000000_11.png")), height=0, width=0)
-    np.testing.assert_allclose(flo, ref, atol=1e-5)
+    gap.check(".flo, max |predict CLI - predict_flow| px", np.abs(flo - ref).max(), 1e-5, FLIPS)
     disp, _ = io.read_disp_png(os.path.join(out, "disparity.png"))
-    np.testing.assert_allclose(disp, np.maximum(-ref[..., 0], 0), atol=1 / 256)
+    gap.quantised("disparity PNG, max |predict CLI - predict_flow|", disp, np.maximum(-ref[..., 0], 0),
+                  1 / 256, 1 / 512, FLIPS)
     # A user mistake: a one-line error and exit status 2.
     assert main(["eval", "--dataset", "kitti2012", "--root", root, "--checkpoint", model_dir]) == 2
     assert "kitti2012" in capsys.readouterr().err
@@ -425,7 +431,7 @@ def test_submission_layout(tmp_path, dataset, flow_arc, disp_arc):
     assert os.path.basename(paths["flow_zip"]) == f"{dataset}_flow.zip"
 
 
-def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys):
+def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys, draw, gap):
     """``flow2stereo submit``: the PNGs hold predict_flow's flow and max(-u, 0) of its
     left->right flow (recomputed here), at the [eval] size of --config, plus the zips."""
     import zipfile
@@ -436,10 +442,12 @@ def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys):
     from flow2stereo_tf.data import io
     from flow2stereo_tf.networks.model_io import build_model, save_model
     assert "submit" in build_parser().format_help()
+    import tensorflow as tf
     root = _write_tree(str(tmp_path / "k"), "kitti2015", "testing", scenes=1, h=64, w=128)
     cfg = Config().override({"eval.height": 0, "eval.width": 0})
     ini = str(tmp_path / "eval.ini")
     cfg.to_ini(ini)
+    tf.keras.utils.set_random_seed(draw)
     model_dir = save_model(build_model(cfg), cfg, str(tmp_path / "model"))
     out = str(tmp_path / "sub")
     assert main(["submit", "--dataset", "kitti2015", "--root", root, "--checkpoint", model_dir,
@@ -450,10 +458,12 @@ def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys):
     left, left1, right = (io.read_image(f"{img}{cam}/000000_{fr}.png")
                           for cam, fr in (("2", 10), ("2", 11), ("3", 10)))
     flow, _ = io.read_flow_png(os.path.join(out, "flow", "000000_10.png"))
-    np.testing.assert_allclose(flow, predict_flow(model, left, left1, height=0, width=0), atol=1 / 64)
+    gap.quantised("flow PNG, max |submit - predict_flow|", flow,
+                  predict_flow(model, left, left1, height=0, width=0), 1 / 64, 1 / 128, FLIPS)
     disp, _ = io.read_disp_png(os.path.join(out, "disp_0", "000000_10.png"))
     u = predict_flow(model, left, right, height=0, width=0)[..., 0]
-    np.testing.assert_allclose(disp, np.maximum(-u, 0), atol=1 / 256)
+    gap.quantised("disparity PNG, max |submit - predict_flow|", disp, np.maximum(-u, 0), 1 / 256, 1 / 512,
+                  FLIPS)
     with zipfile.ZipFile(os.path.join(out, "kitti2015_stereo.zip")) as z:
         assert z.namelist() == ["disp_0/000000_10.png"]
     # A user mistake: one line, exit status 2.

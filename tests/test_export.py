@@ -27,6 +27,7 @@ from flow2stereo_tf.serving.saved_model import ExportError, export_saved_model, 
 SIZES = [(50, 90), (100, 150)]
 TOL_PX = 1e-5  # the bound for SavedModel vs Keras
 SUBPROCESS_TIMEOUT = 300
+FLIPS = "the warp's border rule, where the flows differ by rounding"
 
 # Runs in a fresh interpreter: only TensorFlow and numpy, no flow2stereo_tf import,
 # as a serving client would.  Writes every output and every error message.
@@ -105,8 +106,8 @@ def exported(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def inputs():
-    return _inputs(np.random.default_rng(2024))
+def inputs(draw):
+    return _inputs(np.random.default_rng(2024 + draw))
 
 
 @pytest.fixture(scope="module")
@@ -133,32 +134,32 @@ def _keras_flow(model, inputs, i, uint8=False):
 
 # ------------------------------------------------------------ numbers
 @pytest.mark.parametrize("i", range(len(SIZES)))
-def test_fresh_process_flow_equals_keras(exported, inputs, fresh, i):
+def test_fresh_process_flow_equals_keras(exported, inputs, fresh, i, gap):
     model = exported[0]
     _, out = fresh
     ref = _keras_flow(model, inputs, i)
     h, w = SIZES[i]
     assert out[f"flow{i}"].shape == ref.shape == (inputs[f"a{i}"].shape[0], h, w, 2)
     assert np.abs(ref).max() > 1e-3  # a random net still gives a non-trivial flow
-    assert np.abs(out[f"flow{i}"] - ref).max() <= TOL_PX
+    gap.check("flow, max |SavedModel - Keras| px", np.abs(out[f"flow{i}"] - ref).max(), TOL_PX, FLIPS)
     # serving_default is the flow signature; the restored tf.function agrees too
     np.testing.assert_array_equal(out[f"default{i}"], out[f"flow{i}"])
-    assert np.abs(out[f"method{i}"] - ref).max() <= TOL_PX
+    gap.check("flow, max |SavedModel - Keras| px", np.abs(out[f"method{i}"] - ref).max(), TOL_PX, FLIPS)
 
 
 @pytest.mark.parametrize("i", range(len(SIZES)))
-def test_fresh_process_uint8_and_disparity_equal_keras(exported, inputs, fresh, i):
+def test_fresh_process_uint8_and_disparity_equal_keras(exported, inputs, fresh, i, gap):
     model = exported[0]
     _, out = fresh
     ref_u8 = _keras_flow(model, inputs, i, uint8=True)
-    assert np.abs(out[f"flow_u8_{i}"] - ref_u8).max() <= TOL_PX
+    gap.check("flow, max |SavedModel - Keras| px", np.abs(out[f"flow_u8_{i}"] - ref_u8).max(), TOL_PX, FLIPS)
     # disparity = max(-u, 0), [B,H,W,1], never negative; as predict_disparity computes it
     for key, suffix in ((f"disp{i}", ""), (f"disp_u8_{i}", "_u8")):
         disp = out[key]
         ref = f2s.predict_disparity(model, inputs[f"a{i}{suffix}"], inputs[f"b{i}{suffix}"])
         assert disp.shape == ref.shape + (1,)
         assert disp.min() >= 0.0
-        assert np.abs(disp[..., 0] - ref).max() <= TOL_PX
+        gap.check("disparity, max |SavedModel - Keras| px", np.abs(disp[..., 0] - ref).max(), TOL_PX, FLIPS)
     flow = _keras_flow(model, inputs, i)
     assert (flow[..., 0] > 0).any()  # so the clipping above was exercised
     np.testing.assert_allclose(out[f"disp{i}"][..., 0], np.maximum(-flow[..., 0], 0), atol=TOL_PX)
@@ -258,7 +259,7 @@ def test_saved_model_cli_show_lists_signatures_dtypes_and_shapes(exported):
         assert f"shape: (-1, -1, -1, {channels})" in outputs_part
 
 
-def test_saved_model_cli_run_on_npy_files(exported, inputs, tmp_path):
+def test_saved_model_cli_run_on_npy_files(exported, inputs, tmp_path, gap):
     model, _, sm_dir, _ = exported
     a, b = str(tmp_path / "a.npy"), str(tmp_path / "b.npy")
     np.save(a, inputs["a1"])
@@ -270,7 +271,8 @@ def test_saved_model_cli_run_on_npy_files(exported, inputs, tmp_path):
                           capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     flow = np.load(outdir / "flow.npy")
-    assert np.abs(flow - _keras_flow(model, inputs, 1)).max() <= TOL_PX
+    gap.check("flow, max |SavedModel - Keras| px", np.abs(flow - _keras_flow(model, inputs, 1)).max(), TOL_PX,
+              FLIPS)
 
 
 # ------------------------------------------------------------ API / CLI errors

@@ -39,6 +39,7 @@ SIZES = [(50, 90), (100, 150)]  # not multiples of 64; inference at 64x128 and 1
 # convention gives ~1e-2 px).  See docs/serving.md.
 TOL_PX = 5e-4
 TOL_MEAN_PX = 2e-5
+FLIPS = "the warp's border rule, where the flows differ by rounding"
 
 
 # ------------------------------------------------------------ no extra needed
@@ -121,9 +122,9 @@ def session(onnx_export):
 
 @needs_extra
 @pytest.mark.parametrize("i", range(len(SIZES)))
-def test_onnxruntime_equals_keras_at_dynamic_sizes(onnx_export, session, i):
+def test_onnxruntime_equals_keras_at_dynamic_sizes(onnx_export, session, i, draw, gap):
     model = onnx_export[0]
-    rng = np.random.default_rng(100 + i)
+    rng = np.random.default_rng(100 + i + 10 * draw)
     h, w = SIZES[i]
     batch = 2 - i
     a = rng.random((batch, h, w, 3), dtype=np.float32)
@@ -132,10 +133,11 @@ def test_onnxruntime_equals_keras_at_dynamic_sizes(onnx_export, session, i):
     ref = f2s.predict_flow(model, a, b)
     assert flow.shape == ref.shape == (batch, h, w, 2)
     assert np.abs(ref).max() > 1e-3
-    assert np.abs(flow - ref).max() <= TOL_PX
-    assert np.abs(flow - ref).mean() <= TOL_MEAN_PX
+    gap.check("flow, max |ORT - Keras| px", np.abs(flow - ref).max(), TOL_PX, FLIPS)
+    gap.check("flow, mean |ORT - Keras| px", np.abs(flow - ref).mean(), TOL_MEAN_PX, FLIPS)
     assert disparity.shape == (batch, h, w, 1) and disparity.min() >= 0.0
-    np.testing.assert_allclose(disparity[..., 0], f2s.predict_disparity(model, a, b), atol=TOL_PX)
+    gap.check("disparity, max |ORT - Keras| px",
+              np.abs(disparity[..., 0] - f2s.predict_disparity(model, a, b)).max(), TOL_PX, FLIPS)
 
 
 @needs_extra
@@ -202,16 +204,16 @@ def test_export_prints_what_the_onnx_model_accepts_unchecked_and_it_does(onnx_ex
 
 @needs_extra
 @pytest.mark.slow  # a second conversion (~1-2 min on 2 cores)
-def test_uint8_onnx_equals_keras(tmp_path):
+def test_uint8_onnx_equals_keras(tmp_path, draw, gap):
     import onnxruntime as ort
 
     from flow2stereo_tf.serving.onnx_export import export_onnx
     tf.keras.utils.set_random_seed(12)
     model = f2s.PWCFlow()
     path = export_onnx(model, str(tmp_path / "u8.onnx"), input_dtype="uint8")
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(5 + draw)
     a = rng.integers(0, 256, (1, 70, 130, 3), dtype=np.uint8)
     b = rng.integers(0, 256, (1, 70, 130, 3), dtype=np.uint8)
     sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
     flow, = sess.run(["flow"], {"image1": a, "image2": b})
-    assert np.abs(flow - f2s.predict_flow(model, a, b)).max() <= TOL_PX
+    gap.check("flow, max |ORT - Keras| px", np.abs(flow - f2s.predict_flow(model, a, b)).max(), TOL_PX, FLIPS)

@@ -135,13 +135,13 @@ def test_forward_all_pairs_gathers_the_right_features(rng):
 
 
 @pytest.fixture(scope="module")
-def pwc_model():
+def pwc_model(draw):
     model_lib = pytest.importorskip("flow2stereo_tf.networks.pwc_net")
-    tf.random.set_seed(7)
+    tf.random.set_seed(7 + draw)
     return model_lib.PWCFlow()
 
 
-def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng):
+def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng, gap):
     imgs = rng.uniform(size=(1, 4, 64, 64, 3)).astype(np.float32)
     batched = AP.forward_all_pairs(pwc_model, imgs)
     separate = AP.forward_pairs_separately(pwc_model, imgs)
@@ -164,12 +164,18 @@ def test_batched_and_separate_forward_agree_on_pwcflow(pwc_model, rng):
         # the fine levels get 1e-4 px on the median, 1e-3 on the 99th percentile and the
         # original's spread on the max; a gather/split bug moves every pixel by >= 1e-2 px.
         if key in ("level_6", "level_5", "level_4", "level_3"):
-            assert d.max() < 1e-4, key
+            gap.check("levels 6-3, max px", d.max(), 1e-4, COARSE_FLIPS)
         else:
-            assert np.median(d) < 1e-4 and np.percentile(d, 99) < 1e-3 and d.max() < 2e-2, key
+            gap.check("levels 2-0, median px", np.median(d), 1e-4, FINE_FLIPS)
+            gap.check("levels 2-0, 99th percentile px", np.percentile(d, 99), 1e-3, FINE_FLIPS)
+            gap.check("levels 2-0, max px", d.max(), 2e-2, FINE_FLIPS)
     # The pairs really differ (a gather bug that returned one pair 12 times would pass above
     # only if the separate path had the same bug).
     assert np.abs(batched[(1, 2)]["full_res"].numpy() - batched[(2, 1)]["full_res"].numpy()).max() > 1e-3
+
+
+COARSE_FLIPS = "the warp's border rule (a sample past the last row reads 0), rarely at coarse levels"
+FINE_FLIPS = "the warp's border rule flips samples: the max takes the original's own spread"
 
 
 def test_forward_all_pairs_in_tf_function_with_unknown_sizes(rng):

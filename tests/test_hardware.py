@@ -87,20 +87,22 @@ def test_load_model_auto_picks_the_inference_precision_of_the_machine(flags, mon
     assert keras.mixed_precision.global_policy().name == "float32"  # restored after loading
 
 
-def test_bf16_model_gives_the_float32_flow_up_to_bf16_rounding(model_folder):
+def test_bf16_model_gives_the_float32_flow_up_to_bf16_rounding(model_folder, draw, gap):
     import numpy as np
     import tensorflow as tf
 
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.serving.saved_model import with_implementations
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(draw)
     a, b = (tf.constant(rng.random((1, 64, 128, 3), dtype=np.float32)) for _ in range(2))
     ref = load_model(model_folder)([a, b])["full_res"].numpy()
     bf16 = load_model(model_folder, precision="mixed_bfloat16")
     flow = bf16([a, b])["full_res"]
     assert flow.dtype == tf.float32
     scale = np.abs(ref).mean()
-    assert scale > 0 and np.abs(flow.numpy() - ref).mean() < 0.05 * scale  # bf16: 8-bit mantissa
+    assert scale > 0
+    gap.check("full_res, mean |bf16 - float32| / mean |float32|", np.abs(flow.numpy() - ref).mean() / scale,
+              0.05, "the warp's border rule flips where bf16 moves the flows (8-bit mantissa)")
     assert np.abs(flow.numpy() - ref).max() > 0  # it did compute in bf16
     clone = with_implementations(bf16, "shifted")  # the export's copy keeps the policy
     assert clone.feature_extractor.conv1_1.compute_dtype == "bfloat16"

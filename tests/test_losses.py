@@ -21,6 +21,11 @@ CASES = ["ddflow_128x256", "ddflow_100x200"]
 
 # ----------------------------------------------------------------------------- helpers
 
+SAME = "none (the same inputs; no threshold between the two)"
+MASKS_HELD = "none (the masks are given, not computed)"
+TERMS = "teacher_loss terms vs the terms called alone"
+GOLDEN_MASKS = "fb-check masks from the golden flows: a pixel at a threshold may flip"
+
 def _exact(scene):
     """(images, flows, visible masks) of an analytic scene, batch 1, float32."""
     flows, visible = scene_lib.correspondences(scene)
@@ -102,7 +107,7 @@ def _golden_pair(case):
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_single_direction_terms_match_golden(golden_dir, golden_spread, scalars, case):
+def test_single_direction_terms_match_golden(golden_dir, golden_spread, scalars, case, gap):
     img1, img2, fw, bw, ld = _golden_pair(case)
     masks = L.confidence_masks({(1, 2): fw, (2, 1): bw})
     w2, w1 = warp(img2, fw), warp(img1, bw)
@@ -121,12 +126,13 @@ def test_single_direction_terms_match_golden(golden_dir, golden_spread, scalars,
     for key, value in ours.items():
         golden = scalars[f"{case}/{key}"]
         rel = abs(float(value) - golden) / abs(golden)
-        assert rel <= _scalar_tol(golden_spread, f"{case}/{key}"), (key, float(value), golden, rel)
+        gap.check("loss scalars vs TF1, relative", rel, _scalar_tol(golden_spread, f"{case}/{key}"),
+                  GOLDEN_MASKS)
 
 
 @pytest.mark.parametrize("case", CASES)
 def test_photometric_loss_sums_directions_like_compute_losses(golden_dir, golden_spread, scalars,
-                                                              case):
+                                                              case, gap):
     img1, img2, fw, bw, _ = _golden_pair(case)
     images, flows = {1: img1, 2: img2}, {(1, 2): fw, (2, 1): bw}
     masks = L.confidence_masks(flows)
@@ -139,7 +145,8 @@ def test_photometric_loss_sums_directions_like_compute_losses(golden_dir, golden
     for key, value in ours.items():
         golden = scalars[f"{case}/{key}"]
         rel = abs(float(value) - golden) / abs(golden)
-        assert rel <= _scalar_tol(golden_spread, f"{case}/{key}"), (key, float(value), golden, rel)
+        gap.check("loss scalars vs TF1, relative", rel, _scalar_tol(golden_spread, f"{case}/{key}"),
+                  GOLDEN_MASKS)
 
 
 @pytest.fixture(scope="module")
@@ -213,7 +220,7 @@ def _bump(shape, amplitude, rng):
 
 
 @pytest.mark.parametrize("pair", scene_lib.PAIRS)
-def test_geometric_losses_grow_when_a_map_is_perturbed(pair, rng):
+def test_geometric_losses_grow_when_a_map_is_perturbed(pair, rng, gap):
     _, flows, visible = _exact(scene_lib.smooth_scene())
     masks = _exact_masks(flows, visible)  # held fixed: only the map values change
     base = L.geometric_losses(flows, masks)
@@ -224,12 +231,13 @@ def test_geometric_losses_grow_when_a_map_is_perturbed(pair, rng):
     # cross maps only through their masks.
     assert float(out["triangle"]) > float(base["triangle"]) + 0.05
     if pair in ((1, 4), (4, 1), (2, 3), (3, 2)):
-        assert abs(float(out["quadrilateral"]) - float(base["quadrilateral"])) < 1e-6
+        gap.check("L_q with an unused map moved, |moved - base|",
+                  abs(float(out["quadrilateral"]) - float(base["quadrilateral"])), 1e-6, MASKS_HELD)
     else:
         assert float(out["quadrilateral"]) > float(base["quadrilateral"]) + 0.05
 
 
-def test_stereo_v_is_not_constrained_where_the_paper_drops_it():
+def test_stereo_v_is_not_constrained_where_the_paper_drops_it(gap):
     """v_1->2 only moves the sampling point of w_2->4: on a constant-flow scene it changes nothing."""
     _, flows, visible = _exact(scene_lib.two_plane_scene())
     masks = _exact_masks(flows, visible)
@@ -238,15 +246,18 @@ def test_stereo_v_is_not_constrained_where_the_paper_drops_it():
     perturbed[(3, 4)] = flows[(3, 4)] + np.array([0, 0.4], np.float32)  # v of a stereo map
     out = L.geometric_terms(perturbed, masks)
     # Corner 1 reads w_3->4 only as u_3->4(p_t+1^l): its v is dropped (Eq. 10 / 14).
-    assert abs(float(out["quadrilateral"][1]) - float(base["quadrilateral"][1])) < 1e-6
-    assert abs(float(out["triangle"][((1, 4), 3)]) - float(base["triangle"][((1, 4), 3)])) < 1e-6
+    unused = "terms with an unused v moved, |moved - base|"
+    gap.check(unused, abs(float(out["quadrilateral"][1]) - float(base["quadrilateral"][1])), 1e-6, MASKS_HELD)
+    gap.check(unused, abs(float(out["triangle"][((1, 4), 3)]) - float(base["triangle"][((1, 4), 3)])),
+              1e-6, MASKS_HELD)
     # ... but corner 3, where 3->4 is the first (stereo) leg, feels it via the sampling point only;
     # the u component of w_3->4 enters corner 1 directly:
     perturbed[(3, 4)] = flows[(3, 4)] + np.array([0.4, 0], np.float32)
     out = L.geometric_terms(perturbed, masks)
     assert float(out["quadrilateral"][1]) > float(base["quadrilateral"][1]) + 0.05
     assert float(out["triangle"][((1, 4), 3)]) > float(base["triangle"][((1, 4), 3)]) + 0.05
-    assert abs(float(out["triangle"][((1, 4), 2)]) - float(base["triangle"][((1, 4), 2)])) < 1e-6
+    gap.check(unused, abs(float(out["triangle"][((1, 4), 2)]) - float(base["triangle"][((1, 4), 2)])),
+              1e-6, MASKS_HELD)
 
 
 def test_geometric_losses_match_numpy_reference(rng):
@@ -273,7 +284,7 @@ def test_geometric_losses_need_all_maps():
 
 # ----------------------------------------------------------------------------- L_p
 
-def test_photometric_loss_is_lowest_at_the_exact_maps(rng):
+def test_photometric_loss_is_lowest_at_the_exact_maps(gap):
     images, flows, _ = _exact(scene_lib.two_plane_scene())
     masks = L.confidence_masks(flows)
     exact = float(L.photometric_loss(images, flows, masks))
@@ -285,14 +296,15 @@ def test_photometric_loss_is_lowest_at_the_exact_maps(rng):
     assert len(terms) == 12
     for (i, j), value in terms.items():
         ref = L.census_loss(images[i], warp(images[j], flows[(i, j)]), masks[(i, j)])
-        np.testing.assert_allclose(float(value), float(ref), rtol=1e-5)
-    np.testing.assert_allclose(exact, sum(float(v) for v in terms.values()), rtol=1e-5)
+        gap.allclose("a term vs census_loss of the pair", float(value), float(ref), 1e-5, 0.0, SAME)
+    gap.allclose("L_p vs the sum of its terms", exact, sum(float(v) for v in terms.values()), 1e-5, 0.0, SAME)
     # [B,4,H,W,3] input gives the same value.
     stacked = np.stack([images[v] for v in (1, 2, 3, 4)], axis=1)
-    np.testing.assert_allclose(float(L.photometric_loss(stacked, flows, masks)), exact, rtol=1e-6)
+    gap.allclose("L_p of [B,4,H,W,3] vs of a dict", float(L.photometric_loss(stacked, flows, masks)), exact,
+                 1e-6, 0.0, SAME)
 
 
-def test_photometric_terms_warp_the_grey_levels_with_the_rgb_warps_gradient(rng):
+def test_photometric_terms_warp_the_grey_levels_with_the_rgb_warps_gradient(rng, gap):
     """L_p warps the grey levels (the census reads nothing else); the TF1 way warps RGB and
     then takes the grey levels.  The warp is linear in the image, so value and flow gradient
     agree up to rounding, at sub-pixel flows and with matches out of the frame.  (The census
@@ -306,13 +318,15 @@ def test_photometric_terms_warp_the_grey_levels_with_the_rgb_warps_gradient(rng)
         got = tf.add_n(list(L.photometric_terms(images, flows, masks).values()))
         want = tf.add_n([L.census_loss(images[i], warp(images[j], flows[(i, j)]), masks[(i, j)])
                          for i, j in pairs])
-    np.testing.assert_allclose(float(got), float(want), rtol=1e-5)
+    gap.allclose("L_p, grey warp vs RGB warp", float(got), float(want), 1e-5, 0.0, SAME)
     for p in pairs:
         g_got, g_want = tape.gradient(got, flows[p]).numpy(), tape.gradient(want, flows[p]).numpy()
         scale = np.abs(g_want).max()
         assert scale > 0
-        assert np.linalg.norm(g_got - g_want) <= 1e-4 * np.linalg.norm(g_want), p
-        np.testing.assert_allclose(g_got, g_want, rtol=0, atol=2e-4 * scale)
+        gap.check("flow gradient, grey vs RGB warp, relative L2",
+                  np.linalg.norm(g_got - g_want) / np.linalg.norm(g_want), 1e-4, SAME)
+        gap.check("flow gradient, grey vs RGB warp, max / largest", np.abs(g_got - g_want).max() / scale,
+                  2e-4, SAME)
 
 
 def test_census_loss_ignores_brightness_and_contrast():
@@ -353,36 +367,34 @@ def test_census_loss_ignores_brightness_and_contrast():
 
 # ----------------------------------------------------------------------------- total, gradients
 
-def test_teacher_loss_weights_and_skips():
+def test_teacher_loss_weights_and_skips(gap):
     images, flows, _ = _exact(scene_lib.smooth_scene())
     cfg = LossConfig()
     out = L.teacher_loss(images, flows, None, cfg)
     masks = L.confidence_masks(flows)
     lp = float(L.photometric_loss(images, flows, masks))
     geo = L.geometric_losses(flows, masks)
-    np.testing.assert_allclose(float(out["photometric"]), lp, rtol=1e-6)
-    np.testing.assert_allclose(float(out["quadrilateral"]), float(geo["quadrilateral"]), rtol=1e-6)
-    np.testing.assert_allclose(float(out["total"]),
-                               lp + 0.1 * float(geo["quadrilateral"]) + 0.2 * float(geo["triangle"]),
-                               rtol=1e-6)
+    gap.allclose(TERMS, float(out["photometric"]), lp, 1e-6, 0.0, SAME)
+    gap.allclose(TERMS, float(out["quadrilateral"]), float(geo["quadrilateral"]), 1e-6, 0.0, SAME)
+    gap.allclose(TERMS, float(out["total"]),
+                 lp + 0.1 * float(geo["quadrilateral"]) + 0.2 * float(geo["triangle"]), 1e-6, 0.0, SAME)
     # use_occlusion = False: L_p unmasked, geometric terms still masked.
     no_occ = L.teacher_loss(images, flows, None, dataclasses.replace(cfg, use_occlusion=False))
-    np.testing.assert_allclose(float(no_occ["photometric"]),
-                               float(L.photometric_loss(images, flows, None)), rtol=1e-6)
-    np.testing.assert_allclose(float(no_occ["triangle"]), float(out["triangle"]), rtol=1e-6)
+    gap.allclose(TERMS, float(no_occ["photometric"]), float(L.photometric_loss(images, flows, None)),
+                 1e-6, 0.0, SAME)
+    gap.allclose(TERMS, float(no_occ["triangle"]), float(out["triangle"]), 1e-6, 0.0, SAME)
     # Weight 0 skips the computation: two maps only would make the geometric terms fail.
     two = {(1, 2): flows[(1, 2)], (2, 1): flows[(2, 1)]}
     only_p = L.teacher_loss(images, two, None,
                             dataclasses.replace(cfg, weight_quadrilateral=0.0, weight_triangle=0.0))
     assert float(only_p["quadrilateral"]) == 0.0 and float(only_p["triangle"]) == 0.0
-    np.testing.assert_allclose(float(only_p["total"]), float(only_p["photometric"]), rtol=1e-6)
+    gap.allclose(TERMS, float(only_p["total"]), float(only_p["photometric"]), 1e-6, 0.0, SAME)
     abs_cfg = dataclasses.replace(cfg, photometric="abs_robust")
-    np.testing.assert_allclose(float(L.teacher_loss(images, flows, masks, abs_cfg)["photometric"]),
-                               float(L.photometric_loss(images, flows, masks, "abs_robust")),
-                               rtol=1e-6)
+    gap.allclose(TERMS, float(L.teacher_loss(images, flows, masks, abs_cfg)["photometric"]),
+                 float(L.photometric_loss(images, flows, masks, "abs_robust")), 1e-6, 0.0, SAME)
 
 
-def test_gradients_of_the_total_loss_reach_every_flow_and_not_the_masks(rng):
+def test_gradients_of_the_total_loss_reach_every_flow_and_not_the_masks(rng, gap):
     images, flows, _ = _exact(scene_lib.smooth_scene())
     variables = {p: tf.Variable(f + rng.normal(0, 0.3, f.shape).astype(np.float32))
                  for p, f in flows.items()}
@@ -401,7 +413,8 @@ def test_gradients_of_the_total_loss_reach_every_flow_and_not_the_masks(rng):
     g_inside = tape.gradient(geo_inside["triangle"], variables)
     g_const = tape2.gradient(geo_const["triangle"], variables)
     for p in variables:
-        np.testing.assert_allclose(g_inside[p].numpy(), g_const[p].numpy(), atol=1e-7)
+        gap.check("L_t gradient, masks inside the tape vs constant, max",
+                  np.abs(g_inside[p].numpy() - g_const[p].numpy()).max(), 1e-7, SAME)
     # Finite-difference check of one element of the triangle loss.
     pair, idx = (1, 2), (0, 10, 20, 0)
     base = variables[pair].numpy()
@@ -510,7 +523,7 @@ def test_synthetic_world_confidence_and_photometric(world_sample):
 
 
 @pytest.mark.parametrize("make", [scene_lib.smooth_scene, scene_lib.two_plane_scene])
-def test_mean_reduction_averages_the_corners_and_decompositions(make, rng):
+def test_mean_reduction_averages_the_corners_and_decompositions(make, rng, gap):
     """``geometric_reduction = mean``: exact maps give psi(0) per family (not 4 or 8 psi(0)),
     and a perturbed map's L_q / L_t are the sum-reduced values over 4 and 8."""
     _, flows, visible = _exact(make())
@@ -522,8 +535,9 @@ def test_mean_reduction_averages_the_corners_and_decompositions(make, rng):
     perturbed[(1, 2)] = flows[(1, 2)] + _bump(flows[(1, 2)].shape, 0.7, rng)
     total = L.geometric_losses(perturbed, masks)
     mean = L.geometric_losses(perturbed, masks, reduction="mean")
-    np.testing.assert_allclose(float(mean["quadrilateral"]), float(total["quadrilateral"]) / 4, rtol=1e-6)
-    np.testing.assert_allclose(float(mean["triangle"]), float(total["triangle"]) / 8, rtol=1e-6)
+    gap.allclose("mean vs sum / 4", float(mean["quadrilateral"]), float(total["quadrilateral"]) / 4,
+                 1e-6, 0.0, MASKS_HELD)
+    gap.allclose("mean vs sum / 8", float(mean["triangle"]), float(total["triangle"]) / 8, 1e-6, 0.0, MASKS_HELD)
     with pytest.raises(ValueError, match="reduction"):
         L.geometric_losses(flows, masks, reduction="max")
 
@@ -556,7 +570,7 @@ def test_in_frame_masks_match_a_pixel_loop(rng):
     assert got[0, 0, 0, 0] == 1 and got[0, 4, 6, 0] == 0 and got[1, 2, 3, 0] == 1
 
 
-def test_teacher_loss_with_in_frame_geometric_masks(rng):
+def test_teacher_loss_with_in_frame_geometric_masks(rng, gap):
     """``geometric_masks = in_frame``: L_q / L_t under the in-frame maps (numpy reference), L_p
     still under the confidence maps passed in."""
     images, flows, visible = _exact(scene_lib.moving_depth_scene())
@@ -574,7 +588,8 @@ def test_teacher_loss_with_in_frame_geometric_masks(rng):
     np.testing.assert_allclose(float(out["quadrilateral"]), lq, rtol=2e-5)
     np.testing.assert_allclose(float(out["triangle"]), lt, rtol=2e-5)
     confident = L.teacher_loss(images, noisy, conf, LossConfig())
-    np.testing.assert_allclose(float(out["photometric"]), float(confident["photometric"]), rtol=1e-6)
+    gap.allclose("L_p, in_frame vs confident config", float(out["photometric"]),
+                 float(confident["photometric"]), 1e-6, 0.0, SAME)
     lq_conf, _ = geometric_np(noisy, conf)
     np.testing.assert_allclose(float(confident["quadrilateral"]), lq_conf, rtol=2e-5)
     assert abs(lq - lq_conf) > 1e-3  # the two mask choices are different losses here

@@ -5,21 +5,28 @@ the training step's own gradient function (``TrainStep.gradients_fn``: all of a 
 optimizer update, so the loss, the division by the global batch and the accumulation are the
 loop's).
 
-Why gradients and not weights after a step: Adam's first update is about lr * sign(g), so a
-near-zero gradient's rounding becomes a weight difference of the order of lr, and rounding
-differs between summation orders (one pass of 4 vs 4 passes of 1) and between CPU kinds
-(oneDNN blocks its sums differently for AVX2 and AVX-512).
+What the two paths must agree on is the sum: the passes' gradients add up to the whole batch's.
+What they need not agree on are the discrete decisions inside the loss.  The forward-backward
+check thresholds the flows, and one pass of 2 and two passes of 1 round the flows differently
+(oneDNN picks other kernels for another batch size), so a few pixels near a threshold flip their
+mask between the paths, and those pixels' loss terms appear in one gradient and not in the other:
+not rounding, and different on every CPU kind and draw.  So the masks are held: the task's masks
+on the whole batch (one forward, ``held_masks``) ride in the batch, every pass reads its examples'
+slice (``with_held_masks``), and both paths take the same decisions.
 
-The bound is float32 rounding (eps = 2^-23), in units of the largest gradient magnitude G of
-the step: a gradient element is a float32 sum over the batch's pixels (B H W = 2^15 at the
-finest level of the student's batch here) of products that were themselves rounded through
-~30 layers of backward pass.  Summed in another order, such a sum moves by about sqrt(n) eps
-(2^7.5 eps) of the magnitudes it adds, times the growth of rounding along the backward chain;
-2^11 eps G (2.4e-4 G) bounds that.  Measured on an AMX Xeon: 137 eps G for the teacher and 287 eps G
-for the student; with ``ONEDNN_MAX_CPU_ISA=AVX2`` (AVX2 kernels, as on an AVX2-only EPYC) 108 and
-240 eps G.  A pass left out or counted twice moves the sum by a whole example's share, tens
-of percent of G.
+Compared: the whole gradient (all 98 variables as one vector) in relative L2,
+|g_split - g_whole| / |g_whole|, where rounding is spread over many elements; a pass left out or
+counted twice moves it by one pass's gradient g_last (g - g_last or g + g_last, the same size).
+Measured over 8 draws (world and weights seeds; tools/tolerance_sweep.py, the record
+docs/runs/tolerance_sweep.json, an AMD EPYC Zen 3 with AVX2 + FMA): rounding at most 1.4e-5
+(teacher) and 1.0e-5 (student); a pass dropped at least 0.43 (teacher) and 0.33 (student).  The
+bound 3e-4 is 20x above the rounding and 1000x below the bug; the masks left free gave up to 2.2e-4
+on that CPU (a draw of flips, not a property of the code).
 """
+import contextlib
+import sys
+from unittest import mock
+
 import keras
 import numpy as np
 import pytest
@@ -27,33 +34,74 @@ import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import ConfigError
+from flow2stereo_tf.training import step as step_module
 from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
 from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
 from flow2stereo_tf.training.step import TrainStep
+from flow2stereo_tf.views import PAIRS
 
-STEP = {"train.seed": 5, "train.precision": "float32", "train.jit_compile": "false"}
-EPS32 = float(np.finfo(np.float32).eps)
-GRADIENT_BOUND = 2 ** 11 * EPS32  # of the step's largest |gradient|
+STEP = {"train.precision": "float32", "train.jit_compile": "false"}
+GRADIENT_BOUND = 3e-4  # relative L2 of the whole gradient (module docstring)
 LOSS_RTOL = 1e-5
+FLIPS = "none: the fb-check masks are held (computed once, the same for both paths)"
 
 
-@pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    from flow2stereo_tf.data.synthetic import render_world
-    root = tmp_path_factory.mktemp("world")
-    render_world(str(root), scenes=2, size=(64, 128), seed=3, difficulty="easy",
-                 correspondences="none")
-    return str(root)
+def _held_key(module, pair) -> str:
+    return f"held_{module.__name__.rsplit('.', 1)[-1]}_{pair[0]}_{pair[1]}"
 
 
-def whole_and_split(task_class, config, micro):
-    """(terms, gradients) of one batch in one pass and in passes of ``micro``, same weights."""
+def with_held_masks(task_class, modules):
+    """``task_class`` whose fb-check masks (``stopped_confidence_masks`` as each of ``modules``
+    calls it) are the batch's held ones - sliced per pass like the images - not its flows'."""
+
+    class HeldMasks(task_class):
+        def held_masks(self, model, batch, phase):
+            """The masks this task computes on the whole batch, as batch entries (one eager pass)."""
+            seen = {}
+
+            def recording(module, real):
+                def masks(flows, *args):
+                    seen[module] = real(flows, *args)
+                    return seen[module]
+                return masks
+
+            with contextlib.ExitStack() as stack:
+                for m in modules:
+                    stack.enter_context(mock.patch.object(
+                        m, "stopped_confidence_masks", recording(m, m.stopped_confidence_masks)))
+                super().per_example_losses(model, batch, phase, int(batch["image_1"].shape[0]))
+            assert set(seen) == set(modules), "a module no longer calls stopped_confidence_masks"
+            return {_held_key(m, p): v for m, masks in seen.items() for p, v in masks.items()}
+
+        def per_example_losses(self, model, batch, phase, replica_batch_size):
+            with contextlib.ExitStack() as stack:
+                for m in modules:
+                    held = {p: batch[_held_key(m, p)] for p in PAIRS}
+                    stack.enter_context(mock.patch.object(
+                        m, "stopped_confidence_masks", lambda flows, *_, held=held: dict(held)))
+                return super().per_example_losses(model, batch, phase, replica_batch_size)
+    return HeldMasks
+
+
+def drop_the_last_pass(loss_and_grads, batch, replica_batch, micro_batch):
+    """The bug the tests exist for, planted (``--plant``): the last pass is left out."""
+    if micro_batch >= replica_batch:
+        return accumulate_micro_batches(loss_and_grads, batch, replica_batch, micro_batch)
+    kept = replica_batch - micro_batch
+    return accumulate_micro_batches(loss_and_grads, {k: v[:kept] for k, v in batch.items()},
+                                    kept, micro_batch)
+
+
+def whole_and_split(task_class, config, micro, modules):
+    """(terms, gradients) of one batch in one pass and in passes of ``micro``, same weights and
+    the same (held) masks."""
     keras.utils.set_random_seed(config.train.seed)
-    task = task_class(config)
+    task = with_held_masks(task_class, modules)(config)
     task.check_inputs()
     model = task.build_model()
     batch = next(iter(task.dataset(config.train.seed, config.train.batch_size)))
     phase = task.phase(0)
+    batch = {**batch, **task.held_masks(model, batch, phase)}
     out = []
     for tc in (config.train, config.override({"train.micro_batch_size": micro}).train):
         step = TrainStep(task, model, make_optimizer(tc), tf.Variable(0, dtype=tf.int64),
@@ -64,39 +112,48 @@ def whole_and_split(task_class, config, micro):
     return out
 
 
-def assert_same_step(whole, split, terms):
+def check_same_step(whole, split, terms, gap):
     (tw, gw), (ts, gs) = whole, split
-    for term in terms:
-        assert abs(tw[term] - ts[term]) <= LOSS_RTOL * abs(tw[term]) + 1e-7, (term, tw[term], ts[term])
     assert len(gw) == len(gs) == 98
-    assert all(g is not None for g in gw)
-    scale = max(float(np.abs(a).max()) for a in gw)
-    worst = max(float(np.abs(a - b).max()) for a, b in zip(gw, gs)) / scale
-    assert worst <= GRADIENT_BOUND, (f"gradients differ by {worst / EPS32:.0f} eps of their largest "
-                                     f"magnitude (bound {GRADIENT_BOUND / EPS32:.0f} eps)")
-    assert any(float(np.abs(a).max()) > 0 for a in gw)
+    assert all(g is not None for g in gw) and all(g is not None for g in gs)
+    norm = np.sqrt(sum(float(np.sum(np.square(a, dtype=np.float64))) for a in gw))
+    assert norm > 0
+    difference = np.sqrt(sum(float(np.sum(np.square(a.astype(np.float64) - b))) for a, b in zip(gw, gs)))
+    gap.check("gradient, relative L2", difference / norm, GRADIENT_BOUND, FLIPS)
+    worst = max(abs(tw[t] - ts[t]) / max(abs(tw[t]), 1e-7) for t in terms)
+    gap.check("loss terms, relative", worst, LOSS_RTOL, FLIPS)
 
 
-def test_teacher_batch_in_two_passes_equals_one_pass(world):
+def test_teacher_batch_in_two_passes_equals_one_pass(tmp_path, draw, gap, planted, monkeypatch):
     """Stage 1 with masks and L_q + L_t (the terms that couple the 12 pairs of an example)."""
+    from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.training.tasks.teacher import TeacherTask
-    base = Config().override({"data.root": world, "data.splits": "training", "data.crop_height": 64,
-                              "data.crop_width": 128, "train.batch_size": 2, **STEP})
-    whole, split = whole_and_split(TeacherTask, base, 1)
-    assert_same_step(whole, split, ("total", "photometric", "quadrilateral", "triangle"))
+    render_world(str(tmp_path), scenes=2, size=(64, 128), seed=3 + draw, difficulty="easy",
+                 correspondences="none")
+    if planted:
+        monkeypatch.setattr(step_module, "accumulate_micro_batches", drop_the_last_pass)
+    base = Config().override({"data.root": str(tmp_path), "data.splits": "training",
+                              "data.crop_height": 64, "data.crop_width": 128, "train.batch_size": 2,
+                              "train.seed": 5 + draw, **STEP})
+    whole, split = whole_and_split(TeacherTask, base, 1, [sys.modules[TeacherTask.__module__]])
+    check_same_step(whole, split, ("total", "photometric", "quadrilateral", "triangle"), gap)
     assert whole[0]["quadrilateral"] > 0 and whole[0]["triangle"] > 0
 
 
-def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path):
-    """Stage 2 (v4: L_s + L_q + L_t, online teacher), batch 4 in passes of 1."""
+def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path, draw, gap, planted, monkeypatch):
+    """Stage 2 (v4: L_s + L_q + L_t, online teacher), batch 4 in passes of 1; the teacher's masks
+    and the student's own are held."""
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import build_model, save_model
+    from flow2stereo_tf.training import teacher_targets
     from flow2stereo_tf.training.tasks.student import StudentTask
 
     root = tmp_path / "world"
-    render_world(str(root), scenes=1, size=(64, 128), seed=2, correspondences="none")
-    tf.keras.utils.set_random_seed(4)
+    render_world(str(root), scenes=1, size=(64, 128), seed=2 + draw, correspondences="none")
+    tf.keras.utils.set_random_seed(4 + draw)
     save_model(build_model(), None, str(tmp_path / "teacher"))
+    if planted:
+        monkeypatch.setattr(step_module, "accumulate_micro_batches", drop_the_last_pass)
     base = Config().override({
         "train.stage": 2, "data.dataset": "synthetic", "data.root": str(root),
         "data.splits": "training", "data.crop_height": 64, "data.crop_width": 128,
@@ -106,9 +163,10 @@ def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path):
         "self_supervision.patch_height": 48, "self_supervision.patch_width": 96,
         "self_supervision.noise_probability": 1.0, "self_supervision.scale_probability": 1.0,
         "self_supervision.scale_min": 0.7, "self_supervision.scale_max": 0.9,
-        "train.batch_size": 4, **STEP})
-    whole, split = whole_and_split(StudentTask, base, 1)
-    assert_same_step(whole, split, ("total", "self_supervision", "quadrilateral", "triangle"))
+        "train.batch_size": 4, "train.seed": 5 + draw, **STEP})
+    modules = [teacher_targets, sys.modules[StudentTask.__module__]]
+    whole, split = whole_and_split(StudentTask, base, 1, modules)
+    check_same_step(whole, split, ("total", "self_supervision", "quadrilateral", "triangle"), gap)
 
 
 def test_accumulation_sums_every_pass():

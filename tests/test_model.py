@@ -56,8 +56,9 @@ def test_output_keys_and_shapes_any_size(rng, size):
     assert all(v.dtype == tf.float32 for v in out.values())
 
 
-def test_batched_pyramid_equals_per_image_calls(rng):
+def test_batched_pyramid_equals_per_image_calls(rng, draw, gap):
     """Batch elements do not interact: the shared-pyramid batching changes nothing."""
+    tf.keras.utils.set_random_seed(draw)
     model = f2s.PWCFlow()
     a = rng.random((2, 40, 72, 3)).astype(np.float32)
     b = rng.random((2, 40, 72, 3)).astype(np.float32)
@@ -66,7 +67,8 @@ def test_batched_pyramid_equals_per_image_calls(rng):
         single = model([a[i:i + 1], b[i:i + 1]])["full_res"].numpy()
         # oneDNN picks other kernels for batch 1 and 2 (summation order: ~1e-4 on flows of ~1 px);
         # an interaction between batch elements would change the flows by O(1).
-        np.testing.assert_allclose(both[i:i + 1], single, atol=1e-3)
+        gap.check("full_res, max |batch 2 - batch 1| px", np.abs(both[i:i + 1] - single).max(), 1e-3,
+                  "the warp's border rule (a sample past the last row reads 0) may flip")
 
 
 def test_gradients_reach_every_weight(rng):
@@ -83,16 +85,18 @@ def test_gradients_reach_every_weight(rng):
     assert missing == []
 
 
-def test_selflow_directions_swap_under_time_reversal(rng):
+def test_selflow_directions_swap_under_time_reversal(rng, draw, gap):
     """Shared estimator + swapped inputs: reversing time swaps forward and backward exactly."""
+    tf.keras.utils.set_random_seed(draw)
     model = f2s.SelFlowNet()
     ims = [rng.random((1, 48, 80, 3)).astype(np.float32) for _ in range(3)]
     out = model(ims)
     rev = model(ims[::-1])
     assert set(out) == {"forward", "backward"}
     for key in ("level_4", "full_res"):
-        np.testing.assert_allclose(out["forward"][key].numpy(), rev["backward"][key].numpy(), atol=1e-5)
-        np.testing.assert_allclose(out["backward"][key].numpy(), rev["forward"][key].numpy(), atol=1e-5)
+        for a, b in ((out["forward"], rev["backward"]), (out["backward"], rev["forward"])):
+            gap.check(f"{key}, max |forward - reversed backward| px",
+                      np.abs(a[key].numpy() - b[key].numpy()).max(), 1e-5, "none (the same ops on swapped inputs)")
     assert out["forward"]["full_res"].shape == (1, 48, 80, 2)
 
 

@@ -11,19 +11,20 @@ from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS
 
 from numpy_reference import cost_volume_adjoint_np, cost_volume_np, flow_resize_np, l2n_np, warp_np
 
+GOLDEN_FLIPS = "none: the golden inputs, one per case (the warp's floor on the same flows)"
 WARP_CASES = ["border_positions", "const_minus_1p25_x", "const_minus_half", "const_right_1p5",
               "integer_flow", "random_large", "random_small_batch2", "zero_flow"]
 
 
 @pytest.mark.parametrize("case", WARP_CASES)
-def test_warp_matches_tf1_golden(golden_dir, case):
+def test_warp_matches_tf1_golden(golden_dir, case, gap):
     load = lambda s: np.load(os.path.join(golden_dir, "warp_cases", f"{case}_{s}.npy"))
     out = warp(load("img"), load("flow")).numpy()
-    np.testing.assert_allclose(out, load("out"), rtol=0, atol=1e-5)
+    gap.check("warp vs TF1, max", np.abs(out - load("out")).max(), 1e-5, GOLDEN_FLIPS)
 
 
 @pytest.mark.parametrize("case", WARP_CASES)
-def test_warp_gradients_match_tf1_golden(golden_dir, case):
+def test_warp_gradients_match_tf1_golden(golden_dir, case, gap):
     """Gradients reach the flow (through the weights) and the image (through the gather)."""
     load = lambda s: np.load(os.path.join(golden_dir, "warp_cases", f"{case}_{s}.npy"))
     img, flow, cot = (tf.constant(load(s)) for s in ("img", "flow", "R"))
@@ -31,12 +32,14 @@ def test_warp_gradients_match_tf1_golden(golden_dir, case):
         tape.watch([img, flow])
         loss = tf.reduce_sum(warp(img, flow) * cot)
     g_img, g_flow = tape.gradient(loss, [img, flow])
-    np.testing.assert_allclose(g_flow.numpy(), load("grad_flow"), rtol=0, atol=1e-5)
+    gap.check("warp's flow gradient vs TF1, max", np.abs(g_flow.numpy() - load("grad_flow")).max(), 1e-5,
+              GOLDEN_FLIPS)
     # parity_notes.md: image gradients scatter four corner terms that can cancel;
     # tolerance 1e-5 + 4 eps32 * L1 of the scattered |weight * cotangent|.
     l1 = _scattered_l1(load("img"), load("flow"), load("R"))
     err = np.abs(g_img.numpy() - load("grad_img"))
-    assert np.all(err <= 1e-5 + 4 * np.finfo(np.float32).eps * l1), err.max()
+    gap.check("warp's image gradient vs TF1, max of |err| / (1e-5 + 4 eps L1)",
+              np.max(err / (1e-5 + 4 * np.finfo(np.float32).eps * l1)), 1.0, GOLDEN_FLIPS)
 
 
 def _scattered_l1(img, flow, cot):
@@ -101,13 +104,14 @@ RESIZE_CASES = ["bilinear_2x4_to_4x7", "bilinear_4x7_to_7x13", "bilinear_13x25_t
 
 
 @pytest.mark.parametrize("case", RESIZE_CASES)
-def test_flow_resize_matches_tf1_golden(golden_dir, case):
+def test_flow_resize_matches_tf1_golden(golden_dir, case, gap):
     load = lambda s: np.load(os.path.join(golden_dir, "resize_cases", f"{case}_{s}.npy"))
     x, out = load("in"), load("out")
     method = "nearest" if case.startswith("nearest") else "bilinear"
-    np.testing.assert_allclose(flow_resize(x, out.shape[1:3], method).numpy(), out, atol=1e-5)
-    np.testing.assert_allclose(flow_resize(x, out.shape[1:3], method, scale=False).numpy(),
-                               load("out_noscale"), atol=1e-5)
+    gap.check("flow_resize vs TF1, max", np.abs(flow_resize(x, out.shape[1:3], method).numpy() - out).max(),
+              1e-5, GOLDEN_FLIPS)
+    gap.check("flow_resize vs TF1, max", np.abs(flow_resize(x, out.shape[1:3], method, scale=False).numpy()
+                                                - load("out_noscale")).max(), 1e-5, GOLDEN_FLIPS)
 
 
 def test_flow_resize_numpy_reference_and_ratio_rule(rng):
@@ -123,10 +127,10 @@ def test_flow_resize_numpy_reference_and_ratio_rule(rng):
 
 @pytest.mark.parametrize("case", ["b1_7x9x5", "b2_6x11x16"])
 @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
-def test_cost_volume_matches_tf1_golden(golden_dir, case, impl):
+def test_cost_volume_matches_tf1_golden(golden_dir, case, impl, gap):
     load = lambda s: np.load(os.path.join(golden_dir, "cost_volume_cases", f"{case}_{s}.npy"))
     out = cost_volume(load("x1"), load("x2"), implementation=impl).numpy()
-    np.testing.assert_allclose(out, load("cv"), atol=1e-5)
+    gap.allclose("cost volume vs TF1", out, load("cv"), 1e-7, 1e-5, GOLDEN_FLIPS)
 
 
 @pytest.mark.parametrize("shape", [(1, 5, 7, 3), (2, 9, 4, 6), (1, 3, 13, 2)])

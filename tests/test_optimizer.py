@@ -44,7 +44,7 @@ def test_fused_adam_is_tf1_adam(rng):
     assert "AssignSubVariableOp" not in ops
 
 
-def test_checkpoints_move_between_keras_adam_and_fused_adam(rng, tmp_path):
+def test_checkpoints_move_between_keras_adam_and_fused_adam(rng, tmp_path, gap):
     """Same slots: a run saved with Keras's Adam resumes under FusedAdam (and the reverse)
     and continues as Keras's Adam would."""
     x0 = rng.normal(0, 1, (6, 4)).astype(np.float32)
@@ -63,10 +63,11 @@ def test_checkpoints_move_between_keras_adam_and_fused_adam(rng, tmp_path):
     want = run(keras.optimizers.Adam, keras.Variable(x0), 0, 5)
     saved = run(keras.optimizers.Adam, keras.Variable(x0), 0, 2, save_to=tmp_path / "k")
     got = run(FusedAdam, keras.Variable(x0), 2, 5, restore_from=saved)
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    flips = "none (no threshold in Adam's update)"
+    gap.allclose("weights, Keras Adam then FusedAdam", got, want, 1e-5, 1e-7, flips)
     saved = run(FusedAdam, keras.Variable(x0), 0, 3, save_to=tmp_path / "f")
     got = run(keras.optimizers.Adam, keras.Variable(x0), 3, 5, restore_from=saved)
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    gap.allclose("weights, FusedAdam then Keras Adam", got, want, 1e-5, 1e-7, flips)
     assert np.abs(want - x0).max() > 1e-3  # five steps moved the weights
 
 

@@ -129,22 +129,23 @@ def samples(tmp_path_factory):
     return kitti.find_multiview_samples(str(root), "training")
 
 
-def _batches(samples, n=4, **data):
+def _batches(samples, n=4, seed=2, **data):
     values = {"data.crop_height": CH, "data.crop_width": CW}
     values.update({f"data.{k}": v for k, v in data.items()})
-    ds = pipeline.train_dataset(samples, Config().override(values), seed=2, batch_size=2)
+    ds = pipeline.train_dataset(samples, Config().override(values), seed=seed, batch_size=2)
     return [{k: v.numpy() for k, v in b.items()} for b in ds.take(n)]
 
 
-def test_pipeline_off_by_default_and_neutral_on_equals_off(samples):
+def test_pipeline_off_by_default_and_neutral_on_equals_off(samples, draw, gap):
     assert Config().data.photometric_augment is False
-    off = _batches(samples)
-    neutral = _batches(samples, photometric_augment=True, brightness_std=0.0, contrast_min=1.0,
+    off = _batches(samples, seed=2 + draw)
+    neutral = _batches(samples, seed=2 + draw, photometric_augment=True, brightness_std=0.0, contrast_min=1.0,
                        contrast_max=1.0, colour_min=1.0, colour_max=1.0, gamma_min=1.0,
                        gamma_max=1.0, noise_std_max=0.0)
     for a, b in zip(off, neutral):  # same crops, flips and permutations; identity jitter
         for k in KEYS:
-            np.testing.assert_allclose(a[k], b[k], atol=1e-6)
+            gap.check("images, max |neutral jitter - off|", np.abs(a[k] - b[k]).max(), 1e-6,
+                      "none (the same crops, flips and permutations)")
 
 
 def test_pipeline_on_changes_the_images_and_stays_in_range(samples):

@@ -173,11 +173,15 @@ def test_an_h_w_1_image_is_reported_with_the_shape_the_user_gave():
 
 
 # ------------------------------------------------------------------ the command, with the real network
+FLIPS = "the warp's border rule, where the batch moves the flows by rounding"
+
+
 @pytest.fixture(scope="module")
-def model_dir(tmp_path_factory):
+def model_dir(tmp_path_factory, draw):
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.networks.model_io import build_model, save_model
 
+    tf.keras.utils.set_random_seed(draw)
     model = build_model(Config())
     model([tf.zeros([1, H, W, 3]), tf.zeros([1, H, W, 3])])
     return save_model(model, Config(), str(tmp_path_factory.mktemp("model") / "model"))
@@ -187,7 +191,9 @@ def textured(seed):
     return cv2.GaussianBlur(np.random.default_rng(seed).integers(0, 256, (H, W, 3), dtype=np.uint8), (0, 0), 2)
 
 
-def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, tmp_path, capsys):
+def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, tmp_path, capsys, gap):
+    """The CLI's files (batch 2, written and read back) hold predict_flow's numbers (batch 1):
+    the batch changes the kernels' rounding, which the warp's border rule can amplify."""
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.networks.model_io import load_model
 
@@ -203,11 +209,13 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
     model = load_model(model_dir, precision="float32")
     for t in range(2):
         expected = predict_flow(model, frames[("left", t)], frames[("left", t + 1)])
-        np.testing.assert_allclose(read_flo(os.path.join(out, "flow", f"{t}.flo")), expected, atol=1e-3)
+        gap.check(".flo, max |CLI - predict_flow| px",
+                  np.abs(read_flo(os.path.join(out, "flow", f"{t}.flo")) - expected).max(), 1e-3, FLIPS)
     stereo = predict_flow(model, frames[("left", 1)], frames[("right", 1)])
     disp, valid = read_disp_png(os.path.join(out, "disparity", "1.png"))
     # d = max(-u, 0), KITTI's convention (a valid disparity is stored as at least 1/256)
-    np.testing.assert_allclose(disp[valid], np.maximum(-stereo[..., 0], 0)[valid], atol=1 / 256 + 1e-3)
+    gap.quantised("disparity PNG, max |CLI - predict_flow| px", disp[valid],
+                  np.maximum(-stereo[..., 0], 0)[valid], 1 / 256, 1 / 512 + 1e-3, FLIPS)
     # a finished run needs no model: a missing checkpoint is not even looked at
     capsys.readouterr()
     assert main(["predict", str(seq), "--checkpoint", str(tmp_path / "nowhere"), "--out", out]) == 0
@@ -218,8 +226,8 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
                  model_dir, "--out", pair_out, "--stereo", "--precision", "float32"]) == 0
     assert sorted(os.listdir(pair_out)) == ["disparity.png", "disparity_color.png", "flow.flo", "flow.png",
                                             "flow_color.png"]
-    np.testing.assert_allclose(read_flo(os.path.join(pair_out, "flow.flo")),
-                               predict_flow(model, frames[("left", 0)], frames[("right", 0)]), atol=1e-3)
+    gap.check(".flo, max |CLI - predict_flow| px", np.abs(read_flo(os.path.join(pair_out, "flow.flo"))
+              - predict_flow(model, frames[("left", 0)], frames[("right", 0)])).max(), 1e-3, FLIPS)
 
 
 def test_cli_predict_verbose_says_what_auto_resolved_to_and_why(model_dir, tmp_path, capsys,

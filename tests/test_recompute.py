@@ -68,33 +68,39 @@ def _arithmetic_optimization(on: bool):
 
 
 @pytest.fixture(scope="module")
-def case():
-    rng = np.random.default_rng(7)
+def case(draw):
+    rng = np.random.default_rng(7 + draw)
     images = {v: tf.constant(rng.random((2, 64, 128, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
     # Seeded: the weights (and so the rounding the tolerances are sized for) do not depend
     # on which tests ran before.
-    keras.utils.set_random_seed(7)
+    keras.utils.set_random_seed(7 + draw)
     weights = f2s.PWCFlow().get_weights()
     return images, weights, _run("none", weights, images)
 
 
-def _assert_same(outs, grads, ref_outs, ref_grads, rounding_only=False):
+FLIPS = "the loss's warp border rule, where the flows differ by rounding (rare)"
+
+
+def _assert_same(gap, outs, grads, ref_outs, ref_grads, rounding_only=False):
     """Flows allclose 1e-5; gradients allclose (rtol 1e-4, atol 1e-6), or, for
     ``rounding_only``, within 2 % in L2 per variable: twice the plain model's own
     eager-vs-tf.function difference (0.9 %) on this loss at random weights."""
-    for pair in PAIRS:
-        for key, value in ref_outs[pair].items():
-            np.testing.assert_allclose(outs[pair][key].numpy(), value.numpy(), atol=1e-5,
-                                       err_msg=f"{pair} {key}")
+    flows = max(float(np.max(np.abs(outs[p][k].numpy() - v.numpy()) / (1e-5 + 1e-7 * np.abs(v.numpy()))))
+                for p in PAIRS for k, v in ref_outs[p].items())
+    gap.check("flows (allclose rtol 1e-7, atol 1e-5)", flows, 1.0, FLIPS)
     assert len(grads) == len(ref_grads)
+    worst = 0.0
     for variable, got, want in zip(f2s.PWCFlow().trainable_variables, grads, ref_grads):
         assert got is not None and float(tf.reduce_max(tf.abs(want))) > 0, variable.path
+        got, want = got.numpy().astype(np.float64), want.numpy().astype(np.float64)
         if rounding_only:
-            error = float(tf.norm(got - want) / tf.norm(want))
-            assert error < 2e-2, f"{variable.path}: relative L2 difference {error:.3g}"
+            worst = max(worst, float(np.linalg.norm(got - want) / np.linalg.norm(want)))
         else:
-            np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-4, atol=1e-6,
-                                       err_msg=variable.path)
+            worst = max(worst, float(np.max(np.abs(got - want) / (1e-6 + 1e-4 * np.abs(want)))))
+    if rounding_only:
+        gap.check("gradients, relative L2 of the worst variable", worst, 2e-2, FLIPS)
+    else:
+        gap.check("gradients (allclose rtol 1e-4, atol 1e-6)", worst, 1.0, FLIPS)
 
 
 def test_variables_are_those_of_the_plain_model():
@@ -111,33 +117,33 @@ def test_variables_are_those_of_the_plain_model():
         f2s.PWCFlow(recompute="everything")
 
 
-def test_estimators_same_flows_and_gradients(case):
+def test_estimators_same_flows_and_gradients(case, gap):
     images, weights, (ref_outs, ref_grads, ref_convs) = case
     outs, grads, convs = _run("estimators", weights, images)
-    _assert_same(outs, grads, ref_outs, ref_grads)
+    _assert_same(gap, outs, grads, ref_outs, ref_grads)
     # The recomputation is in the graph: each wrapped conv runs a second time.
     assert convs - ref_convs == EXTRA_CONVS["estimators"]
 
 
-def test_all_same_flows_and_gradients(case):
+def test_all_same_flows_and_gradients(case, gap):
     images, weights, (ref_outs, ref_grads, ref_convs) = case
     with _arithmetic_optimization(False):
         exact_ref = _run("none", weights, images)
         outs, grads, convs = _run("all", weights, images)
-    _assert_same(outs, grads, exact_ref[0], exact_ref[1])
+    _assert_same(gap, outs, grads, exact_ref[0], exact_ref[1])
     assert convs - exact_ref[2] == EXTRA_CONVS["all"]
     # The default graph: equal up to float32 regrouping (the plain model's eager run is as far).
     outs, grads, _ = _run("all", weights, images)
-    _assert_same(outs, grads, ref_outs, ref_grads, rounding_only=True)
+    _assert_same(gap, outs, grads, ref_outs, ref_grads, rounding_only=True)
 
 
 @pytest.mark.parametrize("kind", ["census", "abs_robust"])
-def test_recomputed_photometric_loss_has_the_same_value_and_gradients(kind):
+def test_recomputed_photometric_loss_has_the_same_value_and_gradients(kind, draw, gap):
     """``[loss] recompute``: the groups under tf.recompute_grad give L_p and dL_p/dw of the plain
     loss (reference: the same pairs without recomputation), masked and unmasked."""
     from flow2stereo_tf.losses.photometric import photometric_loss
     from flow2stereo_tf.views import PAIRS
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(3 + draw)
     images = {v: tf.constant(rng.random((2, 24, 40, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
     flows = {p: tf.Variable(rng.normal(0, 2, (2, 24, 40, 2)).astype(np.float32)) for p in PAIRS}
     masks = {p: tf.constant((rng.random((2, 24, 40, 1)) > 0.3).astype(np.float32)) for p in PAIRS}
@@ -149,13 +155,14 @@ def test_recomputed_photometric_loss_has_the_same_value_and_gradients(kind):
             grads = tape.gradient(loss, list(flows.values()))
             results.append((float(loss), np.concatenate([g.numpy().ravel() for g in grads])))
         (plain, g_plain), (recomputed, g_rec) = results
-        assert abs(plain - recomputed) <= 1e-6 * abs(plain)
+        flips = "none (the same flows and masks in both)"
+        gap.check("loss, relative", abs(plain - recomputed) / abs(plain), 1e-6, flips)
         assert np.abs(g_plain).max() > 0
-        np.testing.assert_allclose(g_rec, g_plain, rtol=1e-5, atol=1e-7)
+        gap.allclose("flow gradients", g_rec, g_plain, 1e-5, 1e-7, flips)
 
 
 @pytest.mark.parametrize("stage", [1, 2])
-def test_both_stages_objectives_honour_loss_recompute(stage, monkeypatch):
+def test_both_stages_objectives_honour_loss_recompute(stage, monkeypatch, draw, gap):
     """``[loss] recompute = photometric`` sends L_p of either stage's objective through the
     recomputed groups (one per reference view), ``none`` does not, and the value is the same."""
     from flow2stereo_tf.losses import photometric
@@ -170,7 +177,7 @@ def test_both_stages_objectives_honour_loss_recompute(stage, monkeypatch):
         return real(views, flows, *args)
 
     monkeypatch.setattr(photometric, "_recomputed_terms", spy)
-    rng = np.random.default_rng(4)
+    rng = np.random.default_rng(4 + draw)
     images = {v: tf.constant(rng.random((1, 16, 24, 3), dtype=np.float32)) for v in (1, 2, 3, 4)}
     flows = {p: tf.constant(rng.normal(0, 2, (1, 16, 24, 2)).astype(np.float32)) for p in PAIRS}
     masks = {p: tf.constant((rng.random((1, 16, 24, 1)) > 0.3).astype(np.float32)) for p in PAIRS}
@@ -185,7 +192,8 @@ def test_both_stages_objectives_honour_loss_recompute(stage, monkeypatch):
                                  photometric_weight=1.0)
         values[setting] = float(terms["photometric"])
         assert calls == ([[1, 2, 3, 4]] if setting == "photometric" else [])
-    assert values["photometric"] == pytest.approx(values["none"], rel=1e-6)
+    gap.check("L_p, relative", abs(values["photometric"] - values["none"]) / abs(values["none"]), 1e-6,
+              "none (the same flows and masks in both)")
 
 
 @pytest.mark.parametrize("text, value", [("true", "photometric"), ("yes", "photometric"),

@@ -94,20 +94,22 @@ def test_variant_masks_v1_ddflow_rule_v2_v3_all_teacher_confident_pixels():
     assert expected["v1"] != pytest.approx(expected["v2"], rel=1e-3)
 
 
-def test_v4_adds_the_geometric_terms_and_v3_does_not():
-    rng = np.random.default_rng(1)
+def test_v4_adds_the_geometric_terms_and_v3_does_not(draw, gap):
+    rng = np.random.default_rng(1 + draw)
     flows = {p: tf.constant(rng.normal(size=(1, 8, 8, 2)), tf.float32) for p in PAIRS}
     ones = {p: tf.ones((1, 8, 8, 1)) for p in PAIRS}
     c = variant("v4")
     terms = student_loss(flows, flows, ones, c, student_masks=ones)
     total = (float(terms["self_supervision"]) + 0.1 * float(terms["quadrilateral"])
              + 0.2 * float(terms["triangle"]))
-    assert float(terms["total"]) == pytest.approx(total, rel=1e-6)
+    gap.allclose("total vs its weighted terms", float(terms["total"]), total, 1e-6, 0.0,
+                 "none (the masks are given)")
     assert float(terms["quadrilateral"]) > 4 * PSI0  # random flows violate the constraints
     assert StudentTask(c).loss_names == ("self_supervision", "quadrilateral", "triangle")
     v3 = student_loss(flows, flows, ones, variant("v3"), student_masks=ones)
     assert set(v3) == {"self_supervision", "total"}
-    assert float(v3["total"]) == pytest.approx(float(terms["self_supervision"]), rel=1e-6)
+    gap.allclose("v3 total vs v4's L_s", float(v3["total"]), float(terms["self_supervision"]), 1e-6, 0.0,
+                 "none (the masks are given)")
     for v in ("v2", "v3"):
         assert StudentTask(variant(v)).loss_names == ("self_supervision",), v
     # v1 is DDFlow's student: L_s plus its census loss
@@ -265,10 +267,14 @@ def test_proxy_dataset_applies_crop_and_flips_consistently(world):
     assert warp_error(wrong, (1, 3)) > 2 * warp_error(flipped, (1, 3))
 
 
-def test_online_targets_equal_offline_proxies(world, tmp_path):
+def test_online_targets_equal_offline_proxies(world, tmp_path, draw, gap):
+    """The online teacher on the crop gives the flows and masks written offline for the same
+    crop (here the whole image): flows to the proxies' 1/128 px quantisation plus rounding, masks
+    on all but a few pixels (a threshold: the teacher's batch and graph differ, so a pixel at a
+    threshold may flip; compared as the share of pixels that differ)."""
     from flow2stereo_tf.networks.model_io import build_model
 
-    tf.keras.utils.set_random_seed(3)
+    tf.keras.utils.set_random_seed(3 + draw)
     teacher = build_model()
     teacher_targets.generate_proxies(teacher, [world["sample"]], str(tmp_path), progress=False)
     no_aug = {"data.flip_horizontal": 0.0, "data.flip_vertical": 0.0, "data.channel_permutation": False,
@@ -280,9 +286,12 @@ def test_online_targets_equal_offline_proxies(world, tmp_path):
     assert "flow_1_2" not in batch
     images = {v: batch[f"image_{v}"] for v in (1, 2, 3, 4)}
     flows, masks = online_task.targets(images, batch, 1)
+    flips = "fb-check masks may flip: bounded as a share of pixels"
     for p in PAIRS:
-        assert np.abs(flows[p].numpy() - offline[views.flow_key(p)]).max() <= 1 / 128 + 1e-4
-        assert (masks[p].numpy() == offline[views.conf_key(p)]).mean() > 0.99
+        gap.quantised("flows, max |online - offline|", offline[views.flow_key(p)], flows[p].numpy(),
+                      1 / 64, 1e-4, flips)
+        gap.check("masks, share of pixels that differ",
+                  (masks[p].numpy() != offline[views.conf_key(p)]).mean(), 0.01, flips)
 
 
 # ----------------------------------------------------------------------------- the loop

@@ -27,16 +27,18 @@ def fb_confidence_np(fw, bw, a1=0.01, a2=0.5):
     return (lhs <= rhs).astype(np.float32)
 
 
+FLIPS = "fb-check masks may flip (float32 vs float64, batched vs plain): a share of pixels"
+
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, draw):
     from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import build_model
 
     root = tmp_path_factory.mktemp("world")
-    render_world(str(root), scenes=1, size=SIZE, seed=5, correspondences="none")
+    render_world(str(root), scenes=1, size=SIZE, seed=5 + draw, correspondences="none")
     samples = list(find_multiview_samples(str(root), "training"))[:3]
-    tf.keras.utils.set_random_seed(0)
+    tf.keras.utils.set_random_seed(draw)
     model = build_model()
     out = tmp_path_factory.mktemp("proxies")
     result = teacher_targets.generate_proxies(model, samples, str(out), progress=False)
@@ -61,7 +63,7 @@ def test_quantisation_round_trip_and_range():
     assert enc["conf_1_2"][0, 0] == 0 and enc["conf_1_2"][0, 1] == 0 and enc["conf_1_2"][1, 1] == 1
 
 
-def test_written_proxies_equal_the_teachers_outputs(setup):
+def test_written_proxies_equal_the_teachers_outputs(setup, gap):
     from flow2stereo_tf.data.io import read_image
 
     assert setup["result"] == {"written": 3, "skipped": 0, "total": 3}
@@ -76,10 +78,11 @@ def test_written_proxies_equal_the_teachers_outputs(setup):
     ref = {(i, j): setup["model"]([views[i - 1], views[j - 1]])["full_res"][0].numpy() for i, j in PAIRS}
     for p in PAIRS:
         assert flows[p].shape == SIZE + (2,) and masks[p].shape == SIZE + (1,)
-        assert np.abs(flows[p] - ref[p]).max() <= 1 / 128 + 1e-4
+        gap.quantised("flows, max |written - plain model call|", flows[p], ref[p], 1 / 64, 1e-4, FLIPS)
         conf = fb_confidence_np(ref[p].astype(np.float64), ref[(p[1], p[0])].astype(np.float64))
         assert set(np.unique(masks[p])) <= {0.0, 1.0}
-        assert (masks[p][..., 0] == conf).mean() > 0.97
+        gap.check("masks, share of pixels unlike a numpy fb check", (masks[p][..., 0] != conf).mean(), 0.03,
+                  FLIPS)
 
 
 def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):

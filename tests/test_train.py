@@ -215,8 +215,11 @@ def test_nan_guard_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     assert run_toy(tmp_path, cfg).start_step == 4
 
 
-def test_two_replicas_update_like_one_replica_with_the_global_batch(tmp_path):
-    """One step on 2 logical CPUs x batch 1 == one step on 1 device x batch 2 (global-batch scaling)."""
+def test_two_replicas_update_like_one_replica_with_the_global_batch(tmp_path, draw, gap):
+    """One step on 2 logical CPUs x batch 1 == one step on 1 device x batch 2 (global-batch scaling).
+
+    The toy's masks threshold its input images, the same in both paths; Adam's first step is
+    ~lr * sign(g), so only a gradient element within rounding of 0 could differ by 2 lr."""
     script = textwrap.dedent(f"""
         import sys, numpy as np, tensorflow as tf
         cpu = tf.config.list_physical_devices("CPU")[0]
@@ -226,23 +229,23 @@ def test_two_replicas_update_like_one_replica_with_the_global_batch(tmp_path):
         from flow2stereo_tf.training.loop import train
         out = {{}}
         for strategy in ("default", "mirrored"):
-            cfg = toy_config(steps=1, batch_size=2, strategy=strategy, learning_rate=0.1)
+            cfg = toy_config(steps=1, batch_size=2, strategy=strategy, learning_rate=0.1, seed={draw})
             r = train(cfg, {str(tmp_path)!r} + "/" + strategy, task=ToyTask(cfg), progress=False)
             reader = tf.train.load_checkpoint(r.last_checkpoint)
             out[strategy] = (r.metrics[0]["loss"], {{n: reader.get_tensor(n) for n in
                              reader.get_variable_to_shape_map() if n.startswith("model/")}})
         (la, wa), (lb, wb) = out["default"], out["mirrored"]
-        print("losses", la, lb)
-        assert abs(la - lb) < 1e-6 * abs(la), (la, lb)
         assert wa.keys() == wb.keys() and wa
         worst = max(float(np.max(np.abs(wa[n] - wb[n]))) for n in wa)
-        print("max weight difference", worst)
-        assert worst < 1e-6, worst
-        print("OK")
+        print("GAPS", abs(la - lb) / abs(la), worst)
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           timeout=300, cwd=REPO)
-    assert proc.returncode == 0 and "OK" in proc.stdout, proc.stdout + proc.stderr[-3000:]
+    assert proc.returncode == 0 and "GAPS" in proc.stdout, proc.stdout + proc.stderr[-3000:]
+    loss, weights = map(float, proc.stdout.split("GAPS")[-1].split())
+    flips = "toy masks threshold the input (same in both); Adam's sign(g) at g ~ 0"
+    gap.check("logged loss, relative", loss, 1e-6, flips)
+    gap.check("weights after 1 step, max |a - b|", weights, 1e-6, flips)
 
 
 # ------------------------------------------------------------------ teacher task
@@ -256,7 +259,7 @@ def test_teacher_phase_turns_masks_off_in_lp_only_during_no_occlusion_steps():
     assert never.phase(10 ** 6)["use_occlusion"] is False
 
 
-def test_teacher_geometric_warm_up_zeroes_lq_lt_before_the_start_step():
+def test_teacher_geometric_warm_up_zeroes_lq_lt_before_the_start_step(draw, gap):
     cfg = Config().override({"train.geometric_start_step": 50, "loss.weight_quadrilateral": 0.1,
                              "loss.weight_triangle": 0.2})
     task = TeacherTask(cfg)
@@ -265,14 +268,15 @@ def test_teacher_geometric_warm_up_zeroes_lq_lt_before_the_start_step():
     assert early.weight_photometric == 1.0 and early.use_occlusion is True
     assert (late.weight_quadrilateral, late.weight_triangle) == (0.1, 0.2)
     # the loss of the warm-up phase is L_p alone: same value as a config without L_q, L_t
-    images = {f"image_{v}": tf.random.stateless_uniform([1, 32, 64, 3], seed=[v, 7]) for v in range(1, 5)}
-    keras.utils.set_random_seed(3)
+    images = {f"image_{v}": tf.random.stateless_uniform([1, 32, 64, 3], seed=[v, 7 + draw]) for v in range(1, 5)}
+    keras.utils.set_random_seed(3 + draw)
     model = task.build_model()
     lp_only = TeacherTask(cfg.override({"loss.weight_quadrilateral": 0.0, "loss.weight_triangle": 0.0}))
     warm = task.per_example_losses(model, images, task.phase(0), 1)
     ref = lp_only.per_example_losses(model, images, lp_only.phase(0), 1)
     full = task.per_example_losses(model, images, task.phase(50), 1)
-    np.testing.assert_allclose(warm["total"].numpy(), ref["total"].numpy(), rtol=1e-6)
+    gap.allclose("loss, warm-up phase vs a config without L_q, L_t", warm["total"].numpy(),
+                 ref["total"].numpy(), 1e-6, 0.0, "none (the same model, images and masks)")
     assert float(full["total"][0]) > float(warm["total"][0])
 
 

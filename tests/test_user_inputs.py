@@ -205,13 +205,13 @@ def test_predict_flags_are_checked_before_the_model_loads(tmp_path, capsys, flag
 
 
 # ------------------------------------------------------------------ eval size on the synthetic world
-def test_eval_synthetic_runs_at_the_worlds_own_size(tmp_path, capsys):
+def test_eval_synthetic_runs_at_the_worlds_own_size(tmp_path, capsys, draw, gap):
     from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import build_model
     root = str(tmp_path / "world")
-    render_world(root, scenes=1, size=(64, 128), seed=1, difficulty="easy", correspondences="none")
-    tf.keras.utils.set_random_seed(3)
+    render_world(root, scenes=1, size=(64, 128), seed=1 + draw, difficulty="easy", correspondences="none")
+    tf.keras.utils.set_random_seed(3 + draw)
     model_dir = save_model(build_model(), None, str(tmp_path / "model"))
     args = ["eval", "--dataset", "synthetic", "--root", root, "--checkpoint", model_dir,
             "--no-progress", "--out", str(tmp_path / "tables")]
@@ -228,7 +228,8 @@ def test_eval_synthetic_runs_at_the_worlds_own_size(tmp_path, capsys):
     epe = float(np.linalg.norm(flow - d["flow_gt"], axis=-1)[valid].mean())
     native = json.load(open(tmp_path / "native.json"))["flow"]["EPE-all"]
     big = json.load(open(tmp_path / "big.json"))["flow"]["EPE-all"]
-    assert native == pytest.approx(epe, rel=1e-4)
+    gap.allclose("EPE-all, eval CLI vs numpy of predict_flow", native, epe, 1e-4, 0.0,
+                 "the warp's border rule, where eval's batching moves the flows by rounding")
     assert big != pytest.approx(epe, rel=1e-4)
 
 

@@ -1,0 +1,60 @@
+"""Run every test that compares two code paths over several draws; record the worst, the bound, the bug.
+
+    PYTHONPATH=. python tools/tolerance_sweep.py --draws 6 --json docs/runs/tolerance_sweep.json
+
+The tests check each difference with the ``gap`` fixture and take their seeds or scene from
+``draw`` (tests/conftest.py).  This runs them over draws 0..N-1, then the tests that can plant
+the bug they exist for with it planted, and prints per test and quantity the worst draw (the
+smallest margin, bound / measured), the bound and the bug's difference
+(``flow2stereo_tf.experiments.tolerances``).  Not part of CI; not timings (shared cores are fine).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from flow2stereo_tf.experiments.records import write_record  # noqa: E402
+from flow2stereo_tf.experiments.tolerances import rows_text, summarise  # noqa: E402
+
+
+def sweep(draws: int, plant: bool, select: str, work: str) -> list:
+    """The gap records of ``pytest --draws N`` (or ``--plant``) over tests/, ``-k select``."""
+    path = os.path.join(work, "plant.json" if plant else "draws.json")
+    cmd = [sys.executable, "-m", "pytest", "tests", "-q", "-m", "", "-p", "no:cacheprovider",
+           "--draws", str(draws), "--gap-record", path] + (["--plant"] if plant else []) \
+        + (["-k", select] if select else [])
+    status = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": ROOT}).returncode
+    if status not in (0, 1):  # 1: some draw exceeded its bound - recorded, and shown below
+        sys.exit(f"tolerance_sweep: pytest exited {status}")
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--draws", type=int, default=6, help="draws per test (seeds / scenes)")
+    parser.add_argument("--plant-draws", type=int, default=2, help="draws per test with its bug planted")
+    parser.add_argument("-k", dest="select", default="", help="pytest -k expression: a subset of the tests")
+    parser.add_argument("--json", default="", help="write the record here (docs/runs/tolerance_sweep.json)")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as work:
+        gaps = sweep(args.draws, False, args.select, work)
+        planted = sweep(args.plant_draws, True, args.select, work) if args.plant_draws else []
+    rows = summarise(gaps, planted)
+    print(rows_text(rows))
+    record = {"draws": args.draws, "plant_draws": args.plant_draws, "rows": rows, "gaps": gaps,
+              "planted": planted}
+    write_record(args.json, record, argv)
+    over = [r for r in rows if r["margin"] is not None and r["margin"] < 1]
+    return 1 if over else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
