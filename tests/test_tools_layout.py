@@ -4,7 +4,7 @@ import os
 
 TOOLS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools")
 MAX_SCRIPT_LINES = 250
-MAX_TOTAL_LINES = 2000
+MAX_TOTAL_LINES = 2100
 
 
 def _scripts():

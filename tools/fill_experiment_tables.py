@@ -22,6 +22,7 @@ from flow2stereo_tf.experiments.result_tables import (  # noqa: E402
     stage1_table,
     stage2_table,
 )
+from flow2stereo_tf.experiments.tolerances import tolerance_table  # noqa: E402
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.
@@ -72,6 +73,7 @@ BLOCKS = (
     dt.Block("docs/performance.md", "bench-peak-320x896", ("bench_peak_stage1_320x896.json",),
              dt.bench_table),
     dt.Block("docs/performance.md", "step-breakdown", ("step_breakdown_stage1.json",), dt.bench_table),
+    dt.Block("docs/tests.md", "tolerance-sweep", ("tolerance_sweep.json",), tolerance_table),
 )
 
 

@@ -37,6 +37,7 @@ from flow2stereo_tf.experiments.multi_worker import (  # noqa: E402
     run,
     step_seconds,
     weight_difference,
+    weight_distance,
 )
 from flow2stereo_tf.experiments.provenance import provenance  # noqa: E402
 from flow2stereo_tf.experiments.records import write_json  # noqa: E402
@@ -78,6 +79,7 @@ def main(argv=None) -> int:
               "a_worker_final_steps": [w["final_step"] for w in pair["workers"]],
               "b_max_weight_diff_pair_vs_single": weight_difference(mine, ref),
               "b_max_weight_change_last_2_steps": update,
+              "b_weight_diff_over_last_2_steps_update_l2": weight_distance(mine, ref) / weight_distance(ref, ref_prev),
               "b_max_loss_rel_diff": max(abs(a - b) / abs(a) for a, b in losses),
               "b_losses_single_pair": losses,
               "c_run_folder": folder_listing(runs["pair"]),
@@ -94,6 +96,7 @@ def main(argv=None) -> int:
     for (name, sec), r in zip(record["e_seconds_per_step"].items(), (single, pair)):
         print(f"| {name} | {sec} | {r['wall_s']} |")
     for key in ("a_worker_digests", "b_max_weight_diff_pair_vs_single", "b_max_weight_change_last_2_steps",
+                "b_weight_diff_over_last_2_steps_update_l2",
                 "b_max_loss_rel_diff", "c_non_chief_checkpoint", "c_non_chief_temp_left",
                 "d_resumed_vs_pair_max_weight_diff"):
         print(f"{key}: {record[key]}")

@@ -24,17 +24,25 @@ from flow2stereo_tf.experiments.records import write_record  # noqa: E402
 from flow2stereo_tf.experiments.tolerances import rows_text, summarise  # noqa: E402
 
 
-def sweep(draws: int, plant: bool, select: str, work: str) -> list:
-    """The gap records of ``pytest --draws N`` (or ``--plant``) over tests/, ``-k select``."""
-    path = os.path.join(work, "plant.json" if plant else "draws.json")
-    cmd = [sys.executable, "-m", "pytest", "tests", "-q", "-m", "", "-p", "no:cacheprovider",
-           "--draws", str(draws), "--gap-record", path] + (["--plant"] if plant else []) \
-        + (["-k", select] if select else [])
-    status = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": ROOT}).returncode
-    if status not in (0, 1):  # 1: some draw exceeded its bound - recorded, and shown below
-        sys.exit(f"tolerance_sweep: pytest exited {status}")
-    with open(path, encoding="utf-8") as f:
-        return json.load(f)
+def sweep(draws: int, plant: bool, select: str, work: str, jobs: int) -> list:
+    """The gap records of ``pytest --draws N`` (or ``--plant``) over tests/ (``-k select``), the
+    test files split over ``jobs`` processes."""
+    base = [sys.executable, "-m", "pytest", "-q", "-m", "", "-p", "no:cacheprovider", "--draws", str(draws)] \
+        + (["--plant"] if plant else []) + (["-k", select] if select else [])
+    listed = subprocess.run(base + ["tests", "--collect-only"], cwd=ROOT, capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": ROOT}).stdout.splitlines()
+    files = sorted({line.split("::")[0] for line in listed if "::" in line})
+    paths = [os.path.join(work, f"{'plant' if plant else 'draws'}_{i}.json") for i in range(min(jobs, len(files)))]
+    procs = [subprocess.Popen(base + files[i::len(paths)] + ["--gap-record", path], cwd=ROOT,
+                              env={**os.environ, "PYTHONPATH": ROOT}) for i, path in enumerate(paths)]
+    for proc in procs:
+        if proc.wait() not in (0, 1):  # 1: some draw exceeded its bound - recorded, shown below
+            sys.exit(f"tolerance_sweep: pytest exited {proc.returncode}")
+    gaps = []
+    for path in paths:
+        with open(path, encoding="utf-8") as f:
+            gaps += json.load(f)
+    return sorted(gaps, key=lambda g: (g["test"], g["quantity"], g["draw"]))
 
 
 def main(argv=None) -> int:
@@ -42,11 +50,12 @@ def main(argv=None) -> int:
     parser.add_argument("--draws", type=int, default=6, help="draws per test (seeds / scenes)")
     parser.add_argument("--plant-draws", type=int, default=2, help="draws per test with its bug planted")
     parser.add_argument("-k", dest="select", default="", help="pytest -k expression: a subset of the tests")
+    parser.add_argument("--jobs", type=int, default=1, help="pytest processes (the test files split)")
     parser.add_argument("--json", default="", help="write the record here (docs/runs/tolerance_sweep.json)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as work:
-        gaps = sweep(args.draws, False, args.select, work)
-        planted = sweep(args.plant_draws, True, args.select, work) if args.plant_draws else []
+        gaps = sweep(args.draws, False, args.select, work, args.jobs)
+        planted = sweep(args.plant_draws, True, args.select, work, args.jobs) if args.plant_draws else []
     rows = summarise(gaps, planted)
     print(rows_text(rows))
     record = {"draws": args.draws, "plant_draws": args.plant_draws, "rows": rows, "gaps": gaps,

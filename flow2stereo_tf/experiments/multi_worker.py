@@ -128,6 +128,12 @@ def weight_difference(a: dict, b: dict) -> float:
     return float(max(np.max(np.abs(a[k] - b[k])) for k in a))
 
 
+def weight_distance(a: dict, b: dict) -> float:
+    """The L2 norm of a - b over all weights (one vector)."""
+    assert a.keys() == b.keys() and a, (len(a), len(b))
+    return float(np.sqrt(sum(np.sum(np.square(a[k].astype(np.float64) - b[k])) for k in a)))
+
+
 def folder_listing(out: str) -> list:
     return sorted(os.path.relpath(os.path.join(d, f), out) for d, _, fs in os.walk(out) for f in fs)
 
