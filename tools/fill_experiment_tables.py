@@ -20,7 +20,6 @@ from tools.lab.result_tables import (  # noqa: E402
     stage1_table,
     stage2_table,
 )
-from tools.lab.tolerances import tolerance_table  # noqa: E402
 from tools.targets_size import size_table  # noqa: E402
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
@@ -100,7 +99,6 @@ BLOCKS = (
     dt.Block("docs/synthetic.md", "synthetic-default-world", ("synthetic_worlds.json",),
              dt.synthetic_world_summary),
     dt.Block("docs/synthetic.md", "synthetic-presets", ("synthetic_worlds.json",), dt.synthetic_presets_table),
-    dt.Block("docs/tests.md", "tolerance-sweep", ("tolerance_sweep.json",), tolerance_table),
 )
 
 
