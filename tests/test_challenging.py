@@ -275,3 +275,40 @@ def test_challenging_transform_is_deterministic_and_follows_config(world):
     off = SelfSupervisionConfig(crop_probability=0.0, noise_probability=0.0, scale_probability=0.0)
     same, _ = pt.challenging_transform(as_tf(world), seeds, off)
     np.testing.assert_array_equal(same["images"][2].numpy(), world["images"][2])
+
+
+def confident_bilinear_np(flow, mask, h, w):
+    """Reference: align_corners bilinear of [H, W, 2] from the pixels where mask [H, W] is 1,
+    the 4 weights renormalised over the confident ones, u, v times (w-1)/(W-1), (h-1)/(h-1)."""
+    ih, iw = mask.shape
+    out = np.full((h, w, 2), np.nan)
+    for y in range(h):
+        for x in range(w):
+            sy, sx = y * (ih - 1) / (h - 1), x * (iw - 1) / (w - 1)
+            y0, x0 = int(np.floor(sy)), int(np.floor(sx))
+            y1, x1 = min(y0 + 1, ih - 1), min(x0 + 1, iw - 1)
+            fy, fx = sy - y0, sx - x0
+            corners = [(y0, x0, (1 - fy) * (1 - fx)), (y0, x1, (1 - fy) * fx),
+                       (y1, x0, fy * (1 - fx)), (y1, x1, fy * fx)]
+            total = sum(wt for cy, cx, wt in corners if mask[cy, cx])
+            if total > 0:
+                out[y, x] = sum(wt * flow[cy, cx] for cy, cx, wt in corners if mask[cy, cx]) / total
+    return out * np.array([(w - 1) / (iw - 1), (h - 1) / (ih - 1)])
+
+
+@pytest.mark.parametrize("unconfident_value", [0.0, 50.0])  # the oracle's 0, a teacher's outlier
+def test_scaled_confident_targets_come_from_confident_pixels_only(unconfident_value):
+    rng = np.random.default_rng(3)
+    ih, iw, h, w = 24, 40, 13, 27
+    mask = rng.random((ih, iw)) < 0.7
+    flow = np.where(mask[..., None], rng.normal(0, 3, (ih, iw, 2)), unconfident_value)
+    out = pt.scale({"images": {}, "flows": {(1, 3): tf.constant(flow[None], tf.float32)},
+                    "masks": {(1, 3): tf.constant(mask[None, ..., None], tf.float32)}},
+                   tf.constant([h, w]))
+    confident = out["masks"][(1, 3)].numpy()[0, ..., 0] > 0.5
+    np.testing.assert_array_equal(
+        confident, nearest_align_corners_np(mask[None, ..., None], h, w)[0, ..., 0])
+    ref = confident_bilinear_np(flow, mask, h, w)
+    assert confident.sum() > 100 and not np.isnan(ref[confident]).any()
+    np.testing.assert_allclose(out["flows"][(1, 3)].numpy()[0][confident], ref[confident],
+                               atol=1e-4)

@@ -1,8 +1,9 @@
 """Train a warm L_p teacher on the synthetic world at the CPU scale, and record its learning curve.
 
-    python -m tools.warm_teacher [--out runs/warm_teacher] [--steps 3000] [--eval-every 500]
+    python -m tools.warm_teacher [--scale warm] [--out runs/warm_teacher] [--eval-every 500]
 
-The recipe is ``flow2stereo_tf.training.recipes`` scale "warm": 16 scenes at 64x192 (medium),
+The recipe is ``flow2stereo_tf.training.recipes`` scale "warm" (or ``kitti_geometry``: see its
+table) - for "warm": 16 scenes at 64x192 (medium),
 L_p alone, 64x192 crops, batch 1, lr 3e-4 halved at half the run, no occlusion masks for the first
 half then masks (TF1's phases), float32 (a bf16 teacher did not learn: docs/reproduction.md).
 Every ``--eval-every`` steps the teacher is evaluated on the world's KITTI-style pairs next to
@@ -36,13 +37,15 @@ log = logger("warm")
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scale", default="warm", choices=("warm", "kitti_geometry"))
     p.add_argument("--out", default="runs/warm_teacher")
-    p.add_argument("--steps", type=int, default=recipes.SCALES["warm"].teacher_steps)
+    p.add_argument("--steps", type=int, default=None, help="default: the scale's")
     p.add_argument("--eval-every", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
-    scale = recipes.get_scale("warm")
+    scale = recipes.get_scale(args.scale)
+    args.steps = args.steps or scale.teacher_steps
     out = os.path.abspath(args.out)
     world, run = os.path.join(out, "world"), os.path.join(out, "teacher")
     os.makedirs(out, exist_ok=True)

@@ -22,7 +22,10 @@ that w~ still maps the transformed I_i onto the transformed I_j:
   the align_corners coordinate ratios ((w' - 1)/(w - 1), (h' - 1)/(h - 1)) - the exact
   map of pixel positions - rather than ``flow_resize``'s w'/w (a TF1 quirk that
   would bias every target by ~0.1-0.5 %); masks resized with NEAREST neighbour so they
-  stay 0/1.
+  stay 0/1.  A flow with a mask is resampled from its *confident* pixels only
+  (:func:`resize_flow_confident`): a bilinear blend with an unconfident neighbour (the
+  oracle's 0 at invisible pixels, a teacher's failed fb check) would be a confident target
+  that no pixel has.
 * **noise** (the paper's "injecting random noise into the second image", and SelFlow's
   superpixel noise in the target frame I_t+1): per example, with probability p, one of
   the 4 views k (uniform) is corrupted **in its target role only**.  ``images`` stay
@@ -153,12 +156,32 @@ def resize_flow_exact(flow: tf.Tensor, size) -> tf.Tensor:
     return out * tf.stack([ratio(size[1], width), ratio(size[0], height)])
 
 
+def resize_flow_confident(flow: tf.Tensor, mask: tf.Tensor, size) -> tf.Tensor:
+    """:func:`resize_flow_exact` from the confident pixels alone.
+
+    flow [B, H, W, 2], mask [B, H, W, 1] 0/1 -> [B, h, w, 2].  Each output pixel is the
+    bilinear (align_corners) blend of its confident neighbours, their weights renormalised
+    to sum to 1; a pixel with no confident neighbour gets the plain blend (its nearest-
+    neighbour mask is 0 then: the nearest input pixel is one of the neighbours).
+    """
+    flow = tf.convert_to_tensor(flow, tf.float32)
+    mask = tf.cast(mask, tf.float32)
+    weight = resize_align_corners(mask, size, "bilinear")
+    confident = resize_flow_exact(flow * mask, size) / tf.maximum(weight, 1e-6)
+    return tf.where(weight > 1e-6, confident, resize_flow_exact(flow, size))
+
+
 def scale(example: Mapping, size) -> Example:
-    """Resize every image (bilinear), flow (:func:`resize_flow_exact`) and mask (nearest) to ``size``."""
-    return _map(example,
-                lambda x: resize_align_corners(x, size, "bilinear"),
-                lambda f: resize_flow_exact(f, size),
-                lambda m: resize_align_corners(m, size, "nearest"))
+    """Resize every image (bilinear), flow (:func:`resize_flow_confident` with its mask,
+    :func:`resize_flow_exact` without one) and mask (nearest) to ``size``."""
+    out = _map(example,
+               lambda x: resize_align_corners(x, size, "bilinear"),
+               lambda f: f,
+               lambda m: resize_align_corners(m, size, "nearest"))
+    masks = example.get("masks", {})
+    out["flows"] = {k: resize_flow_confident(f, masks[k], size) if k in masks
+                    else resize_flow_exact(f, size) for k, f in example.get("flows", {}).items()}
+    return out
 
 
 def random_scale(example: Mapping, seed, probability: float = 0.5, scale_min: float = 0.5,

@@ -11,7 +11,11 @@ What the CPU scales change, and why (measurements in docs/reproduction.md):
 * the teacher trains without occlusion masks for ``no_occlusion_steps`` (TF1 does >= 100k steps
   without them): with a poor flow, the forward-backward check marks most pixels occluded and
   L_p can fall into the all-occluded solution (L_p = 0);
-* evaluation runs at the world's own resolution (``eval.height = eval.width = 0``).
+* evaluation runs at ``CpuScale.eval_size``: (0, 0) = the world's own resolution rounded up to
+  a multiple of 64 (``eval.height = eval.width = 0``), else that inference size, the flow resized
+  back to the frame and rescaled (the size policy of KITTI's 375x1242 -> 384x1280).
+
+The scale ``kitti_geometry`` has KITTI's geometry (the table above its entry in SCALES).
 """
 from __future__ import annotations
 
@@ -26,7 +30,13 @@ Size = Tuple[int, int]
 
 @dataclasses.dataclass(frozen=True)
 class CpuScale:
-    """How big a CPU-scale run is.  Steps and sizes only; the recipe is the functions below."""
+    """How big a CPU-scale run is.  Steps and sizes only; the recipe is the functions below.
+
+    ``world_size`` is the frame (H, W) the world is rendered at, ``crop`` the random training
+    crop of it (stage 1 and 2), ``patch`` stage 2's challenging crop of the training crop,
+    ``eval_size`` the inference size of evaluation and of the teacher's targets ((0, 0): the
+    frame rounded up to a multiple of 64).
+    """
     world_size: Size = (64, 192)
     scenes: int = 12
     difficulty: str = "medium"
@@ -43,6 +53,7 @@ class CpuScale:
     # Teacher step at which L_q / L_t join (when the base config weights them); the recorded
     # CPU ablation applies them from step 0, unlike the shipped KITTI configs.
     geometric_start_step: int = 0
+    eval_size: Size = (0, 0)
 
 
 SCALES: Dict[str, CpuScale] = {
@@ -60,6 +71,28 @@ SCALES: Dict[str, CpuScale] = {
     # TF1's two phases (no masks for the first half, then masks)
     "warm": CpuScale(scenes=16, teacher_steps=3000, no_occlusion_steps=1500, student_steps=1000),
 }
+
+# KITTI's geometry at the CPU scale: the ``warm`` recipe on a frame larger than its crop.
+#
+# | | frame | teacher crop | student patch | evaluation / teacher targets |
+# |---|---|---|---|---|
+# | KITTI (DDFlow) | 375x1242 | 320x896 (0.853 x 0.721) | 224x640 (0.597 x 0.515) | 384x1280 |
+# | ``kitti_geometry`` | 75x266 | 64x192 (0.853 x 0.722) | 64x128 (0.853 x 0.481) | 64x256 |
+#
+# The frame keeps the crop / frame ratios of KITTI with the warm teacher's 64x192 crop (so the
+# teacher costs what the warm one did); the world's focal length is 0.58 x width as KITTI's, so
+# its motion in pixels is in proportion to the frame.  The patch's rows cannot shrink below the
+# crop's 64 while staying a multiple of 64 (PWC-Net's six x2 levels), so only its width follows
+# KITTI.  Evaluation and the teacher's targets run on the whole frame resized to a multiple of 64
+# and the flow resized back, as KITTI's 375x1242 -> 384x1280.  That is KITTI's ceiling (the
+# nearest width would be 1216), a change of scale of x1.024 x x1.031; here the ceiling (128x320)
+# would be x1.71 x x1.20, showing the network the scene far larger than in training and
+# anisotropically (v3's down-scaling trains it on x0.5-x1.0), so the nearest multiples, 64x256
+# (x0.853 x x0.962), keep what KITTI's policy keeps: a small change of scale.  All of crop, patch and evaluation size are multiples of 64: pyramid levels
+# 1/4 .. 1/64 of 16x48 .. 1x3 (crop), 16x32 .. 1x2 (patch), 16x64 .. 1x4 (evaluation).
+SCALES["kitti_geometry"] = dataclasses.replace(
+    SCALES["warm"], world_size=(75, 266), crop=(64, 192), patch=(64, 128), eval_size=(64, 256),
+    student_steps=300)
 
 
 def get_scale(name: str) -> CpuScale:
@@ -87,7 +120,8 @@ def _cadence(steps: int) -> dict:
 def _common(scale: CpuScale, world: str, seed: int) -> dict:
     return {"data.dataset": "synthetic", "data.root": world, "data.splits": "training",
             "data.crop_height": scale.crop[0], "data.crop_width": scale.crop[1],
-            "train.seed": seed, "eval.height": 0, "eval.width": 0}
+            "train.seed": seed, "eval.height": scale.eval_size[0],
+            "eval.width": scale.eval_size[1]}
 
 
 def teacher_config(scale: CpuScale, world: str, seed: int = 0,
