@@ -18,6 +18,7 @@ def test_slim_shim_conv2d_is_slims_conv(stride, rate):
     x = rng.normal(size=(1, 9, 10, 3)).astype(np.float32)
     graph = tf.Graph()
     with graph.as_default():
+        tf1.set_random_seed(0)  # an earlier test may have enabled op determinism, which needs it
         inp = tf1.placeholder(tf.float32, x.shape)
         with tf1.variable_scope("net"):
             with slim.arg_scope([slim.conv2d], activation_fn=lambda v: tf.maximum(v, 0.2 * v),
