@@ -1,27 +1,12 @@
 """The demo figure: ground truth, teacher and student on shared colour scales, with keys.
 
-A title band names the world, the evaluation scene and the training steps; then three rows
-(each panel upscaled by a whole factor to at least ``min_width`` px, nearest neighbour, so every
-source pixel stays a block of one colour - the title says so):
-
-1. flow: the left image at t, the ground-truth flow, the teacher's and the student's flow, all on
-   one Middlebury scale (full saturation at the largest ground-truth motion), and the colour
-   wheel of that scale;
-2. disparity: the right image at t, ground truth, teacher, student on one KITTI disparity scale
-   (0 to the largest ground-truth disparity), and its colour bar;
-3. errors: teacher and student flow error side by side, then teacher and student disparity
-   error, in the KITTI devkit's error colours (one fixed scale), and a panel saying how to read
-   them.
-
-Under the rows, the error key: the devkit's ten colours, each labelled with its range of the
-normalised error, and notes on the darkened pixels and on the EPEs in the panel titles (one
-scene, where the table pools every scene, so the two can order teacher and student differently).
-
-Inputs are arrays (:class:`FigureInputs`); :func:`inputs_from_demo` reads them from a demo's
-output folder (``images/figure_inputs.npz`` when the demo saved it, else by running the saved
-teacher and student on the world's first evaluation sample, as the demo's images do), and
-:func:`with_demo_info` adds what the title and notes name (sample, steps, the pooled EPEs of
-``summary.json``) from that folder.
+A title band (world, evaluation scene, training steps), then three rows of panels upscaled by a
+whole factor, nearest neighbour: flow (left image, ground truth, teacher, student, colour wheel),
+disparity (right image, the same, colour bar), and the KITTI devkit's error images of both, then
+the labelled error key and notes (darkened pixels; a panel's EPE is one scene, the table pools
+all).  :func:`inputs_from_demo` reads the arrays from a demo's output folder
+(``images/figure_inputs.npz``, else by running its saved models) and :func:`with_demo_info` adds
+the sample, steps and pooled EPEs of its ``summary.json``.
 """
 from __future__ import annotations
 
