@@ -1,6 +1,6 @@
 """Run every test that compares two code paths over several draws; record the worst, the bound, the bug.
 
-    PYTHONPATH=. python tools/tolerance_sweep.py --draws 6 --json docs/runs/tolerance_sweep.json
+    python -m tools.tolerance_sweep --draws 6 --json docs/runs/tolerance_sweep.json
 
 The tests check each difference with the ``gap`` fixture and take their seeds or scene from
 ``draw`` (tests/conftest.py).  This runs them over draws 0..N-1, then the tests that can plant
