@@ -40,7 +40,7 @@ def test_nearest_fill_takes_the_value_of_the_nearest_known_pixel():
 
 def test_inpaint_fill_puts_the_known_pixels_back_whatever_opencv_returns(monkeypatch):
     """Another OpenCV may change known pixels a little: the fill restores them itself."""
-    from flow2stereo_tf.evaluation import fill as fill_module
+    from tools.lab import fill as fill_module
     values = np.random.default_rng(1).normal(size=(7, 10, 2)).astype(np.float32)
     known = np.zeros((7, 10), bool)
     known[1:4, 2:9] = True

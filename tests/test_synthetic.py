@@ -376,10 +376,10 @@ def test_statistics_tool(world):
 def test_statistics_tool_record(world, tmp_path):
     """--json: the statistics recomputed from the PNGs equal the renderer's, the world's parameters
     come along, its render time does not (a timing of the host), and the provenance is stamped."""
-    from tool_modules import load_tool
+    import importlib
     root, info = world
     out = str(tmp_path / "worlds.json")
-    assert load_tool("synthetic_stats").main([root, root, "--json", out]) == 0
+    assert importlib.import_module("tools.synthetic_stats").main([root, root, "--json", out]) == 0
     with open(out, encoding="utf-8") as f:
         record = json.load(f)
     assert len(record["worlds"]) == 2
