@@ -17,11 +17,10 @@ import subprocess
 import sys
 import tempfile
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+from flow2stereo_tf.workflow.records import write_record
+from tools.lab.tolerances import rows_text, summarise
 
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
-from tools.lab.tolerances import rows_text, summarise  # noqa: E402
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def sweep(draws: int, plant: bool, select: str, work: str, jobs: int) -> list:

@@ -92,6 +92,6 @@ def run(args) -> int:
                              with_weights=not args.no_keras_weights)
     print(f"savedmodel  {out}")
     print("signatures  flow, flow_uint8, disparity, disparity_uint8 (serving_default = flow)")
-    print(f"precision   {model.dtype_policy.name} (for CPUs with AMX export with --precision "
-          "mixed_bfloat16; float32 elsewhere)")
+    print(f"precision   {model.dtype_policy.name} (assets/serving.json: what to export for which "
+          "kind of server, and why)")
     return 0
