@@ -286,7 +286,7 @@ def test_swapped_left_and_right_views_are_warned(tmp_path):
 
 # ------------------------------------------------------------------ folders and messages
 def test_a_data_root_whose_folder_name_has_a_comma_works(tmp_path):
-    from flow2stereo_tf.data.training_samples import find_training_samples
+    from flow2stereo_tf.data.datasets import find_training_samples
     video = write_video(tmp_path / "drive 1,2", frames=3)
     config = Config().override({"data.dataset": "folders", "data.root": video})
     config.to_ini(str(tmp_path / "config.ini"))
