@@ -66,8 +66,10 @@ def test_kitti_geometry_has_ddflow_proportions_and_exact_pyramid_steps():
     (fh, fw), (ch, cw), (ph, pw) = scale.world_size, scale.crop, scale.patch
     # DDFlow on KITTI: 320x896 crops of 375x1242 frames
     assert abs(ch / fh - 320 / 375) < 0.005 and abs(cw / fw - 896 / 1242) < 0.005
-    assert fh > ch and fw > cw and ch >= ph and cw > pw  # random crops of a larger frame
-    for h, w in (scale.crop, scale.patch, scale.eval_size):
+    assert fh > ch and fw > cw and ch > ph and cw > pw  # random crops of a larger frame
+    # DDFlow's stage-2 patch: 224x640 of its 320x896 crops, in rows as well as columns
+    assert abs(ph / ch - 224 / 320) < 0.01 and abs(pw / cw - 640 / 896) < 0.01
+    for h, w in (scale.crop, scale.eval_size):
         assert h % 64 == 0 and w % 64 == 0  # six exact x2 pyramid levels
     # the frame's nearest multiples of 64: a small change of scale, as KITTI's 375x1242 -> 384x1280
     assert scale.eval_size == tuple(64 * round(s / 64) for s in scale.world_size)
@@ -76,5 +78,5 @@ def test_kitti_geometry_has_ddflow_proportions_and_exact_pyramid_steps():
     for cfg in (t, s):
         assert (cfg.eval.height, cfg.eval.width) == (64, 256)
         assert (cfg.data.crop_height, cfg.data.crop_width) == (64, 192)
-    assert (s.self_supervision.patch_height, s.self_supervision.patch_width) == (64, 128)
+    assert (s.self_supervision.patch_height, s.self_supervision.patch_width) == (45, 136)
     assert t.train.no_occlusion_steps == 1500 and t.train.steps == 3000

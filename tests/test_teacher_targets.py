@@ -183,3 +183,39 @@ def test_cli_generate_proxies(setup, tmp_path):
                  "--limit", "1", "--no-progress"]) == 0
     assert len([n for n in os.listdir(out) if n.endswith(teacher_targets.SUFFIX)]) == 1
     assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg)]) == 2  # no --out
+
+
+def test_targets_at_an_inference_size_are_the_flows_evaluation_predicts(setup):
+    """generate-proxies at the evaluation's inference size: each pair's target is what
+    ``predict_flow`` (serving's resize, infer, resize back) gives for that pair at that size,
+    and the confidence check runs on those flows at the frame's size."""
+    from flow2stereo_tf.serving.predict import predict_flow
+    from flow2stereo_tf.data.io import read_image
+
+    sample = setup["samples"][0]
+    images = [read_image(p) for p in sample.paths]
+    views = [tf.constant(im[None].astype(np.float32) / 255.0) for im in images]
+    size = (64, 128)  # the 64x96 frame seen wider, as kitti_geometry's 75x266 -> 64x256
+    flows, masks = teacher_targets.teacher_proxies(setup["model"], views, size=size)
+    for (i, j) in ((1, 3), (1, 2), (4, 2)):
+        want = predict_flow(setup["model"], images[i - 1], images[j - 1], height=size[0],
+                            width=size[1])
+        got = flows[(i, j)][0].numpy()
+        assert got.shape == images[0].shape[:2] + (2,)
+        np.testing.assert_allclose(got, want, atol=1e-4)
+    native, _ = teacher_targets.teacher_proxies(setup["model"], views)
+    assert np.abs(native[(1, 3)][0].numpy() - flows[(1, 3)][0].numpy()).max() > 1e-3
+    assert masks[(1, 3)].shape == (1,) + images[0].shape[:2] + (1,)
+
+
+def test_targets_of_another_inference_size_are_redone(setup, tmp_path):
+    out = str(tmp_path / "t")
+    samples = setup["samples"][:1]
+    r = teacher_targets.generate_proxies(setup["model"], samples, out, progress=False, size=(64, 128))
+    assert r["written"] == 1
+    meta = teacher_targets.read_meta(teacher_targets.proxy_path(out, samples[0].name))
+    assert meta["inference_size"] == [64, 128]
+    again = teacher_targets.generate_proxies(setup["model"], samples, out, progress=False, size=(64, 128))
+    assert (again["written"], again["skipped"]) == (0, 1)
+    other = teacher_targets.generate_proxies(setup["model"], samples, out, progress=False)
+    assert (other["written"], other["skipped"]) == (1, 0)

@@ -21,7 +21,7 @@ import numpy as np
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.config import Config, parse_size  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_samples, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
@@ -51,10 +51,13 @@ def main(argv=None):
     p.add_argument("--teacher", action="append", default=[], help="NAME=RUN_FOLDER (repeatable)")
     p.add_argument("--out", required=True, help="the stage-2 folder of tools/stage2_variants.py")
     p.add_argument("--methods", default=",".join(FILL_METHODS))
+    p.add_argument("--eval-size", type=lambda t: parse_size(t, "--eval-size"), default=(0, 0),
+                   help="the teacher's inference size HxW (default: the frame padded to 64); "
+                        "tools.stage2_variants --scale kitti_geometry evaluates at 64x256")
     args = p.parse_args(argv)
     samples = eval_samples(args.world, "synthetic")
     scenes = [s.load() for s in samples]
-    cfg = Config().override({"eval.height": 0, "eval.width": 0})
+    cfg = Config().override({"eval.height": args.eval_size[0], "eval.width": args.eval_size[1]})
     os.makedirs(args.out, exist_ok=True)
     jobs = [("ground truth", None)] + [tuple(t.split("=", 1)) for t in args.teacher]
     for name, run in jobs:

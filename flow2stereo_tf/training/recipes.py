@@ -76,22 +76,25 @@ SCALES: Dict[str, CpuScale] = {
 #
 # | | frame | teacher crop | student patch | evaluation / teacher targets |
 # |---|---|---|---|---|
-# | KITTI (DDFlow) | 375x1242 | 320x896 (0.853 x 0.721) | 224x640 (0.597 x 0.515) | 384x1280 |
-# | ``kitti_geometry`` | 75x266 | 64x192 (0.853 x 0.722) | 64x128 (0.853 x 0.481) | 64x256 |
+# | KITTI (DDFlow) | 375x1242 | 320x896 (0.853 x 0.721) | 224x640 (0.700 x 0.714 of the crop) | 384x1280 |
+# | ``kitti_geometry`` | 75x266 | 64x192 (0.853 x 0.722) | 45x136 (0.703 x 0.708 of the crop) | 64x256 |
 #
 # The frame keeps the crop / frame ratios of KITTI with the warm teacher's 64x192 crop (so the
 # teacher costs what the warm one did); the world's focal length is 0.58 x width as KITTI's, so
-# its motion in pixels is in proportion to the frame.  The patch's rows cannot shrink below the
-# crop's 64 while staying a multiple of 64 (PWC-Net's six x2 levels), so only its width follows
-# KITTI.  Evaluation and the teacher's targets run on the whole frame resized to a multiple of 64
-# and the flow resized back, as KITTI's 375x1242 -> 384x1280.  That is KITTI's ceiling (the
-# nearest width would be 1216), a change of scale of x1.024 x x1.031; here the ceiling (128x320)
-# would be x1.71 x x1.20, showing the network the scene far larger than in training and
-# anisotropically (v3's down-scaling trains it on x0.5-x1.0), so the nearest multiples, 64x256
-# (x0.853 x x0.962), keep what KITTI's policy keeps: a small change of scale.  All of crop, patch and evaluation size are multiples of 64: pyramid levels
-# 1/4 .. 1/64 of 16x48 .. 1x3 (crop), 16x32 .. 1x2 (patch), 16x64 .. 1x4 (evaluation).
+# its motion in pixels is in proportion to the frame.  The student's patch is cut from the crop
+# in DDFlow's proportion in rows as well as columns (its ``[distillation] target_h / target_w``
+# = 224x640 of 320x896): a patch of all 64 rows would never cut a row, so never pose the
+# occlusions at the top and bottom edges that the evaluation scores.  224 is not a multiple of 64
+# either; the network's stride-2 'SAME' convolutions and the full-resolution resize treat such
+# sizes as the original does (the TF1 parity tests at 96x320).  Evaluation and the teacher's
+# targets run on the whole frame resized to a multiple of 64 and the flow resized back, as
+# KITTI's 375x1242 -> 384x1280.  That is KITTI's ceiling (the nearest width would be 1216), a
+# change of scale of x1.024 x x1.031; here the ceiling (128x320) would be x1.71 x x1.20, showing
+# the network the scene far larger than in training and anisotropically (v3's down-scaling
+# trains it on x0.5-x1.0), so the nearest multiples, 64x256 (x0.853 x x0.962), keep what KITTI's
+# policy keeps: a small change of scale.
 SCALES["kitti_geometry"] = dataclasses.replace(
-    SCALES["warm"], world_size=(75, 266), crop=(64, 192), patch=(64, 128), eval_size=(64, 256),
+    SCALES["warm"], world_size=(75, 266), crop=(64, 192), patch=(45, 136), eval_size=(64, 256),
     student_steps=300)
 
 

@@ -44,6 +44,7 @@ from flow2stereo_tf.data.io import FLOW_MAX, FLOW_MIN, flow_from_png_bytes, flow
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
 from flow2stereo_tf.storage import (
     OLDER_PROXY_SUFFIX,
     PROXY_SUFFIX,
@@ -222,19 +223,31 @@ def maker_of(meta: dict) -> str:
 
 # ----------------------------------------------------------------------------- the teacher
 def teacher_proxies(model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
-                    alpha2: float = 0.5) -> Tuple[Dict[Pair, tf.Tensor], Dict[Pair, tf.Tensor]]:
+                    alpha2: float = 0.5, size: Optional[Tuple[int, int]] = None
+                    ) -> Tuple[Dict[Pair, tf.Tensor], Dict[Pair, tf.Tensor]]:
     """The teacher's 12 full-resolution flows and their confidence maps (no gradient).
 
     Args:
       model: a PWCFlow (``pyramid``/``estimate``, see ``networks.all_pairs.forward_all_pairs``).
       images: the 4 views, each float32 [B, H, W, 3] in [0, 1], any H, W.
       alpha1, alpha2: fb-check tolerances (``[loss] occ_alpha1/2``, the stage-1 values).
+      size: the inference size (h, w), as evaluation's (``[eval] height / width``): the views
+        are resized to it (bilinear, align_corners), the flows resized back to H x W and
+        rescaled (``ops.resize.flow_resize``), and the confidence maps checked on those, so the
+        targets are the flows the evaluation would predict.  None: the views as they are.
 
     Returns:
       ({pair: w~ [B,H,W,2]}, {pair: M~ [B,H,W,1]}) for the 12 pairs.
     """
-    outputs = forward_all_pairs(model, list(images))
-    flows = {p: tf.stop_gradient(tf.cast(o["full_res"], tf.float32)) for p, o in outputs.items()}
+    images = list(images)
+    frame = tf.shape(images[0])[1:3]
+    if size is not None:
+        images = [resize_align_corners(im, size) for im in images]
+    outputs = forward_all_pairs(model, images)
+    flows = {p: tf.cast(o["full_res"], tf.float32) for p, o in outputs.items()}
+    if size is not None:
+        flows = {p: flow_resize(f, frame) for p, f in flows.items()}
+    flows = {p: tf.stop_gradient(f) for p, f in flows.items()}
     return flows, stopped_confidence_masks(flows, alpha1, alpha2)
 
 
@@ -250,7 +263,8 @@ def _load_sample_images(sample) -> np.ndarray:
 def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.01,
                      alpha2: float = 0.5, overwrite: bool = False, progress: bool = True,
                      teacher: Optional[dict] = None, log: Optional[Callable[[str], None]] = None,
-                     compiled: Optional[bool] = None) -> Dict[str, int]:
+                     compiled: Optional[bool] = None,
+                     size: Optional[Tuple[int, int]] = None) -> Dict[str, int]:
     """Run the teacher on every sample's full images and write one proxy file per sample.
 
     Resumable: a sample whose file is complete and of its images' size is skipped (unless
@@ -270,6 +284,8 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
       compiled: run the teacher in a tf.function; None = only for more than
         COMPILE_THRESHOLD samples (tracing the 12-pair forward costs tens of seconds on a
         CPU, more than eager execution saves on a handful of samples).
+      size: the teacher's inference size (h, w) (see :func:`teacher_proxies`; recorded in
+        each file's meta as ``inference_size``); None = the images' own size.
     Returns:
       {"written": n, "skipped": n, "total": n, "clipped": pixels outside the PNG's range}.
     """
@@ -284,11 +300,13 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
     refusal = None if overwrite else older_format_refusal(out_dir, names)
     if refusal:
         raise DataError(refusal)
-    todo = [s for s in samples if overwrite or not _reusable(proxy_path(out_dir, s.name), s, teacher, out_dir)]
+    todo = [s for s in samples
+            if overwrite or not _reusable(proxy_path(out_dir, s.name), s, teacher, out_dir, size)]
     make_folder(out_dir)
 
     def run(views):
-        return teacher_proxies(model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2)
+        return teacher_proxies(model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2,
+                               size)
 
     if compiled is None:
         compiled = len(samples) > COMPILE_THRESHOLD
@@ -303,6 +321,7 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
         views = _load_sample_images(sample)
         flows, masks = run(tf.constant(views))
         meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
+                "inference_size": list(size) if size else None,
                 "teacher": teacher["path"] if teacher else "", "teacher_identity": teacher,
                 "images": [os.path.abspath(p) for p in sample.paths]}
         clipped += write_proxy_file(path, {p: f[0].numpy() for p, f in flows.items()},
@@ -330,11 +349,14 @@ def _remove_older_file(out_dir: str, name: str) -> None:
         pass
 
 
-def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str) -> bool:
+def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str,
+              size: Optional[Tuple[int, int]] = None) -> bool:
     """Whether the complete file of ``sample`` can be kept; DataError when another teacher made it."""
     meta = complete_meta(path)
     if meta is None or (meta.get("height"), meta.get("width")) != sample_size(sample):
         return False  # missing, cut, or made from frames of another size: redone
+    if (meta.get("inference_size") or None) != (list(size) if size else None):
+        return False  # the teacher ran at another inference size: redone
     recorded = meta.get("teacher_identity")
     if teacher and not same_model(recorded, teacher):
         raise DataError(f"{out_dir} holds teacher targets made by {maker_of(meta)}, not by "
