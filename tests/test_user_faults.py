@@ -11,6 +11,7 @@ import importlib  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import warnings  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -150,8 +151,14 @@ def test_the_stage_2_tool_refuses_a_cached_result_of_another_teacher_under_the_s
     monkeypatch.setattr(tool, "eval_samples", lambda root, dataset: [])
     monkeypatch.setattr(tool, "evaluated", lambda run, *a: dict(metrics))
     monkeypatch.setattr(tool, "teacher_targets", lambda *a, **k: None)
-    monkeypatch.setattr(tool, "train_run", lambda cfg, run, log=None: trained.append(run))
-    monkeypatch.setattr(tool, "student_config", lambda *a, **k: None)
+    monkeypatch.setattr(tool, "find_multiview_samples", lambda root, splits: [None])
+    monkeypatch.setattr(tool, "patch_bins", lambda *a: {})
+    monkeypatch.setattr(tool, "sample_size", lambda sample: (1, 1))
+    monkeypatch.setattr(tool, "train_run",
+                        lambda cfg, run, log=None: trained.append(run) or SimpleNamespace(metrics=[]))
+    monkeypatch.setattr(tool, "student_config",
+                        lambda *a, **k: SimpleNamespace(train=SimpleNamespace(learning_rate=1e-4,
+                                                                               init_checkpoint="")))
     argv = ["--world", str(tmp_path), "--out", str(tmp_path / "out"), "--variants", "v3", "--seeds", "0",
             "--steps", "4"]
     tool.main(["--teacher", f"L_p={models['a']}", *argv])

@@ -125,11 +125,12 @@ def teacher_pair(text: str):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--teacher", type=teacher_pair, action="append", required=True,
+    p.add_argument("--teacher", type=teacher_pair, action="append", default=[],
                    help="NAME=RUN_FOLDER of a stage-1 teacher (repeatable), e.g. L_p=runs/x")
     p.add_argument("--world", required=True, help="the synthetic world the teachers trained on")
     p.add_argument("--out", default="runs/stage2")
-    p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--variants", default=",".join(VARIANTS),
+                   help="comma-separated; empty: no students (e.g. only --control)")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch", type=int, default=4, help="student batch (paper: 4)")
@@ -148,7 +149,9 @@ def main(argv=None):
     p.add_argument("--patch-draws", type=int, default=20,
                    help="random patches per training sample for each target folder's patch_bins")
     args = p.parse_args(argv)
-    variants = args.variants.split(",")
+    variants = [v for v in args.variants.split(",") if v]
+    if not args.teacher and not args.oracle_init:
+        p.error("give --teacher NAME=RUN_FOLDER or --oracle-init RUN_FOLDER")
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         p.error(f"--variants: unknown {unknown}; of {','.join(VARIANTS)}")
@@ -166,7 +169,6 @@ def main(argv=None):
     eval_cfg = Config().override({"eval.height": scale.eval_size[0],
                                   "eval.width": scale.eval_size[1]}).eval
     target_size = tuple(scale.eval_size) if all(scale.eval_size) else None
-    frame = sample_size(train_samples[0])
     students = []  # this call's, for the closing log
 
     def write_records():
@@ -210,11 +212,15 @@ def main(argv=None):
                 "loss": name, "checkpoint": teacher_dir,
                 **evaluated(teacher_dir, samples, scenes, eval_cfg, name)}, allow_nan=False, maker=maker)
             teacher_targets(teacher_dir, world, proxy_dir, log=log, size=target_size)
-        cached(os.path.join(out, f"patch_bins_{tag}.json"), lambda: {
-            "targets": name, "frame": list(frame), "crop": list(scale.crop),
-            "patch": list(scale.patch), "draws_per_sample": args.patch_draws,
-            **patch_bins(target_pairs(train_samples, proxy_dir), frame, scale.crop, scale.patch,
-                         args.patch_draws)}, allow_nan=False, maker=maker)
+
+        def hallucinated(proxy_dir=proxy_dir, name=name):
+            frame = sample_size(train_samples[0])
+            return {"targets": name, "frame": list(frame), "crop": list(scale.crop),
+                    "patch": list(scale.patch), "draws_per_sample": args.patch_draws,
+                    **patch_bins(target_pairs(train_samples, proxy_dir), frame, scale.crop,
+                                 scale.patch, args.patch_draws)}
+        cached(os.path.join(out, f"patch_bins_{tag}.json"), hallucinated, allow_nan=False,
+               maker=maker)
         for seed in (int(s) for s in args.seeds.split(",")):
             if args.control and name != "oracle":
                 run = os.path.join(out, f"{tag}_control{lever_tag}_seed{seed}_{args.steps}steps")
