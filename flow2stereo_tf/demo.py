@@ -4,7 +4,7 @@ Steps (each with a progress bar; everything under ``--out``, default ``flow2ster
 
 1. ``world/``      render the synthetic stereo-video world (KITTI 2015 layout, exact GT);
 2. ``teacher/``    stage 1: L_p on all 12 maps (a training run folder; see teacher_config);
-3. ``proxies/``    the teacher's 12 flows and confidence maps per training sample;
+3. ``targets/``    the teacher's 12 flows and confidence maps per training sample;
 4. ``student/``    stage 2: self-supervision under crop / noise / scale proxy tasks;
 5. evaluation of teacher, student, zero flow and OpenCV (DIS / SGBM) on the world's
    KITTI-style training tree; ``results.{json,csv,md,tex,txt}`` and ``summary.json``;
@@ -120,7 +120,7 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     out = os.path.abspath(out)
     world = os.path.join(out, "world")
     teacher_dir = os.path.join(out, "teacher")
-    proxy_dir = os.path.join(out, "proxies")
+    targets_dir = os.path.join(out, "targets")
     student_dir = os.path.join(out, "student")
     os.makedirs(out, exist_ok=True)
 
@@ -128,9 +128,9 @@ def run_demo(out: str = DEFAULT_OUT, preset_name: str = "default", seed: int = 0
     t_cfg = teacher_config(scale, world, seed)
     _log(f"stage 1: teacher, {scale.teacher_steps} steps at {scale.crop[0]}x{scale.crop[1]}")
     train_run(t_cfg, teacher_dir, log=_log, progress=True)
-    s_cfg = student_config(scale, world, teacher_dir, proxy_dir, seed)
-    _log("stage 2: teacher proxies")
-    teacher_targets(teacher_dir, s_cfg.data.root, proxy_dir, s_cfg.data.splits, log=_log,
+    s_cfg = student_config(scale, world, teacher_dir, targets_dir, seed)
+    _log("stage 2: teacher targets")
+    teacher_targets(teacher_dir, s_cfg.data.root, targets_dir, s_cfg.data.splits, log=_log,
                     progress=True, dataset=s_cfg.data.dataset, alpha1=s_cfg.loss.occ_alpha1,
                     alpha2=s_cfg.loss.occ_alpha2)
     _log(f"stage 2: student, {scale.student_steps} steps")

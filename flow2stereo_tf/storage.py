@@ -64,13 +64,13 @@ TEMP_SUFFIX = "_temp"
 DAMAGED_SUFFIX = ".damaged"  # a damaged checkpoint's files, set aside (training/recovery.py)
 RESULT_FILENAME = "train_result.json"  # what the last train() did (training/loop.py)
 WORLD_FILENAME = "world.json"  # a synthetic world's parameters, written last (data/synthetic.py)
-PROXY_SUFFIX = ".zip"  # the teacher's targets of one sample (training/teacher_targets.py)
-OLDER_PROXY_SUFFIX = ".npz"  # their older format, refused until generate-proxies --overwrite
+TARGETS_SUFFIX = ".zip"  # the teacher's targets of one sample (training/teacher_targets.py)
+OLDER_TARGETS_SUFFIX = ".npz"  # their older format, refused until generate-targets --overwrite
 
 
-def proxy_path(proxy_dir: str, sample_name: str) -> str:
-    """``<proxy_dir>/<sample_name>.zip``: the teacher's targets of one sample."""
-    return os.path.join(proxy_dir, sample_name + PROXY_SUFFIX)
+def targets_path(targets_dir: str, sample_name: str) -> str:
+    """``<targets_dir>/<sample_name>.zip``: the teacher's targets of one sample."""
+    return os.path.join(targets_dir, sample_name + TARGETS_SUFFIX)
 
 
 def worker_temp_dir(task_type: str, task_id: int, pid: Optional[int] = None) -> str:
@@ -82,7 +82,7 @@ def worker_temp_dir(task_type: str, task_id: int, pid: Optional[int] = None) -> 
 __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_NAME", "LOG_DIR", "METRICS_FILENAME", "LOCK_FILENAME",
            "WEIGHTS_FILENAME", "META_FILENAME", "MODEL_FOLDER_FORMAT", "SAVED_MODEL_FILENAME",
            "SAVED_MODEL_ASSETS", "SERVING_FILENAME", "CONFIG_FILENAME", "DAMAGED_SUFFIX",
-           "RESULT_FILENAME", "WORLD_FILENAME", "PROXY_SUFFIX", "OLDER_PROXY_SUFFIX", "proxy_path", "worker_temp_dir",
+           "RESULT_FILENAME", "WORLD_FILENAME", "TARGETS_SUFFIX", "OLDER_TARGETS_SUFFIX", "targets_path", "worker_temp_dir",
            "write_train_result",
            "checkpoint_number",
            "checkpoint_dir", "checkpoint_prefix", "checkpoint_prefixes", "checkpoint_damage",

@@ -1,5 +1,5 @@
 """The vocabulary of the pipeline: the four stereoscopic views, their 12 ordered pairs, and the keys
-that name images, flows and confidence maps everywhere (data, proxies, training, evaluation).
+that name images, flows and confidence maps everywhere (data, targets, training, evaluation).
 
 Views (paper Sec. 3.2, "Geometric Relationship in Motion")::
 
@@ -23,7 +23,7 @@ shifts a point to the left in the right image, so u_1->2 = -d_t, u_3->4 = -d_t+1
 and ``disparity_from_flow(w_left_to_right) = max(-u, 0)``.
 
 Keys: a view is an int (1..4) in code and ``image_key(view)`` = ``"image_<view>"`` (``IMAGE_KEYS``)
-in every dict of images - training batches, evaluation samples, proxies; a pair (i, j) is
+in every dict of images - training batches, evaluation samples, targets; a pair (i, j) is
 ``flow_key((i, j))`` = ``"flow_i_j"`` / ``conf_key((i, j))`` = ``"conf_i_j"``.  Keys end in the
 view indices they refer to, which is what lets ``data.augment`` swap left and right views by
 renaming keys.

@@ -58,7 +58,7 @@ def test_built_configs_train_each_student_from_its_rows_teacher(tool, tmp_path, 
         assert cfg.train.stage == 2 and ss.init_from_teacher, row
         teacher = teacher_of_run[ss.teacher_checkpoint]
         assert _losses(configs[teacher]) == (wq, wt), (row, teacher)
-        assert ss.proxy_dir == os.path.join(out, "proxies_" + os.path.basename(ss.teacher_checkpoint))
+        assert ss.targets_dir == os.path.join(out, "targets_" + os.path.basename(ss.teacher_checkpoint))
         if scale is not None:
             assert cfg.train.init_checkpoint == ss.teacher_checkpoint
         # The variant's defining keys (configs/stage2_v*.ini).
@@ -107,8 +107,8 @@ def test_tiny_run_trains_students_after_their_teacher_and_records_it(tool, tmp_p
         ss = cfg.self_supervision
         wq, wt, variant = PAPER_TABLE3[i + 1]
         assert losses_of[ss.teacher_checkpoint] == (wq, wt), run
-        # the teacher's targets were written before this student trained, into its proxy_dir
-        assert calls.index(("targets", ss.teacher_checkpoint, ss.proxy_dir)) < calls.index(
+        # the teacher's targets were written before this student trained, into its targets_dir
+        assert calls.index(("targets", ss.teacher_checkpoint, ss.targets_dir)) < calls.index(
             ("train", run, cfg))
     assert sum(kind == "targets" for kind, *_ in calls) == 2  # once per teacher of students
 

@@ -91,7 +91,7 @@ def write_one(name, path):
     from flow2stereo_tf.evaluation import tables
     from flow2stereo_tf.storage import write_compute_choice
     from flow2stereo_tf.training.logs import MetricsFile
-    from flow2stereo_tf.training.teacher_targets import write_proxy_file
+    from flow2stereo_tf.training.teacher_targets import write_targets_file
     from flow2stereo_tf.views import PAIRS
     from flow2stereo_tf.visualize import write_png
     from flow2stereo_tf.workflow.records import write_json
@@ -104,7 +104,7 @@ def write_one(name, path):
         "record.json": lambda: write_json(path, {"x": list(range(500))}),
         "compute.json": lambda: write_compute_choice(os.path.dirname(path), Config().train, Config().train),
         "metrics.jsonl": lambda: MetricsFile(path, resume_step=20).close(),  # trims the lines after 20
-        "targets.zip": lambda: write_proxy_file(path, {q: flow for q in PAIRS},
+        "targets.zip": lambda: write_targets_file(path, {q: flow for q in PAIRS},
                                                 {q: np.ones((H, W, 1)) for q in PAIRS}),
         "flow.flo": lambda: io.write_flo(path, flow),
         "flow.png": lambda: io.write_flow_png(path, flow),
@@ -203,18 +203,18 @@ def test_predict_on_a_full_disk_exits_2_and_a_rerun_completes_every_frame(model_
 
 
 def _teacher_targets_argv(model_dir, root, out):
-    return ["generate-proxies", "--checkpoint", model_dir, "--config", os.path.join(
+    return ["generate-targets", "--checkpoint", model_dir, "--config", os.path.join(
         os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "synthetic_tiny.ini"),
         "--set", "data.dataset=folders", "--set", f"data.root={root}", "--out", str(out), "--no-progress"]
 
 
-def test_generate_proxies_on_a_full_disk_says_so_in_one_line(model_dir, tmp_path, capsys, monkeypatch):
+def test_generate_targets_on_a_full_disk_says_so_in_one_line(model_dir, tmp_path, capsys, monkeypatch):
     from flow2stereo_tf.cli import main
     video = write_video(tmp_path / "video", frames=2)
     out = tmp_path / "targets"
     monkeypatch.setattr(os, "write", SmallDisk(out, 20_000))
     assert main(_teacher_targets_argv(model_dir, video, out)) == 2
-    one_error_line(capsys.readouterr().err, "generate-proxies")
+    one_error_line(capsys.readouterr().err, "generate-targets")
     assert files_under(out) == []
 
 
@@ -244,7 +244,7 @@ def tmpfs(tmp_path):
         subprocess.run(["umount", "-l", str(folder)], check=False)
 
 
-def test_predict_and_generate_proxies_on_a_real_full_disk(model_dir, tmp_path, tmpfs, capsys):
+def test_predict_and_generate_targets_on_a_real_full_disk(model_dir, tmp_path, tmpfs, capsys):
     """As reported: a tmpfs too small for 4 frames of 64x192 (here 60 % of what they take)."""
     from flow2stereo_tf.cli import main
     disk, remount, used = tmpfs
@@ -268,5 +268,5 @@ def test_predict_and_generate_proxies_on_a_real_full_disk(model_dir, tmp_path, t
     shutil.rmtree(out)
     remount("40k")
     assert main(_teacher_targets_argv(model_dir, video, disk / "targets")) == 2
-    one_error_line(capsys.readouterr().err, "generate-proxies")
+    one_error_line(capsys.readouterr().err, "generate-targets")
     assert files_under(disk) == []

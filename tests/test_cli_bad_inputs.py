@@ -256,17 +256,17 @@ def case_convert_tf1_missing_prefix(env, tmp):
     return Case(["convert-tf1", missing, out], [missing], new=[out])
 
 
-def case_proxies_damaged_teacher(env, tmp):
-    out = os.path.join(tmp, "proxies")
-    return Case(["generate-proxies", "--checkpoint", env["damaged_run"], "--config", TINY_INI,
+def case_targets_damaged_teacher(env, tmp):
+    out = os.path.join(tmp, "targets")
+    return Case(["generate-targets", "--checkpoint", env["damaged_run"], "--config", TINY_INI,
                  "--set", f"data.root={env['world']}", "--out", out, "--no-progress"],
                 [env["damaged_run"], os.path.basename(env["damaged_ckpt"])],
                 new=[out], kept=[env["damaged_run"], env["world"]])
 
 
-def case_proxies_missing_teacher(env, tmp):
-    missing, out = os.path.join(tmp, "no_teacher"), os.path.join(tmp, "proxies")
-    return Case(["generate-proxies", "--checkpoint", missing, "--config", TINY_INI,
+def case_targets_missing_teacher(env, tmp):
+    missing, out = os.path.join(tmp, "no_teacher"), os.path.join(tmp, "targets")
+    return Case(["generate-targets", "--checkpoint", missing, "--config", TINY_INI,
                  "--set", f"data.root={env['world']}", "--out", out, "--no-progress"],
                 [missing], new=[out])
 
@@ -364,9 +364,9 @@ def case_convert_tf1_out_is_a_file(env, tmp):
     return Case(["convert-tf1", prefix, out], [out], kept=[out])
 
 
-def case_proxies_out_is_a_file(env, tmp):
-    out = write_bytes(os.path.join(tmp, "proxies.txt"), b"my notes\n")
-    return Case(["generate-proxies", "--checkpoint", env["model"], "--config", TINY_INI,
+def case_targets_out_is_a_file(env, tmp):
+    out = write_bytes(os.path.join(tmp, "targets.txt"), b"my notes\n")
+    return Case(["generate-targets", "--checkpoint", env["model"], "--config", TINY_INI,
                  "--set", f"data.root={env['world']}", "--out", out, "--no-progress", "--limit", "1"],
                 [out], kept=[out, env["model"]])
 
@@ -378,7 +378,7 @@ CASES = [
     pytest.param(case_eval_missing_checkpoint, id="eval-missing-checkpoint"),
     pytest.param(case_export_missing_checkpoint, id="export-missing-checkpoint"),
     pytest.param(case_convert_tf1_missing_prefix, id="convert-tf1-missing-prefix"),
-    pytest.param(case_proxies_missing_teacher, id="generate-proxies-missing-teacher"),
+    pytest.param(case_targets_missing_teacher, id="generate-targets-missing-teacher"),
     # corrupt / truncated PNGs
     pytest.param(_predict_image("corrupt"), id="predict-corrupt-png"),
     pytest.param(_predict_image("truncated"), id="predict-truncated-png"),
@@ -411,7 +411,7 @@ CASES = [
     pytest.param(case_eval_out_is_a_file, id="eval-out-is-a-file"),
     pytest.param(case_eval_json_is_a_folder, id="eval-json-is-a-folder"),
     pytest.param(case_convert_tf1_out_is_a_file, id="convert-tf1-out-is-a-file"),
-    pytest.param(case_proxies_out_is_a_file, id="generate-proxies-out-is-a-file"),
+    pytest.param(case_targets_out_is_a_file, id="generate-targets-out-is-a-file"),
     pytest.param(_make_synthetic("world"), id="make-synthetic-into-a-world-without-overwrite"),
     pytest.param(_make_synthetic("notes"), id="make-synthetic-into-a-non-empty-folder"),
     pytest.param(case_demo_out_is_a_file, id="demo-out-is-a-file"),
@@ -419,7 +419,7 @@ CASES = [
     pytest.param(_predict_damaged, id="predict-damaged-checkpoint"),
     pytest.param(case_eval_damaged_checkpoint, id="eval-damaged-checkpoint"),
     pytest.param(case_export_damaged_checkpoint, id="export-damaged-checkpoint"),
-    pytest.param(case_proxies_damaged_teacher, id="generate-proxies-damaged-teacher"),
+    pytest.param(case_targets_damaged_teacher, id="generate-targets-damaged-teacher"),
 ]
 
 

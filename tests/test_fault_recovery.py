@@ -145,58 +145,58 @@ def test_a_damaged_evaluation_file_is_named(tmp_path, rng):
     assert cut in str(info.value)
 
 
-def _proxy_files(folder, names, rng):
+def _targets_files(folder, names, rng):
     for name in names:
         flows = {p: rng.normal(size=(64, 128, 2)) for p in PAIRS}
         masks = {p: rng.random((64, 128)) > 0.5 for p in PAIRS}
-        teacher_targets.write_proxy_file(teacher_targets.proxy_path(folder, name), flows, masks)
+        teacher_targets.write_targets_file(teacher_targets.targets_path(folder, name), flows, masks)
 
 
-def test_damaged_teacher_proxies_are_named(samples, tmp_path, rng, monkeypatch):
-    folder = str(tmp_path / "proxies")
-    _proxy_files(folder, [s.name for s in samples], rng)
-    teacher_targets.check_proxies(samples, folder)
-    inside = teacher_targets.proxy_path(folder, samples[1].name)
+def test_damaged_targets_files_are_named(samples, tmp_path, rng, monkeypatch):
+    folder = str(tmp_path / "targets")
+    _targets_files(folder, [s.name for s in samples], rng)
+    teacher_targets.check_targets(samples, folder)
+    inside = teacher_targets.targets_path(folder, samples[1].name)
     corrupt_inside(inside)
     with pytest.raises(DataError) as info:
-        teacher_targets.check_proxies(samples, folder)
+        teacher_targets.check_targets(samples, folder)
     assert inside in str(info.value)
     monkeypatch.setattr(teacher_targets, "FULL_READ_MAX_SAMPLES", 0)
-    teacher_targets.check_proxies(samples, folder)  # a large set: left to the loop, which asks the task
+    teacher_targets.check_targets(samples, folder)  # a large set: left to the loop, which asks the task
     from flow2stereo_tf.training.tasks.student import StudentTask
-    cfg = Config().override({"train.stage": 2, "self_supervision.proxy_dir": folder})
+    cfg = Config().override({"train.stage": 2, "self_supervision.targets_dir": folder})
     assert inside in StudentTask(cfg, samples=samples).find_unreadable_input()
-    truncate(teacher_targets.proxy_path(folder, samples[2].name))
+    truncate(teacher_targets.targets_path(folder, samples[2].name))
     with pytest.raises(DataError, match=f"incomplete.*{samples[2].name}"):
-        teacher_targets.check_proxies(samples, folder)
+        teacher_targets.check_targets(samples, folder)
 
 
-class ProxyToyTask(ToyTask):
-    """The toy task, whose example i also reads proxy file i (as the student's pipeline does)."""
+class TargetsToyTask(ToyTask):
+    """The toy task, whose example i also reads targets file i (as the student's pipeline does)."""
 
     def __init__(self, config, paths):
         super().__init__(config)
         self.paths = paths
 
     def dataset(self, seed, global_batch_size):
-        paths = tf.data.Dataset.from_tensor_slices(self.paths).map(teacher_targets.tf_read_proxies)
+        paths = tf.data.Dataset.from_tensor_slices(self.paths).map(teacher_targets.tf_read_targets)
         pairs = tf.data.Dataset.zip(super().dataset(seed, 1).unbatch(), paths)
         ds = pairs.map(lambda ex, pm: {k: v + 0.0 * tf.reduce_sum(pm[0]) for k, v in ex.items()})
         return ds.batch(global_batch_size, drop_remainder=True)
 
     def find_unreadable_input(self):
-        names = [SimpleNamespace(name=os.path.basename(p)[:-len(storage.PROXY_SUFFIX)]) for p in self.paths]
-        return teacher_targets.find_unreadable_proxy(names, os.path.dirname(self.paths[0]))
+        names = [SimpleNamespace(name=os.path.basename(p)[:-len(storage.TARGETS_SUFFIX)]) for p in self.paths]
+        return teacher_targets.find_unreadable_targets(names, os.path.dirname(self.paths[0]))
 
 
-def test_the_loop_saves_the_steps_done_and_names_a_proxy_it_cannot_read(tmp_path, rng):
-    folder = str(tmp_path / "proxies")
-    _proxy_files(folder, ["a", "b", "c"], rng)
-    paths = [teacher_targets.proxy_path(folder, n) for n in ("a", "b", "c")]
+def test_the_loop_saves_the_steps_done_and_names_a_targets_file_it_cannot_read(tmp_path, rng):
+    folder = str(tmp_path / "targets")
+    _targets_files(folder, ["a", "b", "c"], rng)
+    paths = [teacher_targets.targets_path(folder, n) for n in ("a", "b", "c")]
     corrupt_inside(paths[2])
     cfg = toy_config(steps=5, checkpoint_every=0)
     with pytest.raises(DataError) as info:
-        train(cfg, str(tmp_path / "run"), task=ProxyToyTask(cfg, paths), progress=False,
+        train(cfg, str(tmp_path / "run"), task=TargetsToyTask(cfg, paths), progress=False,
               log=lambda m: None)
     assert paths[2] in str(info.value) and "step 3" in str(info.value) and "ckpt-2" in str(info.value)
     assert checkpoint_steps(tmp_path / "run") == [2]

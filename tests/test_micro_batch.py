@@ -157,7 +157,7 @@ def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path, draw, ga
     base = Config().override({
         "train.stage": 2, "data.dataset": "synthetic", "data.root": str(root),
         "data.splits": "training", "data.crop_height": 64, "data.crop_width": 128,
-        "self_supervision.proxy_mode": "online",
+        "self_supervision.targets_mode": "online",
         "self_supervision.teacher_checkpoint": str(tmp_path / "teacher"),
         "self_supervision.geometric_constraints": True,
         "self_supervision.patch_height": 48, "self_supervision.patch_width": 96,

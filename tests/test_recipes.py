@@ -25,10 +25,10 @@ def test_default_teacher_is_lp_alone_and_student_follows_its_teacher():
     scale = recipes.get_scale("demo")
     t = recipes.teacher_config(scale, "/w", seed=0)
     assert t.loss.weight_quadrilateral == 0.0 and t.loss.weight_triangle == 0.0
-    s = recipes.student_config(scale, "/w", "/teacher", "/proxies", seed=0)
+    s = recipes.student_config(scale, "/w", "/teacher", "/targets", seed=0)
     assert s.train.stage == 2 and s.train.steps == 100 and s.train.batch_size == 4
     assert s.train.init_checkpoint == "/teacher" == s.self_supervision.teacher_checkpoint
-    assert s.self_supervision.proxy_dir == "/proxies" and s.train.seed == 1
+    assert s.self_supervision.targets_dir == "/targets" and s.train.seed == 1
     assert (s.self_supervision.patch_height, s.self_supervision.patch_width) == (48, 160)
 
 
@@ -37,7 +37,7 @@ def test_the_rate_halves_at_half_of_every_run_length(steps, decay):
     assert recipes.run_length(steps) == {"train.steps": steps, "train.decay_steps": decay}
     scale = recipes.CpuScale(teacher_steps=steps, student_steps=steps)
     t = recipes.teacher_config(scale, "/w")
-    s = recipes.student_config(scale, "/w", "/teacher", "/proxies")
+    s = recipes.student_config(scale, "/w", "/teacher", "/targets")
     assert t.train.decay_steps == s.train.decay_steps == decay and t.train.steps == steps
 
 
@@ -74,7 +74,7 @@ def test_kitti_geometry_has_ddflow_proportions_and_exact_pyramid_steps():
     # the frame's nearest multiples of 64: a small change of scale, as KITTI's 375x1242 -> 384x1280
     assert scale.eval_size == tuple(64 * round(s / 64) for s in scale.world_size)
     t = recipes.teacher_config(scale, "/w")
-    s = recipes.student_config(scale, "/w", "/teacher", "/proxies")
+    s = recipes.student_config(scale, "/w", "/teacher", "/targets")
     for cfg in (t, s):
         assert (cfg.eval.height, cfg.eval.width) == (64, 256)
         assert (cfg.data.crop_height, cfg.data.crop_width) == (64, 192)

@@ -1,4 +1,4 @@
-"""Stage 2: L_s and the variants' masks, the proxy dataset's flips, online = offline, a real 2-step run."""
+"""Stage 2: L_s and the variants' masks, the student dataset's flips, online = offline, a real 2-step run."""
 import os
 
 import numpy as np
@@ -128,7 +128,7 @@ def test_configs_encode_the_ablation_table():
     # Each variant is its predecessor plus exactly the keys of its definition.  v1 is DDFlow's
     # recipe (its census term kept); v1 and v2 come from the L_p teacher (Table 3 rows 5, 6), the
     # shipped v3 and v4 from the L_p + L_q + L_t teacher (rows 8, 9).
-    teacher = {"self_supervision.teacher_checkpoint", "self_supervision.proxy_dir"}
+    teacher = {"self_supervision.teacher_checkpoint", "self_supervision.targets_dir"}
     assert differing("v1", "v2") == {"self_supervision.distinguish_occlusion",
                                      "self_supervision.weight_photometric"}
     assert differing("v2", "v3") == {"self_supervision.scale_probability"} | teacher
@@ -207,7 +207,7 @@ def test_make_task_picks_the_stage():
 # ----------------------------------------------------------------------------- data
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    """A 64x128 world whose first sample gets the EXACT maps as its 'teacher proxies'."""
+    """A 64x128 world whose first sample gets the EXACT maps as its 'teacher targets'."""
     from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.data.synthetic import render_world
 
@@ -215,8 +215,8 @@ def world(tmp_path_factory):
     render_world(str(root), scenes=1, size=(64, 128), seed=2, correspondences="first")
     sample = [s for s in find_multiview_samples(str(root), "training") if s.frame == 0][0]
     z = np.load(root / "correspondences" / "000000_00.npz")
-    exact = tmp_path_factory.mktemp("exact_proxies")
-    teacher_targets.write_proxy_file(teacher_targets.proxy_path(str(exact), sample.name),
+    exact = tmp_path_factory.mktemp("exact_targets")
+    teacher_targets.write_targets_file(teacher_targets.targets_path(str(exact), sample.name),
                              {p: z[f"flow_{p[0]}_{p[1]}"] for p in PAIRS},
                              {p: z[f"valid_{p[0]}_{p[1]}"] for p in PAIRS})
     return {"root": str(root), "sample": sample, "exact": str(exact)}
@@ -224,7 +224,7 @@ def world(tmp_path_factory):
 
 def data_config(world, **values):
     base = {"data.dataset": "synthetic", "data.root": world["root"], "data.splits": "training",
-            "data.crop_height": 64, "data.crop_width": 128, "self_supervision.proxy_dir": world["exact"],
+            "data.crop_height": 64, "data.crop_width": 128, "self_supervision.targets_dir": world["exact"],
             "self_supervision.init_from_teacher": False}
     base.update(values)
     return cfg(**base)
@@ -250,7 +250,7 @@ def first_batch(config, world):
     return {k: v.numpy() for k, v in batch.items()}
 
 
-def test_proxy_dataset_applies_crop_and_flips_consistently(world):
+def test_student_dataset_applies_crop_and_flips_consistently(world):
     plain = first_batch(data_config(world, **{"data.flip_horizontal": 0.0, "data.flip_vertical": 0.0}), world)
     flipped = first_batch(data_config(world, **{"data.flip_horizontal": 1.0, "data.flip_vertical": 1.0}), world)
     assert plain["flow_1_2"].shape == (1, 64, 128, 2) and plain["conf_1_2"].shape == (1, 64, 128, 1)
@@ -267,21 +267,21 @@ def test_proxy_dataset_applies_crop_and_flips_consistently(world):
     assert warp_error(wrong, (1, 3)) > 2 * warp_error(flipped, (1, 3))
 
 
-def test_online_targets_equal_offline_proxies(world, tmp_path, draw, gap):
+def test_online_targets_equal_offline_targets(world, tmp_path, draw, gap):
     """The online teacher on the crop gives the flows and masks written offline for the same
-    crop (here the whole image): flows to the proxies' 1/128 px quantisation plus rounding, masks
+    crop (here the whole image): flows to the targets' 1/128 px quantisation plus rounding, masks
     on all but a few pixels (a threshold: the teacher's batch and graph differ, so a pixel at a
     threshold may flip; compared as the share of pixels that differ)."""
     from flow2stereo_tf.networks.model_io import build_model
 
     tf.keras.utils.set_random_seed(3 + draw)
     teacher = build_model()
-    teacher_targets.generate_proxies(teacher, [world["sample"]], str(tmp_path), progress=False)
+    teacher_targets.generate_targets(teacher, [world["sample"]], str(tmp_path), progress=False)
     no_aug = {"data.flip_horizontal": 0.0, "data.flip_vertical": 0.0, "data.channel_permutation": False,
-              "self_supervision.proxy_dir": str(tmp_path)}
+              "self_supervision.targets_dir": str(tmp_path)}
     offline = first_batch(data_config(world, **no_aug), world)
-    online_task = StudentTask(data_config(world, **no_aug, **{"self_supervision.proxy_mode": "online"}),
-                              samples=[world["sample"]], teacher=teacher)
+    online_task = StudentTask(data_config(world, **no_aug, **{"self_supervision.targets_mode": "online"}),
+                              samples=[world["sample"]], teacher_model=teacher)
     batch = next(iter(online_task.dataset(0, 1)))
     assert "flow_1_2" not in batch
     images = {v: batch[f"image_{v}"] for v in (1, 2, 3, 4)}

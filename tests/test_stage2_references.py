@@ -13,7 +13,7 @@ import pytest
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.training.teacher_targets import proxy_path, read_proxies
+from flow2stereo_tf.training.teacher_targets import targets_path, read_targets
 from tools.lab.fill import fill, inpaint_fill, nearest_fill
 from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
 
@@ -91,7 +91,7 @@ def test_oracle_targets_are_the_worlds_exact_visible_maps(tiny_world, tmp_path):
     first = [s for s in samples if s.frame == 0]
     counts = write_ground_truth_targets(tiny_world, first, str(tmp_path))
     assert counts["written"] == 1
-    flows, masks = read_proxies(proxy_path(str(tmp_path), first[0].name))
+    flows, masks = read_targets(targets_path(str(tmp_path), first[0].name))
     # against the world's own correspondence file of the same sample (written by render_world)
     corr = np.load(os.path.join(tiny_world, "correspondences", "000000_00.npz"))
     for (i, j), flow in flows.items():

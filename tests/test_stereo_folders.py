@@ -216,7 +216,7 @@ def read_metrics(run):
 
 def test_both_stages_train_two_steps_on_a_folders_world(worlds, tmp_path):
     from flow2stereo_tf.cli import main
-    from flow2stereo_tf.training.teacher_targets import is_complete, proxy_path
+    from flow2stereo_tf.training.teacher_targets import is_complete, targets_path
 
     # Three samples (frames 00-03 of one sequence) keep the teacher targets cheap.
     world = tmp_path / "world"
@@ -233,16 +233,16 @@ def test_both_stages_train_two_steps_on_a_folders_world(worlds, tmp_path):
     logged = read_metrics(teacher)
     assert [m["step"] for m in logged] == [1, 2] and all(np.isfinite(m["loss"]) for m in logged)
 
-    proxies = str(tmp_path / "proxies")
+    targets = str(tmp_path / "targets")
     stage2 = Config.from_ini(STAGE2_INI).override({
-        "self_supervision.proxy_dir": proxies, "self_supervision.teacher_checkpoint": teacher,
+        "self_supervision.targets_dir": targets, "self_supervision.teacher_checkpoint": teacher,
         "train.batch_size": 1, "self_supervision.patch_height": 24, "self_supervision.patch_width": 48})
     ini = str(tmp_path / "stage2.ini")
     stage2.to_ini(ini)
-    assert main(["generate-proxies", "--checkpoint", teacher, "--config", ini, "--no-progress", *common[:4]]) == 0
+    assert main(["generate-targets", "--checkpoint", teacher, "--config", ini, "--no-progress", *common[:4]]) == 0
     names = [s.name for s in find_folder_samples(str(world))]
     assert names == ["sequences_000000_00-08_00", "sequences_000000_00-08_01", "sequences_000000_00-08_02"]
-    assert all(is_complete(proxy_path(proxies, n)) for n in names)
+    assert all(is_complete(targets_path(targets, n)) for n in names)
     student = str(tmp_path / "student")
     assert main(["train", "--config", ini, "--out", student, "--no-progress", *common]) == 0
     logged = read_metrics(student)

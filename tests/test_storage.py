@@ -107,5 +107,5 @@ def test_saved_file_names_are_spelt_only_in_storage():
                       if isinstance(n, ast.Constant) and isinstance(n.value, str)
                       and n.value in names]  # f"flow2stereo_{...}" holds "flow2stereo_"
     assert not found
-    assert storage.proxy_path("/p", "s_1") == "/p/s_1.zip"
+    assert storage.targets_path("/p", "s_1") == "/p/s_1.zip"
     assert os.path.basename(storage.worker_temp_dir("worker", 1, 42)) == "flow2stereo_worker_1_42"

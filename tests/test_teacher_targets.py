@@ -1,10 +1,11 @@
-"""Teacher proxies: format round trip, equality with the teacher's own outputs, resumability, CLI."""
+"""Teacher targets: format round trip, equality with the teacher's own outputs, resumability, CLI."""
 import os
 
 import numpy as np
 import pytest
 import tensorflow as tf
 
+from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.training import teacher_targets
 from flow2stereo_tf.views import PAIRS
 
@@ -40,8 +41,8 @@ def setup(tmp_path_factory, draw):
     samples = list(find_multiview_samples(str(root), "training"))[:3]
     tf.keras.utils.set_random_seed(draw)
     model = build_model()
-    out = tmp_path_factory.mktemp("proxies")
-    result = teacher_targets.generate_proxies(model, samples, str(out), progress=False)
+    out = tmp_path_factory.mktemp("targets")
+    result = teacher_targets.generate_targets(model, samples, str(out), progress=False)
     return {"root": root, "samples": samples, "model": model, "out": out, "result": result}
 
 
@@ -65,7 +66,7 @@ def test_targets_are_kitti_flow_pngs_in_a_zip_read_back_within_1_128_px(tmp_path
         for y, x, value in bad:
             f[y, x, 1] = value
     path = str(tmp_path / "s.zip")
-    assert teacher_targets.write_proxy_file(path, flows, masks, {"sample": "s"}) == 12 * len(bad)
+    assert teacher_targets.write_targets_file(path, flows, masks, {"sample": "s"}) == 12 * len(bad)
     good = np.ones((h, w), bool)
     good[0, :3] = False
     with zipfile.ZipFile(path) as z:
@@ -78,7 +79,7 @@ def test_targets_are_kitti_flow_pngs_in_a_zip_read_back_within_1_128_px(tmp_path
             np.testing.assert_array_equal(rgb[..., :2][good], codes[good])
             np.testing.assert_array_equal(rgb[..., 2], (masks[p][..., 0] > 0.5) & good)
             assert list(rgb[0, :2, 1]) == [65535, 0]  # clipped, never wrapped around
-    read_flows, read_masks = teacher_targets.read_proxies(path)
+    read_flows, read_masks = teacher_targets.read_targets(path)
     for p in PAIRS:
         assert np.abs(read_flows[p] - flows[p])[good].max() <= 1 / 128 + 1e-6
         np.testing.assert_array_equal(read_masks[p][..., 0], (masks[p][..., 0] > 0.5) & good)
@@ -86,13 +87,13 @@ def test_targets_are_kitti_flow_pngs_in_a_zip_read_back_within_1_128_px(tmp_path
     assert (meta["height"], meta["width"], meta["clipped"], meta["sample"]) == (h, w, 12 * len(bad), "s")
 
 
-def test_written_proxies_equal_the_teachers_outputs(setup, gap):
+def test_written_targets_equal_the_teachers_outputs(setup, gap):
     from flow2stereo_tf.data.io import read_image
 
     assert setup["result"] == {"written": 3, "skipped": 0, "total": 3, "clipped": 0}
     sample = setup["samples"][1]
-    path = teacher_targets.proxy_path(str(setup["out"]), sample.name)
-    flows, masks = teacher_targets.read_proxies(path)
+    path = teacher_targets.targets_path(str(setup["out"]), sample.name)
+    flows, masks = teacher_targets.read_targets(path)
     meta = teacher_targets.read_meta(path)
     assert meta["sample"] == sample.name and (meta["height"], meta["width"]) == SIZE
     views = [tf.constant(read_image(p)[None].astype(np.float32) / 255.0) for p in sample.paths]
@@ -110,9 +111,9 @@ def test_written_proxies_equal_the_teachers_outputs(setup, gap):
 
 def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
     out = str(setup["out"])
-    paths = [teacher_targets.proxy_path(out, s.name) for s in setup["samples"]]
+    paths = [teacher_targets.targets_path(out, s.name) for s in setup["samples"]]
     mtimes = [os.stat(p).st_mtime_ns for p in paths]
-    r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False)
+    r = teacher_targets.generate_targets(setup["model"], setup["samples"], out, progress=False)
     assert r == {"written": 0, "skipped": 3, "total": 3, "clipped": 0}
     assert [os.stat(p).st_mtime_ns for p in paths] == mtimes
     # A crash mid-write leaves at most a temp file (ignored) - simulate one, plus a
@@ -125,7 +126,7 @@ def test_second_run_skips_done_samples_and_redoes_broken_ones(setup, tmp_path):
         f.write(data[: len(data) // 2])
     os.remove(paths[2])
     assert not teacher_targets.is_complete(paths[1]) and teacher_targets.is_complete(paths[0])
-    r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False)
+    r = teacher_targets.generate_targets(setup["model"], setup["samples"], out, progress=False)
     assert r == {"written": 2, "skipped": 1, "total": 3, "clipped": 0}
     assert all(teacher_targets.is_complete(p) for p in paths)
     assert os.stat(paths[0]).st_mtime_ns == mtimes[0]
@@ -140,36 +141,36 @@ def test_targets_of_the_older_npz_format_are_refused_until_overwritten(setup, tm
         arrays.update({f"conf_{i}_{j}": np.ones(SIZE, np.uint8) for i, j in PAIRS})
         np.savez_compressed(os.path.join(out, s.name + ".npz"), meta=np.array(
             '{"format": "flow2stereo-teacher-proxies-1"}'), **arrays)
-    for refused in (lambda: teacher_targets.check_proxies(setup["samples"], out),
-                    lambda: teacher_targets.generate_proxies(setup["model"], setup["samples"], out,
+    for refused in (lambda: teacher_targets.check_targets(setup["samples"], out),
+                    lambda: teacher_targets.generate_targets(setup["model"], setup["samples"], out,
                                                              progress=False)):
-        with pytest.raises(DataError, match=r"older \.npz format.*generate-proxies with --overwrite") as info:
+        with pytest.raises(DataError, match=r"older \.npz format.*generate-targets with --overwrite") as info:
             refused()
         assert "\n" not in str(info.value)
-    r = teacher_targets.generate_proxies(setup["model"], setup["samples"], out, progress=False,
+    r = teacher_targets.generate_targets(setup["model"], setup["samples"], out, progress=False,
                                          overwrite=True)
     assert r["written"] == 3 and sorted(os.listdir(out)) == sorted(s.name + ".zip" for s in setup["samples"])
-    teacher_targets.check_proxies(setup["samples"], out)
+    teacher_targets.check_targets(setup["samples"], out)
 
 
-def test_check_proxies_names_missing_samples(setup, tmp_path):
+def test_check_targets_names_missing_samples(setup, tmp_path):
     from flow2stereo_tf.errors import DataError
-    teacher_targets.check_proxies(setup["samples"], str(setup["out"]))
-    with pytest.raises(DataError, match="generate-proxies"):
-        teacher_targets.check_proxies(setup["samples"], str(tmp_path))
-    with pytest.raises(DataError, match="proxy_dir is empty"):
-        teacher_targets.check_proxies(setup["samples"], "")
+    teacher_targets.check_targets(setup["samples"], str(setup["out"]))
+    with pytest.raises(DataError, match="generate-targets"):
+        teacher_targets.check_targets(setup["samples"], str(tmp_path))
+    with pytest.raises(DataError, match="targets_dir is empty"):
+        teacher_targets.check_targets(setup["samples"], "")
 
 
 def test_tf_reader_matches_numpy_reader(setup):
-    path = teacher_targets.proxy_path(str(setup["out"]), setup["samples"][0].name)
-    f_tf, m_tf = teacher_targets.tf_read_proxies(tf.constant(path))
-    flows, masks = teacher_targets.read_proxies(path)
+    path = teacher_targets.targets_path(str(setup["out"]), setup["samples"][0].name)
+    f_tf, m_tf = teacher_targets.tf_read_targets(tf.constant(path))
+    flows, masks = teacher_targets.read_targets(path)
     np.testing.assert_array_equal(f_tf.numpy()[PAIRS.index((3, 2))], flows[(3, 2)])
     np.testing.assert_array_equal(m_tf.numpy()[PAIRS.index((4, 1))], masks[(4, 1)])
 
 
-def test_cli_generate_proxies(setup, tmp_path):
+def test_cli_generate_targets(setup, tmp_path):
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.networks.model_io import save_model
@@ -179,14 +180,14 @@ def test_cli_generate_proxies(setup, tmp_path):
     cfg = tmp_path / "c.ini"
     Config().override({"data.root": str(setup["root"]), "data.splits": "training"}).to_ini(str(cfg))
     out = tmp_path / "px"
-    assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg), "--out", str(out),
+    assert main(["generate-targets", "--checkpoint", teacher, "--config", str(cfg), "--out", str(out),
                  "--limit", "1", "--no-progress"]) == 0
     assert len([n for n in os.listdir(out) if n.endswith(teacher_targets.SUFFIX)]) == 1
-    assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg)]) == 2  # no --out
+    assert main(["generate-targets", "--checkpoint", teacher, "--config", str(cfg)]) == 2  # no --out
 
 
 def test_targets_at_an_inference_size_are_the_flows_evaluation_predicts(setup):
-    """generate-proxies at the evaluation's inference size: each pair's target is what
+    """generate-targets at the evaluation's inference size: each pair's target is what
     ``predict_flow`` (serving's resize, infer, resize back) gives for that pair at that size,
     and the confidence check runs on those flows at the frame's size."""
     from flow2stereo_tf.serving.predict import predict_flow
@@ -196,14 +197,14 @@ def test_targets_at_an_inference_size_are_the_flows_evaluation_predicts(setup):
     images = [read_image(p) for p in sample.paths]
     views = [tf.constant(im[None].astype(np.float32) / 255.0) for im in images]
     size = (64, 128)  # the 64x96 frame seen wider, as kitti_geometry's 75x266 -> 64x256
-    flows, masks = teacher_targets.teacher_proxies(setup["model"], views, size=size)
+    flows, masks = teacher_targets.compute_targets(setup["model"], views, size=size)
     for (i, j) in ((1, 3), (1, 2), (4, 2)):
         want = predict_flow(setup["model"], images[i - 1], images[j - 1], height=size[0],
                             width=size[1])
         got = flows[(i, j)][0].numpy()
         assert got.shape == images[0].shape[:2] + (2,)
         np.testing.assert_allclose(got, want, atol=1e-4)
-    native, _ = teacher_targets.teacher_proxies(setup["model"], views)
+    native, _ = teacher_targets.compute_targets(setup["model"], views)
     assert np.abs(native[(1, 3)][0].numpy() - flows[(1, 3)][0].numpy()).max() > 1e-3
     assert masks[(1, 3)].shape == (1,) + images[0].shape[:2] + (1,)
 
@@ -211,11 +212,42 @@ def test_targets_at_an_inference_size_are_the_flows_evaluation_predicts(setup):
 def test_targets_of_another_inference_size_are_redone(setup, tmp_path):
     out = str(tmp_path / "t")
     samples = setup["samples"][:1]
-    r = teacher_targets.generate_proxies(setup["model"], samples, out, progress=False, size=(64, 128))
+    r = teacher_targets.generate_targets(setup["model"], samples, out, progress=False, size=(64, 128))
     assert r["written"] == 1
-    meta = teacher_targets.read_meta(teacher_targets.proxy_path(out, samples[0].name))
+    meta = teacher_targets.read_meta(teacher_targets.targets_path(out, samples[0].name))
     assert meta["inference_size"] == [64, 128]
-    again = teacher_targets.generate_proxies(setup["model"], samples, out, progress=False, size=(64, 128))
+    again = teacher_targets.generate_targets(setup["model"], samples, out, progress=False, size=(64, 128))
     assert (again["written"], again["skipped"]) == (0, 1)
-    other = teacher_targets.generate_proxies(setup["model"], samples, out, progress=False)
+    other = teacher_targets.generate_targets(setup["model"], samples, out, progress=False)
     assert (other["written"], other["skipped"]) == (1, 0)
+
+
+def test_the_old_command_and_keys_still_work_with_one_warning_each(setup, tmp_path, capsys):
+    """``generate-proxies`` and ``[self_supervision] proxy_dir`` / ``proxy_mode`` were renamed;
+    scripts and saved configs that use the old names keep working, each with one warning line."""
+    import warnings
+
+    from flow2stereo_tf.cli import main
+    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.networks.model_io import save_model
+
+    teacher = str(tmp_path / "teacher")
+    save_model(setup["model"], None, teacher)
+    cfg = tmp_path / "old.ini"
+    cfg.write_text(f"[data]\nroot = {setup['root']}\nsplits = training\n"
+                   f"[self_supervision]\nproxy_dir = {tmp_path / 'px'}\nproxy_mode = offline\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        config = Config.from_ini(str(cfg))
+    assert config.self_supervision.targets_dir == str(tmp_path / "px")
+    assert sorted(str(w.message).split("] ")[1] for w in caught) == [
+        "proxy_dir is deprecated, use targets_dir", "proxy_mode is deprecated, use targets_mode"]
+    assert all(issubclass(w.category, FutureWarning) for w in caught)
+    with pytest.raises(ConfigError, match="old name of targets_dir"):
+        Config().override({"self_supervision.proxy_dir": "a", "self_supervision.targets_dir": "b"})
+    capsys.readouterr()
+    assert main(["generate-proxies", "--checkpoint", teacher, "--config", str(cfg), "--limit", "1",
+                 "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "generate-proxies is deprecated, use flow2stereo generate-targets" in err
+    assert len([n for n in os.listdir(tmp_path / "px") if n.endswith(teacher_targets.SUFFIX)]) == 1

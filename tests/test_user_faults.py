@@ -82,7 +82,7 @@ def predict_argv(video, model, out, *extra):
 
 
 def targets_argv(model, root, out, *extra):
-    return ["generate-proxies", "--checkpoint", model, "--config", TINY_INI, "--set", "data.dataset=folders",
+    return ["generate-targets", "--checkpoint", model, "--config", TINY_INI, "--set", "data.dataset=folders",
             "--set", f"data.root={root}", "--out", str(out), "--no-progress", *extra]
 
 
@@ -113,15 +113,15 @@ def test_predict_keeps_only_frames_of_the_same_model_and_settings(models, tmp_pa
 def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another_teacher(models, tmp_path,
                                                                                           capsys):
     from flow2stereo_tf.storage import model_identity
-    from flow2stereo_tf.training.teacher_targets import proxy_path, read_meta
+    from flow2stereo_tf.training.teacher_targets import targets_path, read_meta
     video = write_video(tmp_path / "video", frames=2)  # one sample: 00 and 01
     out = tmp_path / "targets"
-    target = proxy_path(str(out), "video_00")
+    target = targets_path(str(out), "video_00")
     assert main(targets_argv(models["a"], video, out)) == 0
     assert read_meta(target)["teacher_identity"]["sha256"] == model_identity(models["a"])["sha256"]
     capsys.readouterr()
     assert main(targets_argv(models["b"], video, out)) == 2
-    one_error(capsys, "generate-proxies", models["a"], models["b"], "--overwrite")
+    one_error(capsys, "generate-targets", models["a"], models["b"], "--overwrite")
     assert main(targets_argv(models["b"], video, out, "--overwrite")) == 0
     meta = read_meta(target)
     assert meta["teacher_identity"]["sha256"] == model_identity(models["b"])["sha256"]
@@ -137,7 +137,7 @@ def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another
     assert main(["train", "--config", TINY_INI, "--out", str(run), "--no-progress",
                  "--set", "train.stage=2", "--set", "data.dataset=folders", "--set", f"data.root={video}",
                  "--set", f"self_supervision.teacher_checkpoint={models['a']}",
-                 "--set", f"self_supervision.proxy_dir={out}"]) == 2
+                 "--set", f"self_supervision.targets_dir={out}"]) == 2
     one_error(capsys, "train", models["a"], models["b"])
     assert not run.exists()
 
@@ -172,14 +172,14 @@ def test_the_stage_2_tool_refuses_a_cached_result_of_another_teacher_under_the_s
 
 
 # ------------------------------------------------------------------ SelFlow models
-@pytest.mark.parametrize("form", ["predict-pair", "predict-folder", "eval", "generate-proxies"])
+@pytest.mark.parametrize("form", ["predict-pair", "predict-folder", "eval", "generate-targets"])
 def test_a_selflow_model_is_refused_in_one_line(form, models, tmp_path, capsys):
     video = write_video(tmp_path / "video", frames=2)
     left = os.path.join(video, "left")
     argv = {"predict-pair": ["predict", os.path.join(left, "00.png"), os.path.join(left, "01.png"),
                              "--checkpoint", models["selflow"], "--out", str(tmp_path / "out")],
             "predict-folder": predict_argv(video, models["selflow"], tmp_path / "out"),
-            "generate-proxies": targets_argv(models["selflow"], video, tmp_path / "out")}.get(form)
+            "generate-targets": targets_argv(models["selflow"], video, tmp_path / "out")}.get(form)
     if form == "eval":
         from flow2stereo_tf.data.synthetic import render_world
         world = str(tmp_path / "world")

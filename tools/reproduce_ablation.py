@@ -17,7 +17,7 @@ Scales:
   paper  the paper's recipe (configs/ as they are: 320x896 crops, 400k/300k steps) on the
          KITTI multi-view root given by --root; needs GPUs and days.
 
-The script resumes: finished runs, proxies and evaluations are skipped on a re-run.  It ends
+The script resumes: finished runs, targets and evaluations are skipped on a re-run.  It ends
 with the paper's claims, each reported as HOLDS or DOES NOT HOLD with the numbers, and writes
 ``OUT/ablation.{json,md}``.
 """
@@ -72,8 +72,8 @@ def run_dir(out, row):
     return os.path.join(out, cfg_name if teacher is None else f"{cfg_name}_from_{ROW[teacher][3]}")
 
 
-def proxy_dir(out, teacher_row):
-    return os.path.join(out, "proxies_" + ROW[teacher_row][3])
+def targets_dir(out, teacher_row):
+    return os.path.join(out, "targets_" + ROW[teacher_row][3])
 
 
 def row_config(row, scale, root, out, seed):
@@ -84,10 +84,10 @@ def row_config(row, scale, root, out, seed):
     if stage == 1:
         return (recipes.teacher_config(scale, root, seed, base=base) if scale else
                 base.override({"data.root": root, "train.seed": seed}))
-    t_dir, p_dir = run_dir(out, teacher), proxy_dir(out, teacher)
+    t_dir, p_dir = run_dir(out, teacher), targets_dir(out, teacher)
     if scale:
         return recipes.student_config(scale, root, t_dir, p_dir, seed, base=base)
-    return base.override({"data.root": root, "train.seed": seed, "self_supervision.proxy_dir": p_dir,
+    return base.override({"data.root": root, "train.seed": seed, "self_supervision.targets_dir": p_dir,
                           "self_supervision.teacher_checkpoint": t_dir})
 
 
@@ -150,7 +150,7 @@ def main():
                                lambda name=name, run=run, cfg=cfg: evaluate(
                                    run, samples, cfg.eval, name, dataset="ablation"))
         if r in {p[4] for p in PLAN}:  # a teacher of students: its targets (resumable)
-            teacher_targets(run, root, proxy_dir(out, r), ("training",) if scale else
+            teacher_targets(run, root, targets_dir(out, r), ("training",) if scale else
                             ("training", "testing"), log=log, progress=True,
                             dataset="synthetic" if scale else "kitti")
 

@@ -5,7 +5,7 @@
 
 For each size, one scene of the synthetic world is rendered (``flow2stereo make-synthetic OUT
 --scenes 1 --size HxW``), the teacher writes the targets of its first ``--samples`` training samples
-(``generate-proxies``' writer), and per sample the record holds: the file as written (12 KITTI flow
+(``generate-targets``' writer), and per sample the record holds: the file as written (12 KITTI flow
 PNGs in a zip), the same maps as PNGs at zlib levels 1, 6 and 9, in the older .npz format (int16 and
 uint8 arrays, zip deflate), and decoded (12 x H x W x (2 int16 + 1 mask byte), "raw").
 The KITTI total is the 375x1242 file size times the 4-view samples of KITTI 2012 + 2015
@@ -44,7 +44,7 @@ def older_npz_bytes(flows: np.ndarray, masks: np.ndarray) -> int:
 def measure(path: str) -> dict:
     """The sizes of one sample's targets (bytes)."""
     from flow2stereo_tf.training import teacher_targets
-    flows, masks = teacher_targets.read_proxy_arrays(path)
+    flows, masks = teacher_targets.read_target_arrays(path)
     h, w = flows.shape[1:3]
     sizes = {"file": os.path.getsize(path), "raw": len(PAIRS) * h * w * 5,
              "older_npz": older_npz_bytes(flows, masks)}
@@ -98,8 +98,8 @@ def main(argv=None):
             render_world(world, scenes=1, size=(h, w), seed=args.seed, correspondences="none")
         samples = list(find_multiview_samples(world, "training"))[:args.samples]
         folder = os.path.join(args.out, f"targets_{h}x{w}")
-        result = teacher_targets.generate_proxies(model, samples, folder, teacher=identity, progress=False)
-        per_sample = [measure(teacher_targets.proxy_path(folder, s.name)) for s in samples]
+        result = teacher_targets.generate_targets(model, samples, folder, teacher_identity=identity, progress=False)
+        per_sample = [measure(teacher_targets.targets_path(folder, s.name)) for s in samples]
         mean = {k: round(float(np.mean([m[k] for m in per_sample])), 4 if k == "confident_share" else 0)
                 for k in per_sample[0]}
         rows.append({"size": [h, w], "samples": len(samples), "clipped_pixels": result["clipped"],

@@ -23,7 +23,7 @@ _COMMANDS = [
      "render the synthetic stereo-video world (KITTI 2015 layout, or left/ and right/ folders)"),
     ("train", "flow2stereo_tf.cli.train",
      "train the teacher (stage 1) or the student (stage 2) from an INI config"),
-    ("generate-proxies", "flow2stereo_tf.cli.generate_proxies",
+    ("generate-targets", "flow2stereo_tf.cli.generate_targets",
      "run a trained teacher and write its 12 flows and confidence maps per sample"),
     ("eval", "flow2stereo_tf.cli.evaluate",
      "evaluate a checkpoint on KITTI 2012/2015 or the synthetic world and write tables"),
@@ -38,6 +38,10 @@ _COMMANDS = [
     ("demo", "flow2stereo_tf.cli.demo",
      "the whole pipeline on the synthetic world: data, teacher, student, tables, export"),
 ]
+
+# Commands renamed to the vocabulary of docs/architecture.md: {old: new}.  The old spelling
+# still runs, with one warning line, so that scripts written for it keep working.
+_RENAMED_COMMANDS = {"generate-proxies": "generate-targets"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,6 +65,11 @@ def _warning_line(message, category, filename, lineno, line=None) -> str:
 def main(argv: Optional[List[str]] = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in _RENAMED_COMMANDS:
+        print(f"warning: flow2stereo {argv[0]} is deprecated, use flow2stereo "
+              f"{_RENAMED_COMMANDS[argv[0]]}", file=sys.stderr)
+        argv[0] = _RENAMED_COMMANDS[argv[0]]
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()

@@ -22,6 +22,7 @@ import io
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Mapping, Tuple
 
@@ -66,7 +67,7 @@ _CHOICES = {
     ("train", "strategy"): ("default", "mirrored", "multi_worker"),
     ("train", "precision"): ("auto", "float32", "mixed_bfloat16", "mixed_float16"),
     ("train", "jit_compile"): ("auto", "true", "false"),
-    ("self_supervision", "proxy_mode"): ("offline", "online"),
+    ("self_supervision", "targets_mode"): ("offline", "online"),
     ("self_supervision", "noise_type"): ("superpixel", "gaussian", "none"),
     ("eval", "resize_method"): ("bilinear", "nearest"),
     ("eval", "aggregation"): ("pooled", "per_image"),
@@ -225,6 +226,7 @@ class Config:
             section, key = dotted.split(".", 1)
             if section not in _SECTIONS:
                 raise ConfigError(f"{source}: unknown section [{section}]")
+            key = _current_name(section, key, values, source)
             types = _field_types(_SECTIONS[section])
             if key not in types:
                 raise ConfigError(
@@ -262,6 +264,23 @@ class Config:
 
     def as_dict(self) -> Dict[str, Dict[str, Any]]:
         return {n: dataclasses.asdict(getattr(self, n)) for n in _SECTIONS}
+
+
+# Keys renamed to the vocabulary of docs/architecture.md ("targets" are the teacher's
+# predictions): configs saved and scripts written with the old names keep working, with one
+# warning line per old key (FutureWarning: Python shows it to users by default).
+_RENAMED_KEYS = {("self_supervision", "proxy_dir"): "targets_dir",
+                 ("self_supervision", "proxy_mode"): "targets_mode"}
+
+
+def _current_name(section: str, key: str, values: Mapping[str, Any], source: str) -> str:
+    new = _RENAMED_KEYS.get((section, key))
+    if new is None:
+        return key
+    if f"{section}.{new}" in values:
+        raise ConfigError(f"{source}: [{section}] {key} is the old name of {new}; set only {new}")
+    warnings.warn(f"{source}: [{section}] {key} is deprecated, use {new}", FutureWarning, stacklevel=3)
+    return new
 
 
 # Keys that are "auto" or a boolean; booleans are kept as "true" / "false".

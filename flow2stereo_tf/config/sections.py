@@ -146,9 +146,9 @@ class SelfSupervisionConfig:
     """
 
     teacher_checkpoint: str = ""
-    # "offline": read teacher proxies written by generate-proxies; "online": frozen teacher in memory.
-    proxy_mode: str = "offline"
-    proxy_dir: str = ""
+    # "offline": read teacher targets written by generate-targets; "online": frozen teacher in memory.
+    targets_mode: str = "offline"
+    targets_dir: str = ""
     init_from_teacher: bool = True
     # true = v1 (DDFlow/SelFlow): L_s only where the teacher is confident and the student's
     # own fb check on its input is not, mask clip(O_s - O_t, 0, 1); false = v2-v4: every

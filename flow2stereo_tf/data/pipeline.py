@@ -178,7 +178,7 @@ def load_and_augment_four_views(row: Mapping[str, tf.Tensor], seed: tf.Tensor, c
     """{"image_1".."image_4": path, ...} -> {"image_1".."image_4": float32 [h, w, 3], ...} augmented.
 
     ``load_targets(row, image_shape) -> {"flows": {...}, "masks": {...}}`` (stage 2's teacher
-    proxies) is read before the augmentation, so the crop and flips transform it exactly as
+    targets) is read before the augmentation, so the crop and flips transform it exactly as
     the images (flips negate u / v and swap the stereo views: ``data.augment``).
     """
     d = config.data
@@ -214,8 +214,8 @@ def train_dataset(samples: Sequence[FourViewSample], config: Config, seed: int,
       seed: run seed; the same seed gives the same batches.
       batch_size: default config.train.batch_size.
       extra_columns: ``{name: [one value per sample]}`` carried next to the image paths
-        (stage 2: the proxy file of each sample).
-      load_targets: see :func:`load_and_augment_four_views` (stage 2: the teacher proxies).
+        (stage 2: the targets file of each sample).
+      load_targets: see :func:`load_and_augment_four_views` (stage 2: the teacher targets).
       finish: ``fn(item, element_seed) -> item`` after the augmentation (stage 2 adds its
         per-example seed).
     Yields:

@@ -216,7 +216,7 @@ def load_model(path: str, precision: str = "float32"):
 
 def load_two_frame_model(path: str, command: str, precision: str = "float32") -> PWCFlow:
     """:func:`load_model` for the commands that run the 2-frame network on image pairs
-    (``command``: predict, eval, generate-proxies, submit).
+    (``command``: predict, eval, generate-targets, submit).
 
     Raises:
       CheckpointError: ``path`` holds a SelFlow model: a 3-frame network (t-1, t, t+1) that

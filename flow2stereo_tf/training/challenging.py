@@ -1,6 +1,6 @@
 """The challenging proxy tasks of stage 2 (paper Sec. 4.2, Stage 2): crop, noise, down-scaling.
 
-Pure TF functions on a batched *proxy example*::
+Pure TF functions on a batched *stage-2 example*::
 
     {"images": {1: I1, 2: I2, 3: I3, 4: I4},      each [B, H, W, 3] float in [0, 1]
      "flows":  {(i, j): w~_i->j},                   [B, H, W, 2] teacher targets, pixels
@@ -101,7 +101,7 @@ def crop_patch(example: Mapping, offset_y, offset_x, patch_height, patch_width) 
     """Cut the window [oy, oy + ph) x [ox, ox + pw) out of every tensor; flows unchanged.
 
     Args:
-      example: a proxy example (tensors [B, H, W, C]).
+      example: a stage-2 example (tensors [B, H, W, C]).
       offset_y, offset_x, patch_height, patch_width: int scalars (Python or tensors).
     Returns:
       the example with every tensor [B, ph, pw, C].
@@ -246,7 +246,7 @@ def random_noise(example: Mapping, seeds: tf.Tensor, probability: float = 0.5,
     """Per example, with ``probability``, corrupt one uniformly chosen view as a target image.
 
     Args:
-      example: a proxy example with a static batch size B.
+      example: a stage-2 example with a static batch size B.
       seeds: [B, 2] int per-example seeds.
     Returns:
       (example, {view: [B, H, W, 1] region that was noised}).  The example's ``images``
@@ -302,7 +302,7 @@ def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
     """crop -> scale -> noise with the probabilities and ranges of ``[self_supervision]``.
 
     Args:
-      example: a proxy example (static batch size B).
+      example: a stage-2 example (static batch size B).
       seeds: [B, 2] int per-example seeds.
       batch_seed: [2] int seed of the batch-level draws (crop window, scale factor: the
         examples of a batch share one size); default ``seeds[0]``.  The student passes the

@@ -149,7 +149,7 @@ def teacher_config(scale: CpuScale, world: str, seed: int = 0,
     return base.override(overrides)
 
 
-def student_config(scale: CpuScale, world: str, teacher_dir: str, proxy_dir: str,
+def student_config(scale: CpuScale, world: str, teacher_dir: str, targets_dir: str,
                    seed: int = 0, base: Optional[Config] = None) -> Config:
     """Stage 2 at a CPU scale, initialised from and supervised by ``teacher_dir``.
 
@@ -164,7 +164,7 @@ def student_config(scale: CpuScale, world: str, teacher_dir: str, proxy_dir: str
         "train.learning_rate": scale.student_lr,
         "train.init_checkpoint": teacher_dir,
         "self_supervision.teacher_checkpoint": teacher_dir,
-        "self_supervision.proxy_mode": "offline", "self_supervision.proxy_dir": proxy_dir,
+        "self_supervision.targets_mode": "offline", "self_supervision.targets_dir": targets_dir,
         "self_supervision.patch_height": scale.patch[0],
         "self_supervision.patch_width": scale.patch[1],
     })

@@ -10,7 +10,7 @@
 * **A full disk while saving**: :func:`save_checkpoint` removes the partial
   ``ckpt-<n>_temp/`` folder and files and raises a one-line CheckpointError; the
   previous checkpoint stays the latest.
-* **An input file that cannot be read** (a PNG or teacher proxy damaged after the
+* **An input file that cannot be read** (a PNG or teacher targets file damaged after the
   up-front checks passed, see ``data/pipeline.FULL_DECODE_MAX_FILES``):
   :func:`input_failure` saves the steps done since the last checkpoint and returns
   a DataError naming the file (tf.data's own error names none).
@@ -36,7 +36,7 @@ from flow2stereo_tf.storage import (
 
 # What tf.data raises for a file it cannot read: decode_png's "Invalid PNG data" and a read
 # past the end (InvalidArgument), a CRC mismatch (DataLoss), a deleted file (NotFound), and
-# an exception inside a numpy_function reader such as the proxies' (Unknown).
+# an exception inside a numpy_function reader such as the targets' (Unknown).
 INPUT_ERRORS = (tf.errors.InvalidArgumentError, tf.errors.DataLossError,
                 tf.errors.NotFoundError, tf.errors.UnknownError)
 

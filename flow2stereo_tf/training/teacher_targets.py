@@ -6,7 +6,7 @@ DDFlow's ``generate_fake_flow_occlusion`` the teacher runs on the **full**
 training images (not on the training crop), so a pixel whose match leaves a
 crop is still supervised: that is what makes the crop a challenge.
 
-On-disk format (one file per sample, ``<proxy_dir>/<sample.name>.zip``, see docs/stage2.md)::
+On-disk format (one file per sample, ``<targets_dir>/<sample.name>.zip``, see docs/stage2.md)::
 
     flow_I_J.png   12 KITTI 16-bit flow PNGs (data.io), one per pair I != J:
                    R, G = round(64 u) + 2^15, round(64 v) + 2^15; B = M~_I->J (1 = confident)
@@ -19,8 +19,8 @@ its teacher's flows in the same PNG format, with 1 = occluded in the third chann
 Decoding: flow = (code - 2^15) / 64, steps of 1/64 px, |error| <= 1/128 px, inside the PNG's
 range [-512, 511.984] px.  A teacher value outside that range (or not finite) cannot be stored:
 it is clipped, its confidence set to 0 so it never becomes a target, and counted (the file's
-``clipped``, the generate-proxies log line).  Files of the older ``.npz`` format are refused
-with one line asking for ``generate-proxies --overwrite``.
+``clipped``, the generate-targets log line).  Files of the older ``.npz`` format are refused
+with one line asking for ``generate-targets --overwrite``.
 
 Crash safety: a file is encoded in memory and written by ``atomic.write_bytes`` (a hidden
 temporary, checked, fsynced and renamed into place), so a sample is either complete or absent,
@@ -46,17 +46,17 @@ from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
 from flow2stereo_tf.storage import (
-    OLDER_PROXY_SUFFIX,
-    PROXY_SUFFIX,
+    OLDER_TARGETS_SUFFIX,
+    TARGETS_SUFFIX,
     describe_identity,
-    proxy_path,
+    targets_path,
     same_model,
 )
 from flow2stereo_tf.views import PAIRS, Pair, flow_key
 
 FORMAT = "flow2stereo-teacher-proxies-2"  # -1 was the .npz of int16 arrays
-SUFFIX = PROXY_SUFFIX
-OLDER_SUFFIX = OLDER_PROXY_SUFFIX
+SUFFIX = TARGETS_SUFFIX
+OLDER_SUFFIX = OLDER_TARGETS_SUFFIX
 META_NAME = "meta.json"
 # zlib level of the PNGs: zlib's own default (OpenCV's default is 1, its fastest; the sizes of
 # levels 1, 6 and 9 are in docs/runs/targets_size.json).
@@ -69,15 +69,15 @@ def png_name(pair: Pair) -> str:
     return flow_key(pair) + ".png"
 
 
-def older_format_refusal(proxy_dir: str, sample_names: Iterable[str]) -> Optional[str]:
+def older_format_refusal(targets_dir: str, sample_names: Iterable[str]) -> Optional[str]:
     """One line asking for ``--overwrite`` if a sample of ``sample_names`` has only a file of
-    the older .npz format in ``proxy_dir``; else None."""
-    older = [n for n in sample_names if os.path.isfile(os.path.join(proxy_dir, n + OLDER_SUFFIX))
-             and not os.path.isfile(proxy_path(proxy_dir, n))]
+    the older .npz format in ``targets_dir``; else None."""
+    older = [n for n in sample_names if os.path.isfile(os.path.join(targets_dir, n + OLDER_SUFFIX))
+             and not os.path.isfile(targets_path(targets_dir, n))]
     if not older:
         return None
-    return (f"{proxy_dir} holds teacher targets in the older .npz format (e.g. {older[0]}{OLDER_SUFFIX}, "
-            f"{len(older)} in all): re-run flow2stereo generate-proxies with --overwrite (it rewrites "
+    return (f"{targets_dir} holds teacher targets in the older .npz format (e.g. {older[0]}{OLDER_SUFFIX}, "
+            f"{len(older)} in all): re-run flow2stereo generate-targets with --overwrite (it rewrites "
             "them as KITTI flow PNGs and deletes the .npz files)")
 
 
@@ -91,7 +91,7 @@ def representable(flow: np.ndarray) -> np.ndarray:
     return (np.isfinite(flow) & (flow >= FLOW_MIN) & (flow <= FLOW_MAX)).all(-1)
 
 
-def encode_proxies(flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray]
+def encode_targets(flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray]
                    ) -> Tuple[Dict[str, bytes], int]:
     """({member name: KITTI flow PNG}, pixels clipped) from 12 flows [H,W,2] and masks [H,W(,1)].
 
@@ -101,7 +101,7 @@ def encode_proxies(flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.nda
     clipped = 0
     for pair in PAIRS:
         if pair not in flows or pair not in masks:
-            raise ShapeError(f"proxies need all 12 pairs; {pair} is missing")
+            raise ShapeError(f"targets need all 12 pairs; {pair} is missing")
         ok = representable(flows[pair])
         m = np.asarray(masks[pair])
         if m.ndim == 3:
@@ -113,10 +113,10 @@ def encode_proxies(flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.nda
     return out, clipped
 
 
-def write_proxy_file(path: str, flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray],
+def write_targets_file(path: str, flows: Mapping[Pair, np.ndarray], masks: Mapping[Pair, np.ndarray],
                      meta: Optional[dict] = None) -> int:
-    """Write one sample's proxies atomically (temp file + rename); returns the pixels clipped."""
-    members, clipped = encode_proxies(flows, masks)
+    """Write one sample's targets atomically (temp file + rename); returns the pixels clipped."""
+    members, clipped = encode_targets(flows, masks)
     h, w = np.asarray(flows[PAIRS[0]]).shape[:2]
     info = {"format": FORMAT, "height": int(h), "width": int(w),
             "pairs": [list(p) for p in PAIRS], "clipped": clipped}
@@ -143,44 +143,44 @@ def _checked_meta(z: zipfile.ZipFile, path: str) -> dict:
 
 
 def read_meta(path: str) -> dict:
-    """The JSON ``meta`` of a proxy file (DataError if it is not one)."""
+    """The JSON ``meta`` of a targets file (DataError if it is not one)."""
     try:
         with zipfile.ZipFile(path) as z:
             return _checked_meta(z, path)
     except _READ_ERRORS as e:
-        raise DataError(f"not a readable teacher proxy file: {path} ({e})") from None
+        raise DataError(f"not a readable teacher targets file: {path} ({e})") from None
 
 
-def read_proxy_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
+def read_target_arrays(path: str) -> Tuple[np.ndarray, np.ndarray]:
     """(flows float32 [12, H, W, 2], masks float32 [12, H, W, 1]) in :data:`PAIRS` order."""
     if not os.path.isfile(path):
-        raise DataError(f"teacher proxy file not found: {path} (run flow2stereo generate-proxies)")
+        raise DataError(f"teacher targets file not found: {path} (run flow2stereo generate-targets)")
     try:
         with zipfile.ZipFile(path) as z:  # reading a member checks its CRC-32
             meta = _checked_meta(z, path)
             decoded = [flow_from_png_bytes(z.read(png_name(p)), f"{path}:{png_name(p)}") for p in PAIRS]
     except _READ_ERRORS as e:
-        raise DataError(f"corrupt teacher proxy file {path}: {e}") from None
+        raise DataError(f"corrupt teacher targets file {path}: {e}") from None
     size = (meta.get("height"), meta.get("width"))
     if any(flow.shape[:2] != size for flow, _ in decoded):
-        raise DataError(f"corrupt teacher proxy file {path}: a flow is not of the size its meta "
+        raise DataError(f"corrupt teacher targets file {path}: a flow is not of the size its meta "
                         f"records ({size[1]}x{size[0]})")
     flows = np.stack([flow for flow, _ in decoded])
     masks = np.stack([valid for _, valid in decoded]).astype(np.float32)[..., None]
     return flows, masks
 
 
-def read_proxies(path: str) -> Tuple[Dict[Pair, np.ndarray], Dict[Pair, np.ndarray]]:
+def read_targets(path: str) -> Tuple[Dict[Pair, np.ndarray], Dict[Pair, np.ndarray]]:
     """({pair: flow [H,W,2] float32}, {pair: mask [H,W,1] float32 0/1}) of one file."""
-    flows, masks = read_proxy_arrays(path)
+    flows, masks = read_target_arrays(path)
     return ({p: flows[k] for k, p in enumerate(PAIRS)}, {p: masks[k] for k, p in enumerate(PAIRS)})
 
 
-def tf_read_proxies(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
+def tf_read_targets(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
     """tf.data-friendly reader: string path -> (flows [12,H,W,2], masks [12,H,W,1]) float32."""
     def load(p):
         p = p.item() if isinstance(p, np.ndarray) else p  # numpy_function passes a 0-d array
-        return read_proxy_arrays(p.decode() if isinstance(p, bytes) else str(p))
+        return read_target_arrays(p.decode() if isinstance(p, bytes) else str(p))
 
     flows, masks = tf.numpy_function(load, [path], [tf.float32, tf.float32], stateful=False)
     return (tf.ensure_shape(flows, [len(PAIRS), None, None, 2]),
@@ -188,7 +188,7 @@ def tf_read_proxies(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
 
 
 def complete_meta(path: str) -> Optional[dict]:
-    """The meta of ``path`` if it is a readable proxy file with all 12 PNGs, else None
+    """The meta of ``path`` if it is a readable targets file with all 12 PNGs, else None
     (the zip directory is at the end: a cut file has none)."""
     if not os.path.isfile(path):
         return None
@@ -203,7 +203,7 @@ def complete_meta(path: str) -> Optional[dict]:
 
 
 def is_complete(path: str, height: Optional[int] = None, width: Optional[int] = None) -> bool:
-    """True when ``path`` is a readable proxy file (of the given size, if given) with all 12 PNGs."""
+    """True when ``path`` is a readable targets file (of the given size, if given) with all 12 PNGs."""
     meta = complete_meta(path)
     return meta is not None and (height is None or meta.get("height") == height) and \
         (width is None or meta.get("width") == width)
@@ -216,19 +216,19 @@ def sample_size(sample) -> Tuple[int, int]:
 
 
 def maker_of(meta: dict) -> str:
-    """The teacher a proxy file's meta names, in a few words."""
+    """The teacher a targets file's meta names, in a few words."""
     recorded = meta.get("teacher_identity")
     return describe_identity(recorded) if recorded else (meta.get("teacher") or "an unrecorded teacher")
 
 
 # ----------------------------------------------------------------------------- the teacher
-def teacher_proxies(model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
+def compute_targets(teacher_model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
                     alpha2: float = 0.5, size: Optional[Tuple[int, int]] = None
                     ) -> Tuple[Dict[Pair, tf.Tensor], Dict[Pair, tf.Tensor]]:
     """The teacher's 12 full-resolution flows and their confidence maps (no gradient).
 
     Args:
-      model: a PWCFlow (``pyramid``/``estimate``, see ``networks.all_pairs.forward_all_pairs``).
+      teacher_model: a PWCFlow (``pyramid``/``estimate``, see ``networks.all_pairs.forward_all_pairs``).
       images: the 4 views, each float32 [B, H, W, 3] in [0, 1], any H, W.
       alpha1, alpha2: fb-check tolerances (``[loss] occ_alpha1/2``, the stage-1 values).
       size: the inference size (h, w), as evaluation's (``[eval] height / width``): the views
@@ -243,7 +243,7 @@ def teacher_proxies(model, images: Sequence[tf.Tensor], alpha1: float = 0.01,
     frame = tf.shape(images[0])[1:3]
     if size is not None:
         images = [resize_align_corners(im, size) for im in images]
-    outputs = forward_all_pairs(model, images)
+    outputs = forward_all_pairs(teacher_model, images)
     flows = {p: tf.cast(o["full_res"], tf.float32) for p, o in outputs.items()}
     if size is not None:
         flows = {p: flow_resize(f, frame) for p, f in flows.items()}
@@ -260,31 +260,31 @@ def _load_sample_images(sample) -> np.ndarray:
     return np.stack(imgs).astype(np.float32) / 255.0
 
 
-def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.01,
+def generate_targets(teacher_model, samples: Iterable, out_dir: str, alpha1: float = 0.01,
                      alpha2: float = 0.5, overwrite: bool = False, progress: bool = True,
-                     teacher: Optional[dict] = None, log: Optional[Callable[[str], None]] = None,
+                     teacher_identity: Optional[dict] = None, log: Optional[Callable[[str], None]] = None,
                      compiled: Optional[bool] = None,
                      size: Optional[Tuple[int, int]] = None) -> Dict[str, int]:
-    """Run the teacher on every sample's full images and write one proxy file per sample.
+    """Run the teacher on every sample's full images and write one targets file per sample.
 
     Resumable: a sample whose file is complete and of its images' size is skipped (unless
-    ``overwrite``); temp files of an interrupted run are ignored.  With ``teacher`` (a
-    ``storage.model_identity``, recorded in every file), a complete file that another teacher
+    ``overwrite``); temp files of an interrupted run are ignored.  With ``teacher_identity``
+    (a ``storage.model_identity``, recorded in every file), a complete file that another teacher
     made, or that names none, is a DataError naming both before anything is computed
     (``overwrite`` recomputes it instead).  A sample with only a file of the older .npz
     format is a DataError asking for ``overwrite``, which deletes the .npz once its
     replacement is written.
 
     Args:
-      model: the teacher (PWCFlow).
+      teacher_model: the teacher (PWCFlow).
       samples: FourViewSample-like objects (``name``, ``paths`` = 4 image files).
-      out_dir: the proxy folder (``[self_supervision] proxy_dir``).
+      out_dir: the targets folder (``[self_supervision] targets_dir``).
       alpha1, alpha2: fb-check tolerances of the confidence maps.
-      teacher: what the teacher is (``storage.model_identity`` of its checkpoint), or None.
+      teacher_identity: what the teacher is (``storage.model_identity`` of its checkpoint), or None.
       compiled: run the teacher in a tf.function; None = only for more than
         COMPILE_THRESHOLD samples (tracing the 12-pair forward costs tens of seconds on a
         CPU, more than eager execution saves on a handful of samples).
-      size: the teacher's inference size (h, w) (see :func:`teacher_proxies`; recorded in
+      size: the teacher's inference size (h, w) (see :func:`compute_targets`; recorded in
         each file's meta as ``inference_size``); None = the images' own size.
     Returns:
       {"written": n, "skipped": n, "total": n, "clipped": pixels outside the PNG's range}.
@@ -293,19 +293,19 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
 
     samples = list(samples)
     if not samples:
-        raise DataError("generate-proxies: no training samples")
+        raise DataError("generate-targets: no training samples")
     names = [s.name for s in samples]
     if len(set(names)) != len(names):
-        raise DataError("generate-proxies: sample names are not unique")
+        raise DataError("generate-targets: sample names are not unique")
     refusal = None if overwrite else older_format_refusal(out_dir, names)
     if refusal:
         raise DataError(refusal)
     todo = [s for s in samples
-            if overwrite or not _reusable(proxy_path(out_dir, s.name), s, teacher, out_dir, size)]
+            if overwrite or not _reusable(targets_path(out_dir, s.name), s, teacher_identity, out_dir, size)]
     make_folder(out_dir)
 
     def run(views):
-        return teacher_proxies(model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2,
+        return compute_targets(teacher_model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2,
                                size)
 
     if compiled is None:
@@ -314,23 +314,24 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
         run = tf.function(run, reduce_retracing=True)
 
     written, skipped, clipped = 0, len(samples) - len(todo), 0
-    bar = tqdm(todo, disable=not progress, unit="sample", desc="generate-proxies",
+    bar = tqdm(todo, disable=not progress, unit="sample", desc="generate-targets",
                dynamic_ncols=True)
     for sample in bar:
-        path = proxy_path(out_dir, sample.name)
+        path = targets_path(out_dir, sample.name)
         views = _load_sample_images(sample)
         flows, masks = run(tf.constant(views))
         meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
                 "inference_size": list(size) if size else None,
-                "teacher": teacher["path"] if teacher else "", "teacher_identity": teacher,
+                "teacher": teacher_identity["path"] if teacher_identity else "",
+                "teacher_identity": teacher_identity,
                 "images": [os.path.abspath(p) for p in sample.paths]}
-        clipped += write_proxy_file(path, {p: f[0].numpy() for p, f in flows.items()},
+        clipped += write_targets_file(path, {p: f[0].numpy() for p, f in flows.items()},
                                     {p: m[0].numpy() for p, m in masks.items()}, meta)
         _remove_older_file(out_dir, sample.name)
         written += 1
     bar.close()
     if log:
-        log(f"generate-proxies: wrote {written}, skipped {skipped} complete, of {len(samples)}")
+        log(f"generate-targets: wrote {written}, skipped {skipped} complete, of {len(samples)}")
         if clipped:
             log(clipped_note(clipped))
     return {"written": written, "skipped": skipped, "total": len(samples), "clipped": clipped}
@@ -338,7 +339,7 @@ def generate_proxies(model, samples: Iterable, out_dir: str, alpha1: float = 0.0
 
 def clipped_note(clipped: int) -> str:
     """The line that says how many target pixels the format could not hold."""
-    return (f"generate-proxies: {clipped} target pixels had a flow outside [{FLOW_MIN:g}, {FLOW_MAX:g}] px "
+    return (f"generate-targets: {clipped} target pixels had a flow outside [{FLOW_MIN:g}, {FLOW_MAX:g}] px "
             "or not finite: stored clipped and marked not confident (never a target)")
 
 
@@ -349,7 +350,7 @@ def _remove_older_file(out_dir: str, name: str) -> None:
         pass
 
 
-def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str,
+def _reusable(path: str, sample, teacher_identity: Optional[dict], out_dir: str,
               size: Optional[Tuple[int, int]] = None) -> bool:
     """Whether the complete file of ``sample`` can be kept; DataError when another teacher made it."""
     meta = complete_meta(path)
@@ -358,60 +359,60 @@ def _reusable(path: str, sample, teacher: Optional[dict], out_dir: str,
     if (meta.get("inference_size") or None) != (list(size) if size else None):
         return False  # the teacher ran at another inference size: redone
     recorded = meta.get("teacher_identity")
-    if teacher and not same_model(recorded, teacher):
+    if teacher_identity and not same_model(recorded, teacher_identity):
         raise DataError(f"{out_dir} holds teacher targets made by {maker_of(meta)}, not by "
-                        f"{describe_identity(teacher)} (e.g. {os.path.basename(path)}): give "
+                        f"{describe_identity(teacher_identity)} (e.g. {os.path.basename(path)}): give "
                         "--overwrite to recompute them, or another --out")
     return True
 
 
-# check_proxies reads the zip directory and meta of every file (a truncated file has no zip
+# check_targets reads the zip directory and meta of every file (a truncated file has no zip
 # directory, so this catches it), and decodes every PNG only for a set of at most
 # FULL_READ_MAX_SAMPLES samples: a KITTI sample is 12 PNGs of 375x1242, and damage inside a
 # complete file is rare.  For a larger set the training loop catches the read error, saves a
-# checkpoint and names the file with find_unreadable_proxy.
+# checkpoint and names the file with find_unreadable_targets.
 FULL_READ_MAX_SAMPLES = 64
 
 
-def find_unreadable_proxy(samples: Iterable, proxy_dir: str) -> Optional[str]:
-    """Read every sample's proxy file in full; the DataError message of the first bad one, or None."""
+def find_unreadable_targets(samples: Iterable, targets_dir: str) -> Optional[str]:
+    """Read every sample's targets file in full; the DataError message of the first bad one, or None."""
     for s in samples:
         try:
-            read_proxy_arrays(proxy_path(proxy_dir, s.name))
+            read_target_arrays(targets_path(targets_dir, s.name))
         except DataError as e:
             return str(e)
     return None
 
 
-def check_proxies(samples: Iterable, proxy_dir: str, teacher: Optional[dict] = None) -> None:
-    """DataError naming the first few samples whose proxy file is missing, incomplete or of
-    another size than its images; with ``teacher`` (``storage.model_identity`` of
+def check_targets(samples: Iterable, targets_dir: str, teacher_identity: Optional[dict] = None) -> None:
+    """DataError naming the first few samples whose targets file is missing, incomplete or of
+    another size than its images; with ``teacher_identity`` (``storage.model_identity`` of
     ``[self_supervision] teacher_checkpoint``) also when a file records another teacher."""
-    if not proxy_dir:
-        raise DataError("[self_supervision] proxy_dir is empty: set it to the generate-proxies "
-                        "output, or use proxy_mode = online")
+    if not targets_dir:
+        raise DataError("[self_supervision] targets_dir is empty: set it to the generate-targets "
+                        "output, or use targets_mode = online")
     samples = list(samples)
-    metas = [(s, complete_meta(proxy_path(proxy_dir, s.name))) for s in samples]
+    metas = [(s, complete_meta(targets_path(targets_dir, s.name))) for s in samples]
     missing = [s.name for s, meta in metas if meta is None]
-    refusal = older_format_refusal(proxy_dir, missing)
+    refusal = older_format_refusal(targets_dir, missing)
     if refusal:
         raise DataError(refusal)
     if missing:
         shown = ", ".join(missing[:5]) + (f" ... ({len(missing)} in all)" if len(missing) > 5 else "")
-        raise DataError(f"teacher proxies missing or incomplete in {proxy_dir}: {shown}; "
-                        f"run flow2stereo generate-proxies (it resumes)")
+        raise DataError(f"teacher targets missing or incomplete in {targets_dir}: {shown}; "
+                        f"run flow2stereo generate-targets (it resumes)")
     for s, meta in metas:
         size = sample_size(s)
         if (meta.get("height"), meta.get("width")) != size:
-            raise DataError(f"the teacher proxies of sample {s.name} in {proxy_dir} are {meta.get('width')}x"
+            raise DataError(f"the teacher targets of sample {s.name} in {targets_dir} are {meta.get('width')}x"
                             f"{meta.get('height')} but its images are {size[1]}x{size[0]}; rerun "
-                            "flow2stereo generate-proxies (it redoes them)")
+                            "flow2stereo generate-targets (it redoes them)")
         recorded = meta.get("teacher_identity")
-        if teacher and recorded and not same_model(recorded, teacher):
-            raise DataError(f"the teacher proxies in {proxy_dir} were made by {maker_of(meta)}, but "
-                            f"[self_supervision] teacher_checkpoint is {describe_identity(teacher)}; "
-                            "regenerate them (flow2stereo generate-proxies --overwrite) or set "
+        if teacher_identity and recorded and not same_model(recorded, teacher_identity):
+            raise DataError(f"the teacher targets in {targets_dir} were made by {maker_of(meta)}, but "
+                            f"[self_supervision] teacher_checkpoint is {describe_identity(teacher_identity)}; "
+                            "regenerate them (flow2stereo generate-targets --overwrite) or set "
                             "teacher_checkpoint to the teacher that made them")
-    bad = find_unreadable_proxy(samples, proxy_dir) if len(samples) <= FULL_READ_MAX_SAMPLES else None
+    bad = find_unreadable_targets(samples, targets_dir) if len(samples) <= FULL_READ_MAX_SAMPLES else None
     if bad:
-        raise DataError(f"{bad}; delete it and rerun flow2stereo generate-proxies (it resumes)")
+        raise DataError(f"{bad}; delete it and rerun flow2stereo generate-targets (it resumes)")

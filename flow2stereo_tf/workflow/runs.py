@@ -16,7 +16,7 @@ from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.result import TrainResult
 
 # The teacher's targets for stage 2 (the only import of that module in the workflow).
-from flow2stereo_tf.training.teacher_targets import generate_proxies
+from flow2stereo_tf.training.teacher_targets import generate_targets
 from flow2stereo_tf.workflow.logger import Log
 
 
@@ -49,16 +49,16 @@ def train_and_evaluate(config: Config, run: str, samples: Sequence, predictor: s
                     predictor, dataset=dataset)
 
 
-def teacher_targets(teacher, root: str, out_dir: str, splits=("training",),
+def teacher_targets(teacher_dir, root: str, out_dir: str, splits=("training",),
                     log: Optional[Log] = None, progress: bool = False,
                     dataset: str = "synthetic", **options) -> Dict[str, int]:
     """The teacher's 12 flows and confidence maps for every training sample of ``root``'s
     ``splits`` (names, or one comma-separated string) in the layout of ``dataset`` (a name of
     ``data.datasets``), one file each under ``out_dir`` (resumable: complete files are skipped).
 
-    ``teacher`` is a run or model folder; ``options`` go to the targets' writer
+    ``teacher_dir`` is a run or model folder; ``options`` go to the targets' writer
     (``alpha1``, ``alpha2``: the confidence check's constants).
     """
-    return generate_proxies(load_model(teacher), training_samples(dataset, root, splits),
-                            out_dir, progress=progress, teacher=model_identity(teacher), log=log,
+    return generate_targets(load_model(teacher_dir), training_samples(dataset, root, splits),
+                            out_dir, progress=progress, teacher_identity=model_identity(teacher_dir), log=log,
                             **options)

@@ -18,7 +18,7 @@ __all__ = ["TrainTask", "TeacherTask", "StudentTask", "make_task"]
 def make_task(config: Config, **kwargs) -> TrainTask:
     """The task of ``[train] stage``: 1 = :class:`TeacherTask`, 2 = :class:`StudentTask`.
 
-    ``kwargs`` go to the task's constructor (e.g. ``samples=``, or ``teacher=`` for stage 2).
+    ``kwargs`` go to the task's constructor (e.g. ``samples=``, or ``teacher_model=`` for stage 2).
     """
     if config.train.stage == 1:
         return TeacherTask(config, **kwargs)

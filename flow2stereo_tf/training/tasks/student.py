@@ -8,12 +8,12 @@ counter (and the loop's learning-rate schedule restarts from step 0, as TF1 did 
 Per step:
 
 1. data (tf.data, deterministic): the stage-1 pipeline's 320x896 crop and flips of the
-   4 views, with the teacher's 12 flows and confidence maps read from ``proxy_dir``
-   (``proxy_mode = offline``, written by ``generate-proxies`` on the full images) given
+   4 views, with the teacher's 12 flows and confidence maps read from ``targets_dir``
+   (``targets_mode = offline``, written by ``generate-targets`` on the full images) given
    the *same* crop and flips (flips negate u / v and swap the stereo views,
    ``data.augment.geometric_augment``), plus a per-example seed for step 3;
-   ``proxy_mode = online`` instead runs a frozen in-memory teacher on the crop in step 2;
-2. (online) teacher targets w~, M~ = ``training.teacher_targets.teacher_proxies(teacher, crop)``;
+   ``targets_mode = online`` instead runs a frozen in-memory teacher on the crop in step 2;
+2. (online) teacher targets w~, M~ = ``training.teacher_targets.compute_targets(teacher, crop)``;
 3. the challenging conditions (``training.challenging.challenging_transform``): a patch crop,
    down-scaling, noise in one view as a *target* image, targets transformed exactly;
 4. the student's 12 maps on the transformed images (:func:`student_forward`): pair (i, j)
@@ -43,11 +43,11 @@ from flow2stereo_tf.storage import model_identity
 from flow2stereo_tf.training.challenging import challenging_transform
 from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.training.teacher_targets import (
-    check_proxies,
-    find_unreadable_proxy,
-    proxy_path,
-    teacher_proxies,
-    tf_read_proxies,
+    check_targets,
+    find_unreadable_targets,
+    targets_path,
+    compute_targets,
+    tf_read_targets,
 )
 from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
@@ -77,7 +77,7 @@ class StudentTask(FourViewTask):
     Args:
       config: the full config (``[self_supervision]`` selects v1..v4, offline/online).
       samples: optional list of FourViewSample; default: discovered under ``[data] root``.
-      teacher: optional frozen teacher model for online mode (default: loaded from
+      teacher_model: optional frozen teacher model for online mode (default: loaded from
         ``teacher_checkpoint`` in :meth:`build_model`).
       num_cells: Voronoi cells of the superpixel noise (default ``[self_supervision] noise_cells``).
       photometric_weight: weight of an extra L_p on the student (paper: 0; DDFlow: 1;
@@ -86,15 +86,15 @@ class StudentTask(FourViewTask):
 
     name = "student"
 
-    def __init__(self, config: Config, samples=None, teacher=None,
+    def __init__(self, config: Config, samples=None, teacher_model=None,
                  num_cells=None, photometric_weight=None):
         super().__init__(config, samples)
         ss = config.self_supervision
         num_cells = ss.noise_cells if num_cells is None else num_cells
         photometric_weight = ss.weight_photometric if photometric_weight is None else photometric_weight
-        if ss.proxy_mode not in ("offline", "online"):
-            raise ConfigError(f"[self_supervision] proxy_mode = {ss.proxy_mode!r}: offline or online")
-        self.teacher = teacher
+        if ss.targets_mode not in ("offline", "online"):
+            raise ConfigError(f"[self_supervision] targets_mode = {ss.targets_mode!r}: offline or online")
+        self.teacher_model = teacher_model
         self.num_cells = int(num_cells)
         self.photometric_weight = float(photometric_weight)
         names = ["self_supervision"]
@@ -117,26 +117,26 @@ class StudentTask(FourViewTask):
         model = build_model(self.config)
         if ss.init_from_teacher:
             init_weights(model, self._teacher_path())
-        if ss.proxy_mode == "online" and self.teacher is None:
-            self.teacher = load_model(self._teacher_path())
-        if self.teacher is not None:
-            self.teacher.trainable = False
+        if ss.targets_mode == "online" and self.teacher_model is None:
+            self.teacher_model = load_model(self._teacher_path())
+        if self.teacher_model is not None:
+            self.teacher_model.trainable = False
         return model
 
     # ------------------------------------------------------------------- data
     def check_inputs(self) -> None:
         """Also, offline: the teacher's targets exist, fit the images, and were made by
-        ``teacher_checkpoint`` (the identity every generate-proxies file records)."""
+        ``teacher_checkpoint`` (the identity every generate-targets file records)."""
         super().check_inputs()
         ss = self.config.self_supervision
-        if ss.proxy_mode == "offline":
+        if ss.targets_mode == "offline":
             teacher = model_identity(ss.teacher_checkpoint) if ss.teacher_checkpoint else None
-            check_proxies(self.samples(), ss.proxy_dir, teacher)
+            check_targets(self.samples(), ss.targets_dir, teacher)
 
     def find_unreadable_input(self):
         ss = self.config.self_supervision
         return super().find_unreadable_input() or (
-            find_unreadable_proxy(self.samples(), ss.proxy_dir) if ss.proxy_mode == "offline" else None)
+            find_unreadable_targets(self.samples(), ss.targets_dir) if ss.targets_mode == "offline" else None)
 
     def dataset(self, seed: int, global_batch_size: int) -> tf.data.Dataset:
         """The stage-1 stream (``data.pipeline.train_dataset``) plus, offline, the teacher's
@@ -144,14 +144,14 @@ class StudentTask(FourViewTask):
         ss = self.config.self_supervision
         samples = list(self.samples())
         extra, load_targets = None, None
-        if ss.proxy_mode == "offline":
-            check_proxies(samples, ss.proxy_dir)
-            extra = {"proxy": [proxy_path(ss.proxy_dir, s.name) for s in samples]}
+        if ss.targets_mode == "offline":
+            check_targets(samples, ss.targets_dir)
+            extra = {"targets_path": [targets_path(ss.targets_dir, s.name) for s in samples]}
 
             def load_targets(row, image_shape):
-                flows, masks = tf_read_proxies(row["proxy"])
+                flows, masks = tf_read_targets(row["targets_path"])
                 tf.debugging.assert_equal(tf.shape(flows)[1:3], image_shape[:2], message=(
-                    "teacher proxies and images differ in size (regenerate the proxies)"))
+                    "teacher targets and images differ in size (regenerate the targets)"))
                 return {"flows": {flow_key(p): flows[k] for k, p in enumerate(PAIRS)},
                         "masks": {conf_key(p): masks[k] for k, p in enumerate(PAIRS)}}
 
@@ -168,11 +168,11 @@ class StudentTask(FourViewTask):
     # ------------------------------------------------------------------- loss
     def targets(self, images: Dict[int, tf.Tensor], batch, batch_size: int):
         """({pair: w~}, {pair: M~}) from the batch (offline) or the frozen teacher (online)."""
-        if self.config.self_supervision.proxy_mode == "online":
-            if self.teacher is None:
+        if self.config.self_supervision.targets_mode == "online":
+            if self.teacher_model is None:
                 raise CheckpointError("online mode: no teacher (build_model loads it)")
             lc = self.config.loss
-            return teacher_proxies(self.teacher, [images[v] for v in VIEWS],
+            return compute_targets(self.teacher_model, [images[v] for v in VIEWS],
                                    lc.occ_alpha1, lc.occ_alpha2)
         flows = {p: tf.ensure_shape(tf.cast(batch[flow_key(p)], tf.float32), [batch_size, None, None, 2])
                  for p in PAIRS}

@@ -1,13 +1,13 @@
-"""``flow2stereo generate-proxies``: run a trained teacher on the full training images and
+"""``flow2stereo generate-targets``: run a trained teacher on the full training images and
 write its 12 flows and confidence maps per 4-view sample (stage 2, offline mode).
 
 Example::
 
-    flow2stereo generate-proxies --checkpoint runs/teacher --config configs/stage2_v3.ini \\
-        --set data.root=/data/kitti2012,/data/kitti2015 --out proxies/teacher
+    flow2stereo generate-targets --checkpoint runs/teacher --config configs/stage2_v3.ini \\
+        --set data.root=/data/kitti2012,/data/kitti2015 --out targets/teacher
 
 The samples are those of ``[data] root`` / ``splits``; the output folder defaults to
-``[self_supervision] proxy_dir``.  Re-running resumes: complete files are skipped.  Each file
+``[self_supervision] targets_dir``.  Re-running resumes: complete files are skipped.  Each file
 records its teacher (checkpoint, step, sha256 of the weights); a folder another teacher filled
 is refused unless ``--overwrite`` recomputes it (as it does a folder of the older .npz
 format).
@@ -32,8 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_checkpoint(parser, "the stage-1 teacher: run folder, model folder, TF2 or TF1 checkpoint",
                    metavar="TEACHER")
     add_config(parser, "config with [data] root/splits and [loss] occ_alpha1/2 "
-                       "(and [self_supervision] proxy_dir unless --out is given)", required=True)
-    parser.add_argument("--out", metavar="DIR", help="proxy folder (default: [self_supervision] proxy_dir)")
+                       "(and [self_supervision] targets_dir unless --out is given)", required=True)
+    parser.add_argument("--out", metavar="DIR", help="targets folder (default: [self_supervision] targets_dir)")
     add_overrides(parser)
     parser.add_argument("--overwrite", action="store_true",
                         help="recompute every sample (default: skip complete files; refuse files "
@@ -46,9 +46,9 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.config import Config
 
     config = Config.from_ini(args.config).override(parse_overrides(args.overrides), source="--set")
-    out_dir = args.out or config.self_supervision.proxy_dir
+    out_dir = args.out or config.self_supervision.targets_dir
     if not out_dir:
-        raise ConfigError("no output folder: give --out DIR or set [self_supervision] proxy_dir")
+        raise ConfigError("no output folder: give --out DIR or set [self_supervision] targets_dir")
     if not config.data.root:
         raise ConfigError("[data] root is empty: --set data.root=/data/kitti")
     if args.limit is not None and args.limit < 1:
@@ -59,16 +59,16 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.data.datasets import find_training_samples
     from flow2stereo_tf.networks.model_io import load_two_frame_model
     from flow2stereo_tf.storage import model_identity
-    from flow2stereo_tf.training.teacher_targets import clipped_note, generate_proxies
+    from flow2stereo_tf.training.teacher_targets import clipped_note, generate_targets
 
     samples = list(find_training_samples(config.data))
     if args.limit is not None:
         samples = samples[:args.limit]
-    model = load_two_frame_model(args.checkpoint, "generate-proxies")
-    result = generate_proxies(model, samples, out_dir, config.loss.occ_alpha1, config.loss.occ_alpha2,
+    model = load_two_frame_model(args.checkpoint, "generate-targets")
+    result = generate_targets(model, samples, out_dir, config.loss.occ_alpha1, config.loss.occ_alpha2,
                               overwrite=args.overwrite, progress=not args.no_progress,
-                              teacher=model_identity(args.checkpoint))
-    print(f"generate-proxies: wrote {result['written']}, skipped {result['skipped']} already complete, "
+                              teacher_identity=model_identity(args.checkpoint))
+    print(f"generate-targets: wrote {result['written']}, skipped {result['skipped']} already complete, "
           f"{result['total']} samples in {out_dir}", file=sys.stdout)
     if result["clipped"]:
         print(clipped_note(result["clipped"]), file=sys.stdout)
