@@ -21,6 +21,9 @@ from typing import Optional
 
 from flow2stereo_tf.errors import OutputError
 
+__all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "write_npz",
+           "make_folder", "remove_stale_temporaries", "temporary_path"]
+
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
 # checkpoint; the pid tells whether its writer still runs; the extension is kept for tools.
 _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)(\.[A-Za-z0-9]+)?$")

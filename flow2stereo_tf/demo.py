@@ -48,6 +48,8 @@ from flow2stereo_tf.workflow.records import write_record
 from flow2stereo_tf.workflow.runs import evaluate, teacher_targets, train_run
 from flow2stereo_tf.workflow.world import ensure_world
 
+__all__ = ["DEFAULT_OUT", "PRESETS", "run_demo"]
+
 DEFAULT_OUT = "flow2stereo_demo"  # also cli.demo.DEFAULT_OUT
 
 # The demo's two sizes, as CPU scales of the one recipe (training/recipes.py).

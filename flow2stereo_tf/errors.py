@@ -7,6 +7,10 @@ Programming errors stay ordinary Python exceptions.
 """
 import re
 
+__all__ = ["Flow2StereoError", "DataError", "ConfigError", "CheckpointError", "ShapeError",
+           "OutputError", "TrainingDiverged", "RunFolderInUse", "TrainingInterrupted",
+           "tf_error_text"]
+
 
 class Flow2StereoError(Exception):
     """A mistake in the user's input (files, shapes, config)."""

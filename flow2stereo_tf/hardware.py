@@ -27,6 +27,11 @@ import functools
 import platform
 from typing import Dict, FrozenSet, Iterable, Optional, Tuple
 
+__all__ = ["PRECISIONS", "cpu_flags", "cpu_name", "has_native_bf16", "has_gpu",
+           "native_dilation_supported", "describe", "cpu_kind", "machine_kind", "AutoChoice",
+           "auto_choice", "in_words", "explain", "resolve_census_kernel", "resolve_precision",
+           "resolve"]
+
 PRECISIONS = ("float32", "mixed_bfloat16", "mixed_float16")
 FLAGS_OF_INTEREST = ("amx_bf16", "amx_tile", "amx_int8", "avx512f", "avx512_bf16",
                      "avx512_vnni", "avx2", "fma")

@@ -63,8 +63,8 @@ PREDICT_MAKER_FILENAME = "predict.json"  # what made the frames of a predict --o
 TEMP_SUFFIX = "_temp"
 DAMAGED_SUFFIX = ".damaged"  # a damaged checkpoint's files, set aside (training/recovery.py)
 RESULT_FILENAME = "train_result.json"  # what the last train() did (training/loop.py)
-WORLD_FILENAME = "world.json"  # a synthetic world's parameters, written last (data/synthetic.py)
-TARGETS_SUFFIX = ".zip"  # the teacher's targets of one sample (training/teacher_targets.py)
+WORLD_FILENAME = "world.json"  # a synthetic world's parameters, written last (data/synthetic/dataset.py)
+TARGETS_SUFFIX = ".zip"  # the teacher's targets of one sample (training/stage2/targets.py)
 OLDER_TARGETS_SUFFIX = ".npz"  # their older format, refused until generate-targets --overwrite
 
 
@@ -88,7 +88,7 @@ __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_NAME", "LOG_DIR", "METRICS_FILENAME", "
            "checkpoint_dir", "checkpoint_prefix", "checkpoint_prefixes", "checkpoint_damage",
            "newest_intact_checkpoint", "find_checkpoint_prefix", "DamagedCheckpointWarning",
            "temp_checkpoint_folders", "model_metadata", "write_model_folder", "read_model_metadata",
-           "model_folder", "config_near", "StoredModel", "locate_model", "model_identity",
+           "model_folder", "config_file_near", "config_near", "StoredModel", "locate_model", "model_identity",
            "describe_identity", "PREDICT_MAKER_FILENAME", "write_bytes", "write_json", "write_text",
            "pid_alive"]
 
@@ -260,14 +260,21 @@ def model_folder(path: str) -> str:
                           f"(no {SAVED_MODEL_ASSETS}/{WEIGHTS_FILENAME})")
 
 
-def config_near(path: str) -> Config:
-    """The config.ini in ``path``'s folder or its parent (run dir), else the defaults."""
+def config_file_near(path: str) -> Optional[str]:
+    """The config.ini in ``path``'s folder or its parent (a checkpoint prefix's run folder), or
+    None: the one lookup of the config that belongs to a run, a model or a checkpoint."""
     here = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
     for folder in (here, os.path.dirname(here)):
         candidate = os.path.join(folder, CONFIG_FILENAME)
         if os.path.isfile(candidate):
-            return Config.from_ini(candidate)
-    return Config()
+            return candidate
+    return None
+
+
+def config_near(path: str) -> Config:
+    """The config.ini near ``path`` (:func:`config_file_near`), else the defaults."""
+    found = config_file_near(path)
+    return Config.from_ini(found) if found else Config()
 
 
 # ------------------------------------------------------------ the loader's view

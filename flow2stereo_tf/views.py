@@ -36,6 +36,11 @@ import tensorflow as tf
 
 from flow2stereo_tf.errors import ShapeError
 
+__all__ = ["Pair", "VIEWS", "VIEW_NAMES", "PAIRS", "STEREO_PAIRS", "FLOW_PAIRS", "CROSS_PAIRS",
+           "LEFT_TO_RIGHT_PAIRS", "stereo_partner", "temporal_partner", "opposite", "pair_kind",
+           "square_corner", "SQUARE_CORNERS", "disparity_from_flow", "flow_from_disparity",
+           "as_views", "Flows", "Masks", "flow_key", "conf_key", "image_key", "IMAGE_KEYS"]
+
 Pair = Tuple[int, int]
 
 LEFT_T, RIGHT_T, LEFT_T1, RIGHT_T1 = 1, 2, 3, 4

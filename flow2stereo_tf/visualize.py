@@ -24,6 +24,9 @@ import numpy as np
 from flow2stereo_tf.atomic import make_folder, write_bytes
 from flow2stereo_tf.errors import DataError, ShapeError
 
+__all__ = ["KITTI_LOG_COLORS", "make_colorwheel", "flow_to_color", "flow_to_color_tf1",
+           "disparity_to_color", "flow_error_image", "disparity_error_image", "write_png"]
+
 # Baker et al. wheel: (number of colours, start RGB, end RGB) per segment.
 _WHEEL_SEGMENTS = (
     ("RY", 15, (255, 0, 0), (255, 255, 0)),

@@ -91,7 +91,7 @@ def write_one(name, path):
     from flow2stereo_tf.evaluation import tables
     from flow2stereo_tf.storage import write_compute_choice
     from flow2stereo_tf.training.logs import MetricsFile
-    from flow2stereo_tf.training.teacher_targets import write_targets_file
+    from flow2stereo_tf.training.stage2.targets import write_targets_file
     from flow2stereo_tf.views import PAIRS
     from flow2stereo_tf.visualize import write_png
     from flow2stereo_tf.workflow.records import write_json

@@ -10,7 +10,7 @@ from flow2stereo_tf.losses.geometric import REDUCTIONS
 from flow2stereo_tf.losses.photometric import CENSUS_KERNELS
 from flow2stereo_tf.networks.pwc_net import RECOMPUTE
 from flow2stereo_tf.ops.correlation import IMPLEMENTATIONS
-from flow2stereo_tf.training.challenging import NOISE_TYPES
+from flow2stereo_tf.training.stage2.proxy_tasks import NOISE_TYPES
 
 # (section, key, what the library accepts, the values only the config resolves)
 LIBRARY = [

@@ -21,7 +21,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import datasets, kitti, pipeline
 from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError
 from flow2stereo_tf.networks import model_io
-from flow2stereo_tf.training import teacher_targets
+from flow2stereo_tf.training.stage2 import targets as teacher_targets
 from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.views import PAIRS
 
@@ -163,7 +163,7 @@ def test_damaged_targets_files_are_named(samples, tmp_path, rng, monkeypatch):
     assert inside in str(info.value)
     monkeypatch.setattr(teacher_targets, "FULL_READ_MAX_SAMPLES", 0)
     teacher_targets.check_targets(samples, folder)  # a large set: left to the loop, which asks the task
-    from flow2stereo_tf.training.tasks.student import StudentTask
+    from flow2stereo_tf.training.stage2.task import StudentTask
     cfg = Config().override({"train.stage": 2, "self_supervision.targets_dir": folder})
     assert inside in StudentTask(cfg, samples=samples).find_unreadable_input()
     truncate(teacher_targets.targets_path(folder, samples[2].name))

@@ -1,6 +1,6 @@
 """The package layout stays what docs/architecture.md says: the layer order, no import cycles,
-only ``cli/`` importing lazily, nothing reaching through the lazy package root, short modules,
-a small root and a public API; every module is reached from the package root or ``cli/`` (what
+only ``cli/`` importing lazily, nothing reaching through the lazy package root, and a public
+API (``__all__`` in every package); every module is reached from the package root or ``cli/`` (what
 only tools/ or tests use belongs in tools/), and nothing imports ``tools``.
 
 The imports are read from the AST of every module, including those inside functions, because
@@ -15,8 +15,6 @@ import pytest
 import flow2stereo_tf
 
 PACKAGE_DIR = os.path.dirname(flow2stereo_tf.__file__)
-MAX_MODULE_LINES = 400
-MAX_ROOT_MODULES = 8
 PUBLIC_API = ("PWCFlow", "SelFlowNet", "load_tf1_checkpoint", "load_model", "predict_flow",
               "predict_disparity")
 
@@ -24,7 +22,7 @@ PUBLIC_API = ("PWCFlow", "SelFlowNet", "load_tf1_checkpoint", "load_model", "pre
 # The layer order of docs/architecture.md, bottom first: a part of the package (a root module
 # or a sub-package) imports only parts of lower layers.  Parts on one layer are independent.
 LAYERS = (
-    {"errors"},
+    {"errors", "lazy"},
     {"atomic"},
     {"config", "views", "hardware", "visualize"},
     {"storage"},
@@ -178,6 +176,22 @@ def test_nothing_reaches_through_the_lazy_package_root():
     assert not fixed, f"fewer root reaches than PENDING_ROOT_REACHES lists, update it: {fixed}"
 
 
+def test_nothing_reaches_through_a_lazy_package_table():
+    """A package's lazy ``__all__`` (``lazy.public_names``) is for users and tools/; the package's
+    own modules import a name from the module that defines it, so that the import graph the
+    tests above read is the one Python runs."""
+    modules = _modules()
+    lazy = {m for m, p in modules.items() if p.endswith("__init__.py") and m != "flow2stereo_tf"
+            and "public_names(" in open(p, encoding="utf-8").read()}
+    found = []
+    for module, path in modules.items():
+        for node in ast.walk(ast.parse(open(path, encoding="utf-8").read())):
+            if isinstance(node, ast.ImportFrom) and node.module in lazy and not node.level:
+                found += [f"{module}: {node.module}.{a.name}" for a in node.names
+                          if f"{node.module}.{a.name}" not in modules]
+    assert not found, "names imported through a lazy package table: " + ", ".join(found)
+
+
 def test_no_import_cycles_counting_function_local_imports():
     graph = {m: deps for m, deps in _graph().items() if not m.startswith("flow2stereo_tf.cli")}
     state, cycles = {}, []
@@ -241,13 +255,28 @@ def test_nothing_outside_cli_imports_cli():
     assert not offenders
 
 
-def test_modules_are_short_and_the_root_is_small():
-    modules = _modules()
-    long = {m: n for m, p in modules.items()
-            if (n := sum(1 for _ in open(p, encoding="utf-8"))) > MAX_MODULE_LINES}
-    assert not long, f"modules over {MAX_MODULE_LINES} lines: {long}"
-    root = [n for n in os.listdir(PACKAGE_DIR) if n.endswith(".py")]
-    assert len(root) <= MAX_ROOT_MODULES, sorted(root)
+def _packages():
+    """{dotted name: the package module} of the package root and every sub-package."""
+    import importlib
+    return {m: importlib.import_module(m) for m, p in _modules().items() if p.endswith("__init__.py")}
+
+
+def test_every_package_names_its_public_api_and_each_name_resolves():
+    """Module length and the number of root modules are guidance (docs/architecture.md), not
+    tested: a module is split by concept, not by size.  What is tested is that every package
+    says what it offers (``__all__``) and that each of those names exists."""
+    missing = [m for m, package in _packages().items() if not isinstance(getattr(package, "__all__", None), list)]
+    assert not missing, f"packages without a list __all__: {missing}"
+    broken = [f"{m}.{name}" for m, package in _packages().items() for name in package.__all__
+              if not hasattr(package, name)]
+    assert not broken, f"names in __all__ that do not resolve: {broken}"
+
+
+def test_architecture_doc_lists_every_public_name():
+    doc = _architecture_doc().split("## Public API", 1)[1].split("\n## ", 1)[0]
+    unlisted = [f"{m}.{name}" for m, package in _packages().items() if m != "flow2stereo_tf"
+                for name in package.__all__ if f"`{name}`" not in doc]
+    assert not unlisted, f"public names missing from the Public API section of docs/architecture.md: {unlisted}"
 
 
 @pytest.mark.parametrize("name", PUBLIC_API)

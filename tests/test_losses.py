@@ -464,7 +464,7 @@ _WORLD_VIEWS = {1: (0, 0), 2: (1, 0), 3: (0, 1), 4: (1, 1)}  # (camera, frame of
 @pytest.fixture(scope="module")
 def world_sample():
     synthetic = pytest.importorskip("flow2stereo_tf.data.synthetic")
-    from flow2stereo_tf.data.synthetic_render import correspondence_at, pixel_grid
+    from flow2stereo_tf.data.synthetic.render import correspondence_at, pixel_grid
     h, w = 48, 96
     scene = synthetic.make_scene(synthetic.scene_rng(0, 0), (h, w), synthetic.world_options("easy"))
     npz = synthetic.sample_correspondences(scene, 0)  # the content of correspondences/*.npz

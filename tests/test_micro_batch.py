@@ -145,8 +145,8 @@ def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path, draw, ga
     and the student's own are held."""
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import build_model, save_model
-    from flow2stereo_tf.training import teacher_targets
-    from flow2stereo_tf.training.tasks.student import StudentTask
+    from flow2stereo_tf.training.stage2 import targets as teacher_targets
+    from flow2stereo_tf.training.stage2.task import StudentTask
 
     root = tmp_path / "world"
     render_world(str(root), scenes=1, size=(64, 128), seed=2 + draw, correspondences="none")

@@ -8,9 +8,9 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.losses.student import student_loss
+from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.training.optimizer import learning_rate_tensor, make_optimizer
-from flow2stereo_tf.training.tasks.student import SEED_KEY, StudentTask
+from flow2stereo_tf.training.stage2.task import SEED_KEY, StudentTask
 from flow2stereo_tf.training.tasks.teacher import TeacherTask
 from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
@@ -221,7 +221,7 @@ def test_student_loss_v4_ls_uses_teacher_masks_while_geometric_terms_get_the_stu
 
 @pytest.mark.parametrize("variant", ["v3", "v1", "v4"])
 def test_student_task_loss_uses_the_batch_teacher_masks(variant):
-    """StudentTask.per_example_losses on an offline batch, challenging conditions off:
+    """StudentTask.per_example_losses on an offline batch, proxy tasks off:
     L_s is Eq. 17 under the batch's teacher masks, whatever the student's own masks are."""
     student, teacher, m_t, _ = _stage2_inputs(7)
     values = {"train.stage": 2, "self_supervision.crop_probability": 0.0,

@@ -8,10 +8,10 @@ from scipy.ndimage import map_coordinates
 
 from flow2stereo_tf import views
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.losses.student import student_loss, v1_mask
-from flow2stereo_tf.training import teacher_targets
-from flow2stereo_tf.training.tasks import make_task
-from flow2stereo_tf.training.tasks.student import StudentTask
+from flow2stereo_tf.training.stage2.loss import student_loss, v1_mask
+from flow2stereo_tf.training.stage2 import targets as teacher_targets
+from flow2stereo_tf.training.loop import make_task
+from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.views import PAIRS
 
 PSI0 = 0.01 ** 0.4
@@ -150,7 +150,7 @@ def test_configs_encode_the_ablation_table():
     assert not ss["v3"].geometric_constraints and ss["v4"].geometric_constraints
     assert configs["v3"].loss.weight_quadrilateral == 0 == configs["v3"].loss.weight_triangle
     assert (configs["v4"].loss.weight_quadrilateral, configs["v4"].loss.weight_triangle) == (0.1, 0.2)
-    # The v3 defaults of [self_supervision] are the v3 config's challenging conditions.
+    # The v3 defaults of [self_supervision] are the v3 config's proxy tasks.
     defaults = dataclasses.asdict(type(ss["v3"])())
     for key in ("crop_probability", "noise_probability", "noise_type", "noise_regions", "noise_cells",
                 "scale_probability", "scale_min", "scale_max", "distinguish_occlusion"):
@@ -159,7 +159,7 @@ def test_configs_encode_the_ablation_table():
 
 
 def test_variant_inputs_v1_crop_and_superpixel_noise_v3_adds_scale():
-    from flow2stereo_tf.training.challenging import challenging_transform
+    from flow2stereo_tf.training.stage2.proxy_tasks import apply_proxy_tasks
 
     rng = np.random.default_rng(3)
     b, h, w, ph, pw = 4, 32, 64, 24, 40
@@ -173,7 +173,7 @@ def test_variant_inputs_v1_crop_and_superpixel_noise_v3_adds_scale():
     for s in range(6):
         seeds = tf.constant([[s, n] for n in range(b)], tf.int64)
         ex = {"images": images, "flows": flows, "masks": masks}
-        out = {v: challenging_transform(ex, seeds, variant(v, **small)) for v in ("v1", "v2", "v3")}
+        out = {v: apply_proxy_tasks(ex, seeds, variant(v, **small)) for v in ("v1", "v2", "v3")}
         v1, regions = out["v1"]
         # v2 gets exactly v1's inputs.
         for v in (1, 2, 3, 4):

@@ -1,4 +1,4 @@
-"""Stage 2's challenging conditions and v4's constraint masks against fixed expectations.
+"""Stage 2's proxy tasks and v4's constraint masks against fixed expectations.
 
 Each test fails under one wrong variant of the code: v4's L_q / L_t taking the teacher's masks
 instead of the student's, the DDFlow patch default changed, a view that is never noised, and
@@ -8,8 +8,8 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config, SelfSupervisionConfig
-from flow2stereo_tf.losses.student import student_loss
-from flow2stereo_tf.training import challenging as ct
+from flow2stereo_tf.training.stage2.loss import student_loss
+from flow2stereo_tf.training.stage2 import proxy_tasks as ct
 from flow2stereo_tf.views import PAIRS, VIEWS
 
 
@@ -69,7 +69,7 @@ def test_v4_constraints_use_the_students_confidence_not_the_teachers():
 
 
 def test_out_of_frame_weight_scales_only_the_targets_that_leave_the_input():
-    from flow2stereo_tf.losses.self_supervision import out_of_frame_weighted
+    from flow2stereo_tf.training.stage2.self_supervision import out_of_frame_weighted
 
     h, w = 4, 6
     flow = np.zeros((1, h, w, 2), np.float32)

@@ -216,7 +216,7 @@ def read_metrics(run):
 
 def test_both_stages_train_two_steps_on_a_folders_world(worlds, tmp_path):
     from flow2stereo_tf.cli import main
-    from flow2stereo_tf.training.teacher_targets import is_complete, targets_path
+    from flow2stereo_tf.training.stage2.targets import is_complete, targets_path
 
     # Three samples (frames 00-03 of one sequence) keep the teacher targets cheap.
     world = tmp_path / "world"

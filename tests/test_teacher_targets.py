@@ -6,7 +6,7 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.errors import ConfigError
-from flow2stereo_tf.training import teacher_targets
+from flow2stereo_tf.training.stage2 import targets as teacher_targets
 from flow2stereo_tf.views import PAIRS
 
 SIZE = (64, 96)

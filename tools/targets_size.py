@@ -43,8 +43,8 @@ def older_npz_bytes(flows: np.ndarray, masks: np.ndarray) -> int:
 
 def measure(path: str) -> dict:
     """The sizes of one sample's targets (bytes)."""
-    from flow2stereo_tf.training import teacher_targets
-    flows, masks = teacher_targets.read_target_arrays(path)
+    from flow2stereo_tf.training.stage2 import read_target_arrays
+    flows, masks = read_target_arrays(path)
     h, w = flows.shape[1:3]
     sizes = {"file": os.path.getsize(path), "raw": len(PAIRS) * h * w * 5,
              "older_npz": older_npz_bytes(flows, masks)}
@@ -86,7 +86,7 @@ def main(argv=None):
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.storage import model_identity
-    from flow2stereo_tf.training import teacher_targets
+    from flow2stereo_tf.training.stage2 import FORMAT, PNG_COMPRESSION, generate_targets, targets_path
     from flow2stereo_tf.workflow.records import write_record
 
     model, identity = load_model(args.teacher), model_identity(args.teacher)
@@ -98,8 +98,8 @@ def main(argv=None):
             render_world(world, scenes=1, size=(h, w), seed=args.seed, correspondences="none")
         samples = list(find_multiview_samples(world, "training"))[:args.samples]
         folder = os.path.join(args.out, f"targets_{h}x{w}")
-        result = teacher_targets.generate_targets(model, samples, folder, teacher_identity=identity, progress=False)
-        per_sample = [measure(teacher_targets.targets_path(folder, s.name)) for s in samples]
+        result = generate_targets(model, samples, folder, teacher_identity=identity, progress=False)
+        per_sample = [measure(targets_path(folder, s.name)) for s in samples]
         mean = {k: round(float(np.mean([m[k] for m in per_sample])), 4 if k == "confident_share" else 0)
                 for k in per_sample[0]}
         rows.append({"size": [h, w], "samples": len(samples), "clipped_pixels": result["clipped"],
@@ -110,7 +110,7 @@ def main(argv=None):
 
     kitti_samples = sum(KITTI_SCENES.values()) * len(TRAIN_FIRST_FRAMES)
     record = {"what": "bytes per 4-view sample of the stage-2 teacher targets (12 flows + confidence maps)",
-              "format": teacher_targets.FORMAT, "png_compression": teacher_targets.PNG_COMPRESSION,
+              "format": FORMAT, "png_compression": PNG_COMPRESSION,
               "teacher": identity, "world": "synthetic, 1 scene per size, medium", "rows": rows,
               "kitti": {"scenes": KITTI_SCENES, "samples_per_scene": len(TRAIN_FIRST_FRAMES),
                         "samples": kitti_samples, "size": list(KITTI_SIZE)}}

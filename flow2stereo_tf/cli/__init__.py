@@ -17,6 +17,8 @@ from typing import List, Optional
 
 from flow2stereo_tf.errors import Flow2StereoError
 
+__all__ = ["main", "build_parser"]
+
 # (command, module that implements it, one-line help)
 _COMMANDS = [
     ("make-synthetic", "flow2stereo_tf.cli.make_synthetic",

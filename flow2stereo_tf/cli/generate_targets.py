@@ -11,7 +11,7 @@ The samples are those of ``[data] root`` / ``splits``; the output folder default
 records its teacher (checkpoint, step, sha256 of the weights); a folder another teacher filled
 is refused unless ``--overwrite`` recomputes it (as it does a folder of the older .npz
 format).
-Format: :mod:`flow2stereo_tf.training.teacher_targets` and docs/stage2.md.
+Format: :mod:`flow2stereo_tf.training.stage2.targets` and docs/stage2.md.
 """
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.data.datasets import find_training_samples
     from flow2stereo_tf.networks.model_io import load_two_frame_model
     from flow2stereo_tf.storage import model_identity
-    from flow2stereo_tf.training.teacher_targets import clipped_note, generate_targets
+    from flow2stereo_tf.training.stage2.targets import clipped_note, generate_targets
 
     samples = list(find_training_samples(config.data))
     if args.limit is not None:

@@ -19,7 +19,7 @@ import os
 from typing import Dict, Tuple
 
 from flow2stereo_tf.config import parse_size
-from flow2stereo_tf.data.synthetic_world import LAYOUTS, PRESETS, WorldOptions
+from flow2stereo_tf.data.synthetic.scene import LAYOUTS, PRESETS, WorldOptions
 from flow2stereo_tf.errors import ConfigError
 
 
@@ -74,8 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flow2stereo_tf.data.synthetic import render_world
-    from flow2stereo_tf.data.synthetic_stats import format_statistics
+    from flow2stereo_tf.data.synthetic.dataset import render_world
+    from flow2stereo_tf.data.synthetic.stats import format_statistics
 
     size = parse_size(args.size, "--size")
     overrides: Dict[str, object] = dict(parse_option(o) for o in args.option)

@@ -318,7 +318,7 @@ CONFIG_FILENAME = "config.ini"
 
 def parse_size(text: str, what: str = "size") -> Tuple[int, int]:
     """``"HxW"`` (e.g. ``"128x384"``) -> (H, W), both positive; ConfigError naming ``what`` otherwise."""
-    parts = str(text).strip().lower().split("x")
+    parts = str(text).strip().lower().split("x",)
     try:
         h, w = (int(p) for p in parts)
     except ValueError:

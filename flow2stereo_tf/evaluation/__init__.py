@@ -7,3 +7,14 @@
 * :mod:`.baselines` - zero flow, OpenCV DIS / SGBM as predictors;
 * :mod:`.submission` - KITTI benchmark submission folders.
 """
+
+from flow2stereo_tf.lazy import public_names
+
+__all__, __getattr__, __dir__ = public_names(__name__, {
+    "metrics": ("MetricAccumulator", "disparity_metrics", "flow_metrics"),
+    "loop": ("evaluate_model", "evaluate_samples", "model_flow_fn", "pair_predictor"),
+    "size_policy": ("evaluation_config",),
+    "tables": ("format_table", "write_all"),
+    "baselines": ("baseline_results",),
+    "submission": ("submit_model", "write_submission"),
+})

@@ -6,3 +6,15 @@
 * :mod:`.model_io` - our model folder format, :func:`load_model` for every checkpoint kind;
 * :mod:`.tf1_checkpoint` - import of the authors' TF1 (TF-slim) checkpoints.
 """
+
+from flow2stereo_tf.lazy import public_names
+
+__all__, __getattr__, __dir__ = public_names(__name__, {
+    "layers": ("CONTEXT_CHANNELS", "ESTIMATOR_CHANNELS", "LEVELS", "PYRAMID_CHANNELS", "resolve_correlation"),
+    "pwc_net": ("PWCFlow", "SelFlowNet"),
+    "all_pairs": ("forward_all_pairs", "forward_pairs_separately"),
+    # config_near is storage's (the one lookup beside a run); model_io passes it on.
+    "model_io": ("build_model", "config_near", "init_weights", "load_model", "load_two_frame_model", "save_model"),
+    "precision": ("precision_policy",),
+    "tf1_checkpoint": ("load_tf1_checkpoint",),
+})

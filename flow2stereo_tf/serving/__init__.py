@@ -4,3 +4,11 @@
 * :mod:`.saved_model` - the TF SavedModel export with its serving signatures;
 * :mod:`.onnx_export` - ONNX export through tf2onnx (optional extra).
 """
+
+from flow2stereo_tf.lazy import public_names
+
+__all__, __getattr__, __dir__ = public_names(__name__, {
+    "predict": ("predict_disparity", "predict_flow"),
+    "saved_model": ("export_saved_model",),
+    "onnx_export": ("export_onnx",),
+})

@@ -1,9 +1,19 @@
 """Training of both stages under tf.distribute.
 
 * :mod:`.loop` - :func:`train`: the tf.GradientTape step, checkpoints, resume, NaN guard;
-* :mod:`.tasks` - what differs per stage: :class:`TeacherTask` (stage 1), :class:`StudentTask` (stage 2);
-* :mod:`.proxies` - the teacher's 12 flows and confidence maps, written once for stage 2;
-* :mod:`.challenging` - the challenging proxy tasks of stage 2 (crop, noise, down-scaling);
+  ``make_task`` (the task of ``[train] stage``);
+* :mod:`.tasks` - the task interface and stage 1's :class:`TeacherTask`;
+* :mod:`.stage2` - all of stage 2: the teacher's targets, the proxy tasks, L_s, the student task;
 * :mod:`.recipes` - the CPU-scale recipe on the synthetic world (demo, ablation tool, tests);
 * :mod:`.optimizer`, :mod:`.precision`, :mod:`.distribute`, :mod:`.logs` - the loop's pieces.
 """
+
+from flow2stereo_tf.lazy import public_names
+
+__all__, __getattr__, __dir__ = public_names(__name__, {
+    "loop": ("make_task", "train"),
+    "result": ("TrainResult",),
+    "distribute": ("make_strategy", "tf_config"),
+    "micro_batch": ("accumulate_micro_batches", "micro_batch_size"),
+    "optimizer": ("StaircaseSchedule", "make_optimizer"),
+}, modules=("recipes",))

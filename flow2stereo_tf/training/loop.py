@@ -63,7 +63,7 @@ from tqdm import tqdm
 
 from flow2stereo_tf import hardware, storage
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
-from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged, TrainingInterrupted
+from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError, TrainingDiverged, TrainingInterrupted
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
@@ -91,9 +91,22 @@ from flow2stereo_tf.training.recovery import (
 from flow2stereo_tf.training.result import TrainResult, result_record
 from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
 from flow2stereo_tf.training.run_lock import lock_run_folder
+from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.training.step import TrainStep
-from flow2stereo_tf.training.tasks import make_task
 from flow2stereo_tf.training.tasks.base import TrainTask
+from flow2stereo_tf.training.tasks.teacher import TeacherTask
+
+def make_task(config: Config, **kwargs) -> TrainTask:
+    """The task of ``[train] stage``: 1 = :class:`TeacherTask`, 2 = :class:`StudentTask`.
+
+    ``kwargs`` go to the task's constructor (e.g. ``samples=``, or ``teacher_model=`` for stage 2).
+    """
+    if config.train.stage == 1:
+        return TeacherTask(config, **kwargs)
+    if config.train.stage == 2:
+        return StudentTask(config, **kwargs)
+    raise ConfigError(f"[train] stage must be 1 or 2, got {config.train.stage}")
+
 
 # The data stream is rebuilt from a fresh seed every DATA_BLOCK_STEPS steps; a
 # resume at step s skips s mod DATA_BLOCK_STEPS batches of the current block.

@@ -33,7 +33,7 @@ class CpuScale:
     """How big a CPU-scale run is.  Steps and sizes only; the recipe is the functions below.
 
     ``world_size`` is the frame (H, W) the world is rendered at, ``crop`` the random training
-    crop of it (stage 1 and 2), ``patch`` stage 2's challenging crop of the training crop,
+    crop of it (stage 1 and 2), ``patch`` stage 2's proxy-task crop of the training crop,
     ``eval_size`` the inference size of evaluation and of the teacher's targets ((0, 0): the
     frame rounded up to a multiple of 64).
     """
@@ -41,7 +41,7 @@ class CpuScale:
     scenes: int = 12
     difficulty: str = "medium"
     crop: Size = (64, 192)
-    patch: Size = (48, 160)          # stage 2's challenging crop (paper 224x640 of 320x896)
+    patch: Size = (48, 160)          # stage 2's proxy-task crop (paper 224x640 of 320x896)
     teacher_steps: int = 300
     student_steps: int = 60
     teacher_lr: float = 3e-4

@@ -16,3 +16,15 @@ The research harness (benchmarks, diagnostics, claims, doc tables, ...) is ``too
 the package and not installed.  Nothing is imported here: ``import flow2stereo_tf.workflow``
 stays cheap.
 """
+
+from flow2stereo_tf.lazy import public_names
+
+__all__, __getattr__, __dir__ = public_names(__name__, {
+    "runs": ("evaluate", "metrics", "teacher_targets", "train_and_evaluate", "train_run"),
+    "cache": ("cached", "gather"),
+    "world": ("ensure_world",),
+    "baselines": ("ROW_NAMES", "cached_baselines", "metrics_of"),
+    "records": ("read_json", "with_provenance", "write_json", "write_record"),
+    "provenance": ("provenance",),
+    "logger": ("Log", "logger"),
+}, modules=("demo_figure",))

@@ -16,7 +16,7 @@ from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.result import TrainResult
 
 # The teacher's targets for stage 2 (the only import of that module in the workflow).
-from flow2stereo_tf.training.teacher_targets import generate_targets
+from flow2stereo_tf.training.stage2.targets import generate_targets
 from flow2stereo_tf.workflow.logger import Log
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 from typing import Optional
 
-from flow2stereo_tf.data.synthetic import render_world
+from flow2stereo_tf.data.synthetic.dataset import render_world
 from flow2stereo_tf.storage import WORLD_FILENAME
 from flow2stereo_tf.training.recipes import CpuScale
 from flow2stereo_tf.workflow.logger import Log

@@ -14,7 +14,7 @@ from typing import Dict, List, Optional, Tuple
 from flow2stereo_tf import storage
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError
-from flow2stereo_tf.networks import model_io
+from flow2stereo_tf.networks import load_model
 
 
 def prefix_step(prefix: Optional[str]) -> Optional[int]:
@@ -65,29 +65,26 @@ def lenient_config(ini: str) -> Tuple[Config, List[str]]:
 
 
 def checkpoint_config(path: str) -> Tuple[Config, List[str]]:
-    """The checkpoint's config: DIR/config.ini if present, else the one load_model would use."""
-    for folder in (path, os.path.dirname(os.path.abspath(path)),
-                   os.path.dirname(os.path.dirname(os.path.abspath(path)))):
-        ini = os.path.join(folder, CONFIG_FILENAME)
-        if os.path.isfile(ini):
-            return lenient_config(ini)
-    return Config(), []
+    """The checkpoint's config (the one ``storage.config_file_near`` finds, read leniently),
+    else the defaults."""
+    ini = storage.config_file_near(path)
+    return lenient_config(ini) if ini else (Config(), [])
 
 
 def load_teacher(path: str, cfg: Config, dropped: List[str], scratch: str):
-    """model_io.load_model(path); a config with keys unknown here is replaced, for loading only,
+    """load_model(path); a config with keys unknown here is replaced, for loading only,
     by the filtered one in a scratch run folder that links the checkpoint's files."""
     if not dropped:
-        return model_io.load_model(path)
+        return load_model(path)
     prefix = path if os.path.isfile(path + ".index") else storage.find_checkpoint_prefix(path)
     if prefix is None:
-        return model_io.load_model(path)  # a model folder: load_model says what is wrong
+        return load_model(path)  # a model folder: load_model says what is wrong
     folder = storage.checkpoint_dir(scratch)
     os.makedirs(folder)
     for name in glob.glob(prefix + ".*"):
         os.symlink(os.path.abspath(name), os.path.join(folder, os.path.basename(name)))
     cfg.to_ini(os.path.join(scratch, CONFIG_FILENAME))
-    return model_io.load_model(scratch)
+    return load_model(scratch)
 
 
 def checkpoint_step(path: str) -> Optional[int]:

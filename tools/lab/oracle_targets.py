@@ -5,7 +5,7 @@ except that its targets w~_i->j are the world's exact maps and its confidence ma
 the exact visibility (the surface point of a pixel of view i is seen in view j and lands inside
 it), for the 12 pairs of every training sample.  It bounds what the procedure can learn from
 perfect targets at a given scale.  The files use the teacher-target format of
-``training/teacher_targets.py``, so ``[self_supervision] proxy_dir`` reads them unchanged.
+``training/stage2/targets.py``, so ``[self_supervision] targets_dir`` reads them unchanged.
 
 The world is re-drawn from its ``world.json`` (seed, size, options) and each sample's four views
 are rendered again; they must equal the images on disk, or the world was written by other code.
@@ -20,9 +20,9 @@ import numpy as np
 
 from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.data.synthetic import read_world, sample_correspondences, scene_rng
-from flow2stereo_tf.data.synthetic_world import Scene, WorldOptions, make_scene
+from flow2stereo_tf.data.synthetic.scene import Scene, WorldOptions, make_scene
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.training.teacher_targets import is_complete, proxy_path, sample_size, write_proxy_file
+from flow2stereo_tf.training.stage2.targets import is_complete, sample_size, targets_path, write_targets_file
 from flow2stereo_tf.views import PAIRS, flow_key
 
 ORACLE_TEACHER = "ground truth (non-occluded maps, visibility as confidence)"
@@ -66,7 +66,7 @@ def write_ground_truth_targets(world_root: str, samples: Iterable, out_dir: str,
     written = skipped = 0
     confident = total = 0
     for sample in samples:
-        path = proxy_path(out_dir, sample.name)
+        path = targets_path(out_dir, sample.name)
         if is_complete(path, *sample_size(sample)):
             skipped += 1
             continue
@@ -77,7 +77,7 @@ def write_ground_truth_targets(world_root: str, samples: Iterable, out_dir: str,
             if not np.array_equal(image, read_image(file)):
                 raise DataError(f"view {k + 1} of sample {sample.name} rendered again differs from "
                                 f"{file}: the world at {world_root} was written by other code")
-        write_proxy_file(path, flows, masks, meta={
+        write_targets_file(path, flows, masks, meta={
             "sample": sample.name, "teacher": ORACLE_TEACHER,
             "images": [os.path.abspath(p) for p in sample.paths]})
         written += 1

@@ -15,7 +15,7 @@ from flow2stereo_tf.networks.pwc_net import PWCFlow
 from flow2stereo_tf.ops.census import census_transform_grey, soft_hamming
 from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
 from flow2stereo_tf.training.optimizer import make_optimizer
-from flow2stereo_tf.training.tasks.student import BATCH_SEED_KEY, SEED_KEY, StudentTask
+from flow2stereo_tf.training.stage2.task import BATCH_SEED_KEY, SEED_KEY, StudentTask
 from flow2stereo_tf.views import PAIRS, conf_key, flow_key
 
 

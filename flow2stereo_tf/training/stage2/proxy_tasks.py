@@ -1,4 +1,4 @@
-"""The challenging proxy tasks of stage 2 (paper Sec. 4.2, Stage 2): crop, noise, down-scaling.
+"""the proxy tasks of stage 2 (paper Sec. 4.2, Stage 2): crop, noise, down-scaling.
 
 Pure TF functions on a batched *stage-2 example*::
 
@@ -296,7 +296,7 @@ def random_noise(example: Mapping, seeds: tf.Tensor, probability: float = 0.5,
 
 
 # ----------------------------------------------------------------------------- all three
-def challenging_transform(example: Mapping, seeds: tf.Tensor, config=None,
+def apply_proxy_tasks(example: Mapping, seeds: tf.Tensor, config=None,
                           num_cells: Optional[int] = None, batch_seed: Optional[tf.Tensor] = None
                           ) -> Tuple[Example, Dict[int, tf.Tensor]]:
     """crop -> scale -> noise with the probabilities and ranges of ``[self_supervision]``.

@@ -1,7 +1,7 @@
 """The synthetic world's content: difficulty knobs, camera rig, trajectory, surfaces.
 
 Everything here is pure data built from a numpy ``Generator``; rendering lives in
-:mod:`flow2stereo_tf.data.synthetic_render`.
+:mod:`flow2stereo_tf.data.synthetic.render`.
 
 Coordinates (metres): the world frame is the left camera at frame 0 (x right, y down,
 z forward); the ground is the plane y = +camera_height, the far wall the plane

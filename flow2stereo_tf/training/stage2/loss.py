@@ -17,7 +17,7 @@ from typing import Dict
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.losses.self_supervision import out_of_frame_weighted, self_supervision_loss
+from flow2stereo_tf.training.stage2.self_supervision import out_of_frame_weighted, self_supervision_loss
 from flow2stereo_tf.losses.stage_terms import configured_geometric_losses, configured_photometric_loss
 
 

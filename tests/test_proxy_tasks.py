@@ -1,4 +1,4 @@
-"""The challenging proxy tasks: exact target transforms, nearest-neighbour masks, noise design.
+"""the proxy tasks: exact target transforms, nearest-neighbour masks, noise design.
 
 References are independent of the code under test: numpy slicing, scipy bilinear
 sampling for the warp error, an analytic affine flow, a numpy nearest-neighbour
@@ -10,7 +10,7 @@ import tensorflow as tf
 from scipy.ndimage import map_coordinates
 
 from flow2stereo_tf.config import SelfSupervisionConfig
-from flow2stereo_tf.training import challenging as pt
+from flow2stereo_tf.training.stage2 import proxy_tasks as pt
 
 PAIRS = [(1, 3), (1, 2), (3, 1), (2, 4), (1, 4), (4, 2)]
 
@@ -214,7 +214,7 @@ class _RoleModel:
 
 
 def test_noise_is_only_in_the_second_image_of_a_pair():
-    from flow2stereo_tf.training.tasks.student import student_forward
+    from flow2stereo_tf.training.stage2.task import student_forward
     from flow2stereo_tf.views import PAIRS as ALL_PAIRS
 
     images, seeds = noisy_batch(b=3)
@@ -261,19 +261,19 @@ def test_gaussian_noise_distribution():
     assert abs(d.mean()) < 0.005 and abs(d.std() - 0.05) < 0.005
 
 
-def test_challenging_transform_is_deterministic_and_follows_config(world):
+def test_apply_proxy_tasks_is_deterministic_and_follows_config(world):
     cfg = SelfSupervisionConfig(crop_probability=1.0, patch_height=48, patch_width=96,
                                 noise_probability=1.0, scale_probability=1.0, scale_min=0.5,
                                 scale_max=0.9)
     seeds = tf.constant([[11, 3]], tf.int64)
-    a, _ = pt.challenging_transform(as_tf(world), seeds, cfg)
-    b, _ = pt.challenging_transform(as_tf(world), seeds, cfg)
+    a, _ = pt.apply_proxy_tasks(as_tf(world), seeds, cfg)
+    b, _ = pt.apply_proxy_tasks(as_tf(world), seeds, cfg)
     for p in PAIRS:
         np.testing.assert_array_equal(a["flows"][p].numpy(), b["flows"][p].numpy())
     h, w = a["images"][1].shape[1:3]
     assert 24 <= h <= 44 and 48 <= w <= 87
     off = SelfSupervisionConfig(crop_probability=0.0, noise_probability=0.0, scale_probability=0.0)
-    same, _ = pt.challenging_transform(as_tf(world), seeds, off)
+    same, _ = pt.apply_proxy_tasks(as_tf(world), seeds, off)
     np.testing.assert_array_equal(same["images"][2].numpy(), world["images"][2])
 
 

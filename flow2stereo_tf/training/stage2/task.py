@@ -13,13 +13,13 @@ Per step:
    the *same* crop and flips (flips negate u / v and swap the stereo views,
    ``data.augment.geometric_augment``), plus a per-example seed for step 3;
    ``targets_mode = online`` instead runs a frozen in-memory teacher on the crop in step 2;
-2. (online) teacher targets w~, M~ = ``training.teacher_targets.compute_targets(teacher, crop)``;
-3. the challenging conditions (``training.challenging.challenging_transform``): a patch crop,
+2. (online) teacher targets w~, M~ = ``training.stage2.targets.compute_targets(teacher, crop)``;
+3. the proxy tasks (``training.stage2.proxy_tasks.apply_proxy_tasks``): a patch crop,
    down-scaling, noise in one view as a *target* image, targets transformed exactly;
 4. the student's 12 maps on the transformed images (:func:`student_forward`): pair (i, j)
    gets the clean reference ``images[i]`` and the target ``target_images[j]`` (noisy for
    the view that drew noise), so the noise sits only in the second image of a pair;
-5. loss (per example): ``losses.student.student_loss``, L_s (Eq. 17) under the mask of
+5. loss (per example): ``training.stage2.loss.student_loss``, L_s (Eq. 17) under the mask of
    the variant (v1: ``v1_mask``), plus v4's L_q / L_t and DDFlow's optional census term.
 
 The variants' inputs: v1 and v2 get DDFlow's patch crop (hallucinated occlusions) and
@@ -36,13 +36,13 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.pipeline import train_dataset
 from flow2stereo_tf.errors import CheckpointError, ConfigError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
-from flow2stereo_tf.losses.student import student_loss
+from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.networks.model_io import build_model, init_weights, load_model
 from flow2stereo_tf.storage import model_identity
-from flow2stereo_tf.training.challenging import challenging_transform
+from flow2stereo_tf.training.stage2.proxy_tasks import apply_proxy_tasks
 from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
-from flow2stereo_tf.training.teacher_targets import (
+from flow2stereo_tf.training.stage2.targets import (
     check_targets,
     find_unreadable_targets,
     targets_path,
@@ -53,14 +53,14 @@ from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
 SEED_KEY = "task_seed"
 # [B, 2]: every row the seed of the whole batch's first example; the batch-level draws of the
-# challenging transform use it, so a micro-batch ([train] micro_batch_size) of the batch draws
+# proxy tasks use it, so a micro-batch ([train] micro_batch_size) of the batch draws
 # the same crop window and scale as the whole batch.
 BATCH_SEED_KEY = "task_batch_seed"
 _TASK_SEED_PURPOSE = 7919  # fold_in constant: the task seed is independent of the augmentation's
 
 
 def student_forward(model, example) -> Dict:
-    """The student's 12 pair outputs on a challenging example (``challenging_transform``'s).
+    """The student's 12 pair outputs on a proxy-task example (``apply_proxy_tasks``'s).
 
     Pair (i, j) sees ``example["images"][i]`` as its reference (first) image and
     ``example["target_images"][j]`` as its target (second) image when the example has
@@ -72,7 +72,7 @@ def student_forward(model, example) -> Dict:
 
 
 class StudentTask(FourViewTask):
-    """Stage 2 (``[train] stage = 2``): the student trained with L_s on challenging inputs.
+    """Stage 2 (``[train] stage = 2``): the student trained with L_s on proxy-task inputs.
 
     Args:
       config: the full config (``[self_supervision]`` selects v1..v4, offline/online).
@@ -181,12 +181,12 @@ class StudentTask(FourViewTask):
         return flows, masks
 
     def transformed_example(self, batch, batch_size: int):
-        """The challenging example (images, targets) of a batch and the noised regions."""
+        """The proxy-task example (images, targets) of a batch and the noised regions."""
         images = {v: tf.ensure_shape(batch[f"image_{v}"], [batch_size, None, None, 3]) for v in VIEWS}
         flows, masks = self.targets(images, batch, batch_size)
         seeds = tf.ensure_shape(batch[SEED_KEY], [batch_size, 2])
         batch_seed = batch[BATCH_SEED_KEY][0] if BATCH_SEED_KEY in batch else None
-        return challenging_transform({"images": images, "flows": flows, "masks": masks}, seeds,
+        return apply_proxy_tasks({"images": images, "flows": flows, "masks": masks}, seeds,
                                      self.config, self.num_cells, batch_seed)
 
     def per_example_losses(self, model, batch, phase, replica_batch_size: int) -> Dict[str, tf.Tensor]:

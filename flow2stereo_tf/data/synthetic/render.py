@@ -11,7 +11,7 @@ from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
-from flow2stereo_tf.data.synthetic_world import Scene, camera_pose, object_pose
+from flow2stereo_tf.data.synthetic.scene import Scene, camera_pose, object_pose
 
 View_ = Tuple[int, int]  # (camera 0 = left / 1 = right, frame index)
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from flow2stereo_tf.atomic import write_json, write_npz, write_text
 from flow2stereo_tf.data.io import write_disp_png, write_flow_png, write_image
-from flow2stereo_tf.data.synthetic_render import (
+from flow2stereo_tf.data.synthetic.render import (
     Correspondence,
     View,
     correspondence,
@@ -39,8 +39,8 @@ from flow2stereo_tf.data.synthetic_render import (
     correspondence_full,
     render_view,
 )
-from flow2stereo_tf.data.synthetic_stats import frame_statistics, merge_statistics
-from flow2stereo_tf.data.synthetic_world import (
+from flow2stereo_tf.data.synthetic.stats import frame_statistics, merge_statistics
+from flow2stereo_tf.data.synthetic.scene import (
     LAYOUTS,
     NUM_FRAMES,
     PRESETS,
