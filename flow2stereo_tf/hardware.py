@@ -142,7 +142,7 @@ AUTO: Dict[Tuple[str, str], AutoChoice] = {
         "learned; XLA was slower for the fp32 step", "bf16_training_ab.json",
         "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
         "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
-        "tools/step_breakdown.py's census_tf rows measure it"),
+        "tools/experiments/step_breakdown.py's census_tf rows measure it"),
     ("amx", "inference"): AutoChoice(
         "AMX runs bf16 natively, but no record holds bf16's forward speed or EPE change here; "
         "--precision mixed_bfloat16 by hand"),
@@ -155,7 +155,7 @@ AUTO: Dict[Tuple[str, str], AutoChoice] = {
         "bf16 is emulated (0.10-0.13x of the fp32 step)", "bench_amd_epyc_avx2.json",
         "xla", "L_p under the masks was 16-25 % of the step (step_breakdown_amd_epyc_avx2.json), "
         "most of it memory-bound census passes over [12, H, W, 49] tensors, which XLA fuses into "
-        "one pass each way; tools/step_breakdown.py's census_tf rows measure it"),
+        "one pass each way; tools/experiments/step_breakdown.py's census_tf rows measure it"),
     ("avx2", "inference"): AutoChoice(
         "bf16 is emulated (forward 0.94x); XLA is 1.07x faster per frame but compiles for longer "
         "than a few hundred frames save", "bench_amd_epyc_avx2.json"),

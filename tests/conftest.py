@@ -1,5 +1,5 @@
 """Shared test fixtures: where the TF1 golden files are, a quiet TF, and the gaps between two
-code paths (``draw``, ``gap``, ``planted``; tools/tolerance_sweep.py sweeps them)."""
+code paths (``draw``, ``gap``, ``planted``; tools/dev/tolerance_sweep.py sweeps them)."""
 import json
 import os
 
@@ -10,7 +10,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 # The subset of the TF1 goldens that the tests read ships in the repository
-# (tests/data/tf1_golden/MANIFEST.md; refresh with tools/refresh_test_goldens.py).
+# (tests/data/tf1_golden/MANIFEST.md; refresh with python -m tools.dev.refresh_test_goldens).
 # FLOW2STEREO_GOLDEN_DIR may point at another (e.g. the full) golden folder.
 GOLDEN_DIR = os.environ.get("FLOW2STEREO_GOLDEN_DIR") or os.path.join(_HERE, "data", "tf1_golden")
 
@@ -48,12 +48,12 @@ def rng(draw):
 # ------------------------------------------------------------------ two code paths
 # A test that compares floats from two code paths (or two devices) checks each difference with
 # ``gap.check`` and takes its seeds or scene from ``draw``.  A plain run runs draw 0 and asserts.
-# tools/tolerance_sweep.py runs only those tests, over draws 0..N-1 (--draws N), and writes every
+# tools/dev/tolerance_sweep.py runs only those tests, over draws 0..N-1 (--draws N), and writes every
 # checked difference to a JSON file (--gap-record); with --plant it runs the tests that can plant
 # the bug they exist for (the ``planted`` fixture), and records the difference the bug makes.
 
 def pytest_addoption(parser):
-    group = parser.getgroup("gaps", "differences between two code paths (tools/tolerance_sweep.py)")
+    group = parser.getgroup("gaps", "differences between two code paths (tools/dev/tolerance_sweep.py)")
     group.addoption("--draws", type=int, default=0,
                     help="run only the tests that check a gap, each over draws 0..N-1")
     group.addoption("--gap-record", default="", help="write every checked gap to this JSON file")
@@ -79,7 +79,7 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def draw():
-    """Which seeds / scene a gap test uses: 0 unless tools/tolerance_sweep.py asks for others."""
+    """Which seeds / scene a gap test uses: 0 unless tools/dev/tolerance_sweep.py asks for others."""
     return 0
 
 

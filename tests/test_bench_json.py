@@ -1,4 +1,4 @@
-"""python -m tools.bench --json and python -m tools.step_breakdown --json: the schema of tiny smoke runs
+"""python -m tools.bench --json and python -m tools.experiments.step_breakdown --json: the schema of tiny smoke runs
 (no timing assertions)."""
 import json
 import math
@@ -64,7 +64,7 @@ def _check_rows(rows, stdout, positive):
 
 def test_step_breakdown_json_schema(tmp_path):
     out = tmp_path / "breakdown.json"
-    res = subprocess.run([sys.executable, "-m", "tools.step_breakdown",
+    res = subprocess.run([sys.executable, "-m", "tools.experiments.step_breakdown",
                           "--sizes", "64x128", "--repeats", "1", "--freeze", "context_network",
                           "--json", str(out)],
                          capture_output=True, text=True, timeout=600, env=_env(), cwd=ROOT)
@@ -94,7 +94,7 @@ def test_step_breakdown_json_schema(tmp_path):
         assert _positive(rows[f"breakdown_{k}_64x128"]["ms"])
     assert _positive(rows["breakdown_frozen_context_network_64x128"]["ms"])
     # The model's layer names are checked before anything is timed.
-    bad = subprocess.run([sys.executable, "-m", "tools.step_breakdown",
+    bad = subprocess.run([sys.executable, "-m", "tools.experiments.step_breakdown",
                           "--sizes", "64x128", "--freeze", "no_such_layer"],
                          capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT)
     assert bad.returncode != 0 and "no layer 'no_such_layer'" in bad.stderr

@@ -1,4 +1,4 @@
-"""tools/constraint_branches.py: the branch configs and the per-setting summary, by hand."""
+"""tools/experiments/constraint_branches.py: the branch configs and the per-setting summary, by hand."""
 import pytest
 
 from flow2stereo_tf.config import Config
@@ -6,7 +6,7 @@ from flow2stereo_tf.config import Config
 
 @pytest.fixture(scope="module")
 def tool():
-    from tools import constraint_branches
+    from tools.experiments import constraint_branches
     return constraint_branches
 
 

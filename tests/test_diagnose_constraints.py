@@ -1,4 +1,4 @@
-"""tools/diagnose_constraints.py on a tiny world and a random-init model: schema, floors, zero gradient."""
+"""tools/experiments/diagnose_constraints.py on a tiny world and a random-init model: schema, floors, zero gradient."""
 import json
 import shutil
 
@@ -8,7 +8,7 @@ from tools.lab.constraints.samples import load_samples
 
 
 def _tool():
-    from tools import diagnose_constraints
+    from tools.experiments import diagnose_constraints
     return diagnose_constraints
 
 

@@ -33,7 +33,7 @@ def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path, draw
     a few pixels (discrete: not held here, the loop builds its own masks), which the whole
     update's L2 absorbs while one weight's difference does not.  The bug this exists for, the
     per-replica instead of the global batch in the loss's division (planted with --plant),
-    doubles the replicas' gradients.  Measured over draws with tools/tolerance_sweep.py (its
+    doubles the replicas' gradients.  Measured over draws with tools/dev/tolerance_sweep.py (its
     record is not committed yet): see docs/tests.md.
     """
     world = tmp_path / "world"

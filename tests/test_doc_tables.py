@@ -15,7 +15,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope="module")
 def fill_tool():
-    from tools import fill_experiment_tables
+    from tools.dev import fill_experiment_tables
     return fill_experiment_tables
 
 

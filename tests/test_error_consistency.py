@@ -1,4 +1,4 @@
-"""tools.lab.constraints.consistency (tools/error_consistency.py): rho on hand-built error fields with known answers."""
+"""tools.lab.constraints.consistency (tools/experiments/error_consistency.py): rho on hand-built error fields with known answers."""
 import numpy as np
 import pytest
 

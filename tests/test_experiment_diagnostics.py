@@ -1,4 +1,4 @@
-"""tools.lab.occlusion_split (tools/occlusion_breakdown.py) and the learning curves of tools/branch_curves.py on hand-made inputs with known answers."""
+"""tools.lab.occlusion_split (tools/occlusion_breakdown.py) and the learning curves of tools/experiments/branch_curves.py on hand-made inputs with known answers."""
 import json
 import os
 
@@ -16,7 +16,7 @@ def breakdown_tool():
 
 @pytest.fixture(scope="module")
 def curves_tool():
-    """The learning curves of tools/branch_curves.py (the checkpoints' steps, the cached curve)."""
+    """The learning curves of tools/experiments/branch_curves.py (the checkpoints' steps, the cached curve)."""
     from tools.lab import checkpoints, curves
 
     class Curves:

@@ -192,16 +192,16 @@ def test_write_record_stamps_every_copy(tmp_path, monkeypatch):
 
 
 def test_a_tool_record_carries_provenance(tmp_path):
-    """tools/branch_curves.py on a run without checkpoints: an empty curve, with provenance."""
+    """tools/experiments/branch_curves.py on a run without checkpoints: an empty curve, with provenance."""
     run, out = tmp_path / "L_p_sum_seed0", tmp_path / "curves.json"
     run.mkdir()
     env = dict(os.environ, PYTHONPATH=provenance.REPO)
-    subprocess.run([sys.executable, "-m", "tools.branch_curves", str(run), "--out", str(out)],
+    subprocess.run([sys.executable, "-m", "tools.experiments.branch_curves", str(run), "--out", str(out)],
                    check=True, capture_output=True, env=env, cwd=str(tmp_path))
     with open(out, encoding="utf-8") as f:
         r = json.load(f)
     assert r["runs"] == [{"run": "L_p_sum_seed0", "points": []}]
-    assert r["provenance"]["command"] == f"python -m tools.branch_curves {run} --out {out}"
+    assert r["provenance"]["command"] == f"python -m tools.experiments.branch_curves {run} --out {out}"
     assert r["provenance"]["commit"] == _head()
     assert abs(datetime.datetime.fromisoformat(r["provenance"]["date"]).timestamp() - time.time()) < 600
 

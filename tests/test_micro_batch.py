@@ -17,7 +17,7 @@ slice (``with_held_masks``), and both paths take the same decisions.
 Compared: the whole gradient (all 98 variables as one vector) in relative L2,
 |g_split - g_whole| / |g_whole|, where rounding is spread over many elements; a pass left out or
 counted twice moves it by one pass's gradient g_last (g - g_last or g + g_last, the same size).
-Measured over 8 draws (world and weights seeds; tools/tolerance_sweep.py, whose record is not
+Measured over 8 draws (world and weights seeds; tools/dev/tolerance_sweep.py, whose record is not
 committed yet; an AMD EPYC Zen 3 with AVX2 + FMA): rounding at most 1.4e-5
 (teacher) and 1.0e-5 (student); a pass dropped at least 0.43 (teacher) and 0.33 (student).  The
 bound 3e-4 is 20x above the rounding and 1000x below the bug; the masks left free gave up to 2.2e-4

@@ -363,7 +363,7 @@ def test_statistics_tool(world):
     st = info["statistics"]
     assert sum(st["flow_hist"]) == 2 * 32 * 64 * st["flow_gt_density"]
     assert 0 < st["flow_occluded_fraction"] < 1
-    res = subprocess.run([sys.executable, "-m", "tools.synthetic_stats", root],
+    res = subprocess.run([sys.executable, "-m", "tools.experiments.synthetic_stats", root],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     for word in ("flow_occluded_fraction", "disp_occluded_fraction", "textureless", "render"):
@@ -379,7 +379,7 @@ def test_statistics_tool_record(world, tmp_path):
     import importlib
     root, info = world
     out = str(tmp_path / "worlds.json")
-    assert importlib.import_module("tools.synthetic_stats").main([root, root, "--json", out]) == 0
+    assert importlib.import_module("tools.experiments.synthetic_stats").main([root, root, "--json", out]) == 0
     with open(out, encoding="utf-8") as f:
         record = json.load(f)
     assert len(record["worlds"]) == 2

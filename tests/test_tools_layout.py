@@ -78,3 +78,57 @@ def test_tools_import_only_the_public_api():
                     if a.name.split(".")[0] == "flow2stereo_tf" and parent and name not in _public_names(parent):
                         offenders.append(f"{path}: import {a.name}")
     assert not offenders, "tools import names outside the public API:\n" + "\n".join(offenders)
+
+
+def _scripts():
+    """The dotted names of the scripts under tools/ (modules with a ``__main__`` block; the
+    harness tools/lab is imported, and its ``__main__`` blocks are child processes of a script)."""
+    out = []
+    for path, tree in _modules().items():
+        if not path.startswith(os.path.join("tools", "lab")) and any(isinstance(n, ast.If) and "__main__" in ast.dump(n.test) for n in tree.body):
+            out.append(path[:-3].replace(os.sep, "."))
+    return sorted(out)
+
+
+_HELP_RUNNER = """
+import contextlib, io, json, runpy, sys
+failed = {}
+for name in sys.argv[1:]:
+    sys.argv = [name, "--help"]
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+            runpy.run_module(name, run_name="__main__", alter_sys=True)
+        failed[name] = "did not exit after --help"
+    except SystemExit as e:
+        if e.code not in (0, None) or "usage:" not in out.getvalue():
+            failed[name] = f"exit {e.code}: {out.getvalue()[-300:]}"
+    except Exception as e:
+        failed[name] = f"{type(e).__name__}: {e}"
+print(json.dumps(failed))
+"""
+
+
+def test_every_script_answers_help_as_python_m():
+    """Every script runs as ``python -m tools...`` from the root and prints its usage
+    (one process for all of them: TensorFlow is imported once)."""
+    import json
+    import subprocess
+    import sys
+    scripts = _scripts()
+    assert "tools.reproduce_ablation" in scripts and "tools.dev.fill_experiment_tables" in scripts
+    out = subprocess.run([sys.executable, "-c", _HELP_RUNNER, *scripts], capture_output=True, text=True,
+                         cwd=ROOT, env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
+
+
+def test_every_usage_line_says_python_m():
+    """A usage line in a script's docstring names it as ``python -m tools...`` (``python
+    tools/x.py`` fails: the harness is imported as the package ``tools``)."""
+    offenders = []
+    for path, tree in _modules().items():
+        doc = ast.get_docstring(tree) or ""
+        offenders += [f"{path}: {line.strip()}" for line in doc.splitlines()
+                      if line.strip().startswith(("python tools", "python3 tools"))]
+    assert not offenders

@@ -1,6 +1,6 @@
 """The port's forward against the authors' original DDFlow TF1 graph, timed in the same process.
 
-    python tools/compare_ddflow.py --ddflow PATH [--size 384x1280] [--rounds 3] [--calls 5]
+    python -m tools.compare_ddflow --ddflow PATH [--size 384x1280] [--rounds 3] [--calls 5]
                                    [--checkpoint PREFIX] [--ddflow-commit HASH] [--json OUT]
 
 PATH is a checkout of the authors' repository (ppliuboy/DDFlow), kept outside this project;

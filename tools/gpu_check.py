@@ -1,6 +1,6 @@
 """One command for the first GPU machine: what the project does there, one record.
 
-    python tools/gpu_check.py --json OUT [--steps 300] [--repeats 5] [--work DIR]
+    python -m tools.gpu_check --json OUT [--steps 300] [--repeats 5] [--work DIR]
 
 Rows, in this order, each with its own provenance, OUT rewritten after every row (a run cut
 short keeps the rows it finished):

@@ -2,7 +2,7 @@
 
 * :func:`table3_claims`: one ablation run's rows (``tools/reproduce_ablation.py``);
 * :func:`stage1_claims`: L_p vs the constraint branches of one warm teacher
-  (``tools/constraint_branches.py``'s record);
+  (``tools/experiments/constraint_branches.py``'s record);
 * :func:`stage2_claims`: the v1-v4 students of the teachers (``tools/stage2_variants.py``'s).
 
 A claim is ``{"claim", "holds", "numbers"}``, ``holds`` True, False or None (not measured).  A

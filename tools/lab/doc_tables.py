@@ -4,7 +4,7 @@ A marked block in README.md or docs/*.md is the text between ``<!-- name -->`` a
 ``<!-- end name -->``.  Each block is registered as a :class:`Block`: the document, the
 marker, the records it reads and the function that renders them.  :func:`fill` rewrites
 every block from its records; :func:`stale_blocks` lists the blocks whose text differs
-(what ``tools/fill_experiment_tables.py --check`` and the tests report).
+(what ``tools/dev/fill_experiment_tables.py --check`` and the tests report).
 
 A block whose opening marker ends its line holds lines (a table, a code block); one whose
 marker is followed by text on the same line is an inline cell (a number in a sentence).
@@ -192,13 +192,28 @@ def measured_on_table(names: Sequence[str], link_prefix: str = "docs/runs/") -> 
 _DEVELOPER_PATH = re.compile(r"(?<![\w.])/(?:work|tmp)/(?:runs/)?")
 
 
+_TOOLS_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_SCRIPT_PATH = re.compile(r"(?<![\w/])tools/(\w+)\.py\b")
+
+
+def _script_now(match: "re.Match") -> str:
+    """``tools/x.py`` of a record made before the scripts were sorted by audience, at its
+    folder of today (``tools/experiments/x.py``, ``tools/dev/x.py``) when it moved."""
+    name = match.group(1)
+    for folder in ("", "experiments", "dev"):
+        if os.path.isfile(os.path.join(_TOOLS_DIR, folder, name + ".py")):
+            return "/".join(p for p in ("tools", folder, name + ".py") if p)
+    return match.group(0)
+
+
 def doc_command(command: str) -> str:
     """A recorded command as the docs quote it: an absolute scratch path of the run that made
-    the record (``/work/...``, ``/tmp/...``) becomes the same path under ``runs/``.
+    the record (``/work/...``, ``/tmp/...``) becomes the same path under ``runs/``, and a script
+    that has moved since is named at its current path.
 
     ``"... --json /work/runs/s3/a.json"`` -> ``"... --json runs/s3/a.json"``; the record keeps
     the command as run."""
-    return _DEVELOPER_PATH.sub("runs/", command)
+    return _SCRIPT_PATH.sub(_script_now, _DEVELOPER_PATH.sub("runs/", command))
 
 
 def _ratio(row: dict) -> str:
@@ -210,7 +225,7 @@ def _ratio(row: dict) -> str:
 
 
 def bench_table(records: Sequence[dict]) -> str:
-    """Every row of one ``tools/bench.py --json`` / ``tools/step_breakdown.py --json`` record:
+    """Every row of one ``tools/bench.py --json`` / ``tools/experiments/step_breakdown.py --json`` record:
     time, GFLOP/s, share of the conv ceiling, peak memory, or a ratio."""
     (record,) = records
     lines = ["| row | ms | GFLOP/s | of the ceiling | peak MB | ratio | note |",
@@ -416,7 +431,7 @@ def occlusion_breakdown_table(records: Sequence[dict]) -> str:
 
 
 def bf16_training_table(records: Sequence[dict]) -> str:
-    """``tools/bf16_training_ab.py``'s record (float32 against mixed_bfloat16 from random weights)
+    """``tools/experiments/bf16_training_ab.py``'s record (float32 against mixed_bfloat16 from random weights)
     under the zero-flow row of the same evaluation pairs (the warm teacher's record)."""
     ab, warm = records
     lines = ["| precision | minutes | flow EPE-noc | flow EPE-occ | stereo EPE-noc | D1-all |",
@@ -433,7 +448,7 @@ def bf16_training_table(records: Sequence[dict]) -> str:
 
 
 def branch_curves_table(runs: Sequence[str]) -> Callable:
-    """A renderer of ``tools/branch_curves.py``'s record: flow EPE-noc / stereo D1-all of the
+    """A renderer of ``tools/experiments/branch_curves.py``'s record: flow EPE-noc / stereo D1-all of the
     named runs at each checkpoint, the warm teacher (step 0, from the warm teacher's record)
     first; a constrained run also gets its EPE-noc change against the L_p run of its seed."""
     def render(records: Sequence[dict]) -> str:
@@ -462,7 +477,7 @@ def branch_curves_table(runs: Sequence[str]) -> Callable:
 
 
 def error_consistency_table(records: Sequence[dict]) -> str:
-    """``tools/error_consistency.py``'s record: rho of each constraint family and where the
+    """``tools/experiments/error_consistency.py``'s record: rho of each constraint family and where the
     flow error lies, one row per checkpoint."""
     (record,) = records
     lines = ["| checkpoint | rho L_q | rho L_t via stereo | rho L_t via flow | flow EPE on the L_q pixels | "
@@ -480,7 +495,7 @@ def error_consistency_table(records: Sequence[dict]) -> str:
 
 
 def constraint_pull_table(records: Sequence[dict]) -> str:
-    """``tools/diagnose_constraints.py``'s record at the warm teacher: the gradient norm of each
+    """``tools/experiments/diagnose_constraints.py``'s record at the warm teacher: the gradient norm of each
     weighted term w.r.t. the 12 flows relative to L_p's, and the cosine of its descent direction
     with the direction to the exact maps."""
     (record,) = records
@@ -518,7 +533,7 @@ def _hist_row(label: str, hist: Sequence[int], bins: Sequence) -> List[str]:
 
 
 def synthetic_histograms(records: Sequence[dict]) -> str:
-    """The default (medium) world's flow and disparity histograms, ``tools/synthetic_stats.py --json``.
+    """The default (medium) world's flow and disparity histograms, ``tools/experiments/synthetic_stats.py --json``.
     The disparity histogram stops at 64 px (no bin beyond is reached by the KITTI-like rig)."""
     (record,) = records
     st = _world(record, "medium")["statistics"]

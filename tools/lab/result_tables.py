@@ -1,6 +1,6 @@
 """Markdown tables of the recorded multi-seed experiments (docs/reproduction.md and README).
 
-``stage1_table``: a stage-1 record (``tools/constraint_branches.py``): the warm teacher, the
+``stage1_table``: a stage-1 record (``tools/experiments/constraint_branches.py``): the warm teacher, the
 baselines, one row per branch setting with the seed mean and half the spread (max - min) of
 each column, and the change of the mean against the L_p branch.  ``stage2_table``: a stage-2
 record (``tools/stage2_variants.py``): each teacher, its fills, its students and the oracle

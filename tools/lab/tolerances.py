@@ -6,7 +6,7 @@ A test that compares floats from two code paths (or two devices) checks each dif
     {"test": "tests/test_x.py::test_y", "params": {...}, "quantity": "flow, max |a - b| px",
      "draw": 0, "measured": 1.2e-6, "bound": 1e-5, "flips": "none", "planted": false}
 
-``tools/tolerance_sweep.py`` runs those tests over several draws (seeds or scenes) and again with
+``tools/dev/tolerance_sweep.py`` runs those tests over several draws (seeds or scenes) and again with
 the bug each test exists for planted; :func:`summarise` makes one row per test and quantity: the
 worst draw (the smallest margin, bound / measured) and the smallest difference the planted bug
 made.  A bound is sound when it sits well above the worst draw and well below the bug.
@@ -75,7 +75,7 @@ def rows_text(rows: Sequence[dict]) -> str:
 
 
 def tolerance_table(records: Sequence[dict]) -> str:
-    """The docs' table of a ``tools/tolerance_sweep.py`` record: per test and quantity the bound,
+    """The docs' table of a ``tools/dev/tolerance_sweep.py`` record: per test and quantity the bound,
     the worst of the draws, the margin, the planted bug and the discrete decisions, then the CPU."""
     (record,) = records
     lines = ["| test | compared | bound | worst of the draws | margin | bug planted | bug / bound "

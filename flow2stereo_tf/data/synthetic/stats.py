@@ -2,7 +2,7 @@
 
 Pure numpy: per-frame counts from the benchmark GT (flow 10->11, disparity of frame 10),
 merged over scenes, and a text report.  Used by ``render_world`` (written into
-``world.json``) and by ``tools/synthetic_stats.py`` (re-computed from the PNG files).
+``world.json``) and by ``tools/experiments/synthetic_stats.py`` (re-computed from the PNG files).
 """
 from __future__ import annotations
 

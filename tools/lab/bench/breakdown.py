@@ -1,4 +1,4 @@
-"""Where the stage-1 step's time goes, measured by subtraction (``tools/step_breakdown.py``).
+"""Where the stage-1 step's time goes, measured by subtraction (``tools/experiments/step_breakdown.py``).
 
 Every variant of a size is timed in the same interleaved rounds with the fp32 conv ceiling: the
 real step, the trivial-loss network passes, the loss alone, the TF1-order step and the step with

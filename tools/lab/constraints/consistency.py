@@ -1,4 +1,4 @@
-"""How much of a teacher's error the geometric constraints can see (``tools/error_consistency.py``).
+"""How much of a teacher's error the geometric constraints can see (``tools/experiments/error_consistency.py``).
 
 rho = RMS(sum_k s_k e_k) / sqrt(sum_k RMS(e_k)^2) per family of L_q / L_t residuals, from the
 leg errors e_k = w_k(teacher) - w_k(exact): 1 for independent leg errors, 0 when they cancel.

@@ -1,5 +1,5 @@
 """Where the geometric constraints pull a stage-1 teacher: the report of
-``tools/diagnose_constraints.py`` (gradients, confident pixels, residuals, losses at the
+``tools/experiments/diagnose_constraints.py`` (gradients, confident pixels, residuals, losses at the
 teacher's, zero and the exact maps)."""
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Build the demo figure (docs/images/demo.png) from a ``flow2stereo demo`` output folder.
 
-    python -m tools.demo_figure DEMO_OUT docs/images/demo.png [--min-width 384] [--save-inputs]
+    python -m tools.dev.demo_figure DEMO_OUT docs/images/demo.png [--min-width 384] [--save-inputs]
 
 Layout and colour scales: ``flow2stereo_tf.workflow.demo_figure``.  ``--save-inputs`` also
 writes the arrays it used to DEMO_OUT/images/figure_inputs.npz (read first on the next call).

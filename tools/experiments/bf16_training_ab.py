@@ -1,6 +1,6 @@
 """A/B: does a mixed_bfloat16 teacher learn as a float32 one does?  (docs/runs/bf16_training_ab.json)
 
-    python -m tools.bf16_training_ab WORLD OUT float32 mixed_bfloat16
+    python -m tools.experiments.bf16_training_ab WORLD OUT float32 mixed_bfloat16
 
 The CPU recipe's "short" scale (300 steps of L_p at 64x192, lr 3e-4, no masks), the same seed and
 world for each precision; prints minutes, flow EPE-noc and D1-all and writes OUT/result_*.json.

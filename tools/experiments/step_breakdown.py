@@ -1,6 +1,6 @@
 """Where the stage-1 training step's time goes: forward, backward, loss, Adam, and per layer.
 
-    python -m tools.step_breakdown [--sizes 64x192,128x384] [--repeats 5]
+    python -m tools.experiments.step_breakdown [--sizes 64x192,128x384] [--repeats 5]
                                    [--freeze context_network,estimator_level_2,dilated_conv5]
                                    [--json OUT.json]
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Where the geometric constraints pull a stage-1 teacher: gradients, masks, residuals, losses.
 
-    python -m tools.diagnose_constraints --checkpoint runs/x/teacher --world runs/x/world \
+    python -m tools.experiments.diagnose_constraints --checkpoint runs/x/teacher --world runs/x/world \
         [--samples 4] [--json OUT]
 
 For the first few 4-view samples of a synthetic world (``correspondences/*.npz``: image_1..4,

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """How much of a teacher's error the geometric constraints can see.
 
-    python -m tools.error_consistency --checkpoint runs/x/teacher [--checkpoint ...] \
+    python -m tools.experiments.error_consistency --checkpoint runs/x/teacher [--checkpoint ...] \
         --world runs/x/world [--samples 8] [--json OUT]
 
 L_q and L_t (Eq. 10-11, 13-16) penalise a signed sum of maps, r = sum_k s_k w_k (the sampled legs

@@ -1,11 +1,11 @@
 """Print the Markdown tables of recorded experiments (``tools.lab.result_tables``).
 
-    python -m tools.experiment_tables docs/runs/stage1_constraints.json docs/runs/stage2_variants.json
+    python -m tools.experiments.experiment_tables docs/runs/stage1_constraints.json docs/runs/stage2_variants.json
 """
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 
 from tools.lab.result_tables import (  # noqa: E402
     occlusion_split_table,
@@ -15,7 +15,9 @@ from tools.lab.result_tables import (  # noqa: E402
 
 
 def main(argv=None) -> int:
-    for path in (argv if argv is not None else sys.argv[1:]):
+    p = argparse.ArgumentParser(description="Print the Markdown tables of recorded experiments.")
+    p.add_argument("records", nargs="+", metavar="RECORD", help="docs/runs/*.json of stage 1 or stage 2")
+    for path in p.parse_args(argv).records:
         with open(path, encoding="utf-8") as f:
             record = json.load(f)
         if "branches" in record:

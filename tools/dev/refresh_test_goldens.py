@@ -2,7 +2,7 @@
 """Copy the subset of the TF1 golden files that the tests read into tests/data/tf1_golden/.
 
 Usage (from anywhere):
-    python -m tools.refresh_test_goldens [SOURCE_GOLDEN_DIR]
+    python -m tools.dev.refresh_test_goldens [SOURCE_GOLDEN_DIR]
 
 SOURCE_GOLDEN_DIR is a full golden folder as written by the TF1 runner
 (default: ../shared/reference/tf1_golden next to the repository).  The script
@@ -10,6 +10,7 @@ replaces the data files in tests/data/tf1_golden/ (MANIFEST.md, which is ours,
 is kept), writes FILES.sha256 (`sha256sum -c FILES.sha256` inside that folder
 checks the copy) and prints the sizes.  Standard library only.
 """
+import argparse
 import fnmatch
 import gzip
 import hashlib
@@ -17,7 +18,7 @@ import os
 import shutil
 import sys
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tools/dev/ -> the root
 DEST = os.path.join(REPO, "tests", "data", "tf1_golden")
 DEFAULT_SOURCE = os.path.join(REPO, "..", "shared", "reference", "tf1_golden")
 
@@ -62,7 +63,10 @@ def _sha256(path):
 
 
 def main(argv):
-    source = os.path.abspath(argv[1] if len(argv) > 1 else DEFAULT_SOURCE)
+    p = argparse.ArgumentParser(description="Copy the TF1 golden files the tests read into tests/data/tf1_golden/.")
+    p.add_argument("source", nargs="?", default=DEFAULT_SOURCE, metavar="SOURCE_GOLDEN_DIR",
+                   help="a full golden folder as the TF1 runner writes it (default: %(default)s)")
+    source = os.path.abspath(p.parse_args(argv[1:]).source)
     if not os.path.isfile(os.path.join(source, "MANIFEST.md")):
         sys.exit(f"not a TF1 golden folder (no MANIFEST.md): {source}")
     files = []

@@ -1,6 +1,6 @@
 """Bytes per sample of stage 2's teacher targets on disk, at several frame sizes, and the KITTI total.
 
-    python -m tools.targets_size --teacher RUN [--sizes 64x192,375x1242] [--samples 3]
+    python -m tools.experiments.targets_size --teacher RUN [--sizes 64x192,375x1242] [--samples 3]
         [--out runs/targets_size] [--json docs/runs/targets_size.json]
 
 For each size, one scene of the synthetic world is rendered (``flow2stereo make-synthetic OUT
@@ -24,7 +24,7 @@ from flow2stereo_tf.data.io import flow_png_bytes
 from flow2stereo_tf.data.kitti import TRAIN_FIRST_FRAMES, find_multiview_samples
 from flow2stereo_tf.views import PAIRS
 
-# TensorFlow only where the targets are made (tools/fill_experiment_tables.py imports size_table).
+# TensorFlow only where the targets are made (tools/dev/fill_experiment_tables.py imports size_table).
 
 # Scenes of the multi-view extensions (training + testing), docs/data.md.
 KITTI_SCENES = {"kitti2012": 194 + 195, "kitti2015": 200 + 200}

@@ -1,6 +1,6 @@
 """Run every test that compares two code paths over several draws; record the worst, the bound, the bug.
 
-    python -m tools.tolerance_sweep --draws 6 --json docs/runs/tolerance_sweep.json
+    python -m tools.dev.tolerance_sweep --draws 6 --json docs/runs/tolerance_sweep.json
 
 The tests check each difference with the ``gap`` fixture and take their seeds or scene from
 ``draw`` (tests/conftest.py).  This runs them over draws 0..N-1, then the tests that can plant
@@ -20,7 +20,7 @@ import tempfile
 from flow2stereo_tf.workflow.records import write_record
 from tools.lab.tolerances import rows_text, summarise
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tools/dev/ -> the root
 
 
 def sweep(draws: int, plant: bool, select: str, work: str, jobs: int) -> list:

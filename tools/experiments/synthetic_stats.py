@@ -1,6 +1,6 @@
 """Print how hard a synthetic world (or any KITTI 2015 training tree) is.
 
-    python -m tools.synthetic_stats ROOT [ROOT ...] [--json docs/runs/synthetic_worlds.json]
+    python -m tools.experiments.synthetic_stats ROOT [ROOT ...] [--json docs/runs/synthetic_worlds.json]
 
 Re-computes from the PNG files under ROOT/data_scene_flow/training: the displacement
 histograms (flow 10->11 and disparity of frame 10), occluded / out-of-image fractions,

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Do float32 and mixed_bfloat16 give the same stage-1 gradient?  One batch, both precisions.
 
-    python -m tools.bf16_gradients --checkpoint RUN|random --world runs/x/world [--samples 2]
+    python -m tools.experiments.bf16_gradients --checkpoint RUN|random --world runs/x/world [--samples 2]
 
 For each of the first samples of a synthetic world (``tools.lab.constraints.samples.load_samples``) the
 12-pair stage-1 loss is differentiated with respect to the weights of the same network built

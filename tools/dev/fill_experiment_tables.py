@@ -1,7 +1,7 @@
 """Write every marked table of README.md and docs/*.md from its record in docs/runs.
 
-    python -m tools.fill_experiment_tables           # rewrite the blocks
-    python -m tools.fill_experiment_tables --check   # exit 1, naming each block that differs
+    python -m tools.dev.fill_experiment_tables           # rewrite the blocks
+    python -m tools.dev.fill_experiment_tables --check   # exit 1, naming each block that differs
 
 A block is the text between ``<!-- name -->`` and ``<!-- end name -->``; BLOCKS below says
 which record writes which block (the machinery: ``tools.lab.doc_tables``).
@@ -12,7 +12,7 @@ import argparse
 import os
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tools/dev/ -> the root
 
 from tools.lab import doc_tables as dt  # noqa: E402
 from tools.lab.result_tables import (  # noqa: E402
@@ -20,7 +20,7 @@ from tools.lab.result_tables import (  # noqa: E402
     stage1_table,
     stage2_table,
 )
-from tools.targets_size import size_table  # noqa: E402
+from tools.experiments.targets_size import size_table  # noqa: E402
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.

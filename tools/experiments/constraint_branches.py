@@ -1,6 +1,6 @@
 """Stage 1 in the paper's setting: continue one warm L_p teacher with and without L_q / L_t.
 
-    python -m tools.constraint_branches --warm runs/warm_teacher [--steps 1000] [--seeds 0,1,2]
+    python -m tools.experiments.constraint_branches --warm runs/warm_teacher [--steps 1000] [--seeds 0,1,2]
         [--reductions sum,mean] [--out runs/constraints] [--record docs/runs/stage1_constraints.json]
 
 Branches (masks on, from the warm checkpoint's weights; a fresh optimizer and learning-rate

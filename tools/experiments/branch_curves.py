@@ -1,8 +1,8 @@
 """Does a branch's gain grow with steps?  Evaluate every saved checkpoint of finished runs.
 
-    python -m tools.branch_curves RUN [RUN ...] [--out runs/constraints/curves.json]
+    python -m tools.experiments.branch_curves RUN [RUN ...] [--out runs/constraints/curves.json]
 
-Each RUN is a training-run folder (``tools/constraint_branches.py`` or
+Each RUN is a training-run folder (``tools/experiments/constraint_branches.py`` or
 ``tools/stage2_variants.py`` output) whose ``checkpoints/`` keeps its intermediate
 checkpoints (the branches save every quarter of their steps).  Every checkpoint is
 evaluated once on the world's KITTI-style pairs (``train.data.root`` of the run's
