@@ -21,7 +21,7 @@ from typing import Optional
 
 from flow2stereo_tf.errors import OutputError
 
-__all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "write_npz",
+__all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "read_json", "write_npz",
            "make_folder", "remove_stale_temporaries", "temporary_path"]
 
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
@@ -120,14 +120,28 @@ def write_text(path: str, text: str, what: Optional[str] = None) -> str:
     return write_bytes(path, text.encode("utf-8"), what)
 
 
-def write_json(path: str, value, indent: int = 1, allow_nan: bool = False, **dump_options) -> str:
-    """``value`` as JSON written with :func:`write_bytes`, its folder created; returns ``path``.
+def write_json(path: str, value, indent: int = 1, allow_nan: bool = False, end: str = "",
+               **dump_options) -> str:
+    """``value`` as JSON (then ``end``) written with :func:`write_bytes`, its folder created;
+    returns ``path``.  The one JSON writer of the package.
 
     ``allow_nan=False`` refuses NaN / infinity (not JSON): a ValueError before anything is written.
     """
-    text = json.dumps(value, indent=indent, allow_nan=allow_nan, **dump_options)
+    text = json.dumps(value, indent=indent, allow_nan=allow_nan, **dump_options) + end
     make_folder(os.path.dirname(os.path.abspath(path)))
     return write_text(path, text)
+
+
+_REQUIRED = object()
+
+
+def read_json(path: str, default=_REQUIRED):
+    """The JSON value in ``path``, the one JSON reader of the package; ``default`` when the
+    file does not exist (if given)."""
+    if default is not _REQUIRED and not os.path.isfile(path):
+        return default
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
 
 
 def write_npz(path: str, arrays: dict, what: Optional[str] = None) -> str:

@@ -21,8 +21,8 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import datasets, kitti, pipeline
 from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError
 from flow2stereo_tf.networks import model_io
-from flow2stereo_tf.training.stage2 import targets as teacher_targets
 from flow2stereo_tf.training.loop import train
+from flow2stereo_tf.training.stage2 import targets as teacher_targets
 from flow2stereo_tf.views import PAIRS
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

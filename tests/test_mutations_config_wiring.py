@@ -8,8 +8,8 @@ import pytest
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.training.optimizer import learning_rate_tensor, make_optimizer
+from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.training.stage2.task import SEED_KEY, StudentTask
 from flow2stereo_tf.training.tasks.teacher import TeacherTask
 from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key

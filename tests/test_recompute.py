@@ -166,8 +166,8 @@ def test_both_stages_objectives_honour_loss_recompute(stage, monkeypatch, draw, 
     """``[loss] recompute = photometric`` sends L_p of either stage's objective through the
     recomputed groups (one per reference view), ``none`` does not, and the value is the same."""
     from flow2stereo_tf.losses import photometric
-    from flow2stereo_tf.training.stage2.loss import student_loss
     from flow2stereo_tf.losses.teacher import teacher_loss
+    from flow2stereo_tf.training.stage2.loss import student_loss
     from flow2stereo_tf.views import PAIRS
     calls = []
     real = photometric._recomputed_terms

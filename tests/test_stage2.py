@@ -8,9 +8,9 @@ from scipy.ndimage import map_coordinates
 
 from flow2stereo_tf import views
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.training.stage2.loss import student_loss, v1_mask
-from flow2stereo_tf.training.stage2 import targets as teacher_targets
 from flow2stereo_tf.training.loop import make_task
+from flow2stereo_tf.training.stage2 import targets as teacher_targets
+from flow2stereo_tf.training.stage2.loss import student_loss, v1_mask
 from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.views import PAIRS
 

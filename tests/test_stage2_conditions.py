@@ -8,8 +8,8 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config, SelfSupervisionConfig
-from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.training.stage2 import proxy_tasks as ct
+from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.views import PAIRS, VIEWS
 
 

@@ -13,7 +13,7 @@ import pytest
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.training.stage2.targets import targets_path, read_targets
+from flow2stereo_tf.training.stage2.targets import read_targets, targets_path
 from tools.lab.fill import fill, inpaint_fill, nearest_fill
 from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
 

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from flow2stereo_tf import atomic
 from flow2stereo_tf.atomic import make_folder, write_text
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.evaluation.metrics import FLOW_KEYS, STEREO_KEYS
@@ -142,14 +142,13 @@ def csv_rows(rows: Sequence[Row]) -> List[Dict[str, object]]:
 
 def write_json(path: str, result: dict) -> str:
     """Write one evaluation result (the public schema) as indented JSON; None -> null."""
-    return _write_text(path, json.dumps(result, indent=2, sort_keys=False) + "\n")
+    return atomic.write_json(path, result, indent=2, allow_nan=True, end="\n")
 
 
 def read_json(path: str) -> dict:
     """Read a result JSON written by :func:`write_json` (DataError if unusable)."""
     try:
-        with open(path, "r", encoding="utf-8") as f:
-            result = json.load(f)
+        result = atomic.read_json(path)
     except (OSError, ValueError) as e:
         raise DataError(f"cannot read result JSON {path}: {e}") from None
     if not isinstance(result, dict) or "flow" not in result or "stereo" not in result:

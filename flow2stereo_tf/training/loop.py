@@ -63,7 +63,13 @@ from tqdm import tqdm
 
 from flow2stereo_tf import hardware, storage
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
-from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError, TrainingDiverged, TrainingInterrupted
+from flow2stereo_tf.errors import (
+    CheckpointError,
+    ConfigError,
+    DataError,
+    TrainingDiverged,
+    TrainingInterrupted,
+)
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
@@ -95,6 +101,7 @@ from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.training.step import TrainStep
 from flow2stereo_tf.training.tasks.base import TrainTask
 from flow2stereo_tf.training.tasks.teacher import TeacherTask
+
 
 def make_task(config: Config, **kwargs) -> TrainTask:
     """The task of ``[train] stage``: 1 = :class:`TeacherTask`, 2 = :class:`StudentTask`.

@@ -6,8 +6,6 @@ never half of one; a reader (or a re-run) never sees a truncated cache or record
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 from typing import Optional, Sequence
 
@@ -27,11 +25,9 @@ def write_json(path: str, value, allow_nan: bool = False) -> str:
 
 
 def read_json(path: str, default=_MISSING):
-    """The JSON value in ``path``; ``default`` when the file does not exist (if given)."""
-    if default is not _MISSING and not os.path.isfile(path):
-        return default
-    with open(path, encoding="utf-8") as f:
-        return json.load(f)
+    """The JSON value in ``path`` (``atomic.read_json``); ``default`` when the file does not
+    exist, if given."""
+    return atomic.read_json(path) if default is _MISSING else atomic.read_json(path, default)
 
 
 def with_provenance(record: dict, args: Optional[Sequence[str]] = None) -> dict:

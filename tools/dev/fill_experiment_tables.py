@@ -14,13 +14,13 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tools/dev/ -> the root
 
+from tools.experiments.targets_size import size_table  # noqa: E402
 from tools.lab import doc_tables as dt  # noqa: E402
 from tools.lab.result_tables import (  # noqa: E402
     occlusion_split_table,
     stage1_table,
     stage2_table,
 )
-from tools.experiments.targets_size import size_table  # noqa: E402
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.

@@ -39,7 +39,6 @@ from flow2stereo_tf.data.synthetic.render import (
     correspondence_full,
     render_view,
 )
-from flow2stereo_tf.data.synthetic.stats import frame_statistics, merge_statistics
 from flow2stereo_tf.data.synthetic.scene import (
     LAYOUTS,
     NUM_FRAMES,
@@ -50,6 +49,7 @@ from flow2stereo_tf.data.synthetic.scene import (
     make_scene,
     world_options,
 )
+from flow2stereo_tf.data.synthetic.stats import frame_statistics, merge_statistics
 from flow2stereo_tf.errors import ConfigError, DataError
 from flow2stereo_tf.storage import WORLD_FILENAME
 

@@ -17,8 +17,8 @@ from typing import Dict
 import tensorflow as tf
 
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.training.stage2.self_supervision import out_of_frame_weighted, self_supervision_loss
 from flow2stereo_tf.losses.stage_terms import configured_geometric_losses, configured_photometric_loss
+from flow2stereo_tf.training.stage2.self_supervision import out_of_frame_weighted, self_supervision_loss
 
 
 def v1_mask(teacher_mask: tf.Tensor, student_mask: tf.Tensor) -> tf.Tensor:

@@ -49,8 +49,8 @@ from flow2stereo_tf.storage import (
     OLDER_TARGETS_SUFFIX,
     TARGETS_SUFFIX,
     describe_identity,
-    targets_path,
     same_model,
+    targets_path,
 )
 from flow2stereo_tf.views import PAIRS, Pair, flow_key
 

@@ -36,19 +36,19 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.pipeline import train_dataset
 from flow2stereo_tf.errors import CheckpointError, ConfigError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
-from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.networks.model_io import build_model, init_weights, load_model
 from flow2stereo_tf.storage import model_identity
+from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.training.stage2.proxy_tasks import apply_proxy_tasks
-from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.training.stage2.targets import (
     check_targets,
+    compute_targets,
     find_unreadable_targets,
     targets_path,
-    compute_targets,
     tf_read_targets,
 )
+from flow2stereo_tf.training.tasks.base import FourViewTask, per_example_losses
 from flow2stereo_tf.views import PAIRS, VIEWS, conf_key, flow_key
 
 SEED_KEY = "task_seed"

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import os
-import platform
 import sys
 import time
 from typing import List, Sequence
@@ -82,13 +81,7 @@ def device_description() -> str:
             return f"GPU: {details.get('device_name', gpus[0].name)} x{len(gpus)}"
         except Exception:
             return f"GPU x{len(gpus)}"
-    name = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            name = next((ln.partition(":")[2].strip() for ln in f if ln.startswith("model name")), name)
-    except OSError:
-        pass
-    return f"CPU: {name}, {os.cpu_count()} cores"
+    return f"CPU: {hardware.cpu_name()}, {os.cpu_count()} cores"
 
 
 def print_table(headers: Sequence[str], rows: List[Sequence[object]], title: str = "") -> None:
