@@ -52,7 +52,7 @@ from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.storage import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.training.teacher_targets import proxy_path, read_proxies, sample_size  # noqa: E402
+from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path  # noqa: E402
 from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
 from flow2stereo_tf.workflow.logger import logger  # noqa: E402
 from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
@@ -99,7 +99,7 @@ def control_config(world: str, teacher_dir: str, seed: int, steps: int, batch: i
 def target_pairs(samples, proxy_dir, pair=(1, 3)):
     """(flow, confident) of ``pair`` (left t -> left t+1) of each sample's target file."""
     for sample in samples:
-        flows, masks = read_proxies(proxy_path(proxy_dir, sample.name))
+        flows, masks = read_targets(targets_path(proxy_dir, sample.name))
         yield flows[pair], masks[pair][..., 0] > 0.5
 
 
