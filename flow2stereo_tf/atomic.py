@@ -6,7 +6,8 @@ target's folder (``.<name>.tmp-<pid><ext>``), checks that every byte went out (a
 can cut the last write short, and ``cv2.imwrite`` reports success anyway), flushes them to
 the disk (fsync), and only then renames the temporary onto the target.  A crash, a kill or a
 full disk leaves either the old file or the new one, never half of one; the temporary of a
-process that died is recognised by its pid (:func:`remove_stale_temporaries`).
+process that died is recognised by its pid (:func:`remove_stale_temporaries`).  A whole folder
+is built the same way: in a temporary sibling, then swapped in (:func:`replace_folder`).
 
 No TensorFlow here: the config, the records and the provenance write through this module.
 """
@@ -17,12 +18,14 @@ import io
 import json
 import os
 import re
-from typing import Optional
+import shutil
+import tempfile
+from typing import Callable, Optional
 
 from flow2stereo_tf.errors import OutputError
 
 __all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "read_json", "write_npz",
-           "make_folder", "remove_stale_temporaries", "temporary_path"]
+           "make_folder", "remove_stale_temporaries", "replace_folder", "temporary_path"]
 
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
 # checkpoint; the pid tells whether its writer still runs; the extension is kept for tools.
@@ -160,6 +163,23 @@ def make_folder(folder: str) -> str:
     except OSError as e:
         raise OutputError(f"cannot create the folder {folder}: {why_not_written(e)}") from None
     return folder
+
+
+def replace_folder(out_dir: str, fill: Callable[[str], None], prefix: str) -> str:
+    """Build ``out_dir`` in a temporary sibling (``fill(tmp)``), then swap it in: a crash
+    leaves either the old folder or the new one, never half of one."""
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
+    try:
+        fill(tmp)
+        if os.path.isdir(out_dir):
+            shutil.rmtree(out_dir)
+        os.replace(tmp, out_dir)
+    finally:
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out_dir
 
 
 def remove_stale_temporaries(folder: str) -> list:

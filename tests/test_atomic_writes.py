@@ -89,8 +89,8 @@ def write_one(name, path):
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data import io
     from flow2stereo_tf.evaluation import tables
-    from flow2stereo_tf.storage import write_compute_choice
     from flow2stereo_tf.training.logs import MetricsFile
+    from flow2stereo_tf.training.result import write_compute_choice
     from flow2stereo_tf.training.stage2.targets import write_targets_file
     from flow2stereo_tf.views import PAIRS
     from flow2stereo_tf.visualize import write_png

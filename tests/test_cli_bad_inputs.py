@@ -163,7 +163,7 @@ def case_train_truncated_training_png(env, tmp):
             "--set", f"data.root={world}", "--set", "train.image_summary_every=0"]
 
     def check():
-        from flow2stereo_tf.networks.model_io import checkpoint_damage, checkpoint_prefixes
+        from flow2stereo_tf.storage.checkpoints import checkpoint_damage, checkpoint_prefixes
         assert snapshot(world) == before
         ckpts = os.path.join(run, "checkpoints")
         if os.path.isdir(ckpts):  # any checkpoint left is complete, and no temporary files

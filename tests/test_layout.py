@@ -311,7 +311,8 @@ def test_architecture_doc_states_the_checked_layers_and_parts():
     intro = doc.split("The rest lives in", 1)[0]
     assert all(f"`{name}`" in intro for name in root), root
     counts = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight",
-              9: "nine", 10: "ten"}
+              9: "nine", 10: "ten",
+              11: "eleven", 12: "twelve"}
     assert f"holds {counts[len(root)]} modules" in intro
     assert f"in {counts[len(subpackages)]} sub-packages" in doc
 

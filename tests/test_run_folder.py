@@ -19,7 +19,7 @@ from test_train_reliability import make_tiny_world
 
 from flow2stereo_tf.cli import main
 from flow2stereo_tf.errors import RunFolderInUse
-from flow2stereo_tf.storage import LOCK_FILENAME
+from flow2stereo_tf.storage.names import LOCK_FILENAME
 from flow2stereo_tf.training import run_lock
 from flow2stereo_tf.training.loop import train
 

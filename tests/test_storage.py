@@ -1,4 +1,4 @@
-"""storage.py owns the saved layouts: checkpoint numbers, one model.json for every writer, the locator.
+"""storage/ owns the saved layouts: checkpoint numbers, one model.json for every writer, the locator.
 
 Expectations are written out here (file names, numbers, JSON content), not taken from the code."""
 import json
@@ -14,6 +14,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError
 from flow2stereo_tf.networks.model_io import load_model, save_model
 from flow2stereo_tf.serving.saved_model import _write_assets, export_metadata, read_saved_model_metadata
+from flow2stereo_tf.storage import names as storage_names
 
 
 @pytest.mark.parametrize("name, number", [
@@ -91,7 +92,7 @@ def test_locate_model_finds_each_layout(tmp_path, model):
 
 def test_saved_file_names_are_spelt_only_in_storage():
     """world.json, the damaged-checkpoint suffix, the result file, the teacher's targets and the
-    worker's temporary folder: one spelling each, storage.py's (a string equal to one of them
+    worker's temporary folder: one spelling each, storage/names.py's (a string equal to one of them
     anywhere else in the package is a second owner)."""
     import ast
     names = {"world.json", ".damaged", "train_result.json", "flow2stereo_"}
@@ -100,7 +101,7 @@ def test_saved_file_names_are_spelt_only_in_storage():
     for folder, _, files in os.walk(package):
         for name in files:
             path = os.path.join(folder, name)
-            if not name.endswith(".py") or path == storage.__file__:
+            if not name.endswith(".py") or path == storage_names.__file__:
                 continue
             tree = ast.parse(open(path, encoding="utf-8").read())
             found += [f"{os.path.relpath(path, package)}: {n.value!r}" for n in ast.walk(tree)

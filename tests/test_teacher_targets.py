@@ -190,8 +190,8 @@ def test_targets_at_an_inference_size_are_the_flows_evaluation_predicts(setup):
     """generate-targets at the evaluation's inference size: each pair's target is what
     ``predict_flow`` (serving's resize, infer, resize back) gives for that pair at that size,
     and the confidence check runs on those flows at the frame's size."""
-    from flow2stereo_tf.serving.predict import predict_flow
     from flow2stereo_tf.data.io import read_image
+    from flow2stereo_tf.serving.predict import predict_flow
 
     sample = setup["samples"][0]
     images = [read_image(p) for p in sample.paths]

@@ -112,7 +112,7 @@ def test_predict_keeps_only_frames_of_the_same_model_and_settings(models, tmp_pa
 
 def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another_teacher(models, tmp_path,
                                                                                           capsys):
-    from flow2stereo_tf.storage import model_identity
+    from flow2stereo_tf.storage.identity import model_identity
     from flow2stereo_tf.training.stage2.targets import read_meta, targets_path
     video = write_video(tmp_path / "video", frames=2)  # one sample: 00 and 01
     out = tmp_path / "targets"

@@ -50,7 +50,7 @@ from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
-from flow2stereo_tf.storage import model_identity  # noqa: E402
+from flow2stereo_tf.storage.identity import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path  # noqa: E402
 from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402

@@ -68,7 +68,7 @@ def run(args) -> int:
     # TensorFlow loads here, not for ``flow2stereo --help``.
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.serving.saved_model import export_saved_model
-    from flow2stereo_tf.storage import config_near, model_folder
+    from flow2stereo_tf.storage.models import config_near, model_folder
 
     size = _size(args)
     if args.format == "onnx":

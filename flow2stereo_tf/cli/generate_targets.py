@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
 
     from flow2stereo_tf.data.datasets import find_training_samples
     from flow2stereo_tf.networks.model_io import load_two_frame_model
-    from flow2stereo_tf.storage import model_identity
+    from flow2stereo_tf.storage.identity import model_identity
     from flow2stereo_tf.training.stage2.targets import clipped_note, generate_targets
 
     samples = list(find_training_samples(config.data))

@@ -116,7 +116,7 @@ def run(args) -> int:
     resolved = hardware.resolve_precision(args.precision, purpose="inference")
     if folders:  # what made the frames a folder holds must be what would make them now
         from flow2stereo_tf.serving.predict_record import predict_maker
-        from flow2stereo_tf.storage import model_identity
+        from flow2stereo_tf.storage.identity import model_identity
         maker = predict_maker(model_identity(args.checkpoint), kw["size"], kw["resize_method"], resolved)
         predict_files.check_makers(job, maker, args.overwrite)
         if not predict_files.frames_to_do(job, args.overwrite):

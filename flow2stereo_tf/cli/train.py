@@ -23,7 +23,7 @@ from flow2stereo_tf.cli.options import add_config, add_no_progress, add_override
 from flow2stereo_tf.cli.paths import check_out_dir
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError, TrainingInterrupted
-from flow2stereo_tf.storage import RESULT_FILENAME
+from flow2stereo_tf.storage.names import RESULT_FILENAME
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

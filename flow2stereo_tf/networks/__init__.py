@@ -13,8 +13,7 @@ __all__, __getattr__, __dir__ = public_names(__name__, {
     "layers": ("CONTEXT_CHANNELS", "ESTIMATOR_CHANNELS", "LEVELS", "PYRAMID_CHANNELS", "resolve_correlation"),
     "pwc_net": ("PWCFlow", "SelFlowNet"),
     "all_pairs": ("forward_all_pairs", "forward_pairs_separately"),
-    # config_near is storage's (the one lookup beside a run); model_io passes it on.
-    "model_io": ("build_model", "config_near", "init_weights", "load_model", "load_two_frame_model", "save_model"),
+    "model_io": ("build_model", "init_weights", "load_model", "load_two_frame_model", "save_model"),
     "precision": ("precision_policy",),
     "tf1_checkpoint": ("load_tf1_checkpoint",),
 })

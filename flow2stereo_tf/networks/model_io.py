@@ -19,27 +19,14 @@ from typing import Callable, Optional, Tuple
 
 import tensorflow as tf
 
+from flow2stereo_tf.atomic import replace_folder
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError
 from flow2stereo_tf.hardware import PRECISIONS, resolve_precision
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow, SelFlowNet
 from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
-from flow2stereo_tf.storage import (  # noqa: F401  (re-exported: the names callers knew here)
-    META_FILENAME,
-    SAVED_MODEL_FILENAME,
-    WEIGHTS_FILENAME,
-    DamagedCheckpointWarning,
-    checkpoint_damage,
-    checkpoint_prefixes,
-    config_near,
-    find_checkpoint_prefix,
-    locate_model,
-    model_folder,
-    newest_intact_checkpoint,
-    replace_folder,
-    write_model_folder,
-)
+from flow2stereo_tf.storage.models import config_near, locate_model, write_model_folder
 
 
 def init_weights(model, path: str) -> None:

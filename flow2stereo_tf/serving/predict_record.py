@@ -13,8 +13,10 @@ import json
 import os
 from typing import Iterable, Optional, Tuple
 
+from flow2stereo_tf.atomic import write_json
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.storage import PREDICT_MAKER_FILENAME, describe_identity, same_model, write_json
+from flow2stereo_tf.storage.identity import describe_identity, same_model
+from flow2stereo_tf.storage.names import PREDICT_MAKER_FILENAME
 
 FORMAT = "flow2stereo predict outputs 1"
 

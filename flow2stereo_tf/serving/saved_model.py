@@ -39,13 +39,13 @@ from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow
 from flow2stereo_tf.serving.predict import infer_flow, to_float_images
-from flow2stereo_tf.storage import (
+from flow2stereo_tf.storage.models import write_model_folder
+from flow2stereo_tf.storage.names import (
     META_FILENAME,
     SAVED_MODEL_ASSETS,
     SAVED_MODEL_FILENAME,
     SERVING_FILENAME,
     WEIGHTS_FILENAME,
-    write_model_folder,
 )
 from flow2stereo_tf.views import disparity_from_flow
 

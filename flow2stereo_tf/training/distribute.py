@@ -26,7 +26,7 @@ import numpy as np
 import tensorflow as tf
 
 from flow2stereo_tf.errors import ConfigError, Flow2StereoError
-from flow2stereo_tf.storage import worker_temp_dir
+from flow2stereo_tf.storage.names import worker_temp_dir
 
 # What a collective raises when a peer is gone: UNAVAILABLE (connection refused, or the
 # strategy's health check aborting collectives), DEADLINE_EXCEEDED ([train]

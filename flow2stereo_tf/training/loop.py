@@ -61,7 +61,8 @@ import numpy as np
 import tensorflow as tf
 from tqdm import tqdm
 
-from flow2stereo_tf import hardware, storage
+from flow2stereo_tf import hardware
+from flow2stereo_tf.atomic import write_json
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import (
     CheckpointError,
@@ -72,7 +73,13 @@ from flow2stereo_tf.errors import (
 )
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
+from flow2stereo_tf.storage.names import (
+    CHECKPOINT_DIR,
+    CHECKPOINT_NAME,
+    LOG_DIR,
+    METRICS_FILENAME,
+    RESULT_FILENAME,
+)
 from flow2stereo_tf.training.distribute import (
     LOST_WORKER_ERRORS,
     WorkerLost,
@@ -94,7 +101,7 @@ from flow2stereo_tf.training.recovery import (
     save_checkpoint,
     set_aside_damaged,
 )
-from flow2stereo_tf.training.result import TrainResult, result_record
+from flow2stereo_tf.training.result import TrainResult, result_record, write_compute_choice
 from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
 from flow2stereo_tf.training.run_lock import lock_run_folder
 from flow2stereo_tf.training.stage2.task import StudentTask
@@ -234,7 +241,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     run_ckpt_dir, ckpt_dir = checkpoint_dirs(os.path.join(out_dir, CHECKPOINT_DIR), strategy)
 
     if result_file is None and chief:
-        result_file = os.path.join(out_dir, storage.RESULT_FILENAME)
+        result_file = os.path.join(out_dir, RESULT_FILENAME)
     task.check_inputs()  # missing or too small inputs are reported before anything is written
     lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
     try:
@@ -245,11 +252,11 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         if result_file is not None and os.path.isfile(result_file):
             os.remove(result_file)  # it told what an earlier train() did
         if chief:
-            storage.write_compute_choice(out_dir, asked.train, config.train)
+            write_compute_choice(out_dir, asked.train, config.train)
         result = _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
                                progress, batch_hook, log, weights_digest)
         if result_file is not None:
-            storage.write_train_result(result_file, result_record(result))
+            write_json(result_file, result_record(result))
         return result
     finally:
         if lock is not None:

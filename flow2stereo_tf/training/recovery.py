@@ -27,12 +27,8 @@ import tensorflow as tf
 from tensorflow.python.checkpoint import checkpoint_management
 
 from flow2stereo_tf.errors import CheckpointError, DataError, tf_error_text
-from flow2stereo_tf.storage import (
-    DAMAGED_SUFFIX,
-    TEMP_SUFFIX,
-    newest_intact_checkpoint,
-    temp_checkpoint_folders,
-)
+from flow2stereo_tf.storage.checkpoints import newest_intact_checkpoint, temp_checkpoint_folders
+from flow2stereo_tf.storage.names import DAMAGED_SUFFIX, TEMP_SUFFIX
 
 # What tf.data raises for a file it cannot read: decode_png's "Invalid PNG data" and a read
 # past the end (InvalidArgument), a CRC mismatch (DataLoss), a deleted file (NotFound), and

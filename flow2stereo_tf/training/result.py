@@ -1,10 +1,16 @@
 """What one ``train()`` did, as the caller gets it (:class:`TrainResult`) and as its result
 file holds it (:func:`result_record`, written by training/loop.py to ``train_result.json`` or
-``--result``), so that another process reads a file instead of parsing the log."""
+``--result``), so that another process reads a file instead of parsing the log; and what
+``auto`` precision / XLA became on the run's machine (:func:`write_compute_choice`)."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import List, Optional
+
+from flow2stereo_tf import hardware
+from flow2stereo_tf.atomic import write_json
+from flow2stereo_tf.storage.names import COMPUTE_FILENAME
 
 
 @dataclass
@@ -36,3 +42,14 @@ def result_record(result: TrainResult) -> dict:
     if result.weights_sha256 is not None:
         record["weights_sha256"] = result.weights_sha256
     return record
+
+
+def write_compute_choice(run_folder: str, asked, resolved) -> str:
+    """``RUN/compute.json``: the ``[train]`` precision / jit_compile asked for (``asked``, a
+    TrainConfig), what ran (``resolved``) and why (``hardware.explain``), so a run folder says
+    what ``auto`` became on its machine.  Written atomically; returns the path."""
+    choice = {"precision": {"asked": asked.precision, "resolved": resolved.precision},
+              "jit_compile": {"asked": str(asked.jit_compile).lower(),
+                              "resolved": str(resolved.jit_compile).lower()},
+              "machine": hardware.describe(), "why": hardware.explain("training")}
+    return write_json(os.path.join(run_folder, COMPUTE_FILENAME), choice)

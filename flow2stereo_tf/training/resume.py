@@ -12,7 +12,7 @@ import tensorflow as tf
 
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError
-from flow2stereo_tf.storage import checkpoint_number
+from flow2stereo_tf.storage.checkpoints import checkpoint_number
 
 _ROLE = {1: "teacher", 2: "student"}
 

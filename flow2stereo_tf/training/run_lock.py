@@ -26,8 +26,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Optional
 
+from flow2stereo_tf.atomic import pid_alive
 from flow2stereo_tf.errors import RunFolderInUse
-from flow2stereo_tf.storage import LOCK_FILENAME, pid_alive
+from flow2stereo_tf.storage.names import LOCK_FILENAME
 
 _NO_FLOCK = (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL)
 _HELD = (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES)

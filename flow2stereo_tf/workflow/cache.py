@@ -12,7 +12,7 @@ import os
 from typing import Callable, List, Optional
 
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.storage import describe_identity, same_model
+from flow2stereo_tf.storage.identity import describe_identity, same_model
 from flow2stereo_tf.workflow.records import read_json, write_json
 
 

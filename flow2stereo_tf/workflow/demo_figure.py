@@ -23,7 +23,7 @@ from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.serving.predict import predict_disparity, predict_flow
-from flow2stereo_tf.storage import checkpoint_dir, checkpoint_number, checkpoint_prefixes
+from flow2stereo_tf.storage.checkpoints import checkpoint_dir, checkpoint_number, checkpoint_prefixes
 from flow2stereo_tf.visualize import (
     KITTI_LOG_COLORS,
     disparity_error_image,

@@ -11,7 +11,7 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import training_samples
 from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.networks.model_io import load_model
-from flow2stereo_tf.storage import model_identity
+from flow2stereo_tf.storage.identity import model_identity
 from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.result import TrainResult
 

@@ -19,7 +19,7 @@ import numpy as np
 from flow2stereo_tf.data.io import read_disp_png, read_flow_png, read_image
 from flow2stereo_tf.data.synthetic.stats import format_statistics, frame_statistics, merge_statistics
 from flow2stereo_tf.errors import Flow2StereoError
-from flow2stereo_tf.storage import WORLD_FILENAME
+from flow2stereo_tf.storage.names import WORLD_FILENAME
 
 
 def root_statistics(root: str) -> dict:

@@ -85,7 +85,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import load_model
-    from flow2stereo_tf.storage import model_identity
+    from flow2stereo_tf.storage.identity import model_identity
     from flow2stereo_tf.training.stage2 import FORMAT, PNG_COMPRESSION, generate_targets, targets_path
     from flow2stereo_tf.workflow.records import write_record
 

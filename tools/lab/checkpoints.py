@@ -11,28 +11,36 @@ import io
 import os
 from typing import Dict, List, Optional, Tuple
 
-from flow2stereo_tf import storage
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.networks import load_model
+from flow2stereo_tf.storage import (
+    WEIGHTS_FILENAME,
+    checkpoint_dir,
+    checkpoint_number,
+    checkpoint_prefixes,
+    config_file_near,
+    find_checkpoint_prefix,
+)
+from flow2stereo_tf.storage import checkpoint_prefix as stored_prefix
 
 
 def prefix_step(prefix: Optional[str]) -> Optional[int]:
     """The training step of a checkpoint prefix ``.../ckpt-N`` (None for another name)."""
-    return storage.checkpoint_number(prefix) if prefix else None
+    return checkpoint_number(prefix) if prefix else None
 
 
 def checkpoint_steps(run: str) -> List[int]:
     """The steps of every checkpoint saved in the run folder ``run``, ascending (none: [])."""
-    folder = storage.checkpoint_dir(run)
+    folder = checkpoint_dir(run)
     if not os.path.isdir(folder):
         return []
-    return sorted(s for s in map(prefix_step, storage.checkpoint_prefixes(folder)) if s is not None)
+    return sorted(s for s in map(prefix_step, checkpoint_prefixes(folder)) if s is not None)
 
 
 def checkpoint_prefix(run: str, step: int) -> str:
     """The prefix of ``run``'s checkpoint of ``step`` (as :func:`checkpoint_steps` lists it)."""
-    return storage.checkpoint_prefix(storage.checkpoint_dir(run), step)
+    return stored_prefix(checkpoint_dir(run), step)
 
 
 def _known_keys() -> Dict[str, set]:
@@ -65,9 +73,9 @@ def lenient_config(ini: str) -> Tuple[Config, List[str]]:
 
 
 def checkpoint_config(path: str) -> Tuple[Config, List[str]]:
-    """The checkpoint's config (the one ``storage.config_file_near`` finds, read leniently),
+    """The checkpoint's config (the one ``flow2stereo_tf.storage.config_file_near`` finds, read leniently),
     else the defaults."""
-    ini = storage.config_file_near(path)
+    ini = config_file_near(path)
     return lenient_config(ini) if ini else (Config(), [])
 
 
@@ -76,10 +84,10 @@ def load_teacher(path: str, cfg: Config, dropped: List[str], scratch: str):
     by the filtered one in a scratch run folder that links the checkpoint's files."""
     if not dropped:
         return load_model(path)
-    prefix = path if os.path.isfile(path + ".index") else storage.find_checkpoint_prefix(path)
+    prefix = path if os.path.isfile(path + ".index") else find_checkpoint_prefix(path)
     if prefix is None:
         return load_model(path)  # a model folder: load_model says what is wrong
-    folder = storage.checkpoint_dir(scratch)
+    folder = checkpoint_dir(scratch)
     os.makedirs(folder)
     for name in glob.glob(prefix + ".*"):
         os.symlink(os.path.abspath(name), os.path.join(folder, os.path.basename(name)))
@@ -91,7 +99,7 @@ def checkpoint_step(path: str) -> Optional[int]:
     """The training step of the checkpoint load_model picks in ``path`` (None for a model folder)."""
     prefix = path
     if os.path.isdir(path):
-        if os.path.isfile(os.path.join(path, storage.WEIGHTS_FILENAME)):
+        if os.path.isfile(os.path.join(path, WEIGHTS_FILENAME)):
             return None
-        prefix = storage.find_checkpoint_prefix(path)
+        prefix = find_checkpoint_prefix(path)
     return prefix_step(prefix)

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from flow2stereo_tf import storage
+from flow2stereo_tf.storage import checkpoint_dir, checkpoint_prefix, worker_temp_dir
 from flow2stereo_tf.training.distribute import tf_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -121,7 +121,7 @@ def metrics(out: str) -> list:
 
 def checkpoint(out: str, step: int) -> dict:
     import tensorflow as tf
-    reader = tf.train.load_checkpoint(storage.checkpoint_prefix(storage.checkpoint_dir(out), step))
+    reader = tf.train.load_checkpoint(checkpoint_prefix(checkpoint_dir(out), step))
     return {k: reader.get_tensor(k) for k in reader.get_variable_to_shape_map()
             if k.startswith("optimizer/_trainable_variables/")}  # the model's weights
 
@@ -145,7 +145,7 @@ def interrupt(world, out, args, sig, tag) -> dict:
     """The pair with worker 1 sent ``sig`` once the chief has saved ckpt-2: how the chief stops."""
     t0 = time.time()
     procs = start(world, out, args, 2, tag)
-    marker = storage.checkpoint_prefix(storage.checkpoint_dir(out), 2) + ".index"
+    marker = checkpoint_prefix(checkpoint_dir(out), 2) + ".index"
     while not os.path.exists(marker) and time.time() < t0 + args.process_timeout_s:
         if any(p.poll() is not None for p in procs):
             break
@@ -158,7 +158,7 @@ def interrupt(world, out, args, sig, tag) -> dict:
     os.killpg(procs[1].pid, signal.SIGKILL)
     procs[1].wait()
     # A killed worker cannot delete its temporary folder (named by its pid); this script does.
-    shutil.rmtree(storage.worker_temp_dir("worker", 1, procs[1].pid), ignore_errors=True)
+    shutil.rmtree(worker_temp_dir("worker", 1, procs[1].pid), ignore_errors=True)
     message = [ln for ln in log_text(procs[0]).splitlines() if "multi-worker training stopped" in ln]
     chief["message"] = message[-1] if message else None
     chief["checkpoints_left"] = sorted(f for f in os.listdir(os.path.dirname(marker)) if f.endswith(".index"))

@@ -51,7 +51,7 @@ from flow2stereo_tf.data.synthetic.scene import (
 )
 from flow2stereo_tf.data.synthetic.stats import frame_statistics, merge_statistics
 from flow2stereo_tf.errors import ConfigError, DataError
-from flow2stereo_tf.storage import WORLD_FILENAME
+from flow2stereo_tf.storage.names import WORLD_FILENAME
 
 DEFAULT_SIZE = (128, 384)
 # First frames of the 4-view training samples (t, t+1) that do not touch frames 9-12.

@@ -45,13 +45,8 @@ from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
-from flow2stereo_tf.storage import (
-    OLDER_TARGETS_SUFFIX,
-    TARGETS_SUFFIX,
-    describe_identity,
-    same_model,
-    targets_path,
-)
+from flow2stereo_tf.storage.identity import describe_identity, same_model
+from flow2stereo_tf.storage.names import OLDER_TARGETS_SUFFIX, TARGETS_SUFFIX, targets_path
 from flow2stereo_tf.views import PAIRS, Pair, flow_key
 
 FORMAT = "flow2stereo-teacher-proxies-2"  # -1 was the .npz of int16 arrays

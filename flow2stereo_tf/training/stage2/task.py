@@ -38,7 +38,7 @@ from flow2stereo_tf.errors import CheckpointError, ConfigError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.networks.model_io import build_model, init_weights, load_model
-from flow2stereo_tf.storage import model_identity
+from flow2stereo_tf.storage.identity import model_identity
 from flow2stereo_tf.training.stage2.loss import student_loss
 from flow2stereo_tf.training.stage2.proxy_tasks import apply_proxy_tasks
 from flow2stereo_tf.training.stage2.targets import (
