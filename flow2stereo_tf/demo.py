@@ -28,6 +28,7 @@ import numpy as np
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import eval_samples
+from flow2stereo_tf.data.io import write_image
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
 from flow2stereo_tf.networks.model_io import load_model
@@ -39,7 +40,6 @@ from flow2stereo_tf.visualize import (
     disparity_to_color,
     flow_error_image,
     flow_to_color,
-    write_png,
 )
 from flow2stereo_tf.workflow import demo_figure
 from flow2stereo_tf.workflow.baselines import cached_baselines
@@ -84,27 +84,27 @@ def _write_images(out: str, world: str, models: Dict[str, object], config: Confi
     sample = eval_samples(world, "synthetic")[0].load()
     images = os.path.join(out, "images")
     os.makedirs(images, exist_ok=True)
-    write_png(os.path.join(images, "input_left_t.png"), sample["image_1"])
-    write_png(os.path.join(images, "gt_flow.png"), flow_to_color(sample["flow_gt"], valid=sample["flow_valid_occ"]))
-    write_png(os.path.join(images, "gt_disparity.png"),
+    write_image(os.path.join(images, "input_left_t.png"), sample["image_1"])
+    write_image(os.path.join(images, "gt_flow.png"), flow_to_color(sample["flow_gt"], valid=sample["flow_valid_occ"]))
+    write_image(os.path.join(images, "gt_disparity.png"),
               disparity_to_color(sample["disp_gt"], valid=sample["disp_valid_occ"]))
     flows, disps = {}, {}
     for name, model in models.items():
         flow = predict_flow(model, sample["image_1"], sample["image_3"])
         disp = predict_disparity(model, sample["image_1"], sample["image_2"])
         flows[name], disps[name] = flow, np.asarray(disp).squeeze()
-        write_png(os.path.join(images, f"{name}_flow.png"), flow_to_color(flow))
-        write_png(os.path.join(images, f"{name}_disparity.png"), disparity_to_color(disp))
-        write_png(os.path.join(images, f"{name}_flow_error.png"),
+        write_image(os.path.join(images, f"{name}_flow.png"), flow_to_color(flow))
+        write_image(os.path.join(images, f"{name}_disparity.png"), disparity_to_color(disp))
+        write_image(os.path.join(images, f"{name}_flow_error.png"),
                   flow_error_image(flow, sample["flow_gt"], sample["flow_valid_occ"], sample["flow_valid_noc"]))
-        write_png(os.path.join(images, f"{name}_disparity_error.png"),
+        write_image(os.path.join(images, f"{name}_disparity_error.png"),
                   disparity_error_image(disp, sample["disp_gt"], sample["disp_valid_occ"], sample["disp_valid_noc"]))
     inputs = demo_figure.with_demo_info(demo_figure.FigureInputs(
         sample["image_1"], sample["flow_gt"], sample["flow_valid_occ"], sample["flow_valid_noc"],
         sample["disp_gt"], sample["disp_valid_occ"], sample["disp_valid_noc"], flows, disps,
         right_image=sample["image_2"]), out, summary=False)
     demo_figure.save_inputs(os.path.join(out, demo_figure.INPUTS_FILE), inputs)
-    write_png(os.path.join(images, "demo.png"), demo_figure.build_figure(inputs)[0])
+    write_image(os.path.join(images, "demo.png"), demo_figure.build_figure(inputs)[0])
 
 
 def _export(out: str, student, config: Config) -> str:

@@ -1,4 +1,4 @@
-"""Colour codings for flow, disparity and their errors, written as PNG via cv2.
+"""Colour codings for flow, disparity and their errors.
 
 * :func:`flow_to_color` - the Middlebury colour wheel of Baker et al. (ICCV 2007 /
   IJCV 2011; Scharstein's ``colorcode.cpp``): 55 hues RY15 YG6 GC4 CB11 BM13 MR6,
@@ -12,20 +12,19 @@
   3 px / 5 %; pixels outside ``noc`` at half brightness; 3x3 dilation), the
   style of the paper's Fig. 4 and Fig. 5.
 
-All functions return uint8 RGB [H,W,3] unless stated; :func:`write_png` saves them.
+All functions return uint8 RGB [H,W,3] unless stated; ``data.io.write_image`` saves them (this
+module only colours: it writes no files).
 """
 from __future__ import annotations
 
-import os
 from typing import Optional
 
 import numpy as np
 
-from flow2stereo_tf.atomic import make_folder, write_bytes
-from flow2stereo_tf.errors import DataError, ShapeError
+from flow2stereo_tf.errors import ShapeError
 
 __all__ = ["KITTI_LOG_COLORS", "make_colorwheel", "flow_to_color", "flow_to_color_tf1",
-           "disparity_to_color", "flow_error_image", "disparity_error_image", "write_png"]
+           "disparity_to_color", "flow_error_image", "disparity_error_image"]
 
 # Baker et al. wheel: (number of colours, start RGB, end RGB) per segment.
 _WHEEL_SEGMENTS = (
@@ -226,21 +225,3 @@ def disparity_error_image(pred, gt, valid_occ, valid_noc,
     occ = np.asarray(valid_occ) > 0
     gt = np.where(occ, gt, 0.0)
     return _error_image(np.abs(pred - gt), np.abs(gt), occ, valid_noc, log_colors)
-
-
-def write_png(path: str, rgb) -> str:
-    """Write uint8 RGB [H,W,3] (or gray [H,W]) as PNG, encoded by cv2 and written whole or not
-    at all (``atomic.write_bytes``); returns path."""
-    import cv2
-    img = np.asarray(rgb)
-    if img.dtype != np.uint8:
-        raise ShapeError(f"write_png expects uint8 pixels, got {img.dtype}")
-    if img.ndim == 3 and img.shape[-1] == 3:
-        img = img[..., ::-1]
-    elif img.ndim != 2:
-        raise ShapeError(f"write_png expects [H,W,3] or [H,W], got {img.shape}")
-    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(img))
-    if not ok:
-        raise DataError(f"cannot encode PNG {path}")
-    make_folder(os.path.dirname(os.path.abspath(path)))
-    return write_bytes(path, encoded.tobytes(), "PNG")

@@ -81,7 +81,7 @@ def test_a_temporary_of_a_dead_writer_is_removed_and_a_live_ones_is_kept(tmp_pat
 
 
 WRITERS = ("config.ini", "record.json", "compute.json", "metrics.jsonl", "targets.zip", "flow.flo",
-           "flow.png", "disp.png", "image.jpg", "disp.pfm", "colour.png", "eval.json")
+           "flow.png", "disp.png", "image.jpg", "disp.pfm", "image.png", "eval.json")
 
 
 def write_one(name, path):
@@ -93,7 +93,6 @@ def write_one(name, path):
     from flow2stereo_tf.training.result import write_compute_choice
     from flow2stereo_tf.training.stage2.targets import write_targets_file
     from flow2stereo_tf.views import PAIRS
-    from flow2stereo_tf.visualize import write_png
     from flow2stereo_tf.workflow.records import write_json
 
     rng = np.random.default_rng(0)
@@ -111,7 +110,7 @@ def write_one(name, path):
         "disp.png": lambda: io.write_disp_png(path, np.abs(flow[..., 0])),
         "image.jpg": lambda: io.write_image(path, image),
         "disp.pfm": lambda: io.write_pfm(path, flow[..., 0]),
-        "colour.png": lambda: write_png(path, image),
+        "image.png": lambda: io.write_image(path, image),
         "eval.json": lambda: tables.write_json(path, {"flow": {"EPE": list(range(300))}, "stereo": {}}),
     }
     writers[name]()

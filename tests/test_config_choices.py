@@ -21,7 +21,6 @@ LIBRARY = [
     ("loss", "geometric_reduction", REDUCTIONS, set()),
     ("loss", "census_kernel", CENSUS_KERNELS, {"auto"}),
     ("self_supervision", "noise_type", NOISE_TYPES, set()),
-    ("data", "dataset", dataset_names(training=True), set()),  # the registry's trained-on names
 ]
 
 
@@ -44,3 +43,16 @@ def test_every_choice_is_accepted_and_another_refused(section, key, library, con
 def test_a_key_that_is_not_enumerated_has_no_choices():
     with pytest.raises(KeyError):
         choices("train", "learning_rate")
+
+
+def test_the_dataset_key_takes_the_registrys_trained_on_names(tmp_path):
+    """``[data] dataset`` has no list in the config: the registry's trained-on entries are its
+    values, and any other name is refused, naming them, when the samples are found."""
+    from flow2stereo_tf.data.datasets import find_training_samples
+    with pytest.raises(KeyError):
+        choices("data", "dataset")
+    assert set(dataset_names(training=True)) == {"synthetic", "kitti", "folders"}
+    for name in ("no_such_dataset", "kitti2015"):  # unknown; known but only evaluated
+        data = Config().override({"data.dataset": name, "data.root": str(tmp_path)}).data
+        with pytest.raises(ConfigError, match="folders.*kitti.*synthetic|trained on: synthetic, kitti, folders"):
+            find_training_samples(data)

@@ -193,6 +193,7 @@ def test_image_rgb_order(tmp_path):
     io.write_image(q, rgb)
     import tensorflow as tf
     np.testing.assert_array_equal(tf.io.decode_png(tf.io.read_file(q)).numpy(), rgb)
+    assert tuple(cv2.imread(q, cv2.IMREAD_UNCHANGED)[1, 1]) == (0, 0, 200)   # cv2 reads BGR
     grey = str(tmp_path / "g.png")
     numpy_png(grey, rgb[..., 0], 8)
     np.testing.assert_array_equal(io.read_image(grey), np.repeat(rgb[..., :1], 3, axis=2))

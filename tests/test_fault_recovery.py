@@ -30,7 +30,7 @@ STEP = "step/.ATTRIBUTES/VARIABLE_VALUE"
 
 
 # ------------------------------------------------------------------ helpers
-def write_png(path, rng, size=(64, 128)):
+def write_random_png(path, rng, size=(64, 128)):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     cv2.imwrite(path, rng.integers(0, 256, (*size, 3), dtype=np.uint8))
 
@@ -52,8 +52,8 @@ def corrupt_inside(path):
 def multiview_world(root, rng, frames=4):
     for cam in ("image_2", "image_3"):
         for t in range(frames):
-            write_png(os.path.join(root, "data_scene_flow_multiview", "training", cam,
-                                   f"000000_{t:02d}.png"), rng)
+            write_random_png(os.path.join(root, "data_scene_flow_multiview", "training", cam,
+                                          f"000000_{t:02d}.png"), rng)
     return root
 
 
@@ -119,7 +119,7 @@ def _eval_tree(root, rng):
     folder = os.path.join(root, "data_stereo_flow", "training")
     for sub in ("colored_0", "colored_1"):
         for frame in (10, 11):
-            write_png(os.path.join(folder, sub, f"000000_{frame}.png"), rng)
+            write_random_png(os.path.join(folder, sub, f"000000_{frame}.png"), rng)
     from flow2stereo_tf.data import io
     for sub in ("flow_occ", "flow_noc"):
         os.makedirs(os.path.join(folder, sub))

@@ -276,13 +276,6 @@ def test_train_dataset_errors(tmp_path, tree):
 
 
 # ----------------------------------------------------------------------------- decoding / eval
-def test_decode_flow_png_matches_tf1_goldens():
-    for name in ("fw_ddflow_100x200", "bw_ddflow_128x256"):
-        flow, occ = pipeline.decode_flow_png(tf.io.read_file(f"{GOLDEN}/ddflow_teacher/flow_occ_{name}.png"))
-        np.testing.assert_array_equal(flow.numpy(), np.load(f"{GOLDEN}/ddflow_teacher/decoded_flow_{name}.npy"))
-        np.testing.assert_array_equal(occ.numpy(), np.load(f"{GOLDEN}/ddflow_teacher/decoded_occ_{name}.npy"))
-
-
 def test_eval_dataset_yields_full_size_examples(tmp_path):
     split = tmp_path / "data_scene_flow" / "training"
     h, w = 5, 9

@@ -1,7 +1,6 @@
 """Colour codings against their published definitions and the TF1 golden colouring."""
 import os
 
-import cv2
 import numpy as np
 import pytest
 
@@ -106,12 +105,3 @@ def test_error_image_log_bins_and_disparity():
         assert (img.reshape(-1, 3) == rgb).all(), err   # 3x3 dilation fills the image
     lin = V.disparity_error_image(gt + 2.5, gt, occ, np.zeros((3, 3)), log_colors=False)
     assert (lin.reshape(-1, 3) == (127, 0, 0)).all()    # grey 2.5/5, red only off noc
-
-
-def test_write_png_is_rgb(tmp_path):
-    img = np.zeros((2, 3, 3), np.uint8); img[..., 0] = 200
-    path = V.write_png(str(tmp_path / "sub" / "a.png"), img)
-    back = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    assert back[0, 0, 2] == 200 and back[0, 0, 0] == 0   # cv2 reads BGR
-    with pytest.raises(Exception):
-        V.write_png(str(tmp_path / "b.png"), img.astype(np.float32))

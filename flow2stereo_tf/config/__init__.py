@@ -53,11 +53,12 @@ _SECTIONS = {
 # The allowed values of each enumerated key, in the order the docs list them.  The library
 # functions that take the same names (losses, stage-2 tasks) validate against ``choices``;
 # networks and ops keep their own tuples, tied to this table by tests/test_config_choices.py.
+# ``[data] dataset`` is not here: it names an entry of the registry of datasets
+# (data/datasets.py, a higher layer), which checks it when the samples are found.
 _CHOICES = {
     ("model", "architecture"): ("ddflow", "selflow"),
     ("model", "correlation"): ("auto", "extract_patches", "shifted", "matmul"),
     ("model", "recompute"): ("none", "estimators", "all"),
-    ("data", "dataset"): ("synthetic", "kitti", "folders"),
     ("loss", "photometric"): ("census", "abs_robust"),
     ("loss", "recompute"): ("none", "photometric"),
     ("loss", "census_kernel"): ("auto", "tf", "xla"),

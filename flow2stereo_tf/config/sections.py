@@ -24,8 +24,9 @@ class ModelConfig:
 
 @dataclass
 class DataConfig:
-    # "synthetic" (make-synthetic output), "kitti" (multi-view extension trees) or "folders"
-    # (left/ and right/ frames of your own rectified stereo video; docs/data.md).
+    # A trained-on entry of the registry of datasets (data/datasets.py): "synthetic" (make-synthetic
+    # output), "kitti" (multi-view extension trees) or "folders" (left/ and right/ frames of your own
+    # rectified stereo video; docs/data.md).  Checked when the samples are found, before training.
     dataset: str = "synthetic"
     # Dataset root(s); several roots separated by commas (e.g. KITTI 2012 and 2015).
     root: str = ""

@@ -147,10 +147,13 @@ def _finder(entry: Dataset) -> Finder:
 def training_samples(name: str, root, splits: Union[str, Sequence[str]] = ("training",)) -> SampleList:
     """The 4-view training samples of ``root`` (a folder, or several) in the layout of dataset
     ``name``, filtered by ``splits`` where the layout has splits."""
-    entry = get_dataset(name)
+    trained_on = dataset_names(training=True)
+    if name not in DATASETS:
+        raise ConfigError(f"[data] dataset = {name!r} is not one of {sorted(trained_on)}")
+    entry = DATASETS[name]
     if entry.training is None:
         raise ConfigError(f"dataset {name!r} has no training samples (trained on: "
-                          f"{', '.join(dataset_names(training=True))})")
+                          f"{', '.join(trained_on)})")
     return entry.training(root, splits)
 
 

@@ -13,8 +13,8 @@ dataset runs with ``deterministic=True``, so a seed gives the same batches on ev
 whatever the number of parallel map calls or a global ``tf.random.set_seed``.
 
 Stage 2 reuses the pieces: :func:`epoch_shuffled` over a table with more path columns,
-a loader that also decodes teacher flows (:func:`decode_flow_png`) into the ``flows`` /
-``masks`` groups, :func:`flow2stereo_tf.data.augment.augment_example`, then
+a loader that also reads the teacher's targets (``training.stage2.targets.tf_read_targets``, the
+KITTI flow PNGs decoded by ``data.io``) into the ``flows`` / ``masks`` groups, :func:`flow2stereo_tf.data.augment.augment_example`, then
 :func:`batch_and_prefetch`.
 """
 from __future__ import annotations
@@ -116,18 +116,6 @@ def decode_image(path: tf.Tensor) -> tf.Tensor:
 def to_float(image: tf.Tensor) -> tf.Tensor:
     """uint8 -> float32 in [0, 1] (TF1: cast, then / 255; no mean subtraction)."""
     return tf.cast(image, tf.float32) / 255.0
-
-
-def decode_flow_png(contents: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
-    """KITTI 16-bit flow PNG bytes -> (flow [H, W, 2] float32, third channel > 0 as float32 [H, W, 1]).
-
-    Mirrors TF1 ``datasets.BasicDataset.extract_flow_and_mask`` (the 3rd channel is the
-    valid flag in KITTI GT and the occlusion flag in DDFlow teacher files).
-    """
-    img = tf.cast(tf.io.decode_png(contents, channels=3, dtype=tf.uint16), tf.float32)
-    flow = (img[..., :2] - 32768.0) / 64.0
-    mask = tf.cast(img[..., 2:] > 0, tf.float32)
-    return flow, mask
 
 
 # --------------------------------------------------------------------------- generic stages

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from flow2stereo_tf.atomic import remove_stale_temporaries
 from flow2stereo_tf.data.image_files import check_frame, misnamed_note, named_format
-from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png
+from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png, write_image
 from flow2stereo_tf.data.stereo_folders import (
     LEFT,
     RIGHT,
@@ -49,7 +49,7 @@ from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.serving.predict import predict_flow
 from flow2stereo_tf.serving.predict_record import check_folder, claim_folder
 from flow2stereo_tf.views import disparity_from_flow
-from flow2stereo_tf.visualize import disparity_to_color, flow_to_color, write_png
+from flow2stereo_tf.visualize import disparity_to_color, flow_to_color
 
 # Mean |v| (pixels) of the left -> right flow above which the pair is reported as not rectified.
 RECTIFICATION_TOLERANCE = 1.0
@@ -80,14 +80,14 @@ def write_flow_files(paths: Dict[str, str], flow: np.ndarray) -> None:
     """
     write_flo(paths["flo"], flow)
     write_flow_png(paths["flow_png"], flow)
-    write_png(paths["flow_color"], flow_to_color(flow))
+    write_image(paths["flow_color"], flow_to_color(flow))
 
 
 def write_disparity_files(paths: Dict[str, str], disparity: np.ndarray) -> None:
     """disparity [H, W] as KITTI PNG (negative or non-finite: invalid) and colour image."""
     d = np.asarray(disparity, np.float32)
     write_disp_png(paths["disp_png"], d, valid=np.isfinite(d) & (d >= 0))
-    write_png(paths["disp_color"], disparity_to_color(d))
+    write_image(paths["disp_color"], disparity_to_color(d))
 
 
 def pair_output_paths(out_dir: str, stereo: bool) -> Dict[str, str]:

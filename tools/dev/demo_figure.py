@@ -22,14 +22,16 @@ def main(argv=None) -> int:
     parser.add_argument("--save-inputs", action="store_true",
                         help="write the arrays used to DEMO_OUT/images/figure_inputs.npz")
     args = parser.parse_args(argv)
-    from flow2stereo_tf.visualize import write_png
+    from flow2stereo_tf.atomic import make_folder
+    from flow2stereo_tf.data import write_image
     from flow2stereo_tf.workflow import demo_figure as df
     try:
         inputs = df.inputs_from_demo(args.demo_out)
         if args.save_inputs:
             df.save_inputs(os.path.join(args.demo_out, df.INPUTS_FILE), inputs)
         figure, _ = df.build_figure(inputs, min_width=args.min_width)
-        write_png(args.png, figure)
+        make_folder(os.path.dirname(os.path.abspath(args.png)))
+        write_image(args.png, figure)
     except Flow2StereoError as e:
         print(f"demo_figure: {e}", file=sys.stderr)
         return 2
