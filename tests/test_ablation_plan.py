@@ -112,7 +112,7 @@ def test_tiny_run_trains_students_after_their_teacher_and_records_it(tool, tmp_p
             ("train", run, cfg))
     assert sum(kind == "targets" for kind, *_ in calls) == 2  # once per teacher of students
 
-    from flow2stereo_tf.workflow.records import read_json
+    from flow2stereo_tf.atomic import read_json
     record = read_json(os.path.join(tmp_path, "ablation.json"))
     teachers = {p["row"]: p["teacher"] for p in record["plan"]}
     assert teachers == {1: None, 2: None, 3: None, 4: None, 5: "L_p", 6: "L_p", 7: "L_p",

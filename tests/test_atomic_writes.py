@@ -86,6 +86,7 @@ WRITERS = ("config.ini", "record.json", "compute.json", "metrics.jsonl", "target
 
 def write_one(name, path):
     """Write ``path`` with the project's writer of kind ``name``."""
+    from flow2stereo_tf.atomic import write_json
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data import io
     from flow2stereo_tf.evaluation import tables
@@ -93,7 +94,6 @@ def write_one(name, path):
     from flow2stereo_tf.training.result import write_compute_choice
     from flow2stereo_tf.training.stage2.targets import write_targets_file
     from flow2stereo_tf.views import PAIRS
-    from flow2stereo_tf.workflow.records import write_json
 
     rng = np.random.default_rng(0)
     flow = rng.normal(0, 5, (H, W, 2)).astype(np.float32)

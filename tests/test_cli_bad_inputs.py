@@ -312,7 +312,7 @@ def _make_synthetic(into):
 def case_demo_out_is_a_file(env, tmp):
     out = write_bytes(os.path.join(tmp, "demo.txt"), b"my notes\n")
     return Case(["demo", "--quick", "--out", out], [out], kept=[out],
-                forbid=["flow2stereo_tf.demo:ensure_world", "flow2stereo_tf.demo:train_run"])
+                forbid=["flow2stereo_tf.demo.run:ensure_world", "flow2stereo_tf.demo.run:train_run"])
 
 
 def case_train_unknown_key_new_run(env, tmp):

@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
+from flow2stereo_tf.demo import figure as df
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.visualize import KITTI_LOG_COLORS, disparity_to_color, flow_error_image, flow_to_color
-from flow2stereo_tf.workflow import demo_figure as df
 
 H, W = 16, 48
 

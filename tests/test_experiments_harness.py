@@ -1,4 +1,4 @@
-"""flow2stereo_tf.workflow: cached runs, atomic JSON files, provenance of records, the world.
+"""flow2stereo_tf.demo (and tools/lab/runs): cached runs, atomic JSON files, provenance of records, the world.
 
 Provenance is checked against facts obtained independently here: ``git`` run by the test,
 /proc/cpuinfo read by the test, the imported modules' versions, the clock.
@@ -14,9 +14,11 @@ import time
 
 import pytest
 
+from flow2stereo_tf import atomic
+from flow2stereo_tf.demo import cache, provenance, records, world
 from flow2stereo_tf.errors import OutputError
 from flow2stereo_tf.training import recipes
-from flow2stereo_tf.workflow import cache, provenance, records, world
+from tools.lab.runs import gather
 
 TOOLS = os.path.join(provenance.REPO, "tools")
 
@@ -69,9 +71,9 @@ def test_interrupted_work_leaves_no_done_file_and_is_redone(tmp_path):
 
 def test_gather_reads_every_done_file_in_path_order(tmp_path):
     for name, value in (("b", 2), ("a", 1), ("c", 3)):
-        records.write_json(str(tmp_path / name / "done.json"), {"v": value})
+        atomic.write_json(str(tmp_path / name / "done.json"), {"v": value})
     (tmp_path / "d").mkdir()  # a run without a done file (interrupted): not a row
-    assert cache.gather(str(tmp_path / "*" / "done.json")) == [{"v": 1}, {"v": 2}, {"v": 3}]
+    assert gather(str(tmp_path / "*" / "done.json")) == [{"v": 1}, {"v": 2}, {"v": 3}]
 
 
 # --------------------------------------------------------------------------------------
@@ -80,9 +82,9 @@ def test_gather_reads_every_done_file_in_path_order(tmp_path):
 
 def test_a_failed_write_keeps_the_old_file_whole(tmp_path, monkeypatch):
     path = str(tmp_path / "record.json")
-    records.write_json(path, {"old": True})
+    atomic.write_json(path, {"old": True})
     with pytest.raises(ValueError):  # NaN is not JSON: refused half-way through the dump
-        records.write_json(path, {"a": 1, "b": float("nan")})
+        atomic.write_json(path, {"a": 1, "b": float("nan")})
 
     real_write = os.write
 
@@ -92,7 +94,7 @@ def test_a_failed_write_keeps_the_old_file_whole(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "write", disk_fills)
     with pytest.raises(OutputError, match="disk full"):
-        records.write_json(path, {"new": True})
+        atomic.write_json(path, {"new": True})
     monkeypatch.undo()
     with open(path, encoding="utf-8") as f:
         assert json.load(f) == {"old": True}
@@ -100,9 +102,9 @@ def test_a_failed_write_keeps_the_old_file_whole(tmp_path, monkeypatch):
 
 
 def test_read_json_default_only_for_a_missing_file(tmp_path):
-    assert records.read_json(str(tmp_path / "none.json"), {"curve": []}) == {"curve": []}
+    assert atomic.read_json(str(tmp_path / "none.json"), {"curve": []}) == {"curve": []}
     with pytest.raises(FileNotFoundError):
-        records.read_json(str(tmp_path / "none.json"))
+        atomic.read_json(str(tmp_path / "none.json"))
 
 
 # --------------------------------------------------------------------------------------
@@ -217,7 +219,7 @@ def test_an_installed_copy_runs_no_git_and_records_without_tensorflow(tmp_path):
     bin_dir.mkdir()
     (bin_dir / "git").write_text(f"#!/bin/sh\ntouch {tmp_path / 'git_ran'}\nexit 1\n")
     (bin_dir / "git").chmod(0o755)
-    code = ("import json, sys; from flow2stereo_tf.workflow import provenance, records; "
+    code = ("import json, sys; from flow2stereo_tf.demo import provenance, records; "
             "r = records.write_record(sys.argv[1], {'x': 1}); "
             "print(json.dumps([provenance.REPO, r['provenance']['commit'], "
             "sorted(m for m in ('tensorflow', 'keras') if m in sys.modules)]))")

@@ -31,7 +31,6 @@ LAYERS = (
     {"data"},
     {"training", "serving"},
     {"evaluation"},
-    {"workflow"},
     {"demo"},
     {"cli"},
 )

@@ -75,7 +75,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf import hardware  # noqa: E402
-from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from flow2stereo_tf.atomic import write_json  # noqa: E402
 from tools.lab.bench.data import data_ids, data_rows  # noqa: E402
 from tools.lab.bench.estimate import describe, estimate_s  # noqa: E402
 from tools.lab.bench.forward import (  # noqa: E402

@@ -43,8 +43,8 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
 from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
 

@@ -16,7 +16,7 @@ short keeps the rows it finished):
   first two GPUs, batch 1 each), where there are 2 GPUs;
 * ``teacher_{float32,mixed_float16}``: the CPU recipe's 300-step synthetic teacher
   (``recipes.teacher_config`` at the "short" scale: L_p at 64x192 on a 12-scene world), trained
-  and evaluated through ``flow2stereo_tf.workflow.runs``, with its flow and stereo EPEs and minutes (does
+  and evaluated through ``flow2stereo_tf.demo.runs``, with its flow and stereo EPEs and minutes (does
   float16 stall where bf16 did on a CPU, docs/runs/bf16_training_ab.json?).
 
 Sized to take about 10 minutes on one H100 (not yet run on one).  Without a GPU it prints one
@@ -38,17 +38,17 @@ import keras  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.world import ensure_world  # noqa: E402
 from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import metrics, train_and_evaluate  # noqa: E402
-from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
 from tools.lab.bench.flops import pwc_flops  # noqa: E402
 from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.rows import sid  # noqa: E402
 from tools.lab.bench.steps import bench_model, stage1_setup, stage1_step, training_optimizer  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
+from tools.lab.runs import metrics, train_and_evaluate  # noqa: E402
 
 NO_GPU = "gpu_check: no GPU visible to TensorFlow here (CPU only); nothing measured"
 FORWARDS = {"fp32_tf32": ("float32", True, False), "fp32_no_tf32": ("float32", False, False),

@@ -25,9 +25,9 @@ from typing import List, Tuple
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import eval_samples
+from flow2stereo_tf.demo.runs import evaluate
 from flow2stereo_tf.errors import DataError, Flow2StereoError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
-from flow2stereo_tf.workflow.runs import evaluate
 
 
 def _is_result(obj) -> bool:

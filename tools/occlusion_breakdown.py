@@ -25,10 +25,10 @@ import sys
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks import load_model  # noqa: E402
 from flow2stereo_tf.storage import config_near  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
 from tools.lab.occlusion_split import breakdown  # noqa: E402
 
 

@@ -29,16 +29,17 @@ import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.atomic import read_json  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.demo.baselines import ROW_NAMES, cached_baselines  # noqa: E402
+from flow2stereo_tf.demo.cache import cached  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.runs import evaluate, teacher_targets, train_run  # noqa: E402
+from flow2stereo_tf.demo.world import ensure_world  # noqa: E402
 from flow2stereo_tf.evaluation.tables import format_table, write_all  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.workflow.baselines import ROW_NAMES, cached_baselines  # noqa: E402
-from flow2stereo_tf.workflow.cache import cached  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import evaluate, teacher_targets, train_run  # noqa: E402
-from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
 from tools.lab.claims import (  # noqa: E402
     format_claims,
     stage1_claims,

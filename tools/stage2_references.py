@@ -21,13 +21,13 @@ import numpy as np
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.atomic import read_json, write_json  # noqa: E402
 from flow2stereo_tf.config import Config, parse_size  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_samples, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
-from flow2stereo_tf.workflow.records import read_json, write_json  # noqa: E402
 from tools.lab.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 from tools.lab.occlusion_split import breakdown  # noqa: E402
 

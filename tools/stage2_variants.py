@@ -47,19 +47,23 @@ from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
+from flow2stereo_tf.demo.cache import cached  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.runs import evaluate, teacher_targets, train_run  # noqa: E402
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.storage.identity import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path  # noqa: E402
-from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
 from tools.lab.occlusion_split import breakdown, patch_bins  # noqa: E402
 from tools.lab.oracle_targets import write_ground_truth_targets  # noqa: E402
+from tools.lab.runs import (
+    gather,  # noqa: E402
+    metrics,  # noqa: E402
+)
 from tools.lab.seeds import seed_summary  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")

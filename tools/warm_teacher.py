@@ -22,13 +22,15 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf import hardware  # noqa: E402
+from flow2stereo_tf.atomic import read_json  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.demo.baselines import cached_baselines  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.runs import evaluate, train_run  # noqa: E402
+from flow2stereo_tf.demo.world import ensure_world  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.workflow.baselines import cached_baselines, metrics_of  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import evaluate, train_run  # noqa: E402
-from flow2stereo_tf.workflow.world import ensure_world  # noqa: E402
+from tools.lab.runs import metrics_of  # noqa: E402
 
 GOAL_RATIO = 1.6
 

@@ -2,7 +2,7 @@
 
     python -m tools.dev.demo_figure DEMO_OUT docs/images/demo.png [--min-width 384] [--save-inputs]
 
-Layout and colour scales: ``flow2stereo_tf.workflow.demo_figure``.  ``--save-inputs`` also
+Layout and colour scales: ``flow2stereo_tf.demo.figure``.  ``--save-inputs`` also
 writes the arrays it used to DEMO_OUT/images/figure_inputs.npz (read first on the next call).
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     from flow2stereo_tf.atomic import make_folder
     from flow2stereo_tf.data import write_image
-    from flow2stereo_tf.workflow import demo_figure as df
+    from flow2stereo_tf.demo import figure as df
     try:
         inputs = df.inputs_from_demo(args.demo_out)
         if args.save_inputs:

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import tempfile
 
-from flow2stereo_tf.workflow.records import write_record
+from flow2stereo_tf.demo.records import write_record
 from tools.lab.tolerances import rows_text, summarise
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tools/dev/ -> the root

@@ -9,9 +9,9 @@ import sys
 import time
 
 from flow2stereo_tf.data.datasets import eval_samples
+from flow2stereo_tf.demo.records import write_record
 from flow2stereo_tf.training import recipes
-from flow2stereo_tf.workflow.records import write_record
-from flow2stereo_tf.workflow.runs import metrics, train_and_evaluate
+from tools.lab.runs import metrics, train_and_evaluate
 
 world, out = sys.argv[1], sys.argv[2]
 precisions = sys.argv[3:]

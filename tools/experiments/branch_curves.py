@@ -20,9 +20,9 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.config import CONFIG_FILENAME, Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import evaluate as evaluate_model  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.runs import evaluate as evaluate_model  # noqa: E402
 from tools.lab.curves import run_curve  # noqa: E402
 
 log = logger("curves")

@@ -20,14 +20,16 @@ import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.atomic import read_json  # noqa: E402
 from flow2stereo_tf.config import CONFIG_FILENAME, Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
+from flow2stereo_tf.demo.cache import cached  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.runs import evaluate, train_run  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.records import read_json, write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import evaluate, train_run  # noqa: E402
 from tools.lab.claims import SETTING_DEFAULTS, SETTING_FIELDS  # noqa: E402
+from tools.lab.runs import gather  # noqa: E402
 from tools.lab.seeds import seed_summary  # noqa: E402
 
 LOSSES = {"L_p": (0.0, 0.0), "L_p+L_q": (0.1, 0.0), "L_p+L_t": (0.0, 0.2),

@@ -35,8 +35,8 @@ import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
 from tools.lab.constraints.diagnosis import diagnose  # noqa: E402
 from tools.lab.constraints.gradients import MASK_SOURCES, POINTS, TERMS  # noqa: E402
 from tools.lab.constraints.residuals import KINDS  # noqa: E402

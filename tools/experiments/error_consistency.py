@@ -30,8 +30,8 @@ import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
 from tools.lab.constraints.consistency import run  # noqa: E402
 
 

@@ -26,9 +26,9 @@ import signal
 import sys
 
 from flow2stereo_tf import hardware  # noqa: E402
+from flow2stereo_tf.atomic import write_json  # noqa: E402
 from flow2stereo_tf.data.synthetic import render_world  # noqa: E402
-from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
-from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
 from tools.lab.multi_worker import (  # noqa: E402
     checkpoint,
     folder_listing,

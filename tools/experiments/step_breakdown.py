@@ -46,7 +46,7 @@ import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-from flow2stereo_tf.workflow.records import write_json  # noqa: E402
+from flow2stereo_tf.atomic import write_json  # noqa: E402
 from tools.lab.bench.breakdown import cells, size_rows  # noqa: E402
 from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.rows import print_meta, print_table, run_meta  # noqa: E402

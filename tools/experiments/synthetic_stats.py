@@ -73,7 +73,7 @@ def main(argv=None) -> int:
             summary = {**summary, "textureless_fraction_surface": meta["statistics"]["textureless_fraction_surface"]}
         worlds.append({"root": os.path.basename(os.path.normpath(root)), "world": world, "statistics": summary})
     if args.json:
-        from flow2stereo_tf.workflow.records import write_record
+        from flow2stereo_tf.demo.records import write_record
         write_record(args.json, {"worlds": worlds}, args=argv)
         print(f"wrote {args.json}")
     return 0

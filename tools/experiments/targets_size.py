@@ -84,10 +84,10 @@ def main(argv=None):
     p.add_argument("--json", default="docs/runs/targets_size.json")
     args = p.parse_args(argv)
     from flow2stereo_tf.data.synthetic import render_world
+    from flow2stereo_tf.demo.records import write_record
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.storage.identity import model_identity
     from flow2stereo_tf.training.stage2 import FORMAT, PNG_COMPRESSION, generate_targets, targets_path
-    from flow2stereo_tf.workflow.records import write_record
 
     model, identity = load_model(args.teacher), model_identity(args.teacher)
     rows = []

@@ -12,5 +12,6 @@
   Motorcycle pair as an evaluation sample).
 
 What the demo needs (train, evaluate, cache, records with provenance) is the library's
-:mod:`flow2stereo_tf.workflow`.
+:mod:`flow2stereo_tf.demo`; what only the tools do with its steps (train then evaluate, a
+result's metrics, a record's rows) is :mod:`.runs`.
 """

@@ -4,8 +4,8 @@ from __future__ import annotations
 import os
 from typing import Callable, List, Optional
 
-from flow2stereo_tf.workflow.logger import Log
-from flow2stereo_tf.workflow.records import read_json, write_json
+from flow2stereo_tf.atomic import read_json, write_json
+from flow2stereo_tf.demo.logger import Log
 from tools.lab.checkpoints import checkpoint_prefix, checkpoint_steps
 
 CURVE_FILENAME = "curve.json"

@@ -88,7 +88,7 @@ def record_flags(record: dict) -> Optional[frozenset]:
     """The CPU flags a record's provenance names (a dict's ``flags``, or the ``[...]`` of a
     string), or None when it names no CPU."""
     cpu = record.get("provenance", {}).get("cpu", "not recorded")
-    if isinstance(cpu, dict):  # the workflow's provenance: {"model", "flags", ...}
+    if isinstance(cpu, dict):  # the demo's provenance: {"model", "flags", ...}
         return frozenset(cpu.get("flags", []))
     if cpu == "not recorded":
         return None

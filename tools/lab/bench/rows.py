@@ -10,7 +10,7 @@ from typing import List, Sequence
 import tensorflow as tf
 
 from flow2stereo_tf import hardware
-from flow2stereo_tf.workflow.records import with_provenance
+from flow2stereo_tf.demo.records import with_provenance
 
 GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv")
 ROW_KEYS = ("id", "label", "ms", "gflops", "ceiling_ratio", "peak_mb", "value", "unit", "note")

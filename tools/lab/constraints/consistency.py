@@ -12,11 +12,11 @@ from typing import Dict, List
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf.demo.logger import logger
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.losses import confidence_masks
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import PAIRS, SQUARE_CORNERS
-from flow2stereo_tf.workflow.logger import logger
 from tools.lab.checkpoints import checkpoint_config, checkpoint_step, load_teacher
 from tools.lab.constraints.samples import load_samples, one_surface, teacher_flows
 

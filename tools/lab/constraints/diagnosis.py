@@ -10,10 +10,10 @@ from typing import List
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf.demo.logger import logger
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.losses import confidence_masks
 from flow2stereo_tf.views import PAIRS, VIEWS, pair_kind
-from flow2stereo_tf.workflow.logger import logger
 from tools.lab.checkpoints import checkpoint_config, checkpoint_step, load_teacher
 from tools.lab.constraints.gradients import (
     MASK_SOURCES,

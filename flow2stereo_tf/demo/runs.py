@@ -9,15 +9,15 @@ from typing import Dict, Optional, Sequence
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import training_samples
+from flow2stereo_tf.demo.logger import Log
 from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.networks.model_io import load_model
 from flow2stereo_tf.storage.identity import model_identity
 from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.result import TrainResult
 
-# The teacher's targets for stage 2 (the only import of that module in the workflow).
+# The teacher's targets for stage 2 (the only import of that module in the demo).
 from flow2stereo_tf.training.stage2.targets import generate_targets
-from flow2stereo_tf.workflow.logger import Log
 
 
 def train_run(config: Config, run: str, log: Optional[Log] = None,
@@ -33,20 +33,6 @@ def evaluate(model, samples: Sequence, eval_config, predictor: str, dataset: str
         model = load_model(model)
     return evaluate_model(model, samples, eval_config, dataset=dataset, predictor=predictor,
                           progress=progress)
-
-
-def metrics(result: dict) -> Dict[str, dict]:
-    """The ``{"flow", "stereo"}`` metrics of an evaluation result (a record row's part)."""
-    return {"flow": result["flow"], "stereo": result["stereo"]}
-
-
-def train_and_evaluate(config: Config, run: str, samples: Sequence, predictor: str,
-                       log: Optional[Log] = None, eval_config=None, dataset: str = "synthetic",
-                       progress: bool = False) -> dict:
-    """Train ``run`` with ``config``, then evaluate it (``eval_config``: default the run's)."""
-    train_run(config, run, log=log, progress=progress)
-    return evaluate(run, samples, config.eval if eval_config is None else eval_config,
-                    predictor, dataset=dataset)
 
 
 def teacher_targets(teacher_dir, root: str, out_dir: str, splits=("training",),

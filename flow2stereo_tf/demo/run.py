@@ -9,7 +9,7 @@ Steps (each with a progress bar; everything under ``--out``, default ``flow2ster
 5. evaluation of teacher, student, zero flow and OpenCV (DIS / SGBM) on the world's
    KITTI-style training tree; ``results.{json,csv,md,tex,txt}`` and ``summary.json``;
 6. ``images/``     flow, disparity and error images of teacher and student, their arrays
-   (``figure_inputs.npz``) and ``demo.png`` (``workflow.demo_figure``: labelled panels on
+   (``figure_inputs.npz``) and ``demo.png`` (``demo.figure``: labelled panels on
    shared colour scales, with keys);
 7. ``saved_model/`` the student as a SavedModel (``flow`` and ``disparity`` signatures).
 
@@ -29,6 +29,12 @@ import numpy as np
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.datasets import eval_samples
 from flow2stereo_tf.data.io import write_image
+from flow2stereo_tf.demo import figure as demo_figure
+from flow2stereo_tf.demo.baselines import cached_baselines
+from flow2stereo_tf.demo.logger import logger
+from flow2stereo_tf.demo.records import write_record
+from flow2stereo_tf.demo.runs import evaluate, teacher_targets, train_run
+from flow2stereo_tf.demo.world import ensure_world
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.evaluation.tables import format_table, write_all
 from flow2stereo_tf.networks.model_io import load_model
@@ -41,12 +47,6 @@ from flow2stereo_tf.visualize import (
     flow_error_image,
     flow_to_color,
 )
-from flow2stereo_tf.workflow import demo_figure
-from flow2stereo_tf.workflow.baselines import cached_baselines
-from flow2stereo_tf.workflow.logger import logger
-from flow2stereo_tf.workflow.records import write_record
-from flow2stereo_tf.workflow.runs import evaluate, teacher_targets, train_run
-from flow2stereo_tf.workflow.world import ensure_world
 
 __all__ = ["DEFAULT_OUT", "PRESETS", "run_demo"]
 

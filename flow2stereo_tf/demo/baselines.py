@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from typing import Dict, Optional, Sequence
 
+from flow2stereo_tf.demo.cache import cached
+from flow2stereo_tf.demo.logger import Log
 from flow2stereo_tf.evaluation.baselines import baseline_results
-from flow2stereo_tf.workflow.cache import cached
-from flow2stereo_tf.workflow.logger import Log
 
 ROW_NAMES = {"zero_flow": "Zero flow", "opencv": "OpenCV DIS / SGBM"}
 
@@ -19,9 +19,3 @@ def cached_baselines(path: str, samples: Sequence, eval_config, dataset: str = "
         return baseline_results(samples, eval_config, dataset=dataset, progress=False,
                                 num_disparities=num_disparities)
     return cached(path, compute)
-
-
-def metrics_of(baselines: Dict[str, dict]) -> Dict[str, dict]:
-    """The ``{"flow", "stereo"}`` part of each baseline, as records keep them."""
-    return {k: {"flow": baselines[k]["flow"], "stereo": baselines[k]["stereo"]}
-            for k in ("zero_flow", "opencv")}

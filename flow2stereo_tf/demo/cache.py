@@ -7,13 +7,12 @@ model (``maker``: ``storage.model_identity``) records it, and is reused only for
 """
 from __future__ import annotations
 
-import glob
 import os
-from typing import Callable, List, Optional
+from typing import Callable, Optional
 
+from flow2stereo_tf.atomic import read_json, write_json
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.storage.identity import describe_identity, same_model
-from flow2stereo_tf.workflow.records import read_json, write_json
 
 
 def is_done(path: str) -> bool:
@@ -38,9 +37,3 @@ def cached(path: str, compute: Callable[[], object], allow_nan: bool = True,
         value = {**value, "maker": maker}
     write_json(path, value, allow_nan=allow_nan)
     return value
-
-
-def gather(pattern: str) -> List[object]:
-    """The values of every done file matching the glob ``pattern``, in path order: the rows of
-    a record, this call's and earlier calls' (other settings) alike."""
-    return [read_json(path) for path in sorted(glob.glob(pattern))]

@@ -10,28 +10,11 @@ import sys
 from typing import Optional, Sequence
 
 from flow2stereo_tf import atomic
-from flow2stereo_tf.workflow.provenance import provenance
-
-_MISSING = object()
-
-
-def write_json(path: str, value, allow_nan: bool = False) -> str:
-    """Write ``value`` as JSON (indent 1) to ``path`` atomically; returns ``path``.
-
-    ``allow_nan=False`` refuses NaN / infinity (not JSON); caches that may hold a NaN metric
-    pass True, as they always did.
-    """
-    return atomic.write_json(path, value, allow_nan=allow_nan)
-
-
-def read_json(path: str, default=_MISSING):
-    """The JSON value in ``path`` (``atomic.read_json``); ``default`` when the file does not
-    exist, if given."""
-    return atomic.read_json(path) if default is _MISSING else atomic.read_json(path, default)
+from flow2stereo_tf.demo.provenance import provenance
 
 
 def with_provenance(record: dict, args: Optional[Sequence[str]] = None) -> dict:
-    """``record`` plus ``"provenance"`` (see ``workflow.provenance``) of this process.
+    """``record`` plus ``"provenance"`` (see ``demo.provenance``) of this process.
 
     ``args``: the command's arguments when they are not ``sys.argv[1:]`` (a tool's
     ``main(argv)`` called with its own list); the program is ``sys.argv[0]`` either way.
@@ -46,5 +29,5 @@ def write_record(paths, record: dict, args: Optional[Sequence[str]] = None,
     stamped = with_provenance(record, args)
     for path in ([paths] if isinstance(paths, str) else paths):
         if path:
-            write_json(path, stamped, allow_nan=allow_nan)
+            atomic.write_json(path, stamped, allow_nan=allow_nan)
     return stamped

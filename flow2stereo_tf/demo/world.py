@@ -5,9 +5,9 @@ import os
 from typing import Optional
 
 from flow2stereo_tf.data.synthetic.dataset import render_world
+from flow2stereo_tf.demo.logger import Log
 from flow2stereo_tf.storage.names import WORLD_FILENAME
 from flow2stereo_tf.training.recipes import CpuScale
-from flow2stereo_tf.workflow.logger import Log
 
 
 def world_exists(world: str) -> bool:
