@@ -1,4 +1,4 @@
-"""tools.lab.occlusion_split (tools/occlusion_breakdown.py) and the learning curves of tools/experiments/branch_curves.py on hand-made inputs with known answers."""
+"""tools.lab.occlusion_breakdown (tools/occlusion_breakdown.py) and the learning curves of tools/experiments/branch_curves.py on hand-made inputs with known answers."""
 import json
 import os
 
@@ -8,10 +8,10 @@ import pytest
 
 @pytest.fixture(scope="module")
 def breakdown_tool():
-    from tools import occlusion_breakdown
-    from tools.lab import occlusion_split
-    assert occlusion_breakdown.breakdown is occlusion_split.breakdown  # the tool's
-    return occlusion_split
+    from tools import occlusion_breakdown as script
+    from tools.lab import occlusion_breakdown
+    assert script.breakdown is occlusion_breakdown.breakdown  # the tool's
+    return occlusion_breakdown
 
 
 @pytest.fixture(scope="module")

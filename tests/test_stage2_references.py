@@ -14,8 +14,8 @@ from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.training.stage2.targets import read_targets, targets_path
-from tools.lab.fill import fill, inpaint_fill, nearest_fill
 from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
+from tools.lab.stage2_references import fill, inpaint_fill, nearest_fill
 
 
 def _coords(h, w):
@@ -40,7 +40,7 @@ def test_nearest_fill_takes_the_value_of_the_nearest_known_pixel():
 
 def test_inpaint_fill_puts_the_known_pixels_back_whatever_opencv_returns(monkeypatch):
     """Another OpenCV may change known pixels a little: the fill restores them itself."""
-    from tools.lab import fill as fill_module
+    from tools.lab import stage2_references as fill_module
     values = np.random.default_rng(1).normal(size=(7, 10, 2)).astype(np.float32)
     known = np.zeros((7, 10), bool)
     known[1:4, 2:9] = True
@@ -129,7 +129,7 @@ def test_oracle_targets_refuse_a_world_that_does_not_reproduce(tiny_world, tmp_p
 
 def test_a_filled_teacher_refuses_an_unknown_method_before_predicting():
     from flow2stereo_tf.config import EvalConfig
-    from tools.lab.fill import filled_teacher_predictor
+    from tools.lab.stage2_references import filled_teacher_predictor
     with pytest.raises(ValueError, match="bilinear"):
         filled_teacher_predictor(None, EvalConfig(), "bilinear")  # no model is run
     assert callable(filled_teacher_predictor(None, EvalConfig(), "inpaint"))

@@ -29,7 +29,7 @@ from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks import load_model  # noqa: E402
 from flow2stereo_tf.storage import config_near  # noqa: E402
-from tools.lab.occlusion_split import breakdown  # noqa: E402
+from tools.lab.occlusion_breakdown import breakdown  # noqa: E402
 
 
 def main(argv=None):

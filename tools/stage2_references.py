@@ -28,8 +28,8 @@ from flow2stereo_tf.demo.logger import logger  # noqa: E402
 from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_samples, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
-from tools.lab.fill import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
-from tools.lab.occlusion_split import breakdown  # noqa: E402
+from tools.lab.occlusion_breakdown import breakdown  # noqa: E402
+from tools.lab.stage2_references import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 
 log = logger("references")
 

@@ -14,7 +14,7 @@ frames, 45x136 patches, evaluation and targets at 64x256; Adam 1e-4 halved at ha
 for each seed (data order and challenging draws), initialised from the teacher, evaluated once
 on the world's KITTI-style pairs, with the occluded pixels split into in frame and out of frame
 and the out-of-frame ones binned by how far their match lands outside
-(``tools.lab.occlusion_split``).  Each target folder's ``patch_bins``: the share of confident
+(``tools.lab.occlusion_breakdown``).  Each target folder's ``patch_bins``: the share of confident
 patch pixels whose target lands outside the patch (what the crop task hallucinates), binned the
 same way.  ``--control`` adds, per seed, the teacher continued with its own stage-1 loss for the
 students' steps, batch and learning rate from the same checkpoint: what the same images and
@@ -58,7 +58,7 @@ from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from flow2stereo_tf.storage.identity import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path  # noqa: E402
-from tools.lab.occlusion_split import breakdown, patch_bins  # noqa: E402
+from tools.lab.occlusion_breakdown import breakdown, patch_bins  # noqa: E402
 from tools.lab.oracle_targets import write_ground_truth_targets  # noqa: E402
 from tools.lab.runs import (
     gather,  # noqa: E402
@@ -114,7 +114,7 @@ def summarise(students):
 
 
 def evaluated(run, samples, scenes, eval_cfg, name):
-    """The metrics of a run folder and its occluded split (``tools.lab.occlusion_split``)."""
+    """The metrics of a run folder and its occluded split (``tools.lab.occlusion_breakdown``)."""
     model = load_model(run)
     split = breakdown(pair_predictor(model_flow_fn(model, eval_cfg)), scenes)
     return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}

@@ -7,11 +7,11 @@
 * :mod:`.doc_tables` (the marked tables of README and docs, from docs/runs records) and
   :mod:`.result_tables` (the experiment tables);
 * :mod:`.multi_worker`: two training workers on loopback (``tools.experiments.multi_worker_check``);
-* :mod:`.fill` (stage 2's fill references), :mod:`.occlusion_split` (where a flow's error lies),
+* :mod:`.stage2_references` (stage 2's fill references), :mod:`.occlusion_breakdown` (where a flow's
+  error lies), :mod:`.runs` (train then evaluate, a result's metrics, a record's rows),
   :mod:`.oracle_targets` (stage 2 with ground-truth targets), :mod:`.motorcycle` (the Middlebury
   Motorcycle pair as an evaluation sample).
 
 What the demo needs (train, evaluate, cache, records with provenance) is the library's
-:mod:`flow2stereo_tf.demo`; what only the tools do with its steps (train then evaluate, a
-result's metrics, a record's rows) is :mod:`.runs`.
+:mod:`flow2stereo_tf.demo`.
 """

@@ -1,9 +1,9 @@
-"""tools.lab.occlusion_split: regions, the out-of-frame bins and the patch's hallucinated pixels,
+"""tools.lab.occlusion_breakdown: regions, the out-of-frame bins and the patch's hallucinated pixels,
 against hand-counted fields and a brute force over the pixels."""
 import numpy as np
 import pytest
 
-from tools.lab.occlusion_split import OUTSIDE_BINS, breakdown, outside_distance, patch_bins
+from tools.lab.occlusion_breakdown import OUTSIDE_BINS, breakdown, outside_distance, patch_bins
 
 
 def brute_distance(x, y, top, left, bottom, right):
