@@ -8,6 +8,8 @@ the disk (fsync), and only then renames the temporary onto the target.  A crash,
 full disk leaves either the old file or the new one, never half of one; the temporary of a
 process that died is recognised by its pid (:func:`remove_stale_temporaries`).  A whole folder
 is built the same way: in a temporary sibling, then swapped in (:func:`replace_folder`).
+An output folder or file is checked before any work starts (:func:`check_out_dir`,
+:func:`check_out_file`), so a command or a serving call that cannot write fails before it computes.
 
 No TensorFlow here: the config, the records and the provenance write through this module.
 """
@@ -22,10 +24,11 @@ import shutil
 import tempfile
 from typing import Callable, Optional
 
-from flow2stereo_tf.errors import OutputError
+from flow2stereo_tf.errors import DataError, OutputError
 
 __all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "read_json", "write_npz",
-           "make_folder", "remove_stale_temporaries", "replace_folder", "temporary_path"]
+           "make_folder", "remove_stale_temporaries", "replace_folder", "temporary_path",
+           "check_out_dir", "check_out_file"]
 
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
 # checkpoint; the pid tells whether its writer still runs; the extension is kept for tools.
@@ -199,3 +202,33 @@ def remove_stale_temporaries(folder: str) -> list:
             except OSError:
                 pass  # gone already, or not ours to remove: harmless either way
     return removed
+
+
+# ------------------------------------------------------------------ output paths, checked before any work
+def _nearest_existing(path: str) -> str:
+    existing = os.path.abspath(path)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    return existing
+
+
+def check_out_dir(out: str, flag: str = "--out") -> None:
+    """``out`` is a folder, or a path that can become one: DataError naming it otherwise."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise DataError(f"{flag} {out} is an existing file; give a folder for the outputs")
+    existing = _nearest_existing(out)
+    if not os.path.isdir(existing):
+        raise DataError(f"{flag} {out}: {existing} is a file, so the folder cannot be created")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DataError(f"{flag} {out}: no permission to write in {existing}")
+
+
+def check_out_file(out: str, flag: str = "--out") -> None:
+    """``out`` is a file that can be written (it may exist): DataError naming it otherwise."""
+    if os.path.isdir(out):
+        raise DataError(f"{flag} {out} is a folder; give the file to write")
+    existing = _nearest_existing(os.path.dirname(os.path.abspath(out)))
+    if not os.path.isdir(existing):
+        raise DataError(f"{flag} {out}: {existing} is a file, so the folder cannot be created")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DataError(f"{flag} {out}: no permission to write in {existing}")

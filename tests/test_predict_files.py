@@ -82,6 +82,37 @@ def test_every_frame_gets_its_flow_to_the_next_left_frame_and_its_disparity(tmp_
     assert "unrectified" in result["warning"]
 
 
+def test_predict_to_files_is_the_whole_command_in_one_call(tmp_path, monkeypatch):
+    """Python users make the CLI's one call: a pair and a sequence written with the known flow,
+    a mistake reported before any model is loaded, and a finished sequence loading none."""
+    loaded = []
+    monkeypatch.setattr(predict_files, "load_two_frame_model",
+                        lambda path, what, precision: loaded.append(path) or KnownFlow())
+    monkeypatch.setattr(predict_files, "model_identity", lambda path: {"path": path, "sha256": "x"})
+    a, b = str(tmp_path / "a.png"), str(tmp_path / "b.png")
+    cv2.imwrite(a, np.full((H, W, 3), 40, np.uint8))
+    cv2.imwrite(b, np.full((H, W, 3), 36, np.uint8))
+    options = predict_files.PredictOptions(stereo=True, progress=False)
+    pair = predict_files.predict_to_files("model", [a, b], str(tmp_path / "pair"), options)
+    assert pair.kind == "pair" and sorted(pair.paths) == sorted(predict_files.FLOW_KINDS + predict_files.DISPARITY_KINDS)
+    np.testing.assert_allclose(read_flo(pair.paths["flo"]), np.broadcast_to([-4.0, 4.0], (H, W, 2)), atol=1e-3)
+    disp, valid = read_disp_png(pair.paths["disp_png"])
+    assert valid.all() and np.allclose(disp, 4, atol=1 / 256)
+    assert pair.mean_abs_v == pytest.approx(4.0, rel=1e-5) and "unrectified" in pair.warning
+    seq, out = write_sequence(str(tmp_path / "video"), frames=3), str(tmp_path / "seq")
+    first = predict_files.predict_to_files("model", [seq], out, options)
+    assert (first.kind, first.written, first.skipped, first.frames) == ("sequences", 3, 0, 3)
+    assert loaded == ["model", "model"]
+    again = predict_files.predict_to_files("model", [seq], out, options)
+    assert again.already_complete and loaded == ["model", "model"]  # nothing to do: no model loaded
+    with pytest.raises(DataError, match="existing file"):
+        predict_files.predict_to_files("model", [a, b], a, options)
+    with pytest.raises(DataError, match="holds frames made by"):
+        monkeypatch.setattr(predict_files, "model_identity", lambda path: {"path": path, "sha256": "y"})
+        predict_files.predict_to_files("other", [seq], out, options)
+    assert loaded == ["model", "model"]
+
+
 def test_a_rectified_input_gets_no_warning_and_left_right_folders_work_as_well(tmp_path):
     seq = write_sequence(str(tmp_path / "video"), frames=3, ext=".jpg")
     out = str(tmp_path / "out")

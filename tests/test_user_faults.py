@@ -273,7 +273,8 @@ def test_predict_counts_frames_by_what_they_got_and_reports_a_problem_once(tmp_p
     # frame 0: disparity but no flow (needs left 1); frame 1: nothing; frame 2: its disparity
     assert (result["written"], result["partial"], result["failed"], result["skipped"]) == (1, 1, 1, 0)
     assert len([p for p in result["problems"] if "000001" in p]) == 1, result["problems"]
-    _print_sequence_result(result, "OUT")
+    from flow2stereo_tf.serving.predict_files import PredictResult
+    _print_sequence_result(PredictResult("sequences", "float32", **result), "OUT")
     out, err = capsys.readouterr()
     assert "wrote 1 frame(s), 1 in part, 1 not at all, skipped 0 already complete, of 3, in OUT" in out
     assert err.count("000001.png") == 1

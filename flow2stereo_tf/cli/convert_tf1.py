@@ -1,7 +1,7 @@
 """``flow2stereo convert-tf1 PREFIX OUT``: a TF1 checkpoint into our model folder."""
 from __future__ import annotations
 
-from flow2stereo_tf.cli.paths import check_out_dir
+from flow2stereo_tf.atomic import check_out_dir
 from flow2stereo_tf.config import Config
 
 

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flow2stereo_tf.cli.paths import check_out_dir
+    from flow2stereo_tf.atomic import check_out_dir
     check_out_dir(args.out)
     from flow2stereo_tf.demo.run import run_demo
     run_demo(args.out, "quick" if args.quick else "default", args.seed)

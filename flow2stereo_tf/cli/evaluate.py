@@ -85,7 +85,7 @@ def row_name(checkpoint: str) -> str:
 
 
 def run(args) -> int:
-    from flow2stereo_tf.cli.paths import check_out_dir, check_out_file
+    from flow2stereo_tf.atomic import check_out_dir, check_out_file
     from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.evaluation.loop import evaluate_model
     from flow2stereo_tf.evaluation.tables import format_table, write_all, write_json

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("[data] root is empty: --set data.root=/data/kitti")
     if args.limit is not None and args.limit < 1:
         raise ConfigError(f"--limit must be >= 1, got {args.limit}")
-    from flow2stereo_tf.cli.paths import check_out_dir
+    from flow2stereo_tf.atomic import check_out_dir
     check_out_dir(out_dir)
 
     from flow2stereo_tf.data.datasets import find_training_samples

@@ -13,13 +13,12 @@ A pair writes ``flow.flo`` (Middlebury), ``flow.png`` (KITTI 16-bit) and ``flow_
 A sequence writes the same formats per frame into ``flow/``, ``flow_color/``, ``disparity/``
 and ``disparity_color/``, and resumes where a killed run stopped; its ``predict.json`` says
 which model and settings made the frames, and a rerun with others is refused unless
-``--overwrite``.  Both are
-:mod:`flow2stereo_tf.serving.predict_files`; this module only parses the arguments.
+``--overwrite``.  Both are one call, :func:`flow2stereo_tf.serving.predict_files.predict_to_files`
+(the same for Python users); this module only parses the arguments and prints the result.
 """
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from flow2stereo_tf.config import choices
@@ -63,13 +62,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="say what the auto settings resolved to on this machine, and why")
 
 
-def _inference_args(args) -> dict:
-    """predict's size and resize_method from the flags and --config (validated here)."""
+def _options(args):
+    """predict's options from the flags and --config (the size validated here, before any work)."""
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.errors import ConfigError
     from flow2stereo_tf.serving.predict import check_inference_size
+    from flow2stereo_tf.serving.predict_files import PredictOptions
     if (args.height is None) != (args.width is None):
         raise ConfigError("give both --height and --width, or neither")
+    if args.batch_size < 1:
+        raise ConfigError(f"--batch-size must be at least 1, got {args.batch_size}")
     cfg = (Config.from_ini(args.config) if args.config else Config()).eval
     # Without a config, any pair runs at its own size rounded up to 64 (KITTI
     # 375x1242 -> 384x1280, the paper's size) instead of being stretched.
@@ -79,67 +81,41 @@ def _inference_args(args) -> dict:
         height, width, what = cfg.height, cfg.width, f"[eval] height/width of {args.config}"
     else:
         height, width, what = 0, 0, "inference size"
-    return {"size": check_inference_size(height, width, what),
-            "resize_method": args.resize_method or cfg.resize_method}
+    return PredictOptions(stereo=args.stereo, size=check_inference_size(height, width, what),
+                          resize_method=args.resize_method or cfg.resize_method,
+                          precision=args.precision, batch_size=args.batch_size,
+                          overwrite=args.overwrite, progress=not args.no_progress,
+                          log=(lambda line: print(line, file=sys.stderr)) if args.verbose else None)
 
 
-def _print_sequence_result(result: dict, out: str) -> None:
-    undone = "".join(f", {result[k]} {what}" for k, what in (("partial", "in part"), ("failed", "not at all"))
-                     if result[k])
-    print(f"predict: wrote {result['written']} frame(s){undone}, skipped {result['skipped']} already "
-          f"complete, of {result['frames']}, in {out}")
-    problems = result["problems"]
+def _print_sequence_result(result, out: str) -> None:
+    undone = "".join(f", {n} {what}" for n, what in ((result.partial, "in part"), (result.failed, "not at all"))
+                     if n)
+    print(f"predict: wrote {result.written} frame(s){undone}, skipped {result.skipped} already "
+          f"complete, of {result.frames}, in {out}")
+    problems = result.problems
     if problems:
         shown = "; ".join(problems[:3]) + (f"; ... and {len(problems) - 3} more" if len(problems) > 3 else "")
         print(f"predict: {len(problems)} frame problem(s): {shown}", file=sys.stderr)
 
 
 def run(args) -> int:
-    from flow2stereo_tf.cli.paths import check_out_dir
-    from flow2stereo_tf.errors import ConfigError
-    from flow2stereo_tf.serving import predict_files
+    from flow2stereo_tf.serving.predict_files import predict_to_files
 
     # Every user mistake is reported before the (slow) model load and inference.
-    kw = _inference_args(args)
-    if args.batch_size < 1:
-        raise ConfigError(f"--batch-size must be at least 1, got {args.batch_size}")
-    check_out_dir(args.out)
-    folders = os.path.isdir(args.image1)
-    if folders:
-        inputs = [args.image1] + ([args.image2] if args.image2 else [])
-        job = predict_files.prepare_sequences(inputs, args.out)
-    else:
-        if args.image2 is None:
-            raise ConfigError(f"{args.image1} is not a folder: give two images, or a folder of stereo frames")
-        job = predict_files.prepare_pair(args.image1, args.image2, args.out, args.stereo)
-    from flow2stereo_tf import hardware
-    resolved = hardware.resolve_precision(args.precision, purpose="inference")
-    if folders:  # what made the frames a folder holds must be what would make them now
-        from flow2stereo_tf.serving.predict_record import predict_maker
-        from flow2stereo_tf.storage.identity import model_identity
-        maker = predict_maker(model_identity(args.checkpoint), kw["size"], kw["resize_method"], resolved)
-        predict_files.check_makers(job, maker, args.overwrite)
-        if not predict_files.frames_to_do(job, args.overwrite):
-            frames = sum(len(j.frames) for j in job)
-            print(f"predict: all {frames} frame(s) already complete in {args.out}")
-            return 0
-    from flow2stereo_tf.networks.model_io import load_two_frame_model
-    if args.verbose:
-        why = hardware.explain("inference") if args.precision == "auto" else "given by --precision"
-        print(f"predict: precision {args.precision} -> {resolved}; {why}", file=sys.stderr)
-    model = load_two_frame_model(args.checkpoint, "predict", precision=args.precision)
-    if folders:
-        result = predict_files.predict_sequences(model, job, batch_size=args.batch_size,
-                                                 progress=not args.no_progress, maker=maker,
-                                                 overwrite=args.overwrite, **kw)
+    inputs = [args.image1] + ([args.image2] if args.image2 else [])
+    result = predict_to_files(args.checkpoint, inputs, args.out, _options(args))
+    if result.already_complete:
+        print(f"predict: all {result.frames} frame(s) already complete in {args.out}")
+        return 0
+    if result.kind == "sequences":
         _print_sequence_result(result, args.out)
     else:
-        result = predict_files.predict_pair_files(model, job, **kw)
-        for kind, path in result["paths"].items():
+        for kind, path in result.paths.items():
             print(f"{kind:11s} {path}")
-    if result["mean_abs_v"] is not None:
-        print(f"rectification check: mean |v| of the left -> right flow {result['mean_abs_v']:.3f} px")
-    for warning in (result["warning"], result["swap_warning"]):
+    if result.mean_abs_v is not None:
+        print(f"rectification check: mean |v| of the left -> right flow {result.mean_abs_v:.3f} px")
+    for warning in (result.warning, result.swap_warning):
         if warning:
             print(f"predict: {warning}", file=sys.stderr)
     return 0

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flow2stereo_tf.cli.paths import check_out_dir
+    from flow2stereo_tf.atomic import check_out_dir
     from flow2stereo_tf.config import Config
     from flow2stereo_tf.data.datasets import test_samples
     from flow2stereo_tf.evaluation.submission import submit_model

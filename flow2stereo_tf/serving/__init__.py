@@ -1,6 +1,8 @@
 """Inference and export.
 
 * :mod:`.predict` - :func:`predict_flow` / :func:`predict_disparity`, numpy in, numpy out;
+* :mod:`.predict_files` - :func:`predict_to_files` (inputs, out, :class:`PredictOptions` ->
+  :class:`PredictResult`): files in, files out, the one call ``flow2stereo predict`` makes;
 * :mod:`.saved_model` - the TF SavedModel export with its serving signatures;
 * :mod:`.onnx_export` - ONNX export through tf2onnx (optional extra).
 """
@@ -9,6 +11,7 @@ from flow2stereo_tf.lazy import public_names
 
 __all__, __getattr__, __dir__ = public_names(__name__, {
     "predict": ("predict_disparity", "predict_flow"),
+    "predict_files": ("PredictOptions", "PredictResult", "predict_to_files"),
     "saved_model": ("export_saved_model",),
     "onnx_export": ("export_onnx",),
 })

@@ -27,13 +27,13 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import tensorflow as tf
 from tqdm import tqdm
 
-from flow2stereo_tf.atomic import remove_stale_temporaries
+from flow2stereo_tf.atomic import check_out_dir, remove_stale_temporaries
 from flow2stereo_tf.data.image_files import check_frame, misnamed_note, named_format
 from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png, write_image
 from flow2stereo_tf.data.stereo_folders import (
@@ -45,9 +45,12 @@ from flow2stereo_tf.data.stereo_folders import (
     is_sequence,
     sequence_frames,
 )
-from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.serving.predict import predict_flow
-from flow2stereo_tf.serving.predict_record import check_folder, claim_folder
+from flow2stereo_tf.errors import ConfigError, DataError, ShapeError
+from flow2stereo_tf.hardware import explain, resolve_precision
+from flow2stereo_tf.networks.model_io import load_two_frame_model
+from flow2stereo_tf.serving.predict import check_inference_size, predict_flow
+from flow2stereo_tf.serving.predict_record import check_folder, claim_folder, predict_maker
+from flow2stereo_tf.storage.identity import model_identity
 from flow2stereo_tf.views import disparity_from_flow
 from flow2stereo_tf.visualize import disparity_to_color, flow_to_color
 
@@ -376,3 +379,101 @@ def predict_sequences(model, jobs: Sequence[SequenceJob], size=None, resize_meth
             "skipped": len(tasks) - len(todo), "frames": len(tasks), "problems": list(dict.fromkeys(problems)),
             "mean_abs_v": mean_v, "warning": rectification_warning(mean_v) if pixels else None,
             "swap_warning": swap_warning(totals["u"] / pixels) if pixels else None}
+
+
+# ----------------------------------------------------------------------------- the one call
+@dataclass(frozen=True)
+class PredictOptions:
+    """How :func:`predict_to_files` predicts.
+
+    stereo: read a pair as (left, right) and also write its disparity (sequences always do);
+    size: the inference (H, W), multiples of 64; None or (0, 0): each pair's size rounded up;
+    resize_method: "bilinear" or "nearest" (``[eval] resize_method``);
+    precision: "auto" (this machine's choice, ``hardware``) or a dtype policy;
+    batch_size: frames of a sequence per network call;
+    overwrite: recompute every frame of a sequence folder (else keep the complete frames, when
+      the same model and settings made them, and refuse other makers);
+    progress: a progress bar for sequences;
+    log: where the resolved precision and why is told (None: not told).
+    """
+
+    stereo: bool = False
+    size: Optional[Tuple[int, int]] = None
+    resize_method: str = "bilinear"
+    precision: str = "auto"
+    batch_size: int = 4
+    overwrite: bool = False
+    progress: bool = True
+    log: Optional[Callable[[str], None]] = None
+
+
+@dataclass
+class PredictResult:
+    """What :func:`predict_to_files` did.
+
+    kind: "pair" or "sequences"; precision: the resolved precision; paths: {kind: path} of a
+    pair's files; frames, written, skipped, partial, failed: a sequence run's frame counts
+    (written: complete now; skipped: complete before; partial: some files written; failed: none,
+    see problems); problems: one line each; mean_abs_v: the rectification check of the stereo
+    pairs computed (None: none); warning, swap_warning: not rectified, left and right swapped.
+    """
+
+    kind: str
+    precision: str
+    paths: Dict[str, str] = field(default_factory=dict)
+    frames: int = 0
+    written: int = 0
+    skipped: int = 0
+    partial: int = 0
+    failed: int = 0
+    problems: List[str] = field(default_factory=list)
+    mean_abs_v: Optional[float] = None
+    warning: Optional[str] = None
+    swap_warning: Optional[str] = None
+
+    @property
+    def already_complete(self) -> bool:
+        """A sequence run with nothing left to do (no model was loaded)."""
+        return self.kind == "sequences" and self.skipped == self.frames
+
+
+def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
+                     options: PredictOptions = PredictOptions()) -> PredictResult:
+    """Flow (and disparity) files for an image pair or stereo sequences: ``flow2stereo predict``.
+
+    ``checkpoint``: anything ``networks.model_io.load_two_frame_model`` reads (model folder,
+    training run, SavedModel, TF2 or TF1 prefix); ``inputs``: two images, or a folder of stereo
+    frames (left/ and right/, or several such folders), or a left and a right folder; ``out``:
+    the output folder (created).  Every mistake in the inputs, the output folder, the options
+    or a sequence folder's earlier maker is reported before the model is loaded, and a sequence
+    run with every frame complete loads none.
+    """
+    if options.batch_size < 1:
+        raise ConfigError(f"batch size must be at least 1, got {options.batch_size}")
+    size = check_inference_size(*(options.size or (0, 0)))
+    check_out_dir(out, "output folder")
+    inputs = list(inputs)
+    sequences = bool(inputs) and os.path.isdir(inputs[0])
+    if sequences:
+        jobs = prepare_sequences(inputs, out)
+    elif len(inputs) != 2:
+        raise ConfigError(f"{inputs[0] if inputs else 'no input'} is not a folder: give two images, "
+                          "or a folder of stereo frames")
+    else:
+        pair = prepare_pair(inputs[0], inputs[1], out, options.stereo)
+    precision = resolve_precision(options.precision, purpose="inference")
+    if sequences:  # what made the frames a folder holds must be what would make them now
+        maker = predict_maker(model_identity(checkpoint), size, options.resize_method, precision)
+        check_makers(jobs, maker, options.overwrite)
+        if not frames_to_do(jobs, options.overwrite):
+            frames = sum(len(j.frames) for j in jobs)
+            return PredictResult("sequences", precision, frames=frames, skipped=frames)
+    if options.log is not None:
+        why = explain("inference") if options.precision == "auto" else "given by --precision"
+        options.log(f"predict: precision {options.precision} -> {precision}; {why}")
+    model = load_two_frame_model(checkpoint, "predict", precision=options.precision)
+    if sequences:
+        done = predict_sequences(model, jobs, size, options.resize_method, options.batch_size,
+                                 options.progress, maker=maker, overwrite=options.overwrite)
+        return PredictResult("sequences", precision, **done)
+    return PredictResult("pair", precision, **predict_pair_files(model, pair, size, options.resize_method))
