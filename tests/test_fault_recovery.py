@@ -111,7 +111,7 @@ def test_train_on_a_damaged_image_saves_the_steps_done_and_exits_2(tmp_path, rng
     assert len(errors) == 1 and bad in errors[0] and "ckpt-1" in errors[0], errors
     assert checkpoint_steps(out) == [1]
     assert checkpoint_value(os.path.join(out, "checkpoints", "ckpt-1"), STEP) == 1
-    assert model_io.checkpoint_damage(os.path.join(out, "checkpoints", "ckpt-1")) is None
+    assert storage.checkpoint_damage(os.path.join(out, "checkpoints", "ckpt-1")) is None
     assert [r["step"] for r in read_metrics(out)] == [1]
 
 
@@ -216,7 +216,7 @@ def test_resume_skips_a_truncated_newest_checkpoint_and_matches_a_run_that_never
     assert any("ckpt-4 is damaged" in m for m in logs), logs
     assert os.path.isfile(data + ".damaged")  # set aside; ckpt-4 was then saved afresh
     assert checkpoint_steps(tmp_path / "cut")[-2:] == [4, 6]
-    assert model_io.checkpoint_damage(str(ckpt / "ckpt-4")) is None
+    assert storage.checkpoint_damage(str(ckpt / "ckpt-4")) is None
     for name, _ in tf.train.list_variables(whole.last_checkpoint):
         if name.startswith("model/"):
             np.testing.assert_array_equal(checkpoint_value(resumed.last_checkpoint, name),
@@ -231,7 +231,7 @@ def test_the_newest_checkpoint_is_the_highest_step_whatever_the_file_times(tmp_p
     for name in os.listdir(folder):
         if name.startswith("ckpt-2."):
             os.utime(os.path.join(folder, name), (hour_ago, hour_ago))
-    prefix, damaged = model_io.newest_intact_checkpoint(folder)
+    prefix, damaged = storage.newest_intact_checkpoint(folder)
     assert os.path.basename(prefix) == "ckpt-6" and damaged == []
     assert checkpoint_value(prefix, STEP) == 6
 
@@ -276,7 +276,7 @@ def test_load_model_falls_back_to_the_newest_intact_checkpoint_with_a_warning(tm
     Config().to_ini(str(tmp_path / "config.ini"))
     data = glob.glob(str(tmp_path / "checkpoints" / "ckpt-2.data-*"))[0]
     open(data, "r+b").truncate(os.path.getsize(data) - 100)
-    with pytest.warns(model_io.DamagedCheckpointWarning, match="ckpt-2"):
+    with pytest.warns(storage.DamagedCheckpointWarning, match="ckpt-2"):
         loaded = model_io.load_model(str(tmp_path))
     value = [v for v in loaded.trainable_variables if v.path == var.path][0]
     np.testing.assert_array_equal(value.numpy(), np.ones(var.shape))

@@ -9,6 +9,7 @@ from flow2stereo_tf import losses as L
 from flow2stereo_tf.config import LossConfig
 from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.ops.warp import warp
+from flow2stereo_tf.training.stage2 import self_supervision_loss
 
 import analytic_scene as scene_lib
 from analytic_scene import robust_np
@@ -447,13 +448,13 @@ def test_self_supervision_loss(rng):
     teacher_t = {p: tf.constant(t) for p, t in teacher.items()}
     with tf.GradientTape() as tape:
         tape.watch(list(teacher_t.values()))
-        ls = L.self_supervision_loss(student, teacher_t, masks)
+        ls = self_supervision_loss(student, teacher_t, masks)
     ref = sum(robust_np(student[p].numpy() - teacher[p], masks[p]) for p in teacher)
     np.testing.assert_allclose(float(ls), ref, rtol=1e-5)
     grads = tape.gradient(ls, list(student.values()) + list(teacher_t.values()))
     assert all(g is not None for g in grads[:3]) and all(g is None for g in grads[3:])
     with pytest.raises(KeyError):
-        L.self_supervision_loss({}, teacher_t, masks)
+        self_supervision_loss({}, teacher_t, masks)
 
 
 # ----------------------------------------------------------------------------- synthetic world
