@@ -39,7 +39,12 @@ def test_row_builders_run_on_the_cpu_at_tiny_sizes(tool, tmp_path):
 
     step = tool.stage1_row("/CPU:0", (32, 64), repeats=1)
     _check(step, "stage1_step_fp32_32x64")
-    assert step["peak_mb"] is None  # the CPU allocator keeps no peak
+    try:  # whether this TensorFlow's CPU allocator keeps a peak (2.21 does; older builds refuse)
+        tf.config.experimental.get_memory_info("CPU:0")
+        keeps_peak = True
+    except ValueError:
+        keeps_peak = False
+    assert (step["peak_mb"] > 0) if keeps_peak else (step["peak_mb"] is None), step["peak_mb"]
 
     mirrored = tool.mirrored_row(["/CPU:0"], (32, 64), repeats=1)
     _check(mirrored, "mirrored_step_fp32_32x64")
