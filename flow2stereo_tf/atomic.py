@@ -6,7 +6,10 @@ target's folder (``.<name>.tmp-<pid><ext>``), checks that every byte went out (a
 can cut the last write short, and ``cv2.imwrite`` reports success anyway), flushes them to
 the disk (fsync), and only then renames the temporary onto the target.  A crash, a kill or a
 full disk leaves either the old file or the new one, never half of one; the temporary of a
-process that died is recognised by its pid (:func:`remove_stale_temporaries`).
+process that died is recognised by its pid (:func:`remove_stale_temporaries`).  A whole folder
+is built the same way: in a temporary sibling, then swapped in (:func:`replace_folder`).
+An output folder or file is checked before any work starts (:func:`check_out_dir`,
+:func:`check_out_file`), so a command or a serving call that cannot write fails before it computes.
 
 No TensorFlow here: the config, the records and the provenance write through this module.
 """
@@ -17,9 +20,15 @@ import io
 import json
 import os
 import re
-from typing import Optional
+import shutil
+import tempfile
+from typing import Callable, Optional
 
-from flow2stereo_tf.errors import OutputError
+from flow2stereo_tf.errors import DataError, OutputError
+
+__all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "read_json", "write_npz",
+           "make_folder", "remove_stale_temporaries", "replace_folder", "temporary_path",
+           "check_out_dir", "check_out_file"]
 
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
 # checkpoint; the pid tells whether its writer still runs; the extension is kept for tools.
@@ -117,14 +126,28 @@ def write_text(path: str, text: str, what: Optional[str] = None) -> str:
     return write_bytes(path, text.encode("utf-8"), what)
 
 
-def write_json(path: str, value, indent: int = 1, allow_nan: bool = False, **dump_options) -> str:
-    """``value`` as JSON written with :func:`write_bytes`, its folder created; returns ``path``.
+def write_json(path: str, value, indent: int = 1, allow_nan: bool = False, end: str = "",
+               **dump_options) -> str:
+    """``value`` as JSON (then ``end``) written with :func:`write_bytes`, its folder created;
+    returns ``path``.  The one JSON writer of the package.
 
     ``allow_nan=False`` refuses NaN / infinity (not JSON): a ValueError before anything is written.
     """
-    text = json.dumps(value, indent=indent, allow_nan=allow_nan, **dump_options)
+    text = json.dumps(value, indent=indent, allow_nan=allow_nan, **dump_options) + end
     make_folder(os.path.dirname(os.path.abspath(path)))
     return write_text(path, text)
+
+
+_REQUIRED = object()
+
+
+def read_json(path: str, default=_REQUIRED):
+    """The JSON value in ``path``, the one JSON reader of the package; ``default`` when the
+    file does not exist (if given)."""
+    if default is not _REQUIRED and not os.path.isfile(path):
+        return default
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
 
 
 def write_npz(path: str, arrays: dict, what: Optional[str] = None) -> str:
@@ -145,6 +168,23 @@ def make_folder(folder: str) -> str:
     return folder
 
 
+def replace_folder(out_dir: str, fill: Callable[[str], None], prefix: str) -> str:
+    """Build ``out_dir`` in a temporary sibling (``fill(tmp)``), then swap it in: a crash
+    leaves either the old folder or the new one, never half of one."""
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
+    try:
+        fill(tmp)
+        if os.path.isdir(out_dir):
+            shutil.rmtree(out_dir)
+        os.replace(tmp, out_dir)
+    finally:
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out_dir
+
+
 def remove_stale_temporaries(folder: str) -> list:
     """Delete the temporaries in ``folder`` whose writer no longer runs; returns their paths."""
     removed = []
@@ -162,3 +202,33 @@ def remove_stale_temporaries(folder: str) -> list:
             except OSError:
                 pass  # gone already, or not ours to remove: harmless either way
     return removed
+
+
+# ------------------------------------------------------------------ output paths, checked before any work
+def _nearest_existing(path: str) -> str:
+    existing = os.path.abspath(path)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    return existing
+
+
+def check_out_dir(out: str, flag: str = "--out") -> None:
+    """``out`` is a folder, or a path that can become one: DataError naming it otherwise."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise DataError(f"{flag} {out} is an existing file; give a folder for the outputs")
+    existing = _nearest_existing(out)
+    if not os.path.isdir(existing):
+        raise DataError(f"{flag} {out}: {existing} is a file, so the folder cannot be created")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DataError(f"{flag} {out}: no permission to write in {existing}")
+
+
+def check_out_file(out: str, flag: str = "--out") -> None:
+    """``out`` is a file that can be written (it may exist): DataError naming it otherwise."""
+    if os.path.isdir(out):
+        raise DataError(f"{flag} {out} is a folder; give the file to write")
+    existing = _nearest_existing(os.path.dirname(os.path.abspath(out)))
+    if not os.path.isdir(existing):
+        raise DataError(f"{flag} {out}: {existing} is a file, so the folder cannot be created")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DataError(f"{flag} {out}: no permission to write in {existing}")

@@ -21,8 +21,8 @@ from flow2stereo_tf.config import Config
 from flow2stereo_tf.data import datasets, kitti, pipeline
 from flow2stereo_tf.errors import CheckpointError, ConfigError, DataError
 from flow2stereo_tf.networks import model_io
-from flow2stereo_tf.training import teacher_targets
 from flow2stereo_tf.training.loop import train
+from flow2stereo_tf.training.stage2 import targets as teacher_targets
 from flow2stereo_tf.views import PAIRS
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -30,7 +30,7 @@ STEP = "step/.ATTRIBUTES/VARIABLE_VALUE"
 
 
 # ------------------------------------------------------------------ helpers
-def write_png(path, rng, size=(64, 128)):
+def write_random_png(path, rng, size=(64, 128)):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     cv2.imwrite(path, rng.integers(0, 256, (*size, 3), dtype=np.uint8))
 
@@ -52,8 +52,8 @@ def corrupt_inside(path):
 def multiview_world(root, rng, frames=4):
     for cam in ("image_2", "image_3"):
         for t in range(frames):
-            write_png(os.path.join(root, "data_scene_flow_multiview", "training", cam,
-                                   f"000000_{t:02d}.png"), rng)
+            write_random_png(os.path.join(root, "data_scene_flow_multiview", "training", cam,
+                                          f"000000_{t:02d}.png"), rng)
     return root
 
 
@@ -111,7 +111,7 @@ def test_train_on_a_damaged_image_saves_the_steps_done_and_exits_2(tmp_path, rng
     assert len(errors) == 1 and bad in errors[0] and "ckpt-1" in errors[0], errors
     assert checkpoint_steps(out) == [1]
     assert checkpoint_value(os.path.join(out, "checkpoints", "ckpt-1"), STEP) == 1
-    assert model_io.checkpoint_damage(os.path.join(out, "checkpoints", "ckpt-1")) is None
+    assert storage.checkpoint_damage(os.path.join(out, "checkpoints", "ckpt-1")) is None
     assert [r["step"] for r in read_metrics(out)] == [1]
 
 
@@ -119,7 +119,7 @@ def _eval_tree(root, rng):
     folder = os.path.join(root, "data_stereo_flow", "training")
     for sub in ("colored_0", "colored_1"):
         for frame in (10, 11):
-            write_png(os.path.join(folder, sub, f"000000_{frame}.png"), rng)
+            write_random_png(os.path.join(folder, sub, f"000000_{frame}.png"), rng)
     from flow2stereo_tf.data import io
     for sub in ("flow_occ", "flow_noc"):
         os.makedirs(os.path.join(folder, sub))
@@ -145,58 +145,58 @@ def test_a_damaged_evaluation_file_is_named(tmp_path, rng):
     assert cut in str(info.value)
 
 
-def _proxy_files(folder, names, rng):
+def _targets_files(folder, names, rng):
     for name in names:
         flows = {p: rng.normal(size=(64, 128, 2)) for p in PAIRS}
         masks = {p: rng.random((64, 128)) > 0.5 for p in PAIRS}
-        teacher_targets.write_proxy_file(teacher_targets.proxy_path(folder, name), flows, masks)
+        teacher_targets.write_targets_file(teacher_targets.targets_path(folder, name), flows, masks)
 
 
-def test_damaged_teacher_proxies_are_named(samples, tmp_path, rng, monkeypatch):
-    folder = str(tmp_path / "proxies")
-    _proxy_files(folder, [s.name for s in samples], rng)
-    teacher_targets.check_proxies(samples, folder)
-    inside = teacher_targets.proxy_path(folder, samples[1].name)
+def test_damaged_targets_files_are_named(samples, tmp_path, rng, monkeypatch):
+    folder = str(tmp_path / "targets")
+    _targets_files(folder, [s.name for s in samples], rng)
+    teacher_targets.check_targets(samples, folder)
+    inside = teacher_targets.targets_path(folder, samples[1].name)
     corrupt_inside(inside)
     with pytest.raises(DataError) as info:
-        teacher_targets.check_proxies(samples, folder)
+        teacher_targets.check_targets(samples, folder)
     assert inside in str(info.value)
     monkeypatch.setattr(teacher_targets, "FULL_READ_MAX_SAMPLES", 0)
-    teacher_targets.check_proxies(samples, folder)  # a large set: left to the loop, which asks the task
-    from flow2stereo_tf.training.tasks.student import StudentTask
-    cfg = Config().override({"train.stage": 2, "self_supervision.proxy_dir": folder})
+    teacher_targets.check_targets(samples, folder)  # a large set: left to the loop, which asks the task
+    from flow2stereo_tf.training.stage2.task import StudentTask
+    cfg = Config().override({"train.stage": 2, "self_supervision.targets_dir": folder})
     assert inside in StudentTask(cfg, samples=samples).find_unreadable_input()
-    truncate(teacher_targets.proxy_path(folder, samples[2].name))
+    truncate(teacher_targets.targets_path(folder, samples[2].name))
     with pytest.raises(DataError, match=f"incomplete.*{samples[2].name}"):
-        teacher_targets.check_proxies(samples, folder)
+        teacher_targets.check_targets(samples, folder)
 
 
-class ProxyToyTask(ToyTask):
-    """The toy task, whose example i also reads proxy file i (as the student's pipeline does)."""
+class TargetsToyTask(ToyTask):
+    """The toy task, whose example i also reads targets file i (as the student's pipeline does)."""
 
     def __init__(self, config, paths):
         super().__init__(config)
         self.paths = paths
 
     def dataset(self, seed, global_batch_size):
-        paths = tf.data.Dataset.from_tensor_slices(self.paths).map(teacher_targets.tf_read_proxies)
+        paths = tf.data.Dataset.from_tensor_slices(self.paths).map(teacher_targets.tf_read_targets)
         pairs = tf.data.Dataset.zip(super().dataset(seed, 1).unbatch(), paths)
         ds = pairs.map(lambda ex, pm: {k: v + 0.0 * tf.reduce_sum(pm[0]) for k, v in ex.items()})
         return ds.batch(global_batch_size, drop_remainder=True)
 
     def find_unreadable_input(self):
-        names = [SimpleNamespace(name=os.path.basename(p)[:-len(storage.PROXY_SUFFIX)]) for p in self.paths]
-        return teacher_targets.find_unreadable_proxy(names, os.path.dirname(self.paths[0]))
+        names = [SimpleNamespace(name=os.path.basename(p)[:-len(storage.TARGETS_SUFFIX)]) for p in self.paths]
+        return teacher_targets.find_unreadable_targets(names, os.path.dirname(self.paths[0]))
 
 
-def test_the_loop_saves_the_steps_done_and_names_a_proxy_it_cannot_read(tmp_path, rng):
-    folder = str(tmp_path / "proxies")
-    _proxy_files(folder, ["a", "b", "c"], rng)
-    paths = [teacher_targets.proxy_path(folder, n) for n in ("a", "b", "c")]
+def test_the_loop_saves_the_steps_done_and_names_a_targets_file_it_cannot_read(tmp_path, rng):
+    folder = str(tmp_path / "targets")
+    _targets_files(folder, ["a", "b", "c"], rng)
+    paths = [teacher_targets.targets_path(folder, n) for n in ("a", "b", "c")]
     corrupt_inside(paths[2])
     cfg = toy_config(steps=5, checkpoint_every=0)
     with pytest.raises(DataError) as info:
-        train(cfg, str(tmp_path / "run"), task=ProxyToyTask(cfg, paths), progress=False,
+        train(cfg, str(tmp_path / "run"), task=TargetsToyTask(cfg, paths), progress=False,
               log=lambda m: None)
     assert paths[2] in str(info.value) and "step 3" in str(info.value) and "ckpt-2" in str(info.value)
     assert checkpoint_steps(tmp_path / "run") == [2]
@@ -216,7 +216,7 @@ def test_resume_skips_a_truncated_newest_checkpoint_and_matches_a_run_that_never
     assert any("ckpt-4 is damaged" in m for m in logs), logs
     assert os.path.isfile(data + ".damaged")  # set aside; ckpt-4 was then saved afresh
     assert checkpoint_steps(tmp_path / "cut")[-2:] == [4, 6]
-    assert model_io.checkpoint_damage(str(ckpt / "ckpt-4")) is None
+    assert storage.checkpoint_damage(str(ckpt / "ckpt-4")) is None
     for name, _ in tf.train.list_variables(whole.last_checkpoint):
         if name.startswith("model/"):
             np.testing.assert_array_equal(checkpoint_value(resumed.last_checkpoint, name),
@@ -231,7 +231,7 @@ def test_the_newest_checkpoint_is_the_highest_step_whatever_the_file_times(tmp_p
     for name in os.listdir(folder):
         if name.startswith("ckpt-2."):
             os.utime(os.path.join(folder, name), (hour_ago, hour_ago))
-    prefix, damaged = model_io.newest_intact_checkpoint(folder)
+    prefix, damaged = storage.newest_intact_checkpoint(folder)
     assert os.path.basename(prefix) == "ckpt-6" and damaged == []
     assert checkpoint_value(prefix, STEP) == 6
 
@@ -276,7 +276,7 @@ def test_load_model_falls_back_to_the_newest_intact_checkpoint_with_a_warning(tm
     Config().to_ini(str(tmp_path / "config.ini"))
     data = glob.glob(str(tmp_path / "checkpoints" / "ckpt-2.data-*"))[0]
     open(data, "r+b").truncate(os.path.getsize(data) - 100)
-    with pytest.warns(model_io.DamagedCheckpointWarning, match="ckpt-2"):
+    with pytest.warns(storage.DamagedCheckpointWarning, match="ckpt-2"):
         loaded = model_io.load_model(str(tmp_path))
     value = [v for v in loaded.trainable_variables if v.path == var.path][0]
     np.testing.assert_array_equal(value.numpy(), np.ones(var.shape))

@@ -9,6 +9,7 @@ from flow2stereo_tf import losses as L
 from flow2stereo_tf.config import LossConfig
 from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.ops.warp import warp
+from flow2stereo_tf.training.stage2 import self_supervision_loss
 
 import analytic_scene as scene_lib
 from analytic_scene import robust_np
@@ -447,13 +448,13 @@ def test_self_supervision_loss(rng):
     teacher_t = {p: tf.constant(t) for p, t in teacher.items()}
     with tf.GradientTape() as tape:
         tape.watch(list(teacher_t.values()))
-        ls = L.self_supervision_loss(student, teacher_t, masks)
+        ls = self_supervision_loss(student, teacher_t, masks)
     ref = sum(robust_np(student[p].numpy() - teacher[p], masks[p]) for p in teacher)
     np.testing.assert_allclose(float(ls), ref, rtol=1e-5)
     grads = tape.gradient(ls, list(student.values()) + list(teacher_t.values()))
     assert all(g is not None for g in grads[:3]) and all(g is None for g in grads[3:])
     with pytest.raises(KeyError):
-        L.self_supervision_loss({}, teacher_t, masks)
+        self_supervision_loss({}, teacher_t, masks)
 
 
 # ----------------------------------------------------------------------------- synthetic world
@@ -464,7 +465,7 @@ _WORLD_VIEWS = {1: (0, 0), 2: (1, 0), 3: (0, 1), 4: (1, 1)}  # (camera, frame of
 @pytest.fixture(scope="module")
 def world_sample():
     synthetic = pytest.importorskip("flow2stereo_tf.data.synthetic")
-    from flow2stereo_tf.data.synthetic_render import correspondence_at, pixel_grid
+    from flow2stereo_tf.data.synthetic.render import correspondence_at, pixel_grid
     h, w = 48, 96
     scene = synthetic.make_scene(synthetic.scene_rng(0, 0), (h, w), synthetic.world_options("easy"))
     npz = synthetic.sample_correspondences(scene, 0)  # the content of correspondences/*.npz

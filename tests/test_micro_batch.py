@@ -17,7 +17,7 @@ slice (``with_held_masks``), and both paths take the same decisions.
 Compared: the whole gradient (all 98 variables as one vector) in relative L2,
 |g_split - g_whole| / |g_whole|, where rounding is spread over many elements; a pass left out or
 counted twice moves it by one pass's gradient g_last (g - g_last or g + g_last, the same size).
-Measured over 8 draws (world and weights seeds; tools/tolerance_sweep.py, whose record is not
+Measured over 8 draws (world and weights seeds; tools/dev/tolerance_sweep.py, whose record is not
 committed yet; an AMD EPYC Zen 3 with AVX2 + FMA): rounding at most 1.4e-5
 (teacher) and 1.0e-5 (student); a pass dropped at least 0.43 (teacher) and 0.33 (student).  The
 bound 3e-4 is 20x above the rounding and 1000x below the bug; the masks left free gave up to 2.2e-4
@@ -145,8 +145,8 @@ def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path, draw, ga
     and the student's own are held."""
     from flow2stereo_tf.data.synthetic import render_world
     from flow2stereo_tf.networks.model_io import build_model, save_model
-    from flow2stereo_tf.training import teacher_targets
-    from flow2stereo_tf.training.tasks.student import StudentTask
+    from flow2stereo_tf.training.stage2 import targets as teacher_targets
+    from flow2stereo_tf.training.stage2.task import StudentTask
 
     root = tmp_path / "world"
     render_world(str(root), scenes=1, size=(64, 128), seed=2 + draw, correspondences="none")
@@ -157,7 +157,7 @@ def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path, draw, ga
     base = Config().override({
         "train.stage": 2, "data.dataset": "synthetic", "data.root": str(root),
         "data.splits": "training", "data.crop_height": 64, "data.crop_width": 128,
-        "self_supervision.proxy_mode": "online",
+        "self_supervision.targets_mode": "online",
         "self_supervision.teacher_checkpoint": str(tmp_path / "teacher"),
         "self_supervision.geometric_constraints": True,
         "self_supervision.patch_height": 48, "self_supervision.patch_width": 96,

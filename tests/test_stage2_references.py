@@ -13,9 +13,9 @@ import pytest
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.training.teacher_targets import proxy_path, read_proxies
-from tools.lab.fill import fill, inpaint_fill, nearest_fill
+from flow2stereo_tf.training.stage2.targets import read_targets, targets_path
 from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
+from tools.lab.stage2_references import fill, inpaint_fill, nearest_fill
 
 
 def _coords(h, w):
@@ -40,7 +40,7 @@ def test_nearest_fill_takes_the_value_of_the_nearest_known_pixel():
 
 def test_inpaint_fill_puts_the_known_pixels_back_whatever_opencv_returns(monkeypatch):
     """Another OpenCV may change known pixels a little: the fill restores them itself."""
-    from tools.lab import fill as fill_module
+    from tools.lab import stage2_references as fill_module
     values = np.random.default_rng(1).normal(size=(7, 10, 2)).astype(np.float32)
     known = np.zeros((7, 10), bool)
     known[1:4, 2:9] = True
@@ -91,7 +91,7 @@ def test_oracle_targets_are_the_worlds_exact_visible_maps(tiny_world, tmp_path):
     first = [s for s in samples if s.frame == 0]
     counts = write_ground_truth_targets(tiny_world, first, str(tmp_path))
     assert counts["written"] == 1
-    flows, masks = read_proxies(proxy_path(str(tmp_path), first[0].name))
+    flows, masks = read_targets(targets_path(str(tmp_path), first[0].name))
     # against the world's own correspondence file of the same sample (written by render_world)
     corr = np.load(os.path.join(tiny_world, "correspondences", "000000_00.npz"))
     for (i, j), flow in flows.items():
@@ -129,7 +129,7 @@ def test_oracle_targets_refuse_a_world_that_does_not_reproduce(tiny_world, tmp_p
 
 def test_a_filled_teacher_refuses_an_unknown_method_before_predicting():
     from flow2stereo_tf.config import EvalConfig
-    from tools.lab.fill import filled_teacher_predictor
+    from tools.lab.stage2_references import filled_teacher_predictor
     with pytest.raises(ValueError, match="bilinear"):
         filled_teacher_predictor(None, EvalConfig(), "bilinear")  # no model is run
     assert callable(filled_teacher_predictor(None, EvalConfig(), "inpaint"))

@@ -1,6 +1,6 @@
 """The port's forward against the authors' original DDFlow TF1 graph, timed in the same process.
 
-    python tools/compare_ddflow.py --ddflow PATH [--size 384x1280] [--rounds 3] [--calls 5]
+    python -m tools.compare_ddflow --ddflow PATH [--size 384x1280] [--rounds 3] [--calls 5]
                                    [--checkpoint PREFIX] [--ddflow-commit HASH] [--json OUT]
 
 PATH is a checkout of the authors' repository (ppliuboy/DDFlow), kept outside this project;
@@ -43,8 +43,8 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
 from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
 

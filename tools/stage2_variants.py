@@ -14,7 +14,7 @@ frames, 45x136 patches, evaluation and targets at 64x256; Adam 1e-4 halved at ha
 for each seed (data order and challenging draws), initialised from the teacher, evaluated once
 on the world's KITTI-style pairs, with the occluded pixels split into in frame and out of frame
 and the out-of-frame ones binned by how far their match lands outside
-(``tools.lab.occlusion_split``).  Each target folder's ``patch_bins``: the share of confident
+(``tools.lab.occlusion_breakdown``).  Each target folder's ``patch_bins``: the share of confident
 patch pixels whose target lands outside the patch (what the crop task hallucinates), binned the
 same way.  ``--control`` adds, per seed, the teacher continued with its own stage-1 loss for the
 students' steps, batch and learning rate from the same checkpoint: what the same images and
@@ -47,19 +47,23 @@ from flow2stereo_tf import hardware  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.data.kitti import find_multiview_samples  # noqa: E402
+from flow2stereo_tf.demo.cache import cached  # noqa: E402
+from flow2stereo_tf.demo.logger import logger  # noqa: E402
+from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
+from flow2stereo_tf.demo.records import write_record  # noqa: E402
+from flow2stereo_tf.demo.runs import evaluate, teacher_targets, train_run  # noqa: E402
 from flow2stereo_tf.errors import Flow2StereoError  # noqa: E402
 from flow2stereo_tf.evaluation.loop import model_flow_fn, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
-from flow2stereo_tf.storage import model_identity  # noqa: E402
+from flow2stereo_tf.storage.identity import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
-from flow2stereo_tf.training.teacher_targets import proxy_path, read_proxies, sample_size  # noqa: E402
-from flow2stereo_tf.workflow.cache import cached, gather  # noqa: E402
-from flow2stereo_tf.workflow.logger import logger  # noqa: E402
-from flow2stereo_tf.workflow.provenance import provenance  # noqa: E402
-from flow2stereo_tf.workflow.records import write_record  # noqa: E402
-from flow2stereo_tf.workflow.runs import evaluate, metrics, teacher_targets, train_run  # noqa: E402
-from tools.lab.occlusion_split import breakdown, patch_bins  # noqa: E402
+from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path  # noqa: E402
+from tools.lab.occlusion_breakdown import breakdown, patch_bins  # noqa: E402
 from tools.lab.oracle_targets import write_ground_truth_targets  # noqa: E402
+from tools.lab.runs import (
+    gather,  # noqa: E402
+    metrics,  # noqa: E402
+)
 from tools.lab.seeds import seed_summary  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
@@ -99,7 +103,7 @@ def control_config(world: str, teacher_dir: str, seed: int, steps: int, batch: i
 def target_pairs(samples, proxy_dir, pair=(1, 3)):
     """(flow, confident) of ``pair`` (left t -> left t+1) of each sample's target file."""
     for sample in samples:
-        flows, masks = read_proxies(proxy_path(proxy_dir, sample.name))
+        flows, masks = read_targets(targets_path(proxy_dir, sample.name))
         yield flows[pair], masks[pair][..., 0] > 0.5
 
 
@@ -110,7 +114,7 @@ def summarise(students):
 
 
 def evaluated(run, samples, scenes, eval_cfg, name):
-    """The metrics of a run folder and its occluded split (``tools.lab.occlusion_split``)."""
+    """The metrics of a run folder and its occluded split (``tools.lab.occlusion_breakdown``)."""
     model = load_model(run)
     split = breakdown(pair_predictor(model_flow_fn(model, eval_cfg)), scenes)
     return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}

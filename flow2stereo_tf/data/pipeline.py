@@ -13,8 +13,8 @@ dataset runs with ``deterministic=True``, so a seed gives the same batches on ev
 whatever the number of parallel map calls or a global ``tf.random.set_seed``.
 
 Stage 2 reuses the pieces: :func:`epoch_shuffled` over a table with more path columns,
-a loader that also decodes teacher flows (:func:`decode_flow_png`) into the ``flows`` /
-``masks`` groups, :func:`flow2stereo_tf.data.augment.augment_example`, then
+a loader that also reads the teacher's targets (``training.stage2.targets.tf_read_targets``, the
+KITTI flow PNGs decoded by ``data.io``) into the ``flows`` / ``masks`` groups, :func:`flow2stereo_tf.data.augment.augment_example`, then
 :func:`batch_and_prefetch`.
 """
 from __future__ import annotations
@@ -118,18 +118,6 @@ def to_float(image: tf.Tensor) -> tf.Tensor:
     return tf.cast(image, tf.float32) / 255.0
 
 
-def decode_flow_png(contents: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
-    """KITTI 16-bit flow PNG bytes -> (flow [H, W, 2] float32, third channel > 0 as float32 [H, W, 1]).
-
-    Mirrors TF1 ``datasets.BasicDataset.extract_flow_and_mask`` (the 3rd channel is the
-    valid flag in KITTI GT and the occlusion flag in DDFlow teacher files).
-    """
-    img = tf.cast(tf.io.decode_png(contents, channels=3, dtype=tf.uint16), tf.float32)
-    flow = (img[..., :2] - 32768.0) / 64.0
-    mask = tf.cast(img[..., 2:] > 0, tf.float32)
-    return flow, mask
-
-
 # --------------------------------------------------------------------------- generic stages
 def _keys(seed: int) -> Tuple[tf.Tensor, tf.Tensor]:
     """Independent stateless keys for shuffling and for augmentation, from one integer seed."""
@@ -178,7 +166,7 @@ def load_and_augment_four_views(row: Mapping[str, tf.Tensor], seed: tf.Tensor, c
     """{"image_1".."image_4": path, ...} -> {"image_1".."image_4": float32 [h, w, 3], ...} augmented.
 
     ``load_targets(row, image_shape) -> {"flows": {...}, "masks": {...}}`` (stage 2's teacher
-    proxies) is read before the augmentation, so the crop and flips transform it exactly as
+    targets) is read before the augmentation, so the crop and flips transform it exactly as
     the images (flips negate u / v and swap the stereo views: ``data.augment``).
     """
     d = config.data
@@ -214,8 +202,8 @@ def train_dataset(samples: Sequence[FourViewSample], config: Config, seed: int,
       seed: run seed; the same seed gives the same batches.
       batch_size: default config.train.batch_size.
       extra_columns: ``{name: [one value per sample]}`` carried next to the image paths
-        (stage 2: the proxy file of each sample).
-      load_targets: see :func:`load_and_augment_four_views` (stage 2: the teacher proxies).
+        (stage 2: the targets file of each sample).
+      load_targets: see :func:`load_and_augment_four_views` (stage 2: the teacher targets).
       finish: ``fn(item, element_seed) -> item`` after the augmentation (stage 2 adds its
         per-example seed).
     Yields:

@@ -19,27 +19,14 @@ from typing import Callable, Optional, Tuple
 
 import tensorflow as tf
 
+from flow2stereo_tf.atomic import replace_folder
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import CheckpointError
 from flow2stereo_tf.hardware import PRECISIONS, resolve_precision
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow, SelFlowNet
 from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint
-from flow2stereo_tf.storage import (  # noqa: F401  (re-exported: the names callers knew here)
-    META_FILENAME,
-    SAVED_MODEL_FILENAME,
-    WEIGHTS_FILENAME,
-    DamagedCheckpointWarning,
-    checkpoint_damage,
-    checkpoint_prefixes,
-    config_near,
-    find_checkpoint_prefix,
-    locate_model,
-    model_folder,
-    newest_intact_checkpoint,
-    replace_folder,
-    write_model_folder,
-)
+from flow2stereo_tf.storage.models import config_near, locate_model, write_model_folder
 
 
 def init_weights(model, path: str) -> None:
@@ -216,7 +203,7 @@ def load_model(path: str, precision: str = "float32"):
 
 def load_two_frame_model(path: str, command: str, precision: str = "float32") -> PWCFlow:
     """:func:`load_model` for the commands that run the 2-frame network on image pairs
-    (``command``: predict, eval, generate-proxies, submit).
+    (``command``: predict, eval, generate-targets, submit).
 
     Raises:
       CheckpointError: ``path`` holds a SelFlow model: a 3-frame network (t-1, t, t+1) that

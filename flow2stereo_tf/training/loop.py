@@ -61,12 +61,25 @@ import numpy as np
 import tensorflow as tf
 from tqdm import tqdm
 
-from flow2stereo_tf import hardware, storage
+from flow2stereo_tf import hardware
+from flow2stereo_tf.atomic import write_json
 from flow2stereo_tf.config import CONFIG_FILENAME, Config
-from flow2stereo_tf.errors import CheckpointError, DataError, TrainingDiverged, TrainingInterrupted
+from flow2stereo_tf.errors import (
+    CheckpointError,
+    ConfigError,
+    DataError,
+    TrainingDiverged,
+    TrainingInterrupted,
+)
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
-from flow2stereo_tf.storage import CHECKPOINT_DIR, CHECKPOINT_NAME, LOG_DIR, METRICS_FILENAME
+from flow2stereo_tf.storage.names import (
+    CHECKPOINT_DIR,
+    CHECKPOINT_NAME,
+    LOG_DIR,
+    METRICS_FILENAME,
+    RESULT_FILENAME,
+)
 from flow2stereo_tf.training.distribute import (
     LOST_WORKER_ERRORS,
     WorkerLost,
@@ -88,12 +101,26 @@ from flow2stereo_tf.training.recovery import (
     save_checkpoint,
     set_aside_damaged,
 )
-from flow2stereo_tf.training.result import TrainResult, result_record
+from flow2stereo_tf.training.result import TrainResult, result_record, write_compute_choice
 from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
 from flow2stereo_tf.training.run_lock import lock_run_folder
+from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.training.step import TrainStep
-from flow2stereo_tf.training.tasks import make_task
 from flow2stereo_tf.training.tasks.base import TrainTask
+from flow2stereo_tf.training.tasks.teacher import TeacherTask
+
+
+def make_task(config: Config, **kwargs) -> TrainTask:
+    """The task of ``[train] stage``: 1 = :class:`TeacherTask`, 2 = :class:`StudentTask`.
+
+    ``kwargs`` go to the task's constructor (e.g. ``samples=``, or ``teacher_model=`` for stage 2).
+    """
+    if config.train.stage == 1:
+        return TeacherTask(config, **kwargs)
+    if config.train.stage == 2:
+        return StudentTask(config, **kwargs)
+    raise ConfigError(f"[train] stage must be 1 or 2, got {config.train.stage}")
+
 
 # The data stream is rebuilt from a fresh seed every DATA_BLOCK_STEPS steps; a
 # resume at step s skips s mod DATA_BLOCK_STEPS batches of the current block.
@@ -214,7 +241,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     run_ckpt_dir, ckpt_dir = checkpoint_dirs(os.path.join(out_dir, CHECKPOINT_DIR), strategy)
 
     if result_file is None and chief:
-        result_file = os.path.join(out_dir, storage.RESULT_FILENAME)
+        result_file = os.path.join(out_dir, RESULT_FILENAME)
     task.check_inputs()  # missing or too small inputs are reported before anything is written
     lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
     try:
@@ -225,11 +252,11 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         if result_file is not None and os.path.isfile(result_file):
             os.remove(result_file)  # it told what an earlier train() did
         if chief:
-            storage.write_compute_choice(out_dir, asked.train, config.train)
+            write_compute_choice(out_dir, asked.train, config.train)
         result = _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
                                progress, batch_hook, log, weights_digest)
         if result_file is not None:
-            storage.write_train_result(result_file, result_record(result))
+            write_json(result_file, result_record(result))
         return result
     finally:
         if lock is not None:

@@ -33,7 +33,7 @@ class CpuScale:
     """How big a CPU-scale run is.  Steps and sizes only; the recipe is the functions below.
 
     ``world_size`` is the frame (H, W) the world is rendered at, ``crop`` the random training
-    crop of it (stage 1 and 2), ``patch`` stage 2's challenging crop of the training crop,
+    crop of it (stage 1 and 2), ``patch`` stage 2's proxy-task crop of the training crop,
     ``eval_size`` the inference size of evaluation and of the teacher's targets ((0, 0): the
     frame rounded up to a multiple of 64).
     """
@@ -41,7 +41,7 @@ class CpuScale:
     scenes: int = 12
     difficulty: str = "medium"
     crop: Size = (64, 192)
-    patch: Size = (48, 160)          # stage 2's challenging crop (paper 224x640 of 320x896)
+    patch: Size = (48, 160)          # stage 2's proxy-task crop (paper 224x640 of 320x896)
     teacher_steps: int = 300
     student_steps: int = 60
     teacher_lr: float = 3e-4
@@ -149,7 +149,7 @@ def teacher_config(scale: CpuScale, world: str, seed: int = 0,
     return base.override(overrides)
 
 
-def student_config(scale: CpuScale, world: str, teacher_dir: str, proxy_dir: str,
+def student_config(scale: CpuScale, world: str, teacher_dir: str, targets_dir: str,
                    seed: int = 0, base: Optional[Config] = None) -> Config:
     """Stage 2 at a CPU scale, initialised from and supervised by ``teacher_dir``.
 
@@ -164,7 +164,7 @@ def student_config(scale: CpuScale, world: str, teacher_dir: str, proxy_dir: str
         "train.learning_rate": scale.student_lr,
         "train.init_checkpoint": teacher_dir,
         "self_supervision.teacher_checkpoint": teacher_dir,
-        "self_supervision.proxy_mode": "offline", "self_supervision.proxy_dir": proxy_dir,
+        "self_supervision.targets_mode": "offline", "self_supervision.targets_dir": targets_dir,
         "self_supervision.patch_height": scale.patch[0],
         "self_supervision.patch_width": scale.patch[1],
     })

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import os
-import platform
 import sys
 import time
 from typing import List, Sequence
@@ -11,7 +10,7 @@ from typing import List, Sequence
 import tensorflow as tf
 
 from flow2stereo_tf import hardware
-from flow2stereo_tf.workflow.records import with_provenance
+from flow2stereo_tf.demo.records import with_provenance
 
 GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv")
 ROW_KEYS = ("id", "label", "ms", "gflops", "ceiling_ratio", "peak_mb", "value", "unit", "note")
@@ -82,13 +81,7 @@ def device_description() -> str:
             return f"GPU: {details.get('device_name', gpus[0].name)} x{len(gpus)}"
         except Exception:
             return f"GPU x{len(gpus)}"
-    name = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            name = next((ln.partition(":")[2].strip() for ln in f if ln.startswith("model name")), name)
-    except OSError:
-        pass
-    return f"CPU: {name}, {os.cpu_count()} cores"
+    return f"CPU: {hardware.cpu_name()}, {os.cpu_count()} cores"
 
 
 def print_table(headers: Sequence[str], rows: List[Sequence[object]], title: str = "") -> None:

@@ -1,4 +1,4 @@
-"""How much of a teacher's error the geometric constraints can see (``tools/error_consistency.py``).
+"""How much of a teacher's error the geometric constraints can see (``tools/experiments/error_consistency.py``).
 
 rho = RMS(sum_k s_k e_k) / sqrt(sum_k RMS(e_k)^2) per family of L_q / L_t residuals, from the
 leg errors e_k = w_k(teacher) - w_k(exact): 1 for independent leg errors, 0 when they cancel.
@@ -12,11 +12,11 @@ from typing import Dict, List
 import numpy as np
 import tensorflow as tf
 
+from flow2stereo_tf.demo.logger import logger
 from flow2stereo_tf.errors import DataError
 from flow2stereo_tf.losses import confidence_masks
 from flow2stereo_tf.ops.warp import warp
 from flow2stereo_tf.views import PAIRS, SQUARE_CORNERS
-from flow2stereo_tf.workflow.logger import logger
 from tools.lab.checkpoints import checkpoint_config, checkpoint_step, load_teacher
 from tools.lab.constraints.samples import load_samples, one_surface, teacher_flows
 
