@@ -220,3 +220,49 @@ def test_synthetic_presets_table_in_preset_order():
     lines = dt.synthetic_presets_table([{"worlds": [world("hard", 30.0), world("easy", 4.0)]}]).splitlines()
     assert lines[2] == "| easy | 10 | 4.0 / 8.0 / 12.0 / 16 | 8.0 / 30.2 | 19.2 % | 15.9 % | 6.5 % | 19.3 % | - / 38.4 % |"
     assert lines[3].startswith("| hard | 10 | 30.0 / 60.0 / 90.0 / 120 |")
+
+
+def _stage2_row(variant, teacher, seed, occ, bins=None, **extra):
+    flow = {"EPE-noc": 1.0, "EPE-occ": occ, "EPE-all": 2.0, "Fl-noc": 10.0}
+    row = {"variant": variant, "teacher": teacher, "seed": seed, "steps": 300, "batch": 4,
+           "lever": "", "flow": flow, "stereo": {"EPE-noc": 0.5, "D1-all": 5.0}, **extra}
+    if bins:
+        row["occlusion_split"] = {"out-of-frame bins": {
+            name: {"EPE": e, "share": s} for name, (e, s) in bins.items()}}
+    return row
+
+
+def test_stage2_control_table_changes_against_the_control_of_the_same_length():
+    from tools.lab.result_tables import stage2_control_table
+    teacher = {"loss": "L_p", "checkpoint": "/t", "flow": {"EPE-noc": 1.0, "EPE-occ": 12.0,
+               "EPE-all": 2.0, "Fl-noc": 10.0}, "stereo": {"EPE-noc": 0.5, "D1-all": 5.0}}
+    record = {"teachers": [teacher], "fills": [], "students": [
+        _stage2_row("control", "L_p", 0, 10.0), _stage2_row("control", "L_p", 1, 10.0),
+        _stage2_row("v3", "L_p", 0, 6.0), _stage2_row("v3", "L_p", 1, 8.0),
+        _stage2_row("v3", "oracle", 0, 5.0, init="/t"),
+        _stage2_row("v3", "oracle", 0, 1.0, init="/another")]}   # not this teacher's
+    lines = stage2_control_table(record).splitlines()
+    assert len(lines) == 6
+    assert lines[3].startswith("|   control: stage 1 continued (300 steps, batch 4) | 2 | 1.000 ± 0.000 | 10.000 ± 0.000 |")
+    # v3: mean 7, half the range 1, -30 % against the control's 10 (not the teacher's 12)
+    assert lines[4].startswith("|   v3 (300 steps, batch 4) | 2 | 1.000 ± 0.000 (+0.0%) | 7.000 ± 1.000 (-30.0%) |")
+    assert lines[5].startswith("|   oracle v3 (300 steps, batch 4) | 1 | 1.000 (+0.0%) | 5.000 (-50.0%) |")
+
+
+def test_out_of_frame_bins_table_sets_the_evaluated_shares_beside_the_posed_ones():
+    from tools.lab.result_tables import out_of_frame_bins_table
+    bins = {"0-2": (4.0, 0.5), ">=10": (30.0, 0.5)}
+    teacher = {"loss": "L_p", "checkpoint": "/t",
+               **{k: v for k, v in _stage2_row("x", "L_p", 0, 1.0, bins).items()
+                  if k == "occlusion_split"}}
+    record = {"teachers": [teacher], "students": [
+        _stage2_row("v3", "L_p", 0, 1.0, {"0-2": (3.0, 0.5), ">=10": (20.0, 0.5)}),
+        _stage2_row("v3", "L_p", 1, 1.0, {"0-2": (5.0, 0.5), ">=10": (24.0, 0.5)})],
+        "patch_bins": [{"targets": "L_p", "patch": [45, 136], "crop": [64, 192],
+                        "bins": {"0-2": {"share": 0.9}, ">=10": {"share": 0.1}}}]}
+    lines = out_of_frame_bins_table(record).splitlines()
+    assert lines[2] == "| teacher L_p | - | 4.000 | 30.000 |"
+    assert lines[3] == "|   v3 (300 steps, batch 4) | 2 | 4.000 ± 1.000 | 22.000 ± 2.000 |"
+    assert lines[4] == "| share of the out-of-frame pixels (evaluation) | | 50.0 % | 50.0 % |"
+    assert lines[5] == ("| share of the patch's hallucinated pixels (L_p targets, patch 45x136 of "
+                        "crop 64x192) | | 90.0 % | 10.0 % |")

@@ -86,7 +86,7 @@ def main(argv=None):
             f"D1-all {last['stereo']['D1-all']:.2f}% ({seconds / 60:.1f} min)")
         minutes = sum(r["train_seconds"] for r in record["curve"]) / 60
         record.update({
-            "cpu": hardware.describe(), "recipe": "flow2stereo_tf.training.recipes scale warm",
+            "cpu": hardware.describe(), "recipe": f"flow2stereo_tf.training.recipes scale {args.scale}",
             "command": "python -m tools.warm_teacher " + " ".join(argv or sys.argv[1:]),
             "world": {"root": world, "scenes": scale.scenes, "size": list(scale.world_size),
                       "difficulty": scale.difficulty, "seed": args.seed},

@@ -18,13 +18,16 @@ from tools.experiments.targets_size import size_table  # noqa: E402
 from tools.lab import doc_tables as dt  # noqa: E402
 from tools.lab.result_tables import (  # noqa: E402
     occlusion_split_table,
+    out_of_frame_bins_table,
     stage1_table,
+    stage2_control_table,
     stage2_table,
 )
 
 # Marked prose: the hand-written readings under two experiment tables of docs/reproduction.md.
 # No record writes them; they are marked so that a new record's table is re-read with them.
-PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-reading")
+PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-reading",
+                "stage2-kitti-reading")
 
 MEASURED_ON = ("demo_summary.json", "demo_summary_amx_xeon.json", "bench_idle_stage1_grey_fused_1.json",
                "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_avx2.json")
@@ -63,6 +66,10 @@ BLOCKS = (
     dt.Block("docs/reproduction.md", "stage1-constraints-2000-table", ("stage1_constraints_2000.json",),
              _one(stage1_table)),
     dt.Block("docs/reproduction.md", "stage2-table", ("stage2_variants.json",), _one(stage2_table)),
+    dt.Block("docs/reproduction.md", "stage2-kitti-table", ("stage2_kitti_geometry.json",),
+             _one(stage2_control_table)),
+    dt.Block("docs/reproduction.md", "stage2-kitti-bins", ("stage2_kitti_geometry.json",),
+             _one(out_of_frame_bins_table)),
     dt.Block("docs/reproduction.md", "stage2-warm-table", ("stage2_warm_teacher.json",),
              _one(stage2_table)),
     dt.Block("docs/reproduction.md", "stage2-warm-split", ("stage2_warm_teacher.json",),

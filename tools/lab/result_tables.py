@@ -154,3 +154,77 @@ def occlusion_split_table(record) -> str:
         lines.append("| share of the valid pixels | | " + " | ".join(
             f"{100 * shares[r]['share']:.1f} %" for r in SPLIT) + " |")
     return "\n".join(lines)
+
+
+def _groups(record, teacher):
+    """{(oracle, variant, steps, batch, lever): [rows]} of the students, controls and oracle
+    students of ``teacher`` (oracle students: those initialised from its checkpoint)."""
+    groups = {}
+    for s in record["students"]:
+        if s["teacher"] == teacher["loss"] or (
+                s["teacher"] == "oracle" and s.get("init") == teacher["checkpoint"]):
+            key = (s["teacher"] == "oracle", s["variant"], s["steps"], s.get("batch"),
+                   s.get("lever", ""))
+            groups.setdefault(key, []).append(s)
+    return groups
+
+
+def _mean_row(rows):
+    return {kind: {k: statistics.fmean(r[kind][k] for r in rows) for k in keys}
+            for kind, keys in (("flow", FLOW), ("stereo", STEREO))}
+
+
+def stage2_control_table(record) -> str:
+    """Each teacher, its fills, and every student and oracle student with the change of its seed
+    mean against the control of the same length (the teacher continued with its own stage-1
+    loss for the students' steps: the issue's yardstick), not against the teacher."""
+    lines = [_header("stage 2 (change against the control)")]
+    fills = record.get("fills", [])
+    for teacher in record["teachers"]:
+        groups = _groups(record, teacher)
+        controls = {steps: _mean_row(rows) for (oracle, variant, steps, _, lever), rows
+                    in groups.items() if variant == "control" and not lever}
+        lines.append(_single(f"teacher {teacher['loss']}", teacher))
+        for f in fills:
+            if f.get("checkpoint") == teacher["checkpoint"]:
+                lines.append(_row(f"  teacher + {f['method']} fill (no learning)", [f],
+                                  seeds="-"))
+        for (oracle, variant, steps, batch, lever), rows in sorted(
+                groups.items(), key=lambda kv: (kv[0][1] != "control", kv[0])):
+            label = (f"  control: stage 1 continued ({steps} steps, batch {batch})"
+                     if variant == "control" else
+                     _student_label(variant, steps, batch, lever, "oracle" if oracle else ""))
+            reference = None if variant == "control" else controls.get(steps)
+            lines.append(_row(label, rows, reference))
+    return "\n".join(lines)
+
+
+def out_of_frame_bins_table(record) -> str:
+    """Flow EPE of the out-of-frame pixels by how far their match lands outside the frame (seed
+    means), each bin's share of them, and the share of each bin among the pixels a training patch
+    hallucinates (``patch_bins``): what the evaluation asks against what the proxy task poses."""
+    first = next(t for t in record["teachers"] if "occlusion_split" in t)
+    bins = list(first["occlusion_split"]["out-of-frame bins"])
+    head = ("| out-of-frame pixels, flow EPE by distance outside | seeds | "
+            + " | ".join(f"{b} px" for b in bins) + " |\n|" + "---|" * (len(bins) + 2))
+    lines = [head]
+
+    def row(label, rows, seeds):
+        cells = [_cell([r["occlusion_split"]["out-of-frame bins"][b]["EPE"] for r in rows], b)
+                 for b in bins]
+        return f"| {label} | {seeds} | " + " | ".join(cells) + " |"
+    for t in record["teachers"]:
+        lines.append(row(f"teacher {t['loss']}", [t], "-"))
+        for (oracle, variant, steps, batch, lever), rows in sorted(
+                _groups(record, t).items(), key=lambda kv: (kv[0][1] != "control", kv[0])):
+            label = (f"  control ({steps} steps)" if variant == "control" else
+                     _student_label(variant, steps, batch, lever, "oracle" if oracle else ""))
+            lines.append(row(label, rows, len(rows)))
+    shares = first["occlusion_split"]["out-of-frame bins"]
+    lines.append("| share of the out-of-frame pixels (evaluation) | | " + " | ".join(
+        f"{100 * shares[b]['share']:.1f} %" for b in bins) + " |")
+    for p in record.get("patch_bins", []):
+        lines.append(f"| share of the patch's hallucinated pixels ({p['targets']} targets, "
+                     f"patch {p['patch'][0]}x{p['patch'][1]} of crop {p['crop'][0]}x{p['crop'][1]}) | | "
+                     + " | ".join(f"{100 * p['bins'][b]['share']:.1f} %" for b in bins) + " |")
+    return "\n".join(lines)
