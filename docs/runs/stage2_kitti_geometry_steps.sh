@@ -7,8 +7,10 @@ commit() {
   (cd /work/main || exit
   cp -f $R/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry.json 2>/dev/null
   cp -f $R/warm/warm_teacher.json docs/runs/stage2_kitti_geometry_teacher.json 2>/dev/null
+  # the marked tables of README/docs read the record: rewrite them in the same commit
+  python -m tools.dev.fill_experiment_tables > /dev/null 2>&1
   for i in 1 2 3 4 5; do
-    git commit -q -m "stage2_kitti_geometry records after: $1 (AMD EPYC Zen 5, avx512f avx512_bf16, driver3)" -- docs/runs/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry_teacher.json && break
+    git commit -q -m "stage2_kitti_geometry records after: $1 (AMD EPYC Zen 5, avx512f avx512_bf16, driver3), the tables they write" -- docs/runs/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry_teacher.json README.md docs && break
     sleep 7
   done)
 }
