@@ -50,6 +50,17 @@ def _summary(record) -> str:
     return "\n".join(ln for start in SUMMARY_ROWS for ln in lines if ln.startswith(start))
 
 
+# The README's rows of the KITTI-geometry record: the teacher, the control and the v2 / v3 / oracle v3
+# students of 300 steps, changes against the control.
+KITTI_SUMMARY_ROWS = ("| stage 2 (change", "|---|", "| teacher L_p |", "|   control:",
+                      "|   v2 (300 ", "|   v3 (300 ", "|   oracle v3 (300 ")
+
+
+def _kitti_summary(record) -> str:
+    lines = stage2_control_table(record).splitlines()
+    return "\n".join(ln for start in KITTI_SUMMARY_ROWS for ln in lines if ln.startswith(start))
+
+
 def _one(make):
     return lambda records: make(records[0])
 
@@ -58,6 +69,8 @@ BLOCKS = (
     dt.Block("README.md", "demo-time", ("demo_summary.json",), dt.demo_time),
     dt.Block("README.md", "demo-time-amx", ("demo_summary_amx_xeon.json",), dt.demo_time),
     dt.Block("README.md", "demo-table", ("demo_summary.json",), dt.demo_table),
+    dt.Block("README.md", "results-kitti-summary", ("stage2_kitti_geometry.json",),
+             _one(_kitti_summary)),
     dt.Block("README.md", "results-summary", ("stage2_warm_teacher.json",), _one(_summary)),
     dt.Block("docs/reproduction.md", "results-stage1", ("stage1_constraints.json",
                                                        "stage1_constraints_2000.json"), _stage1_merged),
