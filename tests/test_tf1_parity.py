@@ -139,3 +139,60 @@ def test_convert_tf1_cli_round_trip(tmp_path, golden_dir, tf1_model):
     a, b = (rng.random((1, 40, 60, 3)).astype(np.float32) for _ in range(2))
     np.testing.assert_array_equal(model([a, b])["full_res"].numpy(), tf1_model([a, b])["full_res"].numpy())
     assert main(["convert-tf1", str(tmp_path / "nope"), str(tmp_path / "x")]) == 2
+
+
+def _authors_layout(root, golden_dir, names=("census_occlusion", "census_no_occlusion")):
+    """The goldens' TF1 checkpoint laid out as the authors' DDFlow repository lays out
+    models/KITTI: each checkpoint two files named after it, several side by side, no
+    ``checkpoint`` file."""
+    import shutil
+    folder = root / "DDFlow" / "models" / "KITTI"
+    folder.mkdir(parents=True)
+    for name in names:
+        for part in ("index", "data-00000-of-00001"):
+            shutil.copy(os.path.join(golden_dir, "ddflow_ckpt", f"model.{part}"), folder / f"{name}.{part}")
+    return folder
+
+
+def _readme_convert_prefix():
+    """The PREFIX of the README's ``flow2stereo convert-tf1 PREFIX OUT`` line."""
+    readme = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
+    with open(readme, encoding="utf-8") as f:
+        lines = [line.split() for line in f if line.startswith("flow2stereo convert-tf1 ")]
+    assert len(lines) == 1, lines
+    return lines[0][2]
+
+
+def _same_weights(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(a.get_weights(), b.get_weights()))
+
+
+def test_convert_tf1_takes_the_readme_prefix_of_the_authors_layout(tmp_path, golden_dir, tf1_model, capsys):
+    from flow2stereo_tf.cli import main
+    _authors_layout(tmp_path, golden_dir)
+    prefix = str(tmp_path / _readme_convert_prefix())
+    assert prefix.endswith(os.path.join("models", "KITTI", "census_occlusion"))
+    assert main(["convert-tf1", prefix, str(tmp_path / "converted")]) == 0
+    assert _same_weights(f2s.load_model(str(tmp_path / "converted")), tf1_model)
+
+
+def test_a_tf1_bundle_file_or_a_folder_of_one_checkpoint_means_its_prefix(tmp_path, golden_dir, tf1_model):
+    folder = _authors_layout(tmp_path, golden_dir)
+    for given in ("census_occlusion.index", "census_occlusion.data-00000-of-00001"):
+        assert _same_weights(f2s.load_tf1_checkpoint(str(folder / given)), tf1_model), given
+    single = _authors_layout(tmp_path / "single", golden_dir, names=("census_occlusion",))
+    assert _same_weights(f2s.load_tf1_checkpoint(str(single)), tf1_model)
+
+
+def test_a_wrong_tf1_prefix_says_which_prefix_to_give(tmp_path, golden_dir, capsys):
+    from flow2stereo_tf.cli import main
+    folder = _authors_layout(tmp_path, golden_dir)
+    # a folder of several checkpoints: ambiguous, each named
+    assert main(["convert-tf1", str(folder), str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "census_occlusion" in err and "census_no_occlusion" in err, err
+    # the old README path, one folder too deep: the prefix it meant
+    assert main(["convert-tf1", str(folder / "census_occlusion" / "model"), str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"did you mean {folder / 'census_occlusion'}?" in err, err
+    assert not os.path.exists(tmp_path / "a") and not os.path.exists(tmp_path / "b")

@@ -6,7 +6,9 @@ from flow2stereo_tf.config import Config
 
 
 def add_arguments(parser):
-    parser.add_argument("prefix", help="TF1 checkpoint prefix, e.g. models/KITTI/census_occlusion/model")
+    parser.add_argument("prefix", help="TF1 checkpoint prefix, e.g. models/KITTI/census_occlusion (the prefix of "
+                             "census_occlusion.index + census_occlusion.data-00000-of-00001); a folder "
+                             "holding one checkpoint, or its .index file, also work")
     parser.add_argument("out", help="output model folder (config.ini, model.json, model.weights.h5)")
 
 

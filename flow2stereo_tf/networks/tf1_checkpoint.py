@@ -10,6 +10,7 @@ the input width of ``estimator_level_6/conv1``: 275 = DDFlow, 358 = SelFlow.
 from __future__ import annotations
 
 import os
+import re
 from typing import Dict, List, Tuple
 
 import numpy as np
@@ -44,15 +45,46 @@ def tf1_name_table(model) -> List[Tuple[str, "tf.Variable"]]:
     return table
 
 
+# The authors' repository stores each checkpoint as two files beside its siblings
+# (models/KITTI/census_occlusion.index + census_occlusion.data-00000-of-00001), so the
+# prefix is models/KITTI/census_occlusion.
+_EXAMPLE = "models/KITTI/census_occlusion for census_occlusion.index + .data-00000-of-00001"
+_BUNDLE_SUFFIX = re.compile(r"\.(index|data-\d{5}-of-\d{5})$")
+
+
+def _prefix_in_folder(folder: str) -> str:
+    """The one checkpoint in ``folder``: its ``checkpoint`` file's, else its only ``*.index``."""
+    latest = tf.train.latest_checkpoint(folder)
+    if latest is not None:
+        return latest
+    found = sorted(name[:-len(".index")] for name in os.listdir(folder) if name.endswith(".index"))
+    if len(found) == 1:
+        return os.path.join(folder, found[0])
+    if not found:
+        raise CheckpointError(f"no TF1 checkpoint found in folder {folder} (no .index file)")
+    raise CheckpointError(f"folder {folder} holds {len(found)} checkpoints ({', '.join(found)}): "
+                          f"give one prefix, e.g. {os.path.join(folder, found[0])}")
+
+
+def resolve_tf1_prefix(path: str) -> str:
+    """The checkpoint prefix ``path`` means: a prefix as it is, a folder holding one checkpoint,
+    or one of the bundle's files (``.index``, ``.data-00000-of-00001``) given by mistake."""
+    if os.path.isdir(path):
+        return _prefix_in_folder(path)
+    stripped = _BUNDLE_SUFFIX.sub("", path)
+    if stripped != path and os.path.exists(stripped + ".index"):
+        return stripped
+    if os.path.exists(path + ".index"):
+        return path
+    hint = f"pass the prefix, e.g. {_EXAMPLE}"
+    parent = os.path.dirname(os.path.normpath(path))
+    if parent and os.path.exists(parent + ".index"):  # README's old .../census_occlusion/model
+        hint = f"did you mean {parent}? ({hint})"
+    raise CheckpointError(f"TF1 checkpoint not found: {path}.index does not exist ({hint})")
+
+
 def _open(prefix: str):
-    if os.path.isdir(prefix):
-        latest = tf.train.latest_checkpoint(prefix)
-        if latest is None:
-            raise CheckpointError(f"no TF1 checkpoint found in folder {prefix}")
-        prefix = latest
-    if not os.path.exists(prefix + ".index"):
-        raise CheckpointError(f"TF1 checkpoint not found: {prefix}.index does not exist "
-                              "(pass the prefix, e.g. models/KITTI/census_occlusion/model)")
+    prefix = resolve_tf1_prefix(prefix)
     try:
         return prefix, tf.train.load_checkpoint(prefix)
     except Exception as e:  # corrupt or truncated bundle
@@ -96,8 +128,9 @@ def load_tf1_checkpoint(prefix: str, correlation: str = "auto"):
     """Build the right model (PWCFlow or SelFlowNet) and load a TF1 checkpoint into it.
 
     Args:
-      prefix: checkpoint prefix (``.../model`` for ``model.index`` +
-        ``model.data-00000-of-00001``) or a folder with a ``checkpoint`` file.
+      prefix: checkpoint prefix (``models/KITTI/census_occlusion`` for
+        ``census_occlusion.index`` + ``census_occlusion.data-00000-of-00001``), a folder
+        holding one checkpoint, or the bundle's ``.index`` / ``.data-...`` file.
       correlation: cost-volume implementation for the built model.
 
     Returns:
