@@ -236,7 +236,8 @@ def test_both_stages_train_two_steps_on_a_folders_world(worlds, tmp_path):
     targets = str(tmp_path / "targets")
     stage2 = Config.from_ini(STAGE2_INI).override({
         "self_supervision.targets_dir": targets, "self_supervision.teacher_checkpoint": teacher,
-        "train.batch_size": 1, "self_supervision.patch_height": 24, "self_supervision.patch_width": 48})
+        "train.batch_size": 1, "self_supervision.patch_height": 24, "self_supervision.patch_width": 48,
+        "train.steps": 2})  # a 2-step recipe: its rate never decays, as the run's does not
     ini = str(tmp_path / "stage2.ini")
     stage2.to_ini(ini)
     assert main(["generate-targets", "--checkpoint", teacher, "--config", ini, "--no-progress", *common[:4]]) == 0

@@ -339,3 +339,70 @@ def test_cli_overrides_and_bad_keys(tmp_path, capsys):
     with pytest.raises(ConfigError):
         resolve_config(ini, None, [], steps=-1)
     assert not os.listdir(tmp_path)  # no run folder for a rejected command line
+
+
+def _shorter_recipe_argv():
+    """The ``flow2stereo train`` command of docs/training.md's "Shorter recipes" section."""
+    with open(os.path.join(REPO, "docs", "training.md"), encoding="utf-8") as f:
+        section = f.read().split("## Shorter recipes", 1)[1].split("\n## ", 1)[0]
+    block = section.split("```bash\n", 1)[1].split("```", 1)[0]
+    import shlex
+    argv = shlex.split(block.replace("\\\n", " "))
+    assert argv[:2] == ["flow2stereo", "train"], argv
+    return argv[1:]
+
+
+def test_the_shorter_recipe_of_the_docs_passes_the_config_check_with_its_phases_inside_the_run():
+    from flow2stereo_tf.cli import build_parser
+    from flow2stereo_tf.cli.train import resolve_config
+
+    args = build_parser().parse_args(_shorter_recipe_argv())
+    args.config = os.path.join(REPO, args.config)
+    tc = resolve_config(args.config, args.out, args.overrides, args.steps).train
+    # The paper's teacher in its proportions: masks, then L_q / L_t, both inside the run, and
+    # the rate halved within it.
+    assert 0 < tc.no_occlusion_steps < tc.geometric_start_step < tc.steps, tc
+    assert tc.decay_steps < tc.steps
+
+    # Without the phase overrides the same run is refused, naming the three keys ...
+    plain = [o for o in args.overrides if o.startswith("data.")]
+    with pytest.raises(ConfigError) as e:
+        resolve_config(args.config, args.out, plain, args.steps)
+    line = str(e.value)
+    assert "\n" not in line
+    for key in ("no_occlusion_steps = 100000", "geometric_start_step = 200000", "decay_steps = 50000"):
+        assert f"train.{key}" in line, line
+    # ... and the --set it suggests makes it run.
+    fix = [w for w in line.split() if w.startswith("train.") and "=" in w]
+    assert len(fix) == 3, line
+    fixed = resolve_config(args.config, args.out, plain + fix, args.steps).train
+    assert 0 < fixed.no_occlusion_steps < fixed.geometric_start_step < fixed.steps
+
+
+@pytest.mark.parametrize("config, steps, lost", [
+    ("stage1_lp_lq_lt.ini", 150000, ["geometric_start_step"]),  # masks on at 100k, L_q / L_t never
+    ("stage1_lp.ini", 150000, []),                # no L_q / L_t: their start is no phase
+    ("stage1_lp.ini", 50000, ["no_occlusion_steps"]),  # 50000 = a decay at the last step: kept
+    ("stage2_v3.ini", 20000, ["decay_steps"]),
+    ("synthetic_tiny.ini", 20, []),               # its own rate never decays within its 200 steps
+])
+def test_a_run_ending_before_a_phase_of_its_recipe_is_refused(config, steps, lost):
+    from flow2stereo_tf.cli.train import resolve_config
+    path = os.path.join(REPO, "configs", config)
+    if not lost:
+        resolve_config(path, None, [], steps)
+        return
+    with pytest.raises(ConfigError) as e:
+        resolve_config(path, None, [], steps)
+    named = [k for k in ("no_occlusion_steps", "geometric_start_step", "decay_steps")
+             if f"train.{k} = " in str(e.value)]
+    assert named == lost, str(e.value)
+
+
+def test_the_cpu_recipes_pass_the_phase_check():
+    from flow2stereo_tf.cli.train import check_phases
+    from flow2stereo_tf.training import recipes
+    for name, scale in recipes.SCALES.items():
+        for cfg in (recipes.teacher_config(scale, "/world"),
+                    recipes.student_config(scale, "/world", "/teacher", "/targets")):
+            check_phases(cfg, cfg, name)

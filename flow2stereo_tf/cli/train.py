@@ -49,13 +49,60 @@ def resolve_config(config_path: Optional[str], out_dir: Optional[str], overrides
         if out_dir is None or not os.path.isfile(os.path.join(out_dir, CONFIG_FILENAME)):
             raise ConfigError("give --config CONFIG.ini (or --out DIR of a run that has a config.ini)")
         config_path = os.path.join(out_dir, CONFIG_FILENAME)
-    config = Config.from_ini(config_path)
-    config = config.override(parse_overrides(overrides), source="--set")
+    base = Config.from_ini(config_path)
+    config = base.override(parse_overrides(overrides), source="--set")
     if steps is not None:
         if steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {steps}")
         config = config.override({"train.steps": steps}, source="--steps")
+    check_phases(config, base, config_path)
     return config
+
+
+# The steps at which the recipe changes, and what is lost when the run ends before them.
+_PHASES = (("no_occlusion_steps", "the occlusion masks would never switch on"),
+           ("geometric_start_step", "L_q and L_t would never join"),
+           ("decay_steps", "the learning rate would never decay"))
+
+
+def _phases_in_use(config: Config, base: Config) -> dict:
+    """{key: value} of the phases this config's recipe has (0 or an unused term has none)."""
+    tc, loss = config.train, config.loss
+    stage1 = tc.stage == 1
+    used = {
+        "no_occlusion_steps": stage1 and loss.use_occlusion and tc.no_occlusion_steps > 0,
+        "geometric_start_step": stage1 and tc.geometric_start_step > 0 and (
+            loss.weight_quadrilateral > 0 or loss.weight_triangle > 0),
+        # The decay is a phase where the recipe the run was given decays within its own length
+        # (a tiny config that never decays loses nothing when it is shortened further).
+        "decay_steps": tc.decay_rate != 1 and base.train.decay_steps < base.train.steps,
+    }
+    return {key: getattr(tc, key) for key, on in used.items() if on}
+
+
+def _beyond_end(key: str, value: int, steps: int) -> bool:
+    # no_occlusion_steps = steps is a recipe of its own (the CPU recipes train without masks
+    # throughout); L_q / L_t from the last step on would never be trained on.
+    return value >= steps if key == "geometric_start_step" else value > steps
+
+
+def check_phases(config: Config, base: Config, source: str) -> None:
+    """ConfigError (one line) when the run ends before a phase of its recipe begins: a short run
+    of a long recipe would silently train another method.  The suggested ``--set`` keeps the
+    recipe's proportions."""
+    steps = config.train.steps
+    phases = _phases_in_use(config, base)
+    lost = [key for key, value in phases.items() if _beyond_end(key, value, steps)]
+    if steps == 0 or not lost:
+        return
+    # The recipe's length: the one it was written for, or at least twice its last phase, so that
+    # each scaled phase lands inside the run.
+    length = max(base.train.steps, 2 * max(phases.values()))
+    fix = " ".join(f"--set train.{key}={max(1, value * steps // length)}" for key, value in phases.items())
+    why = dict(_PHASES)
+    ends = ", ".join(f"train.{key} = {phases[key]} ({why[key]})" for key in lost)
+    raise ConfigError(f"{source}: train.steps = {steps} ends before {ends}: scale the phases to the "
+                      f"run, e.g. {fix}")
 
 
 def default_out_dir(config_path: Optional[str]) -> str:
