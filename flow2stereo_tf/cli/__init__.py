@@ -13,6 +13,7 @@ import importlib
 import os
 import sys
 import warnings
+from importlib import metadata
 from typing import List, Optional
 
 from flow2stereo_tf.errors import Flow2StereoError
@@ -64,6 +65,31 @@ def _warning_line(message, category, filename, lineno, line=None) -> str:
     return f"warning: {message}\n"
 
 
+# tensorflow-cpu and tensorflow ship the same ``tensorflow`` package: with both installed the
+# one pip installed last silently wins, e.g. a CPU-only TensorFlow on a GPU machine.
+_TF_WHEELS = ("tensorflow-cpu", "tensorflow")
+_warned_two_wheels = False
+
+
+def _installed(name: str) -> bool:
+    try:
+        metadata.distribution(name)
+    except metadata.PackageNotFoundError:
+        return False
+    return True
+
+
+def warn_if_two_tensorflow_wheels() -> None:
+    """One warning line (once per process) when both TensorFlow wheels are installed."""
+    global _warned_two_wheels
+    if _warned_two_wheels or not all(_installed(name) for name in _TF_WHEELS):
+        return
+    _warned_two_wheels = True
+    print("flow2stereo: warning: both tensorflow-cpu and tensorflow are installed and overwrite each "
+          "other's files; keep one: on a GPU machine pip uninstall -y tensorflow-cpu tensorflow, then "
+          'pip install -e ".[gpu]" (on a CPU machine the same with ".[cpu]")', file=sys.stderr)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     parser = build_parser()
@@ -76,6 +102,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not args.command:
         parser.print_help()
         return 2
+    warn_if_two_tensorflow_wheels()
     module = importlib.import_module(args._module)
     shown_as, warnings.formatwarning = warnings.formatwarning, _warning_line
     try:
