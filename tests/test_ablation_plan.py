@@ -130,3 +130,98 @@ def test_table3_claims_compare_the_rows_the_paper_compares():
     holds = [c["holds"] for c in table3_claims({k: _metrics(v) for k, v in epe.items()})]
     # rows 2-4 vs 1 (EPE-noc); row 8 vs 4 (-22 %); 7 vs 5, 6; 9 vs 8; 8 vs 7; D1 4 vs 1; D1 8 vs 1
     assert holds == [True, False, True, True, True, False, False, True, True]
+
+
+def _readme_ablation_argv():
+    """The arguments of README's ``python -m tools.reproduce_ablation`` line, its $K expanded."""
+    import shlex
+    readme = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
+    with open(readme, encoding="utf-8") as f:
+        lines = f.read().splitlines()
+    k = [line.split("=", 1)[1] for line in lines if line.startswith("K=")]
+    runs = [line for line in lines if line.startswith("python -m tools.reproduce_ablation ")]
+    assert len(k) == 1 and len(runs) == 1, (k, runs)
+    return shlex.split(runs[0].split("#")[0].replace("$K", k[0]))[3:]
+
+
+def _mock_paper_pieces(tool, monkeypatch, calls):
+    """Training, targets and scoring replaced by recorders; the score depends on the dataset."""
+    def train_run(cfg, run, **_):
+        calls.append(("train", run, cfg))
+        os.makedirs(run, exist_ok=True)
+
+    monkeypatch.setattr(tool, "train_run", train_run)
+    monkeypatch.setattr(tool, "teacher_targets", lambda *a, **k: None)
+    monkeypatch.setattr(tool, "eval_samples", lambda root, dataset: [(root, dataset)])
+    epe = {"kitti2015": 2.0, "kitti2012": 1.0}
+    monkeypatch.setattr(tool, "evaluate", lambda run, samples, cfg, name, dataset: _metrics(
+        epe[samples[0][1]]))
+    monkeypatch.setattr(tool, "cached_baselines", lambda path, samples, *a: {
+        "zero_flow": _metrics(5.0), "opencv": _metrics(3.0)})
+    monkeypatch.setattr(tool, "write_all", lambda *a, **k: None)
+    monkeypatch.setattr(tool, "format_table", lambda rows, title: title)
+
+
+def test_the_readmes_table3_command_runs_every_row(tool, tmp_path, monkeypatch, capsys):
+    calls = []
+    _mock_paper_pieces(tool, monkeypatch, calls)
+    argv = _readme_ablation_argv()
+    argv[argv.index("--out") + 1] = str(tmp_path / "ablation")
+    monkeypatch.setattr(sys, "argv", ["reproduce_ablation.py", *argv, "--set", "train.strategy=mirrored"])
+    assert tool.main() in (0, None)
+    trained = [cfg for kind, _, cfg in calls if kind == "train"]
+    assert len(trained) == 9 and {c.train.strategy for c in trained} == {"mirrored"}
+    assert {c.data.root for c in trained} == {"/data/kitti2012,/data/kitti2015"}
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--scale", "paper"], "--root"),
+    (["--scale", "paper", "--root", "/data/kitti2012,/data/kitti2015"], "--eval-root"),
+    (["--scale", "tiny", "--set", "train.nope=1"], "nope"),
+    (["--scale", "tiny", "--set", "train.steps"], "SECTION.KEY=VALUE"),
+])
+def test_a_bad_combination_is_one_line(tool, tmp_path, monkeypatch, capsys, argv, named):
+    calls = []
+    _mock_paper_pieces(tool, monkeypatch, calls)
+    monkeypatch.setattr(tool, "ensure_world", lambda *a, **k: "/data/world")
+    monkeypatch.setattr(sys, "argv", ["reproduce_ablation.py", *argv, "--out", str(tmp_path / "out")])
+    assert tool.main() == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err, err
+    assert not calls
+    if argv[1] == "paper":
+        assert not os.path.exists(tmp_path / "out")  # refused before anything is written
+
+
+def test_the_evaluation_cache_is_kept_per_evaluated_dataset(tool, tmp_path, monkeypatch):
+    calls = []
+    _mock_paper_pieces(tool, monkeypatch, calls)
+    common = ["--scale", "paper", "--root", "/k", "--out", str(tmp_path)]
+    from flow2stereo_tf.workflow.records import read_json
+    epe = {}
+    for dataset, root in (("kitti2015", "/k15"), ("kitti2012", "/k12")):
+        monkeypatch.setattr(sys, "argv", ["reproduce_ablation.py", *common, "--eval-root", root,
+                                          "--eval-dataset", dataset])
+        assert tool.main() in (0, None)
+        record = read_json(os.path.join(tmp_path, "ablation.json"))
+        epe[dataset] = record["results"]["v3 from L_p+L_q+L_t"]["flow"]["EPE-all"]
+    assert epe == {"kitti2015": 2.0, "kitti2012": 1.0}  # each dataset's own score, not a cached one
+
+
+def test_ctrl_c_is_one_line_and_the_shells_status(tool, tmp_path, monkeypatch, capsys):
+    import signal
+
+    from flow2stereo_tf.errors import TrainingInterrupted
+    calls = []
+    _mock_paper_pieces(tool, monkeypatch, calls)
+
+    def interrupted(cfg, run, **_):
+        raise TrainingInterrupted(f"interrupted by SIGINT at step 3; saved {run}/checkpoints/ckpt-3",
+                                  signal.SIGINT, 3, "ckpt-3")
+    monkeypatch.setattr(tool, "train_run", interrupted)
+    monkeypatch.setattr(sys, "argv", ["reproduce_ablation.py", "--scale", "paper", "--root", "/k",
+                                      "--eval-root", "/k15", "--out", str(tmp_path)])
+    assert tool.main() == 130
+    err = capsys.readouterr().err.strip()
+    mine = [line for line in err.splitlines() if not line.startswith("[ablation]")]  # not the log
+    assert len(mine) == 1 and "step 3" in mine[0] and "Traceback" not in err, err

@@ -1,7 +1,8 @@
 """Reproduce the paper's ablation (Table 3, and Table 2's stereo columns) end to end.
 
     python -m tools.reproduce_ablation --scale cpu [--out runs/ablation] [--root DIR] [--seed 0]
-    python -m tools.reproduce_ablation --scale paper --root /data/kitti --eval-root /data/kitti_eval
+    python -m tools.reproduce_ablation --scale paper --root /data/kitti2012,/data/kitti2015 \
+        --eval-root /data/kitti2015 [--set train.strategy=mirrored]
 
 The rows are Table 3's nine, as PLAN lists them: the four stage-1 teachers (configs/stage1_*.ini),
 then the five stage-2 students (configs/stage2_v*.ini), each initialised from and supervised by
@@ -15,7 +16,10 @@ Scales:
   cpu    the synthetic world on 2 CPU cores, about an hour;
   short  a shorter CPU run (~35 min) with the same structure;
   paper  the paper's recipe (configs/ as they are: 320x896 crops, 400k/300k steps) on the
-         KITTI multi-view root given by --root; needs GPUs and days.
+         KITTI multi-view roots given by --root, scored on the benchmark tree given by
+         --eval-root (kitti2015 unless --eval-dataset says otherwise); needs GPUs and days.
+
+``--set KEY=VALUE`` (repeatable) applies to every row's config, e.g. ``train.strategy=mirrored``.
 
 The script resumes: finished runs, targets and evaluations are skipped on a re-run.  It ends
 with the paper's claims, each reported as HOLDS or DOES NOT HOLD with the numbers, and writes
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -38,6 +43,7 @@ from flow2stereo_tf.demo.logger import logger  # noqa: E402
 from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.demo.runs import evaluate, teacher_targets, train_run  # noqa: E402
 from flow2stereo_tf.demo.world import ensure_world  # noqa: E402
+from flow2stereo_tf.errors import ConfigError, Flow2StereoError, TrainingInterrupted  # noqa: E402
 from flow2stereo_tf.evaluation.tables import format_table, write_all  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from tools.lab.claims import (  # noqa: E402
@@ -112,7 +118,50 @@ def check_records(paths) -> int:
     return 0
 
 
+def parse_sets(items):
+    """``["train.strategy=mirrored"]`` -> ``{"train.strategy": "mirrored"}``; Config checks keys."""
+    values = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.strategy=mirrored")
+        values[key.strip()] = value.strip()
+    return values
+
+
+def check_paper_roots(args):
+    """One line for the paper scale's missing roots, before anything is written."""
+    if args.scale != "paper":
+        return
+    example = "--root /data/kitti2012,/data/kitti2015 --eval-root /data/kitti2015"
+    if not args.root:
+        raise ConfigError("--scale paper trains on KITTI: give its multi-view roots and the "
+                          f"benchmark tree to score, e.g. {example}")
+    if not args.eval_root:
+        raise ConfigError("--scale paper needs --eval-root, the benchmark tree that is scored "
+                          f"({args.eval_dataset or 'kitti2015'}), e.g. {example}")
+
+
+def eval_cache(folder, dataset):
+    """A done file per evaluated dataset: a rerun on kitti2012 never returns kitti2015's numbers."""
+    return os.path.join(folder, f"ablation_eval_{dataset}.json")
+
+
 def main():
+    try:
+        return reproduce(sys.argv[1:])
+    except TrainingInterrupted as e:  # the steps done are saved: a rerun resumes
+        print(f"reproduce_ablation: {e}", file=sys.stderr)
+        return 128 + int(e.signal_number)
+    except KeyboardInterrupt:
+        print("reproduce_ablation: interrupted (a rerun resumes)", file=sys.stderr)
+        return 130
+    except Flow2StereoError as e:
+        print(f"reproduce_ablation: error: {e}", file=sys.stderr)
+        return 2
+
+
+def reproduce(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", choices=SCALE_CHOICES, default="cpu")
     p.add_argument("--out", default="runs/ablation")
@@ -120,12 +169,17 @@ def main():
     p.add_argument("--eval-root", default="", help="evaluation root (default: the training root)")
     p.add_argument("--eval-dataset", default="", help="kitti2015 | kitti2012 | synthetic (default by scale)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override for every row, e.g. train.strategy=mirrored (repeatable)")
     p.add_argument("--check", nargs="+", metavar="RECORD", default=None,
                    help="only check the paper's claims on recorded multi-seed experiments "
                         "(docs/runs/stage1_constraints.json, docs/runs/stage2_variants.json)")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     if args.check:
         return check_records(args.check)
+    check_paper_roots(args)
+    overrides = parse_sets(args.overrides)
+    Config().override(overrides, source="--set")  # a bad key stops here, before any work
 
     start = time.perf_counter()
     out = os.path.abspath(args.out)
@@ -133,8 +187,6 @@ def main():
     scale = recipes.get_scale(args.scale) if args.scale in CPU_SCALES else None
     root = args.root
     if not root:
-        if scale is None:
-            raise SystemExit("--scale paper needs --root (a KITTI multi-view root)")
         root = ensure_world(os.path.join(out, "world"), scale, args.seed, correspondences="none",
                             workers=2, log=log)
     eval_dataset = args.eval_dataset or ("kitti2015" if scale is None else "synthetic")
@@ -143,11 +195,12 @@ def main():
     log("plan (Table 3): " + "; ".join(f"{row_label(r)}, {ROW[r][3]}" for r in ROW))
     for r, name, stage, _, teacher in PLAN:
         run, cfg = run_dir(out, r), row_config(r, scale, root, out, args.seed)
+        cfg = cfg.override(overrides, source="--set")
         log(f"{row_label(r)}: {cfg.train.steps} steps -> {run}")
         t0 = time.perf_counter()
         train_run(cfg, run, log=log, progress=True)
         times[name] = time.perf_counter() - t0
-        results[name] = cached(os.path.join(run, "ablation_eval.json"),
+        results[name] = cached(eval_cache(run, eval_dataset),
                                lambda name=name, run=run, cfg=cfg: evaluate(
                                    run, samples, cfg.eval, name, dataset="ablation"))
         if r in {p[4] for p in PLAN}:  # a teacher of students: its targets (resumable)
@@ -156,7 +209,7 @@ def main():
                             dataset="synthetic" if scale else "kitti")
 
     cfg_eval = Config().override({"eval.height": 0, "eval.width": 0}).eval
-    results.update(cached_baselines(os.path.join(out, "baselines.json"), samples, cfg_eval,
+    results.update(cached_baselines(os.path.join(out, f"baselines_{eval_dataset}.json"), samples, cfg_eval,
                                     eval_dataset, 64 if scale else 128))
     labels = {**dict(ROW_NAMES), **{ROW[r][1]: row_label(r) for r in ROW}}
     rows = [(labels[k], results[k]) for k in ["zero_flow", "opencv"] + [p[1] for p in PLAN]]
