@@ -196,3 +196,16 @@ def test_a_wrong_tf1_prefix_says_which_prefix_to_give(tmp_path, golden_dir, caps
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"did you mean {folder / 'census_occlusion'}?" in err, err
     assert not os.path.exists(tmp_path / "a") and not os.path.exists(tmp_path / "b")
+
+
+def test_the_readme_status_claims_parity_with_the_random_weight_goldens_only(golden_dir):
+    """What the parity tests rest on (the goldens' own manifest: the original code at seeded
+    random weights) is what README's status line says, and it claims no trained checkpoint."""
+    with open(os.path.join(golden_dir, "MANIFEST.md"), encoding="utf-8") as f:
+        assert "random-init checkpoint" in " ".join(f.read().split())
+    readme = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
+    with open(readme, encoding="utf-8") as f:
+        status = " ".join(f.read().split("**Status.**", 1)[1].split("\n\n", 1)[0].split())
+    assert "seeded random weights" in status, status
+    assert "No trained checkpoint of the authors has been loaded or scored" in status, status
+    assert "original outputs and checkpoints" not in status, status
