@@ -37,3 +37,12 @@ def test_one_tensorflow_wheel_gives_no_warning(tmp_path, capsys, monkeypatch, na
     _fake_installed(monkeypatch, names)
     for err in _run_twice(tmp_path, capsys):
         assert "warning" not in err, err
+
+
+def test_python_dash_m_flow2stereo_tf_is_the_command():
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "flow2stereo_tf", "--help"], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.startswith("usage: flow2stereo"), out.stdout + out.stderr
+    assert "convert-tf1" in out.stdout

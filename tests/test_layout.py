@@ -92,8 +92,18 @@ def _graph():
     return {m: _imports(m, p, modules) for m, p in modules.items()}
 
 
+# ``python -m flow2stereo_tf`` runs the command line: that module is part of cli/, not of the root.
+CLI_ENTRY = "flow2stereo_tf.__main__"
+
+
+def _is_cli(module: str) -> bool:
+    return module.startswith("flow2stereo_tf.cli") or module == CLI_ENTRY
+
+
 def _part(module: str) -> str:
     """The root module or sub-package a module belongs to ("" for the package root)."""
+    if _is_cli(module):
+        return "cli"
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else ""
 
@@ -192,7 +202,7 @@ def test_nothing_reaches_through_a_lazy_package_table():
 
 
 def test_no_import_cycles_counting_function_local_imports():
-    graph = {m: deps for m, deps in _graph().items() if not m.startswith("flow2stereo_tf.cli")}
+    graph = {m: deps for m, deps in _graph().items() if not _is_cli(m)}
     state, cycles = {}, []
 
     def visit(node, stack):
@@ -224,7 +234,7 @@ def test_every_module_is_reached_from_the_root_or_the_cli():
     """What a user runs starts at ``flow2stereo_tf/__init__.py`` (the public API) or at the
     ``flow2stereo`` command; a module reached from neither is used only by tools/ or tests."""
     modules, graph = _modules(), _graph()
-    todo = ["flow2stereo_tf"] + [m for m in modules if m.startswith("flow2stereo_tf.cli")]
+    todo = ["flow2stereo_tf"] + [m for m in modules if _is_cli(m)]
     seen = set()
     while todo:
         module = todo.pop()
@@ -249,8 +259,7 @@ def test_the_package_never_imports_tools():
 
 
 def test_nothing_outside_cli_imports_cli():
-    offenders = [m for m, deps in _graph().items() if not m.startswith("flow2stereo_tf.cli")
-                 and any(d.startswith("flow2stereo_tf.cli") for d in deps)]
+    offenders = [m for m, deps in _graph().items() if not _is_cli(m) and any(map(_is_cli, deps))]
     assert not offenders
 
 
@@ -306,7 +315,8 @@ def test_architecture_doc_states_the_checked_layers_and_parts():
     in_table = sorted(line.split("`")[1].rstrip("/") for line in doc.splitlines()
                       if line.startswith("| `") and line.split("`")[1].endswith("/"))
     assert in_table == subpackages
-    root = sorted(n[:-3] for n in os.listdir(PACKAGE_DIR) if n.endswith(".py") and n != "__init__.py")
+    root = sorted(n[:-3] for n in os.listdir(PACKAGE_DIR)
+                  if n.endswith(".py") and n not in ("__init__.py", "__main__.py"))
     intro = doc.split("The rest lives in", 1)[0]
     assert all(f"`{name}`" in intro for name in root), root
     counts = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight",
