@@ -307,17 +307,13 @@ def test_cli_errors_are_one_line_without_traceback(tmp_path, capsys):
 def test_the_docs_export_savedmodels_into_a_version_folder_as_tf_serving_wants():
     """TF Serving serves MODEL_BASE/<integer version>/: every SavedModel export the docs show
     writes into such a folder, and what they inspect is that folder."""
-    import shlex
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    from doc_commands import doc_commands
     outs, shown = [], []
     for doc in ("docs/cli.md", "docs/serving.md", "README.md"):
-        with open(os.path.join(repo, doc), encoding="utf-8") as f:
-            for line in f:
-                for command in line.split("#")[0].split("&&"):
-                    argv = shlex.split(command)
-                    if argv[:2] == ["flow2stereo", "export"] and "onnx" not in argv:
-                        outs.append(argv[argv.index("--out") + 1])
-                    if argv[:2] == ["saved_model_cli", "show"]:
-                        shown.append(argv[argv.index("--dir") + 1])
+        for _, argv in doc_commands(doc):
+            if argv[:2] == ["flow2stereo", "export"] and "onnx" not in argv:
+                outs.append(argv[argv.index("--out") + 1])
+            if argv[:2] == ["saved_model_cli", "show"]:
+                shown.append(argv[argv.index("--dir") + 1])
     assert outs and all(os.path.basename(o.rstrip("/")).isdigit() for o in outs), outs
     assert set(shown) <= set(outs), (shown, outs)
