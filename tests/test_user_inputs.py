@@ -275,6 +275,28 @@ def test_a_bad_config_file_gives_one_line_naming_the_file(tmp_path, capsys, text
     assert not (tmp_path / "run").exists()
 
 
+def test_inline_comments_are_comments_as_the_docs_write_them():
+    """docs/cli.md's [train] block, comments after the values and on their own indented lines."""
+    from doc_commands import ROOT, fenced_blocks
+    with open(os.path.join(ROOT, "docs", "cli.md"), encoding="utf-8") as f:
+        blocks = [lines for language, _, lines in fenced_blocks(f.read()) if language == "ini"]
+    assert blocks
+    for lines in blocks:
+        cfg = Config.from_string("\n".join(lines), source="docs/cli.md")
+        assert (cfg.train.strategy, cfg.train.precision, cfg.train.jit_compile) == (
+            "mirrored", "auto", "auto")
+    text = ("[train]\nsteps = 7 # seven\nbatch_size = 2 ; two\n"
+            "[data]\nroot = /data/k#1;x   ; a ';' or '#' inside a word stays\n")
+    cfg = Config.from_string(text)
+    assert (cfg.train.steps, cfg.train.batch_size, cfg.data.root) == (7, 2, "/data/k#1;x")
+
+
+@pytest.mark.parametrize("value", ["/data/my #1", "/data/a ;b"])
+def test_a_value_that_config_ini_would_cut_at_a_comment_is_refused(value):
+    with pytest.raises(ConfigError, match="starts a comment"):
+        Config().override({"data.root": value})
+
+
 def test_the_saved_config_names_the_module_that_documents_its_keys(tmp_path):
     path = tmp_path / "config.ini"
     Config().to_ini(str(path))

@@ -39,7 +39,7 @@ from flow2stereo_tf.errors import ConfigError
 
 __all__ = ["Config", "ModelConfig", "DataConfig", "LossConfig", "TrainConfig",
            "SelfSupervisionConfig", "EvalConfig", "CONFIG_FILENAME", "load_config", "parse_size",
-           "parse_sizes", "choices"]
+           "parse_sizes", "choices", "ini_parser"]
 
 _SECTIONS = {
     "model": ModelConfig,
@@ -107,6 +107,9 @@ def _check_value(section: str, key: str, typ: type, value: Any, source: str) -> 
     if not (isinstance(value, typ) or typ is float and isinstance(value, int)) or (
             typ is not bool and isinstance(value, bool)):
         raise ConfigError(f"{source}: [{section}] {key} must be {typ.__name__}, got {value!r}")
+    if typ is str and re.search(r"\s[;#]", value):  # config.ini would read it back cut there
+        raise ConfigError(f"{source}: [{section}] {key} = {value!r}: a ';' or '#' after a space "
+                          "starts a comment in an INI file; rename the path or value")
     choices = _CHOICES.get((section, key))
     if choices is not None and value not in choices:
         raise ConfigError(f"{source}: [{section}] {key} = {value!r} is not one of "
@@ -118,6 +121,15 @@ def _check_value(section: str, key: str, typ: type, value: Any, source: str) -> 
                 and (value < high or (value == high and rng[-1] == "]"))):
             raise ConfigError(f"{source}: {section}.{key} = {value!r} is out of range; allowed: "
                               f"{'an integer' if typ is int else 'a finite number'} in {rng}")
+
+
+def ini_parser() -> configparser.ConfigParser:
+    """The INI reader of every config file: no interpolation, case-sensitive keys, and ``;`` or
+    ``#`` after whitespace starts a comment inside a line too (``strategy = mirrored  ; all GPUs``),
+    as the TF1 INI files and the docs write them."""
+    parser = configparser.ConfigParser(interpolation=None, inline_comment_prefixes=(";", "#"))
+    parser.optionxform = str  # keys are case-sensitive identifiers
+    return parser
 
 
 def _parse_error(error: configparser.Error, source: str) -> str:
@@ -185,8 +197,7 @@ class Config:
 
     @classmethod
     def from_string(cls, text: str, source: str = "<string>") -> "Config":
-        parser = configparser.ConfigParser(interpolation=None)
-        parser.optionxform = str  # keys are case-sensitive identifiers
+        parser = ini_parser()
         try:
             parser.read_string(text, source=source)
         except configparser.Error as e:
@@ -201,8 +212,7 @@ class Config:
         return cls().override(values, source=source)
 
     def to_string(self) -> str:
-        parser = configparser.ConfigParser(interpolation=None)
-        parser.optionxform = str
+        parser = ini_parser()
         for name in _SECTIONS:
             section = getattr(self, name)
             parser[name] = {k: _format(v) for k, v in dataclasses.asdict(section).items()}

@@ -5,13 +5,12 @@ The run-folder layout (folder and file names, checkpoint numbers) belongs to
 """
 from __future__ import annotations
 
-import configparser
 import glob
 import io
 import os
 from typing import Dict, List, Optional, Tuple
 
-from flow2stereo_tf.config import CONFIG_FILENAME, Config
+from flow2stereo_tf.config import CONFIG_FILENAME, Config, ini_parser
 from flow2stereo_tf.errors import ConfigError
 from flow2stereo_tf.networks import load_model
 from flow2stereo_tf.storage import (
@@ -44,8 +43,7 @@ def checkpoint_prefix(run: str, step: int) -> str:
 
 
 def _known_keys() -> Dict[str, set]:
-    parser = configparser.ConfigParser(interpolation=None)
-    parser.optionxform = str
+    parser = ini_parser()
     parser.read_string(Config().to_string())
     return {section: set(parser[section]) for section in parser.sections()}
 
@@ -56,8 +54,7 @@ def lenient_config(ini: str) -> Tuple[Config, List[str]]:
     try:
         return Config.from_ini(ini), []
     except ConfigError:
-        parser = configparser.ConfigParser(interpolation=None)
-        parser.optionxform = str
+        parser = ini_parser()
         parser.read(ini, encoding="utf-8")
         known, dropped = _known_keys(), []
         for section in parser.sections():
