@@ -1,6 +1,6 @@
 """``flow2stereo demo``: the whole pipeline on the embedded synthetic world, in one folder.
 
-How long it takes depends on the CPU (README, "Measured on"); --quick is a smoke run of the same steps.
+How long it takes depends on the CPU (docs/performance.md, "Measured on"); --quick is a smoke run of the same steps.
 
 TensorFlow is imported only when the command runs, so that ``flow2stereo --help`` stays fast.
 """
@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 
 DEFAULT_OUT = "flow2stereo_demo"
-DURATION = ("How long it takes depends on the CPU; the recorded runs are in README's 'Measured on' "
-            "table. --quick is a smoke run of the same steps (a tiny world, a few training steps).")
+DURATION = ("How long it takes depends on the CPU; the recorded runs are in the 'Measured on' "
+            "table of docs/performance.md. --quick is a smoke run of the same steps (a tiny world, a few training steps).")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -14,8 +14,8 @@ Steps (each with a progress bar; everything under ``--out``, default ``flow2ster
 7. ``saved_model/`` the student as a SavedModel (``flow`` and ``disparity`` signatures).
 
 A re-run with the same ``--out`` resumes: finished steps are skipped, training
-continues from its last checkpoint.  How long a run takes depends on the CPU (README,
-"Measured on", from docs/runs/demo_summary.json); ``--quick`` is a smoke version of the same
+continues from its last checkpoint.  How long a run takes depends on the CPU (docs/performance.md,
+"Measured on", from docs/runs/demo_summary*.json); ``--quick`` is a smoke version of the same
 steps.
 """
 from __future__ import annotations
