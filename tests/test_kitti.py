@@ -69,6 +69,52 @@ def test_2012_tree_both_trees_and_split_parent(tmp_path):
     assert len(both) == 45
 
 
+def touch_multiview(split_dir, scenes, cams=("image_2", "image_3")):
+    """Empty frame files (discovery reads names only): a stand-in for a full-size tree."""
+    for cam in cams:
+        os.makedirs(os.path.join(split_dir, cam))
+        for s in range(scenes):
+            for t in range(21):
+                open(os.path.join(split_dir, cam, f"{s:06d}_{t:02d}.png"), "wb").close()
+
+
+def test_bare_2012_and_2015_trees_are_told_apart_by_content_and_keep_their_targets_apart(tmp_path):
+    """Two bare trees (training/ directly inside, folder names that say nothing): 2012 by its
+    colour folders colored_0/1, or by its 194 training scenes; 2015 by its 200."""
+    from flow2stereo_tf.training.stage2.targets import targets_path
+    touch_multiview(tmp_path / "a" / "training", scenes=2, cams=("colored_0", "colored_1"))
+    touch_multiview(tmp_path / "b" / "training", scenes=200)
+    touch_multiview(tmp_path / "c" / "training", scenes=194)
+    samples = kitti.find_multiview_samples(f"{tmp_path / 'a'},{tmp_path / 'b'}", "training")
+    by_dataset = {d: [s for s in samples if s.dataset == d] for d in ("kitti2012", "kitti2015")}
+    assert (len(by_dataset["kitti2012"]), len(by_dataset["kitti2015"])) == (2 * 15, 200 * 15)
+    assert {os.path.dirname(os.path.dirname(s.paths[0])) for s in by_dataset["kitti2012"]} == {
+        str(tmp_path / "a" / "training")}
+    # scene 000000, frame 00 is in both trees; its two samples have two names and two target files
+    first = [s for s in samples if s.scene == "000000" and s.frame == 0]
+    assert sorted(s.name for s in first) == ["kitti2012_training_000000_00", "kitti2015_training_000000_00"]
+    assert len({targets_path("t", s.name) for s in samples}) == len(samples)
+    (c,) = {s.dataset for s in kitti.find_multiview_samples(str(tmp_path / "c"), "training")}
+    assert c == "kitti2012"
+
+
+def test_one_tree_given_twice_or_an_unknown_tree_is_refused_in_one_line(tmp_path):
+    touch_multiview(tmp_path / "b" / "training", scenes=200)
+    with pytest.raises(DataError, match=r"kitti2015_training_000000_00 is in two roots") as info:
+        kitti.find_multiview_samples([str(tmp_path / "b"), str(tmp_path / "b") + "/"], "training")
+    assert "\n" not in str(info.value)
+    touch_multiview(tmp_path / "partial" / "training", scenes=3)
+    with pytest.raises(DataError, match="cannot tell whether .*partial is KITTI 2012 or 2015") as info:
+        kitti.find_multiview_samples(str(tmp_path / "partial"), "training")
+    assert "\n" not in str(info.value)
+    # the KITTI folder name decides where the content does not; a contradiction is refused
+    os.rename(tmp_path / "partial", tmp_path / "data_scene_flow_multiview")
+    assert {s.dataset for s in kitti.find_multiview_samples(str(tmp_path), "training")} == {"kitti2015"}
+    os.makedirs(tmp_path / "data_scene_flow_multiview" / "training" / "image_0")
+    with pytest.raises(DataError, match="content is kitti2012's but the folder name is kitti2015's"):
+        kitti.find_multiview_samples(str(tmp_path), "training")
+
+
 def test_incomplete_scene_reported_not_silent(tmp_path):
     split = tmp_path / "data_scene_flow_multiview" / "training"
     # scene 1 lacks right frame 05 (kills samples 04 and 05) and left frame 11 (used by no sample)

@@ -119,7 +119,8 @@ SH, SW, CH, CW = 20, 28, 16, 24
 
 @pytest.fixture(scope="module")
 def samples(tmp_path_factory):
-    root = tmp_path_factory.mktemp("mv")
+    # one scene tells neither benchmark by content: the KITTI 2015 folder name says which
+    root = tmp_path_factory.mktemp("mv") / "data_scene_flow_multiview"
     rng = np.random.default_rng(3)
     for cam in ("image_2", "image_3"):
         os.makedirs(root / "training" / cam)

@@ -150,7 +150,8 @@ CH, CW = 17, 24  # crop size: offsets y in 0..3, x in 0..4
 
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory):
-    root = tmp_path_factory.mktemp("mv")
+    # one scene tells neither benchmark by content: the KITTI 2015 folder name says which
+    root = tmp_path_factory.mktemp("mv") / "data_scene_flow_multiview"
     rng = np.random.default_rng(5)
     sources = {}
     for cam in ("image_2", "image_3"):

@@ -162,6 +162,23 @@ def test_check_targets_names_missing_samples(setup, tmp_path):
         teacher_targets.check_targets(setup["samples"], "")
 
 
+def test_a_targets_file_of_another_dataset_is_refused(tmp_path):
+    """The file of a kitti2012 sample that holds a kitti2015 sample's targets (what two bare trees
+    labelled alike used to leave behind) is refused, by training's check and by a rerun."""
+    from flow2stereo_tf.data.kitti import FourViewSample
+    from flow2stereo_tf.errors import DataError
+    sample = FourViewSample("kitti2012_training_000000_00", "000000", 0, ("x",) * 4, "kitti2012")
+    flows = {p: np.zeros((2, 3, 2)) for p in PAIRS}
+    masks = {p: np.ones((2, 3, 1)) for p in PAIRS}
+    path = teacher_targets.targets_path(str(tmp_path), sample.name)
+    teacher_targets.write_targets_file(path, flows, masks, {"sample": sample.name, "dataset": "kitti2015"})
+    with pytest.raises(DataError, match=r"targets of a kitti2015 sample, not of kitti2012 sample "
+                                        r"kitti2012_training_000000_00.*--overwrite"):
+        teacher_targets.check_targets([sample], str(tmp_path))
+    with pytest.raises(DataError, match="targets of a kitti2015 sample"):
+        teacher_targets.generate_targets(None, [sample], str(tmp_path), progress=False)
+
+
 def test_tf_reader_matches_numpy_reader(setup):
     path = teacher_targets.targets_path(str(setup["out"]), setup["samples"][0].name)
     f_tf, m_tf = teacher_targets.tf_read_targets(tf.constant(path))

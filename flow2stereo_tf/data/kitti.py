@@ -16,7 +16,8 @@ Evaluation (benchmark trees, frames 10/11 only)::
                                    disp_occ_1,disp_noc_1,obj_map}/SSSSSS_10.png   (2015)
     ROOT/data_stereo_flow/training/{colored_0,colored_1,flow_occ,flow_noc,disp_occ,disp_noc}/ (2012)
 
-``ROOT`` may also be the split folder's parent itself (a folder with ``training/`` inside).
+``ROOT`` may also be the split folder's parent itself (a folder with ``training/`` inside); a
+tree's content tells 2012 from 2015 (:func:`dataset_by_content`), whatever its folder is called.
 """
 from __future__ import annotations
 
@@ -37,6 +38,11 @@ NUM_FRAMES = 21
 TRAIN_FIRST_FRAMES: Tuple[int, ...] = tuple(range(0, 8)) + tuple(range(13, 20))
 
 _MULTIVIEW_TREES = (("kitti2015", "data_scene_flow_multiview"), ("kitti2012", "data_stereo_flow_multiview"))
+# What tells the benchmarks apart inside a tree: only KITTI 2012 has the grey cameras (image_0/1)
+# or keeps its colour frames in colored_0/1; the scene count of each split is the benchmark's own.
+_KITTI2012_ONLY_FOLDERS = ("colored_0", "image_0")
+_SCENE_COUNTS = {"training": {194: "kitti2012", 200: "kitti2015"},
+                 "testing": {195: "kitti2012", 200: "kitti2015"}}
 # Camera folders (left, right); some 2012 copies keep the colour frames in colored_0/1.
 _CAMERA_FOLDERS = (("image_2", "image_3"), ("colored_0", "colored_1"))
 _FRAME_RE = re.compile(r"^(\d{6})_(\d{2})\.png$")
@@ -112,17 +118,57 @@ def root_folders(root: RootArg) -> List[str]:
     return _as_list(root, "[data] root")
 
 
+def dataset_by_content(tree: str) -> Optional[str]:
+    """"kitti2012" or "kitti2015" as the split folders of a multi-view ``tree`` show it (a
+    2012-only camera folder, or a split's scene count being one benchmark's), or None when they
+    do not tell (a partial copy, a stand-in); DataError when they contradict each other."""
+    votes = {}
+    for split in ("training", "testing"):
+        split_dir = os.path.join(tree, split)
+        if not os.path.isdir(split_dir):
+            continue
+        found = [f for f in _KITTI2012_ONLY_FOLDERS if os.path.isdir(os.path.join(split_dir, f))]
+        if found:
+            votes[f"{split}/{found[0]}/"] = "kitti2012"
+        left_dir, _ = _camera_folders(split_dir)
+        count = len(_frames_by_scene(left_dir))
+        if count in _SCENE_COUNTS[split]:
+            votes[f"{count} {split} scenes"] = _SCENE_COUNTS[split][count]
+    if len(set(votes.values())) > 1:
+        raise DataError(f"{tree} looks like both KITTI benchmarks: "
+                        + ", ".join(f"{why} ({ds})" for why, ds in votes.items()))
+    return next(iter(votes.values()), None)
+
+
+def _tree_dataset(tree: str, named: Optional[str]) -> str:
+    """The dataset of a multi-view tree: its content's; the KITTI folder name it has (``named``)
+    only where the content does not tell; DataError where neither does, or they disagree."""
+    by_content = dataset_by_content(tree)
+    if by_content and named and by_content != named:
+        raise DataError(f"{tree}: its content is {by_content}'s but the folder name is {named}'s; "
+                        "move it under the right name")
+    if by_content or named:
+        return by_content or named
+    raise DataError(
+        f"cannot tell whether {tree} is KITTI 2012 or 2015: no colored_0/ or image_0/ (2012 only) "
+        "and no split of a benchmark's scene count (training 194 / 200, testing 195 / 200); "
+        "put it in a folder named data_stereo_flow_multiview/ or data_scene_flow_multiview/")
+
+
 def multiview_trees(root: str) -> List[Tuple[str, str]]:
-    """Return [(dataset, tree_folder)] for the multi-view trees under ``root``."""
+    """Return [(dataset, tree_folder)] for the multi-view trees under ``root``; the dataset is
+    told by the tree's content (:func:`dataset_by_content`), by its KITTI folder name where
+    the content does not tell (a partial copy)."""
     if not os.path.isdir(root):
         raise DataError(f"dataset root not found: {root}")
-    found = [(ds, os.path.join(root, sub)) for ds, sub in _MULTIVIEW_TREES
-             if os.path.isdir(os.path.join(root, sub))]
+    found = [(_tree_dataset(os.path.join(root, sub), ds), os.path.join(root, sub))
+             for ds, sub in _MULTIVIEW_TREES if os.path.isdir(os.path.join(root, sub))]
     if found:
         return found
     if any(os.path.isdir(os.path.join(root, s)) for s in ("training", "testing")):
         base = os.path.basename(os.path.normpath(root))
-        return [("kitti2012" if "stereo_flow" in base else "kitti2015", root)]
+        named = dict((sub, ds) for ds, sub in _MULTIVIEW_TREES).get(base)
+        return [(_tree_dataset(root, named), root)]
     raise DataError(
         f"no KITTI multi-view tree under {root}: expected {root}/data_scene_flow_multiview/ "
         f"(KITTI 2015), {root}/data_stereo_flow_multiview/ (KITTI 2012), or a folder with "
@@ -176,6 +222,19 @@ def _scan_split(dataset: str, split: str, split_dir: str, report: DiscoveryRepor
     return samples
 
 
+def _refuse_duplicate_names(samples: Sequence[FourViewSample]) -> None:
+    """Sample names are ``<dataset>_<split>_<scene>_<t>`` and the teacher's target files are
+    named after them: two samples of one name would share (and overwrite) one target file."""
+    first: Dict[str, FourViewSample] = {}
+    for s in samples:
+        other = first.setdefault(s.name, s)
+        if other is not s:
+            raise DataError(
+                f"sample {s.name} is in two roots, {os.path.dirname(os.path.dirname(other.paths[0]))} "
+                f"and {os.path.dirname(os.path.dirname(s.paths[0]))}: their sample names (and "
+                "target files) would collide; give each KITTI tree once")
+
+
 def find_multiview_samples(root: RootArg, splits: Union[str, Sequence[str]] = ("training", "testing"),
                            strict: bool = False) -> SampleList:
     """List the 4-view training samples of every multi-view tree under ``root``.
@@ -210,6 +269,7 @@ def find_multiview_samples(root: RootArg, splits: Union[str, Sequence[str]] = ("
                     continue
                 report.trees.append(f"{dataset}/{split}: {split_dir}")
                 samples.extend(_scan_split(dataset, split, split_dir, report))
+    _refuse_duplicate_names(samples)
     if not report.trees:
         raise DataError(f"none of the split folders exist: {', '.join(report.missing_splits)}")
     if report.missing_splits:

@@ -10,7 +10,7 @@ On-disk format (one file per sample, ``<targets_dir>/<sample.name>.zip``, see do
 
     flow_I_J.png   12 KITTI 16-bit flow PNGs (data.io), one per pair I != J:
                    R, G = round(64 u) + 2^15, round(64 v) + 2^15; B = M~_I->J (1 = confident)
-    meta.json      format, sample, height, width, pairs, alpha1, alpha2, teacher (identity),
+    meta.json      format, sample, dataset, height, width, pairs, alpha1, alpha2, teacher (identity),
                    image paths, clipped (pixels outside the range, see below)
 
 The archive stores the PNGs as they are (no second compression); ``unzip`` gives KITTI flow
@@ -315,7 +315,8 @@ def generate_targets(teacher_model, samples: Iterable, out_dir: str, alpha1: flo
         path = targets_path(out_dir, sample.name)
         views = _load_sample_images(sample)
         flows, masks = run(tf.constant(views))
-        meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
+        meta = {"sample": sample.name, "dataset": getattr(sample, "dataset", ""),
+                "alpha1": alpha1, "alpha2": alpha2,
                 "inference_size": list(size) if size else None,
                 "teacher": teacher_identity["path"] if teacher_identity else "",
                 "teacher_identity": teacher_identity,
@@ -345,10 +346,24 @@ def _remove_older_file(out_dir: str, name: str) -> None:
         pass
 
 
+def other_dataset_refusal(meta: dict, sample, path: str) -> Optional[str]:
+    """The one line refusing a targets file whose meta names another dataset than its sample's
+    (files are keyed by the sample name, which starts with the dataset); None when it matches or
+    the file predates the key."""
+    recorded, wanted = meta.get("dataset"), getattr(sample, "dataset", "")
+    if recorded is None or recorded == wanted:
+        return None
+    return (f"{path} holds the teacher targets of a {recorded} sample, not of {wanted} "
+            f"sample {sample.name}: give generate-targets --overwrite, or another targets folder")
+
+
 def _reusable(path: str, sample, teacher_identity: Optional[dict], out_dir: str,
               size: Optional[Tuple[int, int]] = None) -> bool:
     """Whether the complete file of ``sample`` can be kept; DataError when another teacher made it."""
     meta = complete_meta(path)
+    refusal = meta and other_dataset_refusal(meta, sample, path)
+    if refusal:
+        raise DataError(refusal)
     if meta is None or (meta.get("height"), meta.get("width")) != sample_size(sample):
         return False  # missing, cut, or made from frames of another size: redone
     if (meta.get("inference_size") or None) != (list(size) if size else None):
@@ -397,6 +412,9 @@ def check_targets(samples: Iterable, targets_dir: str, teacher_identity: Optiona
         raise DataError(f"teacher targets missing or incomplete in {targets_dir}: {shown}; "
                         f"run flow2stereo generate-targets (it resumes)")
     for s, meta in metas:
+        refusal = other_dataset_refusal(meta, s, targets_path(targets_dir, s.name))
+        if refusal:
+            raise DataError(refusal)
         size = sample_size(s)
         if (meta.get("height"), meta.get("width")) != size:
             raise DataError(f"the teacher targets of sample {s.name} in {targets_dir} are {meta.get('width')}x"
