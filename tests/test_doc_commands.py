@@ -151,3 +151,40 @@ def test_a_documented_command_runs_until_its_first_missing_input(doc, line, argv
     message = err[0].split("error: ", 1)[-1]
     named = [p for p in inputs if p.rstrip("/") in message and not os.path.exists(p)]
     assert named, f"{doc}:{line}: stopped for another reason than a missing input: {err[0]}"
+
+
+def test_the_readme_snippet_reads_back_flow_and_disparity_as_predict_writes_them(tmp_path, monkeypatch):
+    """README's NumPy + OpenCV lines, run on the files predict's writers make at the paths of a
+    sequence's frame: the flow exactly, the disparity within the PNG's 1/256 px step, clipped at
+    255.996 px, with the invalid pixels marked."""
+    import numpy as np
+    from doc_commands import fenced_blocks
+
+    from flow2stereo_tf.serving.predict_files import (
+        DISPARITY_KINDS,
+        FLOW_KINDS,
+        frame_output_paths,
+        write_disparity_files,
+        write_flow_files,
+    )
+    with open(os.path.join(ROOT, "README.md"), encoding="utf-8") as f:
+        (snippet,) = ["\n".join(lines) for language, _, lines in fenced_blocks(f.read())
+                      if language == "python" and "disparity/" in "\n".join(lines)]
+    rng = np.random.default_rng(0)
+    flow = rng.uniform(-300, 300, (5, 7, 2)).astype(np.float32)
+    disparity = rng.uniform(0.01, 250, (5, 7)).astype(np.float32)
+    disparity[0, 0], disparity[1, 1] = np.nan, 300.0  # an invalid pixel, one beyond the PNG's range
+    monkeypatch.chdir(tmp_path)
+    paths = frame_output_paths(os.path.join("pred", "drive_1"), "000000", FLOW_KINDS + DISPARITY_KINDS)
+    for path in paths.values():  # predict makes the kind folders first
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+    write_flow_files(paths, flow)
+    write_disparity_files(paths, disparity)
+    names = {}
+    exec(snippet, names)
+    np.testing.assert_array_equal(names["flow"], flow)
+    valid = np.isfinite(disparity)
+    np.testing.assert_array_equal(names["valid"], valid)
+    expected = np.minimum(disparity, 65535 / 256)
+    assert np.abs(names["disparity"] - expected)[valid].max() <= 1 / 512 + 1e-6
+    assert names["disparity"][1, 1] == 65535 / 256 and names["disparity"][0, 0] == 0
