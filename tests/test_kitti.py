@@ -110,6 +110,9 @@ def test_one_tree_given_twice_or_an_unknown_tree_is_refused_in_one_line(tmp_path
     # the KITTI folder name decides where the content does not; a contradiction is refused
     os.rename(tmp_path / "partial", tmp_path / "data_scene_flow_multiview")
     assert {s.dataset for s in kitti.find_multiview_samples(str(tmp_path), "training")} == {"kitti2015"}
+    touch_multiview(tmp_path / "data_stereo_flow_multiview" / "training", scenes=200)  # the name, not the count
+    assert {s.dataset for s in kitti.find_multiview_samples(
+        str(tmp_path / "data_stereo_flow_multiview"), "training")} == {"kitti2012"}
     os.makedirs(tmp_path / "data_scene_flow_multiview" / "training" / "image_0")
     with pytest.raises(DataError, match="content is kitti2012's but the folder name is kitti2015's"):
         kitti.find_multiview_samples(str(tmp_path), "training")

@@ -17,7 +17,7 @@ Evaluation (benchmark trees, frames 10/11 only)::
     ROOT/data_stereo_flow/training/{colored_0,colored_1,flow_occ,flow_noc,disp_occ,disp_noc}/ (2012)
 
 ``ROOT`` may also be the split folder's parent itself (a folder with ``training/`` inside); a
-tree's content tells 2012 from 2015 (:func:`dataset_by_content`), whatever its folder is called.
+bare tree's content tells 2012 from 2015 (:func:`dataset_by_content`); a KITTI folder name, its own.
 """
 from __future__ import annotations
 
@@ -118,10 +118,11 @@ def root_folders(root: RootArg) -> List[str]:
     return _as_list(root, "[data] root")
 
 
-def dataset_by_content(tree: str) -> Optional[str]:
+def dataset_by_content(tree: str, counts: bool = True) -> Optional[str]:
     """"kitti2012" or "kitti2015" as the split folders of a multi-view ``tree`` show it (a
-    2012-only camera folder, or a split's scene count being one benchmark's), or None when they
-    do not tell (a partial copy, a stand-in); DataError when they contradict each other."""
+    2012-only camera folder; with ``counts``, also a split's scene count being one benchmark's),
+    or None when they do not tell (a partial copy, a stand-in); DataError when they contradict
+    each other."""
     votes = {}
     for split in ("training", "testing"):
         split_dir = os.path.join(tree, split)
@@ -131,7 +132,7 @@ def dataset_by_content(tree: str) -> Optional[str]:
         if found:
             votes[f"{split}/{found[0]}/"] = "kitti2012"
         left_dir, _ = _camera_folders(split_dir)
-        count = len(_frames_by_scene(left_dir))
+        count = len(_frames_by_scene(left_dir)) if counts else None
         if count in _SCENE_COUNTS[split]:
             votes[f"{count} {split} scenes"] = _SCENE_COUNTS[split][count]
     if len(set(votes.values())) > 1:
@@ -142,8 +143,10 @@ def dataset_by_content(tree: str) -> Optional[str]:
 
 def _tree_dataset(tree: str, named: Optional[str]) -> str:
     """The dataset of a multi-view tree: its content's; the KITTI folder name it has (``named``)
-    only where the content does not tell; DataError where neither does, or they disagree."""
-    by_content = dataset_by_content(tree)
+    where the content does not tell, and over a scene count (a synthetic world in the 2015 layout
+    may have any number of scenes); DataError where neither tells, or a 2012-only folder sits in
+    a tree named 2015."""
+    by_content = dataset_by_content(tree, counts=named is None)
     if by_content and named and by_content != named:
         raise DataError(f"{tree}: its content is {by_content}'s but the folder name is {named}'s; "
                         "move it under the right name")
