@@ -17,7 +17,7 @@ Evaluation (benchmark trees, frames 10/11 only)::
     ROOT/data_stereo_flow/training/{colored_0,colored_1,flow_occ,flow_noc,disp_occ,disp_noc}/ (2012)
 
 ``ROOT`` may also be the split folder's parent itself (a folder with ``training/`` inside); a
-bare tree's content tells 2012 from 2015 (:func:`dataset_by_content`); a KITTI folder name, its own.
+bare tree's content tells 2012 from 2015 (:func:`dataset_by_content`), a tree with a KITTI folder name is that one.
 """
 from __future__ import annotations
 
