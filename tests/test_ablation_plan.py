@@ -197,7 +197,7 @@ def test_the_evaluation_cache_is_kept_per_evaluated_dataset(tool, tmp_path, monk
     calls = []
     _mock_paper_pieces(tool, monkeypatch, calls)
     common = ["--scale", "paper", "--root", "/k", "--out", str(tmp_path)]
-    from flow2stereo_tf.workflow.records import read_json
+    from flow2stereo_tf.atomic import read_json
     epe = {}
     for dataset, root in (("kitti2015", "/k15"), ("kitti2012", "/k12")):
         monkeypatch.setattr(sys, "argv", ["reproduce_ablation.py", *common, "--eval-root", root,
