@@ -51,6 +51,29 @@ def lrelu(x: tf.Tensor):
     return y, grad
 
 
+_SIXTEEN_BIT = (tf.bfloat16, tf.float16)
+
+
+@tf.custom_gradient
+def _lrelu_summing_bias_gradient(x: tf.Tensor, bias: tf.Tensor):
+    """:func:`lrelu` whose gradient also returns the bias gradient of the BiasAdd before it,
+    summed in float32: ``sum over batch, rows, columns of dL/dx``.
+
+    For 16-bit convs: TensorFlow's CPU ``BiasAddGrad`` accumulates in the tensor's own type
+    (a bfloat16 sum of 9,216 values was 10 % off; docs/fidelity.md, "Mixed precision").  The
+    BiasAdd gets a stopped bias, so its own bias gradient is not used; its forward and the
+    Conv2D + BiasAdd + LeakyRelu fusion are unchanged.
+    """
+    y = tf.nn.leaky_relu(x, LRELU_SLOPE)
+
+    def grad(dy):
+        dx = tf.raw_ops.LeakyReluGrad(gradients=dy, features=y, alpha=LRELU_SLOPE)
+        dbias = tf.reduce_sum(tf.cast(dx, tf.float32), axis=[0, 1, 2])
+        return dx, tf.cast(dbias, bias.dtype)
+
+    return y, grad
+
+
 class FusedConv2D(keras.layers.Conv2D):
     """A Keras Conv2D (same ``kernel``/``bias`` variables and config) whose call is
     ``conv2d -> bias_add [-> lrelu]`` with TensorFlow ops.
@@ -61,10 +84,13 @@ class FusedConv2D(keras.layers.Conv2D):
     two memory-bound passes over every activation (measured in tools/bench.py).
     """
 
-    def __init__(self, *args, lrelu: bool = False, dilation_form: str = "auto", **kwargs):
+    def __init__(self, *args, lrelu: bool = False, dilation_form: str = "auto",
+                 float32_bias_gradient: bool = True, **kwargs):
         super().__init__(*args, **kwargs)
         self.lrelu = lrelu
         self.dilation_form = dilation_form
+        # Under 16-bit compute: the bias gradient summed in float32 (no effect under float32).
+        self.float32_bias_gradient = bool(float32_bias_gradient)
 
     @property
     def dilation_form(self) -> str:
@@ -96,18 +122,25 @@ class FusedConv2D(keras.layers.Conv2D):
             # can differentiate.
             y = tf.nn.convolution(inputs, self.kernel, strides=self.strides, padding="SAME",
                                   dilations=self.dilation_rate)
+        if self.lrelu and self.float32_bias_gradient and y.dtype in _SIXTEEN_BIT:
+            bias = tf.cast(self.bias, y.dtype)
+            return _lrelu_summing_bias_gradient(tf.nn.bias_add(y, tf.stop_gradient(bias)), bias)
         y = tf.nn.bias_add(y, self.bias)
         return lrelu(y) if self.lrelu else y
 
     def get_config(self):
-        return {**super().get_config(), "lrelu": self.lrelu, "dilation_form": self.dilation_form}
+        return {**super().get_config(), "lrelu": self.lrelu, "dilation_form": self.dilation_form,
+                "float32_bias_gradient": self.float32_bias_gradient}
 
 
 def _conv(filters: int, name: str, strides: int = 1, dilation: int = 1,
-          activation: bool = True) -> FusedConv2D:
+          activation: bool = True, float32: bool = False) -> FusedConv2D:
+    # float32: this conv computes in float32 under a mixed-precision policy (its input is cast
+    # by Keras); under float32 it is the same layer.
+    extra = {"dtype": "float32"} if float32 else {}
     return FusedConv2D(filters, 3, strides=strides, padding="same", dilation_rate=dilation,
                        use_bias=True, kernel_initializer="glorot_uniform",
-                       bias_initializer="zeros", name=name, lrelu=activation)
+                       bias_initializer="zeros", name=name, lrelu=activation, **extra)
 
 
 class Correlation(keras.layers.Layer):
@@ -206,16 +239,18 @@ class FlowEstimator(_ConvStack, keras.layers.Layer):
     Input [B, h, w, in_channels] (the concatenation built by the network);
     returns ``(conv5 features [B,h,w,32], flow [B,h,w,2])``.  The flow is the
     *absolute* flow at this level, not a residual.  Mirrors ``network.estimator``'s
-    conv stack (scope ``estimator_level_{l}``).
+    conv stack (scope ``estimator_level_{l}``).  ``float32_flow``: the flow conv computes
+    in float32 under a mixed-precision policy (``networks.precision``).
     """
 
-    def __init__(self, level: int, in_channels: int, **kwargs):
+    def __init__(self, level: int, in_channels: int, float32_flow: bool = True, **kwargs):
         super().__init__(name=f"estimator_level_{level}", **kwargs)
         self.level = level
         self.in_channels = in_channels
         for i, c in enumerate(ESTIMATOR_CHANNELS):
             last = i == len(ESTIMATOR_CHANNELS) - 1  # the flow conv has no activation
-            setattr(self, f"conv{i + 1}", _conv(c, f"conv{i + 1}", activation=not last))
+            setattr(self, f"conv{i + 1}", _conv(c, f"conv{i + 1}", activation=not last,
+                                                float32=last and float32_flow))
         self._conv_names = tuple(f"conv{i + 1}" for i in range(len(ESTIMATOR_CHANNELS)))
 
     def call(self, x):
@@ -229,16 +264,18 @@ class ContextNetwork(_ConvStack, keras.layers.Layer):
 
     Input [B, h, w, in_channels]; returns the last conv's 2-channel output
     (the caller adds the residual for DDFlow; SelFlow uses it as is).
-    Mirrors ``network.context_network``.
+    Mirrors ``network.context_network``.  ``float32_flow``: the last conv computes in float32
+    under a mixed-precision policy (``networks.precision``).
     """
 
-    def __init__(self, in_channels: int, **kwargs):
+    def __init__(self, in_channels: int, float32_flow: bool = True, **kwargs):
         super().__init__(name="context_network", **kwargs)
         self.in_channels = in_channels
         for i, (c, d) in enumerate(zip(CONTEXT_CHANNELS, CONTEXT_DILATIONS)):
             last = i == len(CONTEXT_CHANNELS) - 1
             setattr(self, f"dilated_conv{i + 1}",
-                    _conv(c, f"dilated_conv{i + 1}", dilation=d, activation=not last))
+                    _conv(c, f"dilated_conv{i + 1}", dilation=d, activation=not last,
+                          float32=last and float32_flow))
         self._conv_names = tuple(f"dilated_conv{i + 1}" for i in range(len(CONTEXT_CHANNELS)))
 
     def set_dilation_form(self, form: str) -> None:

@@ -31,6 +31,7 @@ from flow2stereo_tf.networks.layers import (
     FlowEstimator,
     resolve_correlation,
 )
+from flow2stereo_tf.networks.precision import float32_pieces
 from flow2stereo_tf.ops.correlation import l2_normalize
 from flow2stereo_tf.ops.recompute import checkpointed
 from flow2stereo_tf.ops.resize import flow_resize
@@ -91,22 +92,31 @@ class _PyramidNetwork(keras.Model):
     _correlation_normalizes = False
 
     def __init__(self, correlation: str = "auto", normalize_images: bool = False,
-                 name: str = "pwc", recompute: str = "none", **kwargs):
+                 name: str = "pwc", recompute: str = "none", float32_flow_path=True, **kwargs):
         super().__init__(name=name, **kwargs)
         if recompute not in RECOMPUTE:
             raise ValueError(f"recompute must be one of {RECOMPUTE}, got {recompute!r}")
         self.recompute = recompute  # no weights of its own: checkpoints are unaffected
+        # Which pieces of the flow path stay float32 under a mixed-precision policy
+        # (networks.precision.FLOW_PATH_PIECES; no weights, no effect under float32).
+        self.float32_flow_path = float32_pieces(float32_flow_path)
         self.correlation_implementation = resolve_correlation(correlation)
         self._correlation_setting = correlation
         self.normalize_images = bool(normalize_images)
         self.feature_extractor = FeaturePyramid()
+        cv_dtype = {"dtype": "float32"} if "cost_volume" in self.float32_flow_path else {}
         self.correlation = Correlation(4, normalize=self._correlation_normalizes,
                                        implementation=self.correlation_implementation,
-                                       name="correlation")
+                                       name="correlation", **cv_dtype)
+        flow_convs = "flow_convs" in self.float32_flow_path
         for level in LEVELS:  # attributes, not a list: see layers._ConvStack
             setattr(self, f"estimator_level_{level}",
-                    FlowEstimator(level, self._estimator_extra + PYRAMID_CHANNELS[level]))
-        self.context_network = ContextNetwork(self._context_in)
+                    FlowEstimator(level, self._estimator_extra + PYRAMID_CHANNELS[level],
+                                  float32_flow=flow_convs))
+        self.context_network = ContextNetwork(self._context_in, float32_flow=flow_convs)
+        for stack in [self.feature_extractor, self.context_network] + self.estimators:
+            for conv in stack.convs:
+                conv.float32_bias_gradient = "bias_gradients" in self.float32_flow_path
         self.feature_extractor.recompute_levels = recompute == "all"
         for layer in [self.feature_extractor, self.context_network] + self.estimators:
             layer.build()
@@ -120,6 +130,19 @@ class _PyramidNetwork(keras.Model):
     def estimators(self):
         """The per-level estimators, coarse (6) to fine (2)."""
         return [getattr(self, f"estimator_level_{level}") for level in LEVELS]
+
+    def _warp_features(self, features: tf.Tensor, flow: tf.Tensor) -> tf.Tensor:
+        """``warp(features, flow)``, sampled in float32 under a mixed-precision policy when the
+        ``warp`` piece is on (``networks.precision``); the result is float32 then."""
+        if "warp" in self.float32_flow_path:
+            features = tf.cast(features, tf.float32)
+        return warp(features, flow)
+
+    def _cost_volume_inputs(self, x1: tf.Tensor, x2: tf.Tensor):
+        """Both inputs of the correlation: float32 when the ``cost_volume`` piece is on (the
+        channel sum then runs in float32), else the features' own dtype."""
+        dtype = tf.float32 if "cost_volume" in self.float32_flow_path else x1.dtype
+        return tf.cast(x1, dtype), tf.cast(x2, dtype)
 
     def pyramid(self, images: tf.Tensor) -> Dict[int, tf.Tensor]:
         """[N, H, W, 3] images -> ``{level: [N, h_l, w_l, C_l]}`` for levels 2..6."""
@@ -172,11 +195,16 @@ class PWCFlow(_PyramidNetwork):
         estimate_flow = _flow_first(estimator, self.recompute == "estimators")
 
         def step(x1, x2, flow):
+            compute = x1.dtype  # the policy's compute dtype (float32 under float32)
             # Level 6 warps too (with zero flow): the last row/column go to 0.
-            x1n = l2_normalize(x1)
-            x2n = l2_normalize(warp(x2, flow))
-            cv = self.correlation([x1n, x2n])
-            new_flow, net = estimate_flow(tf.concat([cv, x1n, tf.cast(flow, cv.dtype)], axis=3))
+            # With the cost_volume piece the normalised x1 is not rounded to 16 bits before
+            # the channel sum (l2_normalize computes in float32 either way).
+            x1n = l2_normalize(x1 if "cost_volume" not in self.float32_flow_path
+                               else tf.cast(x1, tf.float32))
+            x2n = l2_normalize(self._warp_features(x2, flow))
+            cv = tf.cast(self.correlation(list(self._cost_volume_inputs(x1n, x2n))), compute)
+            x1n = tf.cast(x1n, compute)
+            new_flow, net = estimate_flow(tf.concat([cv, x1n, tf.cast(flow, compute)], axis=3))
             # Flows stay float32 between levels under a mixed-precision policy.
             return tf.cast(new_flow, tf.float32), net
         return checkpointed(step, self.recompute == "all")
@@ -262,8 +290,11 @@ class SelFlowNet(_PyramidNetwork):
                 size = tf.shape(x1)[1:3]
                 flow_fw = flow_resize(flow_fw, size)
                 flow_bw = flow_resize(flow_bw, size)
-            cv_fw = self.correlation([x1, warp(x2, flow_fw)])
-            cv_bw = self.correlation([x1, warp(x0, flow_bw)])
+            compute = x1.dtype
+            cv_fw = tf.cast(self.correlation(list(self._cost_volume_inputs(
+                x1, self._warp_features(x2, flow_fw)))), compute)
+            cv_bw = tf.cast(self.correlation(list(self._cost_volume_inputs(
+                x1, self._warp_features(x0, flow_bw)))), compute)
             fw, bw = tf.cast(flow_fw, x1.dtype), tf.cast(flow_bw, x1.dtype)
             new_fw, net_fw = estimate_flow(tf.concat([cv_fw, cv_bw, x1, fw, -bw], axis=3))
             new_bw, net_bw = estimate_flow(tf.concat([cv_bw, cv_fw, x1, bw, -fw], axis=3))

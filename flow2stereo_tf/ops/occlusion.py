@@ -22,6 +22,14 @@ from flow2stereo_tf.errors import ShapeError
 from flow2stereo_tf.ops.warp import warp
 
 
+def _as_float32(x) -> tf.Tensor:
+    """The flow as float32: the check's sums and thresholds always run in float32 (a 16-bit
+    flow from a mixed-precision network is cast first; float32 input is unchanged)."""
+    if isinstance(x, (tf.Tensor, tf.Variable)) and x.dtype != tf.float32:
+        return tf.cast(x, tf.float32)
+    return tf.convert_to_tensor(x, tf.float32)
+
+
 def _length_sq(x: tf.Tensor) -> tf.Tensor:
     return tf.reduce_sum(tf.square(x), axis=3, keepdims=True)
 
@@ -47,8 +55,8 @@ def occlusion_margin(flow_fw: tf.Tensor, flow_bw: tf.Tensor, alpha1: float = 0.0
       |w_f + w^_b|^2 - (alpha1 (|w_f|^2 + |w^_b|^2) + alpha2); occluded iff > 0.
       Differentiable (a diagnostic; the masks come from :func:`occlusion`).
     """
-    flow_fw = tf.convert_to_tensor(flow_fw, tf.float32)
-    flow_bw = tf.convert_to_tensor(flow_bw, tf.float32)
+    flow_fw = _as_float32(flow_fw)
+    flow_bw = _as_float32(flow_bw)
     _check_flows(flow_fw, flow_bw)
     bw_warped = warp(flow_bw, flow_fw)
     fw_warped = warp(flow_fw, flow_bw)
@@ -77,8 +85,8 @@ def occlusion(flow_fw: tf.Tensor, flow_bw: tf.Tensor, alpha1: float = 0.01,
     """
     # The original has no explicit stop_gradient (a bool cast carries none); we
     # stop the inputs too so nothing upstream is ever differentiated through here.
-    flow_fw = tf.stop_gradient(tf.convert_to_tensor(flow_fw, tf.float32))
-    flow_bw = tf.stop_gradient(tf.convert_to_tensor(flow_bw, tf.float32))
+    flow_fw = tf.stop_gradient(_as_float32(flow_fw))
+    flow_bw = tf.stop_gradient(_as_float32(flow_bw))
     _check_flows(flow_fw, flow_bw)
     bw_warped = warp(flow_bw, flow_fw)
     fw_warped = warp(flow_fw, flow_bw)
