@@ -1,0 +1,232 @@
+"""Mixed precision: the float32 flow path inside a 16-bit network, and dynamic loss scaling.
+
+References: numpy in float64 (the conv, the bilinear warp, the cost volume, the bias sum, Adam's
+update), the float32 network with the same weights (the gradient per stage), and exact values
+(the loss scale's halvings and its doubling after 2000 finite steps).
+"""
+import keras
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from flow2stereo_tf.config import Config
+from flow2stereo_tf.networks.layers import FusedConv2D
+from flow2stereo_tf.networks.precision import FLOW_PATH_PIECES, float32_pieces, precision_policy
+from flow2stereo_tf.networks.pwc_net import PWCFlow
+from flow2stereo_tf.ops.occlusion import occlusion
+
+from numpy_reference import conv2d_same_np, cost_volume_np, warp_np
+
+
+def _bf16(x):
+    """float64 values of x rounded to bfloat16."""
+    return tf.cast(tf.cast(x, tf.bfloat16), tf.float64).numpy()
+
+
+def _model(policy, pieces=True, size=(32, 64), seed=0):
+    keras.utils.set_random_seed(seed)
+    with precision_policy(policy):
+        model = PWCFlow(float32_flow_path=pieces)
+        model([tf.zeros([1, *size, 3])] * 2)
+    return model
+
+
+def test_pieces_setting():
+    assert float32_pieces(True) == set(FLOW_PATH_PIECES) == float32_pieces("all")
+    assert float32_pieces(False) == frozenset() == float32_pieces("none")
+    assert float32_pieces("warp,cost_volume") == {"warp", "cost_volume"}
+    with pytest.raises(ValueError, match="unknown"):
+        float32_pieces(["warp", "coordinates"])
+
+
+def test_under_float32_the_pieces_change_no_bit(rng):
+    """The float32 network is the same computation with or without the float32 pieces (its
+    parity with the TF1 goldens is tests/test_tf1_parity.py): outputs and gradients bit-equal."""
+    a, b = (tf.constant(rng.uniform(size=(2, 32, 64, 3)).astype(np.float32)) for _ in range(2))
+    results = []
+    for pieces in (True, False):
+        model = _model("float32", pieces)
+        with tf.GradientTape() as tape:
+            out = model([a, b])
+            loss = tf.reduce_sum(out["full_res"] * tf.sin(out["full_res"]))
+        grads = tape.gradient(loss, model.trainable_variables)
+        results.append(({k: v.numpy() for k, v in out.items()}, [g.numpy() for g in grads]))
+    (o1, g1), (o2, g2) = results
+    assert all(np.array_equal(o1[k], o2[k]) for k in o1)
+    assert len(g1) == len(g2) and all(np.array_equal(x, y) for x, y in zip(g1, g2))
+
+
+def test_which_layers_compute_in_float32_under_mixed_bfloat16():
+    model = _model("mixed_bfloat16")
+    for est in model.estimators:
+        assert [c.compute_dtype for c in est.convs] == ["bfloat16"] * 5 + ["float32"]
+    convs = model.context_network.convs
+    assert [c.compute_dtype for c in convs] == ["bfloat16"] * 6 + ["float32"]
+    assert {c.compute_dtype for c in model.feature_extractor.convs} == {"bfloat16"}
+    assert model.correlation.compute_dtype == "float32"
+    assert all(v.dtype == "float32" for v in model.trainable_variables)
+    off = _model("mixed_bfloat16", False)
+    assert off.estimators[0].convs[-1].compute_dtype == "bfloat16"
+    assert off.correlation.compute_dtype == "bfloat16"
+
+
+@pytest.mark.parametrize("pieces,bound", [(True, 1e-5), (False, None)])
+def test_the_flow_conv_of_a_bf16_estimator_computes_in_float32(rng, pieces, bound):
+    """The level's flow = float64 numpy conv of the (16-bit) conv5 features with the float32
+    kernel, to float32 precision; a bf16 flow conv (the pieces off) rounds it to 8 bits."""
+    model = _model("mixed_bfloat16", pieces)
+    est = model.estimators[-1]  # level 2
+    x = tf.constant(rng.normal(size=(2, 8, 16, est.in_channels)).astype(np.float32))
+    net, flow = est(tf.cast(x, tf.bfloat16))
+    conv = est.convs[-1]
+    ref = conv2d_same_np(tf.cast(net, tf.float64).numpy(), conv.kernel.numpy().astype(np.float64),
+                         conv.bias.numpy().astype(np.float64))
+    err = np.abs(tf.cast(flow, tf.float64).numpy() - ref).max() / np.abs(ref).max()
+    if bound is not None:
+        assert flow.dtype == tf.float32 and err < bound
+    else:
+        assert flow.dtype == tf.bfloat16 and err > 1e-4  # the reference tells the two apart
+
+
+def test_the_warp_of_16bit_features_samples_in_float32(rng):
+    """Sub-pixel sampling of bf16 features at column ~60 (a bf16 coordinate there steps by 0.25
+    px): the float32 warp equals numpy's bilinear warp of the same bf16 values in float64."""
+    model = _model("mixed_bfloat16")
+    feats = tf.cast(rng.normal(size=(1, 8, 64, 5)).astype(np.float32), tf.bfloat16)
+    flow = rng.uniform(-3, 3, size=(1, 8, 64, 2)).astype(np.float32)
+    out = model._warp_features(feats, tf.constant(flow))
+    ref = warp_np(tf.cast(feats, tf.float64).numpy(), flow.astype(np.float64))
+    assert out.dtype == tf.float32
+    np.testing.assert_allclose(out.numpy(), ref, atol=2e-6 * np.abs(ref).max())
+    off = _model("mixed_bfloat16", False)._warp_features(feats, tf.constant(flow))
+    assert off.dtype == tf.bfloat16 and np.abs(tf.cast(off, tf.float64).numpy() - ref).max() > 1e-3
+
+
+def test_the_cost_volume_sums_channels_in_float32(rng):
+    model = _model("mixed_bfloat16")
+    x1, x2 = (rng.normal(size=(1, 6, 40, 96)).astype(np.float32) for _ in range(2))
+    x1 /= np.linalg.norm(x1, axis=3, keepdims=True)
+    x2 /= np.linalg.norm(x2, axis=3, keepdims=True)
+    cv = model.correlation(list(model._cost_volume_inputs(tf.constant(x1), tf.constant(x2))))
+    ref = cost_volume_np(x1.astype(np.float64), x2.astype(np.float64))
+    assert cv.dtype == tf.float32
+    np.testing.assert_allclose(cv.numpy(), ref, atol=1e-6)
+
+
+def test_occlusion_of_16bit_flows_is_the_float32_check(rng):
+    fw = tf.cast(rng.normal(scale=3, size=(1, 16, 32, 2)), tf.bfloat16)
+    bw = tf.cast(rng.normal(scale=3, size=(1, 16, 32, 2)), tf.bfloat16)
+    got = occlusion(fw, bw)
+    ref = occlusion(tf.cast(fw, tf.float32), tf.cast(bw, tf.float32))
+    assert all(g.dtype == tf.float32 and np.array_equal(g.numpy(), r.numpy()) for g, r in zip(got, ref))
+
+
+@pytest.mark.parametrize("fixed", [True, False])
+def test_a_16bit_conv_sums_its_bias_gradient_in_float32(rng, fixed):
+    """dL/dbias = sum over pixels of dL/d(pre-activation), numpy float64 from the layer's own
+    output signs and the bf16-rounded upstream gradient.  TensorFlow's CPU BiasAddGrad sums in
+    bfloat16 (the fixed=False case: ~6 % off here), the float32 sum is off by bf16's rounding."""
+    x = rng.normal(size=(12, 16, 48, 16)).astype(np.float32)
+    w = (rng.normal(size=(12, 16, 48, 32)) + 0.02).astype(np.float32)
+    keras.utils.set_random_seed(0)
+    with precision_policy("mixed_bfloat16"):
+        conv = FusedConv2D(32, 3, padding="same", lrelu=True, float32_bias_gradient=fixed)
+        conv.build((None, None, None, 16))
+        with tf.GradientTape() as tape:
+            y = conv(tf.constant(x))
+            loss = tf.reduce_sum(tf.cast(y, tf.float32) * w)
+        gb = tape.gradient(loss, conv.bias).numpy().astype(np.float64)
+    y = tf.cast(y, tf.float64).numpy()
+    ref = (_bf16(w) * np.where(y > 0, 1.0, 0.2)).sum(axis=(0, 1, 2))
+    err = np.linalg.norm(gb - ref) / np.linalg.norm(ref)
+    if fixed:
+        assert err < 4e-3
+    else:
+        assert err > 2e-2
+
+
+def _stage_gradients(model, images):
+    from flow2stereo_tf.losses.teacher import teacher_loss
+    from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+    cfg = Config().override({"loss.use_occlusion": False, "loss.weight_quadrilateral": 0.0,
+                             "loss.weight_triangle": 0.0}).loss
+    with tf.GradientTape() as tape:
+        flows = {k: v["full_res"] for k, v in forward_all_pairs(model, images).items()}
+        loss = teacher_loss(images, flows, {k: tf.ones_like(v[..., :1]) for k, v in flows.items()},
+                            cfg)["total"]
+    grads = tape.gradient(loss, model.trainable_variables)
+    stages = {}
+    for v, g in zip(model.trainable_variables, grads):
+        stage = "bias" if v.path.endswith("bias") else v.path.split("/")[0]
+        stages.setdefault(stage, []).append(g.numpy().astype(np.float64).ravel())
+    return {k: np.concatenate(v) for k, v in stages.items()}
+
+
+def _smooth_views(rng, h, w):
+    """4 views of a smooth random texture, shifted by whole and half pixels."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    views = []
+    for dx in (0.0, -2.5, 1.0, -1.5):
+        img = sum(np.sin((xx - dx) * f1 + yy * f2 + p)[..., None] * rng.uniform(0.1, 0.3, 3)
+                  for f1, f2, p in rng.uniform(0.1, 0.6, size=(6, 3)))
+        views.append(tf.constant((0.5 + 0.5 * np.tanh(img))[None].astype(np.float32)))
+    return views
+
+
+def test_bf16_gradients_agree_with_float32_per_stage():
+    """One stage-1 step (12 pairs, L_p, random weights) under mixed_bfloat16 against the float32
+    network with the same weights: every stage's gradient within 15 % (relative L2), the
+    biases within 10 %.  Without the float32 pieces the biases were ~50 % off at 64x192
+    (docs/runs/bf16_gradients.json); here they fail the bias bound too."""
+    images = _smooth_views(np.random.default_rng(5), 32, 96)
+    ref = _stage_gradients(_model("float32", size=(32, 96)), images)
+    errors = {}
+    for pieces in (True, False):
+        got = _stage_gradients(_model("mixed_bfloat16", pieces, size=(32, 96)), images)
+        errors[pieces] = {k: np.linalg.norm(got[k] - ref[k]) / np.linalg.norm(ref[k]) for k in ref}
+    fixed, before = errors[True], errors[False]
+    assert fixed["bias"] < 0.10 < before["bias"], errors
+    assert max(fixed.values()) < 0.15, errors
+
+
+class _ScalarTask:
+    """What TrainStep asks of a task: per-example losses.  loss = sum(Dense(x)), Dense computing
+    in the model's float16: dL/dkernel = x * loss scale, which overflows float16 (65504) for
+    x = 4 at the scales 2^15 and 2^14 and not at 2^13."""
+
+    def per_example_losses(self, model, batch, phase, micro_batch):
+        return {"total": tf.reduce_sum(tf.cast(model(batch["x"]), tf.float32), axis=1)}
+
+
+def test_dynamic_loss_scaling_skips_overflowing_steps_and_recovers():
+    from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
+    from flow2stereo_tf.training.step import TrainStep
+    tc = Config().override({"train.precision": "mixed_float16", "train.batch_size": 1,
+                            "train.learning_rate": 1e-2, "train.epsilon": 1.0}).train
+    with precision_policy("mixed_float16"):
+        model = keras.Sequential([keras.Input((2,)), keras.layers.Dense(1, use_bias=False,
+                                                                         kernel_initializer="ones")])
+        opt = make_optimizer(tc)
+    assert isinstance(opt, keras.optimizers.LossScaleOptimizer)
+    step = TrainStep(_ScalarTask(), model, opt, tf.Variable(0, dtype=tf.int64),
+                     tf.distribute.get_strategy(), tc, StaircaseSchedule.from_config(tc))
+    kernel = model.trainable_variables[0]
+    big = {"x": tf.constant([[4.0, 0.5]])}
+    scales = []
+    for _ in range(2):  # 4 x 2^15 and 4 x 2^14 overflow float16: skipped, the scale halves
+        _, _, bad = step(big, {})
+        assert int(bad) == 0  # an expected overflow, not a divergence
+        assert np.array_equal(kernel.numpy(), np.ones((2, 1), np.float32))
+        scales.append(float(opt.dynamic_scale.numpy()))
+    assert scales == [2.0 ** 14, 2.0 ** 13]
+    step(big, {})  # 4 x 2^13 = 32768 fits: applied, with the unscaled gradient (4, 0.5)
+    g = np.array([4.0, 0.5])
+    lr_t = 1e-2 * np.sqrt(1 - 0.999) / (1 - 0.9)  # Adam's first step (t = 1: skips do not count)
+    expected = 1.0 - lr_t * (0.1 * g) / (np.sqrt(0.001 * g ** 2) + 1.0)
+    np.testing.assert_allclose(kernel.numpy()[:, 0], expected, rtol=1e-6)
+    assert float(opt.dynamic_scale.numpy()) == 2.0 ** 13
+    small = {"x": tf.constant([[0.25, 0.5]])}
+    for _ in range(1999):  # 2000 finite steps in a row (this one included) double the scale
+        step(small, {})
+    assert float(opt.dynamic_scale.numpy()) == 2.0 ** 14
+    assert np.isfinite(kernel.numpy()).all()
