@@ -12,12 +12,17 @@ short keeps the rows it finished):
   .enable_tensor_float_32_execution``), the mixed_float16 policy, float32 under XLA;
 * ``stage1_step_fp32_320x896``: the stage-1 step (12 pairs, L_p + L_q + L_t with masks, Adam),
   with its peak memory (``get_memory_info(...)["peak"]`` after ``reset_memory_stats``);
+* ``stage1_step_{fp16,bf16}_320x896``: the same step built under mixed_float16 (Adam in
+  ``keras.optimizers.LossScaleOptimizer``, dynamic loss scaling, as training builds it: the loss
+  scaled, overflowing steps skipped) and under mixed_bfloat16, both with the float32 flow path
+  (``networks.precision``); with the loss scale after the timed steps and how many were skipped;
 * ``mirrored_step_fp32_320x896``: the same step on 2 replicas (``MirroredStrategy`` over the
   first two GPUs, batch 1 each), where there are 2 GPUs;
-* ``teacher_{float32,mixed_float16}``: the CPU recipe's 300-step synthetic teacher
+* ``teacher_{float32,mixed_float16,mixed_bfloat16}``: the CPU recipe's 300-step synthetic teacher
   (``recipes.teacher_config`` at the "short" scale: L_p at 64x192 on a 12-scene world), trained
-  and evaluated through ``flow2stereo_tf.demo.runs``, with its flow and stereo EPEs and minutes (does
-  float16 stall where bf16 did on a CPU, docs/runs/bf16_training_ab.json?).
+  and evaluated through ``tools.lab.runs``, with its flow and stereo EPEs and minutes (does
+  16 bits learn as float32 does, now that the flow path stays float32? Before it, a bf16
+  teacher on a CPU stayed at zero flow, docs/runs/bf16_training_ab.json).
 
 Sized to take about 10 minutes on one H100 (not yet run on one).  Without a GPU it prints one
 line and exits 2.  The row builders take a device string and sizes / step counts, so tests
@@ -37,12 +42,17 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 import keras  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
+from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
 from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.demo.world import ensure_world  # noqa: E402
+from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
+from flow2stereo_tf.losses.teacher import teacher_loss  # noqa: E402
+from flow2stereo_tf.networks.all_pairs import forward_all_pairs  # noqa: E402
 from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
+from flow2stereo_tf.training.optimizer import make_optimizer  # noqa: E402
 from tools.lab.bench.flops import pwc_flops  # noqa: E402
 from tools.lab.bench.options import sizes_arg  # noqa: E402
 from tools.lab.bench.rows import sid  # noqa: E402
@@ -50,6 +60,7 @@ from tools.lab.bench.steps import bench_model, stage1_setup, stage1_step, traini
 from tools.lab.bench.timing import median_ms  # noqa: E402
 from tools.lab.runs import metrics, train_and_evaluate  # noqa: E402
 
+STEP_PRECISIONS = {"fp16": "mixed_float16", "bf16": "mixed_bfloat16"}
 NO_GPU = "gpu_check: no GPU visible to TensorFlow here (CPU only); nothing measured"
 FORWARDS = {"fp32_tf32": ("float32", True, False), "fp32_no_tf32": ("float32", False, False),
             "mixed_float16": ("mixed_float16", True, False), "xla": ("float32", True, True)}
@@ -115,6 +126,53 @@ def stage1_row(device: str, size=(320, 896), repeats: int = 3) -> dict:
                peak_mb=peak, repeats=repeats, note="GFLOP/s: fwd+bwd = 3x fwd FLOPs")
 
 
+def mixed_stage1_step(model, images, opt):
+    """One stage-1 step (12 pairs, default loss with masks) with ``opt``; a LossScaleOptimizer's
+    loss is scaled as ``training.step.TrainStep`` scales it, and its ``apply_gradients`` unscales
+    and skips a step whose gradients are not finite.  Returns the loss (float32)."""
+    cfg = Config().loss
+    scaled = isinstance(opt, keras.optimizers.LossScaleOptimizer)
+
+    @tf.function(autograph=False)
+    def step():
+        with tf.GradientTape() as tape:
+            outs = forward_all_pairs(model, images)
+            flows = {k: v["full_res"] for k, v in outs.items()}
+            masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()})
+            loss = teacher_loss(images, flows, masks, cfg)["total"]
+            target = opt.scale_loss(loss) if scaled else loss
+        grads = tape.gradient(target, model.trainable_variables)
+        opt.apply_gradients(zip(grads, model.trainable_variables))
+        return loss
+    return step
+
+
+def precision_step_rows(device: str, size=(320, 896), repeats: int = 3, precisions=tuple(STEP_PRECISIONS)):
+    """``stage1_step_{fp16,bf16}_S``: the stage-1 step under mixed_float16 (loss-scaled Adam) and
+    mixed_bfloat16, as training builds the optimizer (``make_optimizer(..., precision)``)."""
+    rows = []
+    for short in precisions:
+        precision = STEP_PRECISIONS[short]
+        with tf.device(device):
+            model = bench_model("", "auto", precision)
+            images = [tf.random.uniform([1, *size, 3], seed=i) for i in range(4)]
+            opt = make_optimizer(Config().override({"train.learning_rate": 1e-4}).train, precision)
+            step = mixed_stage1_step(model, images, opt)
+            before = int(opt.iterations.numpy())
+            ms = median_ms(step, repeats, warmup=1)
+            peak = step_peak_mb(step, device)
+        calls = repeats + 2  # the warm-up, the timed calls, the peak call
+        scaled = isinstance(opt, keras.optimizers.LossScaleOptimizer)
+        applied = int(opt.iterations.numpy()) - before
+        rows.append(row(f"stage1_step_{short}_{sid(size)}", ms=ms,
+                        gflops=3 * pwc_flops(*size, pairs=12) / 1e9 / (ms / 1e3), peak_mb=peak,
+                        precision=precision, repeats=repeats, loss_scaled=scaled,
+                        loss_scale=float(opt.dynamic_scale.numpy()) if scaled else None,
+                        steps_run=calls, steps_applied=applied if scaled else None,
+                        note="GFLOP/s: fwd+bwd = 3x fwd FLOPs; float32 flow path"))
+    return rows
+
+
 def mirrored_row(devices, size=(320, 896), repeats: int = 3) -> dict:
     """The stage-1 step on len(devices) replicas, batch 1 each; gradients summed by the strategy."""
     strategy = tf.distribute.MirroredStrategy(list(devices))
@@ -168,9 +226,10 @@ def run_all(args, gpus):
     add(device_row(devices))
     add(forward_rows(devices[0], args.size, args.repeats))
     add(stage1_row(devices[0], args.train_size, min(args.repeats, 3)))
+    add(precision_step_rows(devices[0], args.train_size, min(args.repeats, 3)))
     if len(devices) >= 2:
         add(mirrored_row(devices[:2], args.train_size, min(args.repeats, 3)))
-    for precision in ("float32", "mixed_float16"):
+    for precision in ("float32", "mixed_float16", "mixed_bfloat16"):
         add(teacher_row(devices[0], precision, os.path.join(work, "world"), work, args.steps))
     return rows
 
