@@ -208,7 +208,7 @@ def main(argv=None) -> int:
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     reference = build("float32", size, True, source)
     names = [v.path for v in reference.trainable_variables]
-    record = {"what": "tools/bf16_gradients.py: one stage-1 step's gradients, float32 vs "
+    record = {"what": "tools/experiments/bf16_gradients.py: one stage-1 step's gradients, float32 vs "
                       f"{args.policy} (the same weights and inputs)",
               "checkpoint": args.checkpoint, "seed": args.seed, "world": world, "size": list(size),
               "policy": args.policy, "loss": "L_p, no masks" if args.checkpoint == "random"

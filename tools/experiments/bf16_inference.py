@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """bf16 against float32 inference of the same model on the TF1 goldens' inputs.
 
-    python -m tools.bf16_inference [--golden tests/data/tf1_golden] [--policies mixed_bfloat16]
+    python -m tools.experiments.bf16_inference [--golden tests/data/tf1_golden] [--policies mixed_bfloat16]
         [--json OUT]
 
 The model is the goldens' checkpoint (``ddflow_ckpt``: DDFlow's network with the seeded random
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     settings = [x for x in args.pieces.split(",") if x]
     models = {(pol if piece == "all" else f"{pol}/{piece}"): build(pol, source, piece.replace("+", ","))
               for pol in policies for piece in settings}
-    record = {"what": "tools/bf16_inference.py: flow of the goldens' checkpoint under float32 and "
+    record = {"what": "tools/experiments/bf16_inference.py: flow of the goldens' checkpoint under float32 and "
                       "16-bit policies on the TF1 goldens' inputs",
               "checkpoint": "tests/data/tf1_golden/ddflow_ckpt (seeded random weights)",
               "float32_pieces": settings, "cases": {}}
