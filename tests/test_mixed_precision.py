@@ -230,3 +230,49 @@ def test_dynamic_loss_scaling_skips_overflowing_steps_and_recovers():
         step(small, {})
     assert float(opt.dynamic_scale.numpy()) == 2.0 ** 14
     assert np.isfinite(kernel.numpy()).all()
+
+
+class _NaNGradientTask:
+    """loss = sum(y) + sum(sqrt(0 * y + c)), y = Dense(x) in float16: finite for every c >= 0,
+    and for c = 0 the gradient is 0 * inf = NaN (not an overflow: no scale makes it finite)."""
+
+    def per_example_losses(self, model, batch, phase, micro_batch):
+        y = tf.cast(model(batch["x"]), tf.float32)
+        return {"total": tf.reduce_sum(y, axis=1) + tf.reduce_sum(tf.sqrt(0.0 * y + batch["c"]), axis=1)}
+
+
+def test_dynamic_loss_scaling_skips_nan_gradients_and_reports_them_once_the_scale_is_below_1():
+    """A NaN gradient with a finite loss is skipped like an overflow (the kernel unchanged, the
+    scale halved); a finite step after it is applied; NaN at every scale down to 1 is a
+    divergence (the step's bad flag), not 150 more silent halvings towards a scale of 0."""
+    from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
+    from flow2stereo_tf.training.step import MIN_LOSS_SCALE, TrainStep
+    tc = Config().override({"train.precision": "mixed_float16", "train.batch_size": 1,
+                            "train.learning_rate": 1e-2, "train.epsilon": 1.0}).train
+    with precision_policy("mixed_float16"):
+        model = keras.Sequential([keras.Input((2,)), keras.layers.Dense(1, use_bias=False,
+                                                                         kernel_initializer="ones")])
+        opt = make_optimizer(tc)
+    step = TrainStep(_NaNGradientTask(), model, opt, tf.Variable(0, dtype=tf.int64),
+                     tf.distribute.get_strategy(), tc, StaircaseSchedule.from_config(tc))
+    kernel = model.trainable_variables[0]
+    x = tf.constant([[0.25, 0.5]])
+    nan, finite = {"x": x, "c": tf.constant([[0.0]])}, {"x": x, "c": tf.constant([[1.0]])}
+    terms, _, bad = step(nan, {})
+    assert np.isfinite(float(terms["total"])) and int(bad) == 0
+    assert np.array_equal(kernel.numpy(), np.ones((2, 1), np.float32))
+    assert float(opt.dynamic_scale.numpy()) == 2.0 ** 14
+    _, _, bad = step(finite, {})  # dL/dkernel = x (the sqrt term's gradient is 0 here)
+    assert int(bad) == 0 and float(opt.dynamic_scale.numpy()) == 2.0 ** 14
+    g = np.array([0.25, 0.5])
+    lr_t = 1e-2 * np.sqrt(1 - 0.999) / (1 - 0.9)
+    expected = 1.0 - lr_t * (0.1 * g) / (np.sqrt(0.001 * g ** 2) + 1.0)
+    np.testing.assert_allclose(kernel.numpy()[:, 0], expected, rtol=1e-6)
+    assert MIN_LOSS_SCALE == 1.0
+    flags = []
+    for _ in range(15):  # 2^14 -> 2^-1: the last halving takes the scale below 1
+        _, _, bad = step(nan, {})
+        flags.append(int(bad))
+    assert flags == [0] * 14 + [1]
+    assert float(opt.dynamic_scale.numpy()) == 0.5
+    np.testing.assert_allclose(kernel.numpy()[:, 0], expected, rtol=1e-6)  # nothing applied

@@ -15,6 +15,12 @@ from flow2stereo_tf.training.distribute import global_to_replica_batch
 from flow2stereo_tf.training.micro_batch import accumulate_micro_batches, micro_batch_size
 from flow2stereo_tf.training.optimizer import StaircaseSchedule
 
+# Dynamic loss scaling halves its scale at every skipped (non-finite) step, with no floor: a
+# gradient that is NaN at every scale would skip every step while the scale sinks towards 0.
+# Below 1 the scale no longer guards float16 gradients from underflow, and a gradient that still
+# overflows there is not rounding: the step reports a divergence.
+MIN_LOSS_SCALE = 1.0
+
 
 class TrainStep:
     """Builds (once per task phase) and runs the distributed train step."""
@@ -71,6 +77,8 @@ class TrainStep:
                 tf.linalg.global_norm([g for g, _ in pairs]))
             ok = tf.logical_and(grads_ok, tf.math.is_finite(terms["total"]))
             optimizer.apply_gradients(pairs)
+            if self.loss_scaled:  # read after the update: the scale of the step just taken
+                ok = tf.logical_and(ok, optimizer.dynamic_scale >= MIN_LOSS_SCALE)
             return terms, tf.cast(tf.logical_not(ok), tf.int32)
 
         # autograph=False: the model and losses use Python control flow only on
