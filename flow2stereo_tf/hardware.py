@@ -36,7 +36,7 @@ PRECISIONS = ("float32", "mixed_bfloat16", "mixed_float16")
 FLAGS_OF_INTEREST = ("amx_bf16", "amx_tile", "amx_int8", "avx512f", "avx512_bf16",
                      "avx512_vnni", "avx2", "fma")
 PURPOSES = ("training", "inference")
-KINDS = ("gpu", "amx", "avx512", "avx2", "other")
+KINDS = ("gpu", "amx", "avx512_bf16", "avx512", "avx2", "other")
 
 
 def _cpuinfo(field: str) -> Optional[str]:
@@ -109,11 +109,14 @@ def describe() -> str:
 
 
 def cpu_kind(flags: Iterable[str]) -> str:
-    """The kind of a CPU with these feature flags: "amx", "avx512" (without AMX), "avx2" or
-    "other" (its widest instruction set that a row of :data:`AUTO` is about)."""
+    """The kind of a CPU with these feature flags: "amx", "avx512_bf16" (AVX-512 with native
+    bf16 dot products, without AMX: AMD Zen 4 and 5, Intel Cooper Lake), "avx512" (neither),
+    "avx2" or "other" (its widest instruction set that a row of :data:`AUTO` is about)."""
     flags = set(flags)
     if "amx_bf16" in flags:
         return "amx"
+    if "avx512_bf16" in flags:
+        return "avx512_bf16"
     if "avx512f" in flags:
         return "avx512"
     return "avx2" if "avx2" in flags else "other"
@@ -128,37 +131,56 @@ def machine_kind(gpu: Optional[bool] = None) -> str:
 class AutoChoice:
     """What ``auto`` resolves to on one kind of machine for one purpose, and why."""
     why: str
-    record: str = ""  # the docs/runs record behind it; "" where nothing was measured
+    records: Tuple[str, ...] = ()  # the docs/runs records behind it; () where nothing was measured
     census_kernel: Optional[str] = None  # [loss] census_kernel; None: no loss (inference)
     census_why: str = ""
-    precision: str = "float32"  # every row at present
+    precision: str = "float32"
     jit_compile: bool = False   # every row at present
 
 
 # The table behind ``auto`` (module docstring): (kind, purpose) -> row.
+# bf16 inference: the forward's speed-up (bench records) and what it changes in the flows of the
+# TF1 goldens' checkpoint (bf16_inference_goldens.json) and in the EPE of trained teachers on the
+# synthetic world (bf16_training_ab.json's bf16_inference).
+_BF16_INFERENCE_ERROR = ("bf16 inference changed trained teachers' flow EPE-noc and stereo D1-all "
+                         "by less than their seed-to-seed spread and the goldens' flows by "
+                         "0.01-0.02 px on average")
 AUTO: Dict[Tuple[str, str], AutoChoice] = {
     ("amx", "training"): AutoChoice(
         "a mixed_bfloat16 teacher trained from random weights stayed at zero flow where float32 "
-        "learned; XLA was slower for the fp32 step", "bf16_training_ab.json",
+        "learned; XLA was slower for the fp32 step", ("bf16_training_ab.json",),
         "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
         "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
         "tools/experiments/step_breakdown.py's census_tf rows measure it"),
     ("amx", "inference"): AutoChoice(
-        "AMX runs bf16 natively, but no record holds bf16's forward speed or EPE change here; "
-        "--precision mixed_bfloat16 by hand"),
+        "the mixed_bfloat16 stage-1 step (forward and backward) was 1.54-1.87x faster than "
+        "float32 here (the forward alone is not in a record of this kind; on AVX512_BF16 it was "
+        f"1.77x); {_BF16_INFERENCE_ERROR}",
+        ("bench_idle_stage1_bf16.json", "bf16_inference_goldens.json", "bf16_training_ab.json"),
+        precision="mixed_bfloat16"),
+    ("avx512_bf16", "training"): AutoChoice(
+        "a mixed_bfloat16 teacher trained from random weights stayed at zero flow where float32 "
+        "learned", ("bf16_training_ab.json",),
+        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
+    ("avx512_bf16", "inference"): AutoChoice(
+        f"the mixed_bfloat16 forward at 384x1280 was 1.77x faster than float32; {_BF16_INFERENCE_ERROR}",
+        ("bench_amd_epyc_zen5_avx512bf16.json", "bf16_inference_goldens.json",
+         "bf16_training_ab.json"), precision="mixed_bfloat16"),
     ("avx512", "training"): AutoChoice(
-        "no AMX: bf16 does not pay for training; not measured on this kind", "",
+        "no native bf16 (AMX or AVX512_BF16): oneDNN emulates it, 0.10-0.13x of the fp32 step on "
+        "AVX2 (this kind not measured)", ("bench_amd_epyc_avx2.json",),
         "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
     ("avx512", "inference"): AutoChoice(
-        "no AMX: bf16 was slower than float32; not re-measured on this kind"),
+        "no native bf16 (AMX or AVX512_BF16): oneDNN emulates it, forward 0.94x on AVX2 (this "
+        "kind not measured)", ("bench_amd_epyc_avx2.json",)),
     ("avx2", "training"): AutoChoice(
-        "bf16 is emulated (0.10-0.13x of the fp32 step)", "bench_amd_epyc_avx2.json",
+        "bf16 is emulated (0.10-0.13x of the fp32 step)", ("bench_amd_epyc_avx2.json",),
         "xla", "L_p under the masks was 16-25 % of the step (step_breakdown_amd_epyc_avx2.json), "
         "most of it memory-bound census passes over [12, H, W, 49] tensors, which XLA fuses into "
         "one pass each way; tools/experiments/step_breakdown.py's census_tf rows measure it"),
     ("avx2", "inference"): AutoChoice(
         "bf16 is emulated (forward 0.94x); XLA is 1.07x faster per frame but compiles for longer "
-        "than a few hundred frames save", "bench_amd_epyc_avx2.json"),
+        "than a few hundred frames save", ("bench_amd_epyc_avx2.json",)),
     ("gpu", "training"): AutoChoice("not measured on a GPU; set mixed_float16 by hand",
                                     census_kernel="tf"),
     ("gpu", "inference"): AutoChoice("not measured on a GPU"),
@@ -176,7 +198,7 @@ def auto_choice(purpose: str = "training", gpu: Optional[bool] = None) -> AutoCh
 
 def in_words(choice: AutoChoice) -> str:
     """A row as "precision P, XLA off - why (its record)"."""
-    source = f"docs/runs/{choice.record}" if choice.record else "no record"
+    source = ", ".join(f"docs/runs/{r}" for r in choice.records) or "no record"
     return (f"precision {choice.precision}, XLA {'on' if choice.jit_compile else 'off'} - "
             f"{choice.why} ({source})")
 

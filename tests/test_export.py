@@ -205,11 +205,42 @@ def test_signatures_version_and_assets(exported, fresh):
     # A float32 export, and what to export for which kind of server, each with its reason:
     # float32 on every kind, bf16's forward on AMX being in no record.
     assert info["precision"] == "float32"
+    assert info["precision_choice"] == {"asked": "float32", "resolved": "float32",
+                                        "why": "given (--precision or the caller)"}
     recommended = info["recommended_precision"]
-    assert set(recommended) == {"gpu", "amx", "avx512", "avx2", "other"}
-    assert all(v.startswith("precision float32, XLA off - ") for v in recommended.values())
-    assert recommended["amx"].endswith("(no record)")
+    assert set(recommended) == {"gpu", "amx", "avx512_bf16", "avx512", "avx2", "other"}
+    for kind in ("gpu", "avx512", "avx2", "other"):
+        assert recommended[kind].startswith("precision float32, XLA off - "), kind
+    for kind in ("amx", "avx512_bf16"):  # native bf16: the faster forward, its EPE change measured
+        assert recommended[kind].startswith("precision mixed_bfloat16, XLA off - "), kind
+        assert "docs/runs/bf16_training_ab.json" in recommended[kind]
     assert recommended["avx2"].endswith("(docs/runs/bench_amd_epyc_avx2.json)")
+
+
+def test_export_auto_bakes_and_names_the_inference_choice_of_the_machine(tmp_path, monkeypatch):
+    """``--precision auto`` on a CPU with AVX512_BF16: a bf16 SavedModel, and serving.json
+    saying it was asked auto and why (the row's records); on an AVX2-only CPU: float32."""
+    from flow2stereo_tf import hardware
+    monkeypatch.setattr(hardware, "has_gpu", lambda: False)
+    tf.keras.utils.set_random_seed(3)
+    model_dir = save_model(f2s.PWCFlow(), Config(), str(tmp_path / "model"))
+    for flags, expected in (({"avx512f", "avx512_bf16", "avx2"}, "mixed_bfloat16"),
+                            ({"avx2", "fma"}, "float32")):
+        monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset(flags))
+        sm_dir = str(tmp_path / f"sm_{expected}")
+        assert cli.main(["export", "--checkpoint", model_dir, "--out", sm_dir, "--precision", "auto",
+                         "--no-keras-weights"]) == 0
+        info = read_saved_model_metadata(sm_dir)
+        assert info["precision"] == expected
+        choice = info["precision_choice"]
+        assert (choice["asked"], choice["resolved"]) == ("auto", expected)
+        assert choice["why"].startswith(f"auto for inference on this {hardware.machine_kind()} machine")
+        assert f"precision {expected}" in choice["why"] and "docs/runs/" in choice["why"]
+        # the SavedModel computes in what serving.json says (bf16 convs in its graph or none)
+        graph = tf.saved_model.load(sm_dir).signatures["flow"].graph.as_graph_def()
+        convs = [n.attr["T"].type for f in graph.library.function for n in f.node_def
+                 if n.op in ("Conv2D", "_FusedConv2D")]
+        assert convs and (tf.bfloat16.as_datatype_enum in convs) == (expected == "mixed_bfloat16")
 
 
 def test_assets_folder_is_a_loadable_model_folder(exported, inputs):

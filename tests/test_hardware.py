@@ -16,20 +16,32 @@ def flags(monkeypatch):
 
 
 @pytest.mark.parametrize("cpu, gpu", [
-    (("avx512f", "amx_bf16", "amx_tile"), False),     # AMX Xeon
-    (("avx512f", "avx512_bf16", "avx512_vnni"), False),  # bf16 instructions, no AMX tiles
-    (("avx512f", "avx2", "fma"), False),              # AVX-512, no AMX
-    (("avx2",), False),
+    (("avx512f", "avx2", "fma"), False),              # AVX-512 without native bf16
+    (("avx2",), False),                               # bf16 emulated
     (("avx512f", "amx_bf16"), True),                  # a GPU machine
 ])
-def test_auto_is_float32_without_xla_for_both_purposes(flags, cpu, gpu):
-    """Training: a bf16 teacher was measured not to learn; inference: no record holds bf16's
-    speed or EPE change.  XLA: measured slower for the AMX training step, not measured elsewhere."""
+def test_auto_is_float32_without_xla_where_bf16_is_not_native(flags, cpu, gpu):
+    """bf16 emulated (AVX2, AVX-512 without AVX512_BF16): slower than float32; a GPU: nothing
+    measured.  XLA: measured slower for the AMX training step, not measured elsewhere."""
     flags(*cpu)
     for purpose in ("training", "inference"):
         assert hardware.resolve_precision("auto", purpose, gpu) == "float32"
         assert hardware.resolve("auto", "auto", purpose, gpu).jit_compile is False
     assert hardware.resolve_precision("auto", gpu=gpu) == "float32"
+
+
+@pytest.mark.parametrize("cpu, kind", [(("avx512f", "amx_bf16", "amx_tile"), "amx"),
+                                       (("avx512f", "avx512_bf16", "avx512_vnni"), "avx512_bf16")])
+def test_auto_infers_in_bf16_where_bf16_is_native(flags, cpu, kind):
+    """AMX and AVX512_BF16: the bf16 forward (or step) >= 1.2x faster and its EPE change
+    recorded, so inference is mixed_bfloat16, each reason citing those records."""
+    flags(*cpu)
+    assert hardware.machine_kind(gpu=False) == kind
+    row = hardware.auto_choice("inference", gpu=False)
+    assert hardware.resolve_precision("auto", "inference", gpu=False) == "mixed_bfloat16"
+    assert {"bf16_inference_goldens.json", "bf16_training_ab.json"} <= set(row.records)
+    assert any(r.startswith("bench_") for r in row.records)
+    assert hardware.resolve("auto", "auto", "inference", gpu=False).jit_compile is False
 
 
 def test_explicit_settings_are_never_changed(flags):
@@ -90,11 +102,11 @@ def test_load_model_auto_takes_the_inference_row_of_the_machine(flags, monkeypat
     import keras
 
     from flow2stereo_tf.networks.model_io import load_model
-    flags("avx512f", "amx_bf16")
+    flags("avx2", "fma")
     monkeypatch.setattr(hardware, "has_gpu", lambda: False)
     assert load_model(model_folder, precision="auto").feature_extractor.conv1_1.compute_dtype == "float32"
-    row = hardware.AUTO[("amx", "inference")]  # a row that said bf16 would be followed
-    monkeypatch.setitem(hardware.AUTO, ("amx", "inference"),
+    row = hardware.AUTO[("avx2", "inference")]  # a row that said bf16 would be followed
+    monkeypatch.setitem(hardware.AUTO, ("avx2", "inference"),
                         dataclasses.replace(row, precision="mixed_bfloat16"))
     model = load_model(model_folder, precision="auto")
     assert model.feature_extractor.conv1_1.compute_dtype == "bfloat16"
@@ -184,6 +196,7 @@ def test_dilation_probe_stays_out_of_the_graph_that_triggers_it():
 
 
 @pytest.mark.parametrize("flags,kind", [({"amx_bf16", "avx512f", "avx2"}, "amx"),
+                                        ({"avx512_bf16", "avx512f", "avx2"}, "avx512_bf16"),
                                         ({"avx512f", "avx2"}, "avx512"), ({"avx2", "fma"}, "avx2"),
                                         (set(), "other")])
 def test_every_kind_has_a_row_for_each_purpose_and_explains_it(flags, kind, monkeypatch):
@@ -195,10 +208,11 @@ def test_every_kind_has_a_row_for_each_purpose_and_explains_it(flags, kind, monk
         assert hardware.resolve_precision("auto", gpu=False, purpose=purpose) == choice.precision
         line = hardware.explain(purpose, gpu=False)
         assert f"on this {kind} machine" in line and choice.precision in line
-        # a row that cites a record cites one that exists
-        if choice.record:
+        # a row that cites records cites ones that exist, each named in its line
+        for record in choice.records:
             assert os.path.isfile(os.path.join(os.path.dirname(os.path.dirname(
-                os.path.abspath(__file__))), "docs", "runs", choice.record)), choice.record
+                os.path.abspath(__file__))), "docs", "runs", record)), record
+            assert f"docs/runs/{record}" in line
     # a reason on every row; the loss's census kernel on the training row only
     assert all(hardware.auto_choice(p, gpu=False).why for p in hardware.PURPOSES)
     assert hardware.auto_choice("training", gpu=False).census_kernel in ("tf", "xla")

@@ -89,7 +89,8 @@ def run(args) -> int:
         return 0
     out = export_saved_model(model, args.out, config=config, size=size,
                              resize_method=args.resize_method,
-                             with_weights=not args.no_keras_weights)
+                             with_weights=not args.no_keras_weights,
+                             precision_asked=args.precision)
     print(f"savedmodel  {out}")
     print("signatures  flow, flow_uint8, disparity, disparity_uint8 (serving_default = flow)")
     print(f"precision   {model.dtype_policy.name} (assets/serving.json: what to export for which "

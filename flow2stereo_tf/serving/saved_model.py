@@ -233,7 +233,16 @@ class FlowServingModule(tf.Module):
 
 
 # ------------------------------------------------------------------ export
-def export_metadata(model, config: Config, size, resize_method: str, with_weights: bool) -> dict:
+def precision_choice(asked: str, resolved: str) -> dict:
+    """serving.json's ``precision_choice``: what export was asked (``auto`` or a policy), what
+    it baked in and why (``auto``: this machine's inference row of ``hardware.AUTO``, with its
+    records)."""
+    why = hardware.explain("inference") if asked == "auto" else "given (--precision or the caller)"
+    return {"asked": asked, "resolved": resolved, "why": why}
+
+
+def export_metadata(model, config: Config, size, resize_method: str, with_weights: bool,
+                    precision_asked: Optional[str] = None) -> dict:
     return {
         "format": SAVED_MODEL_FORMAT,
         "architecture": "ddflow",
@@ -252,6 +261,8 @@ def export_metadata(model, config: Config, size, resize_method: str, with_weight
         "keras_weights": WEIGHTS_FILENAME if with_weights else None,
         "normalize_images": bool(model.normalize_images),
         "precision": model.dtype_policy.name,
+        "precision_choice": precision_choice(precision_asked or model.dtype_policy.name,
+                                             model.dtype_policy.name),
         "recommended_precision": RECOMMENDED_PRECISION,
         "config": config.to_string() if config is not None else None,
     }
@@ -283,7 +294,8 @@ def _prepare_out_dir(out_dir: str) -> None:
 
 def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
                        size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear",
-                       correlation: Optional[str] = "matmul", with_weights: bool = True) -> str:
+                       correlation: Optional[str] = "matmul", with_weights: bool = True,
+                       precision_asked: Optional[str] = None) -> str:
     """Write ``model`` as a SavedModel with the flow/disparity signatures into ``out_dir``.
 
     Args:
@@ -299,6 +311,9 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
         numbers; "matmul" is the fastest at inference); None = the model's.
       with_weights: also store ``assets/model.weights.h5`` (makes ``assets/``
         a model folder for :func:`load_model`).
+      precision_asked: the precision the model was loaded with when it was not a policy
+        (``"auto"``): serving.json's ``precision_choice`` then says why it became the
+        model's policy.  None: the model's policy, as given.
 
     Returns:
       ``out_dir``.
@@ -316,7 +331,7 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
     config = (config or Config()).override({"model.architecture": "ddflow",
                                             "model.correlation": model.correlation_implementation,
                                             "model.normalize_images": bool(model.normalize_images)})
-    meta = export_metadata(model, config, size, resize_method, with_weights)
+    meta = export_metadata(model, config, size, resize_method, with_weights, precision_asked)
     parent = os.path.dirname(os.path.abspath(out_dir))
     os.makedirs(parent, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=".tmp_export_", dir=parent)
