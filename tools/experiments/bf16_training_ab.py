@@ -173,7 +173,7 @@ def main(argv=None) -> int:
                           "from random weights trained in float32 and 16-bit policies, the same "
                           "seeds, steps and world; evaluated in float32",
                   "scale": args.scale, "scale_settings": vars(recipes.get_scale(args.scale)),
-                  "tolerance": TOLERANCE, "verdict_rule": verdict.__doc__.replace("\n", " "),
+                  "tolerance": TOLERANCE, "verdict_rule": " ".join(verdict.__doc__.split()),
                   "runs": runs, "summary": {s: summary(runs, s) for s in STAGES},
                   "bf16_inference": inference_summary(runs)}
         write_record(args.record, record, allow_nan=True)
