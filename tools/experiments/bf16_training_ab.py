@@ -14,11 +14,12 @@ do one run (``--seeds 1 float32``): every finished evaluation is kept in OUT/res
 skipped on a re-run, so the runs of an A/B can be separate processes.  Prints flow EPE-noc and
 stereo D1-all per run and, per stage and precision, the mean and half the range over the seeds,
 the change against float32's mean and the verdict (:func:`verdict`).  ``--record`` writes the
-A/B of OUT/result.json with its provenance (no training).  The 16-bit networks keep the float32
+A/B of OUT/result.json with the teachers' loss curves and its provenance (no training).  The 16-bit networks keep the float32
 flow path (``networks.precision``).  Meant for a CPU with native bf16 (AMX or AVX512_BF16):
 emulated bf16 (AVX2 only) runs 8-10x slower.
 """
 import argparse
+import json
 import os
 import sys
 import time
@@ -33,6 +34,7 @@ from flow2stereo_tf.demo.records import write_record
 from flow2stereo_tf.demo.runs import evaluate, teacher_targets
 from flow2stereo_tf.demo.world import ensure_world
 from flow2stereo_tf.networks import load_model
+from flow2stereo_tf.storage import METRICS_FILENAME
 from flow2stereo_tf.training import recipes
 from tools.lab.runs import metrics, train_and_evaluate
 
@@ -88,6 +90,20 @@ def load_runs(path: str) -> dict:
         return {}
     return {prec: {int(s): r for s, r in by_seed.items()}
             for prec, by_seed in read_json(path).get("runs", {}).items()}
+
+
+def loss_curves(out: str, runs: dict) -> dict:
+    """{precision: {seed: [[step, loss], ...]}}: each teacher's logged L_p from its run folder's
+    metrics file (how fast it left the random-weights loss)."""
+    curves = {}
+    for prec, by_seed in runs.items():
+        for seed in by_seed:
+            path = os.path.join(out, f"{prec}_seed{seed}", METRICS_FILENAME)
+            if os.path.isfile(path):
+                with open(path, encoding="utf-8") as f:
+                    rows = [json.loads(line) for line in f if line.strip()]
+                curves.setdefault(prec, {})[seed] = [[r["step"], r["loss"]] for r in rows]
+    return curves
 
 
 def stamp(minutes: float) -> dict:
@@ -175,7 +191,8 @@ def main(argv=None) -> int:
                   "scale": args.scale, "scale_settings": vars(recipes.get_scale(args.scale)),
                   "tolerance": TOLERANCE, "verdict_rule": " ".join(verdict.__doc__.split()),
                   "runs": runs, "summary": {s: summary(runs, s) for s in STAGES},
-                  "bf16_inference": inference_summary(runs)}
+                  "bf16_inference": inference_summary(runs),
+                  "teacher_loss": loss_curves(args.out, runs)}
         write_record(args.record, record, allow_nan=True)
         print_summary(runs)
         return 0
