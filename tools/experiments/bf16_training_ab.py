@@ -1,7 +1,7 @@
 """A/B: does a mixed-precision teacher (and its student) from random weights learn as float32 does?
 
     python -m tools.experiments.bf16_training_ab WORLD OUT [PRECISION ...] [--seeds 0,1,2]
-        [--scale short] [--student] [--record docs/runs/bf16_training_ab.json]
+        [--scale short] [--student] [--record docs/runs/bf16_training_ab.json [--earlier OLD.json]]
 
 For each seed and precision (default float32 and mixed_bfloat16): the CPU recipe's teacher at
 ``--scale`` (``short``: 300 steps of L_p at 64x192, lr 3e-4, no masks; the world is rendered if
@@ -181,6 +181,8 @@ def main(argv=None) -> int:
     p.add_argument("--scale", default="short")
     p.add_argument("--student", action="store_true", help="also the student of each teacher")
     p.add_argument("--record", default="", help="write the A/B record here (no training)")
+    p.add_argument("--earlier", default="", help="with --record: an earlier record of this A/B, "
+                   "kept whole under 'earlier' (its own provenance with it)")
     args = p.parse_args(argv)
     result_path = os.path.join(args.out, "result.json")
     runs = load_runs(result_path)
@@ -193,6 +195,8 @@ def main(argv=None) -> int:
                   "runs": runs, "summary": {s: summary(runs, s) for s in STAGES},
                   "bf16_inference": inference_summary(runs),
                   "teacher_loss": loss_curves(args.out, runs)}
+        if args.earlier:
+            record["earlier"] = read_json(args.earlier)
         write_record(args.record, record, allow_nan=True)
         print_summary(runs)
         return 0
