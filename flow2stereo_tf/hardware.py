@@ -6,14 +6,16 @@
 (:func:`machine_kind`: a GPU, else :func:`cpu_kind`); each row says why, with its docs/runs
 record, and :func:`explain` prints it (``predict --verbose``, the run folder's compute.json).
 
-Every row is float32 without XLA.  Training: a mixed_bfloat16 teacher trained from random weights
-stayed at zero flow where a float32 one learned (docs/runs/bf16_training_ab.json); from a float32
-warm teacher a mixed_bfloat16 L_p branch did learn (docs/runs/stage1_constraints.json), so bf16 is
-there by hand (``precision = mixed_bfloat16``), best from a warm checkpoint.  Inference: no record
-holds bf16's forward speed or EPE change on a CPU with AMX (on an AVX2-only CPU it is emulated and
-slower: docs/runs/bench_amd_epyc_avx2.json), so bf16 is there by hand (``--precision
-mixed_bfloat16``).  ``flow2stereo export`` bakes
-float32 unless told otherwise; its ``assets/serving.json`` carries the inference rows.
+Where bf16 arithmetic is native (AMX, AVX512_BF16: :func:`has_native_bf16`) training and
+inference are mixed_bfloat16, each row citing the records that show it learns as well and runs
+>= 1.2x faster: mixed_bfloat16 teachers trained from random weights against float32 ones, with the
+float32 flow path of ``networks.precision`` (docs/runs/bf16_training_ab.json), the bench records of
+the step and the forward, and bf16 inference's change of the flows and EPEs
+(docs/runs/bf16_inference_goldens.json).  Everywhere else it is float32: bf16 is emulated and
+slower (docs/runs/bench_amd_epyc_avx2.json), and a GPU has no record yet.  XLA is off on every row.
+``flow2stereo export`` bakes float32 unless told otherwise (``--precision auto``: this machine's
+inference row); its ``assets/serving.json`` says what it baked and why (``precision_choice``) and
+carries the inference rows of every kind.
 ``census_kernel`` is a training choice only: inference computes no loss.
 
 Dilated convs run natively where this TF build can differentiate them
@@ -139,19 +141,25 @@ class AutoChoice:
 
 
 # The table behind ``auto`` (module docstring): (kind, purpose) -> row.
-# bf16 inference: the forward's speed-up (bench records) and what it changes in the flows of the
-# TF1 goldens' checkpoint (bf16_inference_goldens.json) and in the EPE of trained teachers on the
-# synthetic world (bf16_training_ab.json's bf16_inference).
+# Where bf16 is native (AMX, AVX512_BF16) it is chosen when a record shows it learns as well and
+# another that it runs >= 1.2x faster.  Learning: teachers from random weights trained in float32
+# and mixed_bfloat16 (bf16_training_ab.json, measured on AVX512_BF16: the same bf16 arithmetic as
+# AMX's).  Inference: the forward's or the step's speed-up (the bench records) and what bf16
+# changes in the flows of the TF1 goldens' checkpoint (bf16_inference_goldens.json) and in the
+# EPEs of trained teachers on the synthetic world (bf16_training_ab.json's bf16_inference).
+_BF16_LEARNS = ("mixed_bfloat16 teachers trained from random weights learned as well as float32 "
+                "ones (flow EPE-noc and stereo D1-all within 5 %)")
 _BF16_INFERENCE_ERROR = ("bf16 inference changed trained teachers' flow EPE-noc and stereo D1-all "
-                         "by less than their seed-to-seed spread and the goldens' flows by "
-                         "0.01-0.02 px on average")
+                         "by under 1 %, and the goldens' flows by 0.01-0.02 px on average")
 AUTO: Dict[Tuple[str, str], AutoChoice] = {
     ("amx", "training"): AutoChoice(
-        "a mixed_bfloat16 teacher trained from random weights stayed at zero flow where float32 "
-        "learned; XLA was slower for the fp32 step", ("bf16_training_ab.json",),
+        f"{_BF16_LEARNS}, on AVX512_BF16; the bf16 stage-1 step was 1.54-1.87x faster than float32 "
+        "here (64x192 to 320x896); XLA was slower for the fp32 step",
+        ("bf16_training_ab.json", "bench_idle_stage1_bf16.json"),
         "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
         "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
-        "tools/experiments/step_breakdown.py's census_tf rows measure it"),
+        "tools/experiments/step_breakdown.py's census_tf rows measure it",
+        precision="mixed_bfloat16"),
     ("amx", "inference"): AutoChoice(
         "the mixed_bfloat16 stage-1 step (forward and backward) was 1.54-1.87x faster than "
         "float32 here (the forward alone is not in a record of this kind; on AVX512_BF16 it was "
@@ -159,9 +167,10 @@ AUTO: Dict[Tuple[str, str], AutoChoice] = {
         ("bench_idle_stage1_bf16.json", "bf16_inference_goldens.json", "bf16_training_ab.json"),
         precision="mixed_bfloat16"),
     ("avx512_bf16", "training"): AutoChoice(
-        "a mixed_bfloat16 teacher trained from random weights stayed at zero flow where float32 "
-        "learned", ("bf16_training_ab.json",),
-        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
+        f"{_BF16_LEARNS}; the bf16 stage-1 step was 1.24x (64x192), 1.47x (128x384) and 1.88x "
+        "(320x896) faster than float32", ("bf16_training_ab.json", "bench_amd_epyc_zen5_avx512bf16.json"),
+        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX",
+        precision="mixed_bfloat16"),
     ("avx512_bf16", "inference"): AutoChoice(
         f"the mixed_bfloat16 forward at 384x1280 was 1.77x faster than float32; {_BF16_INFERENCE_ERROR}",
         ("bench_amd_epyc_zen5_avx512bf16.json", "bf16_inference_goldens.json",

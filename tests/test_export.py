@@ -202,8 +202,7 @@ def test_signatures_version_and_assets(exported, fresh):
     assert info["serving_default"] == "flow"
     assert info["signatures"]["disparity_uint8"] == {"inputs": ["left", "right"], "dtype": "uint8",
                                                      "output": "disparity"}
-    # A float32 export, and what to export for which kind of server, each with its reason:
-    # float32 on every kind, bf16's forward on AMX being in no record.
+    # A float32 export, and what to export for which kind of server, each with its reason.
     assert info["precision"] == "float32"
     assert info["precision_choice"] == {"asked": "float32", "resolved": "float32",
                                         "why": "given (--precision or the caller)"}

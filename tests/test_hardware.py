@@ -32,16 +32,19 @@ def test_auto_is_float32_without_xla_where_bf16_is_not_native(flags, cpu, gpu):
 
 @pytest.mark.parametrize("cpu, kind", [(("avx512f", "amx_bf16", "amx_tile"), "amx"),
                                        (("avx512f", "avx512_bf16", "avx512_vnni"), "avx512_bf16")])
-def test_auto_infers_in_bf16_where_bf16_is_native(flags, cpu, kind):
-    """AMX and AVX512_BF16: the bf16 forward (or step) >= 1.2x faster and its EPE change
-    recorded, so inference is mixed_bfloat16, each reason citing those records."""
+def test_auto_is_bf16_where_bf16_is_native(flags, cpu, kind):
+    """AMX and AVX512_BF16: bf16 teachers learned as float32 ones did, the bf16 step and forward
+    ran >= 1.2x faster and bf16 inference's EPE change is recorded, so both purposes are
+    mixed_bfloat16, each row citing the A/B and a bench record of this kind."""
     flags(*cpu)
     assert hardware.machine_kind(gpu=False) == kind
-    row = hardware.auto_choice("inference", gpu=False)
-    assert hardware.resolve_precision("auto", "inference", gpu=False) == "mixed_bfloat16"
-    assert {"bf16_inference_goldens.json", "bf16_training_ab.json"} <= set(row.records)
-    assert any(r.startswith("bench_") for r in row.records)
-    assert hardware.resolve("auto", "auto", "inference", gpu=False).jit_compile is False
+    for purpose in ("training", "inference"):
+        row = hardware.auto_choice(purpose, gpu=False)
+        assert hardware.resolve_precision("auto", purpose, gpu=False) == "mixed_bfloat16"
+        assert "bf16_training_ab.json" in row.records
+        assert any(r.startswith("bench_") for r in row.records)
+        assert hardware.resolve("auto", "auto", purpose, gpu=False).jit_compile is False
+    assert "bf16_inference_goldens.json" in hardware.auto_choice("inference", gpu=False).records
 
 
 def test_explicit_settings_are_never_changed(flags):

@@ -21,8 +21,8 @@ short keeps the rows it finished):
 * ``teacher_{float32,mixed_float16,mixed_bfloat16}``: the CPU recipe's 300-step synthetic teacher
   (``recipes.teacher_config`` at the "short" scale: L_p at 64x192 on a 12-scene world), trained
   and evaluated through ``tools.lab.runs``, with its flow and stereo EPEs and minutes (does
-  16 bits learn as float32 does, now that the flow path stays float32? Before it, a bf16
-  teacher on a CPU stayed at zero flow, docs/runs/bf16_training_ab.json).
+  16 bits learn as float32 does on a GPU? On a CPU with AVX512_BF16, with the float32 flow path,
+  bf16 teachers did: docs/runs/bf16_training_ab.json).
 
 Sized to take about 10 minutes on one H100 (not yet run on one).  Without a GPU it prints one
 line and exits 2.  The row builders take a device string and sizes / step counts, so tests

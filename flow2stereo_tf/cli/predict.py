@@ -47,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inference width, a multiple of 64, with --height (0 x 0 = round up)")
     parser.add_argument("--precision", choices=choices("train", "precision"), default="auto",
                         help="compute precision (default auto: the choice of this kind of machine in "
-                             "flow2stereo_tf/hardware.py's table, float32 on every kind; --verbose says "
+                             "flow2stereo_tf/hardware.py's table: mixed_bfloat16 on AMX / AVX512_BF16, "
+                             "else float32; --verbose says "
                              "which and why)")
     parser.add_argument("--resize-method", choices=choices("eval", "resize_method"), default=None,
                         help="override [eval] resize_method")

@@ -182,7 +182,7 @@ def load_model(path: str, precision: str = "float32"):
 
     ``precision``: the Keras policy the model computes in: ``float32`` (default, the
     reference numbers), ``mixed_bfloat16``, ``mixed_float16``, or ``auto`` = the inference
-    row of this kind of machine (``hardware.resolve_precision``: float32 on every kind).
+    row of this kind of machine (``hardware.resolve_precision``: mixed_bfloat16 where bf16 is native, else float32).
     Variables stay float32 and flows come back float32.
 
     ``path`` may be a model folder (``model.weights.h5``), a training run folder
