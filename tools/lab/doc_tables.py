@@ -96,7 +96,8 @@ def record_flags(record: dict) -> Optional[frozenset]:
 
 
 def cpu_kind(record: dict) -> str:
-    """``hardware.cpu_kind`` of the record's CPU flags ("amx", "avx512", "avx2", "other"), else
+    """``hardware.cpu_kind`` of the record's CPU flags ("amx", "avx512_bf16", "avx512", "avx2",
+    "other"), else
     "amx" where the CPU its docs state has AMX, else "unknown"."""
     flags = record_flags(record)
     if flags is not None:
@@ -129,6 +130,7 @@ def minutes(seconds: float) -> str:
 
 
 _KIND_PHRASE = {"amx": "an Intel Xeon with AMX",
+                "avx512_bf16": "a CPU with AVX-512 and AVX512_BF16, without AMX",
                 "avx512": "an Intel Xeon with AVX-512, without AMX",
                 "avx2": "an AVX2-only CPU"}
 
