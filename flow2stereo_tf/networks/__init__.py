@@ -11,9 +11,9 @@ from flow2stereo_tf.lazy import public_names
 
 __all__, __getattr__, __dir__ = public_names(__name__, {
     "layers": ("CONTEXT_CHANNELS", "ESTIMATOR_CHANNELS", "LEVELS", "PYRAMID_CHANNELS", "resolve_correlation"),
-    "pwc_net": ("PWCFlow", "SelFlowNet"),
+    "pwc_net": ("OUTPUT_KEYS", "PWCFlow", "SelFlowNet"),
     "all_pairs": ("forward_all_pairs", "forward_pairs_separately"),
     "model_io": ("build_model", "init_weights", "load_model", "load_two_frame_model", "save_model"),
-    "precision": ("precision_policy",),
+    "precision": ("FLOW_PATH_PIECES", "float32_pieces", "precision_policy"),
     "tf1_checkpoint": ("load_tf1_checkpoint",),
 })

@@ -164,8 +164,8 @@ def load_inputs(args):
     from tools.lab.constraints.samples import load_samples
     world = args.world
     if not world:
+        from flow2stereo_tf.demo.world import ensure_world
         from flow2stereo_tf.training import recipes
-        from flow2stereo_tf.workflow.world import ensure_world
         world = os.path.join(args.work or tempfile.mkdtemp(prefix="bf16_gradients_"), "world")
         scale = dataclasses.replace(recipes.get_scale("short"), scenes=2, world_size=args.size,
                                     crop=args.size)
@@ -256,7 +256,7 @@ def main(argv=None) -> int:
                 print(f"      flow {key:9s} |d| {d['mean_px']:.3g} px ({d['relative']:.3%})")
         record["samples"].append(entry)
     if args.json:
-        from flow2stereo_tf.workflow.records import write_record
+        from flow2stereo_tf.demo.records import write_record
         write_record(args.json, record)
     return 0
 

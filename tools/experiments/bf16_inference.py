@@ -78,7 +78,7 @@ def main(argv=None) -> int:
                       f"float32 vs TF1 max {entry['float32_vs_tf1_golden_full_res_max_px']:.2g})", flush=True)
             record["cases"][f"{case}_{direction}"] = entry
     if args.json:
-        from flow2stereo_tf.workflow.records import write_record
+        from flow2stereo_tf.demo.records import write_record
         write_record(args.json, record)
     return 0
 
