@@ -434,8 +434,11 @@ def occlusion_breakdown_table(records: Sequence[dict]) -> str:
 
 def bf16_training_table(records: Sequence[dict]) -> str:
     """``tools/experiments/bf16_training_ab.py``'s record (float32 against mixed_bfloat16 from random weights)
-    under the zero-flow row of the same evaluation pairs (the warm teacher's record)."""
+    under the zero-flow row of the same evaluation pairs (the warm teacher's record): the one-seed
+    run of 2026-12-16, before the float32 flow path (the record's ``earlier`` entry once the A/B
+    was re-run)."""
     ab, warm = records
+    ab = ab.get("earlier", ab)
     lines = ["| precision | minutes | flow EPE-noc | flow EPE-occ | stereo EPE-noc | D1-all |",
              "|---|---|---|---|---|---|"]
 
