@@ -96,7 +96,8 @@ def record_flags(record: dict) -> Optional[frozenset]:
 
 
 def cpu_kind(record: dict) -> str:
-    """``hardware.cpu_kind`` of the record's CPU flags ("amx", "avx512", "avx2", "other"), else
+    """``hardware.cpu_kind`` of the record's CPU flags ("amx", "avx512_bf16", "avx512", "avx2",
+    "other"), else
     "amx" where the CPU its docs state has AMX, else "unknown"."""
     flags = record_flags(record)
     if flags is not None:
@@ -129,6 +130,7 @@ def minutes(seconds: float) -> str:
 
 
 _KIND_PHRASE = {"amx": "an Intel Xeon with AMX",
+                "avx512_bf16": "a CPU with AVX-512 and AVX512_BF16, without AMX",
                 "avx512": "an Intel Xeon with AVX-512, without AMX",
                 "avx2": "an AVX2-only CPU"}
 
@@ -432,8 +434,11 @@ def occlusion_breakdown_table(records: Sequence[dict]) -> str:
 
 def bf16_training_table(records: Sequence[dict]) -> str:
     """``tools/experiments/bf16_training_ab.py``'s record (float32 against mixed_bfloat16 from random weights)
-    under the zero-flow row of the same evaluation pairs (the warm teacher's record)."""
+    under the zero-flow row of the same evaluation pairs (the warm teacher's record): the one-seed
+    run of 2026-12-16, before the float32 flow path (the record's ``earlier`` entry once the A/B
+    was re-run)."""
     ab, warm = records
+    ab = ab.get("earlier", ab)
     lines = ["| precision | minutes | flow EPE-noc | flow EPE-occ | stereo EPE-noc | D1-all |",
              "|---|---|---|---|---|---|"]
 
