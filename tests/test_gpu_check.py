@@ -30,6 +30,25 @@ def test_without_a_gpu_it_says_so_in_one_line_and_exits_2(tool, tmp_path, capsys
     assert not out.exists()
 
 
+@pytest.mark.parametrize("memory, expected", [({"peak": 3 * 2 ** 20, "current": 0}, 3.0),
+                                              ({"peak": 0, "current": 0}, None), (ValueError("no stats"), None)])
+def test_the_step_peak_is_the_allocators_peak_in_mb_or_none_where_it_keeps_none(tool, monkeypatch,
+                                                                                  memory, expected):
+    calls = []
+
+    def get_memory_info(name):
+        calls.append(("info", name))
+        if isinstance(memory, Exception):
+            raise memory
+        return memory
+
+    monkeypatch.setattr(tf.config.experimental, "reset_memory_stats", lambda name: calls.append(("reset", name)))
+    monkeypatch.setattr(tf.config.experimental, "get_memory_info", get_memory_info)
+    step = lambda: (calls.append(("step", None)), tf.constant(1.0))[1]  # noqa: E731
+    assert tool.step_peak_mb(step, "/GPU:0") == expected
+    assert calls == [("reset", "GPU:0"), ("step", None), ("info", "GPU:0")]  # reset before the measured step
+
+
 def test_row_builders_run_on_the_cpu_at_tiny_sizes(tool, tmp_path):
     rows = tool.forward_rows("/CPU:0", (32, 64), repeats=1, variants=("fp32_no_tf32", "xla"))
     for r, name in zip(rows, ("fp32_no_tf32", "xla")):

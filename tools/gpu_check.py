@@ -95,7 +95,8 @@ def forward_rows(device: str, size=(384, 1280), repeats: int = 5, variants=tuple
 
 
 def step_peak_mb(step, device: str):
-    """Peak allocator MB of one more ``step()``; None where the device keeps no peak (a CPU)."""
+    """Peak allocator MB of one more ``step()``; None where the device keeps none
+    (TensorFlow's CPU allocator keeps one on some builds and machines, none on others)."""
     try:
         tf.config.experimental.reset_memory_stats(memory_name(device))
         step().numpy()
