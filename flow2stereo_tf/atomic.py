@@ -4,7 +4,8 @@ Every writer (images, flows, teacher targets, configs, records, logs) encodes it
 memory and hands them to :func:`write_bytes`, which writes them to a hidden temporary in the
 target's folder (``.<name>.tmp-<pid><ext>``), checks that every byte went out (a full disk
 can cut the last write short, and ``cv2.imwrite`` reports success anyway), flushes them to
-the disk (fsync), and only then renames the temporary onto the target.  A crash, a kill or a
+the disk (fsync), only then renames the temporary onto the target, and flushes the folder
+(fsync) so that the rename reaches the disk too.  A crash, a kill or a
 full disk leaves either the old file or the new one, never half of one; the temporary of a
 process that died is recognised by its pid (:func:`remove_stale_temporaries`).  A whole folder
 is built the same way: in a temporary sibling, then swapped in (:func:`replace_folder`).
@@ -74,10 +75,10 @@ def _write_all(fd: int, data: bytes) -> None:
         if written <= 0:  # a short write that makes no progress: the disk is full
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         view = view[written:]
-    os.fsync(fd)
-    size = os.fstat(fd).st_size
+    size = os.fstat(fd).st_size  # before the fsync: a cut file is never flushed as if whole
     if size != len(data):
         raise OSError(errno.EIO, f"{size} of {len(data)} bytes reached the file")
+    os.fsync(fd)
 
 
 def write_bytes(path: str, data: bytes, what: Optional[str] = None) -> str:

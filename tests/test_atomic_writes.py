@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import uuid
 
 import cv2
@@ -78,6 +79,98 @@ def test_a_temporary_of_a_dead_writer_is_removed_and_a_live_ones_is_kept(tmp_pat
     live.write_bytes(b"x")
     assert atomic.remove_stale_temporaries(str(tmp_path)) == [str(stale)]
     assert os.listdir(tmp_path) == [live.name]
+
+
+class Recorder:
+    """The os calls of :func:`atomic.write_bytes`, each as (call, path): the file descriptors
+    it opens are followed to their paths.  ``fail``: the call (e.g. "fsync") that raises EIO,
+    ``on``: only for that path (None: any)."""
+
+    CALLS = ("open", "write", "fstat", "fsync", "close", "replace")
+
+    def __init__(self, monkeypatch, fail=None, on=None):
+        self.calls, self.paths, self.fail, self.on = [], {}, fail, on
+        self.real = {name: getattr(os, name) for name in self.CALLS}
+        for name in self.CALLS:
+            monkeypatch.setattr(os, name, self._wrap(name))
+
+    def _wrap(self, name):
+        real = self.real[name]
+
+        def call(*args, **kwargs):
+            path = str(args[0]) if name in ("open", "replace") else self.paths.get(args[0], "?")
+            self.calls.append((name, path))
+            if name == self.fail and (self.on is None or path == self.on):
+                raise OSError(errno.EIO, os.strerror(errno.EIO))
+            result = real(*args, **kwargs)
+            if name == "open":
+                self.paths[result] = path
+            return result
+        return call
+
+    def sequence(self):
+        """The calls with repeated writes folded into one."""
+        return [c for k, c in enumerate(self.calls) if k == 0 or c != self.calls[k - 1] or c[0] != "write"]
+
+
+def test_the_writer_writes_checks_the_size_flushes_renames_then_flushes_the_folder(tmp_path, monkeypatch):
+    path, data = str(tmp_path / "f.bin"), bytes(range(256)) * 40
+    tmp = atomic.temporary_path(path)
+    recorder = Recorder(monkeypatch)
+    atomic.write_bytes(path, data)
+    monkeypatch.undo()
+    assert recorder.sequence() == [("open", tmp), ("write", tmp), ("fstat", tmp), ("fsync", tmp), ("close", tmp),
+                                   ("replace", tmp), ("open", str(tmp_path)), ("fsync", str(tmp_path)),
+                                   ("close", str(tmp_path))]
+    assert open(path, "rb").read() == data and os.listdir(tmp_path) == ["f.bin"]
+
+
+@pytest.mark.parametrize("fail", ["write", "fstat", "fsync", "replace"])
+def test_a_failure_at_any_step_before_the_rename_keeps_the_old_file_and_no_temporary(fail, tmp_path,
+                                                                                    monkeypatch):
+    path = tmp_path / "record.json"
+    path.write_text("old")
+    recorder = Recorder(monkeypatch, fail=fail, on=atomic.temporary_path(str(path)))
+    with pytest.raises(OutputError, match=r"cannot write .*record\.json: .*nothing was written") as info:
+        atomic.write_text(str(path), "new")
+    monkeypatch.undo()
+    assert "\n" not in str(info.value) and (fail, atomic.temporary_path(str(path))) in recorder.calls
+    assert path.read_text() == "old" and os.listdir(tmp_path) == ["record.json"]
+
+
+def test_a_folder_that_cannot_be_flushed_still_gets_the_whole_new_file(tmp_path, monkeypatch):
+    path = tmp_path / "record.json"
+    path.write_text("old")
+    recorder = Recorder(monkeypatch, fail="fsync", on=str(tmp_path))
+    atomic.write_text(str(path), "new")
+    monkeypatch.undo()
+    assert ("fsync", str(tmp_path)) in recorder.calls
+    assert path.read_text() == "new" and os.listdir(tmp_path) == ["record.json"]
+
+
+def test_a_write_that_says_it_wrote_bytes_it_did_not_is_caught_by_the_size_check(tmp_path, monkeypatch):
+    """As a full disk under some file systems: every call reports its whole length, the file is shorter."""
+    path = tmp_path / "flow.png"
+    path.write_bytes(b"old")
+    real = os.write
+    monkeypatch.setattr(os, "write", lambda fd, data: (real(fd, bytes(memoryview(data).cast("B")[:-5])),
+                                                       len(data))[1])
+    with pytest.raises(OutputError, match=r"1019 of 1024 bytes reached the file"):
+        atomic.write_bytes(str(path), bytes(1024))
+    assert path.read_bytes() == b"old" and os.listdir(tmp_path) == ["flow.png"]
+
+
+def test_the_temporary_of_a_writer_killed_before_its_rename_is_hidden_and_swept(tmp_path):
+    path = str(tmp_path / "disp.png")
+    script = ("import os, sys; from flow2stereo_tf import atomic\n"
+              "os.replace = lambda *a: os._exit(9)  # killed between the fsync and the rename\n"
+              "atomic.write_bytes(sys.argv[1], b'x' * 1000)")
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    assert subprocess.run([sys.executable, "-c", script, path], cwd=repo).returncode == 9
+    left = os.listdir(tmp_path)
+    assert len(left) == 1 and left[0].startswith(".disp.png.tmp-"), left  # hidden: no listing takes it
+    assert atomic.remove_stale_temporaries(str(tmp_path)) == [str(tmp_path / left[0])]
+    assert os.listdir(tmp_path) == []
 
 
 WRITERS = ("config.ini", "record.json", "compute.json", "metrics.jsonl", "targets.zip", "flow.flo",
