@@ -123,6 +123,15 @@ def test_bf16_model_gives_the_float32_flow_up_to_bf16_rounding(model_folder, dra
     assert clone.feature_extractor.conv1_1.compute_dtype == "bfloat16"
 
 
+@pytest.mark.parametrize("precision, dtype", [("mixed_bfloat16", "bfloat16"), ("float32", "float32")])
+def test_the_pair_commands_model_computes_in_the_precision_asked(precision, dtype, model_folder):
+    """predict, eval, generate-targets and submit load their model with load_two_frame_model."""
+    from flow2stereo_tf.networks.model_io import load_two_frame_model
+    model = load_two_frame_model(model_folder, "predict", precision=precision)
+    assert model.feature_extractor.conv1_1.compute_dtype == dtype
+    assert all(w.dtype == "float32" for w in model.weights)
+
+
 def test_load_model_rejects_an_unknown_precision(model_folder):
     from flow2stereo_tf.networks.model_io import load_model
     with pytest.raises(ValueError, match="precision"):
@@ -181,6 +190,13 @@ def test_dilation_probe_stays_out_of_the_graph_that_triggers_it():
     convs = [op.name for op in traced.graph.get_operations() if op.type == "Conv2D"]
     assert len(convs) == 7, convs
     assert hardware.native_dilation_supported.cache_info().currsize == 1
+
+
+@pytest.mark.parametrize("flags,kind", [({"avx2"}, "avx2"),                  # AVX2 without FMA: still avx2
+                                        ({"fma", "avx", "sse4_2"}, "other"),  # FMA3 without AVX2 (AMD Piledriver)
+                                        ({"avx", "sse4_2"}, "other")])
+def test_the_avx2_kind_is_told_by_the_avx2_flag_alone(flags, kind):
+    assert hardware.cpu_kind(flags) == kind
 
 
 @pytest.mark.parametrize("flags,kind", [({"amx_bf16", "avx512f", "avx2"}, "amx"),

@@ -312,3 +312,21 @@ def test_scaled_confident_targets_come_from_confident_pixels_only(unconfident_va
     assert confident.sum() > 100 and not np.isnan(ref[confident]).any()
     np.testing.assert_allclose(out["flows"][(1, 3)].numpy()[0][confident], ref[confident],
                                atol=1e-4)
+
+
+def test_a_pixel_with_no_confident_neighbour_gets_the_plain_blend():
+    """Where all 4 bilinear neighbours are unconfident the target keeps the plain blend (its mask
+    is 0 there, so it is no target either way), not 0 or a division by a zero weight."""
+    from numpy_reference import resize_bilinear_align_corners_np
+    rng = np.random.default_rng(5)
+    ih, iw, h, w = 24, 40, 13, 27
+    mask = np.ones((ih, iw), bool)
+    mask[4:16, 8:30] = False  # a block wider than a bilinear footprint: outputs inside it see no confident pixel
+    flow = rng.normal(0, 3, (ih, iw, 2)) + 20.0
+    out = pt.resize_flow_confident(tf.constant(flow[None], tf.float32),
+                                   tf.constant(mask[None, ..., None], tf.float32), [h, w]).numpy()[0]
+    none_confident = np.isnan(confident_bilinear_np(flow, mask, h, w)[..., 0])
+    assert none_confident.sum() > 20
+    plain = resize_bilinear_align_corners_np(flow[None], h, w)[0] * np.array([(w - 1) / (iw - 1),
+                                                                              (h - 1) / (ih - 1)])
+    np.testing.assert_allclose(out[none_confident], plain[none_confident], atol=1e-4)

@@ -251,3 +251,58 @@ def test_the_old_command_and_keys_still_work_with_one_warning_each(setup, tmp_pa
     err = capsys.readouterr().err
     assert "generate-proxies is deprecated, use flow2stereo generate-targets" in err
     assert len([n for n in os.listdir(tmp_path / "px") if n.endswith(teacher_targets.SUFFIX)]) == 1
+
+
+# ------------------------------------------------------------------ reuse: which files count as this teacher's
+def small_sample(folder, size=(8, 12)):
+    """A 4-view sample of ``size`` frames (only their headers are read before the teacher runs)."""
+    import types
+
+    import cv2
+    os.makedirs(folder, exist_ok=True)
+    paths = [os.path.join(folder, f"view{v}.png") for v in (1, 2, 3, 4)]
+    for k, p in enumerate(paths):
+        cv2.imwrite(p, np.full((*size, 3), 40 * k, np.uint8))
+    return types.SimpleNamespace(name="s0", paths=paths)
+
+
+def write_small_targets(path, size=(8, 12), **meta):
+    flows = {p: np.full((*size, 2), float(k), np.float32) for k, p in enumerate(PAIRS)}
+    masks = {p: np.ones((*size, 1), np.float32) for p in PAIRS}
+    teacher_targets.write_targets_file(path, flows, masks, {"sample": "s0", "inference_size": None, **meta})
+
+
+TEACHER = {"path": "/models/a", "checkpoint": "/models/a/model.weights.h5", "step": None, "sha256": "a" * 64}
+
+
+@pytest.mark.parametrize("recorded", [{}, {"teacher": "", "teacher_identity": None}])
+def test_targets_that_record_no_teacher_are_not_taken_for_this_teachers(recorded, tmp_path):
+    from flow2stereo_tf.errors import DataError
+    sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
+    write_small_targets(teacher_targets.targets_path(out, "s0"), **recorded)
+    with pytest.raises(DataError, match="unrecorded teacher.*--overwrite"):  # the teacher is never run
+        teacher_targets.generate_targets(None, [sample], out, progress=False, teacher_identity=TEACHER)
+    write_small_targets(teacher_targets.targets_path(out, "s0"), teacher_identity=TEACHER)
+    assert teacher_targets.generate_targets(None, [sample], out, progress=False, teacher_identity=TEACHER) == \
+        {"written": 0, "skipped": 1, "total": 1, "clipped": 0}  # its own targets are kept
+
+
+@pytest.mark.parametrize("member", ["flow_1_2.png", "flow_4_2.png", "meta.json"])
+def test_a_targets_zip_missing_one_of_its_members_is_not_complete(member, tmp_path):
+    import zipfile
+
+    from flow2stereo_tf.errors import DataError
+    sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
+    path = teacher_targets.targets_path(out, "s0")
+    write_small_targets(path, teacher_identity=TEACHER)
+    assert teacher_targets.is_complete(path)
+    with zipfile.ZipFile(path) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    assert len(members) == 13 and member in members  # 12 flows and the meta
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            if name != member:
+                z.writestr(name, data)
+    assert not teacher_targets.is_complete(path)
+    with pytest.raises(DataError, match="missing or incomplete.*s0"):
+        teacher_targets.check_targets([sample], out)
