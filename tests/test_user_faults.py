@@ -18,13 +18,14 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import tensorflow as tf  # noqa: E402
 from test_predict_files import KnownFlow, run_sequences, write_sequence  # noqa: E402
-from test_train import run_toy, toy_config  # noqa: E402
+from test_train import ToyTask, run_toy, toy_config  # noqa: E402
 
 from flow2stereo_tf.cli import main  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.io import read_flo, read_image  # noqa: E402
 from flow2stereo_tf.errors import ConfigError, DataError  # noqa: E402
 from flow2stereo_tf.serving import predict_files  # noqa: E402
+from flow2stereo_tf.training.loop import train  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_INI = os.path.join(REPO, "configs", "synthetic_tiny.ini")
@@ -233,6 +234,70 @@ def test_fewer_steps_than_the_run_has_done_is_refused_and_changes_nothing(tmp_pa
         run_toy(tmp_path, config)
     assert "\n" not in str(info.value)
     assert {n: (tmp_path / n).read_bytes() for n in kept} == kept
+
+
+RUN_RECORDS = ("config.ini", "compute.json", "train_result.json")
+
+
+def run_records(out):
+    """The bytes and mtimes of what says how a run folder's checkpoints were trained."""
+    return {n: ((out / n).read_bytes(), os.stat(out / n).st_mtime_ns) for n in RUN_RECORDS}
+
+
+def checkpoints_of(out):
+    return sorted(n for n in os.listdir(out / "checkpoints") if n.endswith(".index"))
+
+
+@pytest.mark.parametrize("steps", [4, 8])  # nothing left to train, or a resume
+def test_another_config_over_a_run_is_refused_naming_the_keys_and_changes_nothing(steps, tmp_path):
+    run_toy(tmp_path, toy_config(steps=4))
+    kept, ckpts = run_records(tmp_path), checkpoints_of(tmp_path)
+    other = toy_config(steps=steps, learning_rate=0.5, seed=3)
+    with pytest.raises(ConfigError, match=r"trained to step 4 with other settings \(train\.learning_rate: "
+                                          r"0\.01 -> 0\.5; train\.seed: 0 -> 3\)") as info:
+        run_toy(tmp_path, other)
+    assert "\n" not in str(info.value) and "steps" not in str(info.value).split("(")[1].split(")")[0]
+    assert run_records(tmp_path) == kept and checkpoints_of(tmp_path) == ckpts
+
+
+def test_a_finished_run_rerun_with_nothing_to_train_rewrites_nothing(tmp_path):
+    run_toy(tmp_path, toy_config(steps=4))
+    kept = run_records(tmp_path)
+    logs = []
+    for config in (toy_config(steps=4), toy_config(steps=4, log_every=3, checkpoint_every=4)):
+        result = train(config, str(tmp_path), task=ToyTask(config), progress=False, log=logs.append)
+        assert (result.start_step, result.final_step) == (4, 4)
+        assert result.last_checkpoint == str(tmp_path / "checkpoints" / "ckpt-4")
+    assert logs.count("nothing to do: the run is at step 4 >= [train] steps = 4") == 2
+    assert run_records(tmp_path) == kept  # config.ini still says how ckpt-4 was trained
+
+
+def test_resuming_after_editing_the_runs_config_ini_is_refused_naming_the_key(tmp_path):
+    """As a user would: the run's own config.ini edited (lr 1e-2 -> 0.5, steps 4 -> 8), then
+    ``flow2stereo train --out RUN``, which reads that file."""
+    from flow2stereo_tf.cli.train import resolve_config
+    run_toy(tmp_path, toy_config(steps=4))
+    ini = tmp_path / "config.ini"
+    edited = ini.read_text().replace("learning_rate = 0.01\n", "learning_rate = 0.5\n")
+    ini.write_text(edited.replace("\nsteps = 4\n", "\nsteps = 8\n"))
+    kept, ckpts = run_records(tmp_path), checkpoints_of(tmp_path)
+    config = resolve_config(None, str(tmp_path), [], None)
+    assert (config.train.learning_rate, config.train.steps) == (0.5, 8)
+    with pytest.raises(ConfigError, match=r"trained to step 4 with other settings \(train\.learning_rate: "
+                                          r"0\.01 -> 0\.5\)"):
+        run_toy(tmp_path, config)
+    assert run_records(tmp_path) == kept and checkpoints_of(tmp_path) == ckpts
+
+
+def test_a_resume_may_change_the_runs_length_and_logging_and_records_them(tmp_path):
+    run_toy(tmp_path, toy_config(steps=4))
+    longer = toy_config(steps=6, log_every=2, keep_checkpoints=3)
+    result = run_toy(tmp_path, longer)
+    assert (result.start_step, result.final_step) == (4, 6)
+    saved = Config.from_ini(str(tmp_path / "config.ini"))
+    assert (saved.train.steps, saved.train.log_every, saved.train.keep_checkpoints) == (6, 2, 3)
+    recorded = json.loads((tmp_path / "compute.json").read_text())["config"]["train"]
+    assert (recorded["steps"], recorded["log_every"], recorded["learning_rate"]) == (6, 2, 0.01)
 
 
 def test_a_stage_2_config_is_refused_in_a_stage_1_run_folder(tmp_path):

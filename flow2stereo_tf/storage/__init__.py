@@ -8,7 +8,8 @@
 
 Run folder (``flow2stereo train --out DIR``, written by training/loop.py)::
 
-    config.ini            the full resolved config
+    config.ini            the full resolved config (read on resume; an edit is caught, see compute.json)
+    compute.json          what ran: what precision / XLA "auto" became and why, the config trained with
     train.lock            who trains here (training/run_lock.py)
     train_result.json     what the last train() did: steps, last checkpoint (training/loop.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"

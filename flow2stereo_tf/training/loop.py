@@ -2,8 +2,9 @@
 
 Run folder (``out_dir``; its layout is :mod:`flow2stereo_tf.storage`'s)::
 
-    config.ini            the full resolved config, written before the first step
-    compute.json          what precision / XLA "auto" became here, and why (hardware.explain)
+    config.ini            the full resolved config, written before the first step this process trains
+    compute.json          what precision / XLA "auto" became here, and why (hardware.explain), and
+                          the config the checkpoints are trained with (compared on resume)
     train.lock            held while a process trains here (training/run_lock.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"
                           (tf.train.Checkpoint(model=, optimizer=, step=))
@@ -30,8 +31,11 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
   or an input file that cannot be read, ends the run with one-line CheckpointError /
   DataError (the latter after saving the steps done).
 * **What cannot continue a run is refused** before the model is built (training/resume.py):
-  a config of the other stage, or ``[train] steps`` below the run's step; so are inputs
-  smaller than the crop (the task's ``check_inputs``), before the run folder is touched.
+  a config of the other stage, one that differs from the config its checkpoints were trained
+  with (other than the run's length and logging; also when its config.ini was edited), or
+  ``[train] steps`` below the run's step; so are inputs smaller than the crop (the task's
+  ``check_inputs``), before the run folder is touched.  A run with nothing left to train
+  changes nothing: config.ini, compute.json and train_result.json stay as they were.
 * **Ctrl-C / SIGTERM** (training/interrupt.py): the step under way finishes, the steps
   done are saved, and :class:`TrainingInterrupted` says where; a second signal stops at once.
 * **Global-batch scaling.**  Tasks return per-example losses; the step sums them
@@ -102,7 +106,7 @@ from flow2stereo_tf.training.recovery import (
     set_aside_damaged,
 )
 from flow2stereo_tf.training.result import TrainResult, result_record, write_compute_choice
-from flow2stereo_tf.training.resume import check_run_folder, warn_if_config_changed
+from flow2stereo_tf.training.resume import check_run_folder
 from flow2stereo_tf.training.run_lock import lock_run_folder
 from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.training.step import TrainStep
@@ -248,12 +252,19 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         if chief:
             remove_unfinished_saves(ckpt_dir, log)
             set_aside_damaged(ckpt_dir, log)  # resume from the newest intact checkpoint
-        check_run_folder(out_dir, run_ckpt_dir, config)  # its stage and step, before any change
+        step = check_run_folder(out_dir, run_ckpt_dir, config)  # its stage, config, step: before any change
+        own_result = os.path.join(out_dir, RESULT_FILENAME)
+        if step is not None and step >= tc.steps:  # nothing to train: the run folder stays as it is
+            log(f"nothing to do: the run is at step {step} >= [train] steps = {tc.steps}")
+            result = TrainResult(out_dir if chief else "", step, step, tf.train.latest_checkpoint(run_ckpt_dir),
+                                 resumed_from=tf.train.latest_checkpoint(run_ckpt_dir),
+                                 worker=worker_role(strategy))
+            if result_file is not None and os.path.abspath(result_file) != own_result:
+                write_json(result_file, result_record(result))  # this process's report
+            return result
         if result_file is not None and os.path.isfile(result_file):
             os.remove(result_file)  # it told what an earlier train() did
-        if chief:
-            write_compute_choice(out_dir, asked.train, config.train)
-        result = _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
+        result = _train_locked(config, asked, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir,
                                progress, batch_hook, log, weights_digest)
         if result_file is not None:
             write_json(result_file, result_record(result))
@@ -265,7 +276,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
             shutil.rmtree(os.path.dirname(ckpt_dir), ignore_errors=True)
 
 
-def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir, progress,
+def _train_locked(config, asked, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir, progress,
                   batch_hook, log, digest: bool) -> TrainResult:
     tc = config.train
     schedule = StaircaseSchedule.from_config(tc)
@@ -282,10 +293,9 @@ def _train_locked(config, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir
         latest = tf.train.latest_checkpoint(run_ckpt_dir)
         start = _restore_or_init(ckpt, latest, model, config, log)
         config_path = os.path.join(out_dir, CONFIG_FILENAME)
-        if chief:
+        if chief:  # what the checkpoints from here on are trained with (training/resume.py checked it)
             os.makedirs(out_dir, exist_ok=True)
-            if start > 0:
-                warn_if_config_changed(out_dir, config, log)
+            write_compute_choice(out_dir, asked.train, config.train, trained=config)
             config.to_ini(config_path)
         run = _Run(config=config, task=task, model=model, strategy=strategy,
                    stepper=TrainStep(task, model, optimizer, step_var, strategy, tc, schedule),

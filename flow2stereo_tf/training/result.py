@@ -10,6 +10,7 @@ from typing import List, Optional
 
 from flow2stereo_tf import hardware
 from flow2stereo_tf.atomic import write_json
+from flow2stereo_tf.config import Config
 from flow2stereo_tf.storage.names import COMPUTE_FILENAME
 
 
@@ -44,12 +45,16 @@ def result_record(result: TrainResult) -> dict:
     return record
 
 
-def write_compute_choice(run_folder: str, asked, resolved) -> str:
-    """``RUN/compute.json``: the ``[train]`` precision / jit_compile asked for (``asked``, a
-    TrainConfig), what ran (``resolved``) and why (``hardware.explain``), so a run folder says
-    what ``auto`` became on its machine.  Written atomically; returns the path."""
+def write_compute_choice(run_folder: str, asked, resolved, trained: Optional[Config] = None) -> str:
+    """``RUN/compute.json``: what ran.  The ``[train]`` precision / jit_compile asked for
+    (``asked``, a TrainConfig), what ran (``resolved``) and why (``hardware.explain``), so a run
+    folder says what ``auto`` became on its machine; and ``trained``, the resolved config its
+    checkpoints are trained with (``config``: {section: {key: value}}), which a resume compares
+    (training/resume.py) also when config.ini was edited since.  Written atomically; returns the path."""
     choice = {"precision": {"asked": asked.precision, "resolved": resolved.precision},
               "jit_compile": {"asked": str(asked.jit_compile).lower(),
                               "resolved": str(resolved.jit_compile).lower()},
               "machine": hardware.describe(), "why": hardware.explain("training")}
+    if trained is not None:
+        choice["config"] = trained.as_dict()
     return write_json(os.path.join(run_folder, COMPUTE_FILENAME), choice)
