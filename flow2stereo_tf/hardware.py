@@ -72,13 +72,16 @@ def has_gpu() -> bool:
     return bool(tf.config.list_physical_devices("GPU"))
 
 
-@functools.lru_cache(maxsize=1)
-def native_dilation_supported() -> bool:
-    """Whether a dilated conv and its gradients run natively here (one tiny probe, cached).
+@functools.lru_cache(maxsize=None)
+def native_dilation_supported(dtype: str = "float32") -> bool:
+    """Whether a dilated conv and its gradients run natively here in ``dtype`` (one tiny probe
+    per dtype, cached).
 
     TF's oneDNN CPU kernels (x86 Linux, the default) and cuDNN do; TF's plain CPU kernels
     (``TF_ENABLE_ONEDNN_OPTS=0``, most non-x86 builds) refuse the backward pass with
-    "Current CPU implementations do not yet support dilation rates larger than 1".
+    "Current CPU implementations do not yet support dilation rates larger than 1".  The
+    answer differs by dtype: oneDNN runs float16 only on CPUs with AVX512-FP16 and hands it
+    to the plain kernels elsewhere (an AMD Zen 5 with AVX-512 included).
     """
     import tensorflow as tf
     # The first call often comes from a layer being traced into a tf.function: init_scope
@@ -86,8 +89,8 @@ def native_dilation_supported() -> bool:
     # its conv does not land in the caller's graph.  init_scope also pauses gradient
     # tapes, so the backward kernels are called directly.
     with tf.init_scope():
-        x = tf.zeros([1, 5, 5, 1])
-        kernel = tf.zeros([3, 3, 1, 1])
+        x = tf.zeros([1, 5, 5, 1], dtype)
+        kernel = tf.zeros([3, 3, 1, 1], dtype)
         dilations = [1, 2, 2, 1]
         try:
             y = tf.nn.conv2d(x, kernel, strides=1, padding="SAME", dilations=2)
@@ -98,7 +101,7 @@ def native_dilation_supported() -> bool:
                                             out_backprop=y, strides=[1, 1, 1, 1],
                                             padding="SAME", dilations=dilations)
             return True
-        except (tf.errors.InvalidArgumentError, tf.errors.UnimplementedError):
+        except (tf.errors.InvalidArgumentError, tf.errors.UnimplementedError, tf.errors.NotFoundError):
             return False
 
 

@@ -177,6 +177,34 @@ def test_auto_dilation_trains_on_plain_tf_kernels(tmp_path):
     assert "native False" in out.stdout and "finite True" in out.stdout
 
 
+@pytest.mark.parametrize("policy", ["float32", "mixed_bfloat16", "mixed_float16"])
+def test_the_dilated_context_network_trains_in_every_precision(policy):
+    """``auto`` asks the probe about the dtype the layer computes in: oneDNN runs a dilated conv's
+    gradient in float16 only on CPUs with AVX512-FP16 (not on an AMD Zen 5) and in float32
+    elsewhere, so a float32 answer would send float16 to kernels that refuse it."""
+    import keras
+    import numpy as np
+    import tensorflow as tf
+
+    from flow2stereo_tf.networks.layers import ContextNetwork
+    from flow2stereo_tf.networks.precision import precision_policy
+    with precision_policy(policy):
+        net = ContextNetwork(34)
+        net.build((None, None, None, 34))
+    assert net.dilated_conv5.compute_dtype == keras.mixed_precision.Policy(policy).compute_dtype
+
+    @tf.function
+    def grads_of(x):
+        with tf.GradientTape() as tape:
+            y = tf.cast(net(x), tf.float32)
+            loss = tf.reduce_sum(y * y)
+        return tape.gradient(loss, net.trainable_variables)
+
+    grads = grads_of(tf.random.stateless_normal([1, 16, 24, 34], [3, 4]))
+    assert len(grads) == 14 and all(np.isfinite(g.numpy()).all() for g in grads)
+    assert any(float(tf.reduce_max(tf.abs(g))) > 0 for g in grads)
+
+
 def test_dilation_probe_stays_out_of_the_graph_that_triggers_it():
     """A layer traced into a tf.function is often the probe's first caller: the probe runs
     eagerly and its conv is not added to that graph (7 convs for the context network's 7)."""

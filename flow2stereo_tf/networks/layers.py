@@ -81,7 +81,7 @@ class FusedConv2D(keras.layers.Conv2D):
             return False
         if self.dilation_form == "native":
             return True
-        return native_dilation_supported()
+        return native_dilation_supported(self.compute_dtype)  # a mixed policy computes in bf16 / fp16
 
     def call(self, inputs):
         if self._native_dilation():
