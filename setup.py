@@ -4,13 +4,18 @@ TensorFlow is not in ``install_requires`` on purpose: the CPU wheel
 (``tensorflow-cpu``) and the GPU wheel (``tensorflow``) provide the same
 package, and forcing one would break users of the other.  Pick the extra.
 """
+import re
+
 from setuptools import find_packages, setup
 
+# One home for the version: the package's __version__ (what `flow2stereo --version` prints).
+VERSION = re.search(r'^__version__ = "([^"]+)"', open("flow2stereo_tf/__init__.py", encoding="utf-8").read(),
+                    re.M).group(1)
 ONNX = ["tf2onnx>=1.17", "onnxruntime>=1.17"]
 
 setup(
     name="flow2stereo-tf",
-    version="0.1.0",
+    version=VERSION,
     description="Flow2Stereo (CVPR 2020): self-supervised optical flow and stereo in TensorFlow 2",
     long_description=open("README.md", encoding="utf-8").read(),
     long_description_content_type="text/markdown",

@@ -264,6 +264,10 @@ def test_an_exported_saved_model_folder_is_accepted_as_checkpoint(tmp_path):
     ("steps = 3\n[train]\n", "line 1: 'steps = 3' comes before any [section] header"),
     ("[train]\nsteps = 3\njust words\n", "not a key = value line: line 3: 'just words'"),
     ("[train]\nsteps = 3\nsteps = 4\n", "line 3: option 'steps' in section 'train' already exists"),
+    # configparser would copy [DEFAULT]'s keys into every section, or drop them with no other section
+    ("[DEFAULT]\nsteps = 3\n", "unknown section [DEFAULT]"),
+    ("[DEFAULT]\n[train]\nsteps = 3\n", "unknown section [DEFAULT]"),
+    ("[train]\nsteps = 3\n[DEFAULT]\nlearning_rate = 0.5\n", "unknown section [DEFAULT]"),
 ])
 def test_a_bad_config_file_gives_one_line_naming_the_file(tmp_path, capsys, text, expected):
     ini = tmp_path / "mine.ini"
@@ -273,6 +277,28 @@ def test_a_bad_config_file_gives_one_line_naming_the_file(tmp_path, capsys, text
     assert err.splitlines() == [err], err
     assert str(ini) in err and expected in err, err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_config_saved_with_a_utf8_bom_reads_as_without(tmp_path):
+    """Notepad and other Windows editors start a UTF-8 file with a byte order mark."""
+    from flow2stereo_tf.evaluation.size_policy import ini_sets_eval_size
+    ini = tmp_path / "mine.ini"
+    ini.write_bytes(b"\xef\xbb\xbf[train]\nsteps = 7\n[eval]\nheight = 128\n")
+    config = Config.from_ini(str(ini))
+    assert (config.train.steps, config.eval.height) == (7, 128)
+    assert ini_sets_eval_size(str(ini))  # eval's own look at the file reads it alike
+
+
+def test_flow2stereo_version_prints_the_packages_version(capsys):
+    import re
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"flow2stereo {f2s.__version__}\n"
+    setup_py = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "setup.py"),
+                    encoding="utf-8").read()
+    assert "version=VERSION" in setup_py and '"0.' not in setup_py  # setup.py takes it from the package
+    assert re.fullmatch(r"\d+\.\d+\.\d+", f2s.__version__)
 
 
 def test_the_saved_config_names_the_module_that_documents_its_keys(tmp_path):

@@ -15,6 +15,7 @@ import sys
 import warnings
 from typing import List, Optional
 
+from flow2stereo_tf import __version__
 from flow2stereo_tf.errors import Flow2StereoError
 
 __all__ = ["main", "build_parser"]
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flow2stereo",
         description="Flow2Stereo (CVPR 2020) in TensorFlow 2: self-supervised optical flow "
                     "and stereo matching with one PWC-Net.")
+    parser.add_argument("--version", action="version", version=f"flow2stereo {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name, help_text in _COMMANDS:
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -38,7 +38,7 @@ from flow2stereo_tf.config.sections import (  # noqa: E402  (the sections are pa
 from flow2stereo_tf.errors import ConfigError
 
 __all__ = ["Config", "ModelConfig", "DataConfig", "LossConfig", "TrainConfig",
-           "SelfSupervisionConfig", "EvalConfig", "CONFIG_FILENAME", "load_config", "parse_size",
+           "SelfSupervisionConfig", "EvalConfig", "CONFIG_FILENAME", "load_config", "parse_ini", "read_ini", "parse_size",
            "parse_sizes", "choices"]
 
 _SECTIONS = {
@@ -159,6 +159,38 @@ def _field_types(cls) -> Dict[str, type]:
     return {f.name: names[f.type] if isinstance(f.type, str) else f.type for f in fields(cls)}
 
 
+def _read_ini_text(path: str) -> str:
+    if not os.path.isfile(path):
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        with open(path, "r", encoding="utf-8-sig") as f:  # Windows editors start a file with a BOM
+            return f.read()
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path} is not a text INI file (not UTF-8)") from None
+    except OSError as e:
+        raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
+
+
+def parse_ini(text: str, source: str = "<string>") -> configparser.ConfigParser:
+    """The INI ``text`` parsed as every reader of the package's configs parses it: keys
+    case-sensitive, no interpolation, a leading BOM dropped, ``[DEFAULT]`` an ordinary (hence
+    unknown) section; ConfigError (one line naming ``source``) for text that does not parse."""
+    # configparser's [DEFAULT] would be no section of ours, its keys silently copied into
+    # every section: with no default section it is an unknown section like any other.
+    parser = configparser.ConfigParser(interpolation=None, default_section="\0")
+    parser.optionxform = str  # keys are case-sensitive identifiers
+    try:
+        parser.read_string(text.removeprefix("\ufeff"), source=source)
+    except configparser.Error as e:
+        raise ConfigError(f"cannot parse config {_parse_error(e, source)}") from None
+    return parser
+
+
+def read_ini(path: str) -> configparser.ConfigParser:
+    """The INI file at ``path`` parsed by :func:`parse_ini` (ConfigError when it cannot be read)."""
+    return parse_ini(_read_ini_text(path), path)
+
+
 @dataclass
 class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -172,25 +204,11 @@ class Config:
     @classmethod
     def from_ini(cls, path: str) -> "Config":
         """Read an INI file; missing keys keep their defaults, unknown ones are errors."""
-        if not os.path.isfile(path):
-            raise ConfigError(f"config file not found: {path}")
-        try:
-            with open(path, "r", encoding="utf-8") as f:
-                text = f.read()
-        except UnicodeDecodeError:
-            raise ConfigError(f"{path} is not a text INI file (not UTF-8)") from None
-        except OSError as e:
-            raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
-        return cls.from_string(text, source=path)
+        return cls.from_string(_read_ini_text(path), source=path)
 
     @classmethod
     def from_string(cls, text: str, source: str = "<string>") -> "Config":
-        parser = configparser.ConfigParser(interpolation=None)
-        parser.optionxform = str  # keys are case-sensitive identifiers
-        try:
-            parser.read_string(text, source=source)
-        except configparser.Error as e:
-            raise ConfigError(f"cannot parse config {_parse_error(e, source)}") from None
+        parser = parse_ini(text, source)
         values: Dict[str, Any] = {}
         for section in parser.sections():
             if section not in _SECTIONS:

@@ -8,19 +8,16 @@ does not impose the defaults of ``EvalConfig`` on a dataset with a size of its o
 """
 from __future__ import annotations
 
-import configparser
 from typing import Any, Mapping, Optional, Tuple
 
-from flow2stereo_tf.config import Config, EvalConfig
+from flow2stereo_tf.config import Config, EvalConfig, read_ini
 from flow2stereo_tf.data.datasets import get_dataset
 from flow2stereo_tf.serving.predict import check_inference_size
 
 
 def ini_sets_eval_size(path: str) -> bool:
     """Whether the INI file itself names ``[eval] height`` or ``width`` (not just the defaults)."""
-    parser = configparser.ConfigParser(interpolation=None)
-    parser.optionxform = str
-    parser.read(path, encoding="utf-8")  # Config.from_ini has already checked the file
+    parser = read_ini(path)  # as Config.from_ini read it (a BOM, no [DEFAULT])
     return parser.has_option("eval", "height") or parser.has_option("eval", "width")
 
 
