@@ -26,6 +26,7 @@ LAYERS = (
     {"atomic"},
     {"config", "views", "hardware", "visualize"},
     {"storage"},
+    {"made_by"},
     {"ops"},
     {"networks", "losses"},
     {"data"},

@@ -215,7 +215,7 @@ def test_targets_of_another_inference_size_are_redone(setup, tmp_path):
     r = teacher_targets.generate_targets(setup["model"], samples, out, progress=False, size=(64, 128))
     assert r["written"] == 1
     meta = teacher_targets.read_meta(teacher_targets.targets_path(out, samples[0].name))
-    assert meta["inference_size"] == [64, 128]
+    assert meta["made_by"]["settings"]["inference_size"] == [64, 128]
     again = teacher_targets.generate_targets(setup["model"], samples, out, progress=False, size=(64, 128))
     assert (again["written"], again["skipped"]) == (0, 1)
     other = teacher_targets.generate_targets(setup["model"], samples, out, progress=False)
@@ -254,37 +254,63 @@ def test_the_old_command_and_keys_still_work_with_one_warning_each(setup, tmp_pa
 
 
 # ------------------------------------------------------------------ reuse: which files count as this teacher's
-def small_sample(folder, size=(8, 12)):
-    """A 4-view sample of ``size`` frames (only their headers are read before the teacher runs)."""
+def small_sample(folder, size=(8, 12), seed=0):
+    """A 4-view sample of ``size`` frames of random pixels."""
     import types
 
     import cv2
     os.makedirs(folder, exist_ok=True)
     paths = [os.path.join(folder, f"view{v}.png") for v in (1, 2, 3, 4)]
-    for k, p in enumerate(paths):
-        cv2.imwrite(p, np.full((*size, 3), 40 * k, np.uint8))
+    rng = np.random.default_rng(seed)
+    for p in paths:
+        cv2.imwrite(p, rng.integers(0, 256, (*size, 3), dtype=np.uint8))
     return types.SimpleNamespace(name="s0", paths=paths)
 
 
-def write_small_targets(path, size=(8, 12), **meta):
+TEACHER = {"path": "/models/a", "checkpoint": "/models/a/model.weights.h5", "step": None, "sha256": "a" * 64}
+SETTINGS = {"alpha1": 0.01, "alpha2": 0.5, "inference_size": None}  # generate_targets' defaults
+
+
+def write_small_targets(path, sample, model=TEACHER, settings=SETTINGS, size=(8, 12), record=True):
+    """A complete targets file as generate_targets writes it, recording ``model`` and ``settings``
+    (``record=False``: a meta that records neither teacher nor inputs)."""
+    from flow2stereo_tf.made_by import made_by
     flows = {p: np.full((*size, 2), float(k), np.float32) for k, p in enumerate(PAIRS)}
     masks = {p: np.ones((*size, 1), np.float32) for p in PAIRS}
-    teacher_targets.write_targets_file(path, flows, masks, {"sample": "s0", "inference_size": None, **meta})
+    meta = {"sample": sample.name, "made_by": made_by(model, settings, sample.paths)} if record else \
+        {"sample": sample.name, "teacher": "", "teacher_identity": None}
+    teacher_targets.write_targets_file(path, flows, masks, meta)
 
 
-TEACHER = {"path": "/models/a", "checkpoint": "/models/a/model.weights.h5", "step": None, "sha256": "a" * 64}
+class CountingTeacher:
+    """Stands in for compute_targets: counts its calls and gives flows of 7 px everywhere."""
+
+    def __init__(self, monkeypatch):
+        self.calls = 0
+        monkeypatch.setattr(teacher_targets, "compute_targets", self)
+
+    def __call__(self, model, images, alpha1, alpha2, size):
+        self.calls += 1
+        b, h, w = images[0].shape[:3]
+        return ({p: tf.fill([b, h, w, 2], 7.0) for p in PAIRS}, {p: tf.ones([b, h, w, 1]) for p in PAIRS})
 
 
-@pytest.mark.parametrize("recorded", [{}, {"teacher": "", "teacher_identity": None}])
-def test_targets_that_record_no_teacher_are_not_taken_for_this_teachers(recorded, tmp_path):
+def rerun(out, sample, logs=None, **kw):
+    return teacher_targets.generate_targets(None, [sample], out, progress=False, teacher_identity=TEACHER,
+                                            log=(logs.append if logs is not None else None), **kw)
+
+
+@pytest.mark.parametrize("model, record", [(None, True), (None, False)])
+def test_targets_that_record_no_teacher_are_not_taken_for_this_teachers(model, record, tmp_path, monkeypatch):
     from flow2stereo_tf.errors import DataError
+    teacher = CountingTeacher(monkeypatch)
     sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
-    write_small_targets(teacher_targets.targets_path(out, "s0"), **recorded)
-    with pytest.raises(DataError, match="unrecorded teacher.*--overwrite"):  # the teacher is never run
-        teacher_targets.generate_targets(None, [sample], out, progress=False, teacher_identity=TEACHER)
-    write_small_targets(teacher_targets.targets_path(out, "s0"), teacher_identity=TEACHER)
-    assert teacher_targets.generate_targets(None, [sample], out, progress=False, teacher_identity=TEACHER) == \
-        {"written": 0, "skipped": 1, "total": 1, "clipped": 0}  # its own targets are kept
+    write_small_targets(teacher_targets.targets_path(out, "s0"), sample, model=model, record=record)
+    with pytest.raises(DataError, match="unrecorded teacher.*--overwrite"):
+        rerun(out, sample)
+    write_small_targets(teacher_targets.targets_path(out, "s0"), sample)
+    assert rerun(out, sample) == {"written": 0, "skipped": 1, "total": 1, "clipped": 0}  # its own are kept
+    assert teacher.calls == 0
 
 
 @pytest.mark.parametrize("member", ["flow_1_2.png", "flow_4_2.png", "meta.json"])
@@ -294,7 +320,7 @@ def test_a_targets_zip_missing_one_of_its_members_is_not_complete(member, tmp_pa
     from flow2stereo_tf.errors import DataError
     sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
     path = teacher_targets.targets_path(out, "s0")
-    write_small_targets(path, teacher_identity=TEACHER)
+    write_small_targets(path, sample)
     assert teacher_targets.is_complete(path)
     with zipfile.ZipFile(path) as z:
         members = {n: z.read(n) for n in z.namelist()}
@@ -306,3 +332,66 @@ def test_a_targets_zip_missing_one_of_its_members_is_not_complete(member, tmp_pa
     assert not teacher_targets.is_complete(path)
     with pytest.raises(DataError, match="missing or incomplete.*s0"):
         teacher_targets.check_targets([sample], out)
+
+
+@pytest.mark.parametrize("alpha1, alpha2", [(0.05, 0.5), (0.01, 0.3)])
+def test_targets_of_other_confidence_thresholds_are_redone_saying_so(alpha1, alpha2, tmp_path, monkeypatch):
+    teacher = CountingTeacher(monkeypatch)
+    sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
+    path = teacher_targets.targets_path(out, "s0")
+    write_small_targets(path, sample)
+    assert rerun(out, sample) == {"written": 0, "skipped": 1, "total": 1, "clipped": 0}
+    logs = []
+    assert rerun(out, sample, logs, alpha1=alpha1, alpha2=alpha2)["written"] == 1 and teacher.calls == 1
+    changed = "alpha1 0.01 -> 0.05" if alpha1 != 0.01 else "alpha2 0.5 -> 0.3"
+    assert any("redoing 1" in line and changed in line for line in logs), logs
+    settings = teacher_targets.read_meta(path)["made_by"]["settings"]
+    assert (settings["alpha1"], settings["alpha2"]) == (alpha1, alpha2)
+    assert rerun(out, sample, alpha1=alpha1, alpha2=alpha2)["skipped"] == 1 and teacher.calls == 1
+
+
+def test_targets_of_a_frame_overwritten_since_are_redone(tmp_path, monkeypatch):
+    import shutil
+    teacher = CountingTeacher(monkeypatch)
+    sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
+    write_small_targets(teacher_targets.targets_path(out, "s0"), sample)
+    other = small_sample(str(tmp_path / "other"), seed=1)
+    shutil.copyfile(other.paths[2], sample.paths[2])  # the same name and size, another picture
+    logs = []
+    assert rerun(out, sample, logs)["written"] == 1 and teacher.calls == 1
+    assert any(f"input {sample.paths[2]} changed" in line for line in logs), logs
+    moved = tmp_path / "moved"  # a folder that moved is not another input
+    shutil.move(str(tmp_path / "frames"), str(moved))
+    sample.paths = [str(moved / os.path.basename(p)) for p in sample.paths]
+    assert rerun(out, sample)["skipped"] == 1 and teacher.calls == 1
+
+
+def _rewrite_member(path, member, change):
+    import zipfile
+    with zipfile.ZipFile(path) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    members[member] = change(members[member])
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+
+
+@pytest.mark.parametrize("damage", ["crc", "size"])
+def test_a_targets_file_with_a_damaged_or_wrong_size_member_is_redone(damage, tmp_path, monkeypatch):
+    from flow2stereo_tf.data.io import flow_png_bytes
+    teacher = CountingTeacher(monkeypatch)
+    sample, out = small_sample(str(tmp_path / "frames")), str(tmp_path / "targets")
+    path = teacher_targets.targets_path(out, "s0")
+    write_small_targets(path, sample)
+    if damage == "crc":  # one byte of a stored PNG flipped inside the archive: its CRC-32 no longer fits
+        data = bytearray(open(path, "rb").read())
+        at = data.index(b"IDAT") + 8
+        data[at] ^= 0xFF
+        open(path, "wb").write(bytes(data))
+    else:  # a whole PNG, CRC right, of another size than the meta's 8x12
+        _rewrite_member(path, "flow_2_4.png", lambda _: flow_png_bytes(np.zeros((8, 10, 2), np.float32),
+                                                                       np.ones((8, 10), bool), 6))
+    assert teacher_targets.is_complete(path)  # the directory alone looks whole
+    assert rerun(out, sample)["written"] == 1 and teacher.calls == 1
+    flows, _ = teacher_targets.read_targets(path)
+    assert all(np.all(f == 7.0) for f in flows.values())  # the teacher's flows now

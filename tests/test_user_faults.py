@@ -119,14 +119,14 @@ def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another
     out = tmp_path / "targets"
     target = targets_path(str(out), "video_00")
     assert main(targets_argv(models["a"], video, out)) == 0
-    assert read_meta(target)["teacher_identity"]["sha256"] == model_identity(models["a"])["sha256"]
+    assert read_meta(target)["made_by"]["model"]["sha256"] == model_identity(models["a"])["sha256"]
     capsys.readouterr()
     assert main(targets_argv(models["b"], video, out)) == 2
     one_error(capsys, "generate-targets", models["a"], models["b"], "--overwrite")
     assert main(targets_argv(models["b"], video, out, "--overwrite")) == 0
     meta = read_meta(target)
-    assert meta["teacher_identity"]["sha256"] == model_identity(models["b"])["sha256"]
-    assert meta["teacher_identity"]["step"] is None and (meta["height"], meta["width"]) == (H, W)
+    assert meta["made_by"]["model"]["sha256"] == model_identity(models["b"])["sha256"]
+    assert meta["made_by"]["model"]["step"] is None and (meta["height"], meta["width"]) == (H, W)
     # the frames rendered again at another size: the old targets no longer fit, and are redone
     write_video(tmp_path / "video", frames=2, size=(H, 256))
     capsys.readouterr()

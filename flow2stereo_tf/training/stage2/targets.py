@@ -10,8 +10,10 @@ On-disk format (one file per sample, ``<targets_dir>/<sample.name>.zip``, see do
 
     flow_I_J.png   12 KITTI 16-bit flow PNGs (data.io), one per pair I != J:
                    R, G = round(64 u) + 2^15, round(64 v) + 2^15; B = M~_I->J (1 = confident)
-    meta.json      format, sample, height, width, pairs, alpha1, alpha2, teacher (identity),
-                   image paths, clipped (pixels outside the range, see below)
+    meta.json      format, sample, height, width, pairs, clipped (pixels outside the range,
+                   see below) and ``made_by`` (flow2stereo_tf/made_by.py): the teacher's
+                   identity, the settings (alpha1, alpha2, inference_size) and the 4 images'
+                   paths and content digests
 
 The archive stores the PNGs as they are (no second compression); ``unzip`` gives KITTI flow
 files any KITTI tool reads, with the confidence map where KITTI has its valid bit (DDFlow wrote
@@ -25,6 +27,10 @@ with one line asking for ``generate-targets --overwrite``.
 Crash safety: a file is encoded in memory and written by ``atomic.write_bytes`` (a hidden
 temporary, checked, fsynced and renamed into place), so a sample is either complete or absent,
 also on a full disk; leftover temporaries are ignored and overwritten.
+
+A rerun keeps a sample's file only when it is whole (every member present, its CRC right, each
+PNG of the recorded size) and was made by the same teacher, settings and image contents; one
+made by another teacher is refused (``--overwrite``), one made otherwise is redone, saying why.
 """
 from __future__ import annotations
 
@@ -43,6 +49,7 @@ from flow2stereo_tf.data.image_files import image_header
 from flow2stereo_tf.data.io import FLOW_MAX, FLOW_MIN, flow_from_png_bytes, flow_png_bytes, read_image
 from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
+from flow2stereo_tf.made_by import describe_differences, differences, made_by
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
 from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
 from flow2stereo_tf.storage.identity import describe_identity, same_model
@@ -182,19 +189,38 @@ def tf_read_targets(path: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
             tf.ensure_shape(masks, [len(PAIRS), None, None, 1]))
 
 
-def complete_meta(path: str) -> Optional[dict]:
+def complete_meta(path: str, verify: bool = False) -> Optional[dict]:
     """The meta of ``path`` if it is a readable targets file with all 12 PNGs, else None
-    (the zip directory is at the end: a cut file has none)."""
+    (the zip directory is at the end: a cut file has none).  ``verify``: also read every
+    member (its CRC-32) and check that each PNG is of the size the meta records."""
     if not os.path.isfile(path):
         return None
     try:
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
             meta = json.loads(z.read(META_NAME))
-    except Exception:  # a truncated or foreign file is simply redone
+            need = {png_name(p) for p in PAIRS} | {META_NAME}
+            if not (need <= names and meta.get("format") == FORMAT):
+                return None
+            if verify and not all(_png_size(z.read(png_name(p))) == (meta.get("height"), meta.get("width"))
+                                  for p in PAIRS):  # z.read checks the CRC
+                return None
+    except Exception:  # a truncated, damaged or foreign file is simply redone
         return None
-    need = {png_name(p) for p in PAIRS} | {META_NAME}
-    return meta if need <= names and meta.get("format") == FORMAT else None
+    return meta
+
+
+def _png_size(data: bytes) -> Tuple[int, int]:
+    """(H, W) from a PNG's IHDR chunk (bytes 16-24 after the signature)."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
+        return (-1, -1)
+    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
+
+
+def recorded_teacher(meta: dict) -> Optional[dict]:
+    """The teacher's identity a targets file's meta records (None: none)."""
+    record = meta.get("made_by")
+    return record.get("model") if isinstance(record, dict) else meta.get("teacher_identity")
 
 
 def is_complete(path: str, height: Optional[int] = None, width: Optional[int] = None) -> bool:
@@ -212,7 +238,7 @@ def sample_size(sample) -> Tuple[int, int]:
 
 def maker_of(meta: dict) -> str:
     """The teacher a targets file's meta names, in a few words."""
-    recorded = meta.get("teacher_identity")
+    recorded = recorded_teacher(meta)
     return describe_identity(recorded) if recorded else (meta.get("teacher") or "an unrecorded teacher")
 
 
@@ -295,9 +321,15 @@ def generate_targets(teacher_model, samples: Iterable, out_dir: str, alpha1: flo
     refusal = None if overwrite else older_format_refusal(out_dir, names)
     if refusal:
         raise DataError(refusal)
+    settings = targets_settings(alpha1, alpha2, size)
+    redone = {}  # sample name: why its complete file is made again
     todo = [s for s in samples
-            if overwrite or not _reusable(targets_path(out_dir, s.name), s, teacher_identity, out_dir, size)]
+            if overwrite or not _reusable(targets_path(out_dir, s.name), s, teacher_identity, out_dir,
+                                          settings, redone)]
     make_folder(out_dir)
+    if redone and log:
+        name, why = next(iter(redone.items()))
+        log(f"generate-targets: redoing {len(redone)} complete file(s) made otherwise (e.g. {name}: {why})")
 
     def run(views):
         return compute_targets(teacher_model, tf.unstack(views[tf.newaxis], axis=1), alpha1, alpha2,
@@ -315,11 +347,7 @@ def generate_targets(teacher_model, samples: Iterable, out_dir: str, alpha1: flo
         path = targets_path(out_dir, sample.name)
         views = _load_sample_images(sample)
         flows, masks = run(tf.constant(views))
-        meta = {"sample": sample.name, "alpha1": alpha1, "alpha2": alpha2,
-                "inference_size": list(size) if size else None,
-                "teacher": teacher_identity["path"] if teacher_identity else "",
-                "teacher_identity": teacher_identity,
-                "images": [os.path.abspath(p) for p in sample.paths]}
+        meta = {"sample": sample.name, "made_by": made_by(teacher_identity, settings, sample.paths)}
         clipped += write_targets_file(path, {p: f[0].numpy() for p, f in flows.items()},
                                     {p: m[0].numpy() for p, m in masks.items()}, meta)
         _remove_older_file(out_dir, sample.name)
@@ -345,20 +373,26 @@ def _remove_older_file(out_dir: str, name: str) -> None:
         pass
 
 
-def _reusable(path: str, sample, teacher_identity: Optional[dict], out_dir: str,
-              size: Optional[Tuple[int, int]] = None) -> bool:
-    """Whether the complete file of ``sample`` can be kept; DataError when another teacher made it."""
-    meta = complete_meta(path)
+def targets_settings(alpha1: float, alpha2: float, size: Optional[Tuple[int, int]]) -> dict:
+    """The settings that change a sample's targets (its record's ``settings``)."""
+    return {"alpha1": float(alpha1), "alpha2": float(alpha2), "inference_size": list(size) if size else None}
+
+
+def _reusable(path: str, sample, teacher_identity: Optional[dict], out_dir: str, settings: dict,
+              redone: dict) -> bool:
+    """Whether the complete file of ``sample`` can be kept (if not, and it was whole, why goes
+    into ``redone``); DataError when another teacher made it."""
+    meta = complete_meta(path, verify=True)
     if meta is None or (meta.get("height"), meta.get("width")) != sample_size(sample):
-        return False  # missing, cut, or made from frames of another size: redone
-    if (meta.get("inference_size") or None) != (list(size) if size else None):
-        return False  # the teacher ran at another inference size: redone
-    recorded = meta.get("teacher_identity")
-    if teacher_identity and not same_model(recorded, teacher_identity):
+        return False  # missing, cut, damaged, or made from frames of another size: redone
+    if teacher_identity and not same_model(recorded_teacher(meta), teacher_identity):
         raise DataError(f"{out_dir} holds teacher targets made by {maker_of(meta)}, not by "
                         f"{describe_identity(teacher_identity)} (e.g. {os.path.basename(path)}): give "
                         "--overwrite to recompute them, or another --out")
-    return True
+    changed = differences(meta.get("made_by"), made_by(teacher_identity, settings, sample.paths))
+    if changed:
+        redone[sample.name] = describe_differences(changed)
+    return not changed
 
 
 # check_targets reads the zip directory and meta of every file (a truncated file has no zip
@@ -402,7 +436,7 @@ def check_targets(samples: Iterable, targets_dir: str, teacher_identity: Optiona
             raise DataError(f"the teacher targets of sample {s.name} in {targets_dir} are {meta.get('width')}x"
                             f"{meta.get('height')} but its images are {size[1]}x{size[0]}; rerun "
                             "flow2stereo generate-targets (it redoes them)")
-        recorded = meta.get("teacher_identity")
+        recorded = recorded_teacher(meta)
         if teacher_identity and recorded and not same_model(recorded, teacher_identity):
             raise DataError(f"the teacher targets in {targets_dir} were made by {maker_of(meta)}, but "
                             f"[self_supervision] teacher_checkpoint is {describe_identity(teacher_identity)}; "
