@@ -458,6 +458,46 @@ def test_submission_layout(tmp_path, dataset, flow_arc, disp_arc):
     assert os.path.basename(paths["flow_zip"]) == f"{dataset}_flow.zip"
 
 
+def _constant_flow(a, b):
+    f = np.zeros(a.shape[:2] + (2,), np.float32)
+    f[..., 0] = -3.0
+    return f
+
+
+@pytest.mark.parametrize("dataset, disp_dir", [("kitti2015", "disp_0"), ("kitti2012", "disp")])
+def test_a_second_submission_with_fewer_scenes_leaves_none_of_the_firsts(tmp_path, dataset, disp_dir):
+    import zipfile
+
+    from flow2stereo_tf.data.datasets import test_samples
+    from flow2stereo_tf.evaluation.submission import write_submission
+    out, logs = str(tmp_path / "sub"), []
+    first = _write_tree(str(tmp_path / "a"), dataset, "testing", scenes=3, h=8, w=16)
+    write_submission(_constant_flow, test_samples(first, dataset), out, dataset, progress=False)
+    assert sorted(os.listdir(os.path.join(out, "flow"))) == [f"00000{k}_10.png" for k in range(3)]
+    second = _write_tree(str(tmp_path / "b"), dataset, "testing", scenes=2, h=8, w=16, seed=1)
+    paths = write_submission(_constant_flow, test_samples(second, dataset), out, dataset, progress=False,
+                             log=logs.append)
+    for folder, zip_key in (("flow", "flow_zip"), (disp_dir, "stereo_zip")):
+        assert sorted(os.listdir(os.path.join(out, folder))) == ["000000_10.png", "000001_10.png"]
+        with zipfile.ZipFile(paths[zip_key]) as z:
+            assert sorted(os.path.basename(n) for n in z.namelist()) == ["000000_10.png", "000001_10.png"]
+    assert len(logs) == 1 and "removed 2 result PNG(s) of an earlier submission" in logs[0], logs
+
+
+@pytest.mark.parametrize("missing, what", [("image_2/000001_11.png", "left frame 11"),
+                                           ("image_3/000001_10.png", "right frame 10")])
+def test_a_submission_with_a_test_frame_missing_is_refused_before_anything_is_written(tmp_path, missing, what):
+    from flow2stereo_tf.data.datasets import test_samples
+    from flow2stereo_tf.errors import DataError
+    from flow2stereo_tf.evaluation.submission import write_submission
+    root = _write_tree(str(tmp_path / "k"), "kitti2015", "testing", scenes=3, h=8, w=16)
+    os.remove(os.path.join(root, "data_scene_flow", "testing", missing))
+    out = tmp_path / "sub"
+    with pytest.raises(DataError, match=rf"without a frame their result needs: 000001 \({what}\)") as info:
+        write_submission(_constant_flow, test_samples(root, "kitti2015"), str(out), "kitti2015", progress=False)
+    assert "\n" not in str(info.value) and not out.exists()
+
+
 def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys, draw, gap):
     """``flow2stereo submit``: the PNGs hold predict_flow's flow and max(-u, 0) of its
     left->right flow (recomputed here), at the [eval] size of --config, plus the zips."""
@@ -493,6 +533,16 @@ def test_submit_cli_writes_the_predictions_of_the_model(tmp_path, capsys, draw, 
                   FLIPS)
     with zipfile.ZipFile(os.path.join(out, "kitti2015_stereo.zip")) as z:
         assert z.namelist() == ["disp_0/000000_10.png"]
+    # what made it: the model by its digest, the settings, the three frames it read by content
+    import hashlib
+
+    from flow2stereo_tf.storage import model_identity
+    record = json.load(open(os.path.join(out, "submission.json")))
+    assert record["model"]["sha256"] == model_identity(model_dir)["sha256"]
+    assert record["settings"] == {"dataset": "kitti2015", "height": 0, "width": 0, "resize_method": "bilinear"}
+    assert [i["sha256"] for i in record["inputs"]] == [
+        hashlib.sha256(open(f"{img}{cam}/000000_{fr}.png", "rb").read()).hexdigest()
+        for cam, fr in (("2", 10), ("3", 10), ("2", 11))]
     # A user mistake: one line, exit status 2.
     assert main(["submit", "--dataset", "kitti2012", "--root", root, "--checkpoint", model_dir,
                  "--out", out]) == 2

@@ -11,6 +11,7 @@ bilinear) and writes the benchmark's folders and zips (evaluation/submission.py)
 from __future__ import annotations
 
 import argparse
+import sys
 
 from flow2stereo_tf.cli.options import (
     add_checkpoint,
@@ -38,13 +39,15 @@ def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.data.datasets import test_samples
     from flow2stereo_tf.evaluation.submission import submit_model
     from flow2stereo_tf.networks.model_io import load_two_frame_model
+    from flow2stereo_tf.storage.identity import model_identity
 
     config = (Config.from_ini(args.config) if args.config else Config()).override(
         parse_overrides(args.overrides), source="--set")
     check_out_dir(args.out)
     samples = test_samples(args.root, args.dataset)
     paths = submit_model(load_two_frame_model(args.checkpoint, "submit"), samples, args.out, args.dataset,
-                         config.eval, progress=not args.no_progress)
+                         config.eval, progress=not args.no_progress, identity=model_identity(args.checkpoint),
+                         log=lambda line: print(line, file=sys.stderr))
     for key, path in paths.items():
         print(f"{key:10s} {path}")
     return 0
