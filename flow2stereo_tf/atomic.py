@@ -22,13 +22,12 @@ import json
 import os
 import re
 import shutil
-import tempfile
 from typing import Callable, Optional
 
 from flow2stereo_tf.errors import DataError, OutputError
 
 __all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "read_json", "write_npz",
-           "make_folder", "remove_stale_temporaries", "replace_folder", "temporary_path",
+           "make_folder", "remove_stale_temporaries", "replace_folder", "staging_folder", "temporary_path",
            "check_out_dir", "check_out_file"]
 
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
@@ -37,7 +36,8 @@ _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)(\.[A-Za-z0-9]+)?$")
 
 
 def temporary_path(path: str) -> str:
-    """Where :func:`write_bytes` stages ``path`` in this process."""
+    """Where :func:`write_bytes` stages ``path`` in this process (a folder written whole, e.g. an
+    exported SavedModel, is staged under the same name)."""
     folder, name = os.path.split(os.path.abspath(path))
     return os.path.join(folder, f".{name}.tmp-{os.getpid()}{os.path.splitext(name)[1]}")
 
@@ -169,12 +169,24 @@ def make_folder(folder: str) -> str:
     return folder
 
 
-def replace_folder(out_dir: str, fill: Callable[[str], None], prefix: str) -> str:
-    """Build ``out_dir`` in a temporary sibling (``fill(tmp)``), then swap it in: a crash
-    leaves either the old folder or the new one, never half of one."""
+def staging_folder(out_dir: str) -> str:
+    """A fresh, empty hidden folder beside ``out_dir`` to build it in (:func:`temporary_path`:
+    ``.<name>.tmp-<pid>``), after removing the staged folders and files of writers that died
+    there (a kill or a power cut leaves them, a rerun removes them)."""
     parent = os.path.dirname(os.path.abspath(out_dir))
     os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
+    remove_stale_temporaries(parent)
+    tmp = temporary_path(out_dir)
+    if os.path.isdir(tmp):  # this process's own, from a call that failed
+        shutil.rmtree(tmp)
+    os.makedirs(tmp)
+    return tmp
+
+
+def replace_folder(out_dir: str, fill: Callable[[str], None]) -> str:
+    """Build ``out_dir`` in :func:`staging_folder` (``fill(tmp)``), then swap it in: a crash
+    leaves either the old folder or the new one, never half of one."""
+    tmp = staging_folder(out_dir)
     try:
         fill(tmp)
         if os.path.isdir(out_dir):
@@ -187,7 +199,8 @@ def replace_folder(out_dir: str, fill: Callable[[str], None], prefix: str) -> st
 
 
 def remove_stale_temporaries(folder: str) -> list:
-    """Delete the temporaries in ``folder`` whose writer no longer runs; returns their paths."""
+    """Delete the temporaries (files and staged folders) in ``folder`` whose writer no longer
+    runs; returns their paths."""
     removed = []
     try:
         names = os.listdir(folder)
@@ -198,7 +211,10 @@ def remove_stale_temporaries(folder: str) -> list:
         if match and not pid_alive(int(match.group("pid"))):
             path = os.path.join(folder, name)
             try:
-                os.remove(path)
+                if os.path.isdir(path) and not os.path.islink(path):
+                    shutil.rmtree(path)
+                else:
+                    os.remove(path)
                 removed.append(path)
             except OSError:
                 pass  # gone already, or not ours to remove: harmless either way

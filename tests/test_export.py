@@ -302,3 +302,63 @@ def test_cli_errors_are_one_line_without_traceback(tmp_path, capsys):
                      "--height", "128"]) == 2
     assert "--height and --width" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "sm")
+
+
+# ------------------------------------------------------------ what made an export, and a rerun over one
+def test_an_export_records_its_source_and_another_checkpoints_is_not_replaced_silently(exported, tmp_path,
+                                                                                        capsys):
+    from flow2stereo_tf.storage import model_identity
+    _, model_dir, sm_dir, _ = exported
+    record = read_saved_model_metadata(sm_dir)["made_by"]
+    source = model_identity(model_dir)
+    assert {k: record["model"][k] for k in ("checkpoint", "step", "sha256")} == {
+        k: source[k] for k in ("checkpoint", "step", "sha256")}
+    assert record["settings"] == {"inference_size": None, "resize_method": "bilinear", "precision": "float32",
+                                  "keras_weights": True}
+    target = str(tmp_path / "served")
+    shutil.copytree(sm_dir, target)
+    tf.keras.utils.set_random_seed(8)
+    other = save_model(f2s.PWCFlow(), Config(), str(tmp_path / "other"))
+    kept = open(os.path.join(target, "saved_model.pb"), "rb").read()
+    assert cli.main(["export", "--checkpoint", other, "--out", target]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "made otherwise (made by" in err and "--overwrite" in err, err
+    assert open(os.path.join(target, "saved_model.pb"), "rb").read() == kept
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True, check=True).stdout)
+    stale = tmp_path / f".served.tmp-{dead}"  # what a killed export leaves: its staging folder
+    (stale / "saved_model" / "variables").mkdir(parents=True)
+    (stale / "saved_model" / "variables" / "variables.data-00000-of-00001").write_bytes(b"x" * 4096)
+    assert cli.main(["export", "--checkpoint", other, "--out", target, "--overwrite"]) == 0
+    assert read_saved_model_metadata(target)["made_by"]["model"]["sha256"] == model_identity(other)["sha256"]
+    assert sorted(os.listdir(tmp_path)) == ["other", "served"]  # the stale staging is gone
+
+
+SIGTERM_EXPORT = textwrap.dedent('''
+    import os, signal, sys, time
+    import tensorflow as tf
+    from flow2stereo_tf import cli
+
+    def killed_mid_save(*args, **kwargs):  # as `kill PID` while the SavedModel is being written
+        os.makedirs(os.path.join(args[1], "variables"))
+        open(os.path.join(args[1], "variables", "half"), "wb").write(b"x" * 4096)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(60)
+
+    tf.saved_model.save = killed_mid_save
+    sys.exit(cli.main(["export", "--checkpoint", sys.argv[1], "--out", sys.argv[2]]))
+''')
+
+
+def test_sigterm_during_export_says_so_and_leaves_no_staging_behind(exported, tmp_path):
+    _, model_dir, _, _ = exported
+    out = tmp_path / "exports" / "served"
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "-c", SIGTERM_EXPORT, model_dir, str(out)], capture_output=True,
+                          text=True, timeout=SUBPROCESS_TIMEOUT, cwd=repo,
+                          env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"})
+    assert proc.returncode == 143, proc.stderr[-3000:]
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("flow2stereo ")]
+    assert lines == ["flow2stereo export: terminated (SIGTERM); what was being written was removed"], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert os.listdir(tmp_path / "exports") == []  # no hidden staging folder, no half SavedModel

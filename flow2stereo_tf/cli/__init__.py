@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 import warnings
 from typing import List, Optional
 
@@ -66,6 +68,15 @@ def _warning_line(message, category, filename, lineno, line=None) -> str:
     return f"warning: {message}\n"
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process is, so that its ``finally`` blocks run (a staged
+    export or a temporary file is removed) as they do for Ctrl-C."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     parser = build_parser()
@@ -80,6 +91,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     module = importlib.import_module(args._module)
     shown_as, warnings.formatwarning = warnings.formatwarning, _warning_line
+    # Training installs its own handlers while it trains (training/interrupt.py: it saves first).
+    on_term = (signal.signal(signal.SIGTERM, _raise_terminated)
+               if threading.current_thread() is threading.main_thread()
+               and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL else None)  # not over nohup's SIG_IGN
     try:
         return int(module.run(args) or 0)
     except Flow2StereoError as e:
@@ -88,8 +103,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print(f"flow2stereo {args.command}: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print(f"flow2stereo {args.command}: terminated (SIGTERM); what was being written was removed",
+              file=sys.stderr)
+        return 128 + signal.SIGTERM
     finally:
         warnings.formatwarning = shown_as  # for callers of main() in-process
+        if on_term is not None:
+            signal.signal(signal.SIGTERM, on_term)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "assets/serving.json's recommended_precision gives it per kind of server)")
     parser.add_argument("--resize-method", choices=("bilinear", "nearest"), default="bilinear",
                         help="resize to and from the inference size (default bilinear, as predict)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a SavedModel under --out that another checkpoint or other settings made")
     parser.add_argument("--no-keras-weights", action="store_true",
                         help="savedmodel: do not also store assets/model.weights.h5 (saves ~17 MB)")
     parser.add_argument("--opset", type=int, default=None,
@@ -68,6 +70,7 @@ def run(args) -> int:
     # TensorFlow loads here, not for ``flow2stereo --help``.
     from flow2stereo_tf.networks.model_io import load_model
     from flow2stereo_tf.serving.saved_model import export_saved_model
+    from flow2stereo_tf.storage.identity import model_identity
     from flow2stereo_tf.storage.models import config_near, model_folder
 
     size = _size(args)
@@ -89,7 +92,8 @@ def run(args) -> int:
         return 0
     out = export_saved_model(model, args.out, config=config, size=size,
                              resize_method=args.resize_method,
-                             with_weights=not args.no_keras_weights)
+                             with_weights=not args.no_keras_weights,
+                             source=model_identity(args.checkpoint), overwrite=args.overwrite)
     print(f"savedmodel  {out}")
     print("signatures  flow, flow_uint8, disparity, disparity_uint8 (serving_default = flow)")
     print(f"precision   {model.dtype_policy.name} (assets/serving.json: what to export for which "

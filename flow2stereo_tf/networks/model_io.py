@@ -60,7 +60,7 @@ def architecture_of(model) -> str:
 def save_model(model, config: Optional[Config], out_dir: str) -> str:
     """Write ``model`` with its config into the model folder ``out_dir`` (atomically replaced)."""
     return replace_folder(out_dir, lambda tmp: write_model_folder(
-        tmp, config or Config(), architecture_of(model), model.save_weights), ".tmp_model_")
+        tmp, config or Config(), architecture_of(model), model.save_weights))
 
 
 def _is_tf1_prefix(prefix: str) -> bool:

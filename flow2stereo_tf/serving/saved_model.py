@@ -17,8 +17,11 @@ equal the Python API's (tested to 1e-5 px).  Disparity is
 Assets (under ``DIR/assets/``): the model folder of :mod:`flow2stereo_tf.storage`
 (``config.ini``, ``model.json`` and, by default, ``model.weights.h5``, so that
 ``load_model(DIR + "/assets")`` gives back the Keras model for fine-tuning) and
-``serving.json`` (package version, signatures, preprocessing, precision).  The loaded object has string variables ``version`` and
-``architecture``.
+``serving.json`` (package version, signatures, preprocessing, precision, and ``made_by``:
+the source checkpoint's identity - path, checkpoint, step, sha256 - and the export's settings).
+The loaded object has string variables ``version`` and ``architecture``.  The SavedModel is
+built in a hidden staging folder beside ``DIR`` and renamed into place; a killed export's
+staging folder is removed by the next export there.
 
 See docs/serving.md for usage (tf.saved_model.load, saved_model_cli, TF Serving).
 """
@@ -27,15 +30,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from typing import Optional, Sequence, Tuple
 
 import tensorflow as tf
 
 from flow2stereo_tf import __version__, hardware
-from flow2stereo_tf.atomic import write_json
+from flow2stereo_tf.atomic import staging_folder, write_json
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
+from flow2stereo_tf.made_by import describe_differences, differences, made_by
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow
 from flow2stereo_tf.serving.predict import infer_flow, to_float_images
@@ -281,9 +284,16 @@ def _prepare_out_dir(out_dir: str) -> None:
         raise ExportError(f"{out_dir} exists and is not a folder")
 
 
+def export_settings(model, size: Optional[Tuple[int, int]], resize_method: str, with_weights: bool) -> dict:
+    """The settings that change an export (its ``made_by`` record's ``settings``)."""
+    return {"inference_size": list(size) if size else None, "resize_method": resize_method,
+            "precision": model.dtype_policy.name, "keras_weights": bool(with_weights)}
+
+
 def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
                        size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear",
-                       correlation: Optional[str] = "matmul", with_weights: bool = True) -> str:
+                       correlation: Optional[str] = "matmul", with_weights: bool = True,
+                       source: Optional[dict] = None, overwrite: bool = False) -> str:
     """Write ``model`` as a SavedModel with the flow/disparity signatures into ``out_dir``.
 
     Args:
@@ -299,12 +309,17 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
         numbers; "matmul" is the fastest at inference); None = the model's.
       with_weights: also store ``assets/model.weights.h5`` (makes ``assets/``
         a model folder for :func:`load_model`).
+      source: ``storage.model_identity`` of the checkpoint exported (path, checkpoint, step,
+        sha256); recorded with the settings as ``made_by`` in ``assets/serving.json``.  With it,
+        an existing SavedModel under ``out_dir`` that another source or other settings made
+        (or that records none) is replaced only with ``overwrite``.
 
     Returns:
       ``out_dir``.
 
     Raises:
-      ExportError: not a PWCFlow, or ``out_dir`` is a non-empty non-SavedModel folder.
+      ExportError: not a PWCFlow, ``out_dir`` is a non-empty non-SavedModel folder, or a
+        SavedModel made otherwise (with ``source``, without ``overwrite``).
     """
     check_exportable(model)
     if resize_method not in ("bilinear", "nearest"):
@@ -317,9 +332,10 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
                                             "model.correlation": model.correlation_implementation,
                                             "model.normalize_images": bool(model.normalize_images)})
     meta = export_metadata(model, config, size, resize_method, with_weights)
-    parent = os.path.dirname(os.path.abspath(out_dir))
-    os.makedirs(parent, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".tmp_export_", dir=parent)
+    if source is not None:
+        meta["made_by"] = made_by(source, export_settings(model, size, resize_method, with_weights))
+        _refuse_another_export(out_dir, meta["made_by"], overwrite)
+    staging = staging_folder(out_dir)  # a killed export's staging is removed here
     try:
         asset_dir = os.path.join(staging, "asset_sources")
         os.makedirs(asset_dir)
@@ -333,6 +349,19 @@ def export_saved_model(model, out_dir: str, config: Optional[Config] = None,
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return out_dir
+
+
+def _refuse_another_export(out_dir: str, record: dict, overwrite: bool) -> None:
+    if overwrite or not os.path.isfile(os.path.join(out_dir, SAVED_MODEL_FILENAME)):
+        return
+    try:
+        old = read_saved_model_metadata(out_dir).get("made_by")
+    except (ExportError, OSError, ValueError):
+        old = None
+    changed = differences(old, record)
+    if changed:
+        raise ExportError(f"{out_dir} holds a SavedModel made otherwise ({describe_differences(changed)}): "
+                          "give --overwrite to replace it, or another --out")
 
 
 def read_saved_model_metadata(saved_model_dir: str) -> dict:
