@@ -100,6 +100,24 @@ def test_a_right_frame_that_differs_in_width_alone_is_reported(tmp_path):
     assert "1.png: left 72x40, right 80x40" in str(caught[0].message)
 
 
+@pytest.mark.parametrize("sides", [("left",), ("left", "right")])
+def test_a_dangling_symlink_for_a_frame_is_reported_as_one(tmp_path, sides):
+    """A frame linked from elsewhere whose target was moved: reported as the link it is, not
+    dropped from the sequence (both sides) nor taken for a frame that only one side has."""
+    make_sequence(str(tmp_path / "seq"), ["0.png", "1.png", "3.png"])
+    for side in sides:
+        os.symlink(str(tmp_path / "gone" / f"{side}2.png"), str(tmp_path / "seq" / side / "2.png"))
+    if sides == ("left",):
+        write_frame(str(tmp_path / "seq" / "right" / "2.png"), seed=2)
+    with pytest.warns(FolderFrameWarning) as caught:
+        samples = find_folder_samples(str(tmp_path / "seq"))
+    assert [s.name.split("_")[-1] for s in samples] == ["0"]  # (1, 2) and (2, 3) need frame 2
+    assert samples.report.num_frames == 4
+    text = str(caught[0].message)
+    assert "unreadable frame: " in text and "missing" not in text, text
+    assert f"left/2.png is a symbolic link to {tmp_path / 'gone' / 'left2.png'}, which does not exist" in text
+
+
 def test_hidden_files_are_not_frames_and_raise_no_warning(tmp_path):
     make_sequence(str(tmp_path), ["0.png", "1.png"])
     # what macOS leaves beside copied files, on one side and on both; and a hidden real image

@@ -116,6 +116,9 @@ def image_header(path: str) -> ImageHeader:
             if head.startswith(_JPEG_SOI):
                 return _jpeg_header(f, tail, path)
     except OSError as e:
+        if os.path.islink(path) and not os.path.exists(path):
+            raise DataError(f"image cannot be read: {path} is a symbolic link to {os.readlink(path)}, "
+                            "which does not exist") from None
         raise DataError(f"image cannot be read: {path} ({e.strerror})") from None
     raise DataError(f"not a PNG or JPEG image (bad signature): {path}")
 

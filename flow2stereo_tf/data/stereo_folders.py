@@ -99,8 +99,10 @@ def sequence_frames(left_dir: str, right_dir: str) -> List[StereoFrame]:
     names: Dict[str, Dict[str, str]] = {}
     for side, folder in ((LEFT, left_dir), (RIGHT, right_dir)):
         for name in os.listdir(folder):
-            # hidden files (macOS "._*" companions, temporaries) are not frames
-            if is_image_file(name) and not name.startswith(".") and os.path.isfile(os.path.join(folder, name)):
+            # hidden files (macOS "._*" companions, temporaries) are not frames; a symbolic link
+            # whose target is gone is one, which its reader reports (rather than a missing frame)
+            path = os.path.join(folder, name)
+            if is_image_file(name) and not name.startswith(".") and (os.path.isfile(path) or os.path.islink(path)):
                 names.setdefault(name, {})[side] = os.path.join(folder, name)
     frames = [StereoFrame(n, names[n].get(LEFT), names[n].get(RIGHT)) for n in sorted(names, key=natural_key)]
     _check_stems(frames)
