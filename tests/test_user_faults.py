@@ -309,6 +309,17 @@ def test_a_stage_2_config_is_refused_in_a_stage_1_run_folder(tmp_path):
     assert (tmp_path / "config.ini").read_bytes() == kept
 
 
+def test_an_init_checkpoint_of_another_architecture_leaves_no_run_folder_behind(models, tmp_path, capsys):
+    video = write_video(tmp_path / "video", frames=2)
+    run = tmp_path / "run"
+    argv = ["train", "--config", TINY_INI, "--out", str(run), "--no-progress", "--set", "data.dataset=folders",
+            "--set", f"data.root={video}", "--set", f"train.init_checkpoint={models['selflow']}"]
+    for _ in range(2):  # and a rerun says the same, not "give --config"
+        assert main(argv) == 2
+        one_error(capsys, "train", models["selflow"], "SelFlowNet")
+        assert not run.exists()
+
+
 def test_a_frame_smaller_than_the_crop_is_refused_before_the_model_and_the_run_folder(tmp_path, capsys,
                                                                                      monkeypatch):
     from flow2stereo_tf.training.tasks.teacher import TeacherTask

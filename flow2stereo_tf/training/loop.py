@@ -80,6 +80,7 @@ from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.storage.names import (
     CHECKPOINT_DIR,
     CHECKPOINT_NAME,
+    LOCK_FILENAME,
     LOG_DIR,
     METRICS_FILENAME,
     RESULT_FILENAME,
@@ -247,6 +248,7 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
     if result_file is None and chief:
         result_file = os.path.join(out_dir, RESULT_FILENAME)
     task.check_inputs()  # missing or too small inputs are reported before anything is written
+    fresh = chief and not os.path.exists(out_dir)
     lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
     try:
         if chief:
@@ -269,11 +271,31 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         if result_file is not None:
             write_json(result_file, result_record(result))
         return result
+    except BaseException:
+        if lock is not None:
+            lock.release()
+            lock = None
+            if fresh:
+                _remove_if_untouched(out_dir)
+        raise
     finally:
         if lock is not None:
             lock.release()
         if not chief and os.path.isdir(ckpt_dir):
             shutil.rmtree(os.path.dirname(ckpt_dir), ignore_errors=True)
+
+
+def _remove_if_untouched(out_dir: str) -> None:
+    """Remove the run folder this call created when a failure before training left nothing in it
+    but its lock (e.g. an init_checkpoint of another architecture): a rerun then is a fresh
+    start, not a folder without a config.ini."""
+    try:
+        left = set(os.listdir(out_dir))
+        empty_ckpts = CHECKPOINT_DIR not in left or not os.listdir(os.path.join(out_dir, CHECKPOINT_DIR))
+        if left <= {LOCK_FILENAME, CHECKPOINT_DIR} and empty_ckpts:
+            shutil.rmtree(out_dir)
+    except OSError:
+        pass  # left as it is: the error being raised says what went wrong
 
 
 def _train_locked(config, asked, task, strategy, chief, out_dir, run_ckpt_dir, ckpt_dir, progress,
