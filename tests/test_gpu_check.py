@@ -49,6 +49,7 @@ def test_the_step_peak_is_the_allocators_peak_in_mb_or_none_where_it_keeps_none(
     assert calls == [("reset", "GPU:0"), ("step", None), ("info", "GPU:0")]  # reset before the measured step
 
 
+@pytest.mark.slow  # 49 s alone on a 2-core Zen 5 (a teacher trained in mixed_float16, a mirrored step)
 def test_row_builders_run_on_the_cpu_at_tiny_sizes(tool, tmp_path):
     rows = tool.forward_rows("/CPU:0", (32, 64), repeats=1, variants=("fp32_no_tf32", "xla"))
     for r, name in zip(rows, ("fp32_no_tf32", "xla")):
