@@ -283,12 +283,12 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
     capsys.readouterr()
     assert main(["predict", str(seq), "--checkpoint", model_dir, "--out", out, "--precision", "float32"]) == 0
     assert "all 3 frame(s) already complete" in capsys.readouterr().out
-    # the pair form writes today's file names
+    # the pair form writes today's file names, and what made them
     pair_out = str(tmp_path / "pair")
     assert main(["predict", str(seq / "left" / "0.png"), str(seq / "right" / "0.png"), "--checkpoint",
                  model_dir, "--out", pair_out, "--stereo", "--precision", "float32"]) == 0
     assert sorted(os.listdir(pair_out)) == ["disparity.png", "disparity_color.png", "flow.flo", "flow.png",
-                                            "flow_color.png"]
+                                            "flow_color.png", "predict.json"]
     gap.check(".flo, max |CLI - predict_flow| px", np.abs(read_flo(os.path.join(pair_out, "flow.flo"))
               - predict_flow(model, frames[("left", 0)], frames[("right", 0)])).max(), 1e-3, FLIPS)
 
@@ -311,3 +311,36 @@ def test_cli_predict_verbose_says_what_auto_resolved_to_and_why(model_dir, tmp_p
     assert main(["predict", str(a), str(b), "--checkpoint", model_dir, "--out",
                  str(tmp_path / "p"), "--verbose", "--precision", "float32"]) == 0
     assert "given by --precision" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ what a rerun compares (predict.json)
+def test_a_folders_record_is_compared_by_weights_digest_settings_and_overwrite_removes_the_old_frames(tmp_path):
+    import json
+
+    from flow2stereo_tf.serving.predict_record import check_folder, claim_folder, predict_maker
+    a = {"path": "/runs/a", "checkpoint": "/runs/a/ckpt-8", "step": 8, "sha256": "a" * 64}
+    folder = tmp_path / "out"
+    frame = folder / "flow" / "00.flo"
+    frame.parent.mkdir(parents=True)
+    frame.write_bytes(b"old frame")
+    outputs = [str(frame)]
+    claim_folder(str(folder), outputs, predict_maker(a, None, "bilinear", "float32"), overwrite=False)
+    same = lambda identity, precision="float32", size=None: check_folder(  # noqa: E731
+        str(folder), outputs, predict_maker(identity, size, "bilinear", precision), overwrite=False)
+    same(dict(a, path="/moved/a", checkpoint="/moved/a/ckpt-8"))  # the same weights, moved: kept
+    for other in ({"identity": dict(a, sha256="b" * 64)},  # retrained in the same folder
+                  {"identity": a, "precision": "mixed_bfloat16"}, {"identity": a, "size": (64, 192)}):
+        with pytest.raises(DataError, match="holds frames made by .*--overwrite"):
+            same(**other)
+    retrained = predict_maker(dict(a, sha256="b" * 64), None, "bilinear", "float32")
+    claim_folder(str(folder), outputs, retrained, overwrite=True)
+    assert not frame.exists()  # the old frames go with the old record
+    assert json.loads((folder / "predict.json").read_text())["model"]["sha256"] == "b" * 64
+    # a record of the first format reads as this one
+    (folder / "predict.json").write_text(json.dumps({"format": "flow2stereo predict outputs 1", "model": a,
+                                                     "size": None, "resize_method": "bilinear",
+                                                     "precision": "float32"}))
+    frame.write_bytes(b"old frame")
+    same(a)
+    with pytest.raises(DataError):
+        same(a, precision="mixed_bfloat16")

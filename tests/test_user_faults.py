@@ -111,6 +111,30 @@ def test_predict_keeps_only_frames_of_the_same_model_and_settings(models, tmp_pa
     one_error(capsys, "predict", "unrecorded")
 
 
+def test_a_pair_predicted_into_a_folder_another_model_filled_is_refused_or_replaced_whole(models, tmp_path,
+                                                                                          capsys):
+    """``predict l.png r.png --stereo`` with model a, then ``predict l.png r.png`` with model b into
+    the same --out: refused naming both; with --overwrite, a's disparity goes with a's flow."""
+    video = write_video(tmp_path / "video", frames=2)
+    left, right = (os.path.join(video, side, "00.png") for side in ("left", "right"))
+    out = tmp_path / "out"
+    pair = ["predict", left, right, "--out", str(out), "--precision", "float32"]
+    assert main(pair + ["--checkpoint", models["a"], "--stereo"]) == 0
+    assert main(pair + ["--checkpoint", models["a"], "--stereo"]) == 0  # the same again: fine
+    capsys.readouterr()
+    assert main(pair + ["--checkpoint", models["b"]]) == 2
+    one_error(capsys, "predict", models["a"], models["b"], "a stereo pair", "a flow pair", "--overwrite")
+    assert (out / "disparity.png").exists()
+    assert main(pair + ["--checkpoint", models["a"]]) == 2  # a flow pair where a stereo pair was
+    capsys.readouterr()
+    assert main(pair + ["--checkpoint", models["b"], "--overwrite"]) == 0
+    assert sorted(os.listdir(out)) == ["flow.flo", "flow.png", "flow_color.png", "predict.json"]
+    from flow2stereo_tf.storage.identity import model_identity
+    record = json.loads((out / "predict.json").read_text())
+    assert record["model"]["sha256"] == model_identity(models["b"])["sha256"]
+    assert [i["path"] for i in record["inputs"]] == [left, right]
+
+
 def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another_teacher(models, tmp_path,
                                                                                           capsys):
     from flow2stereo_tf.storage.identity import model_identity

@@ -4,6 +4,9 @@ One pair (``IMG1 IMG2``) writes today's files into OUT::
 
     flow.flo  flow.png  flow_color.png  [disparity.png  disparity_color.png]   (with stereo=True)
 
+and its ``predict.json`` (the model, the settings, stereo or not, the two images' contents): a
+rerun into OUT made otherwise is refused unless ``overwrite``, which removes the old files first.
+
 A stereo sequence (a folder holding left/ and right/, several such folders, or a left and a
 right folder; frames as in ``data/stereo_folders``) writes, for every frame t of the left view::
 
@@ -468,6 +471,11 @@ def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
         if not frames_to_do(jobs, options.overwrite):
             frames = sum(len(j.frames) for j in jobs)
             return PredictResult("sequences", precision, frames=frames, skipped=frames)
+    else:  # a pair's files too: never one model's flow beside another's disparity
+        maker = predict_maker(model_identity(checkpoint), size, options.resize_method, precision,
+                              pair=(options.stereo, inputs))
+        pair_outputs = list(pair_output_paths(out, True).values())
+        check_folder(out, pair_outputs, maker, options.overwrite)
     if options.log is not None:
         why = explain("inference") if options.precision == "auto" else "given by --precision"
         options.log(f"predict: precision {options.precision} -> {precision}; {why}")
@@ -476,4 +484,5 @@ def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
         done = predict_sequences(model, jobs, size, options.resize_method, options.batch_size,
                                  options.progress, maker=maker, overwrite=options.overwrite)
         return PredictResult("sequences", precision, **done)
+    claim_folder(out, pair_outputs, maker, options.overwrite)
     return PredictResult("pair", precision, **predict_pair_files(model, pair, size, options.resize_method))
