@@ -32,11 +32,15 @@ def file_sha256(path: str) -> str:
     return digest.hexdigest()
 
 
-def made_by(model: Optional[dict], settings: Mapping[str, Any], inputs: Sequence[str] = ()) -> dict:
+def made_by(model: Optional[dict], settings: Mapping[str, Any], inputs: Sequence[str] = (),
+            root: Optional[str] = None) -> dict:
     """The record of an output made by ``model`` (a ``storage.model_identity``, or None) with
-    ``settings`` from the files ``inputs`` (their content digests are taken now)."""
+    ``settings`` from the files ``inputs`` (their content digests are taken now).  ``root``: the
+    inputs are a folder's frames, each also named by its path under ``root`` (then a rerun
+    compares the frames by name, and frames added or gone since are no difference)."""
     return {"model": model, "settings": dict(settings),
-            "inputs": [{"path": os.path.abspath(p), "sha256": file_sha256(p)} for p in inputs]}
+            "inputs": [{"path": os.path.abspath(p), "sha256": file_sha256(p),
+                        **({"name": os.path.relpath(p, root)} if root else {})} for p in inputs]}
 
 
 def differences(old: Optional[dict], new: dict) -> List[str]:
@@ -54,7 +58,11 @@ def differences(old: Optional[dict], new: dict) -> List[str]:
         elif old["settings"][key] != value:
             out.append(f"{key} {old['settings'][key]!r} -> {value!r}")
     old_inputs, new_inputs = old["inputs"], new["inputs"]
-    if len(old_inputs) != len(new_inputs):
+    if all("name" in i for i in old_inputs + new_inputs):
+        before = {i["name"]: i.get("sha256") for i in old_inputs}
+        out += [f"input {i['path']} changed since" for i in new_inputs
+                if i["name"] in before and before[i["name"]] != i["sha256"]]
+    elif len(old_inputs) != len(new_inputs):
         out.append(f"made from {len(old_inputs)} inputs, now {len(new_inputs)}")
     else:
         out += [f"input {b['path']} changed since" for a, b in zip(old_inputs, new_inputs)

@@ -111,6 +111,27 @@ def test_predict_keeps_only_frames_of_the_same_model_and_settings(models, tmp_pa
     one_error(capsys, "predict", "unrecorded")
 
 
+def test_frames_predicted_from_a_frame_overwritten_since_are_not_taken_for_complete(models, tmp_path, capsys):
+    import shutil
+    video = write_video(tmp_path / "video")
+    out = tmp_path / "out"
+    assert main(predict_argv(video, models["a"], out)) == 0
+    moved = str(tmp_path / "moved")
+    shutil.move(video, moved)  # the same frames elsewhere: still complete
+    capsys.readouterr()
+    assert main(predict_argv(moved, models["a"], out)) == 0
+    assert "all 3 frame(s) already complete" in capsys.readouterr().out
+    for side in ("left", "right"):  # a frame added since is no other input: it is computed
+        cv2.imwrite(os.path.join(moved, side, "03.png"), textured(7 + (side == "right")))
+    assert main(predict_argv(moved, models["a"], out)) == 0
+    assert (out / "flow" / "02.flo").exists() and (out / "disparity" / "03.png").exists()
+    frame = os.path.join(moved, "left", "01.png")
+    cv2.imwrite(frame, textured(99))  # the same name and size, another picture
+    assert main(predict_argv(moved, models["a"], out)) == 2
+    one_error(capsys, "predict", "made from other inputs", frame, "--overwrite")
+    assert main(predict_argv(moved, models["a"], out, "--overwrite")) == 0
+
+
 def test_a_pair_predicted_into_a_folder_another_model_filled_is_refused_or_replaced_whole(models, tmp_path,
                                                                                           capsys):
     """``predict l.png r.png --stereo`` with model a, then ``predict l.png r.png`` with model b into

@@ -284,11 +284,24 @@ def _outputs(job: SequenceJob) -> List[str]:
     return [p for t in job.frames for p in t.paths.values()]
 
 
-def check_makers(jobs: Sequence[SequenceJob], maker: dict, overwrite: bool = False) -> None:
-    """DataError when a sequence folder holds frames another model or other settings made
-    (``predict_record``); before any model is loaded or anything is written."""
+def job_inputs(job: SequenceJob) -> List[str]:
+    """The frame files a sequence's outputs are made from, each once, in the order first used."""
+    return list(dict.fromkeys(p for t in job.frames for pair in (t.flow_pair, t.stereo_pair) if pair
+                              for p in pair))
+
+
+def job_root(job: SequenceJob) -> Optional[str]:
+    """The folder that holds a sequence's left/ and right/ frames (their names are relative to it)."""
+    paths = job_inputs(job)
+    return os.path.commonpath([os.path.dirname(os.path.dirname(p)) for p in paths]) if paths else None
+
+
+def check_makers(jobs: Sequence[SequenceJob], makers: Dict[str, dict], overwrite: bool = False) -> None:
+    """DataError when a sequence folder holds frames another model, other settings or other frame
+    contents made (``makers``: {sequence folder: ``predict_record.predict_maker``}); before any
+    model is loaded or anything is written."""
     for job in jobs:
-        check_folder(job.out_dir, _outputs(job), maker, overwrite)
+        check_folder(job.out_dir, _outputs(job), makers[job.out_dir], overwrite)
 
 
 def _open_outputs(job: SequenceJob) -> None:
@@ -343,12 +356,12 @@ def _run_batch(runner: FlowRunner, batch: List[FrameTask], totals: Dict[str, flo
 
 
 def predict_sequences(model, jobs: Sequence[SequenceJob], size=None, resize_method: str = "bilinear",
-                      batch_size: int = 4, progress: bool = True, maker: Optional[dict] = None,
+                      batch_size: int = 4, progress: bool = True, maker: Optional[Dict[str, dict]] = None,
                       overwrite: bool = False) -> Dict[str, object]:
     """Flow and disparity files for every frame of ``jobs`` (see the module docstring).
 
-    ``maker`` (``predict_record.predict_maker``) is recorded in every sequence folder before
-    its first frame; ``overwrite`` recomputes every frame (after removing the old ones).
+    ``maker`` ({sequence folder: ``predict_record.predict_maker``}) is recorded in every sequence
+    folder before its first frame; ``overwrite`` recomputes every frame (after removing the old ones).
 
     Returns {"written" (frames complete now), "partial" (some of their files written now),
     "failed" (none written: see the problems), "skipped" (complete before), "frames",
@@ -360,7 +373,7 @@ def predict_sequences(model, jobs: Sequence[SequenceJob], size=None, resize_meth
     for job in jobs:
         _open_outputs(job)
         if maker is not None:
-            claim_folder(job.out_dir, _outputs(job), maker, overwrite)
+            claim_folder(job.out_dir, _outputs(job), maker[job.out_dir], overwrite)
     runner = FlowRunner(model, size, resize_method)
     totals = {"abs_v": 0.0, "u": 0.0, "pixels": 0}
     problems = [p for job in jobs for p in job.problems]
@@ -394,8 +407,9 @@ class PredictOptions:
     resize_method: "bilinear" or "nearest" (``[eval] resize_method``);
     precision: "auto" (this machine's choice, ``hardware``) or a dtype policy;
     batch_size: frames of a sequence per network call;
-    overwrite: recompute every frame of a sequence folder (else keep the complete frames, when
-      the same model and settings made them, and refuse other makers);
+    overwrite: recompute every frame of a sequence folder, or a pair's files, after removing the
+      old ones (else keep the complete frames, when the same model, settings and frame contents
+      made them, and refuse other makers);
     progress: a progress bar for sequences;
     log: where the resolved precision and why is told (None: not told).
     """
@@ -466,14 +480,16 @@ def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
         pair = prepare_pair(inputs[0], inputs[1], out, options.stereo)
     precision = resolve_precision(options.precision, purpose="inference")
     if sequences:  # what made the frames a folder holds must be what would make them now
-        maker = predict_maker(model_identity(checkpoint), size, options.resize_method, precision)
+        identity = model_identity(checkpoint)
+        maker = {job.out_dir: predict_maker(identity, size, options.resize_method, precision,
+                                            inputs=job_inputs(job), root=job_root(job)) for job in jobs}
         check_makers(jobs, maker, options.overwrite)
         if not frames_to_do(jobs, options.overwrite):
             frames = sum(len(j.frames) for j in jobs)
             return PredictResult("sequences", precision, frames=frames, skipped=frames)
     else:  # a pair's files too: never one model's flow beside another's disparity
         maker = predict_maker(model_identity(checkpoint), size, options.resize_method, precision,
-                              pair=(options.stereo, inputs))
+                              stereo=options.stereo, inputs=inputs)
         pair_outputs = list(pair_output_paths(out, True).values())
         check_folder(out, pair_outputs, maker, options.overwrite)
     if options.log is not None:

@@ -1,9 +1,10 @@
 """What made the files of a ``flow2stereo predict`` output folder: its ``predict.json``.
 
 The folder records what made its files by the rule every output follows (flow2stereo_tf/made_by.py):
-the model (``storage.model_identity``: path, checkpoint, step, sha256 of the weights) and the
+the model (``storage.model_identity``: path, checkpoint, step, sha256 of the weights), the
 settings that change the numbers (inference size, resizing, precision; for one image pair also
-whether it is a stereo pair, and the two images' contents).  A rerun into the folder keeps its
+whether it is a stereo pair) and the contents of the frames it reads (a frame overwritten since
+is another input).  A rerun into the folder keeps its
 complete files only when all of it is the same; otherwise it is refused with one line naming both
 makers, unless ``--overwrite`` asks to recompute: then the record and the old files are removed
 first, so a rerun killed half-way never mixes the files of two makers under one record.
@@ -16,7 +17,7 @@ from typing import Iterable, Optional, Sequence, Tuple
 
 from flow2stereo_tf.atomic import write_json
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.made_by import differences, made_by
+from flow2stereo_tf.made_by import describe_differences, differences, made_by
 from flow2stereo_tf.storage.identity import describe_identity
 from flow2stereo_tf.storage.names import PREDICT_MAKER_FILENAME
 
@@ -25,14 +26,17 @@ _FORMAT_1 = "flow2stereo predict outputs 1"  # model, size, resize_method, preci
 
 
 def predict_maker(identity: dict, size: Optional[Tuple[int, int]], resize_method: str,
-                  precision: str, pair: Optional[Tuple[bool, Sequence[str]]] = None) -> dict:
-    """The record of one predict run: ``identity`` (``storage.model_identity``), the inference
-    ``size`` (None: each pair's own size rounded up to 64), ``resize_method`` and the resolved
-    ``precision``; ``pair``: (stereo, the two image paths) for one image pair."""
+                  precision: str, stereo: Optional[bool] = None, inputs: Sequence[str] = (),
+                  root: Optional[str] = None) -> dict:
+    """The record of one predict output folder: ``identity`` (``storage.model_identity``), the
+    inference ``size`` (None: each pair's own size rounded up to 64), ``resize_method``, the
+    resolved ``precision``, for one image pair whether it is a ``stereo`` pair, and the
+    ``inputs`` it is made from (their contents are digested now; ``root``: a sequence's folder,
+    whose frames are then compared by name, see ``made_by``)."""
     settings = {"size": list(size) if size else None, "resize_method": resize_method, "precision": precision}
-    if pair is not None:
-        settings["stereo"] = bool(pair[0])
-    return {"format": FORMAT, **made_by(identity, settings, pair[1] if pair is not None else ())}
+    if stereo is not None:
+        settings["stereo"] = bool(stereo)
+    return {"format": FORMAT, **made_by(identity, settings, inputs, root)}
 
 
 def describe(maker: Optional[dict]) -> str:
@@ -68,7 +72,11 @@ def check_folder(folder: str, outputs: Iterable[str], maker: dict, overwrite: bo
     if overwrite or not any(os.path.exists(p) for p in outputs):
         return
     old = read_maker(folder)
-    if differences(old, maker):
+    changed = differences(old, maker)
+    if changed and all(c.startswith(("input ", "made from ")) for c in changed):
+        raise DataError(f"{folder} holds frames made from other inputs ({describe_differences(changed)}): "
+                        "give --overwrite to recompute them, or another --out")
+    if changed:
         raise DataError(f"{folder} holds frames made by {describe(old)}, not by {describe(maker)}: "
                         "give --overwrite to recompute them, or another --out")
 
