@@ -4,7 +4,8 @@ Every writer (images, flows, teacher targets, configs, records, logs) encodes it
 memory and hands them to :func:`write_bytes`, which writes them to a hidden temporary in the
 target's folder (``.<name>.tmp-<pid><ext>``), checks that every byte went out (a full disk
 can cut the last write short, and ``cv2.imwrite`` reports success anyway), flushes them to
-the disk (fsync), and only then renames the temporary onto the target.  A crash, a kill or a
+the disk (fsync), only then renames the temporary onto the target, and flushes the folder
+(fsync) so that the rename reaches the disk too.  A crash, a kill or a
 full disk leaves either the old file or the new one, never half of one; the temporary of a
 process that died is recognised by its pid (:func:`remove_stale_temporaries`).  A whole folder
 is built the same way: in a temporary sibling, then swapped in (:func:`replace_folder`).
@@ -21,13 +22,12 @@ import json
 import os
 import re
 import shutil
-import tempfile
 from typing import Callable, Optional
 
 from flow2stereo_tf.errors import DataError, OutputError
 
 __all__ = ["pid_alive", "why_not_written", "write_bytes", "write_text", "write_json", "read_json", "write_npz",
-           "make_folder", "remove_stale_temporaries", "replace_folder", "temporary_path",
+           "make_folder", "remove_stale_temporaries", "replace_folder", "staging_folder", "temporary_path",
            "check_out_dir", "check_out_file"]
 
 # .<name>.tmp-<pid><ext>: hidden, so no folder listing takes it for a frame, a record or a
@@ -36,7 +36,8 @@ _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)(\.[A-Za-z0-9]+)?$")
 
 
 def temporary_path(path: str) -> str:
-    """Where :func:`write_bytes` stages ``path`` in this process."""
+    """Where :func:`write_bytes` stages ``path`` in this process (a folder written whole, e.g. an
+    exported SavedModel, is staged under the same name)."""
     folder, name = os.path.split(os.path.abspath(path))
     return os.path.join(folder, f".{name}.tmp-{os.getpid()}{os.path.splitext(name)[1]}")
 
@@ -74,10 +75,10 @@ def _write_all(fd: int, data: bytes) -> None:
         if written <= 0:  # a short write that makes no progress: the disk is full
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         view = view[written:]
-    os.fsync(fd)
-    size = os.fstat(fd).st_size
+    size = os.fstat(fd).st_size  # before the fsync: a cut file is never flushed as if whole
     if size != len(data):
         raise OSError(errno.EIO, f"{size} of {len(data)} bytes reached the file")
+    os.fsync(fd)
 
 
 def write_bytes(path: str, data: bytes, what: Optional[str] = None) -> str:
@@ -168,12 +169,24 @@ def make_folder(folder: str) -> str:
     return folder
 
 
-def replace_folder(out_dir: str, fill: Callable[[str], None], prefix: str) -> str:
-    """Build ``out_dir`` in a temporary sibling (``fill(tmp)``), then swap it in: a crash
-    leaves either the old folder or the new one, never half of one."""
+def staging_folder(out_dir: str) -> str:
+    """A fresh, empty hidden folder beside ``out_dir`` to build it in (:func:`temporary_path`:
+    ``.<name>.tmp-<pid>``), after removing the staged folders and files of writers that died
+    there (a kill or a power cut leaves them, a rerun removes them)."""
     parent = os.path.dirname(os.path.abspath(out_dir))
     os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
+    remove_stale_temporaries(parent)
+    tmp = temporary_path(out_dir)
+    if os.path.isdir(tmp):  # this process's own, from a call that failed
+        shutil.rmtree(tmp)
+    os.makedirs(tmp)
+    return tmp
+
+
+def replace_folder(out_dir: str, fill: Callable[[str], None]) -> str:
+    """Build ``out_dir`` in :func:`staging_folder` (``fill(tmp)``), then swap it in: a crash
+    leaves either the old folder or the new one, never half of one."""
+    tmp = staging_folder(out_dir)
     try:
         fill(tmp)
         if os.path.isdir(out_dir):
@@ -186,7 +199,8 @@ def replace_folder(out_dir: str, fill: Callable[[str], None], prefix: str) -> st
 
 
 def remove_stale_temporaries(folder: str) -> list:
-    """Delete the temporaries in ``folder`` whose writer no longer runs; returns their paths."""
+    """Delete the temporaries (files and staged folders) in ``folder`` whose writer no longer
+    runs; returns their paths."""
     removed = []
     try:
         names = os.listdir(folder)
@@ -197,7 +211,10 @@ def remove_stale_temporaries(folder: str) -> list:
         if match and not pid_alive(int(match.group("pid"))):
             path = os.path.join(folder, name)
             try:
-                os.remove(path)
+                if os.path.isdir(path) and not os.path.islink(path):
+                    shutil.rmtree(path)
+                else:
+                    os.remove(path)
                 removed.append(path)
             except OSError:
                 pass  # gone already, or not ours to remove: harmless either way

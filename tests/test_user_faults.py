@@ -18,13 +18,14 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import tensorflow as tf  # noqa: E402
 from test_predict_files import KnownFlow, run_sequences, write_sequence  # noqa: E402
-from test_train import run_toy, toy_config  # noqa: E402
+from test_train import ToyTask, run_toy, toy_config  # noqa: E402
 
 from flow2stereo_tf.cli import main  # noqa: E402
 from flow2stereo_tf.config import Config  # noqa: E402
 from flow2stereo_tf.data.io import read_flo, read_image  # noqa: E402
 from flow2stereo_tf.errors import ConfigError, DataError  # noqa: E402
 from flow2stereo_tf.serving import predict_files  # noqa: E402
+from flow2stereo_tf.training.loop import train  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_INI = os.path.join(REPO, "configs", "synthetic_tiny.ini")
@@ -110,6 +111,51 @@ def test_predict_keeps_only_frames_of_the_same_model_and_settings(models, tmp_pa
     one_error(capsys, "predict", "unrecorded")
 
 
+def test_frames_predicted_from_a_frame_overwritten_since_are_not_taken_for_complete(models, tmp_path, capsys):
+    import shutil
+    video = write_video(tmp_path / "video")
+    out = tmp_path / "out"
+    assert main(predict_argv(video, models["a"], out)) == 0
+    moved = str(tmp_path / "moved")
+    shutil.move(video, moved)  # the same frames elsewhere: still complete
+    capsys.readouterr()
+    assert main(predict_argv(moved, models["a"], out)) == 0
+    assert "all 3 frame(s) already complete" in capsys.readouterr().out
+    for side in ("left", "right"):  # a frame added since is no other input: it is computed
+        cv2.imwrite(os.path.join(moved, side, "03.png"), textured(7 + (side == "right")))
+    assert main(predict_argv(moved, models["a"], out)) == 0
+    assert (out / "flow" / "02.flo").exists() and (out / "disparity" / "03.png").exists()
+    frame = os.path.join(moved, "left", "01.png")
+    cv2.imwrite(frame, textured(99))  # the same name and size, another picture
+    assert main(predict_argv(moved, models["a"], out)) == 2
+    one_error(capsys, "predict", "made from other inputs", frame, "--overwrite")
+    assert main(predict_argv(moved, models["a"], out, "--overwrite")) == 0
+
+
+def test_a_pair_predicted_into_a_folder_another_model_filled_is_refused_or_replaced_whole(models, tmp_path,
+                                                                                          capsys):
+    """``predict l.png r.png --stereo`` with model a, then ``predict l.png r.png`` with model b into
+    the same --out: refused naming both; with --overwrite, a's disparity goes with a's flow."""
+    video = write_video(tmp_path / "video", frames=2)
+    left, right = (os.path.join(video, side, "00.png") for side in ("left", "right"))
+    out = tmp_path / "out"
+    pair = ["predict", left, right, "--out", str(out), "--precision", "float32"]
+    assert main(pair + ["--checkpoint", models["a"], "--stereo"]) == 0
+    assert main(pair + ["--checkpoint", models["a"], "--stereo"]) == 0  # the same again: fine
+    capsys.readouterr()
+    assert main(pair + ["--checkpoint", models["b"]]) == 2
+    one_error(capsys, "predict", models["a"], models["b"], "a stereo pair", "a flow pair", "--overwrite")
+    assert (out / "disparity.png").exists()
+    assert main(pair + ["--checkpoint", models["a"]]) == 2  # a flow pair where a stereo pair was
+    capsys.readouterr()
+    assert main(pair + ["--checkpoint", models["b"], "--overwrite"]) == 0
+    assert sorted(os.listdir(out)) == ["flow.flo", "flow.png", "flow_color.png", "predict.json"]
+    from flow2stereo_tf.storage.identity import model_identity
+    record = json.loads((out / "predict.json").read_text())
+    assert record["model"]["sha256"] == model_identity(models["b"])["sha256"]
+    assert [i["path"] for i in record["inputs"]] == [left, right]
+
+
 def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another_teacher(models, tmp_path,
                                                                                           capsys):
     from flow2stereo_tf.storage.identity import model_identity
@@ -118,14 +164,14 @@ def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another
     out = tmp_path / "targets"
     target = targets_path(str(out), "video_00")
     assert main(targets_argv(models["a"], video, out)) == 0
-    assert read_meta(target)["teacher_identity"]["sha256"] == model_identity(models["a"])["sha256"]
+    assert read_meta(target)["made_by"]["model"]["sha256"] == model_identity(models["a"])["sha256"]
     capsys.readouterr()
     assert main(targets_argv(models["b"], video, out)) == 2
     one_error(capsys, "generate-targets", models["a"], models["b"], "--overwrite")
     assert main(targets_argv(models["b"], video, out, "--overwrite")) == 0
     meta = read_meta(target)
-    assert meta["teacher_identity"]["sha256"] == model_identity(models["b"])["sha256"]
-    assert meta["teacher_identity"]["step"] is None and (meta["height"], meta["width"]) == (H, W)
+    assert meta["made_by"]["model"]["sha256"] == model_identity(models["b"])["sha256"]
+    assert meta["made_by"]["model"]["step"] is None and (meta["height"], meta["width"]) == (H, W)
     # the frames rendered again at another size: the old targets no longer fit, and are redone
     write_video(tmp_path / "video", frames=2, size=(H, 256))
     capsys.readouterr()
@@ -235,6 +281,70 @@ def test_fewer_steps_than_the_run_has_done_is_refused_and_changes_nothing(tmp_pa
     assert {n: (tmp_path / n).read_bytes() for n in kept} == kept
 
 
+RUN_RECORDS = ("config.ini", "compute.json", "train_result.json")
+
+
+def run_records(out):
+    """The bytes and mtimes of what says how a run folder's checkpoints were trained."""
+    return {n: ((out / n).read_bytes(), os.stat(out / n).st_mtime_ns) for n in RUN_RECORDS}
+
+
+def checkpoints_of(out):
+    return sorted(n for n in os.listdir(out / "checkpoints") if n.endswith(".index"))
+
+
+@pytest.mark.parametrize("steps", [4, 8])  # nothing left to train, or a resume
+def test_another_config_over_a_run_is_refused_naming_the_keys_and_changes_nothing(steps, tmp_path):
+    run_toy(tmp_path, toy_config(steps=4))
+    kept, ckpts = run_records(tmp_path), checkpoints_of(tmp_path)
+    other = toy_config(steps=steps, learning_rate=0.5, seed=3)
+    with pytest.raises(ConfigError, match=r"trained to step 4 with other settings \(train\.learning_rate: "
+                                          r"0\.01 -> 0\.5; train\.seed: 0 -> 3\)") as info:
+        run_toy(tmp_path, other)
+    assert "\n" not in str(info.value) and "steps" not in str(info.value).split("(")[1].split(")")[0]
+    assert run_records(tmp_path) == kept and checkpoints_of(tmp_path) == ckpts
+
+
+def test_a_finished_run_rerun_with_nothing_to_train_rewrites_nothing(tmp_path):
+    run_toy(tmp_path, toy_config(steps=4))
+    kept = run_records(tmp_path)
+    logs = []
+    for config in (toy_config(steps=4), toy_config(steps=4, log_every=3, checkpoint_every=4)):
+        result = train(config, str(tmp_path), task=ToyTask(config), progress=False, log=logs.append)
+        assert (result.start_step, result.final_step) == (4, 4)
+        assert result.last_checkpoint == str(tmp_path / "checkpoints" / "ckpt-4")
+    assert logs.count("nothing to do: the run is at step 4 >= [train] steps = 4") == 2
+    assert run_records(tmp_path) == kept  # config.ini still says how ckpt-4 was trained
+
+
+def test_resuming_after_editing_the_runs_config_ini_is_refused_naming_the_key(tmp_path):
+    """As a user would: the run's own config.ini edited (lr 1e-2 -> 0.5, steps 4 -> 8), then
+    ``flow2stereo train --out RUN``, which reads that file."""
+    from flow2stereo_tf.cli.train import resolve_config
+    run_toy(tmp_path, toy_config(steps=4))
+    ini = tmp_path / "config.ini"
+    edited = ini.read_text().replace("learning_rate = 0.01\n", "learning_rate = 0.5\n")
+    ini.write_text(edited.replace("\nsteps = 4\n", "\nsteps = 8\n"))
+    kept, ckpts = run_records(tmp_path), checkpoints_of(tmp_path)
+    config = resolve_config(None, str(tmp_path), [], None)
+    assert (config.train.learning_rate, config.train.steps) == (0.5, 8)
+    with pytest.raises(ConfigError, match=r"trained to step 4 with other settings \(train\.learning_rate: "
+                                          r"0\.01 -> 0\.5\)"):
+        run_toy(tmp_path, config)
+    assert run_records(tmp_path) == kept and checkpoints_of(tmp_path) == ckpts
+
+
+def test_a_resume_may_change_the_runs_length_and_logging_and_records_them(tmp_path):
+    run_toy(tmp_path, toy_config(steps=4))
+    longer = toy_config(steps=6, log_every=2, keep_checkpoints=3)
+    result = run_toy(tmp_path, longer)
+    assert (result.start_step, result.final_step) == (4, 6)
+    saved = Config.from_ini(str(tmp_path / "config.ini"))
+    assert (saved.train.steps, saved.train.log_every, saved.train.keep_checkpoints) == (6, 2, 3)
+    recorded = json.loads((tmp_path / "compute.json").read_text())["config"]["train"]
+    assert (recorded["steps"], recorded["log_every"], recorded["learning_rate"]) == (6, 2, 0.01)
+
+
 def test_a_stage_2_config_is_refused_in_a_stage_1_run_folder(tmp_path):
     run_toy(tmp_path, toy_config(steps=2))
     kept = (tmp_path / "config.ini").read_bytes()
@@ -242,6 +352,17 @@ def test_a_stage_2_config_is_refused_in_a_stage_1_run_folder(tmp_path):
     with pytest.raises(ConfigError, match=r"holds a stage-1 \(teacher\) run at step 2; a stage-2"):
         run_toy(tmp_path, student)
     assert (tmp_path / "config.ini").read_bytes() == kept
+
+
+def test_an_init_checkpoint_of_another_architecture_leaves_no_run_folder_behind(models, tmp_path, capsys):
+    video = write_video(tmp_path / "video", frames=2)
+    run = tmp_path / "run"
+    argv = ["train", "--config", TINY_INI, "--out", str(run), "--no-progress", "--set", "data.dataset=folders",
+            "--set", f"data.root={video}", "--set", f"train.init_checkpoint={models['selflow']}"]
+    for _ in range(2):  # and a rerun says the same, not "give --config"
+        assert main(argv) == 2
+        one_error(capsys, "train", models["selflow"], "SelFlowNet")
+        assert not run.exists()
 
 
 def test_a_frame_smaller_than_the_crop_is_refused_before_the_model_and_the_run_folder(tmp_path, capsys,

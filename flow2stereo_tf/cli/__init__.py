@@ -11,11 +11,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 import warnings
 from importlib import metadata
 from typing import List, Optional
 
+from flow2stereo_tf import __version__
 from flow2stereo_tf.errors import Flow2StereoError
 
 __all__ = ["main", "build_parser"]
@@ -52,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flow2stereo",
         description="Flow2Stereo (CVPR 2020) in TensorFlow 2: self-supervised optical flow "
                     "and stereo matching with one PWC-Net.")
+    parser.add_argument("--version", action="version", version=f"flow2stereo {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name, help_text in _COMMANDS:
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -90,6 +94,15 @@ def warn_if_two_tensorflow_wheels() -> None:
           'pip install -e ".[gpu]" (on a CPU machine the same with ".[cpu]")', file=sys.stderr)
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process is, so that its ``finally`` blocks run (a staged
+    export or a temporary file is removed) as they do for Ctrl-C."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     parser = build_parser()
@@ -105,6 +118,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     warn_if_two_tensorflow_wheels()
     module = importlib.import_module(args._module)
     shown_as, warnings.formatwarning = warnings.formatwarning, _warning_line
+    # Training installs its own handlers while it trains (training/interrupt.py: it saves first).
+    on_term = (signal.signal(signal.SIGTERM, _raise_terminated)
+               if threading.current_thread() is threading.main_thread()
+               and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL else None)  # not over nohup's SIG_IGN
     try:
         return int(module.run(args) or 0)
     except Flow2StereoError as e:
@@ -113,8 +130,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print(f"flow2stereo {args.command}: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print(f"flow2stereo {args.command}: terminated (SIGTERM); what was being written was removed",
+              file=sys.stderr)
+        return 128 + signal.SIGTERM
     finally:
         warnings.formatwarning = shown_as  # for callers of main() in-process
+        if on_term is not None:
+            signal.signal(signal.SIGTERM, on_term)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional, Tuple
 
-from flow2stereo_tf.config import Config, EvalConfig, ini_parser
+from flow2stereo_tf.config import Config, EvalConfig, read_ini
 from flow2stereo_tf.data.datasets import get_dataset
 from flow2stereo_tf.serving.predict import check_inference_size
 
 
 def ini_sets_eval_size(path: str) -> bool:
     """Whether the INI file itself names ``[eval] height`` or ``width`` (not just the defaults)."""
-    parser = ini_parser()
-    parser.read(path, encoding="utf-8")  # Config.from_ini has already checked the file
+    parser = read_ini(path)  # as Config.from_ini read it (a BOM, no [DEFAULT])
     return parser.has_option("eval", "height") or parser.has_option("eval", "width")
 
 
