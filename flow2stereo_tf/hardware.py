@@ -145,24 +145,25 @@ class AutoChoice:
 
 # The table behind ``auto`` (module docstring): (kind, purpose) -> row.
 # Where bf16 is native (AMX, AVX512_BF16) it is chosen when a record shows it learns as well and
-# another that it runs >= 1.2x faster.  Learning: teachers from random weights trained in float32
+# another that it runs >= 1.2x faster: so far for inference only (training: _BF16_NOT_SETTLED).  Learning: teachers from random weights trained in float32
 # and mixed_bfloat16 (bf16_training_ab.json, measured on AVX512_BF16: the same bf16 arithmetic as
 # AMX's).  Inference: the forward's or the step's speed-up (the bench records) and what bf16
 # changes in the flows of the TF1 goldens' checkpoint (bf16_inference_goldens.json) and in the
 # EPEs of trained teachers on the synthetic world (bf16_training_ab.json's bf16_inference).
-_BF16_LEARNS = ("mixed_bfloat16 teachers trained from random weights learned as well as float32 "
-                "ones (flow EPE-noc and stereo D1-all within 5 %)")
+# Training stays float32 until an A/B resolves the rule's 5 %: the seeds spread far wider.
+_BF16_NOT_SETTLED = ("mixed_bfloat16 teachers now learn from random weights (seed means within 4 % of "
+                     "float32 in flow EPE-noc and stereo D1-all), but their seeds spread by 0.5-0.7 px, "
+                     "ten times the 5 % the rule asks to resolve, so float32 until a longer A/B settles it")
 _BF16_INFERENCE_ERROR = ("bf16 inference changed trained teachers' flow EPE-noc and stereo D1-all "
                          "by under 1 %, and the goldens' flows by 0.01-0.02 px on average")
 AUTO: Dict[Tuple[str, str], AutoChoice] = {
     ("amx", "training"): AutoChoice(
-        f"{_BF16_LEARNS}, on AVX512_BF16; the bf16 stage-1 step was 1.54-1.87x faster than float32 "
-        "here (64x192 to 320x896); XLA was slower for the fp32 step",
+        f"{_BF16_NOT_SETTLED}; --precision mixed_bfloat16 trains 1.54-1.87x faster here "
+        "(64x192 to 320x896); XLA was slower for the fp32 step",
         ("bf16_training_ab.json", "bench_idle_stage1_bf16.json"),
         "xla", "L_p was 15-17 % of this kind's step (step_breakdown_stage1.json), its census "
         "chain memory-bound passes over [12, H, W, 49] tensors as on AVX2, which XLA fuses; "
-        "tools/experiments/step_breakdown.py's census_tf rows measure it",
-        precision="mixed_bfloat16"),
+        "tools/experiments/step_breakdown.py's census_tf rows measure it"),
     ("amx", "inference"): AutoChoice(
         "the mixed_bfloat16 stage-1 step (forward and backward) was 1.54-1.87x faster than "
         "float32 here (the forward alone is not in a record of this kind; on AVX512_BF16 it was "
@@ -170,10 +171,9 @@ AUTO: Dict[Tuple[str, str], AutoChoice] = {
         ("bench_idle_stage1_bf16.json", "bf16_inference_goldens.json", "bf16_training_ab.json"),
         precision="mixed_bfloat16"),
     ("avx512_bf16", "training"): AutoChoice(
-        f"{_BF16_LEARNS}; the bf16 stage-1 step was 1.24x (64x192), 1.47x (128x384) and 1.88x "
-        "(320x896) faster than float32", ("bf16_training_ab.json", "bench_amd_epyc_zen5_avx512bf16.json"),
-        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX",
-        precision="mixed_bfloat16"),
+        f"{_BF16_NOT_SETTLED}; --precision mixed_bfloat16 trains 1.24x (64x192), 1.47x (128x384) "
+        "and 1.88x (320x896) faster here", ("bf16_training_ab.json", "bench_amd_epyc_zen5_avx512bf16.json"),
+        "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
     ("avx512_bf16", "inference"): AutoChoice(
         f"the mixed_bfloat16 forward at 384x1280 was 1.77x faster than float32; {_BF16_INFERENCE_ERROR}",
         ("bench_amd_epyc_zen5_avx512bf16.json", "bf16_inference_goldens.json",

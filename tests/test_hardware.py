@@ -32,15 +32,15 @@ def test_auto_is_float32_without_xla_where_bf16_is_not_native(flags, cpu, gpu):
 
 @pytest.mark.parametrize("cpu, kind", [(("avx512f", "amx_bf16", "amx_tile"), "amx"),
                                        (("avx512f", "avx512_bf16", "avx512_vnni"), "avx512_bf16")])
-def test_auto_is_bf16_where_bf16_is_native(flags, cpu, kind):
-    """AMX and AVX512_BF16: bf16 teachers learned as float32 ones did, the bf16 step and forward
-    ran >= 1.2x faster and bf16 inference's EPE change is recorded, so both purposes are
-    mixed_bfloat16, each row citing the A/B and a bench record of this kind."""
+def test_auto_is_bf16_for_inference_where_bf16_is_native(flags, cpu, kind):
+    """AMX and AVX512_BF16: bf16's forward ran >= 1.2x faster and its EPE change is recorded, so
+    inference is mixed_bfloat16; training stays float32 (the A/B's seeds spread wider than the 5 %
+    it must resolve); each row cites the A/B and a bench record of this kind."""
     flags(*cpu)
     assert hardware.machine_kind(gpu=False) == kind
-    for purpose in ("training", "inference"):
+    for purpose, precision in (("training", "float32"), ("inference", "mixed_bfloat16")):
         row = hardware.auto_choice(purpose, gpu=False)
-        assert hardware.resolve_precision("auto", purpose, gpu=False) == "mixed_bfloat16"
+        assert hardware.resolve_precision("auto", purpose, gpu=False) == precision
         assert "bf16_training_ab.json" in row.records
         assert any(r.startswith("bench_") for r in row.records)
         assert hardware.resolve("auto", "auto", purpose, gpu=False).jit_compile is False
