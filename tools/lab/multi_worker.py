@@ -40,7 +40,9 @@ def train_command(world: str, out: str, args, strategy: str, result: str) -> lis
             "train.steps": args.steps, "train.checkpoint_every": 2, "train.keep_checkpoints": 10,
             "train.log_every": 1, "train.image_summary_every": 0, "train.precision": "float32",
             "train.jit_compile": "false", "train.epsilon": 1.0, "train.learning_rate": 0.01,
-            "train.no_occlusion_steps": 1000,  # L_p on every pixel: no all-occluded steps
+            # L_p on every pixel throughout (no all-occluded steps); = steps, since train refuses
+            # a run that ends before its masks switch on
+            "train.no_occlusion_steps": args.steps,
             "train.collective_timeout_s": args.collective_timeout_s}
     cmd = [sys.executable, "-m", "flow2stereo_tf.cli", "train", "--config",
            os.path.join(ROOT, "configs", "synthetic_tiny.ini"), "--out", out, "--no-progress",
