@@ -200,7 +200,9 @@ class _ScalarTask:
         return {"total": tf.reduce_sum(tf.cast(model(batch["x"]), tf.float32), axis=1)}
 
 
-def test_dynamic_loss_scaling_skips_overflowing_steps_and_recovers():
+def _fp16_scalar_step(task):
+    """(TrainStep, optimizer, kernel) of a one-weight mixed_float16 model: a dense [2] -> [1]
+    layer of ones under a LossScaleOptimizer, trained on ``task``."""
     from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
     from flow2stereo_tf.training.step import TrainStep
     tc = Config().override({"train.precision": "mixed_float16", "train.batch_size": 1,
@@ -209,10 +211,14 @@ def test_dynamic_loss_scaling_skips_overflowing_steps_and_recovers():
         model = keras.Sequential([keras.Input((2,)), keras.layers.Dense(1, use_bias=False,
                                                                          kernel_initializer="ones")])
         opt = make_optimizer(tc)
-    assert isinstance(opt, keras.optimizers.LossScaleOptimizer)
-    step = TrainStep(_ScalarTask(), model, opt, tf.Variable(0, dtype=tf.int64),
+    step = TrainStep(task, model, opt, tf.Variable(0, dtype=tf.int64),
                      tf.distribute.get_strategy(), tc, StaircaseSchedule.from_config(tc))
-    kernel = model.trainable_variables[0]
+    return step, opt, model.trainable_variables[0]
+
+
+def test_dynamic_loss_scaling_skips_overflowing_steps_and_recovers():
+    step, opt, kernel = _fp16_scalar_step(_ScalarTask())
+    assert isinstance(opt, keras.optimizers.LossScaleOptimizer)
     big = {"x": tf.constant([[4.0, 0.5]])}
     scales = []
     for _ in range(2):  # 4 x 2^15 and 4 x 2^14 overflow float16: skipped, the scale halves
@@ -247,17 +253,8 @@ def test_dynamic_loss_scaling_skips_nan_gradients_and_reports_them_once_the_scal
     """A NaN gradient with a finite loss is skipped like an overflow (the kernel unchanged, the
     scale halved); a finite step after it is applied; NaN at every scale down to 1 is a
     divergence (the step's bad flag), not 150 more silent halvings towards a scale of 0."""
-    from flow2stereo_tf.training.optimizer import StaircaseSchedule, make_optimizer
-    from flow2stereo_tf.training.step import MIN_LOSS_SCALE, TrainStep
-    tc = Config().override({"train.precision": "mixed_float16", "train.batch_size": 1,
-                            "train.learning_rate": 1e-2, "train.epsilon": 1.0}).train
-    with precision_policy("mixed_float16"):
-        model = keras.Sequential([keras.Input((2,)), keras.layers.Dense(1, use_bias=False,
-                                                                         kernel_initializer="ones")])
-        opt = make_optimizer(tc)
-    step = TrainStep(_NaNGradientTask(), model, opt, tf.Variable(0, dtype=tf.int64),
-                     tf.distribute.get_strategy(), tc, StaircaseSchedule.from_config(tc))
-    kernel = model.trainable_variables[0]
+    from flow2stereo_tf.training.step import MIN_LOSS_SCALE
+    step, opt, kernel = _fp16_scalar_step(_NaNGradientTask())
     x = tf.constant([[0.25, 0.5]])
     nan, finite = {"x": x, "c": tf.constant([[0.0]])}, {"x": x, "c": tf.constant([[1.0]])}
     terms, _, bad = step(nan, {})
