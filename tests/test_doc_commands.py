@@ -18,8 +18,7 @@ import pytest
 from doc_commands import ROOT, doc_commands
 
 from flow2stereo_tf.cli import build_parser, main
-from flow2stereo_tf.cli.options import parse_overrides
-from flow2stereo_tf.config import Config
+from flow2stereo_tf.config import Config, parse_overrides
 
 DOCS = ("README.md", "docs/cli.md")
 

@@ -209,7 +209,7 @@ def test_evaluate_predictor_schema_and_sign_convention():
         return f
 
     r = evaluation_loop.evaluate_predictor(fn, samples, EvalConfig(aggregation="per_image"),
-                             dataset="toy", progress=False, predictor="const")
+                             dataset="toy", progress=False, label="const")
     assert set(r) == {"flow", "stereo", "protocol"}
     assert set(r["flow"]) == set(E.FLOW_KEYS) and set(r["stereo"]) == set(E.STEREO_KEYS)
     assert r["stereo"]["EPE-all"] == 0.0 and r["stereo"]["D1-all"] == 0.0
@@ -243,7 +243,7 @@ def test_a_per_sample_predictor_sees_the_sample_not_just_its_images():
             return d["flow_gt"]
         return np.stack([-d["disp_gt"], np.zeros_like(d["disp_gt"])], axis=-1)
 
-    r = evaluation_loop.evaluate_samples(predict, samples, progress=False, predictor="gt")
+    r = evaluation_loop.evaluate_samples(predict, samples, progress=False, label="gt")
     assert r["flow"]["EPE-all"] == 0.0 and r["stereo"]["EPE-all"] == 0.0
     assert r["protocol"]["num_flow_images"] == 2 and r["protocol"]["num_stereo_images"] == 2
     assert sorted(seen) == ["flow", "flow", "stereo", "stereo"]

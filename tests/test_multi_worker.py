@@ -1,6 +1,6 @@
 """[train] strategy = multi_worker: the pure pieces (fast) and two real workers on loopback (slow).
 
-The slow test runs tools/experiments/multi_worker_check.py: a one-process run, a two-worker run, and a
+The slow test runs tools/experiments/multi_worker.py: a one-process run, a two-worker run, and a
 two-worker run whose worker 1 is killed and which is then restarted, and one whose worker 1 is
 frozen (several minutes of CPU).
 """
@@ -204,7 +204,7 @@ def test_an_unfinished_run_leaves_no_stale_result(tmp_path):
 def test_two_workers_on_loopback(tmp_path, gap):
     record_path = tmp_path / "record.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.experiments.multi_worker_check", "--work", str(tmp_path / "w"),
+        [sys.executable, "-m", "tools.experiments.multi_worker", "--work", str(tmp_path / "w"),
          "--steps", "4", "--json", str(record_path), "--collective-timeout-s", "60"],
         cwd=REPO, env={**os.environ, "PYTHONPATH": REPO}, capture_output=True, text=True, timeout=3000)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

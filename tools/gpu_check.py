@@ -203,7 +203,7 @@ def teacher_row(device: str, precision: str, world: str, out: str, steps: int = 
     start = time.perf_counter()
     with tf.device(device):
         result = train_and_evaluate(cfg, os.path.join(out, precision), eval_samples(world, "synthetic"),
-                                    predictor="model", dataset="")
+                                    label="model", dataset="")
     keras.mixed_precision.set_global_policy("float32")
     m = metrics(result)
     return row(f"teacher_{precision}", minutes=(time.perf_counter() - start) / 60, steps=steps,

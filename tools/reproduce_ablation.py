@@ -35,7 +35,7 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.atomic import read_json  # noqa: E402
-from flow2stereo_tf.config import Config  # noqa: E402
+from flow2stereo_tf.config import Config, parse_overrides  # noqa: E402
 from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.demo.baselines import ROW_NAMES, cached_baselines  # noqa: E402
 from flow2stereo_tf.demo.cache import cached  # noqa: E402
@@ -118,17 +118,6 @@ def check_records(paths) -> int:
     return 0
 
 
-def parse_sets(items):
-    """``["train.strategy=mirrored"]`` -> ``{"train.strategy": "mirrored"}``; Config checks keys."""
-    values = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.strategy=mirrored")
-        values[key.strip()] = value.strip()
-    return values
-
-
 def check_paper_roots(args):
     """One line for the paper scale's missing roots, before anything is written."""
     if args.scale != "paper":
@@ -178,7 +167,7 @@ def reproduce(argv):
     if args.check:
         return check_records(args.check)
     check_paper_roots(args)
-    overrides = parse_sets(args.overrides)
+    overrides = parse_overrides(args.overrides)
     Config().override(overrides, source="--set")  # a bad key stops here, before any work
 
     start = time.perf_counter()

@@ -74,7 +74,7 @@ def main(argv=None):
                 predict = pair_predictor(filled_teacher_predictor(
                     model, cfg.eval, method, cfg.loss.occ_alpha1, cfg.loss.occ_alpha2))
             metrics = evaluate_samples(predict, samples, cfg.eval, dataset="synthetic",
-                                       progress=False, predictor=f"{name} + {method} fill")
+                                       progress=False, label=f"{name} + {method} fill")
             rows.append({"teacher": name, "checkpoint": os.path.abspath(run) if run else None,
                          "method": method, "flow": metrics["flow"], "stereo": metrics["stereo"],
                          "occlusion_split": breakdown(predict, scenes),

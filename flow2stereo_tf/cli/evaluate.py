@@ -104,7 +104,7 @@ def run(args) -> int:
     model = load_two_frame_model(args.checkpoint, "eval")
     print(f"flow2stereo eval: {len(samples)} {args.dataset} images at {size_text(cfg, samples)}")
     result = evaluate_model(model, samples, cfg, progress=not args.no_progress,
-                            dataset=args.dataset, predictor=args.checkpoint)
+                            dataset=args.dataset, label=args.checkpoint)
     name = args.name or row_name(args.checkpoint)
     rows = [(name, result)]
     print(format_table(rows, title=f"flow2stereo eval: {args.dataset}"))

@@ -23,7 +23,6 @@ from flow2stereo_tf.cli.options import (
     add_config,
     add_no_progress,
     add_overrides,
-    parse_overrides,
 )
 from flow2stereo_tf.errors import ConfigError
 
@@ -43,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.config import Config, parse_overrides
 
     config = Config.from_ini(args.config).override(parse_overrides(args.overrides), source="--set")
     out_dir = args.out or config.self_supervision.targets_dir
@@ -57,17 +56,12 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(out_dir)
 
     from flow2stereo_tf.data.datasets import find_training_samples
-    from flow2stereo_tf.networks.model_io import load_two_frame_model
-    from flow2stereo_tf.storage.identity import model_identity
-    from flow2stereo_tf.training.stage2.targets import clipped_note, generate_targets
+    from flow2stereo_tf.training.stage2.targets import clipped_note, generate_targets_from_checkpoint
 
-    samples = list(find_training_samples(config.data))
-    if args.limit is not None:
-        samples = samples[:args.limit]
-    model = load_two_frame_model(args.checkpoint, "generate-targets")
-    result = generate_targets(model, samples, out_dir, config.loss.occ_alpha1, config.loss.occ_alpha2,
-                              overwrite=args.overwrite, progress=not args.no_progress,
-                              teacher_identity=model_identity(args.checkpoint))
+    samples = list(find_training_samples(config.data))[:args.limit]
+    result = generate_targets_from_checkpoint(
+        args.checkpoint, samples, out_dir, alpha1=config.loss.occ_alpha1, alpha2=config.loss.occ_alpha2,
+        overwrite=args.overwrite, progress=not args.no_progress)
     print(f"generate-targets: wrote {result['written']}, skipped {result['skipped']} already complete, "
           f"{result['total']} samples in {out_dir}", file=sys.stdout)
     if result["clipped"]:

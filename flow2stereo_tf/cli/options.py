@@ -1,11 +1,9 @@
 """The options several commands share, each defined once: ``--checkpoint``, ``--config``,
-``--set``, ``--dataset`` / ``--root`` and ``--no-progress``, and what they turn into."""
+``--set`` (parsed by ``config.parse_overrides``), ``--dataset`` / ``--root`` and ``--no-progress``."""
 from __future__ import annotations
 
 import argparse
-from typing import Dict, List, Optional
-
-from flow2stereo_tf.errors import ConfigError
+from typing import Optional
 
 CHECKPOINT_HELP = ("model folder, training run, exported SavedModel, TF2 checkpoint prefix "
                    "or TF1 prefix")
@@ -57,14 +55,3 @@ def add_dataset(parser: argparse.ArgumentParser, help: str, **filters) -> None:
 
 def add_no_progress(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def parse_overrides(items: List[str]) -> Dict[str, str]:
-    """``["train.seed=3", ...]`` -> ``{"train.seed": "3"}``; Config.override checks the keys."""
-    values: Dict[str, str] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.steps=1000")
-        values[key.strip()] = value.strip()
-    return values

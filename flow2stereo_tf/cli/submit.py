@@ -19,7 +19,6 @@ from flow2stereo_tf.cli.options import (
     add_dataset,
     add_no_progress,
     add_overrides,
-    parse_overrides,
 )
 
 
@@ -35,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from flow2stereo_tf.atomic import check_out_dir
-    from flow2stereo_tf.config import Config
+    from flow2stereo_tf.config import Config, parse_overrides
     from flow2stereo_tf.data.datasets import test_samples
     from flow2stereo_tf.evaluation.submission import submit_model
     from flow2stereo_tf.networks.model_io import load_two_frame_model

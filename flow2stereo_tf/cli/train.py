@@ -20,8 +20,8 @@ import sys
 from typing import List, Optional
 
 from flow2stereo_tf.atomic import check_out_dir
-from flow2stereo_tf.cli.options import add_config, add_no_progress, add_overrides, parse_overrides
-from flow2stereo_tf.config import CONFIG_FILENAME, Config
+from flow2stereo_tf.cli.options import add_config, add_no_progress, add_overrides
+from flow2stereo_tf.config import CONFIG_FILENAME, Config, parse_overrides
 from flow2stereo_tf.errors import ConfigError, TrainingInterrupted
 from flow2stereo_tf.storage.names import RESULT_FILENAME
 

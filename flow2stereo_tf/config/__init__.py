@@ -39,7 +39,7 @@ from flow2stereo_tf.errors import ConfigError
 
 __all__ = ["Config", "ModelConfig", "DataConfig", "LossConfig", "TrainConfig",
            "SelfSupervisionConfig", "EvalConfig", "CONFIG_FILENAME", "load_config", "parse_ini",
-           "read_ini", "parse_size", "parse_sizes", "choices", "ini_parser"]
+           "read_ini", "parse_size", "parse_sizes", "parse_overrides", "choices", "ini_parser"]
 
 _SECTIONS = {
     "model": ModelConfig,
@@ -344,6 +344,18 @@ def _format(value: Any) -> str:
 
 
 CONFIG_FILENAME = "config.ini"
+
+
+def parse_overrides(items: List[str]) -> Dict[str, str]:
+    """``["train.seed=3", ...]`` (``--set`` options) -> ``{"train.seed": "3"}`` for
+    :meth:`Config.override`, which checks the keys and values."""
+    values: Dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.steps=1000")
+        values[key.strip()] = value.strip()
+    return values
 
 
 def parse_size(text: str, what: str = "size") -> Tuple[int, int]:

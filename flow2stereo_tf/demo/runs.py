@@ -12,12 +12,11 @@ from flow2stereo_tf.data.datasets import training_samples
 from flow2stereo_tf.demo.logger import Log
 from flow2stereo_tf.evaluation.loop import evaluate_model
 from flow2stereo_tf.networks.model_io import load_model
-from flow2stereo_tf.storage.identity import model_identity
 from flow2stereo_tf.training.loop import train
 from flow2stereo_tf.training.result import TrainResult
 
 # The teacher's targets for stage 2 (the only import of that module in the demo).
-from flow2stereo_tf.training.stage2.targets import generate_targets
+from flow2stereo_tf.training.stage2.targets import generate_targets_from_checkpoint
 
 
 def train_run(config: Config, run: str, log: Optional[Log] = None,
@@ -26,12 +25,12 @@ def train_run(config: Config, run: str, log: Optional[Log] = None,
     return train(config, run, progress=progress, log=log)
 
 
-def evaluate(model, samples: Sequence, eval_config, predictor: str, dataset: str = "synthetic",
+def evaluate(model, samples: Sequence, eval_config, label: str, dataset: str = "synthetic",
              progress: bool = False) -> dict:
     """``evaluate_model`` of a model (or anything ``load_model`` reads) on ``samples``."""
     if isinstance(model, str):
         model = load_model(model)
-    return evaluate_model(model, samples, eval_config, dataset=dataset, predictor=predictor,
+    return evaluate_model(model, samples, eval_config, dataset=dataset, label=label,
                           progress=progress)
 
 
@@ -45,6 +44,5 @@ def teacher_targets(teacher_dir, root: str, out_dir: str, splits=("training",),
     ``teacher_dir`` is a run or model folder; ``options`` go to the targets' writer
     (``alpha1``, ``alpha2``: the confidence check's constants).
     """
-    return generate_targets(load_model(teacher_dir), training_samples(dataset, root, splits),
-                            out_dir, progress=progress, teacher_identity=model_identity(teacher_dir), log=log,
-                            **options)
+    return generate_targets_from_checkpoint(teacher_dir, training_samples(dataset, root, splits),
+                                            out_dir, progress=progress, log=log, **options)

@@ -150,9 +150,9 @@ def baseline_results(samples, config_eval=None, dataset: str = "", progress: boo
     """
     samples = list(samples)
     zero = evaluate_predictor(zero_flow_predictor(), samples, config_eval, dataset=dataset,
-                              progress=progress, predictor="zero flow")
+                              progress=progress, label="zero flow")
     opencv = evaluate_predictor(opencv_flow_predictor("medium"), samples, config_eval,
                                 stereo_fn=opencv_stereo_predictor(num_disparities),
                                 dataset=dataset, progress=progress,
-                                predictor=f"OpenCV DIS-medium / SGBM-3way ({num_disparities} disp)")
+                                label=f"OpenCV DIS-medium / SGBM-3way ({num_disparities} disp)")
     return {"zero_flow": zero, "opencv": opencv}

@@ -37,7 +37,7 @@ def pair_predictor(flow_fn: Optional[FlowFn], stereo_fn: Optional[FlowFn] = "sam
 
 
 def evaluate_samples(predict: SamplePredictor, samples: Iterable, config_eval=None,
-                     dataset: str = "", progress: bool = True, predictor: str = "",
+                     dataset: str = "", progress: bool = True, label: str = "",
                      inference_size=None) -> dict:
     """Evaluate a per-sample predictor (:data:`SamplePredictor`) on EvalSamples.
 
@@ -45,8 +45,9 @@ def evaluate_samples(predict: SamplePredictor, samples: Iterable, config_eval=No
     stereo = d = max(-u, 0) (``views.disparity_from_flow``) of predict(sample, "stereo")
              against ``disp_gt``
     (each only where the sample has that ground truth and its two images, and the predictor
-    does not return None).  config_eval: an EvalConfig (aggregation, outlier_rule; sizes are
-    only recorded here, the predictor does the resizing).  Images are uint8 [H,W,3].
+    does not return None).  ``label`` names the predictor in the protocol's "predictor".
+    config_eval: an EvalConfig (aggregation, outlier_rule; sizes are only recorded here, the
+    predictor does the resizing).  Images are uint8 [H,W,3].
     Returns {"flow": {...}, "stereo": {...}, "protocol": {...}} (JSON-able).
     """
     cfg = config_eval if config_eval is not None else EvalConfig()
@@ -68,7 +69,7 @@ def evaluate_samples(predict: SamplePredictor, samples: Iterable, config_eval=No
             stereo_acc.add(disparity, d["disp_gt"], d["disp_valid_occ"], d["disp_valid_noc"])
     seconds = time.perf_counter() - start
     protocol = {
-        "dataset": dataset, "predictor": predictor, "num_images": len(samples),
+        "dataset": dataset, "predictor": label, "num_images": len(samples),
         "num_flow_images": flow_acc.count, "num_stereo_images": stereo_acc.count,
         "inference_size": (list(inference_size) if isinstance(inference_size, (tuple, list))
                            else inference_size or "native"),
@@ -92,13 +93,13 @@ def _predicted(predict: SamplePredictor, d: dict, kind: str, gt_key: str) -> Opt
 
 def evaluate_predictor(flow_fn: Optional[FlowFn], samples: Iterable, config_eval=None,
                        stereo_fn: Optional[FlowFn] = "same", dataset: str = "",
-                       progress: bool = True, predictor: str = "",
+                       progress: bool = True, label: str = "",
                        inference_size=None) -> dict:
     """Evaluate any ``fn(image1, image2) -> flow [H,W,2]`` on EvalSamples: flow_fn on
     (left_t, left_t1), stereo_fn on (left_t, right_t) (``"same"`` reuses flow_fn; None skips
     that map).  Same JSON as :func:`evaluate_samples`."""
     return evaluate_samples(pair_predictor(flow_fn, stereo_fn), samples, config_eval,
-                            dataset=dataset, progress=progress, predictor=predictor,
+                            dataset=dataset, progress=progress, label=label,
                             inference_size=inference_size)
 
 
@@ -115,7 +116,7 @@ def model_flow_fn(model, config_eval=None) -> FlowFn:
 
 
 def evaluate_model(model, samples: Iterable, config_eval=None, progress: bool = True,
-                   dataset: str = "", predictor: str = "model") -> dict:
+                   dataset: str = "", label: str = "model") -> dict:
     """Evaluate a Keras flow model with the paper's test-time resizing.
 
     The predictions are :func:`model_flow_fn`'s.  Same JSON as :func:`evaluate_predictor`.
@@ -124,7 +125,7 @@ def evaluate_model(model, samples: Iterable, config_eval=None, progress: bool = 
     fn = model_flow_fn(model, cfg)
     size = [cfg.height, cfg.width] if cfg.height and cfg.width else "native, padded to 64"
     return evaluate_predictor(fn, samples, cfg, dataset=dataset, progress=progress,
-                              predictor=predictor, inference_size=size)
+                              label=label, inference_size=size)
 
 
 def progress_bar(items, enabled: bool, desc: str):

@@ -121,7 +121,7 @@ def run_one(args, scale, prec: str, seed: int, done: dict) -> bool:
     ran = False
     if "teacher" not in done:
         t = time.time()
-        m = train_and_evaluate(cfg, teacher_dir, samples, predictor="model", dataset="")
+        m = train_and_evaluate(cfg, teacher_dir, samples, label="model", dataset="")
         done["teacher"] = {**metrics(m), **stamp((time.time() - t) / 60)}
         ran = True
     if BF16_INFERENCE not in done:
@@ -136,7 +136,7 @@ def run_one(args, scale, prec: str, seed: int, done: dict) -> bool:
         teacher_targets(teacher_dir, args.world, targets)
         cfg = recipes.student_config(scale, args.world, teacher_dir, targets, seed=seed).override(
             {"train.precision": prec})
-        m = train_and_evaluate(cfg, teacher_dir + "_student", samples, predictor="model", dataset="")
+        m = train_and_evaluate(cfg, teacher_dir + "_student", samples, label="model", dataset="")
         done["student"] = {**metrics(m), **stamp((time.time() - t) / 60)}
         ran = True
     return ran

@@ -6,7 +6,7 @@
 * :mod:`.checkpoints`, :mod:`.curves`: a run's checkpoints and their learning curve;
 * :mod:`.doc_tables` (the marked tables of README and docs, from docs/runs records) and
   :mod:`.result_tables` (the experiment tables);
-* :mod:`.multi_worker`: two training workers on loopback (``tools.experiments.multi_worker_check``);
+* :mod:`.multi_worker`: two training workers on loopback (``tools.experiments.multi_worker``);
 * :mod:`.stage2_references` (stage 2's fill references), :mod:`.occlusion_breakdown` (where a flow's
   error lies), :mod:`.runs` (train then evaluate, a result's metrics, a record's rows),
   :mod:`.oracle_targets` (stage 2 with ground-truth targets), :mod:`.motorcycle` (the Middlebury

@@ -1,6 +1,6 @@
 """Two-worker stage-1 training on loopback: the processes, their logs and what they wrote.
 
-The pieces of ``tools/experiments/multi_worker_check.py`` (its docstring says what it proves): start
+The pieces of ``tools/experiments/multi_worker.py`` (its docstring says what it proves): start
 ``python -m flow2stereo_tf.cli train`` as one process or as two workers on 127.0.0.1 with
 ``TF_CONFIG`` from ``training.distribute.tf_config``, each bounded in time, and read back each
 worker's result file (``train --result``: final step, weight digest, last checkpoint, the step

@@ -20,13 +20,13 @@ def metrics_of(baselines: Dict[str, dict]) -> Dict[str, dict]:
     return {k: metrics(baselines[k]) for k in ("zero_flow", "opencv")}
 
 
-def train_and_evaluate(config: Config, run: str, samples: Sequence, predictor: str,
+def train_and_evaluate(config: Config, run: str, samples: Sequence, label: str,
                        log: Optional[Log] = None, eval_config=None, dataset: str = "synthetic",
                        progress: bool = False) -> dict:
     """Train ``run`` with ``config``, then evaluate it (``eval_config``: default the run's)."""
     train_run(config, run, log=log, progress=progress)
     return evaluate(run, samples, config.eval if eval_config is None else eval_config,
-                    predictor, dataset=dataset)
+                    label, dataset=dataset)
 
 
 def gather(pattern: str) -> List[object]:

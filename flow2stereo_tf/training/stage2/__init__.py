@@ -14,7 +14,8 @@ from flow2stereo_tf.lazy import public_names
 
 __all__, __getattr__, __dir__ = public_names(__name__, {
     "targets": ("FORMAT", "PNG_COMPRESSION", "SUFFIX", "check_targets", "clipped_note",
-                "compute_targets", "find_unreadable_targets", "generate_targets", "is_complete",
+                "compute_targets", "find_unreadable_targets", "generate_targets",
+                "generate_targets_from_checkpoint", "is_complete",
                 "read_meta", "read_target_arrays", "read_targets", "sample_size", "targets_path",
                 "tf_read_targets", "write_targets_file"),
     "proxy_tasks": ("NOISE_TYPES", "apply_proxy_tasks", "random_noise", "random_patch_crop",

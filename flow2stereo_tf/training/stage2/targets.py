@@ -51,8 +51,9 @@ from flow2stereo_tf.errors import DataError, ShapeError
 from flow2stereo_tf.losses.confidence import stopped_confidence_masks
 from flow2stereo_tf.made_by import describe_differences, differences, made_by
 from flow2stereo_tf.networks.all_pairs import forward_all_pairs
+from flow2stereo_tf.networks.model_io import load_two_frame_model
 from flow2stereo_tf.ops.resize import flow_resize, resize_align_corners
-from flow2stereo_tf.storage.identity import describe_identity, same_model
+from flow2stereo_tf.storage.identity import describe_identity, model_identity, same_model
 from flow2stereo_tf.storage.names import OLDER_TARGETS_SUFFIX, TARGETS_SUFFIX, targets_path
 from flow2stereo_tf.views import PAIRS, Pair, flow_key
 
@@ -359,6 +360,17 @@ def generate_targets(teacher_model, samples: Iterable, out_dir: str, alpha1: flo
         if clipped:
             log(clipped_note(clipped))
     return {"written": written, "skipped": skipped, "total": len(samples), "clipped": clipped}
+
+
+def generate_targets_from_checkpoint(checkpoint: str, samples: Iterable, out_dir: str,
+                                     **options) -> Dict[str, int]:
+    """:func:`generate_targets` of the teacher in ``checkpoint`` (a run, model folder, TF2 or
+    TF1 checkpoint; ``networks.model_io.load_two_frame_model``), each file recording that
+    checkpoint's identity (``storage.model_identity``), so that another teacher's files are
+    refused.  ``options``: those of :func:`generate_targets` (alpha1, alpha2, overwrite, ...)."""
+    model = load_two_frame_model(checkpoint, "generate-targets")
+    return generate_targets(model, samples, out_dir, teacher_identity=model_identity(checkpoint),
+                            **options)
 
 
 def clipped_note(clipped: int) -> str:

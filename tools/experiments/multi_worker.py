@@ -1,6 +1,6 @@
 """Two-worker stage-1 training on loopback: [train] strategy = multi_worker, proven.
 
-    python -m tools.experiments.multi_worker_check --json docs/runs/multi_worker_loopback.json
+    python -m tools.experiments.multi_worker --json docs/runs/multi_worker_loopback.json
 
 Renders a tiny synthetic world, then runs ``python -m flow2stereo_tf.cli train`` as
   single  one process, strategy default, global batch 2;
