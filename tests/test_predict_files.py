@@ -344,3 +344,44 @@ def test_a_folders_record_is_compared_by_weights_digest_settings_and_overwrite_r
     same(a)
     with pytest.raises(DataError):
         same(a, precision="mixed_bfloat16")
+
+
+class ConstantFlow:
+    """A stand-in network whose flow is (u, 0) everywhere, whatever the inputs."""
+
+    def __init__(self, u):
+        self.u = u
+
+    def __call__(self, inputs, training=False):
+        first, _ = inputs
+        ones = tf.ones_like(first[..., :1])
+        return {"full_res": tf.concat([self.u * ones, 0.0 * ones], axis=-1)}
+
+
+def test_the_pfm_disparity_holds_what_the_png_clips_and_rounds(tmp_path, monkeypatch):
+    """d = 300.3 px: the KITTI PNG stores min(round(256 d), 65535) / 256 = 255.996 px, the PFM
+    float32(300.3); a rerun without the PFM and --overwrite leaves no old PFM behind."""
+    from flow2stereo_tf.data.io import read_pfm
+    from flow2stereo_tf.errors import ConfigError
+    monkeypatch.setattr(predict_files, "load_two_frame_model", lambda path, what, precision: ConstantFlow(-300.3))
+    monkeypatch.setattr(predict_files, "model_identity", lambda path: {"path": path, "sha256": "x"})
+    seq, out = write_sequence(str(tmp_path / "video"), frames=2), str(tmp_path / "seq")
+    pfm = predict_files.PredictOptions(progress=False, disparity_pfm=True)
+    assert predict_files.predict_to_files("model", [seq], out, pfm).written == 2
+    for stem in ("000000", "000001"):
+        assert read_pfm(os.path.join(out, "disparity", stem + ".pfm")).shape == (H, W)
+        assert np.all(read_pfm(os.path.join(out, "disparity", stem + ".pfm")) == np.float32(300.3))
+        disp, valid = read_disp_png(os.path.join(out, "disparity", stem + ".png"))
+        assert valid.all() and np.all(disp == 65535 / 256)
+    plain = predict_files.PredictOptions(progress=False, overwrite=True)
+    assert predict_files.predict_to_files("model", [seq], out, plain).written == 2
+    assert sorted(os.listdir(os.path.join(out, "disparity"))) == ["000000.png", "000001.png"]
+    a, b = str(tmp_path / "a.png"), str(tmp_path / "b.png")
+    cv2.imwrite(a, np.full((H, W, 3), 40, np.uint8))
+    cv2.imwrite(b, np.full((H, W, 3), 36, np.uint8))
+    pair = predict_files.predict_to_files(
+        "model", [a, b], str(tmp_path / "pair"), predict_files.PredictOptions(stereo=True, disparity_pfm=True))
+    assert np.all(read_pfm(pair.paths["disp_pfm"]) == np.float32(300.3))
+    with pytest.raises(ConfigError, match="--stereo"):
+        predict_files.predict_to_files("model", [a, b], str(tmp_path / "flow_pair"),
+                                       predict_files.PredictOptions(disparity_pfm=True))

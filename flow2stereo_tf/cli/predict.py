@@ -55,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=4,
                         help="frames of a sequence per network call (default 4; each frame is up to "
                              "two pairs: flow and stereo)")
+    parser.add_argument("--disparity-pfm", action="store_true",
+                        help="also write each disparity as float32 PFM (disparity.pfm, "
+                             "disparity/<t>.pfm): no clip at 255.996 px, no 1/256 px steps")
     parser.add_argument("--overwrite", action="store_true",
                         help="recompute every frame of a sequence folder (default: keep the complete "
                              "frames, if the same model and settings made them, else refuse)")
@@ -85,6 +88,7 @@ def _options(args):
     return PredictOptions(stereo=args.stereo, size=check_inference_size(height, width, what),
                           resize_method=args.resize_method or cfg.resize_method,
                           precision=args.precision, batch_size=args.batch_size,
+                          disparity_pfm=args.disparity_pfm,
                           overwrite=args.overwrite, progress=not args.no_progress,
                           log=(lambda line: print(line, file=sys.stderr)) if args.verbose else None)
 

@@ -3,6 +3,7 @@
 One pair (``IMG1 IMG2``) writes today's files into OUT::
 
     flow.flo  flow.png  flow_color.png  [disparity.png  disparity_color.png]   (with stereo=True)
+    [disparity.pfm]                                   (with disparity_pfm=True too)
 
 and its ``predict.json`` (the model, the settings, stereo or not, the two images' contents): a
 rerun into OUT made otherwise is refused unless ``overwrite``, which removes the old files first.
@@ -12,6 +13,7 @@ right folder; frames as in ``data/stereo_folders``) writes, for every frame t of
 
     flow/<t>.flo  flow/<t>.png  flow_color/<t>.png     the flow left t -> left t+1 (not for the last frame)
     disparity/<t>.png  disparity_color/<t>.png          from the flow left t -> right t
+    [disparity/<t>.pfm]                                 the same disparity in float32 (disparity_pfm=True)
 
 into OUT (one sequence) or OUT/<sequence>/ (several).  Every file is written under a temporary
 name and renamed into place, so a file that exists is complete; a frame whose files all exist
@@ -38,7 +40,14 @@ from tqdm import tqdm
 
 from flow2stereo_tf.atomic import check_out_dir, remove_stale_temporaries
 from flow2stereo_tf.data.image_files import check_frame, misnamed_note, named_format
-from flow2stereo_tf.data.io import read_image, write_disp_png, write_flo, write_flow_png, write_image
+from flow2stereo_tf.data.io import (
+    read_image,
+    write_disp_png,
+    write_flo,
+    write_flow_png,
+    write_image,
+    write_pfm,
+)
 from flow2stereo_tf.data.stereo_folders import (
     LEFT,
     RIGHT,
@@ -64,10 +73,13 @@ RECTIFICATION_TOLERANCE = 1.0
 SWAP_TOLERANCE = 0.5
 FLOW_KINDS = ("flo", "flow_png", "flow_color")
 DISPARITY_KINDS = ("disp_png", "disp_color")
+# The float disparity (PFM, written on request): the 16-bit PNG clips at 255.996 px in 1/256 steps.
+PFM_KIND = "disp_pfm"
 _SEQUENCE_FILES = {"flo": ("flow", ".flo"), "flow_png": ("flow", ".png"), "flow_color": ("flow_color", ".png"),
-                   "disp_png": ("disparity", ".png"), "disp_color": ("disparity_color", ".png")}
+                   "disp_png": ("disparity", ".png"), "disp_color": ("disparity_color", ".png"),
+                   PFM_KIND: ("disparity", ".pfm")}
 _PAIR_FILES = {"flo": "flow.flo", "flow_png": "flow.png", "flow_color": "flow_color.png",
-               "disp_png": "disparity.png", "disp_color": "disparity_color.png"}
+               "disp_png": "disparity.png", "disp_color": "disparity_color.png", PFM_KIND: "disparity.pfm"}
 
 
 # ----------------------------------------------------------------------------- writing
@@ -90,14 +102,21 @@ def write_flow_files(paths: Dict[str, str], flow: np.ndarray) -> None:
 
 
 def write_disparity_files(paths: Dict[str, str], disparity: np.ndarray) -> None:
-    """disparity [H, W] as KITTI PNG (negative or non-finite: invalid) and colour image."""
+    """disparity [H, W] as KITTI PNG (negative or non-finite: invalid) and colour image, and as
+    float32 PFM where ``paths`` names one."""
     d = np.asarray(disparity, np.float32)
     write_disp_png(paths["disp_png"], d, valid=np.isfinite(d) & (d >= 0))
     write_image(paths["disp_color"], disparity_to_color(d))
+    if PFM_KIND in paths:
+        write_pfm(paths[PFM_KIND], d)
 
 
-def pair_output_paths(out_dir: str, stereo: bool) -> Dict[str, str]:
-    kinds = FLOW_KINDS + (DISPARITY_KINDS if stereo else ())
+def disparity_kinds(pfm: bool) -> Tuple[str, ...]:
+    return DISPARITY_KINDS + ((PFM_KIND,) if pfm else ())
+
+
+def pair_output_paths(out_dir: str, stereo: bool, pfm: bool = False) -> Dict[str, str]:
+    kinds = FLOW_KINDS + (disparity_kinds(pfm) if stereo else ())
     return {k: os.path.join(out_dir, _PAIR_FILES[k]) for k in kinds}
 
 
@@ -161,14 +180,15 @@ class PairJob:
     image2: np.ndarray
     out_dir: str
     stereo: bool
+    pfm: bool = False
 
 
-def prepare_pair(image1: str, image2: str, out_dir: str, stereo: bool) -> PairJob:
+def prepare_pair(image1: str, image2: str, out_dir: str, stereo: bool, pfm: bool = False) -> PairJob:
     """Read and check the two images (DataError / ShapeError naming them) before any model is loaded."""
     a, b = read_image(image1), read_image(image2)
     if a.shape != b.shape:
         raise ShapeError(f"{image1} is {a.shape[1]}x{a.shape[0]} but {image2} is {b.shape[1]}x{b.shape[0]}")
-    return PairJob(a, b, out_dir, stereo)
+    return PairJob(a, b, out_dir, stereo, pfm)
 
 
 def predict_pair_files(model, job: PairJob, size=None, resize_method: str = "bilinear") -> Dict[str, object]:
@@ -178,7 +198,7 @@ def predict_pair_files(model, job: PairJob, size=None, resize_method: str = "bil
     """
     _make_dirs(job.out_dir)
     flow = FlowRunner(model, size, resize_method)(job.image1[None], job.image2[None])
-    paths = pair_output_paths(job.out_dir, job.stereo)
+    paths = pair_output_paths(job.out_dir, job.stereo, job.pfm)
     write_flow_files(paths, flow[0])
     result: Dict[str, object] = {"paths": paths, "mean_abs_v": None, "warning": None, "swap_warning": None}
     if job.stereo:
@@ -225,7 +245,7 @@ def _usable(path: Optional[str], problems: List[str], seen: Dict[str, Optional[s
 
 
 def _frame_tasks(frames: Sequence[StereoFrame], out_dir: str, problems: List[str],
-                 seen: Dict[str, Optional[str]]) -> List[FrameTask]:
+                 seen: Dict[str, Optional[str]], pfm: bool = False) -> List[FrameTask]:
     tasks = []
     for t, frame in enumerate(frames):
         if frame.left is None:
@@ -238,16 +258,17 @@ def _frame_tasks(frames: Sequence[StereoFrame], out_dir: str, problems: List[str
         if frame.right is None:
             problems.append(f"no right frame {frame.name}: no disparity for it")
         stereo_pair = (frame.left, frame.right) if _usable(frame.right, problems, seen) else None
-        kinds = (FLOW_KINDS if flow_pair else ()) + (DISPARITY_KINDS if stereo_pair else ())
+        kinds = (FLOW_KINDS if flow_pair else ()) + (disparity_kinds(pfm) if stereo_pair else ())
         if kinds:
             tasks.append(FrameTask(frame.stem, frame_output_paths(out_dir, frame.stem, kinds),
                                    flow_pair, stereo_pair))
     return tasks
 
 
-def prepare_sequences(inputs: Sequence[str], out_dir: str) -> List[SequenceJob]:
+def prepare_sequences(inputs: Sequence[str], out_dir: str, pfm: bool = False) -> List[SequenceJob]:
     """The sequences named by ``inputs``: [LEFT_DIR, RIGHT_DIR], or [FOLDER] holding left/ and right/
-    (written into ``out_dir``) or several sequence folders (into ``out_dir/<sequence>``).
+    (written into ``out_dir``) or several sequence folders (into ``out_dir/<sequence>``);
+    ``pfm``: each frame's disparity also as float32 PFM.
 
     Lists and header-checks every frame (a missing or unreadable one is noted in ``problems``);
     reads no pixels and writes nothing.
@@ -264,7 +285,7 @@ def prepare_sequences(inputs: Sequence[str], out_dir: str) -> List[SequenceJob]:
     jobs, seen = [], {}
     for name, seq_out, left, right in pairs:
         problems: List[str] = []
-        jobs.append(SequenceJob(name, seq_out, _frame_tasks(sequence_frames(left, right), seq_out, problems, seen),
+        jobs.append(SequenceJob(name, seq_out, _frame_tasks(sequence_frames(left, right), seq_out, problems, seen, pfm),
                                 problems))
     misnamed = [(p, fmt) for p, fmt in seen.items() if fmt is not None and fmt != named_format(p)]
     if misnamed:  # read by their content, as training reads them
@@ -281,7 +302,11 @@ def frames_to_do(jobs: Sequence[SequenceJob], overwrite: bool = False) -> int:
 
 
 def _outputs(job: SequenceJob) -> List[str]:
-    return [p for t in job.frames for p in t.paths.values()]
+    """Every file of the job's frames, with the PFM disparity whether asked for or not: an
+    --overwrite removes an earlier run's PFM too, never leaving it beside another model's PNGs."""
+    pfm = [frame_output_paths(job.out_dir, t.stem, (PFM_KIND,))[PFM_KIND]
+           for t in job.frames if t.stereo_pair and PFM_KIND not in t.paths]
+    return [p for t in job.frames for p in t.paths.values()] + pfm
 
 
 def job_inputs(job: SequenceJob) -> List[str]:
@@ -407,6 +432,7 @@ class PredictOptions:
     resize_method: "bilinear" or "nearest" (``[eval] resize_method``);
     precision: "auto" (this machine's choice, ``hardware``) or a dtype policy;
     batch_size: frames of a sequence per network call;
+    disparity_pfm: also write each disparity as float32 PFM (no 255.996 px clip, no 1/256 steps);
     overwrite: recompute every frame of a sequence folder, or a pair's files, after removing the
       old ones (else keep the complete frames, when the same model, settings and frame contents
       made them, and refuse other makers);
@@ -419,6 +445,7 @@ class PredictOptions:
     resize_method: str = "bilinear"
     precision: str = "auto"
     batch_size: int = 4
+    disparity_pfm: bool = False
     overwrite: bool = False
     progress: bool = True
     log: Optional[Callable[[str], None]] = None
@@ -472,12 +499,14 @@ def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
     inputs = list(inputs)
     sequences = bool(inputs) and os.path.isdir(inputs[0])
     if sequences:
-        jobs = prepare_sequences(inputs, out)
+        jobs = prepare_sequences(inputs, out, options.disparity_pfm)
     elif len(inputs) != 2:
         raise ConfigError(f"{inputs[0] if inputs else 'no input'} is not a folder: give two images, "
                           "or a folder of stereo frames")
+    elif options.disparity_pfm and not options.stereo:
+        raise ConfigError("a disparity PFM needs a stereo pair: give --stereo (left, right)")
     else:
-        pair = prepare_pair(inputs[0], inputs[1], out, options.stereo)
+        pair = prepare_pair(inputs[0], inputs[1], out, options.stereo, options.disparity_pfm)
     precision = resolve_precision(options.precision, purpose="inference")
     if sequences:  # what made the frames a folder holds must be what would make them now
         identity = model_identity(checkpoint)
@@ -490,7 +519,7 @@ def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
     else:  # a pair's files too: never one model's flow beside another's disparity
         maker = predict_maker(model_identity(checkpoint), size, options.resize_method, precision,
                               stereo=options.stereo, inputs=inputs)
-        pair_outputs = list(pair_output_paths(out, True).values())
+        pair_outputs = list(pair_output_paths(out, True, pfm=True).values())
         check_folder(out, pair_outputs, maker, options.overwrite)
     if options.log is not None:
         why = explain("inference") if options.precision == "auto" else "given by --precision"

@@ -2,12 +2,13 @@
 
 One recipe serves ``flow2stereo demo``, ``tools/reproduce_ablation.py`` and the tests, so they
 train the same way; a :class:`CpuScale` only says how big (world, crops, steps).  The paper's
-recipe is ``configs/*.ini`` as shipped (320x896 crops, 400k / 300k steps, GPUs).
+recipe is ``configs/*.ini`` as shipped (320x896 crops, GPUs; 400k teacher / 300k student steps,
+TF1's numbers, since the paper gives none).
 
 What the CPU scales change, and why (measurements in docs/reproduction.md):
 
-* the learning rate starts at 3e-4 (the paper's 1e-4 is for 400k steps) and halves at half the
-  run, because a few hundred steps need a faster start;
+* the learning rate starts at 3e-4 (the paper's 1e-4, halved every 50k steps, is for long
+  runs) and halves at half the run, because a few hundred steps need a faster start;
 * the teacher trains without occlusion masks for ``no_occlusion_steps`` (TF1 does >= 100k steps
   without them): with a poor flow, the forward-backward check marks most pixels occluded and
   L_p can fall into the all-occluded solution (L_p = 0);
