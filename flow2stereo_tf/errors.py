@@ -8,7 +8,7 @@ Programming errors stay ordinary Python exceptions.
 import re
 
 __all__ = ["Flow2StereoError", "DataError", "ConfigError", "CheckpointError", "ShapeError",
-           "OutputError", "TrainingDiverged", "RunFolderInUse", "TrainingInterrupted",
+           "OutputError", "TrainingDiverged", "FolderInUse", "RunFolderInUse", "TrainingInterrupted",
            "tf_error_text"]
 
 
@@ -40,7 +40,11 @@ class TrainingDiverged(Flow2StereoError):
     """The loss became NaN or Inf; the last good checkpoint is kept."""
 
 
-class RunFolderInUse(Flow2StereoError):
+class FolderInUse(Flow2StereoError):
+    """Another live process writes into the same output folder (``folder_lock``)."""
+
+
+class RunFolderInUse(FolderInUse):
     """Another live process trains into the same run folder."""
 
 

@@ -7,6 +7,7 @@ the missing-extra message run everywhere.
 import contextlib
 import importlib.util
 import io
+import os
 import sys
 
 import numpy as np
@@ -108,7 +109,7 @@ def onnx_export(tmp_path_factory):
     model = load_model(model_dir)
     assert model.correlation_implementation == "extract_patches"  # the export swapped it itself
     _EXPORT_STDOUT.append(printed.getvalue())
-    return model, path
+    return model, path, model_dir
 
 
 _EXPORT_STDOUT = []  # what the module fixture's export printed
@@ -200,6 +201,33 @@ def test_export_prints_what_the_onnx_model_accepts_unchecked_and_it_does(onnx_ex
     assert flow.shape == (1, 50, 90, 2)
     meta = {p.key: p.value for p in __import__("onnx").load(onnx_export[1]).metadata_props}
     assert meta["unchecked_inputs"] == " | ".join(unchecked_inputs("float32"))
+
+
+@needs_extra
+def test_the_onnx_file_records_its_source_and_another_export_over_it_is_refused(onnx_export, tmp_path,
+                                                                                 capsys):
+    """made_by in the metadata: the weights' sha256 (of model.weights.h5) and the export's
+    settings; an export of other weights, or at another opset, onto that file is refused before
+    any conversion and leaves the file as it was; --overwrite is what replaces it."""
+    import hashlib
+    import json
+
+    import onnx
+    _, path, model_dir = onnx_export
+    record = json.loads({p.key: p.value for p in onnx.load(path).metadata_props}["made_by"])
+    weights = os.path.join(model_dir, "model.weights.h5")
+    # storage.model_identity's digest: each file's name, a NUL, then its bytes
+    expected = hashlib.sha256(b"model.weights.h5\0" + open(weights, "rb").read()).hexdigest()
+    assert record["model"]["sha256"] == expected
+    assert record["settings"] == {"format": "onnx", "opset": 17, "input_dtype": "float32",
+                                  "inference_size": None, "resize_method": "bilinear"}
+    before = open(path, "rb").read()
+    other = save_model(f2s.PWCFlow(), Config(), str(tmp_path / "other"))
+    for argv in (["--checkpoint", other], ["--checkpoint", model_dir, "--opset", "13"]):
+        capsys.readouterr()
+        assert cli.main(["export", *argv, "--out", path, "--format", "onnx"]) == 2
+        assert "holds an ONNX model made otherwise" in capsys.readouterr().err
+        assert open(path, "rb").read() == before
 
 
 @needs_extra

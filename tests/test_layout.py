@@ -24,7 +24,7 @@ PUBLIC_API = ("PWCFlow", "SelFlowNet", "load_tf1_checkpoint", "load_model", "pre
 LAYERS = (
     {"errors", "lazy"},
     {"atomic"},
-    {"config", "views", "hardware", "visualize"},
+    {"config", "views", "hardware", "visualize", "folder_lock"},
     {"storage"},
     {"made_by"},
     {"ops"},

@@ -288,7 +288,7 @@ def test_cli_predict_on_a_sequence_equals_predict_flow_of_each_pair(model_dir, t
     assert main(["predict", str(seq / "left" / "0.png"), str(seq / "right" / "0.png"), "--checkpoint",
                  model_dir, "--out", pair_out, "--stereo", "--precision", "float32"]) == 0
     assert sorted(os.listdir(pair_out)) == ["disparity.png", "disparity_color.png", "flow.flo", "flow.png",
-                                            "flow_color.png", "predict.json"]
+                                            "flow_color.png", "predict.json", "predict.lock"]
     gap.check(".flo, max |CLI - predict_flow| px", np.abs(read_flo(os.path.join(pair_out, "flow.flo"))
               - predict_flow(model, frames[("left", 0)], frames[("right", 0)])).max(), 1e-3, FLIPS)
 
@@ -385,3 +385,28 @@ def test_the_pfm_disparity_holds_what_the_png_clips_and_rounds(tmp_path, monkeyp
     with pytest.raises(ConfigError, match="--stereo"):
         predict_files.predict_to_files("model", [a, b], str(tmp_path / "flow_pair"),
                                        predict_files.PredictOptions(disparity_pfm=True))
+
+
+def test_a_second_predict_into_a_folder_in_use_is_refused_before_it_writes(tmp_path, monkeypatch):
+    """Another live process holds OUT's predict.lock: one line naming its pid, no frame and no
+    record written; once it has ended, the same call writes every frame."""
+    from flow2stereo_tf.errors import FolderInUse
+    monkeypatch.setattr(predict_files, "load_two_frame_model", lambda path, what, precision: KnownFlow())
+    monkeypatch.setattr(predict_files, "model_identity", lambda path: {"path": path, "sha256": "x"})
+    seq, out = write_sequence(str(tmp_path / "video"), frames=2), str(tmp_path / "out")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\n"
+         "from flow2stereo_tf.folder_lock import lock_folder\n"
+         "lock = lock_folder(sys.argv[1], 'predict.lock', print)\n"
+         "print('locked', flush=True)\ntime.sleep(600)", out],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(FolderInUse, match=f"in use by pid {holder.pid}.*another --out"):
+            predict_files.predict_to_files("model", [seq], out, predict_files.PredictOptions(progress=False))
+        assert sorted(os.listdir(out)) == ["predict.lock"]
+    finally:
+        holder.kill()
+        holder.wait()
+    done = predict_files.predict_to_files("model", [seq], out, predict_files.PredictOptions(progress=False))
+    assert (done.written, done.frames) == (2, 2)

@@ -17,10 +17,10 @@ import tensorflow as tf
 from test_train import ToyTask, checkpoint_steps, checkpoint_value, read_metrics, run_toy, toy_config
 from test_train_reliability import make_tiny_world
 
+from flow2stereo_tf import folder_lock
 from flow2stereo_tf.cli import main
 from flow2stereo_tf.errors import RunFolderInUse
 from flow2stereo_tf.storage.names import LOCK_FILENAME
-from flow2stereo_tf.training import run_lock
 from flow2stereo_tf.training.loop import train
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -30,8 +30,8 @@ ENV = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="2", PYTHONPATH=os.pathsep.join([REP
 
 HOLDER = textwrap.dedent("""
     import sys, time
-    from flow2stereo_tf.training.run_lock import lock_run_folder
-    lock = lock_run_folder(sys.argv[1], print)
+    from flow2stereo_tf.folder_lock import lock_folder
+    lock = lock_folder(sys.argv[1], "train.lock", print)
     print("locked", flush=True)
     time.sleep(600)
 """)
@@ -124,11 +124,11 @@ def test_a_second_train_into_a_held_run_folder_is_refused_naming_the_holder(tmp_
 
 def test_in_one_process_a_second_lock_is_refused_and_release_frees_it(tmp_path):
     folder = str(tmp_path / "run")
-    first = run_lock.lock_run_folder(folder, lambda m: None)
+    first = folder_lock.lock_folder(folder, LOCK_FILENAME, lambda m: None, RunFolderInUse)
     with pytest.raises(RunFolderInUse, match=f"pid {os.getpid()}"):
-        run_lock.lock_run_folder(folder, lambda m: None)
+        folder_lock.lock_folder(folder, LOCK_FILENAME, lambda m: None, RunFolderInUse)
     first.release()
-    with run_lock.lock_run_folder(folder, lambda m: None):
+    with folder_lock.lock_folder(folder, LOCK_FILENAME, lambda m: None, RunFolderInUse):
         pass
     assert open(os.path.join(folder, LOCK_FILENAME)).read() == ""
 
@@ -144,26 +144,26 @@ def test_a_lock_left_by_a_dead_pid_is_stale_and_a_live_one_holds(tmp_path, monke
     if flock == "unsupported":  # e.g. a network mount: the recorded pid decides
         def no_flock(fd, op):
             raise OSError(errno.ENOLCK, "No locks available")
-        monkeypatch.setattr(run_lock.fcntl, "flock", no_flock)
+        monkeypatch.setattr(folder_lock.fcntl, "flock", no_flock)
     folder = tmp_path / "run"
     folder.mkdir()
     lock_file = folder / LOCK_FILENAME
-    host = run_lock.socket.gethostname()
+    host = folder_lock.socket.gethostname()
     dead = _dead_pid()
-    lock_file.write_text(run_lock.holder_text(dead, host, time.time() - 60))
+    lock_file.write_text(folder_lock.holder_text(dead, host, time.time() - 60))
     logs = []
-    with run_lock.lock_run_folder(str(folder), logs.append):
+    with folder_lock.lock_folder(str(folder), LOCK_FILENAME, logs.append, RunFolderInUse):
         assert str(os.getpid()) in lock_file.read_text()
     assert len(logs) == 1 and f"pid {dead}" in logs[0] and "no longer running" in logs[0], logs
     if flock == "unsupported":
         sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
         try:
-            lock_file.write_text(run_lock.holder_text(sleeper.pid, host, time.time()))
+            lock_file.write_text(folder_lock.holder_text(sleeper.pid, host, time.time()))
             with pytest.raises(RunFolderInUse, match=f"pid {sleeper.pid}"):
-                run_lock.lock_run_folder(str(folder), logs.append)
-            lock_file.write_text(run_lock.holder_text(dead, "another-host", time.time()))
+                folder_lock.lock_folder(str(folder), LOCK_FILENAME, logs.append, RunFolderInUse)
+            lock_file.write_text(folder_lock.holder_text(dead, "another-host", time.time()))
             with pytest.raises(RunFolderInUse, match="another-host"):  # cannot be checked from here
-                run_lock.lock_run_folder(str(folder), logs.append)
+                folder_lock.lock_folder(str(folder), LOCK_FILENAME, logs.append, RunFolderInUse)
         finally:
             sleeper.kill()
             sleeper.wait()

@@ -149,7 +149,7 @@ def test_a_pair_predicted_into_a_folder_another_model_filled_is_refused_or_repla
     assert main(pair + ["--checkpoint", models["a"]]) == 2  # a flow pair where a stereo pair was
     capsys.readouterr()
     assert main(pair + ["--checkpoint", models["b"], "--overwrite"]) == 0
-    assert sorted(os.listdir(out)) == ["flow.flo", "flow.png", "flow_color.png", "predict.json"]
+    assert sorted(os.listdir(out)) == ["flow.flo", "flow.png", "flow_color.png", "predict.json", "predict.lock"]
     from flow2stereo_tf.storage.identity import model_identity
     record = json.loads((out / "predict.json").read_text())
     assert record["model"]["sha256"] == model_identity(models["b"])["sha256"]

@@ -56,9 +56,11 @@ def _size(args):
 
 def _run_onnx(model, config, args, size) -> str:
     from flow2stereo_tf.serving.onnx_export import DEFAULT_OPSET, export_onnx, unchecked_inputs
+    from flow2stereo_tf.storage.identity import model_identity
     path = export_onnx(model, args.out, opset=args.opset or DEFAULT_OPSET, config=config,
                        input_dtype=args.onnx_input_dtype, size=size,
-                       resize_method=args.resize_method)
+                       resize_method=args.resize_method,
+                       source=model_identity(args.checkpoint), overwrite=args.overwrite)
     print(f"onnx        {path}")
     # The SavedModel refuses these inputs; the ONNX graph cannot (its Assert ops are dropped).
     for note in unchecked_inputs(args.onnx_input_dtype):

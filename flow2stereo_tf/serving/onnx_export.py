@@ -27,13 +27,16 @@ Keras 3 (see docs/serving.md, "ONNX"):
 """
 from __future__ import annotations
 
+import json
 import os
 from typing import Optional, Tuple
 
 import tensorflow as tf
 
 from flow2stereo_tf import __version__
+from flow2stereo_tf.atomic import write_bytes
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.made_by import describe_differences, differences, made_by
 from flow2stereo_tf.serving.predict import infer_flow
 from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_implementations
 from flow2stereo_tf.views import disparity_from_flow
@@ -130,33 +133,65 @@ def _add_metadata(model_proto, config: Config, meta: dict) -> None:
         prop.key, prop.value = key, str(value)
 
 
+def onnx_settings(opset: int, input_dtype: str, size: Optional[Tuple[int, int]],
+                  resize_method: str) -> dict:
+    """The settings that change an ONNX export (its ``made_by`` record's ``settings``)."""
+    return {"format": "onnx", "opset": int(opset), "input_dtype": input_dtype,
+            "inference_size": list(size) if size else None, "resize_method": resize_method}
+
+
+def read_onnx_made_by(path: str) -> Optional[dict]:
+    """The ``made_by`` record in an .onnx file's metadata (None: none, or not readable)."""
+    import onnx
+    try:
+        props = {p.key: p.value for p in onnx.load(path, load_external_data=False).metadata_props}
+        return json.loads(props["made_by"])
+    except Exception:  # noqa: BLE001  protobuf's DecodeError, OSError, a missing key, bad JSON:
+        return None    # a file that records no maker this export can compare
+
+
+def _refuse_another_onnx(path: str, record: dict, overwrite: bool) -> None:
+    if overwrite or not os.path.exists(path):
+        return
+    changed = differences(read_onnx_made_by(path), record)
+    if changed:
+        raise ExportError(f"{path} holds an ONNX model made otherwise ({describe_differences(changed)}): "
+                          "give --overwrite to replace it, or another --out")
+
+
 def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[Config] = None,
                 input_dtype: str = "float32", size: Optional[Tuple[int, int]] = None,
-                resize_method: str = "bilinear") -> str:
+                resize_method: str = "bilinear", source: Optional[dict] = None,
+                overwrite: bool = False) -> str:
     """Write ``model`` (a PWCFlow) as an ONNX file with dynamic batch, height and width.
 
     Args:
       model: a PWCFlow; a copy with the "shifted" correlation and SpaceToBatch dilated
         convs is converted (same numbers).
-      path: the .onnx file to write.
+      path: the .onnx file to write (whole or not at all: ``atomic.write_bytes``).
       opset: ONNX opset (>= 11 for align_corners Resize; 17 tested).
       config: stored in the metadata as "config.ini" (default: the defaults).
       input_dtype: "float32" (images in [0, 1]) or "uint8" (divided by 255 inside).
       size, resize_method: as for :func:`~flow2stereo_tf.serving.saved_model.export_saved_model`.
+      source: the source checkpoint's ``storage.model_identity``; recorded with the settings
+        (:func:`onnx_settings`) as ``made_by`` (JSON) in the metadata.  An existing file at
+        ``path`` that another source or other settings made (or that records none) is
+        replaced only with ``overwrite``, and the refusal comes before the conversion.
 
     Returns:
       ``path``.
 
     Raises:
-      ExportError: the extra is not installed, not a PWCFlow, or the graph holds an op
-        that breaks dynamic shapes in onnxruntime.
+      ExportError: the extra is not installed, not a PWCFlow, the graph holds an op
+        that breaks dynamic shapes in onnxruntime, or ``path`` holds another export.
     """
     tf2onnx = require_tf2onnx()
-    import onnx
 
     check_exportable(model)
     if opset < 11:
         raise ExportError(f"opset {opset} has no align_corners Resize; use 11 or later")
+    record = made_by(source, onnx_settings(opset, input_dtype, size, resize_method))
+    _refuse_another_onnx(path, record, overwrite)
     model = with_implementations(model, "shifted", dilation_form="space_to_batch")
     function = onnx_function(model, input_dtype, size, resize_method)
     check_onnx_friendly(function.get_concrete_function())  # traced once, reused below
@@ -168,7 +203,7 @@ def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[C
         "input_dtype": input_dtype, "resize_method": resize_method,
         "inference_size": "x".join(map(str, size)) if size else "round up to a multiple of 64",
         "disparity": "max(-u, 0) of the left->right flow",
-        "unchecked_inputs": " | ".join(unchecked_inputs(input_dtype))})
+        "unchecked_inputs": " | ".join(unchecked_inputs(input_dtype)),
+        "made_by": json.dumps(record)})
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    onnx.save(model_proto, path)
-    return path
+    return write_bytes(path, model_proto.SerializeToString(), "ONNX model")

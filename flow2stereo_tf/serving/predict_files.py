@@ -58,11 +58,13 @@ from flow2stereo_tf.data.stereo_folders import (
     sequence_frames,
 )
 from flow2stereo_tf.errors import ConfigError, DataError, ShapeError
+from flow2stereo_tf.folder_lock import lock_folder
 from flow2stereo_tf.hardware import explain, resolve_precision
 from flow2stereo_tf.networks.model_io import load_two_frame_model
 from flow2stereo_tf.serving.predict import check_inference_size, predict_flow
 from flow2stereo_tf.serving.predict_record import check_folder, claim_folder, predict_maker
 from flow2stereo_tf.storage.identity import model_identity
+from flow2stereo_tf.storage.names import PREDICT_LOCK_FILENAME
 from flow2stereo_tf.views import disparity_from_flow
 from flow2stereo_tf.visualize import disparity_to_color, flow_to_color
 
@@ -508,6 +510,19 @@ def predict_to_files(checkpoint: str, inputs: Sequence[str], out: str,
     else:
         pair = prepare_pair(inputs[0], inputs[1], out, options.stereo, options.disparity_pfm)
     precision = resolve_precision(options.precision, purpose="inference")
+    # one writer per --out: a second predict into it would pass the maker check as well (a
+    # call that fails before writing removes the folder it created)
+    with lock_folder(out, PREDICT_LOCK_FILENAME, options.log or (lambda line: None),
+                     hint="predict into another --out"):
+        return _predict_locked(checkpoint, inputs, out, options, size, precision,
+                               jobs if sequences else None, None if sequences else pair)
+
+
+def _predict_locked(checkpoint: str, inputs: List[str], out: str, options: PredictOptions, size,
+                    precision: str, jobs: Optional[List[SequenceJob]], pair: Optional[PairJob]
+                    ) -> PredictResult:
+    """:func:`predict_to_files` once its inputs are checked and ``out`` is locked."""
+    sequences = jobs is not None
     if sequences:  # what made the frames a folder holds must be what would make them now
         identity = model_identity(checkpoint)
         maker = {job.out_dir: predict_maker(identity, size, options.resize_method, precision,

@@ -10,7 +10,7 @@ Run folder (``flow2stereo train --out DIR``, written by training/loop.py)::
 
     config.ini            the full resolved config (read on resume; an edit is caught, see compute.json)
     compute.json          what ran: what precision / XLA "auto" became and why, the config trained with
-    train.lock            who trains here (training/run_lock.py)
+    train.lock            who trains here (folder_lock.py)
     train_result.json     what the last train() did: steps, last checkpoint (training/loop.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"
                           (tf.train.Checkpoint(model=, optimizer=, step=))
@@ -39,7 +39,7 @@ from flow2stereo_tf.lazy import public_names
 __all__, __getattr__, __dir__ = public_names(__name__, {
     "names": ("CHECKPOINT_DIR", "CHECKPOINT_NAME", "COMPUTE_FILENAME", "DAMAGED_SUFFIX",
               "LOCK_FILENAME", "LOG_DIR", "META_FILENAME", "METRICS_FILENAME", "MODEL_FOLDER_FORMAT",
-              "OLDER_TARGETS_SUFFIX", "PREDICT_MAKER_FILENAME", "RESULT_FILENAME", "SUBMISSION_RECORD_FILENAME", "SAVED_MODEL_ASSETS",
+              "OLDER_TARGETS_SUFFIX", "PREDICT_LOCK_FILENAME", "PREDICT_MAKER_FILENAME", "RESULT_FILENAME", "SUBMISSION_RECORD_FILENAME", "SAVED_MODEL_ASSETS",
               "SAVED_MODEL_FILENAME", "SERVING_FILENAME", "TARGETS_SUFFIX", "TEMP_SUFFIX",
               "WEIGHTS_FILENAME", "WORLD_FILENAME", "targets_path", "worker_temp_dir"),
     "checkpoints": ("DamagedCheckpointWarning", "checkpoint_damage", "checkpoint_dir", "checkpoint_number",

@@ -9,7 +9,7 @@ from typing import Optional
 
 __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_NAME", "COMPUTE_FILENAME", "DAMAGED_SUFFIX",
            "LOCK_FILENAME", "LOG_DIR", "META_FILENAME", "METRICS_FILENAME", "MODEL_FOLDER_FORMAT",
-           "OLDER_TARGETS_SUFFIX", "PREDICT_MAKER_FILENAME", "RESULT_FILENAME", "SUBMISSION_RECORD_FILENAME", "SAVED_MODEL_ASSETS",
+           "OLDER_TARGETS_SUFFIX", "PREDICT_LOCK_FILENAME", "PREDICT_MAKER_FILENAME", "RESULT_FILENAME", "SUBMISSION_RECORD_FILENAME", "SAVED_MODEL_ASSETS",
            "SAVED_MODEL_FILENAME", "SERVING_FILENAME", "TARGETS_SUFFIX", "TEMP_SUFFIX",
            "WEIGHTS_FILENAME", "WORLD_FILENAME", "targets_path", "worker_temp_dir"]
 
@@ -26,6 +26,7 @@ SAVED_MODEL_FILENAME = "saved_model.pb"
 SAVED_MODEL_ASSETS = "assets"
 SERVING_FILENAME = "serving.json"
 PREDICT_MAKER_FILENAME = "predict.json"  # what made the frames of a predict --out folder
+PREDICT_LOCK_FILENAME = "predict.lock"  # who writes into a predict --out folder (folder_lock)
 SUBMISSION_RECORD_FILENAME = "submission.json"  # what made a submit --out folder (made_by.py)
 # TF writes a sharded checkpoint into <prefix>_temp/ and renames it when complete.
 TEMP_SUFFIX = "_temp"

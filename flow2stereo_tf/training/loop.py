@@ -5,7 +5,7 @@ Run folder (``out_dir``; its layout is :mod:`flow2stereo_tf.storage`'s)::
     config.ini            the full resolved config, written before the first step this process trains
     compute.json          what precision / XLA "auto" became here, and why (hardware.explain), and
                           the config the checkpoints are trained with (compared on resume)
-    train.lock            held while a process trains here (training/run_lock.py)
+    train.lock            held while a process trains here (folder_lock.py)
     checkpoints/          tf.train.CheckpointManager: ckpt-<step>.{index,data-*}, "checkpoint"
                           (tf.train.Checkpoint(model=, optimizer=, step=))
     logs/                 TensorBoard event files: every loss term, lr, steps/s; images
@@ -25,7 +25,7 @@ What the loop guarantees (tests/test_train_reliability.py checks each):
   :class:`TrainingDiverged` before anything is saved, so the last good checkpoint
   stays the latest one.
 * **One writer.**  A second process training into the same folder is refused with
-  RunFolderInUse; the lock of a process that died is taken over (training/run_lock.py).
+  RunFolderInUse; the lock of a process that died is taken over (folder_lock.py).
 * **Faults outside the model** (training/recovery.py): resume removes the unfinished
   saves of dead writers and skips a damaged newest checkpoint; a full disk while saving,
   or an input file that cannot be read, ends the run with one-line CheckpointError /
@@ -72,9 +72,11 @@ from flow2stereo_tf.errors import (
     CheckpointError,
     ConfigError,
     DataError,
+    RunFolderInUse,
     TrainingDiverged,
     TrainingInterrupted,
 )
+from flow2stereo_tf.folder_lock import lock_folder
 from flow2stereo_tf.networks.model_io import init_weights
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.storage.names import (
@@ -108,7 +110,6 @@ from flow2stereo_tf.training.recovery import (
 )
 from flow2stereo_tf.training.result import TrainResult, result_record, write_compute_choice
 from flow2stereo_tf.training.resume import check_run_folder
-from flow2stereo_tf.training.run_lock import lock_run_folder
 from flow2stereo_tf.training.stage2.task import StudentTask
 from flow2stereo_tf.training.step import TrainStep
 from flow2stereo_tf.training.tasks.base import TrainTask
@@ -249,7 +250,8 @@ def train(config: Config, out_dir: str, task: Optional[TrainTask] = None, *,
         result_file = os.path.join(out_dir, RESULT_FILENAME)
     task.check_inputs()  # missing or too small inputs are reported before anything is written
     fresh = chief and not os.path.exists(out_dir)
-    lock = lock_run_folder(out_dir, log) if chief else None  # before reading or changing it
+    lock = (lock_folder(out_dir, LOCK_FILENAME, log, RunFolderInUse, "run folder", "train into another --out")
+            if chief else None)  # before reading or changing it
     try:
         if chief:
             remove_unfinished_saves(ckpt_dir, log)

@@ -3,7 +3,7 @@
 * **An unfinished save** (a kill -9 or a second Ctrl-C while TF wrote
   ``ckpt-<n>_temp/``, as large as the model): :func:`remove_unfinished_saves` deletes
   those folders when a run starts; it runs only under the run folder's lock
-  (training/run_lock.py), so no live writer owns them.
+  (folder_lock.py), so no live writer owns them.
 * **A damaged newest checkpoint** (a crash or a full disk while it was written):
   :func:`set_aside_damaged` renames its files to ``*.damaged`` and points the
   ``checkpoint`` state file at the newest intact one, which the run resumes from.
