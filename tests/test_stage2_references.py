@@ -13,7 +13,8 @@ import pytest
 from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.data.synthetic import render_view, render_world
 from flow2stereo_tf.errors import DataError, ShapeError
-from flow2stereo_tf.training.stage2.targets import read_targets, targets_path
+from flow2stereo_tf.made_by import made_by
+from flow2stereo_tf.training.stage2.targets import read_meta, read_targets, targets_path, write_targets_file
 from tools.lab.oracle_targets import world_scene, write_ground_truth_targets
 from tools.lab.stage2_references import fill, inpaint_fill, nearest_fill
 
@@ -109,6 +110,12 @@ def test_oracle_targets_are_the_worlds_exact_visible_maps(tiny_world, tmp_path):
     np.testing.assert_allclose(flows[(1, 2)][valid][:, 1], 0.0, atol=1 / 128)
     # re-run: complete files are skipped
     assert write_ground_truth_targets(tiny_world, first, str(tmp_path))["skipped"] == 1
+    # a complete file that a teacher made (its record names a model) is the oracle's no more
+    path = targets_path(str(tmp_path), first[0].name)
+    write_targets_file(path, flows, masks, meta={
+        "sample": first[0].name, "made_by": made_by({"path": "/runs/t", "sha256": "t" * 64}, {}, first[0].paths)})
+    assert write_ground_truth_targets(tiny_world, first, str(tmp_path))["written"] == 1
+    assert read_meta(path)["made_by"]["model"] is None
 
 
 def test_oracle_targets_refuse_a_world_that_does_not_reproduce(tiny_world, tmp_path):

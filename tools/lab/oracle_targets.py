@@ -13,7 +13,6 @@ are rendered again; they must equal the images on disk, or the world was written
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Callable, Dict, Iterable, Optional
 
 import numpy as np
@@ -22,7 +21,14 @@ from flow2stereo_tf.data.io import read_image
 from flow2stereo_tf.data.synthetic import read_world, sample_correspondences, scene_rng
 from flow2stereo_tf.data.synthetic.scene import Scene, WorldOptions, make_scene
 from flow2stereo_tf.errors import DataError
-from flow2stereo_tf.training.stage2.targets import is_complete, sample_size, targets_path, write_targets_file
+from flow2stereo_tf.made_by import differences, made_by
+from flow2stereo_tf.training.stage2.targets import (
+    is_complete,
+    read_meta,
+    sample_size,
+    targets_path,
+    write_targets_file,
+)
 from flow2stereo_tf.views import PAIRS, flow_key
 
 ORACLE_TEACHER = "ground truth (non-occluded maps, visibility as confidence)"
@@ -58,8 +64,11 @@ def write_ground_truth_targets(world_root: str, samples: Iterable, out_dir: str,
                                log: Optional[Callable[[str], None]] = None) -> Dict[str, int]:
     """One teacher-target file per training sample of a synthetic world, from its exact maps.
 
-    Resumable: complete files are skipped.  DataError if a re-rendered view differs from the
-    image on disk.  Returns {"written", "skipped", "confident_share_permille"}.
+    Each file records ``made_by`` (no model; the settings name the ground truth; the four
+    images by content), as generate-targets' files do.  Resumable: a complete file with that
+    record is skipped, one made otherwise (a teacher, other frames) is written again.
+    DataError if a re-rendered view differs from the image on disk.
+    Returns {"written", "skipped", "confident_share_permille"}.
     """
     world = read_world(world_root)
     scenes: Dict[str, Scene] = {}
@@ -67,7 +76,8 @@ def write_ground_truth_targets(world_root: str, samples: Iterable, out_dir: str,
     confident = total = 0
     for sample in samples:
         path = targets_path(out_dir, sample.name)
-        if is_complete(path, *sample_size(sample)):
+        record = made_by(None, {"targets": ORACLE_TEACHER}, sample.paths)
+        if is_complete(path, *sample_size(sample)) and not differences(read_meta(path).get("made_by"), record):
             skipped += 1
             continue
         if sample.scene not in scenes:
@@ -78,8 +88,7 @@ def write_ground_truth_targets(world_root: str, samples: Iterable, out_dir: str,
                 raise DataError(f"view {k + 1} of sample {sample.name} rendered again differs from "
                                 f"{file}: the world at {world_root} was written by other code")
         write_targets_file(path, flows, masks, meta={
-            "sample": sample.name, "teacher": ORACLE_TEACHER,
-            "images": [os.path.abspath(p) for p in sample.paths]})
+            "sample": sample.name, "teacher": ORACLE_TEACHER, "made_by": record})
         written += 1
         confident += sum(int(m.sum()) for m in masks.values())
         total += sum(m.size for m in masks.values())
