@@ -160,7 +160,7 @@ def test_duration_estimate_reproduces_the_recorded_avx2_run():
     with open(os.path.join(ROOT, "docs", "runs", "bench_amd_epyc_avx2_idle.json"), encoding="utf-8") as f:
         record = json.load(f)
     assert record["argv"][-1] == "bf16_epe,stage2,data,opencv"
-    want = Selection("", record["argv"][-1], with_emulated=False)
+    want = Selection("", record["argv"][-1] + ",users", with_emulated=False)  # no users group then
     args = _bench_args(skip_set=want.skip)
     got = estimate_s(args, want, rows=reference_rows(), sequential_children=True)
     assert got["unpriced"] == []

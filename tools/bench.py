@@ -39,7 +39,10 @@ leaves out whole groups:
                 (375x1242) multi-view scenes, --train-size crops; ``data_consumption_S``
                 and ``data_headroom_bB_S`` (pipeline / stage-1 consumption);
 * ``opencv``    ``opencv_dis_S``, ``opencv_sgbm_S``: OpenCV DIS-medium flow and StereoSGBM
-                at the first --size, as a reference point.
+                at the first --size, as a reference point;
+* ``users``     ``predict_frame_{fp32,auto}_S``: one frame of ``flow2stereo predict`` on a
+                stereo sequence at each --user-size, files included; ``targets_sample_S``:
+                one sample of ``flow2stereo generate-targets`` (``tools/lab/bench/users.py``).
 
 Where bf16 is emulated (no AMX or AVX512_BF16 and no GPU) the bf16 rows are skipped, and the
 record says so; ``--with-emulated`` runs them.  Each row is printed as soon as it is measured.
@@ -103,12 +106,13 @@ from tools.lab.bench.stage1 import (  # noqa: E402
     stage1_sizes,
 )
 from tools.lab.bench.stage2 import stage2_ids, stage2_rows  # noqa: E402
+from tools.lab.bench.users import users_ids, users_rows  # noqa: E402
 
 CORRELATIONS = ("auto", "matmul", "shifted", "extract_patches")
 # --quick: these values replace the options' (the headline rows, in about 3 min on AVX2).
 QUICK = {"repeats": 2, "correlations": [], "train_size": (128, 384), "train_rounds": 2,
          "small_train_size": [(64, 192)], "only": "conv_ceiling,forward_fp32,forward_xla,forward_auto,"
-         "speedup,stage1_step_fp32,stage1_ceiling", "skip": "peak_mb,bf16_epe,stage2,data,opencv"}
+         "speedup,stage1_step_fp32,stage1_ceiling", "skip": "peak_mb,bf16_epe,stage2,data,opencv,users"}
 
 
 def main():
@@ -133,6 +137,8 @@ def main():
     p.add_argument("--correlations", type=list_arg(choices=CORRELATIONS), default=["shifted", "extract_patches"],
                    help="cost volumes with forward rows of their own (fp32 and bf16), besides matmul "
                         f"and auto; of {','.join(CORRELATIONS)}")
+    p.add_argument("--user-size", type=sizes_arg("--user-size"), default=[(375, 1242), (720, 1280)],
+                   help="frame sizes of the users rows (predict per frame, generate-targets per sample)")
     p.add_argument("--checkpoint", default="", help="a trained model for the forward and bf16 EPE rows")
     p.add_argument("--world", default="", help="synthetic world root for the bf16 EPE row")
     p.add_argument("--data-scenes", type=int, default=2, help="scenes (x21 frames) of the tf.data tree")
@@ -209,6 +215,8 @@ def main():
             add(data_rows(args, want, train_rate))
         if want.group("opencv", [f"opencv_{k}_{sid(args.size[0])}" for k in ("dis", "sgbm")]):
             add(opencv_rows(args, want))
+        if want.group("users", users_ids(args)):
+            add(users_rows(args, want))
     finally:
         write_rows()
     print_table(["id", "what", "ms (median)", "GFLOP/s", "of fp32 conv ceiling", "peak MB", "value", "note"],

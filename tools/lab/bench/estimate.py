@@ -135,7 +135,7 @@ def estimate_s(args, want, on_cpu: bool = True, rows: Optional[Dict[str, dict]] 
                 free = OVERLAP * warm + credit
                 wait, credit = max(0.0, children - free), max(0.0, free - children)
             groups[f"stage1 {sid(size)}"] = warm + timed + wait
-    for group in ("bf16_epe", "stage2", "data", "opencv"):
+    for group in ("bf16_epe", "stage2", "data", "opencv", "users"):
         if group not in args.skip_set and any(want(i) for i in _group_ids(args, group)):
             unpriced.append(group)
     return {"total": sum(groups.values()), "groups": groups, "unpriced": unpriced}
@@ -144,7 +144,9 @@ def estimate_s(args, want, on_cpu: bool = True, rows: Optional[Dict[str, dict]] 
 def _group_ids(args, group: str):
     from tools.lab.bench.data import data_ids
     from tools.lab.bench.stage2 import stage2_ids
-    return {"bf16_epe": lambda: ["bf16_flow_change", "bf16_epe_change"],
+    from tools.lab.bench.users import users_ids
+    return {"users": lambda: users_ids(args),
+            "bf16_epe": lambda: ["bf16_flow_change", "bf16_epe_change"],
             "stage2": lambda: stage2_ids(args), "data": lambda: data_ids(args),
             "opencv": lambda: [f"opencv_{k}_{sid(args.size[0])}" for k in ("dis", "sgbm")]}[group]()
 

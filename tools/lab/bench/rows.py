@@ -12,7 +12,7 @@ import tensorflow as tf
 from flow2stereo_tf import hardware
 from flow2stereo_tf.demo.records import with_provenance
 
-GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv")
+GROUPS = ("ceilings", "forward", "bf16_epe", "stage1", "peak_mb", "stage2", "data", "opencv", "users")
 ROW_KEYS = ("id", "label", "ms", "gflops", "ceiling_ratio", "peak_mb", "value", "unit", "note")
 
 
