@@ -1,7 +1,7 @@
 """Mixed precision: the float32 flow path inside a 16-bit network, and dynamic loss scaling.
 
 References: numpy in float64 (the conv, the bilinear warp, the cost volume, the bias sum, Adam's
-update), the float32 network with the same weights (the gradient per stage), and exact values
+update), the float32 network with the same weights (the context network's gradient), and exact values
 (the loss scale's halvings and its doubling after 2000 finite steps).
 """
 import keras
@@ -146,6 +146,8 @@ def test_a_16bit_conv_sums_its_bias_gradient_in_float32(rng, fixed):
 
 
 def _stage_gradients(model, images):
+    """{stage: gradient} of one stage-1 step (12 pairs, L_p without masks), a stage being the
+    first part of the variables' paths (feature_extractor, estimator_level_N, context_network)."""
     from flow2stereo_tf.losses.teacher import teacher_loss
     from flow2stereo_tf.networks.all_pairs import forward_all_pairs
     cfg = Config().override({"loss.use_occlusion": False, "loss.weight_quadrilateral": 0.0,
@@ -157,38 +159,38 @@ def _stage_gradients(model, images):
     grads = tape.gradient(loss, model.trainable_variables)
     stages = {}
     for v, g in zip(model.trainable_variables, grads):
-        stage = "bias" if v.path.endswith("bias") else v.path.split("/")[0]
-        stages.setdefault(stage, []).append(g.numpy().astype(np.float64).ravel())
+        stages.setdefault(v.path.split("/")[0], []).append(g.numpy().astype(np.float64).ravel())
     return {k: np.concatenate(v) for k, v in stages.items()}
 
 
-def _smooth_views(rng, h, w):
-    """4 views of a smooth random texture, shifted by whole and half pixels."""
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    views = []
-    for dx in (0.0, -2.5, 1.0, -1.5):
-        img = sum(np.sin((xx - dx) * f1 + yy * f2 + p)[..., None] * rng.uniform(0.1, 0.3, 3)
-                  for f1, f2, p in rng.uniform(0.1, 0.6, size=(6, 3)))
-        views.append(tf.constant((0.5 + 0.5 * np.tanh(img))[None].astype(np.float32)))
-    return views
+def _world_views(root, size):
+    """The 4 views of the first sample of a 1-scene synthetic world, [1, H, W, 3] in [0, 1]."""
+    from flow2stereo_tf.data.io import read_image
+    from flow2stereo_tf.data.kitti import find_multiview_samples
+    from flow2stereo_tf.data.synthetic import render_world
+    render_world(str(root), scenes=1, size=size, seed=0, correspondences="first")
+    sample = find_multiview_samples(str(root), ("training",))[0]
+    return [tf.constant(read_image(p)[None].astype(np.float32) / 255.0) for p in sample.paths]
 
 
-def test_bf16_gradients_agree_with_float32_per_stage():
-    """One stage-1 step (12 pairs, L_p, random weights) under mixed_bfloat16 against the float32
-    network with the same weights: the biases within 10 % (relative L2), every stage within 40 %.
-    Without the float32 pieces the biases were ~50 % off at 64x192 (docs/runs/bf16_gradients.json);
-    here they fail the bias bound too.  The stage bound is loose because the 16-bit convs' rounding
-    depends on the CPU: every stage was within 15 % where oneDNN emulates bf16 (AVX2), up to 37 %
-    with native AVX512_BF16, where the bias bound still holds."""
-    images = _smooth_views(np.random.default_rng(5), 32, 96)
-    ref = _stage_gradients(_model("float32", size=(32, 96)), images)
+def test_the_float32_flow_path_keeps_the_context_networks_gradient(tmp_path):
+    """One stage-1 step (12 pairs, L_p, random weights) of a 64x192 world sample under
+    mixed_bfloat16 against the float32 network with the same weights: the context network's
+    gradient (relative L2).  Its dilated convs' bias gradients are summed over every pixel, which
+    TensorFlow's CPU BiasAddGrad does in bfloat16 without the float32 pieces.  Measured over two
+    samples on native AVX512_BF16 and on oneDNN's bf16 emulation (ONEDNN_MAX_CPU_ISA=AVX512_CORE),
+    docs/runs/bf16_gradients_kinds.json: 0.007-0.034 with the pieces, 0.376-0.390 without, a
+    decade apart (the Zen 3 record, docs/runs/bf16_gradients.json: 0.009 and 0.38); the bound
+    sits between.  The other stages do not separate the two (the 16-bit convs' own rounding,
+    1-5 % with the pieces and 2-13 % without, depends on the kind), so they are not bounded here:
+    each piece is tested against its float32 definition above."""
+    images = _world_views(tmp_path / "world", (64, 192))
+    ref = _stage_gradients(_model("float32", size=(64, 192)), images)["context_network"]
     errors = {}
     for pieces in (True, False):
-        got = _stage_gradients(_model("mixed_bfloat16", pieces, size=(32, 96)), images)
-        errors[pieces] = {k: np.linalg.norm(got[k] - ref[k]) / np.linalg.norm(ref[k]) for k in ref}
-    fixed, before = errors[True], errors[False]
-    assert fixed["bias"] < 0.10 < before["bias"], errors
-    assert max(fixed.values()) < 0.40, errors
+        got = _stage_gradients(_model("mixed_bfloat16", pieces, size=(64, 192)), images)["context_network"]
+        errors[pieces] = np.linalg.norm(got - ref) / np.linalg.norm(ref)
+    assert errors[True] < 0.11 < errors[False], errors
 
 
 class _ScalarTask:
