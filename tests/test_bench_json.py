@@ -21,6 +21,7 @@ def _positive(x):
     return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_bench_json_schema(tmp_path):
     out = tmp_path / "bench.json"
     res = subprocess.run([sys.executable, "-m", "tools.bench",
@@ -62,6 +63,7 @@ def _check_rows(rows, stdout, positive):
         assert r["id"] in stdout  # every JSON row is a printed row
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_step_breakdown_json_schema(tmp_path):
     out = tmp_path / "breakdown.json"
     res = subprocess.run([sys.executable, "-m", "tools.experiments.step_breakdown",
@@ -100,6 +102,7 @@ def test_step_breakdown_json_schema(tmp_path):
     assert bad.returncode != 0 and "no layer 'no_such_layer'" in bad.stderr
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_bench_times_the_training_loss():
     """The bench's stage1_step assembles the stage-1 loss itself; it must be the loss the training
     loop optimises (TeacherTask, default config: L_p + L_q + L_t with masks), or its timings

@@ -21,6 +21,7 @@ from flow2stereo_tf.networks.precision import precision_policy
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_two_replicas_of_the_real_teacher_update_like_one_replica(tmp_path, draw, gap, planted):
     """One stage-1 step (PWCFlow, 12 pairs, L_p + L_q + L_t) on 2 logical CPUs x batch 1
     gives the same weights as one step on 1 device x batch 2.

@@ -216,6 +216,7 @@ def test_signatures_version_and_assets(exported, fresh):
     assert recommended["avx2"].endswith("(docs/runs/bench_amd_epyc_avx2.json)")
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_export_auto_bakes_and_names_the_inference_choice_of_the_machine(tmp_path, monkeypatch):
     """``--precision auto`` on a CPU with AVX512_BF16: a bf16 SavedModel, and serving.json
     saying it was asked auto and why (the row's records); on an AVX2-only CPU: float32."""

@@ -121,6 +121,7 @@ def session(onnx_export):
     return ort.InferenceSession(onnx_export[1], providers=["CPUExecutionProvider"])
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 @needs_extra
 @pytest.mark.parametrize("i", range(len(SIZES)))
 def test_onnxruntime_equals_keras_at_dynamic_sizes(onnx_export, session, i, draw, gap):
@@ -141,6 +142,7 @@ def test_onnxruntime_equals_keras_at_dynamic_sizes(onnx_export, session, i, draw
               np.abs(disparity[..., 0] - f2s.predict_disparity(model, a, b)).max(), TOL_PX, FLIPS)
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 @needs_extra
 def test_onnx_graph_is_dynamic_and_documented(onnx_export):
     import onnx
@@ -171,6 +173,7 @@ def test_onnx_graph_is_dynamic_and_documented(onnx_export):
     ((50, 90, 3), np.float32, r"Invalid rank for input: image\d Got: 3 Expected: 4"),
     ((1, 50, 90, 4), np.float32, r"(?s)invalid dimensions for input: image\d.*index: 3 Got: 4 Expected: 3"),
 ])
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_onnxruntime_rejects_wrong_inputs_clearly(session, shape, dtype, expected):
     # no Assert ops survive tf2onnx: these checks are onnxruntime's, against the declared inputs
     a = np.zeros(shape, dtype)
@@ -186,6 +189,7 @@ def test_what_onnx_does_not_check_is_listed_per_input_dtype():
     assert not any("[0, 1]" in n for n in uint8)  # uint8 cannot be out of range
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 @needs_extra
 def test_export_prints_what_the_onnx_model_accepts_unchecked_and_it_does(onnx_export, session):
     printed = _EXPORT_STDOUT[0].splitlines()
@@ -203,6 +207,7 @@ def test_export_prints_what_the_onnx_model_accepts_unchecked_and_it_does(onnx_ex
     assert meta["unchecked_inputs"] == " | ".join(unchecked_inputs("float32"))
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 @needs_extra
 def test_the_onnx_file_records_its_source_and_another_export_over_it_is_refused(onnx_export, tmp_path,
                                                                                  capsys):

@@ -92,6 +92,7 @@ def test_damage_inside_a_complete_png_is_found_up_front_only_in_a_small_set(samp
     assert bad in pipeline.find_unreadable_image(samples)
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_train_on_a_damaged_image_saves_the_steps_done_and_exits_2(tmp_path, rng, monkeypatch, capsys):
     monkeypatch.setattr(pipeline, "FULL_DECODE_MAX_FILES", 0)
     root = multiview_world(str(tmp_path / "world"), rng)

@@ -124,6 +124,7 @@ def check_same_step(whole, split, terms, gap):
     gap.check("loss terms, relative", worst, LOSS_RTOL, FLIPS)
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_teacher_batch_in_two_passes_equals_one_pass(tmp_path, draw, gap, planted, monkeypatch):
     """Stage 1 with masks and L_q + L_t (the terms that couple the 12 pairs of an example)."""
     from flow2stereo_tf.data.synthetic import render_world
@@ -140,6 +141,7 @@ def test_teacher_batch_in_two_passes_equals_one_pass(tmp_path, draw, gap, plante
     assert whole[0]["quadrilateral"] > 0 and whole[0]["triangle"] > 0
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_student_batch_of_four_in_four_passes_equals_one_pass(tmp_path, draw, gap, planted, monkeypatch):
     """Stage 2 (v4: L_s + L_q + L_t, online teacher), batch 4 in passes of 1; the teacher's masks
     and the student's own are held."""

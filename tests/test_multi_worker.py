@@ -71,6 +71,7 @@ def test_collective_timeout_is_a_typed_validated_key():
     assert make_strategy("default", 0.0) is tf.distribute.get_strategy()
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_the_timeout_reaches_multi_worker_mirrored_strategy():
     """A one-worker cluster on loopback (MultiWorkerMirroredStrategy must start before any other
     TensorFlow work, hence a subprocess): the key's seconds, and 0 as no limit."""

@@ -125,6 +125,7 @@ def test_estimators_same_flows_and_gradients(case, gap):
     assert convs - ref_convs == EXTRA_CONVS["estimators"]
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_all_same_flows_and_gradients(case, gap):
     images, weights, (ref_outs, ref_grads, ref_convs) = case
     with _arithmetic_optimization(False):

@@ -232,6 +232,7 @@ def read_metrics(run):
         return [json.loads(line) for line in f if '"step"' in line]
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_both_stages_train_two_steps_on_a_folders_world(worlds, tmp_path):
     from flow2stereo_tf.cli import main
     from flow2stereo_tf.training.stage2.targets import is_complete, targets_path

@@ -135,6 +135,7 @@ def runs(tmp_path_factory):
     return {"U": u_dir, "K": k_dir, "at_kill": at_kill, "restart_stdout": r_out, "world": world}
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_sigkill_then_restart_resumes_with_the_right_step_and_lr(runs):
     at_kill = runs["at_kill"]
     assert at_kill["returncode"] == -signal.SIGKILL
@@ -153,6 +154,7 @@ def test_sigkill_then_restart_resumes_with_the_right_step_and_lr(runs):
     assert ckpt_value(latest, "optimizer/_learning_rate/.ATTRIBUTES/VARIABLE_VALUE") == np.float32(LR0 / 2)
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_two_deterministic_runs_give_identical_losses(runs):
     u = read_metrics(runs["U"])
     k = runs["at_kill"]["metrics"]  # K before the kill: an independent process
@@ -162,6 +164,7 @@ def test_two_deterministic_runs_give_identical_losses(runs):
     assert all(np.isfinite(r["loss"]) and r["loss"] > 0 for r in u)
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_resumed_run_equals_the_uninterrupted_run(runs):
     u, k = read_metrics(runs["U"]), read_metrics(runs["K"])
     assert [[r[t] for t in TERMS] for r in u] == [[r[t] for t in TERMS] for r in k]
@@ -175,6 +178,7 @@ def test_resumed_run_equals_the_uninterrupted_run(runs):
     assert any(not np.array_equal(a, b) for a, b in zip(w2, wu))
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_run_folder_has_config_metrics_and_tensorboard_images(runs):
     from flow2stereo_tf.config import Config
     cfg = Config.from_ini(os.path.join(runs["U"], "config.ini"))
@@ -189,6 +193,7 @@ def test_run_folder_has_config_metrics_and_tensorboard_images(runs):
             "images/flow_1_3", "images/disparity_1_2"} <= tags
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_a_nan_input_makes_the_teacher_loss_non_finite(runs):
     """The NaN guard (tests/test_train.py) keys on a non-finite loss; the real teacher produces one."""
     from flow2stereo_tf.config import Config

@@ -156,6 +156,7 @@ def test_a_pair_predicted_into_a_folder_another_model_filled_is_refused_or_repla
     assert [i["path"] for i in record["inputs"]] == [left, right]
 
 
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_teacher_targets_name_their_teacher_and_size_and_stage_2_refuses_another_teacher(models, tmp_path,
                                                                                           capsys):
     from flow2stereo_tf.storage.identity import model_identity

@@ -205,6 +205,7 @@ def test_predict_flags_are_checked_before_the_model_loads(tmp_path, capsys, flag
 
 
 # ------------------------------------------------------------------ eval size on the synthetic world
+@pytest.mark.slow  # a long training / benchmark / conversion: CI's slow step
 def test_eval_synthetic_runs_at_the_worlds_own_size(tmp_path, capsys, draw, gap):
     from flow2stereo_tf.data.datasets import eval_samples
     from flow2stereo_tf.data.synthetic import render_world

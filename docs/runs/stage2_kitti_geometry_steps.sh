@@ -4,6 +4,7 @@ R=/work/runs/s2kg
 T=$R/warm/teacher
 S2="python -m tools.stage2_variants --world $R/warm/world --out $R/stage2 --scale kitti_geometry --batch 4 --record $R/stage2_kitti_geometry.json"
 commit() {
+  [ -n "$NOCOMMIT" ] && { echo "NOCOMMIT: records left in $R, not committed"; return; }
   (cd /work/main || exit
   cp -f $R/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry.json 2>/dev/null
   cp -f $R/warm/warm_teacher.json docs/runs/stage2_kitti_geometry_teacher.json 2>/dev/null
