@@ -42,7 +42,10 @@ class FolderLock:
 
     ``created``: the folders :func:`lock_folder` created, deepest first.  A ``with`` block
     that fails while the folder holds nothing but the lock file removes them again, so a
-    command that fails before writing leaves nothing behind."""
+    command that fails before writing leaves nothing behind.  (This deletes a lock file,
+    which the module docstring warns of: only a second writer started into the same new
+    folder in the instant after the first failed could lose its folder, and it then fails
+    with an error instead of writing beside another.)"""
 
     path: str
     fd: Optional[int]
