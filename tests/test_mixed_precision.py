@@ -163,17 +163,17 @@ def _stage_gradients(model, images):
     return {k: np.concatenate(v) for k, v in stages.items()}
 
 
-def _world_views(root, size):
+def _world_views(root, size, seed=0):
     """The 4 views of the first sample of a 1-scene synthetic world, [1, H, W, 3] in [0, 1]."""
     from flow2stereo_tf.data.io import read_image
     from flow2stereo_tf.data.kitti import find_multiview_samples
     from flow2stereo_tf.data.synthetic import render_world
-    render_world(str(root), scenes=1, size=size, seed=0, correspondences="first")
+    render_world(str(root), scenes=1, size=size, seed=seed, correspondences="first")
     sample = find_multiview_samples(str(root), ("training",))[0]
     return [tf.constant(read_image(p)[None].astype(np.float32) / 255.0) for p in sample.paths]
 
 
-def test_the_float32_flow_path_keeps_the_context_networks_gradient(tmp_path):
+def test_the_float32_flow_path_keeps_the_context_networks_gradient(tmp_path, draw):
     """One stage-1 step (12 pairs, L_p, random weights) of a 64x192 world sample under
     mixed_bfloat16 against the float32 network with the same weights: the context network's
     gradient (relative L2).  Its dilated convs' bias gradients are summed over every pixel, which
@@ -184,7 +184,7 @@ def test_the_float32_flow_path_keeps_the_context_networks_gradient(tmp_path):
     sits between.  The other stages do not separate the two (the 16-bit convs' own rounding,
     1-5 % with the pieces and 2-13 % without, depends on the kind), so they are not bounded here:
     each piece is tested against its float32 definition above."""
-    images = _world_views(tmp_path / "world", (64, 192))
+    images = _world_views(tmp_path / "world", (64, 192), seed=draw)  # other worlds in tolerance sweeps
     ref = _stage_gradients(_model("float32", size=(64, 192)), images)["context_network"]
     errors = {}
     for pieces in (True, False):

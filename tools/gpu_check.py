@@ -47,9 +47,6 @@ from flow2stereo_tf.data.datasets import eval_samples  # noqa: E402
 from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
 from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.demo.world import ensure_world  # noqa: E402
-from flow2stereo_tf.losses.confidence import confidence_masks  # noqa: E402
-from flow2stereo_tf.losses.teacher import teacher_loss  # noqa: E402
-from flow2stereo_tf.networks.all_pairs import forward_all_pairs  # noqa: E402
 from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.optimizer import make_optimizer  # noqa: E402
@@ -127,27 +124,6 @@ def stage1_row(device: str, size=(320, 896), repeats: int = 3) -> dict:
                peak_mb=peak, repeats=repeats, note="GFLOP/s: fwd+bwd = 3x fwd FLOPs")
 
 
-def mixed_stage1_step(model, images, opt):
-    """One stage-1 step (12 pairs, default loss with masks) with ``opt``; a LossScaleOptimizer's
-    loss is scaled as ``training.step.TrainStep`` scales it, and its ``apply_gradients`` unscales
-    and skips a step whose gradients are not finite.  Returns the loss (float32)."""
-    cfg = Config().loss
-    scaled = isinstance(opt, keras.optimizers.LossScaleOptimizer)
-
-    @tf.function(autograph=False)
-    def step():
-        with tf.GradientTape() as tape:
-            outs = forward_all_pairs(model, images)
-            flows = {k: v["full_res"] for k, v in outs.items()}
-            masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()})
-            loss = teacher_loss(images, flows, masks, cfg)["total"]
-            target = opt.scale_loss(loss) if scaled else loss
-        grads = tape.gradient(target, model.trainable_variables)
-        opt.apply_gradients(zip(grads, model.trainable_variables))
-        return loss
-    return step
-
-
 def precision_step_rows(device: str, size=(320, 896), repeats: int = 3, precisions=tuple(STEP_PRECISIONS)):
     """``stage1_step_{fp16,bf16}_S``: the stage-1 step under mixed_float16 (loss-scaled Adam) and
     mixed_bfloat16, as training builds the optimizer (``make_optimizer(..., precision)``)."""
@@ -158,7 +134,7 @@ def precision_step_rows(device: str, size=(320, 896), repeats: int = 3, precisio
             model = bench_model("", "auto", precision)
             images = [tf.random.uniform([1, *size, 3], seed=i) for i in range(4)]
             opt = make_optimizer(Config().override({"train.learning_rate": 1e-4}).train, precision)
-            step = mixed_stage1_step(model, images, opt)
+            step = stage1_step(model, images, True, opt)  # loss-scaled under mixed_float16
             before = int(opt.iterations.numpy())
             ms = median_ms(step, repeats, warmup=1)
             peak = step_peak_mb(step, device)

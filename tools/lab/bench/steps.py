@@ -43,8 +43,11 @@ def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False, 
     """One stage-1 teacher step (12 pairs, forward + backward + Adam) as a tf.function.
 
     ``loss_fn(images, flows, masks)``: the scalar loss; default the default config's
-    ``teacher_loss`` (L_p + L_q + L_t with masks), as training computes it.
+    ``teacher_loss`` (L_p + L_q + L_t with masks), as training computes it.  A
+    LossScaleOptimizer's loss is scaled as ``training.step.TrainStep`` scales it (its
+    ``apply_gradients`` unscales and skips a step whose gradients are not finite).
     """
+    scaled = isinstance(opt, keras.optimizers.LossScaleOptimizer)
     forward = forward_all_pairs if shared else forward_pairs_separately
     if loss_fn is None:
         loss_cfg = Config().override({"loss.recompute": loss_recompute}).loss
@@ -57,7 +60,8 @@ def stage1_step(model, images, shared: bool, opt, loss_recompute: bool = False, 
             flows = {k: v["full_res"] for k, v in outs.items()}
             masks = confidence_masks({k: tf.stop_gradient(v) for k, v in flows.items()})
             loss = loss_fn(images, flows, masks)
-        grads = tape.gradient(loss, model.trainable_variables)
+            target = opt.scale_loss(loss) if scaled else loss
+        grads = tape.gradient(target, model.trainable_variables)
         opt.apply_gradients(zip(grads, model.trainable_variables))
         return loss
     return step

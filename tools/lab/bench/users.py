@@ -17,13 +17,13 @@ from __future__ import annotations
 import os
 import tempfile
 import time
-from dataclasses import dataclass
 from typing import Tuple
 
 import cv2
 import numpy as np
 
 from flow2stereo_tf.config import Config
+from flow2stereo_tf.data.kitti import FourViewSample
 from flow2stereo_tf.hardware import resolve_precision
 from flow2stereo_tf.networks.model_io import load_two_frame_model, save_model
 from flow2stereo_tf.serving import PredictOptions, predict_to_files
@@ -56,15 +56,6 @@ def _write_sequence(folder: str, size, frames: int) -> str:
     return folder
 
 
-@dataclass
-class _Sample:
-    """What generate_targets reads of a training sample."""
-
-    name: str
-    paths: Tuple[str, str, str, str]
-    dataset: str = "bench"
-
-
 def _predict_ms(model_dir: str, tmp: str, size, precision: str) -> float:
     """Per-frame ms of predict_to_files: (10-frame run - 6-frame run) / 4."""
     seconds = []
@@ -80,9 +71,10 @@ def _predict_ms(model_dir: str, tmp: str, size, precision: str) -> float:
 def _targets_ms(model_dir: str, seq: str, out: str) -> float:
     """Per-sample ms of generate_targets (compiled): (5-sample run - 2-sample run) / 3."""
     left, right = os.path.join(seq, "left"), os.path.join(seq, "right")
-    samples = [_Sample(f"s{k}", (os.path.join(left, f"{k:06d}.png"), os.path.join(right, f"{k:06d}.png"),
-                                 os.path.join(left, f"{k + 1:06d}.png"), os.path.join(right, f"{k + 1:06d}.png")))
-               for k in range(max(TARGET_SAMPLES))]
+    samples = [FourViewSample(f"s{k}", "bench", k, (
+        os.path.join(left, f"{k:06d}.png"), os.path.join(right, f"{k:06d}.png"),
+        os.path.join(left, f"{k + 1:06d}.png"), os.path.join(right, f"{k + 1:06d}.png")), dataset="bench")
+        for k in range(max(TARGET_SAMPLES))]
     model = load_two_frame_model(model_dir, "generate-targets")
     seconds = []
     for n in TARGET_SAMPLES:
