@@ -20,7 +20,7 @@ from typing import Any, List, Mapping, Optional, Sequence
 
 from flow2stereo_tf.storage.identity import describe_identity, same_model
 
-__all__ = ["file_sha256", "made_by", "differences", "describe_differences"]
+__all__ = ["file_sha256", "made_by", "differences", "describe_differences", "refusal"]
 
 
 def file_sha256(path: str) -> str:
@@ -74,3 +74,15 @@ def describe_differences(items: List[str], shown: int = 3) -> str:
     """The first ``shown`` of :func:`differences` joined in one line."""
     more = f" (and {len(items) - shown} more)" if len(items) > shown else ""
     return "; ".join(items[:shown]) + more
+
+
+def refusal(old: Optional[dict], new: dict, holds: str, remedy: str = "replace it") -> Optional[str]:
+    """The one-line refusal of a writer that would replace an output made otherwise, or None
+    when ``old`` (the existing output's record, None if it has none) records what ``new`` would
+    make.  ``holds``: what is there, e.g. "OUT holds a SavedModel"; ``remedy``: what
+    --overwrite does to it."""
+    changed = differences(old, new)
+    if not changed:
+        return None
+    return (f"{holds} made otherwise ({describe_differences(changed)}): "
+            f"give --overwrite to {remedy}, or another --out")

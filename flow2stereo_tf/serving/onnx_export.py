@@ -36,7 +36,7 @@ import tensorflow as tf
 from flow2stereo_tf import __version__
 from flow2stereo_tf.atomic import write_bytes
 from flow2stereo_tf.config import Config
-from flow2stereo_tf.made_by import describe_differences, differences, made_by
+from flow2stereo_tf.made_by import made_by, refusal
 from flow2stereo_tf.serving.predict import infer_flow
 from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_implementations
 from flow2stereo_tf.views import disparity_from_flow
@@ -153,10 +153,9 @@ def read_onnx_made_by(path: str) -> Optional[dict]:
 def _refuse_another_onnx(path: str, record: dict, overwrite: bool) -> None:
     if overwrite or not os.path.exists(path):
         return
-    changed = differences(read_onnx_made_by(path), record)
-    if changed:
-        raise ExportError(f"{path} holds an ONNX model made otherwise ({describe_differences(changed)}): "
-                          "give --overwrite to replace it, or another --out")
+    message = refusal(read_onnx_made_by(path), record, f"{path} holds an ONNX model")
+    if message:
+        raise ExportError(message)
 
 
 def export_onnx(model, path: str, opset: int = DEFAULT_OPSET, config: Optional[Config] = None,

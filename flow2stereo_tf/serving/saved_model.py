@@ -38,7 +38,7 @@ from flow2stereo_tf import __version__, hardware
 from flow2stereo_tf.atomic import staging_folder, write_json
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.errors import Flow2StereoError
-from flow2stereo_tf.made_by import describe_differences, differences, made_by
+from flow2stereo_tf.made_by import made_by, refusal
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow
 from flow2stereo_tf.serving.predict import infer_flow, to_float_images
@@ -373,10 +373,9 @@ def _refuse_another_export(out_dir: str, record: dict, overwrite: bool) -> None:
         old = read_saved_model_metadata(out_dir).get("made_by")
     except (ExportError, OSError, ValueError):
         old = None
-    changed = differences(old, record)
-    if changed:
-        raise ExportError(f"{out_dir} holds a SavedModel made otherwise ({describe_differences(changed)}): "
-                          "give --overwrite to replace it, or another --out")
+    message = refusal(old, record, f"{out_dir} holds a SavedModel")
+    if message:
+        raise ExportError(message)
 
 
 def read_saved_model_metadata(saved_model_dir: str) -> dict:
