@@ -107,18 +107,22 @@ def _bench(cpu, rows):
 
 
 def test_measured_on_table_by_hand():
-    names = ("demo.json", "x1.json", "x2.json", "epyc.json")
+    names = ("demo.json", "x1.json", "x2.json", "zen5.json", "epyc.json")
     records = [{"seconds": 600.0, "preset": "default",
                 "provenance": {"cpu": {"model": "Xeon", "flags": ["amx_bf16", "avx512f"]}}},
                _bench("Xeon [amx_bf16 amx_tile avx512f]", [("stage1_step_fp32_64x192", 440.4)]),
                _bench("Xeon [amx_bf16 amx_tile avx512f]", [("stage1_step_fp32_64x192", 450.6)]),
+               {"seconds": 297.0, "preset": "default", "shared_cpu": False,
+                "provenance": {"cpu": {"model": "EPYC", "flags": ["avx512f", "avx512_bf16", "avx2"]}}},
                _bench("EPYC [avx2 fma]", [("forward_fp32_384x1280", 667.6),
                                           ("stage1_step_fp32_64x192", 1040.5)])]
     lines = dt.measured_on_table(names, "runs/")(records).splitlines()
-    assert len(lines) == 5
-    amx, avx512, avx2 = lines[2:]
+    assert len(lines) == 6
+    amx, bf16, avx512, avx2 = lines[2:]
     assert amx == ("| Intel Xeon with AMX (and AVX-512) | 10.0 min (600 s) ([demo.json](runs/demo.json)) "
                    "| not measured | 440-451 ms ([x1.json](runs/x1.json), [x2.json](runs/x2.json)) |")
+    assert bf16 == ("| AVX-512 with AVX512_BF16, without AMX, e.g. AMD EPYC (Zen 5) | 5.0 min (297 s) "
+                    "([zen5.json](runs/zen5.json)) | not measured | not measured |")
     assert avx512 == "| Intel Xeon with AVX-512, without AMX | not measured | not measured | not measured |"
     assert avx2 == ("| AVX2-only CPU, e.g. AMD EPYC (Zen 3) | not measured | 668 ms ([epyc.json](runs/epyc.json)) "
                     "| 1040 ms ([epyc.json](runs/epyc.json)) |")

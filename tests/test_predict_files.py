@@ -410,3 +410,32 @@ def test_a_second_predict_into_a_folder_in_use_is_refused_before_it_writes(tmp_p
         holder.wait()
     done = predict_files.predict_to_files("model", [seq], out, predict_files.PredictOptions(progress=False))
     assert (done.written, done.frames) == (2, 2)
+
+
+def test_predict_flow_traces_once_per_model_and_lets_the_model_go():
+    """Each frame of a model reuses one traced graph (a retrace per frame would cost more than
+    eager execution); a second size relaxes the shapes instead of tracing every size; and the
+    graph does not keep a deleted model alive."""
+    import gc
+    import weakref
+
+    class Counted(KnownFlow):
+        calls = 0  # Python runs __call__ once per trace, or once per frame when not traced
+
+        def __call__(self, inputs, training=False):
+            Counted.calls += 1
+            return super().__call__(inputs, training)
+
+    model = Counted()
+    first = np.full((H, W, 3), 30, np.uint8)
+    for level in (40, 50, 60):
+        flow = predict_flow(model, first, np.full((H, W, 3), level, np.uint8))
+        np.testing.assert_allclose(flow[..., 0], level - 30, atol=1e-3)  # the stand-in's exact u
+    assert Counted.calls == 1
+    for height in (2 * H, 3 * H, 4 * H):
+        predict_flow(model, np.full((height, W, 3), 30, np.uint8), np.full((height, W, 3), 40, np.uint8))
+    assert Counted.calls <= 3, Counted.calls
+    gone = weakref.ref(model)
+    del model
+    gc.collect()
+    assert gone() is None

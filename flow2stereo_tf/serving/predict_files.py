@@ -156,11 +156,9 @@ def swap_warning(mean_u: float) -> Optional[str]:
 
 
 class FlowRunner:
-    """``predict_flow`` of one model at one inference size.
-
-    Eager, as ``predict_flow`` and the evaluation run: a traced graph would differ from them by
-    up to ~1e-3 px (other kernel fusions), and a frame must get the numbers of the pair form.
-    """
+    """``predict_flow`` of one model at one inference size: the traced graph that the pair form
+    and the evaluation run too (``serving.predict.traced_infer_flow``), so a frame gets their
+    numbers up to the batch's rounding."""
 
     def __init__(self, model, size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear"):
         self.model, self.size, self.resize_method = model, size, resize_method

@@ -30,7 +30,8 @@ PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-rea
                 "stage2-kitti-reading")
 
 MEASURED_ON = ("demo_summary.json", "demo_summary_amx_xeon.json", "bench_idle_stage1_grey_fused_1.json",
-               "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_avx2.json")
+               "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_zen5_avx512bf16.json",
+               "bench_amd_epyc_avx2.json")
 
 
 def _stage1_merged(records):

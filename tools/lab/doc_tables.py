@@ -168,6 +168,7 @@ def _cell(records: Sequence[Tuple[str, dict]], kind: str, row_id: str, link_pref
 
 
 CPU_KINDS = (("amx", "Intel Xeon with AMX (and AVX-512)"),
+             ("avx512_bf16", "AVX-512 with AVX512_BF16, without AMX, e.g. AMD EPYC (Zen 5)"),
              ("avx512", "Intel Xeon with AVX-512, without AMX"),
              ("avx2", "AVX2-only CPU, e.g. AMD EPYC (Zen 3)"))
 
