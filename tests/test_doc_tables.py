@@ -47,12 +47,12 @@ def test_check_mode_fails_on_an_edited_number(fill_tool, tmp_path):
 def test_check_mode_fails_on_a_changed_record(fill_tool, tmp_path):
     shutil.copytree(os.path.join(ROOT, "docs"), tmp_path / "docs")
     shutil.copy(os.path.join(ROOT, "README.md"), tmp_path / "README.md")
-    path = tmp_path / "docs" / "runs" / "demo_summary.json"
+    path = tmp_path / "docs" / "runs" / "demo_summary_zen5.json"
     record = json.loads(path.read_text())
     record["seconds"] = 1200.0
     path.write_text(json.dumps(record))
     stale = dt.stale_blocks(str(tmp_path), fill_tool.BLOCKS)
-    assert "README.md: <!-- demo-time --> differs from demo_summary.json" in stale
+    assert "README.md: <!-- demo-time-zen5 --> differs from demo_summary_zen5.json" in stale
     assert any(s.startswith("docs/performance.md: <!-- measured-on -->") for s in stale)
 
 
@@ -168,7 +168,7 @@ def test_demo_time_names_the_kind_of_cpu():
     assert dt.demo_time([blank]) == "1.0 min (60 s) on a CPU its record does not name"
     shared = {"seconds": 873.0, "shared_cpu": True,
               "provenance": {"cpu": {"model": "X", "flags": ["amx_bf16", "amx_tile"], "cores": 2}}}
-    assert dt.demo_time([shared]) == ("14.6 min (873 s) on an Intel Xeon with AMX with 2 cores "
+    assert dt.demo_time([shared]) == ("14.6 min (873 s) on an Intel Xeon with AMX (2 cores) "
                                       "(at most: its cores were shared with other jobs)")
 
 

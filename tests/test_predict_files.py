@@ -413,9 +413,9 @@ def test_a_second_predict_into_a_folder_in_use_is_refused_before_it_writes(tmp_p
 
 
 def test_predict_flow_traces_once_per_model_and_lets_the_model_go():
-    """Each frame of a model reuses one traced graph (a retrace per frame would cost more than
-    eager execution); a second size relaxes the shapes instead of tracing every size; and the
-    graph does not keep a deleted model alive."""
+    """Each frame of a model reuses one traced graph, whatever its size or batch (a retrace per
+    frame would cost more than eager execution); and the graph does not keep a deleted model
+    alive."""
     import gc
     import weakref
 
@@ -432,9 +432,11 @@ def test_predict_flow_traces_once_per_model_and_lets_the_model_go():
         flow = predict_flow(model, first, np.full((H, W, 3), level, np.uint8))
         np.testing.assert_allclose(flow[..., 0], level - 30, atol=1e-3)  # the stand-in's exact u
     assert Counted.calls == 1
-    for height in (2 * H, 3 * H, 4 * H):
-        predict_flow(model, np.full((height, W, 3), 30, np.uint8), np.full((height, W, 3), 40, np.uint8))
-    assert Counted.calls <= 3, Counted.calls
+    for height, batch in ((2 * H, 1), (3 * H, 2), (4 * H, 3)):
+        flow = predict_flow(model, np.full((batch, height, W, 3), 30, np.uint8),
+                            np.full((batch, height, W, 3), 40, np.uint8))
+        assert flow.shape == (batch, height, W, 2)
+    assert Counted.calls == 1
     gone = weakref.ref(model)
     del model
     gc.collect()

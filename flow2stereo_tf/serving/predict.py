@@ -95,27 +95,28 @@ def infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
     return flow_resize(flow, tf.stack([height, width]), method)
 
 
-# One traced infer_flow per model (the entry dies with the model): predict and the evaluation
+# The traced infer_flow of each model (the entry dies with the model): predict and the evaluation
 # run a graph, as the SavedModel does, and grappler's fusions (conv + bias + activation) make it
 # faster than eager execution (docs/performance.md, "What a user waits for").
 _TRACED = weakref.WeakKeyDictionary()
 
 
-def traced_infer_flow(model):
-    """:func:`infer_flow` of ``model`` as one ``tf.function`` (made on the first call for this
-    model, kept while the model lives): ``fn(image1, image2, size, method) -> flow`` with
-    tensors for the images, ``size`` None or (h, w) and ``method`` a string.  Shapes are relaxed
-    after the second size, so a folder of mixed sizes traces at most twice per dtype."""
+def traced_infer_flow(model, dtype, size=None, method: str = "bilinear"):
+    """:func:`infer_flow` of ``model`` at inference ``size`` (None or (h, w)) with ``method``,
+    as one ``tf.function`` of ``(image1, image2)``, [B, H, W, 3] images of ``dtype`` of any
+    batch and size: traced once per model, dtype, size and method (kept while the model lives),
+    so frames of other sizes or batches reuse the graph."""
+    key = (tf.as_dtype(dtype), size, method)
     try:
-        fn = _TRACED.get(model)
+        by_key = _TRACED.setdefault(model, {})
         ref = weakref.ref(model)  # the function must not keep its model alive
-    except TypeError:  # a model that takes no weak reference: traced for this call only
-        return tf.function(lambda *args: infer_flow(model, *args), autograph=False)
-    if fn is None:
-        def run(image1, image2, size, method):
-            return infer_flow(ref(), image1, image2, size, method)
-        fn = _TRACED[model] = tf.function(run, reduce_retracing=True, autograph=False)
-    return fn
+    except TypeError:  # a model that takes no weak reference: eager, as infer_flow
+        return lambda image1, image2: infer_flow(model, image1, image2, size, method)
+    if key not in by_key:
+        spec = tf.TensorSpec([None, None, None, 3], key[0])
+        by_key[key] = tf.function(lambda image1, image2: infer_flow(ref(), image1, image2, size, method),
+                                  input_signature=[spec, spec], autograph=False)
+    return by_key[key]
 
 
 def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
@@ -191,7 +192,7 @@ def predict_flow(model, image1, image2, size: Optional[Tuple[int, int]] = None,
     """
     size = _fixed_size(size, height, width)
     a, b, single = _pair(image1, image2)
-    flow = traced_infer_flow(model)(tf.constant(a), tf.constant(b), size, resize_method).numpy()
+    flow = traced_infer_flow(model, a.dtype, size, resize_method)(tf.constant(a), tf.constant(b)).numpy()
     return flow[0] if single else flow
 
 
@@ -201,6 +202,6 @@ def predict_disparity(model, left, right, size: Optional[Tuple[int, int]] = None
     """Disparity ``max(-u, 0)`` of the left->right flow; [H,W] (or [B,H,W]) float32."""
     size = _fixed_size(size, height, width)
     a, b, single = _pair(left, right, ("left", "right"))
-    flow = traced_infer_flow(model)(tf.constant(a), tf.constant(b), size, resize_method)
+    flow = traced_infer_flow(model, a.dtype, size, resize_method)(tf.constant(a), tf.constant(b))
     disp = disparity_from_flow(flow).numpy()[..., 0]
     return disp[0] if single else disp

@@ -30,7 +30,8 @@ PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-rea
                 "stage2-kitti-reading")
 
 MEASURED_ON = ("demo_summary.json", "demo_summary_amx_xeon.json", "bench_idle_stage1_grey_fused_1.json",
-               "bench_idle_stage1_grey_fused_2.json", "bench_amd_epyc_zen5_avx512bf16.json",
+               "bench_idle_stage1_grey_fused_2.json", "demo_summary_zen5.json",
+               "bench_amd_epyc_zen5_avx512bf16.json",
                "bench_amd_epyc_avx2.json")
 
 
@@ -67,8 +68,7 @@ def _one(make):
 
 
 BLOCKS = (
-    dt.Block("README.md", "demo-time", ("demo_summary.json",), dt.demo_time),
-    dt.Block("README.md", "demo-time-amx", ("demo_summary_amx_xeon.json",), dt.demo_time),
+    dt.Block("README.md", "demo-time-zen5", ("demo_summary_zen5.json",), dt.demo_time),
     dt.Block("README.md", "demo-table", ("demo_summary.json",), dt.demo_table),
     dt.Block("README.md", "results-kitti-summary", ("stage2_kitti_geometry.json",),
              _one(_kitti_summary)),

@@ -145,7 +145,7 @@ def demo_time(records: Sequence[dict]) -> str:
     (summary,) = records
     kind = _KIND_PHRASE.get(cpu_kind(summary), "a CPU its record does not name")
     cpu = summary.get("provenance", {}).get("cpu")
-    cores = f" with {cpu['cores']} cores" if isinstance(cpu, dict) and cpu.get("cores") else ""
+    cores = f" ({cpu['cores']} cores)" if isinstance(cpu, dict) and cpu.get("cores") else ""
     shared = " (at most: its cores were shared with other jobs)" if summary.get("shared_cpu") else ""
     return f"{minutes(summary['seconds'])} on {kind}{cores}{shared}"
 
