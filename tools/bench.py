@@ -120,7 +120,8 @@ def main():
     p.add_argument("--quick", action="store_true", help="the headline rows only, fewer rounds "
                    f"(about 3 min on a 2-core AVX2 CPU): {QUICK}")
     p.add_argument("--repeats", type=int, default=3,
-                   help="interleaved rounds of the forward rows (and the medians of the lone rows)")
+                   help="interleaved rounds of the forward rows (and the medians of the lone rows "
+                   "and of the users group's predict rows)")
     p.add_argument("--size", "--sizes", type=sizes_arg("--size"), default=[(384, 1280)],
                    help="forward sizes HxW[,HxW...] (the first also for the OpenCV rows)")
     p.add_argument("--train-size", type=sizes_arg("--train-size", single=True), default=(320, 896),

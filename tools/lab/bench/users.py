@@ -3,8 +3,9 @@
 * ``predict_frame_{fp32,auto}_S``: one frame of ``flow2stereo predict`` on a stereo sequence
   (its flow t -> t+1 and its disparity: two pairs), read, inferred at the frames' own size
   rounded up to 64, written (.flo, KITTI PNGs, colour images): ``serving.predict_to_files``
-  on a sequence of 10 frames minus one of 6, over 4 frames, so the model's load and the traces
-  of its batch shapes (paid once per command) cancel; a long sequence costs frames x this;
+  on a sequence of 22 frames minus one of 6, over 16 frames, so the model's load and its trace
+  (paid once per command) cancel; the median of ``--repeats`` such differences, the runs
+  interleaved; a long sequence costs frames x this;
 * ``targets_sample_S``: one training sample of ``flow2stereo generate-targets`` (the teacher's
   12 flows and confidence maps, compiled as for a KITTI-size set, written as one zip): 5
   samples minus 2, over 3, so the load and the trace cancel.
@@ -31,7 +32,7 @@ from flow2stereo_tf.training.stage2.targets import generate_targets
 from tools.lab.bench.rows import row, sid
 from tools.lab.bench.steps import bench_model
 
-PREDICT_FRAMES = (10, 6)  # batches of 4: 4+4+2 and 4+2 frames, the same traces; 4 frames apart
+PREDICT_FRAMES = (22, 6)  # 16 frames apart: a second or two of load and trace noise is < 10 %
 TARGET_SAMPLES = (5, 2)  # samples of a long and a short run: 3 apart
 PREDICT_PRECISIONS = {"fp32": "float32", "auto": "auto"}
 
@@ -56,16 +57,20 @@ def _write_sequence(folder: str, size, frames: int) -> str:
     return folder
 
 
-def _predict_ms(model_dir: str, tmp: str, size, precision: str) -> float:
-    """Per-frame ms of predict_to_files: (10-frame run - 6-frame run) / 4."""
-    seconds = []
-    for frames in PREDICT_FRAMES:
-        seq = _write_sequence(os.path.join(tmp, f"seq{frames}_{sid(size)}"), size, frames)
-        out = os.path.join(tmp, f"pred{frames}_{precision}_{sid(size)}")
-        start = time.perf_counter()
-        predict_to_files(model_dir, [seq], out, PredictOptions(precision=precision, progress=False))
-        seconds.append(time.perf_counter() - start)
-    return (seconds[0] - seconds[1]) * 1e3 / (PREDICT_FRAMES[0] - PREDICT_FRAMES[1])
+def _predict_ms(model_dir: str, tmp: str, size, precision: str, repeats: int) -> float:
+    """Per-frame ms of predict_to_files: the median over ``repeats`` of (22-frame run - 6-frame
+    run) / 16, each run a fresh command (its own load and trace) into a fresh folder."""
+    seqs = {n: _write_sequence(os.path.join(tmp, f"seq{n}_{sid(size)}"), size, n) for n in PREDICT_FRAMES}
+    differences = []
+    for r in range(repeats):
+        seconds = []
+        for frames in PREDICT_FRAMES:
+            out = os.path.join(tmp, f"pred{frames}_{precision}_{sid(size)}_{r}")
+            start = time.perf_counter()
+            predict_to_files(model_dir, [seqs[frames]], out, PredictOptions(precision=precision, progress=False))
+            seconds.append(time.perf_counter() - start)
+        differences.append((seconds[0] - seconds[1]) * 1e3 / (PREDICT_FRAMES[0] - PREDICT_FRAMES[1]))
+    return float(np.median(differences))
 
 
 def _targets_ms(model_dir: str, seq: str, out: str) -> float:
@@ -92,7 +97,7 @@ def users_rows(args, want):
             s = sid(size)
             for key, precision in PREDICT_PRECISIONS.items():
                 if want(f"predict_frame_{key}_{s}"):
-                    ms = _predict_ms(model_dir, tmp, size, precision)
+                    ms = _predict_ms(model_dir, tmp, size, precision, max(1, args.repeats))
                     resolved = resolve_precision(precision, purpose="inference")
                     rows.append(row(f"predict_frame_{key}_{s}",
                                     f"predict, one frame of a {s} sequence (flow + disparity, files "
