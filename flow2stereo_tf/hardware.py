@@ -6,12 +6,12 @@
 (:func:`machine_kind`: a GPU, else :func:`cpu_kind`); each row says why, with its docs/runs
 record, and :func:`explain` prints it (``predict --verbose``, the run folder's compute.json).
 
-Where bf16 arithmetic is native (AMX, AVX512_BF16: :func:`has_native_bf16`) training and
-inference are mixed_bfloat16, each row citing the records that show it learns as well and runs
->= 1.2x faster: mixed_bfloat16 teachers trained from random weights against float32 ones, with the
-float32 flow path of ``networks.precision`` (docs/runs/bf16_training_ab.json), the bench records of
-the step and the forward, and bf16 inference's change of the flows and EPEs
-(docs/runs/bf16_inference_goldens.json).  Everywhere else it is float32: bf16 is emulated and
+Where bf16 arithmetic is native (AMX, AVX512_BF16: :func:`has_native_bf16`) a row picks
+mixed_bfloat16 where its records show it learns as well and runs >= 1.2x faster: so far inference
+(bf16 inference's change of the flows and EPEs, docs/runs/bf16_inference_goldens.json, and the
+bench records of predict and the forward); training stays float32 until the A/B of mixed_bfloat16
+and float32 teachers from random weights, with the float32 flow path of ``networks.precision``
+(docs/runs/bf16_training_ab.json), resolves the rule's 5 %.  Everywhere else it is float32: bf16 is emulated and
 slower (docs/runs/bench_amd_epyc_avx2.json), and a GPU has no record yet.  XLA is off on every row.
 ``flow2stereo export`` bakes float32 unless told otherwise (``--precision auto``: this machine's
 inference row); its ``assets/serving.json`` says what it baked and why (``precision_choice``) and
@@ -175,8 +175,9 @@ AUTO: Dict[Tuple[str, str], AutoChoice] = {
         "and 1.88x (320x896) faster here", ("bf16_training_ab.json", "bench_amd_epyc_zen5_avx512bf16.json"),
         "xla", "not measured on this kind: the same memory-bound census passes as on AVX2 and AMX"),
     ("avx512_bf16", "inference"): AutoChoice(
-        f"the mixed_bfloat16 forward at 384x1280 was 1.77x faster than float32; {_BF16_INFERENCE_ERROR}",
-        ("bench_amd_epyc_zen5_avx512bf16.json", "bf16_inference_goldens.json",
+        "a mixed_bfloat16 predict frame (flow + disparity, files included) was 1.41x (375x1242) and "
+        f"1.58x (720x1280) faster than float32, the forward at 384x1280 1.77x; {_BF16_INFERENCE_ERROR}",
+        ("bench_predict_zen5.json", "bench_amd_epyc_zen5_avx512bf16.json", "bf16_inference_goldens.json",
          "bf16_training_ab.json"), precision="mixed_bfloat16"),
     ("avx512", "training"): AutoChoice(
         "no native bf16 (AMX or AVX512_BF16): oneDNN emulates it, 0.10-0.13x of the fp32 step on "
