@@ -151,9 +151,10 @@ class AutoChoice:
 # changes in the flows of the TF1 goldens' checkpoint (bf16_inference_goldens.json) and in the
 # EPEs of trained teachers on the synthetic world (bf16_training_ab.json's bf16_inference).
 # Training stays float32 until an A/B resolves the rule's 5 %: the seeds spread far wider.
-_BF16_NOT_SETTLED = ("mixed_bfloat16 teachers now learn from random weights (seed means within 4 % of "
-                     "float32 in flow EPE-noc and stereo D1-all), but their seeds spread by 0.5-0.7 px, "
-                     "ten times the 5 % the rule asks to resolve, so float32 until a longer A/B settles it")
+_BF16_NOT_SETTLED = ("mixed_bfloat16 teachers and students now learn from random weights (3 seeds: means "
+                     "3-5 % below float32 in flow EPE-noc, 11 % in stereo D1-all), but their seeds spread "
+                     "by 0.6-0.7 px, ten times the 5 % the rule asks to resolve, so float32 until a longer "
+                     "A/B settles it")
 _BF16_INFERENCE_ERROR = ("bf16 inference changed trained teachers' flow EPE-noc and stereo D1-all "
                          "by under 1 %, and the goldens' flows by 0.01-0.02 px on average")
 AUTO: Dict[Tuple[str, str], AutoChoice] = {
