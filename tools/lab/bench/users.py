@@ -32,7 +32,7 @@ from flow2stereo_tf.training.stage2.targets import generate_targets
 from tools.lab.bench.rows import row, sid
 from tools.lab.bench.steps import bench_model
 
-PREDICT_FRAMES = (22, 6)  # 16 frames apart: a second or two of load and trace noise is < 10 %
+PREDICT_FRAMES = (22, 6)  # 16 frames apart: a run's load and trace noise (a second or two) spread over 16
 TARGET_SAMPLES = (5, 2)  # samples of a long and a short run: 3 apart
 PREDICT_PRECISIONS = {"fp32": "float32", "auto": "auto"}
 
