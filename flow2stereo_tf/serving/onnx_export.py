@@ -37,8 +37,8 @@ from flow2stereo_tf import __version__
 from flow2stereo_tf.atomic import write_bytes
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.made_by import made_by, refusal
-from flow2stereo_tf.serving.predict import infer_flow
-from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, image_spec, with_implementations
+from flow2stereo_tf.serving.predict import image_spec, infer_flow
+from flow2stereo_tf.serving.saved_model import ExportError, check_exportable, with_implementations
 from flow2stereo_tf.views import disparity_from_flow
 
 DEFAULT_OPSET = 17

@@ -73,6 +73,12 @@ def to_float_images(images: tf.Tensor) -> tf.Tensor:
     return tf.cast(images, tf.float32)
 
 
+def image_spec(name: Optional[str] = None, dtype=tf.float32) -> tf.TensorSpec:
+    """The input spec of every traced inference (predict, the SavedModel's signatures, the ONNX
+    export): any batch, height and width, 3 channels."""
+    return tf.TensorSpec([None, None, None, 3], dtype, name=name)
+
+
 def infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
                method: str = "bilinear") -> tf.Tensor:
     """TF graph code: [B,H,W,3] x2 (uint8 or float) -> [B,H,W,2] flow at the input size.
@@ -113,7 +119,7 @@ def traced_infer_flow(model, dtype, size=None, method: str = "bilinear"):
     except TypeError:  # a model that takes no weak reference: eager, as infer_flow
         return lambda image1, image2: infer_flow(model, image1, image2, size, method)
     if key not in by_key:
-        spec = tf.TensorSpec([None, None, None, 3], key[0])
+        spec = image_spec(dtype=key[0])
         by_key[key] = tf.function(lambda image1, image2: infer_flow(ref(), image1, image2, size, method),
                                   input_signature=[spec, spec], autograph=False)
     return by_key[key]

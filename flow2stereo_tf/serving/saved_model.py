@@ -41,7 +41,7 @@ from flow2stereo_tf.errors import Flow2StereoError
 from flow2stereo_tf.made_by import made_by, refusal
 from flow2stereo_tf.networks.precision import precision_policy
 from flow2stereo_tf.networks.pwc_net import PWCFlow
-from flow2stereo_tf.serving.predict import infer_flow, to_float_images
+from flow2stereo_tf.serving.predict import image_spec, infer_flow, to_float_images
 from flow2stereo_tf.storage.models import write_model_folder
 from flow2stereo_tf.storage.names import (
     META_FILENAME,
@@ -70,11 +70,6 @@ class ExportError(Flow2StereoError):
 
 
 # ----------------------------------------------------------------- helpers
-def image_spec(name: str, dtype=tf.float32) -> tf.TensorSpec:
-    """The input spec of every signature: any batch, height and width, 3 channels."""
-    return tf.TensorSpec([None, None, None, 3], dtype, name=name)
-
-
 def check_exportable(model) -> None:
     """Only the 2-frame network (PWCFlow, used for all Flow2Stereo pairs) has these signatures."""
     if not isinstance(model, PWCFlow):
