@@ -1,9 +1,10 @@
 #!/bin/bash
-# driver7: after driver6 (control 4800), the v3 student of 4800 steps from the teacher's targets
-# (the run that answers the goal against control 4800; about 42 min at 1.9 steps/s, resumable);
-# records left in /work/runs/s2kg (NOCOMMIT), committed by hand with the tables.
+# driver7: after driver6 (control 4800), the batched-vs-separate stage-1 step bench (from the
+# worktree /work/wt44 at a fixed commit, about 8 min); then, started by hand after the session's
+# CI, driver8 (the v3 student of 4800 steps).
 H=/work/shared/bin/heavy
-R=/work/runs/s2kg
 while pgrep -f driver6.sh > /dev/null; do sleep 20; done
-NOCOMMIT=1 $H $R/steps_d.sh v3_4800
+[ -e /work/runs/bench_pairs_zen5.json ] || (cd /work/wt44 && $H python -m tools.bench \
+  --only stage1_step_fp32,stage1_separate_fp32 --train-rounds 5 --repeats 10 \
+  --json /work/runs/bench_pairs_zen5.json > /work/runs/bench_pairs_zen5.log 2>&1)
 echo "=== $(date -u +%FT%TZ) driver7 done"
