@@ -31,7 +31,7 @@ PROSE_BLOCKS = ("stage1-constraints-reading", "stage2-reading", "stage2-warm-rea
 
 MEASURED_ON = ("demo_summary.json", "demo_summary_amx_xeon.json", "bench_idle_stage1_grey_fused_1.json",
                "bench_idle_stage1_grey_fused_2.json", "demo_summary_zen5.json",
-               "bench_amd_epyc_zen5_avx512bf16.json",
+               "bench_amd_epyc_zen5_avx512bf16.json", "bench_pairs_zen5.json",
                "bench_amd_epyc_avx2.json")
 
 
