@@ -68,16 +68,17 @@ def parse_log(text: str) -> Dict[str, object]:
 
 def run_ci(log_path: str) -> str:
     """Run ``.ci/run`` with CI=true, its output shown and kept in ``log_path``; returns the log."""
-    env = {**os.environ, "CI": "true"}
+    lines = []
     with open(log_path, "w", encoding="utf-8") as log:
-        proc = subprocess.Popen(["bash", os.path.join(ROOT, ".ci", "run")], cwd=ROOT, env=env,
+        proc = subprocess.Popen(["bash", os.path.join(ROOT, ".ci", "run")], cwd=ROOT,
+                                env={**os.environ, "CI": "true"},
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         for line in proc.stdout:
             sys.stdout.write(line)
             log.write(line)
+            lines.append(line)
         proc.wait()
-    with open(log_path, encoding="utf-8") as f:
-        return f.read()
+    return "".join(lines)
 
 
 def main(argv=None) -> int:
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     p.add_argument("--parse", default="", help="read this log instead of running CI")
     args = p.parse_args(argv)
     # the checkout as the run starts (a --parse: this process's; parse a log on the commit that made it)
-    made = {**provenance([sys.argv[0], *(sys.argv[1:] if argv is None else argv)]), "measured": CI_COMMAND}
+    made = {**provenance(None if argv is None else [sys.argv[0], *argv]), "measured": CI_COMMAND}
     if args.parse:
         with open(args.parse, encoding="utf-8") as f:
             text = f.read()
