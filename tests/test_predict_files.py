@@ -412,12 +412,14 @@ def test_a_second_predict_into_a_folder_in_use_is_refused_before_it_writes(tmp_p
     assert (done.written, done.frames) == (2, 2)
 
 
-def test_predict_flow_traces_once_per_model_and_lets_the_model_go():
-    """Each frame of a model reuses one traced graph, whatever its size or batch (a retrace per
-    frame would cost more than eager execution); and the graph does not keep a deleted model
-    alive."""
+def test_predict_flow_runs_eagerly_first_then_traces_once_per_model_and_lets_the_model_go():
+    """A model's first EAGER_PAIRS pairs run eagerly (a one-pair predict pays no trace), later
+    ones reuse one traced graph, whatever their size or batch (a retrace per frame would cost
+    more than eager execution); and the graph does not keep a deleted model alive."""
     import gc
     import weakref
+
+    from flow2stereo_tf.serving.predict import EAGER_PAIRS
 
     class Counted(KnownFlow):
         calls = 0  # Python runs __call__ once per trace, or once per frame when not traced
@@ -428,15 +430,17 @@ def test_predict_flow_traces_once_per_model_and_lets_the_model_go():
 
     model = Counted()
     first = np.full((H, W, 3), 30, np.uint8)
-    for level in (40, 50, 60):
+    for n in range(EAGER_PAIRS + 3):
+        level = 40 + n
         flow = predict_flow(model, first, np.full((H, W, 3), level, np.uint8))
         np.testing.assert_allclose(flow[..., 0], level - 30, atol=1e-3)  # the stand-in's exact u
-    assert Counted.calls == 1
+        assert Counted.calls == min(n + 1, EAGER_PAIRS + 1)
     for height, batch in ((2 * H, 1), (3 * H, 2), (4 * H, 3)):
         flow = predict_flow(model, np.full((batch, height, W, 3), 30, np.uint8),
                             np.full((batch, height, W, 3), 40, np.uint8))
         assert flow.shape == (batch, height, W, 2)
-    assert Counted.calls == 1
+        np.testing.assert_allclose(flow[..., 0], 10, atol=1e-3)
+    assert Counted.calls == EAGER_PAIRS + 1
     gone = weakref.ref(model)
     del model
     gc.collect()

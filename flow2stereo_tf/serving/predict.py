@@ -101,28 +101,42 @@ def infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
     return flow_resize(flow, tf.stack([height, width]), method)
 
 
-# The traced infer_flow of each model (the entry dies with the model): predict and the evaluation
-# run a graph, as the SavedModel does, and grappler's fusions (conv + bias + activation) make it
-# faster than eager execution (docs/performance.md, "What a user waits for").
+# A model's first EAGER_PAIRS image pairs at one input dtype, inference size and resize method
+# run eagerly, the later ones one traced graph (grappler's conv + bias + activation fusions make
+# it faster than eager execution, docs/performance.md, "What a user waits for"). A trace costs
+# more than the graph saves over the first few KITTI-size pairs, so a one-pair predict skips it.
+EAGER_PAIRS = 8
+# model -> {(dtype, size, method): pairs run so far, or the traced function}; an entry dies with its model.
 _TRACED = weakref.WeakKeyDictionary()
 
 
 def traced_infer_flow(model, dtype, size=None, method: str = "bilinear"):
     """:func:`infer_flow` of ``model`` at inference ``size`` (None or (h, w)) with ``method``,
     as one ``tf.function`` of ``(image1, image2)``, [B, H, W, 3] images of ``dtype`` of any
-    batch and size: traced once per model, dtype, size and method (kept while the model lives),
-    so frames of other sizes or batches reuse the graph."""
-    key = (tf.as_dtype(dtype), size, method)
+    batch and size; the function holds only a weak reference to ``model``."""
+    ref = weakref.ref(model)  # the function must not keep its model alive
+    spec = image_spec(dtype=dtype)
+    return tf.function(lambda image1, image2: infer_flow(ref(), image1, image2, size, method),
+                       input_signature=[spec, spec], autograph=False)
+
+
+def run_infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
+                   method: str = "bilinear") -> tf.Tensor:
+    """:func:`infer_flow`, eager while the model has run fewer than :data:`EAGER_PAIRS` pairs at
+    this input dtype, ``size`` and ``method``, then one traced graph (:func:`traced_infer_flow`,
+    traced once per model and key: frames of other sizes or batches reuse it)."""
+    key = (image1.dtype, size, method)
     try:
         by_key = _TRACED.setdefault(model, {})
-        ref = weakref.ref(model)  # the function must not keep its model alive
-    except TypeError:  # a model that takes no weak reference: eager, as infer_flow
-        return lambda image1, image2: infer_flow(model, image1, image2, size, method)
-    if key not in by_key:
-        spec = image_spec(dtype=key[0])
-        by_key[key] = tf.function(lambda image1, image2: infer_flow(ref(), image1, image2, size, method),
-                                  input_signature=[spec, spec], autograph=False)
-    return by_key[key]
+    except TypeError:  # a model that takes no weak reference: always eager
+        return infer_flow(model, image1, image2, size, method)
+    done = by_key.get(key, 0)
+    if isinstance(done, int):
+        if done < EAGER_PAIRS:
+            by_key[key] = done + int(image1.shape[0])
+            return infer_flow(model, image1, image2, size, method)
+        by_key[key] = traced_infer_flow(model, key[0], size, method)
+    return by_key[key](image1, image2)
 
 
 def _as_batch(image, name: str) -> Tuple[np.ndarray, bool]:
@@ -198,7 +212,7 @@ def predict_flow(model, image1, image2, size: Optional[Tuple[int, int]] = None,
     """
     size = _fixed_size(size, height, width)
     a, b, single = _pair(image1, image2)
-    flow = traced_infer_flow(model, a.dtype, size, resize_method)(tf.constant(a), tf.constant(b)).numpy()
+    flow = run_infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method).numpy()
     return flow[0] if single else flow
 
 
@@ -208,6 +222,6 @@ def predict_disparity(model, left, right, size: Optional[Tuple[int, int]] = None
     """Disparity ``max(-u, 0)`` of the left->right flow; [H,W] (or [B,H,W]) float32."""
     size = _fixed_size(size, height, width)
     a, b, single = _pair(left, right, ("left", "right"))
-    flow = traced_infer_flow(model, a.dtype, size, resize_method)(tf.constant(a), tf.constant(b))
+    flow = run_infer_flow(model, tf.constant(a), tf.constant(b), size, resize_method)
     disp = disparity_from_flow(flow).numpy()[..., 0]
     return disp[0] if single else disp

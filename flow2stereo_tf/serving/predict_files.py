@@ -156,9 +156,9 @@ def swap_warning(mean_u: float) -> Optional[str]:
 
 
 class FlowRunner:
-    """``predict_flow`` of one model at one inference size: the traced graph that the pair form
-    and the evaluation run too (``serving.predict.traced_infer_flow``), so a frame gets their
-    numbers up to the batch's rounding."""
+    """``predict_flow`` of one model at one inference size, as the pair form and the evaluation
+    run it (``serving.predict.run_infer_flow``: the first pairs eager, then one traced graph), so
+    a frame gets their numbers up to the batch's and the graph's rounding."""
 
     def __init__(self, model, size: Optional[Tuple[int, int]] = None, resize_method: str = "bilinear"):
         self.model, self.size, self.resize_method = model, size, resize_method

@@ -5,7 +5,13 @@
   rounded up to 64, written (.flo, KITTI PNGs, colour images): ``serving.predict_to_files``
   on a sequence of 22 frames minus one of 6, over 16 frames, so the model's load and its trace
   (paid once per command) cancel; the median of ``--repeats`` such differences, the runs
-  interleaved; a long sequence costs frames x this;
+  interleaved; a long sequence costs frames x this (each run's first batch of 4 frames, its
+  first ``EAGER_PAIRS`` = 8 pairs, runs eagerly in both runs, so it cancels too);
+* ``predict_trace_{fp32,auto}_S``: what tracing ``infer_flow`` costs (the first call of a fresh
+  ``traced_infer_flow`` minus a later one, one pair), ``predict_eager_pair_{fp32,auto}_S``:
+  what an eager pair costs more than a traced one (median of ``--repeats`` calls each), and
+  ``predict_trace_pays_{fp32,auto}_S``: their ratio, the pairs from which a trace pays off
+  (``serving.predict.EAGER_PAIRS`` is chosen from it);
 * ``targets_sample_S``: one training sample of ``flow2stereo generate-targets`` (the teacher's
   12 flows and confidence maps, compiled as for a KITTI-size set, written as one zip): 5
   samples minus 2, over 3, so the load and the trace cancel.
@@ -26,8 +32,11 @@ import numpy as np
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.kitti import FourViewSample
 from flow2stereo_tf.hardware import resolve_precision
-from flow2stereo_tf.networks.model_io import load_two_frame_model, save_model
+import tensorflow as tf
+
+from flow2stereo_tf.networks.model_io import load_model, load_two_frame_model, save_model
 from flow2stereo_tf.serving import PredictOptions, predict_to_files
+from flow2stereo_tf.serving.predict import infer_flow, traced_infer_flow
 from flow2stereo_tf.training.stage2.targets import generate_targets
 from tools.lab.bench.rows import row, sid
 from tools.lab.bench.steps import bench_model
@@ -35,10 +44,13 @@ from tools.lab.bench.steps import bench_model
 PREDICT_FRAMES = (22, 6)  # 16 frames apart: a run's load and trace noise (a second or two) spread over 16
 TARGET_SAMPLES = (5, 2)  # samples of a long and a short run: 3 apart
 PREDICT_PRECISIONS = {"fp32": "float32", "auto": "auto"}
+TRACE_ROWS = ("trace", "eager_pair", "trace_pays")
 
 
 def users_ids(args):
     return ([f"predict_frame_{k}_{sid(s)}" for s in args.user_size for k in PREDICT_PRECISIONS]
+            + [f"predict_{r}_{k}_{sid(s)}" for s in args.user_size for k in PREDICT_PRECISIONS
+               for r in TRACE_ROWS]
             + [f"targets_sample_{sid(s)}" for s in args.user_size])
 
 
@@ -73,6 +85,28 @@ def _predict_ms(model_dir: str, tmp: str, size, precision: str, repeats: int) ->
     return float(np.median(differences))
 
 
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn().numpy()
+    return (time.perf_counter() - start) * 1e3
+
+
+def _trace_costs(model_dir: str, size, precision: str, repeats: int) -> Tuple[float, float]:
+    """(ms of a trace of infer_flow, ms an eager pair costs more than a traced one) for one
+    uint8 pair of ``size``: eager and traced calls interleaved, medians of ``repeats``."""
+    model = load_model(model_dir, precision=precision)
+    rng = np.random.default_rng(0)
+    a, b = (tf.constant(_texture(rng, size)[np.newaxis]) for _ in range(2))
+    _timed(lambda: infer_flow(model, a, b))  # the layers' build, not a trace
+    traced = traced_infer_flow(model, tf.uint8)
+    first = _timed(lambda: traced(a, b))
+    eager, graph = [], []
+    for _ in range(max(2, repeats)):
+        eager.append(_timed(lambda: infer_flow(model, a, b)))
+        graph.append(_timed(lambda: traced(a, b)))
+    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph))
+
+
 def _targets_ms(model_dir: str, seq: str, out: str) -> float:
     """Per-sample ms of generate_targets (compiled): (5-sample run - 2-sample run) / 3."""
     left, right = os.path.join(seq, "left"), os.path.join(seq, "right")
@@ -102,6 +136,18 @@ def users_rows(args, want):
                     rows.append(row(f"predict_frame_{key}_{s}",
                                     f"predict, one frame of a {s} sequence (flow + disparity, files "
                                     f"read and written), {resolved}", ms=ms, value=1e3 / ms, unit="frames/s"))
+            for key, precision in PREDICT_PRECISIONS.items():
+                if not any(want(f"predict_{r}_{key}_{s}") for r in TRACE_ROWS):
+                    continue
+                trace_ms, extra_ms = _trace_costs(model_dir, size, precision, args.repeats)
+                resolved = resolve_precision(precision, purpose="inference")
+                rows.append(row(f"predict_trace_{key}_{s}", f"predict, the trace of infer_flow at {s} "
+                                f"(first traced call minus a later one), {resolved}", ms=trace_ms))
+                rows.append(row(f"predict_eager_pair_{key}_{s}", f"predict, an eager {s} pair minus a "
+                                f"traced one, {resolved}", ms=extra_ms))
+                pays = trace_ms / extra_ms if extra_ms > 0 else None
+                rows.append(row(f"predict_trace_pays_{key}_{s}", f"predict at {s}, pairs from which the "
+                                f"trace pays off (trace / eager extra), {resolved}", value=pays, unit="pairs"))
             if want(f"targets_sample_{s}"):
                 seq = _write_sequence(os.path.join(tmp, f"targets_seq_{s}"), size, max(TARGET_SAMPLES) + 1)
                 ms = _targets_ms(model_dir, seq, os.path.join(tmp, f"targets_{s}"))
