@@ -11,7 +11,9 @@
   ``traced_infer_flow`` minus a later one, one pair), ``predict_eager_pair_{fp32,auto}_S``:
   what an eager pair costs more than a traced one (median of ``--repeats`` calls each), and
   ``predict_trace_pays_{fp32,auto}_S``: their ratio, the pairs from which a trace pays off
-  (``serving.predict.EAGER_PAIRS`` is chosen from it);
+  (``serving.predict.EAGER_PAIRS`` is chosen from it), and ``predict_eager_gap_{fp32,auto}_S``:
+  the largest |eager flow - traced flow| of that pair in px (the graph's fused kernels round
+  differently; random weights unless ``--checkpoint``);
 * ``targets_sample_S``: one training sample of ``flow2stereo generate-targets`` (the teacher's
   12 flows and confidence maps, compiled as for a KITTI-size set, written as one zip): 5
   samples minus 2, over 3, so the load and the trace cancel.
@@ -44,7 +46,7 @@ from tools.lab.bench.steps import bench_model
 PREDICT_FRAMES = (22, 6)  # 16 frames apart: a run's load and trace noise (a second or two) spread over 16
 TARGET_SAMPLES = (5, 2)  # samples of a long and a short run: 3 apart
 PREDICT_PRECISIONS = {"fp32": "float32", "auto": "auto"}
-TRACE_ROWS = ("trace", "eager_pair", "trace_pays")
+TRACE_ROWS = ("trace", "eager_pair", "trace_pays", "eager_gap")
 
 
 def users_ids(args):
@@ -85,26 +87,31 @@ def _predict_ms(model_dir: str, tmp: str, size, precision: str, repeats: int) ->
     return float(np.median(differences))
 
 
-def _timed(fn) -> float:
+def _timed(fn, out=None) -> float:
     start = time.perf_counter()
-    fn().numpy()
+    flow = fn().numpy()
+    if out is not None:
+        out.append(flow)
     return (time.perf_counter() - start) * 1e3
 
 
-def _trace_costs(model_dir: str, size, precision: str, repeats: int) -> Tuple[float, float]:
-    """(ms of a trace of infer_flow, ms an eager pair costs more than a traced one) for one
-    uint8 pair of ``size``: eager and traced calls interleaved, medians of ``repeats``."""
+def _trace_costs(model_dir: str, size, precision: str, repeats: int) -> Tuple[float, float, float]:
+    """(ms of a trace of infer_flow, ms an eager pair costs more than a traced one, the largest
+    |eager - traced| flow in px) for one uint8 pair of ``size``: eager and traced calls
+    interleaved, medians of ``repeats``."""
     model = load_model(model_dir, precision=precision)
     rng = np.random.default_rng(0)
     a, b = (tf.constant(_texture(rng, size)[np.newaxis]) for _ in range(2))
-    _timed(lambda: infer_flow(model, a, b))  # the layers' build, not a trace
+    flows = []
+    _timed(lambda: infer_flow(model, a, b), flows)  # the layers' build, not a trace
     traced = traced_infer_flow(model, tf.uint8)
-    first = _timed(lambda: traced(a, b))
+    first = _timed(lambda: traced(a, b), flows)
     eager, graph = [], []
     for _ in range(max(2, repeats)):
         eager.append(_timed(lambda: infer_flow(model, a, b)))
         graph.append(_timed(lambda: traced(a, b)))
-    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph))
+    gap = float(np.abs(flows[0] - flows[1]).max())
+    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph)), gap
 
 
 def _targets_ms(model_dir: str, seq: str, out: str) -> float:
@@ -139,7 +146,7 @@ def users_rows(args, want):
             for key, precision in PREDICT_PRECISIONS.items():
                 if not any(want(f"predict_{r}_{key}_{s}") for r in TRACE_ROWS):
                     continue
-                trace_ms, extra_ms = _trace_costs(model_dir, size, precision, args.repeats)
+                trace_ms, extra_ms, gap = _trace_costs(model_dir, size, precision, args.repeats)
                 resolved = resolve_precision(precision, purpose="inference")
                 rows.append(row(f"predict_trace_{key}_{s}", f"predict, the trace of infer_flow at {s} "
                                 f"(first traced call minus a later one), {resolved}", ms=trace_ms))
@@ -148,6 +155,8 @@ def users_rows(args, want):
                 pays = trace_ms / extra_ms if extra_ms > 0 else None
                 rows.append(row(f"predict_trace_pays_{key}_{s}", f"predict at {s}, pairs from which the "
                                 f"trace pays off (trace / eager extra), {resolved}", value=pays, unit="pairs"))
+                rows.append(row(f"predict_eager_gap_{key}_{s}", f"predict at {s}, largest |eager - traced| "
+                                f"flow, {resolved}", value=gap, unit="px", note=f"{gap:.2e} px"))
             if want(f"targets_sample_{s}"):
                 seq = _write_sequence(os.path.join(tmp, f"targets_seq_{s}"), size, max(TARGET_SAMPLES) + 1)
                 ms = _targets_ms(model_dir, seq, os.path.join(tmp, f"targets_{s}"))
