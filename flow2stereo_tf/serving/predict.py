@@ -101,11 +101,12 @@ def infer_flow(model, image1: tf.Tensor, image2: tf.Tensor, size=None,
     return flow_resize(flow, tf.stack([height, width]), method)
 
 
-# A model's first EAGER_PAIRS image pairs at one input dtype, inference size and resize method
-# run eagerly, the later ones one traced graph (grappler's conv + bias + activation fusions make
-# it faster than eager execution, docs/performance.md, "What a user waits for"). A trace costs
-# more than the graph saves over the first few KITTI-size pairs, so a one-pair predict skips it.
-EAGER_PAIRS = 8
+# A model's calls at one input dtype, inference size and resize method run eagerly until they
+# reach EAGER_PAIRS image pairs, the later ones one traced graph (grappler's conv + bias +
+# activation fusions make it faster than eager execution). A trace costs what the graph saves
+# over 4-7 pairs at 375x1242-720x1280 (docs/runs/bench_predict_trace_zen5.json), so a one-pair
+# predict skips it and a long sequence pays it once.
+EAGER_PAIRS = 4
 # model -> {(dtype, size, method): pairs run so far, or the traced function}; an entry dies with its model.
 _TRACED = weakref.WeakKeyDictionary()
 

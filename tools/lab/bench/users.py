@@ -5,15 +5,17 @@
   rounded up to 64, written (.flo, KITTI PNGs, colour images): ``serving.predict_to_files``
   on a sequence of 22 frames minus one of 6, over 16 frames, so the model's load and its trace
   (paid once per command) cancel; the median of ``--repeats`` such differences, the runs
-  interleaved; a long sequence costs frames x this (each run's first batch of 4 frames, its
-  first ``EAGER_PAIRS`` = 8 pairs, runs eagerly in both runs, so it cancels too);
+  interleaved; a long sequence costs frames x this (each run's first call, the 8 pairs of its
+  first 4 frames, runs eagerly in both runs: ``serving.predict.EAGER_PAIRS`` is 4, so it
+  cancels too);
 * ``predict_trace_{fp32,auto}_S``: what tracing ``infer_flow`` costs (the first call of a fresh
   ``traced_infer_flow`` minus a later one, one pair), ``predict_eager_pair_{fp32,auto}_S``:
   what an eager pair costs more than a traced one (median of ``--repeats`` calls each), and
   ``predict_trace_pays_{fp32,auto}_S``: their ratio, the pairs from which a trace pays off
   (``serving.predict.EAGER_PAIRS`` is chosen from it), and ``predict_eager_gap_{fp32,auto}_S``:
   the largest |eager flow - traced flow| of that pair in px (the graph's fused kernels round
-  differently; random weights unless ``--checkpoint``);
+  differently; random weights unless ``--checkpoint``), and ``predict_fp32_gap_auto_S`` the
+  largest |traced auto flow - traced float32 flow|, the scale of auto's own rounding;
 * ``targets_sample_S``: one training sample of ``flow2stereo generate-targets`` (the teacher's
   12 flows and confidence maps, compiled as for a KITTI-size set, written as one zip): 5
   samples minus 2, over 3, so the load and the trace cancel.
@@ -53,6 +55,7 @@ def users_ids(args):
     return ([f"predict_frame_{k}_{sid(s)}" for s in args.user_size for k in PREDICT_PRECISIONS]
             + [f"predict_{r}_{k}_{sid(s)}" for s in args.user_size for k in PREDICT_PRECISIONS
                for r in TRACE_ROWS]
+            + [f"predict_fp32_gap_auto_{sid(s)}" for s in args.user_size]
             + [f"targets_sample_{sid(s)}" for s in args.user_size])
 
 
@@ -95,10 +98,10 @@ def _timed(fn, out=None) -> float:
     return (time.perf_counter() - start) * 1e3
 
 
-def _trace_costs(model_dir: str, size, precision: str, repeats: int) -> Tuple[float, float, float]:
+def _trace_costs(model_dir: str, size, precision: str, repeats: int):
     """(ms of a trace of infer_flow, ms an eager pair costs more than a traced one, the largest
-    |eager - traced| flow in px) for one uint8 pair of ``size``: eager and traced calls
-    interleaved, medians of ``repeats``."""
+    |eager - traced| flow in px, the traced flow) for one uint8 pair of ``size``: eager and
+    traced calls interleaved, medians of ``repeats``."""
     model = load_model(model_dir, precision=precision)
     rng = np.random.default_rng(0)
     a, b = (tf.constant(_texture(rng, size)[np.newaxis]) for _ in range(2))
@@ -111,7 +114,7 @@ def _trace_costs(model_dir: str, size, precision: str, repeats: int) -> Tuple[fl
         eager.append(_timed(lambda: infer_flow(model, a, b)))
         graph.append(_timed(lambda: traced(a, b)))
     gap = float(np.abs(flows[0] - flows[1]).max())
-    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph)), gap
+    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph)), gap, flows[1]
 
 
 def _targets_ms(model_dir: str, seq: str, out: str) -> float:
@@ -143,10 +146,12 @@ def users_rows(args, want):
                     rows.append(row(f"predict_frame_{key}_{s}",
                                     f"predict, one frame of a {s} sequence (flow + disparity, files "
                                     f"read and written), {resolved}", ms=ms, value=1e3 / ms, unit="frames/s"))
+            traced_flows = {}
             for key, precision in PREDICT_PRECISIONS.items():
                 if not any(want(f"predict_{r}_{key}_{s}") for r in TRACE_ROWS):
                     continue
-                trace_ms, extra_ms, gap = _trace_costs(model_dir, size, precision, args.repeats)
+                trace_ms, extra_ms, gap, traced_flows[key] = _trace_costs(model_dir, size, precision,
+                                                                         args.repeats)
                 resolved = resolve_precision(precision, purpose="inference")
                 rows.append(row(f"predict_trace_{key}_{s}", f"predict, the trace of infer_flow at {s} "
                                 f"(first traced call minus a later one), {resolved}", ms=trace_ms))
@@ -157,6 +162,11 @@ def users_rows(args, want):
                                 f"trace pays off (trace / eager extra), {resolved}", value=pays, unit="pairs"))
                 rows.append(row(f"predict_eager_gap_{key}_{s}", f"predict at {s}, largest |eager - traced| "
                                 f"flow, {resolved}", value=gap, unit="px", note=f"{gap:.2e} px"))
+            if {"fp32", "auto"} <= set(traced_flows):
+                gap = float(np.abs(traced_flows["auto"] - traced_flows["fp32"]).max())
+                rows.append(row(f"predict_fp32_gap_auto_{s}", f"predict at {s}, largest |traced auto - "
+                                f"traced float32| flow, {resolve_precision('auto', purpose='inference')}",
+                                value=gap, unit="px", note=f"{gap:.2e} px"))
             if want(f"targets_sample_{s}"):
                 seq = _write_sequence(os.path.join(tmp, f"targets_seq_{s}"), size, max(TARGET_SAMPLES) + 1)
                 ms = _targets_ms(model_dir, seq, os.path.join(tmp, f"targets_{s}"))
