@@ -11,7 +11,7 @@ commit() {
   # the marked tables of README/docs read the record: rewrite them in the same commit
   python -m tools.dev.fill_experiment_tables > /dev/null 2>&1
   for i in 1 2 3 4 5; do
-    git commit -q -m "stage2_kitti_geometry records after: $1 (AMD EPYC Zen 5, avx512f avx512_bf16, driver7), the tables they write" -- docs/runs/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry_teacher.json README.md docs && break
+    git commit -q -m "stage2_kitti_geometry records after: $1 (AMD EPYC Zen 5, avx512f avx512_bf16, driver9), the tables they write" -- docs/runs/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry_teacher.json README.md docs && break
     sleep 7
   done)
 }
@@ -33,6 +33,9 @@ for name in "$@"; do
     control1200) $S2 --teacher L_p=$T --variants "" --seeds 0 --steps 1200 --control ;;
     control4800) $S2 --teacher L_p=$T --variants "" --seeds 0 --steps 4800 --control ;;
     v3_4800) $S2 --teacher L_p=$T --variants v3 --seeds 0 --steps 4800 ;;
+    oracle1200_photo) $S2 --oracle-init $T --variants v3 --seeds 0 --steps 1200 --set self_supervision.weight_photometric=1.0 --lever photometric ;;
+    v2_4800) $S2 --teacher L_p=$T --variants v2 --seeds 0 --steps 4800 ;;
+    v3_4800_s1) $S2 --teacher L_p=$T --variants v3 --seeds 1 --steps 4800 ;;
     *) echo "unknown step $name"; exit 2 ;;
   esac
   echo "=== $(date -u +%FT%TZ) end $name rc=$?"

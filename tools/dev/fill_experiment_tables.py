@@ -53,9 +53,10 @@ def _summary(record) -> str:
 
 
 # The README's rows of the KITTI-geometry record: the teacher, the control and the v2 / v3 / oracle v3
-# students of 300 steps, changes against the control.
+# students of 300 steps, the v3 and oracle v3 students of 4800, changes against the control.
 KITTI_SUMMARY_ROWS = ("| stage 2 (change", "|---|", "| teacher L_p |", "|   control:",
-                      "|   v2 (300 ", "|   v3 (300 ", "|   oracle v3 (300 ", "|   oracle v3 (4800 ")
+                      "|   v2 (300 ", "|   v3 (300 ", "|   v3 (4800 ", "|   oracle v3 (300 ",
+                      "|   oracle v3 (4800 ")
 
 
 def _kitti_summary(record) -> str:

@@ -39,8 +39,7 @@ from flow2stereo_tf.hardware import resolve_precision
 import tensorflow as tf
 
 from flow2stereo_tf.networks.model_io import load_model, load_two_frame_model, save_model
-from flow2stereo_tf.serving import PredictOptions, predict_to_files
-from flow2stereo_tf.serving.predict import infer_flow, traced_infer_flow
+from flow2stereo_tf.serving import PredictOptions, infer_flow, predict_to_files, traced_infer_flow
 from flow2stereo_tf.training.stage2.targets import generate_targets
 from tools.lab.bench.rows import row, sid
 from tools.lab.bench.steps import bench_model
