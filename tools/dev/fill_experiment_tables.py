@@ -61,6 +61,9 @@ KITTI_SUMMARY_ROWS = ("| stage 2 (change", "|---|", "| teacher L_p |", "|   cont
 
 def _kitti_summary(record) -> str:
     lines = stage2_control_table(record).splitlines()
+    teachers = [k for k, ln in enumerate(lines) if ln.startswith("| teacher ")]
+    if len(teachers) > 1:  # the first teacher's rows only: later teachers are in docs/reproduction.md
+        lines = lines[:teachers[1]]
     return "\n".join(ln for start in KITTI_SUMMARY_ROWS for ln in lines if ln.startswith(start))
 
 
