@@ -1,0 +1,136 @@
+"""Signed stereo error by disparity: does a model, or a targets folder, over- or underestimate it?
+
+    python -m tools.experiments.stereo_bias --world WORLD [--model NAME=RUN ...]
+        [--targets NAME=DIR ...] [--eval-size 64x256[,HxW...]] [--samples 40]
+        [--json docs/runs/stage2_stereo_bias.json]
+
+For each ``--model`` and each ``--eval-size``: the disparity ``d = max(-u, 0)`` of its left ->
+right flow on WORLD's evaluation split at that size (``predict_disparity``, the evaluation's
+resizing; a bias that the resize makes would change with the width), on the
+non-occluded ground-truth pixels, binned by the exact disparity (:data:`BINS`): each bin's share
+of the pixels, EPE, mean signed error ``d - d_gt`` and mean relative signed error
+``(d - d_gt) / d_gt`` (a scale error shows as the same relative error in every bin; in the first
+bin the clip at 0 makes the error positive).  For each ``--targets`` folder (stage 2's teacher
+targets): the same of its left -> right stereo maps (pairs 1->2 and 3->4, ``d = -u``) against the
+world's exact maps, on the pixels the targets mark confident and the world sees, for the first
+``--samples`` training samples.  So a bias a student shows can be told apart from one its targets
+carry.  Not timings: any load is fine.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+BINS: Tuple[Tuple[float, float], ...] = ((0, 2), (2, 5), (5, 10), (10, 20), (20, float("inf")))
+LEFT_TO_RIGHT = ((1, 2), (3, 4))
+
+
+def bin_rows(estimate: np.ndarray, exact: np.ndarray) -> List[dict]:
+    """[N] estimated and exact disparities -> one row per bin of :data:`BINS` (by ``exact``):
+    share, pixels, EPE, mean signed error, mean relative signed error (empty bins omitted)."""
+    rows = []
+    for lo, hi in BINS:
+        k = (exact >= lo) & (exact < hi)
+        if not k.any():
+            continue
+        err = estimate[k] - exact[k]
+        rows.append({"bin": f"{lo:g}-{hi:g}" if np.isfinite(hi) else f">={lo:g}",
+                     "share": round(float(k.mean()), 4), "pixels": int(k.sum()),
+                     "EPE": round(float(np.abs(err).mean()), 4),
+                     "signed": round(float(err.mean()), 4),
+                     "relative": round(float(np.mean(err / np.maximum(exact[k], 1e-3))), 4)})
+    return rows
+
+
+def model_rows(run: str, world: str, size: Tuple[int, int]) -> dict:
+    from flow2stereo_tf import load_model, predict_disparity
+    from flow2stereo_tf.data.datasets import eval_samples
+    model = load_model(run)
+    estimate, exact = [], []
+    for sample in eval_samples(world, "synthetic"):
+        d = sample.load()
+        disparity = predict_disparity(model, d["image_1"], d["image_2"], size=size)
+        valid = d["disp_valid_noc"]
+        estimate.append(disparity[valid])
+        exact.append(d["disp_gt"][valid])
+    estimate, exact = np.concatenate(estimate), np.concatenate(exact)
+    return {"run": run, "EPE-noc": round(float(np.abs(estimate - exact).mean()), 4),
+            "bins": bin_rows(estimate, exact)}
+
+
+def targets_rows(folder: str, world_root: str, samples: int) -> dict:
+    from flow2stereo_tf.data.datasets import training_samples
+    from flow2stereo_tf.data.synthetic import read_world
+    from flow2stereo_tf.training.stage2 import read_targets, targets_path
+    from tools.lab.oracle_targets import ground_truth_targets, world_scene
+    world = read_world(world_root)
+    scenes: Dict[str, object] = {}
+    estimate, exact = [], []
+    for sample in list(training_samples("synthetic", world_root))[:samples]:
+        flows, masks = read_targets(targets_path(folder, sample.name))
+        if sample.scene not in scenes:
+            scenes[sample.scene] = world_scene(world, sample.scene)
+        gt, visible, _ = ground_truth_targets(scenes[sample.scene], sample.frame)
+        for pair in LEFT_TO_RIGHT:
+            mask = np.asarray(masks[pair])
+            confident = (mask[..., 0] if mask.ndim == 3 else mask) > 0.5
+            keep = confident & visible[pair]
+            estimate.append(-flows[pair][..., 0][keep])
+            exact.append(-gt[pair][..., 0][keep])
+    estimate, exact = np.concatenate(estimate), np.concatenate(exact)
+    return {"folder": folder, "samples": samples, "EPE": round(float(np.abs(estimate - exact).mean()), 4),
+            "bins": bin_rows(estimate, exact)}
+
+
+def _pairs(values: List[str], what: str) -> List[Tuple[str, str]]:
+    out = []
+    for v in values:
+        name, sep, path = v.partition("=")
+        if not sep or not name or not path:
+            sys.exit(f"stereo_bias: --{what} must be NAME=PATH, got {v!r}")
+        out.append((name, path))
+    return out
+
+
+def _line(name: str, row: dict) -> str:
+    cells = " | ".join(f"{b['bin']}: {b['share']:.0%} EPE {b['EPE']:.3f} signed {b['signed']:+.3f} "
+                       f"({b['relative']:+.1%})" for b in row["bins"])
+    return f"{name}: {cells}"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--world", required=True, help="a synthetic world (make-synthetic / warm_teacher)")
+    p.add_argument("--model", action="append", default=[], help="NAME=RUN_OR_MODEL_FOLDER")
+    p.add_argument("--targets", action="append", default=[], help="NAME=TARGETS_FOLDER")
+    p.add_argument("--eval-size", default="64x256", help="the evaluation's inference sizes HxW,...")
+    p.add_argument("--samples", type=int, default=40, help="training samples per targets folder")
+    p.add_argument("--json", default="", help="write the record here")
+    args = p.parse_args(argv)
+    if not args.model and not args.targets:
+        p.error("give --model NAME=RUN or --targets NAME=DIR")
+    sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.eval_size.split(",")]
+    models, targets = {}, {}
+    for name, run in _pairs(args.model, "model"):
+        models[name] = {}
+        for h, w in sizes:
+            row = models[name][f"{h}x{w}"] = model_rows(run, args.world, (h, w))
+            print(_line(f"model {name} at {h}x{w} (EPE-noc {row['EPE-noc']:.3f})", row), flush=True)
+    for name, folder in _pairs(args.targets, "targets"):
+        targets[name] = targets_rows(folder, args.world, args.samples)
+        print(_line(f"targets {name} (EPE {targets[name]['EPE']:.3f})", targets[name]), flush=True)
+    if args.json:
+        from flow2stereo_tf.demo.records import write_record
+        write_record(args.json, {"what": "signed stereo error by exact disparity, of models on the "
+                                 "evaluation split and of stage-2 targets on the training samples",
+                                 "world": args.world, "eval_sizes": [list(v) for v in sizes],
+                                 "models": models,
+                                 "targets": targets})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
