@@ -4,6 +4,8 @@ import pytest
 
 from tools.experiments.stereo_bias import bin_rows
 
+# bin_rows rounds to 4 decimals (at most 5e-5 off); a wrong bin or formula is off by 1e-2 or more.
+
 
 def test_a_uniform_scale_error_shows_the_same_relative_error_in_every_bin():
     exact = np.array([1.0, 3.0, 4.0, 7.0, 12.0, 30.0])

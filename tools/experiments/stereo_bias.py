@@ -24,6 +24,8 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from tools.lab.bench.options import sizes_arg
+
 BINS: Tuple[Tuple[float, float], ...] = ((0, 2), (2, 5), (5, 10), (10, 20), (20, float("inf")))
 LEFT_TO_RIGHT = ((1, 2), (3, 4))
 
@@ -45,19 +47,17 @@ def bin_rows(estimate: np.ndarray, exact: np.ndarray) -> List[dict]:
     return rows
 
 
-def model_rows(run: str, world: str, size: Tuple[int, int]) -> dict:
-    from flow2stereo_tf import load_model, predict_disparity
-    from flow2stereo_tf.data.datasets import eval_samples
-    model = load_model(run)
+def model_rows(model, scenes: List[dict], size: Tuple[int, int]) -> dict:
+    """The bins of ``model``'s disparity on ``scenes`` (loaded EvalSamples) at inference ``size``."""
+    from flow2stereo_tf import predict_disparity
     estimate, exact = [], []
-    for sample in eval_samples(world, "synthetic"):
-        d = sample.load()
+    for d in scenes:
         disparity = predict_disparity(model, d["image_1"], d["image_2"], size=size)
         valid = d["disp_valid_noc"]
         estimate.append(disparity[valid])
         exact.append(d["disp_gt"][valid])
     estimate, exact = np.concatenate(estimate), np.concatenate(exact)
-    return {"run": run, "EPE-noc": round(float(np.abs(estimate - exact).mean()), 4),
+    return {"EPE-noc": round(float(np.abs(estimate - exact).mean()), 4),
             "bins": bin_rows(estimate, exact)}
 
 
@@ -106,18 +106,24 @@ def main(argv=None) -> int:
     p.add_argument("--world", required=True, help="a synthetic world (make-synthetic / warm_teacher)")
     p.add_argument("--model", action="append", default=[], help="NAME=RUN_OR_MODEL_FOLDER")
     p.add_argument("--targets", action="append", default=[], help="NAME=TARGETS_FOLDER")
-    p.add_argument("--eval-size", default="64x256", help="the evaluation's inference sizes HxW,...")
+    p.add_argument("--eval-size", type=sizes_arg("--eval-size"), default=[(64, 256)],
+                   help="the evaluation's inference sizes HxW,...")
     p.add_argument("--samples", type=int, default=40, help="training samples per targets folder")
     p.add_argument("--json", default="", help="write the record here")
     args = p.parse_args(argv)
     if not args.model and not args.targets:
         p.error("give --model NAME=RUN or --targets NAME=DIR")
-    sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.eval_size.split(",")]
+    sizes = args.eval_size
     models, targets = {}, {}
-    for name, run in _pairs(args.model, "model"):
-        models[name] = {}
+    model_runs = _pairs(args.model, "model")
+    if model_runs:
+        from flow2stereo_tf import load_model
+        from flow2stereo_tf.data.datasets import eval_samples
+        scenes = [sample.load() for sample in eval_samples(args.world, "synthetic")]  # once for all
+    for name, run in model_runs:
+        model, models[name] = load_model(run), {}
         for h, w in sizes:
-            row = models[name][f"{h}x{w}"] = model_rows(run, args.world, (h, w))
+            row = models[name][f"{h}x{w}"] = {"run": run, **model_rows(model, scenes, (h, w))}
             print(_line(f"model {name} at {h}x{w} (EPE-noc {row['EPE-noc']:.3f})", row), flush=True)
     for name, folder in _pairs(args.targets, "targets"):
         targets[name] = targets_rows(folder, args.world, args.samples)

@@ -32,12 +32,11 @@ from typing import Tuple
 
 import cv2
 import numpy as np
+import tensorflow as tf
 
 from flow2stereo_tf.config import Config
 from flow2stereo_tf.data.kitti import FourViewSample
 from flow2stereo_tf.hardware import resolve_precision
-import tensorflow as tf
-
 from flow2stereo_tf.networks.model_io import load_model, load_two_frame_model, save_model
 from flow2stereo_tf.serving import PredictOptions, infer_flow, predict_to_files, traced_infer_flow
 from flow2stereo_tf.training.stage2.targets import generate_targets
@@ -89,12 +88,11 @@ def _predict_ms(model_dir: str, tmp: str, size, precision: str, repeats: int) ->
     return float(np.median(differences))
 
 
-def _timed(fn, out=None) -> float:
+def _timed(fn) -> Tuple[float, np.ndarray]:
+    """(ms, flow) of one call of ``fn``, its flow fetched."""
     start = time.perf_counter()
     flow = fn().numpy()
-    if out is not None:
-        out.append(flow)
-    return (time.perf_counter() - start) * 1e3
+    return (time.perf_counter() - start) * 1e3, flow
 
 
 def _trace_costs(model_dir: str, size, precision: str, repeats: int):
@@ -104,16 +102,15 @@ def _trace_costs(model_dir: str, size, precision: str, repeats: int):
     model = load_model(model_dir, precision=precision)
     rng = np.random.default_rng(0)
     a, b = (tf.constant(_texture(rng, size)[np.newaxis]) for _ in range(2))
-    flows = []
-    _timed(lambda: infer_flow(model, a, b), flows)  # the layers' build, not a trace
+    _, eager_flow = _timed(lambda: infer_flow(model, a, b))  # the layers' build, not a trace
     traced = traced_infer_flow(model, tf.uint8)
-    first = _timed(lambda: traced(a, b), flows)
+    first, traced_flow = _timed(lambda: traced(a, b))
     eager, graph = [], []
     for _ in range(max(2, repeats)):
-        eager.append(_timed(lambda: infer_flow(model, a, b)))
-        graph.append(_timed(lambda: traced(a, b)))
-    gap = float(np.abs(flows[0] - flows[1]).max())
-    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph)), gap, flows[1]
+        eager.append(_timed(lambda: infer_flow(model, a, b))[0])
+        graph.append(_timed(lambda: traced(a, b))[0])
+    gap = float(np.abs(eager_flow - traced_flow).max())
+    return first - float(np.median(graph)), float(np.median(eager) - np.median(graph)), gap, traced_flow
 
 
 def _targets_ms(model_dir: str, seq: str, out: str) -> float:
