@@ -253,3 +253,30 @@ def test_the_world_is_rendered_once(tmp_path, monkeypatch):
         f.write("{}")
     world.ensure_world(target, scale, seed=7)
     assert len(calls) == 1
+
+
+@pytest.mark.parametrize("tool", ["tools.stage2_variants", "tools.stage2_references",
+                                  "tools.experiments.stereo_bias", "tools.experiments.patch_geometry"])
+def test_every_name_equals_path_option_takes_a_name_and_gives_an_absolute_path(tool, tmp_path, capsys,
+                                                                             monkeypatch):
+    """The tools' NAME=PATH options share one parser: a missing name, '=' or path is an argparse error
+    (exit 2, naming the text), and a relative path becomes absolute against the working directory."""
+    import argparse
+    import importlib
+
+    from tools.lab.options import named_path
+
+    monkeypatch.chdir(tmp_path)
+    assert named_path("L_p=runs/x") == ("L_p", os.path.join(str(tmp_path), "runs", "x"))
+    assert named_path("a=b=c") == ("a", os.path.join(str(tmp_path), "b=c"))  # the first '=' splits
+    for bad in ("runs/x", "=runs/x", "L_p="):
+        with pytest.raises(argparse.ArgumentTypeError, match="NAME=PATH"):
+            named_path(bad)
+    option = {"tools.stage2_variants": ["--out", ".", "--teacher"],
+              "tools.stage2_references": ["--out", ".", "--teacher"],
+              "tools.experiments.stereo_bias": ["--model"],
+              "tools.experiments.patch_geometry": ["--targets"]}[tool]
+    with pytest.raises(SystemExit) as e:
+        importlib.import_module(tool).main(["--world", ".", *option, "no_equals_sign"])
+    assert e.value.code == 2
+    assert "no_equals_sign" in capsys.readouterr().err

@@ -89,7 +89,7 @@ from tools.lab.bench.forward import (  # noqa: E402
 )
 from tools.lab.bench.memory import PEAK_METHOD, peak_child  # noqa: E402
 from tools.lab.bench.opencv import opencv_rows  # noqa: E402
-from tools.lab.bench.options import list_arg, sizes_arg  # noqa: E402
+from tools.lab.options import list_arg, sizes_arg  # noqa: E402
 from tools.lab.bench.rows import (  # noqa: E402
     GROUPS,
     Selection,

@@ -29,6 +29,7 @@ from flow2stereo_tf.demo.provenance import provenance  # noqa: E402
 from flow2stereo_tf.evaluation.loop import evaluate_samples, pair_predictor  # noqa: E402
 from flow2stereo_tf.networks.model_io import load_model  # noqa: E402
 from tools.lab.occlusion_breakdown import breakdown  # noqa: E402
+from tools.lab.options import named_path  # noqa: E402
 from tools.lab.stage2_references import FILL_METHODS, fill, filled_teacher_predictor  # noqa: E402
 
 log = logger("references")
@@ -48,7 +49,8 @@ def ground_truth_fill_predictor(method):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--world", required=True)
-    p.add_argument("--teacher", action="append", default=[], help="NAME=RUN_FOLDER (repeatable)")
+    p.add_argument("--teacher", type=named_path, action="append", default=[],
+                   help="NAME=RUN_FOLDER (repeatable)")
     p.add_argument("--out", required=True, help="the stage-2 folder of tools/stage2_variants.py")
     p.add_argument("--methods", default=",".join(FILL_METHODS))
     p.add_argument("--eval-size", type=lambda t: parse_size(t, "--eval-size"), default=(0, 0),
@@ -59,7 +61,7 @@ def main(argv=None):
     scenes = [s.load() for s in samples]
     cfg = Config().override({"eval.height": args.eval_size[0], "eval.width": args.eval_size[1]})
     os.makedirs(args.out, exist_ok=True)
-    jobs = [("ground truth", None)] + [tuple(t.split("=", 1)) for t in args.teacher]
+    jobs = [("ground truth", None)] + args.teacher
     for name, run in jobs:
         path = os.path.join(args.out, f"fills_{name.replace('+', '_').replace(' ', '_')}.json")
         rows = read_json(path, [])

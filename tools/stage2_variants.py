@@ -59,6 +59,7 @@ from flow2stereo_tf.storage.identity import model_identity  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path  # noqa: E402
 from tools.lab.occlusion_breakdown import breakdown, patch_bins  # noqa: E402
+from tools.lab.options import named_path  # noqa: E402
 from tools.lab.oracle_targets import write_ground_truth_targets  # noqa: E402
 from tools.lab.runs import (
     gather,  # noqa: E402
@@ -120,16 +121,9 @@ def evaluated(run, samples, scenes, eval_cfg, name):
     return {**metrics(evaluate(model, samples, eval_cfg, name)), "occlusion_split": split}
 
 
-def teacher_pair(text: str):
-    name, sep, path = text.partition("=")
-    if not sep or not name or not path:
-        raise argparse.ArgumentTypeError(f"--teacher must be NAME=RUN_FOLDER, got {text!r}")
-    return name, os.path.abspath(path)
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--teacher", type=teacher_pair, action="append", default=[],
+    p.add_argument("--teacher", type=named_path, action="append", default=[],
                    help="NAME=RUN_FOLDER of a stage-1 teacher (repeatable), e.g. L_p=runs/x")
     p.add_argument("--world", required=True, help="the synthetic world the teachers trained on")
     p.add_argument("--out", default="runs/stage2")

@@ -19,6 +19,7 @@ from flow2stereo_tf.data.kitti import find_multiview_samples
 from flow2stereo_tf.demo.records import write_record
 from flow2stereo_tf.training.stage2.targets import read_targets, sample_size, targets_path
 from tools.lab.occlusion_breakdown import patch_bins
+from tools.lab.options import named_path
 
 DEFAULT_GEOMETRIES = ("64x192:45x136", "64x192:32x96", "64x192:45x68", "75x266:45x136",
                       "75x266:53x188")
@@ -52,7 +53,7 @@ def left_flow_targets(samples, targets_dir):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--world", required=True, help="the synthetic world (or KITTI root) trained on")
-    p.add_argument("--targets", action="append", required=True, metavar="NAME=DIR",
+    p.add_argument("--targets", type=named_path, action="append", required=True, metavar="NAME=DIR",
                    help="a target folder (generate-targets' or the oracle's); repeatable")
     p.add_argument("--geometry", action="append", type=geometry, default=[],
                    help=f"CROP:PATCH, repeatable (default: {' '.join(DEFAULT_GEOMETRIES)})")
@@ -65,10 +66,7 @@ def main(argv=None):
         p.error(f"--world {args.world}: no training samples")
     frame = sample_size(samples[0])
     rows = []
-    for pair in args.targets:
-        name, sep, folder = pair.partition("=")
-        if not sep:
-            p.error(f"--targets must be NAME=DIR, got {pair!r}")
+    for name, folder in args.targets:
         for crop, patch in geometries:
             if crop[0] > frame[0] or crop[1] > frame[1]:
                 p.error(f"crop {crop[0]}x{crop[1]} is larger than the frame {frame[0]}x{frame[1]}")

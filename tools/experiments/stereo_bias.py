@@ -24,7 +24,7 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
-from tools.lab.bench.options import sizes_arg
+from tools.lab.options import named_path, sizes_arg
 
 BINS: Tuple[Tuple[float, float], ...] = ((0, 2), (2, 5), (5, 10), (10, 20), (20, float("inf")))
 LEFT_TO_RIGHT = ((1, 2), (3, 4))
@@ -85,16 +85,6 @@ def targets_rows(folder: str, world_root: str, samples: int) -> dict:
             "bins": bin_rows(estimate, exact)}
 
 
-def _pairs(values: List[str], what: str) -> List[Tuple[str, str]]:
-    out = []
-    for v in values:
-        name, sep, path = v.partition("=")
-        if not sep or not name or not path:
-            sys.exit(f"stereo_bias: --{what} must be NAME=PATH, got {v!r}")
-        out.append((name, path))
-    return out
-
-
 def _line(name: str, row: dict) -> str:
     cells = " | ".join(f"{b['bin']}: {b['share']:.0%} EPE {b['EPE']:.3f} signed {b['signed']:+.3f} "
                        f"({b['relative']:+.1%})" for b in row["bins"])
@@ -104,8 +94,8 @@ def _line(name: str, row: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--world", required=True, help="a synthetic world (make-synthetic / warm_teacher)")
-    p.add_argument("--model", action="append", default=[], help="NAME=RUN_OR_MODEL_FOLDER")
-    p.add_argument("--targets", action="append", default=[], help="NAME=TARGETS_FOLDER")
+    p.add_argument("--model", type=named_path, action="append", default=[], help="NAME=RUN_OR_MODEL_FOLDER")
+    p.add_argument("--targets", type=named_path, action="append", default=[], help="NAME=TARGETS_FOLDER")
     p.add_argument("--eval-size", type=sizes_arg("--eval-size"), default=[(64, 256)],
                    help="the evaluation's inference sizes HxW,...")
     p.add_argument("--samples", type=int, default=40, help="training samples per targets folder")
@@ -115,7 +105,7 @@ def main(argv=None) -> int:
         p.error("give --model NAME=RUN or --targets NAME=DIR")
     sizes = args.eval_size
     models, targets = {}, {}
-    model_runs = _pairs(args.model, "model")
+    model_runs = args.model
     if model_runs:
         from flow2stereo_tf import load_model
         from flow2stereo_tf.data.datasets import eval_samples
@@ -125,7 +115,7 @@ def main(argv=None) -> int:
         for h, w in sizes:
             row = models[name][f"{h}x{w}"] = {"run": run, **model_rows(model, scenes, (h, w))}
             print(_line(f"model {name} at {h}x{w} (EPE-noc {row['EPE-noc']:.3f})", row), flush=True)
-    for name, folder in _pairs(args.targets, "targets"):
+    for name, folder in args.targets:
         targets[name] = targets_rows(folder, args.world, args.samples)
         print(_line(f"targets {name} (EPE {targets[name]['EPE']:.3f})", targets[name]), flush=True)
     if args.json:

@@ -1,7 +1,8 @@
-"""Command-line value types of the benchmark tools (sizes, comma-separated lists)."""
+"""Command-line value types the research tools share (sizes, comma-separated lists, NAME=PATH)."""
 from __future__ import annotations
 
 import argparse
+import os
 
 from flow2stereo_tf.config import parse_size, parse_sizes
 from flow2stereo_tf.errors import ConfigError
@@ -24,3 +25,13 @@ def list_arg(cast=str, choices=None):
             raise argparse.ArgumentTypeError(f"{bad} not in {list(choices)}")
         return items
     return parse
+
+
+def named_path(text):
+    """``NAME=PATH`` of a repeatable option (a teacher, a model, a targets folder) -> (name, absolute path).
+
+    Absolute, so that a record names the folder wherever the tool ran from."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"must be NAME=PATH, got {text!r}")
+    return name, os.path.abspath(path)
