@@ -89,7 +89,6 @@ from tools.lab.bench.forward import (  # noqa: E402
 )
 from tools.lab.bench.memory import PEAK_METHOD, peak_child  # noqa: E402
 from tools.lab.bench.opencv import opencv_rows  # noqa: E402
-from tools.lab.options import list_arg, sizes_arg  # noqa: E402
 from tools.lab.bench.rows import (  # noqa: E402
     GROUPS,
     Selection,
@@ -107,6 +106,7 @@ from tools.lab.bench.stage1 import (  # noqa: E402
 )
 from tools.lab.bench.stage2 import stage2_ids, stage2_rows  # noqa: E402
 from tools.lab.bench.users import users_ids, users_rows  # noqa: E402
+from tools.lab.options import list_arg, sizes_arg  # noqa: E402
 
 CORRELATIONS = ("auto", "matmul", "shifted", "extract_patches")
 # --quick: these values replace the options' (the headline rows, in about 3 min on AVX2).

@@ -45,8 +45,8 @@ import tensorflow as tf  # noqa: E402
 
 from flow2stereo_tf.demo.records import write_record  # noqa: E402
 from flow2stereo_tf.networks.tf1_checkpoint import load_tf1_checkpoint  # noqa: E402
-from tools.lab.options import sizes_arg  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
+from tools.lab.options import sizes_arg  # noqa: E402
 
 tf1 = tf.compat.v1
 # in import order: each imports only the ones before it (and the shimmed tensorflow)

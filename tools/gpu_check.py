@@ -51,10 +51,10 @@ from flow2stereo_tf.networks.layers import resolve_correlation  # noqa: E402
 from flow2stereo_tf.training import recipes  # noqa: E402
 from flow2stereo_tf.training.optimizer import make_optimizer  # noqa: E402
 from tools.lab.bench.flops import pwc_flops  # noqa: E402
-from tools.lab.options import sizes_arg  # noqa: E402
 from tools.lab.bench.rows import sid  # noqa: E402
 from tools.lab.bench.steps import bench_model, stage1_setup, stage1_step, training_optimizer  # noqa: E402
 from tools.lab.bench.timing import median_ms  # noqa: E402
+from tools.lab.options import sizes_arg  # noqa: E402
 from tools.lab.runs import metrics, train_and_evaluate  # noqa: E402
 
 STEP_PRECISIONS = {"fp16": "mixed_float16", "bf16": "mixed_bfloat16"}

@@ -48,8 +48,8 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from flow2stereo_tf.atomic import write_json  # noqa: E402
 from tools.lab.bench.breakdown import cells, size_rows  # noqa: E402
-from tools.lab.options import sizes_arg  # noqa: E402
 from tools.lab.bench.rows import print_meta, print_table, run_meta  # noqa: E402
+from tools.lab.options import sizes_arg  # noqa: E402
 
 
 def main(argv=None):
