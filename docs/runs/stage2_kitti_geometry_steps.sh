@@ -11,7 +11,7 @@ commit() {
   # the marked tables of README/docs read the record: rewrite them in the same commit
   python -m tools.dev.fill_experiment_tables > /dev/null 2>&1
   for i in 1 2 3 4 5; do
-    git commit -q -m "stage2_kitti_geometry records after: $1 (AMD EPYC Zen 5, avx512f avx512_bf16, driver11), the tables they write" -- docs/runs/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry_teacher.json README.md docs && break
+    git commit -q -m "stage2_kitti_geometry records after: $1 (AMD EPYC Zen 5, avx512f avx512_bf16, driver15), the tables they write" -- docs/runs/stage2_kitti_geometry.json docs/runs/stage2_kitti_geometry_teacher.json README.md docs && break
     sleep 7
   done)
 }
@@ -38,6 +38,10 @@ for name in "$@"; do
     v3_4800_s1) $S2 --teacher L_p=$T --variants v3 --seeds 1 --steps 4800 ;;
     t4800_control1200) $S2 --teacher L_p4800=$R/stage2/L_p_control_seed0_4800steps --variants "" --seeds 0 --steps 1200 --control ;;
     t4800_v3_1200) $S2 --teacher L_p4800=$R/stage2/L_p_control_seed0_4800steps --variants v3 --seeds 0 --steps 1200 ;;
+    t4800_v3_4800) $S2 --teacher L_p4800=$R/stage2/L_p_control_seed0_4800steps --variants v3 --seeds 0 --steps 4800 ;;
+    t4800_control4800) $S2 --teacher L_p4800=$R/stage2/L_p_control_seed0_4800steps --variants "" --seeds 0 --steps 4800 --control ;;
+    oracle1200_patch64) $S2 --oracle-init $T --variants v3 --seeds 0 --steps 1200 --set self_supervision.patch_height=64 --lever patch64x136 ;;
+    t4800_v3_1200_patch64) $S2 --teacher L_p4800=$R/stage2/L_p_control_seed0_4800steps --variants v3 --seeds 0 --steps 1200 --set self_supervision.patch_height=64 --lever patch64x136 ;;
     *) echo "unknown step $name"; exit 2 ;;
   esac
   echo "=== $(date -u +%FT%TZ) end $name rc=$?"
