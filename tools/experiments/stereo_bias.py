@@ -74,23 +74,26 @@ def center_window(array: np.ndarray, size: Tuple[int, int]) -> np.ndarray:
     return array[y:y + h, x:x + w]
 
 
-def training_stereo(world_root: str, samples: int) -> List[tuple]:
-    """(left, right float [H,W,3] in [0, 1], exact disparity [H,W], visible [H,W]) of the left ->
-    right pairs 1->2 and 3->4 of the first ``samples`` training samples, rendered from the world."""
+def training_truth(world_root: str, samples: int):
+    """(sample, {pair: exact flow}, {pair: visible}, [4 images uint8]) of the first ``samples``
+    training samples of a synthetic world, each scene drawn again once from the world's seed."""
     from flow2stereo_tf.data.datasets import training_samples
     from flow2stereo_tf.data.synthetic import read_world
     from tools.lab.oracle_targets import ground_truth_targets, world_scene
     world = read_world(world_root)
     scenes: Dict[str, object] = {}
-    out = []
     for sample in list(training_samples("synthetic", world_root))[:samples]:
         if sample.scene not in scenes:
             scenes[sample.scene] = world_scene(world, sample.scene)
-        gt, visible, images = ground_truth_targets(scenes[sample.scene], sample.frame)
-        for i, j in LEFT_TO_RIGHT:
-            out.append((images[i - 1].astype(np.float32) / 255.0, images[j - 1].astype(np.float32) / 255.0,
-                        -gt[(i, j)][..., 0], visible[(i, j)]))
-    return out
+        yield (sample, *ground_truth_targets(scenes[sample.scene], sample.frame))
+
+
+def training_stereo(world_root: str, samples: int) -> List[tuple]:
+    """(left, right float [H,W,3] in [0, 1], exact disparity [H,W], visible [H,W]) of the left ->
+    right pairs 1->2 and 3->4 of :func:`training_truth`'s samples."""
+    return [(images[i - 1].astype(np.float32) / 255.0, images[j - 1].astype(np.float32) / 255.0,
+             -gt[(i, j)][..., 0], visible[(i, j)])
+            for _, gt, visible, images in training_truth(world_root, samples) for i, j in LEFT_TO_RIGHT]
 
 
 def window_rows(model, pairs: List[tuple], size: Tuple[int, int]) -> dict:
@@ -108,18 +111,10 @@ def window_rows(model, pairs: List[tuple], size: Tuple[int, int]) -> dict:
 
 
 def targets_rows(folder: str, world_root: str, samples: int) -> dict:
-    from flow2stereo_tf.data.datasets import training_samples
-    from flow2stereo_tf.data.synthetic import read_world
     from flow2stereo_tf.training.stage2 import read_targets, targets_path
-    from tools.lab.oracle_targets import ground_truth_targets, world_scene
-    world = read_world(world_root)
-    scenes: Dict[str, object] = {}
     estimate, exact = [], []
-    for sample in list(training_samples("synthetic", world_root))[:samples]:
+    for sample, gt, visible, _ in training_truth(world_root, samples):
         flows, masks = read_targets(targets_path(folder, sample.name))
-        if sample.scene not in scenes:
-            scenes[sample.scene] = world_scene(world, sample.scene)
-        gt, visible, _ = ground_truth_targets(scenes[sample.scene], sample.frame)
         for pair in LEFT_TO_RIGHT:
             mask = np.asarray(masks[pair])
             confident = (mask[..., 0] if mask.ndim == 3 else mask) > 0.5
