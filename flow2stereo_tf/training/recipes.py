@@ -93,7 +93,10 @@ SCALES: Dict[str, CpuScale] = {
 # change of scale of x1.024 x x1.031; here the ceiling (128x320) would be x1.71 x x1.20, showing
 # the network the scene far larger than in training and anisotropically (v3's down-scaling
 # trains it on x0.5-x1.0), so the nearest multiples, 64x256 (x0.853 x x0.962), keep what KITTI's
-# policy keeps: a small change of scale.
+# policy keeps: a small change of scale.  At this scale the row cut has a price: the network's
+# stereo is best at the input height it trained on, so students of 45-row patches evaluated at 64
+# rows lose visible accuracy that a 64-row patch keeps, and give up occluded gain with it
+# (docs/reproduction.md, stage 2 in KITTI's geometry); the patch stays in DDFlow's proportion.
 SCALES["kitti_geometry"] = dataclasses.replace(
     SCALES["warm"], world_size=(75, 266), crop=(64, 192), patch=(45, 136), eval_size=(64, 256),
     student_steps=300)
